@@ -1,0 +1,1 @@
+"""Pure controller core: model, observers, RBF network, laws, trajectories (no rclpy import)."""

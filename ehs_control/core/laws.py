@@ -1,0 +1,307 @@
+"""The five control laws behind one interface (spec section 4, paper Table 3).
+
+``controller_step`` is the single implementation of one control period: low-pass the measured
+angle, run the selected law, clip (optional), then advance the law's observers with the voltage
+actually applied. The ROS controller node calls it through :class:`Controller`; the offline
+engine calls the same compiled function from its closed loop, so the two cannot disagree.
+
+Laws (``law`` parameter, id = the paper's C number):
+
+- C0 ``model-bsc``  backstepping on the true states with the true model (benchmark only);
+- C1 ``pid``        PID on the filtered measurement;
+- C2 ``eso-bsmc``   ESO-1 + backstepping sliding mode, f2h = xe1h = 0;
+- C3 ``dual-eso-bsmc`` ESO-1 + ESO-2, xe1h = z3;
+- C4 ``ofnbsmc``    ESO-1 + RBF friction estimate + disturbance observer (the paper's law).
+
+Common to C0, C2-C4, with (f2h, xe1h) per law::
+
+    eps1 = x1h - yd,  eps2 = x2h - yd',  s = eps2 + lambda eps1
+    x3d  = yd'' - f2h - xe1h - lambda eps2 - K s,  eps3 = x3h - x3d
+    u    = (dx3d - xe2h - eta eps3 - s) / g3(y)
+
+``dx3d`` is analytic (spec section 4): with the innovation-free observer model
+dx2 ~ x3h + f2h + xe1h, d eps2 = dx2 - yd'', ds = d eps2 + lambda eps2,
+dx3d = yd''' - d f2h - lambda d eps2 - K ds, and for C4
+d f2h = dxi^T phi + (d f2h / d x2h) dx2.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core import model
+from ehs_control.core.errors import ConfigError
+from ehs_control.core.jit import njit
+from ehs_control.core.model import PP_A, PP_G, PP_J, PP_L, PP_M
+from ehs_control.core.observers import disturbance_observer_step, eso1_step, eso2_step
+from ehs_control.core.params import F2H_MODES, LAW_NAMES
+from ehs_control.core.rbf import N_NODES, rbf_centres, rbf_eval
+
+__all__ = [
+    "ESTIMATE_NAMES",
+    "LAW_IDS",
+    "TRUTH_NAMES",
+    "Controller",
+    "controller_step",
+]
+
+LAW_IDS = {"model-bsc": 0, "pid": 1, "eso-bsmc": 2, "dual-eso-bsmc": 3, "ofnbsmc": 4}
+assert set(LAW_IDS) == set(LAW_NAMES)
+
+# Controller parameter vector.
+(CP_LAW, CP_H, CP_FILTER_A, CP_SAT_ON, CP_SAT_V, CP_KP, CP_KI, CP_KD, CP_K, CP_ETA, CP_LAM,
+ CP_ALPHA, CP_F2H_MODE, CP_OMEGA2, CP_OMEGA_DO, CP_GAMMA, CP_ZETA, CP_SIGMA, CP_SLOPE_DX3D,
+ CP_SIZE) = range(20)
+
+# Controller state vector.
+(XS_STARTED, XS_YF, XS_X1H, XS_X2H, XS_X3H, XS_XE2H, XS_Z1, XS_Z2, XS_Z3, XS_V, XS_PID_I,
+ XS_PID_E, XS_W) = range(13)
+XS_SIZE = XS_W + N_NODES
+
+# Read-out of every internal estimate, in this order (weights last).
+ESTIMATE_NAMES = (
+    "y_filt", "x1h", "x2h", "x3h", "xe1h", "xe2h", "f2h", "s", "eps1", "eps2", "eps3", "x3d",
+    "dx3d", "u_law", *(f"w{j:02d}" for j in range(N_NODES)),
+)
+(E_Y, E_X1H, E_X2H, E_X3H, E_XE1H, E_XE2H, E_F2H, E_S, E_EPS1, E_EPS2, E_EPS3, E_X3D, E_DX3D,
+ E_ULAW, E_W) = range(15)
+N_ESTIMATES = len(ESTIMATE_NAMES)
+
+# True plant quantities, needed by C0 only: [phi, w, P1, P2, Ct in force, tau_load in force].
+TRUTH_NAMES = ("phi", "w", "p1", "p2", "ct", "tau_load")
+N_TRUTH = len(TRUTH_NAMES)
+
+
+@njit(cache=True)
+def _pid(cp: np.ndarray, xs: np.ndarray, y: float, yd: float, est: np.ndarray) -> float:
+    """C1: u = kP e + kI int(e) + kD de/dt, e = yd - y, backward-difference derivative."""
+    h = cp[CP_H]
+    e = yd - y
+    xs[XS_PID_I] += h * e
+    de = (e - xs[XS_PID_E]) / h
+    xs[XS_PID_E] = e
+    est[E_EPS1] = -e
+    return cp[CP_KP] * e + cp[CP_KI] * xs[XS_PID_I] + cp[CP_KD] * de
+
+
+@njit(cache=True)
+def _model_bsc(cp: np.ndarray, pp: np.ndarray, ref: np.ndarray, truth: np.ndarray,
+               est: np.ndarray) -> float:
+    """C0: the backstepping structure on the true states with f2, d2, f3 known (benchmark)."""
+    k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
+    phi, w, p1, p2, ct, tau = truth[0], truth[1], truth[2], truth[3], truth[4], truth[5]
+    x3 = pp[PP_A] * (p1 - p2) / pp[PP_J]
+    f2 = model.f2(w, pp)
+    d2 = model.d2(phi, tau, pp)
+    f3 = model.f3(phi, w, p1, p2, ct, pp)
+    eps1 = phi - ref[0]
+    eps2 = w - ref[1]
+    s = eps2 + lam * eps1
+    x3d = ref[2] - f2 - d2 - lam * eps2 - k * s
+    eps3 = x3 - x3d
+    dx2 = f2 + x3 + d2
+    deps2 = dx2 - ref[2]
+    ds = deps2 + lam * eps2
+    dd2 = -0.5 * pp[PP_M] * pp[PP_G] * pp[PP_L] * math.cos(phi) * w / pp[PP_J]
+    dx3d = ref[3] - model.df2_dw(w, pp) * dx2 - dd2 - lam * deps2 - k * ds
+    u = (dx3d - f3 - eta * eps3 - s) / model.g3(phi, pp)
+    est[E_X1H], est[E_X2H], est[E_X3H] = phi, w, x3
+    est[E_XE1H], est[E_XE2H], est[E_F2H] = d2, f3, f2
+    est[E_S], est[E_EPS1], est[E_EPS2], est[E_EPS3] = s, eps1, eps2, eps3
+    est[E_X3D], est[E_DX3D] = x3d, dx3d
+    return u
+
+
+@njit(cache=True)
+def _observer_bsmc(law: int, cp: np.ndarray, pp: np.ndarray, centres: np.ndarray,
+                   xs: np.ndarray, y: float, ref: np.ndarray, est: np.ndarray,
+                   phi: np.ndarray) -> tuple[float, float, float]:
+    """C2-C4 control voltage from the current estimates; returns (u, f2h, d f2h/d x2h)."""
+    k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
+    x1h, x2h, x3h, xe2h = xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H]
+    weights = xs[XS_W:XS_W + N_NODES]
+    eps1 = x1h - ref[0]
+    eps2 = x2h - ref[1]
+    s = eps2 + lam * eps1
+    f2h = 0.0
+    slope = 0.0
+    xe1h = 0.0
+    if law == 4:
+        f2h, slope = rbf_eval(x2h, centres, cp[CP_SIGMA], weights, phi)
+        xe1h = xs[XS_V] + cp[CP_OMEGA_DO] * s
+    elif law == 3:
+        xe1h = xs[XS_Z3]
+    x3d = ref[2] - f2h - xe1h - lam * eps2 - k * s
+    eps3 = x3h - x3d
+    dx2 = x3h + f2h + xe1h
+    deps2 = dx2 - ref[2]
+    ds = deps2 + lam * eps2
+    df2h = 0.0
+    if law == 4:
+        gamma, zeta = cp[CP_GAMMA], cp[CP_ZETA]
+        for j in range(N_NODES):
+            df2h += (gamma * s * phi[j] - zeta * weights[j]) * phi[j]
+        if cp[CP_SLOPE_DX3D] != 0.0:
+            df2h += slope * dx2
+    dx3d = ref[3] - df2h - lam * deps2 - k * ds
+    u = (dx3d - xe2h - eta * eps3 - s) / model.g3(y, pp)
+    est[E_X1H], est[E_X2H], est[E_X3H] = x1h, x2h, x3h
+    est[E_XE1H], est[E_XE2H], est[E_F2H] = xe1h, xe2h, f2h
+    est[E_S], est[E_EPS1], est[E_EPS2], est[E_EPS3] = s, eps1, eps2, eps3
+    est[E_X3D], est[E_DX3D] = x3d, dx3d
+    return u, f2h, slope
+
+
+@njit(cache=True)
+def _advance_observers(law: int, cp: np.ndarray, pp: np.ndarray, xs: np.ndarray, y: float,
+                       u: float, ref: np.ndarray, f2h: float, slope: float, est: np.ndarray,
+                       phi: np.ndarray) -> None:
+    """One forward-Euler step of ESO-1, and of ESO-2 (C3) or the DO and RBF weights (C4)."""
+    h = cp[CP_H]
+    mode = int(cp[CP_F2H_MODE])
+    f2h_eso = f2h if (law == 4 and mode > 0) else 0.0
+    slope_eso = slope if (law == 4 and mode == 2) else 0.0
+    x3h_now = xs[XS_X3H]
+    xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(
+        xs[XS_X1H], xs[XS_X2H], x3h_now, xs[XS_XE2H], y, u, model.g3(y, pp), f2h_eso, slope_eso,
+        cp[CP_ALPHA], h)
+    if law == 3:
+        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_step(xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, x3h_now,
+                                                   cp[CP_OMEGA2], h)
+    elif law == 4:
+        s = est[E_S]
+        xs[XS_V] = disturbance_observer_step(xs[XS_V], s, x3h_now, f2h, ref[2], est[E_EPS2],
+                                             cp[CP_LAM], cp[CP_OMEGA_DO], h)
+        gamma, zeta = cp[CP_GAMMA], cp[CP_ZETA]
+        for j in range(N_NODES):
+            w = xs[XS_W + j]
+            xs[XS_W + j] = w + h * (gamma * s * phi[j] - zeta * w)
+
+
+@njit(cache=True)
+def controller_step(cp: np.ndarray, pp: np.ndarray, centres: np.ndarray, xs: np.ndarray,
+                    y_meas: float, ref: np.ndarray, truth: np.ndarray, est: np.ndarray,
+                    phi: np.ndarray) -> float:
+    """One control period: filter, law, optional clip, observer update. Returns u [V].
+
+    ``y_meas`` is the measured angle [rad], ``ref`` = [yd, yd', yd'', yd'''], ``truth`` the
+    ``TRUTH_NAMES`` vector (read by C0 only), ``est`` receives the ``ESTIMATE_NAMES`` read-out,
+    ``phi`` is scratch space for the RBF activations. The first call initialises the filter and
+    the observers' angle to the first measurement (bumpless start).
+    """
+    law = int(cp[CP_LAW])
+    if xs[XS_STARTED] == 0.0:
+        xs[XS_STARTED] = 1.0
+        xs[XS_YF] = y_meas
+        xs[XS_X1H] = y_meas
+        xs[XS_Z1] = y_meas
+        xs[XS_PID_E] = ref[0] - y_meas
+    else:
+        xs[XS_YF] += cp[CP_FILTER_A] * (y_meas - xs[XS_YF])
+    y = xs[XS_YF]
+    est[E_Y] = y
+    f2h = 0.0
+    slope = 0.0
+    if law == 1:
+        u = _pid(cp, xs, y, ref[0], est)
+    elif law == 0:
+        u = _model_bsc(cp, pp, ref, truth, est)
+    else:
+        u, f2h, slope = _observer_bsmc(law, cp, pp, centres, xs, y, ref, est, phi)
+    est[E_ULAW] = u
+    if not math.isfinite(u):
+        u = 0.0
+    if cp[CP_SAT_ON] != 0.0:
+        u = min(max(u, -cp[CP_SAT_V]), cp[CP_SAT_V])
+    if law >= 2:
+        _advance_observers(law, cp, pp, xs, y, u, ref, f2h, slope, est, phi)
+    if law == 4:
+        for j in range(N_NODES):
+            est[E_W + j] = xs[XS_W + j]
+    return u
+
+
+def filter_coefficient(cutoff_hz: float, period: float) -> float:
+    """Discrete first-order low-pass y += a (y_m - y), a = 1 - exp(-2 pi f_cut h); 0 Hz = off."""
+    return 1.0 if cutoff_hz <= 0.0 else 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * period)
+
+
+class Controller:
+    """Measurement filter + selected law + optional clip, stepping once per control period.
+
+    Parameters
+    ----------
+    section : mapping
+        A validated ``controller`` parameter section (see :mod:`ehs_control.core.params`).
+    reference_peak_speed : float >= 0
+        Peak |yd'| [rad/s] of the reference; spreads the RBF centres of C4 when
+        ``rbf.speed_scale`` is 0 (spec section 3).
+    """
+
+    def __init__(self, section: Mapping[str, Any], reference_peak_speed: float) -> None:
+        self.law = str(section["law"])
+        if self.law not in LAW_IDS:
+            raise ConfigError(f"controller.law must be one of {', '.join(LAW_IDS)}, "
+                              f"got {self.law!r}")
+        h = float(section["period"])
+        cp = np.zeros(CP_SIZE)
+        cp[CP_LAW] = LAW_IDS[self.law]
+        cp[CP_H] = h
+        cp[CP_FILTER_A] = filter_coefficient(section["filter.cutoff_hz"], h)
+        cp[CP_SAT_ON] = float(bool(section["saturation.enabled"]))
+        cp[CP_SAT_V] = section["saturation.voltage"]
+        cp[CP_KP], cp[CP_KI], cp[CP_KD] = section["pid.kp"], section["pid.ki"], section["pid.kd"]
+        cp[CP_K], cp[CP_ETA] = section["bsmc.k"], section["bsmc.eta"]
+        cp[CP_LAM] = section["bsmc.lambda"]
+        cp[CP_ALPHA] = section["eso.alpha"]
+        cp[CP_F2H_MODE] = F2H_MODES.index(section["eso.f2h_mode"])
+        cp[CP_OMEGA2] = section["eso2.omega"]
+        cp[CP_OMEGA_DO] = section["do.omega"]
+        cp[CP_GAMMA], cp[CP_ZETA] = section["rbf.gamma"], section["rbf.zeta"]
+        cp[CP_SIGMA] = section["rbf.sigma"]
+        cp[CP_SLOPE_DX3D] = float(bool(section["rbf.slope_in_dx3d"]))
+        self.period = h
+        self.cp = cp
+        self.pp = model.physical_vector(section, "nominal.")
+        scale = float(section["rbf.speed_scale"]) or float(reference_peak_speed)
+        self.centres = rbf_centres(scale)
+        self.initial_weight = float(section["rbf.initial_weight"])
+        self.xs = np.zeros(XS_SIZE)
+        self.estimates = np.zeros(N_ESTIMATES)
+        self._phi = np.zeros(N_NODES)
+        self._no_truth = np.full(N_TRUTH, np.nan)
+        self.reset()
+
+    @property
+    def needs_truth(self) -> bool:
+        """True for C0, which reads the plant's true state (simulation only)."""
+        return self.law == "model-bsc"
+
+    def reset(self) -> None:
+        """Forget every estimate; the next step re-initialises from its measurement."""
+        self.xs[:] = 0.0
+        self.xs[XS_W:XS_W + N_NODES] = self.initial_weight
+        self.estimates[:] = np.nan
+
+    def step(self, t: float, y_meas: float, ref: np.ndarray,
+             truth: np.ndarray | None = None) -> float:
+        """Pump voltage u [V] for this period from the measured angle ``y_meas`` [rad] at ``t`` [s].
+
+        ``ref`` = [yd, yd', yd'', yd'''] at ``t``; ``truth`` (``TRUTH_NAMES``) is required by C0.
+        """
+        del t  # the laws are time-invariant given the reference sample
+        if truth is None:
+            if self.needs_truth:
+                raise ValueError("model-bsc needs the plant's true state (truth=...)")
+            truth = self._no_truth
+        return controller_step(self.cp, self.pp, self.centres, self.xs, float(y_meas),
+                               np.ascontiguousarray(ref, dtype=np.float64), truth, self.estimates,
+                               self._phi)
+
+    def estimates_dict(self) -> dict[str, float]:
+        """The last step's estimates by name (NaN where the law has no such quantity)."""
+        return dict(zip(ESTIMATE_NAMES, self.estimates.tolist(), strict=True))

@@ -1,0 +1,408 @@
+"""Declarative parameter schema, ROS 2 parameter-file loading and validation.
+
+Every tunable number of the stack is declared exactly once here, with its type, default, unit,
+allowed range and a one-line description (the ros2_control ``generate_parameter_library`` idea,
+in Python). The same schema serves three readers:
+
+- the offline engine, which loads ``config/*.yaml`` files and ``--set section.key=value`` overrides;
+- the ROS nodes, which declare their parameters from it (descriptors carry the ranges) and validate
+  every runtime change with :func:`validate_value`;
+- ``config/ehs.yaml``, which is the schema's defaults written out (a test keeps them in sync).
+
+Parameter files use the ROS 2 layout: ``<node name>: {ros__parameters: {...}}`` with nested
+mappings flattened to dotted names, so ``plant: {ros__parameters: {noise: {power: 1e-13}}}`` sets
+``plant.noise.power``. The sections are the node names ``plant``, ``controller``, ``trajectory``
+and ``run`` (the last one holds run-level settings that no single node owns).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ehs_control.core.errors import ConfigError
+
+__all__ = [
+    "LAW_NAMES",
+    "SCHEMA",
+    "TRAJECTORY_KINDS",
+    "Config",
+    "Param",
+    "load_config",
+    "parse_override",
+    "validate_value",
+]
+
+LAW_NAMES = ("ofnbsmc", "pid", "eso-bsmc", "dual-eso-bsmc", "model-bsc")
+TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p")
+F2H_MODES = ("omit", "explicit", "semi_implicit")
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 safe loader that also reads ``1e-10`` (no dot) as a float, as YAML 1.2 does."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$"
+               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
+    list("-+0123456789."))
+
+
+def yaml_load(text: str) -> Any:
+    """Parse YAML with the project's loader (floats like ``1e-10`` stay floats)."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter.
+
+    ``low``/``high`` are inclusive bounds unless ``low_open``/``high_open``; ``choices`` restricts
+    strings. The type is that of ``default`` (float, int, bool, str, or a list of floats).
+    """
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+
+    @property
+    def kind(self) -> str:
+        """The parameter's type name: ``float``, ``int``, ``bool``, ``str`` or ``float_list``."""
+        if isinstance(self.default, bool):
+            return "bool"
+        if isinstance(self.default, int):
+            return "int"
+        if isinstance(self.default, float):
+            return "float"
+        if isinstance(self.default, str):
+            return "str"
+        return "float_list"
+
+    def range_text(self) -> str:
+        """Human-readable allowed range, used in error messages and the README table."""
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "-inf" if self.low is None else f"{self.low:g}"
+        hi = "inf" if self.high is None else f"{self.high:g}"
+        left = "(" if self.low_open or self.low is None else "["
+        right = ")" if self.high_open or self.high is None else "]"
+        return f"{left}{lo}, {hi}{right}"
+
+
+def _physical(prefix: str, role: str) -> list[Param]:
+    """The EHPS physical parameters (spec section 1, paper Tables 1-2) under ``prefix``."""
+    p = prefix
+    return [
+        Param(f"{p}beta", 1.5e9, f"effective bulk modulus ({role})", "Pa", 0.0, None, True),
+        Param(f"{p}pump_displacement", 0.1544e-7, f"pump displacement Dp ({role})", "m^3/rad",
+              0.0, None, True),
+        Param(f"{p}pump_gain", 10.0, f"pump speed per volt kp ({role})", "rad/s/V", 0.0, None, True),
+        Param(f"{p}volume_1", 7.368e-6, f"chamber 1 volume at phi = 0, V01 ({role})", "m^3",
+              0.0, None, True),
+        Param(f"{p}volume_2", 7.368e-6, f"chamber 2 volume at phi = 0, V02 ({role})", "m^3",
+              0.0, None, True),
+        Param(f"{p}area", 5.8422e-6, f"rotary actuator displacement A ({role})", "m^3/rad",
+              0.0, None, True),
+        Param(f"{p}leak_coefficient", 4.267e-12, f"internal leakage Ct once leakage is on ({role})",
+              "m^3/(s Pa)", 0.0),
+        Param(f"{p}inertia", 0.2, f"load inertia J ({role})", "kg m^2", 0.0, None, True),
+        Param(f"{p}viscous_friction", 10.0, f"viscous friction b1 ({role})", "N m s/rad", 0.0),
+        Param(f"{p}coulomb_friction", 10.0, f"Coulomb friction b2 ({role})", "N m", 0.0),
+        Param(f"{p}coulomb_sharpness", 1.0e4, f"tanh sharpness kc of the Coulomb term ({role})",
+              "s/rad", 0.0, None, True),
+        Param(f"{p}link_mass", 0.1, f"linkage mass M ({role})", "kg", 0.0),
+        Param(f"{p}link_length", 0.5, f"linkage length L ({role})", "m", 0.0),
+        Param(f"{p}gravity", 9.81, f"gravitational acceleration ({role})", "m/s^2", 0.0),
+        Param(f"{p}load_torque", 20.0, f"external load torque once the load is on ({role})", "N m"),
+    ]
+
+
+_PLANT: list[Param] = [
+    *_physical("", "plant truth"),
+    Param("period", 1.0e-4, "plant step = control period (zero-order hold on u)", "s", 0.0, 0.1,
+          True),
+    Param("integrator.substeps", 2, "SDIRK3 substeps per control period", "", 1, 1000),
+    Param("integrator.newton_tol", 1.0e-10, "Newton tolerance, relative to each state's scale", "",
+          0.0, 1.0e-3, True),
+    Param("scenario.leak_start", 6.0, "time leakage switches on (S2); beyond the run = never", "s",
+          0.0),
+    Param("scenario.load_start", 12.0, "time the load torque switches on (S3)", "s", 0.0),
+    Param("initial.angle", 0.0, "initial angle phi(0)", "rad", -math.pi, math.pi),
+    Param("initial.velocity", 0.0, "initial angular velocity", "rad/s"),
+    Param("initial.p1", 0.0, "initial chamber 1 gauge pressure", "Pa"),
+    Param("initial.p2", 0.0, "initial chamber 2 gauge pressure", "Pa"),
+    Param("limits.angle", 1.2, "angle range the volumes stay positive in; leaving it stops the run",
+          "rad", 0.0, None, True),
+    Param("noise.enabled", True, "add band-limited white noise to the measured angle"),
+    Param("noise.power", 1.0e-15, "noise power (Simulink convention, variance = power/sample_time)",
+          "rad^2 s", 0.0),
+    Param("noise.sample_time", 1.0e-4, "noise sample (hold) time", "s", 0.0, None, True),
+    Param("noise.seed", 0, "seed of the noise generator", "", 0, 2**63 - 1),
+]
+
+_CONTROLLER: list[Param] = [
+    Param("law", "ofnbsmc", "control law", choices=LAW_NAMES),
+    Param("period", 1.0e-4, "control period h", "s", 0.0, 0.1, True),
+    Param("filter.cutoff_hz", 1.0e4, "first-order low-pass on the measurement; 0 = off", "Hz", 0.0),
+    Param("saturation.enabled", False, "clip the pump voltage (off in the paper)"),
+    Param("saturation.voltage", 24.0, "voltage limit when saturation is enabled", "V", 0.0, None,
+          True),
+    Param("pid.kp", 1000.0, "C1 proportional gain", "V/rad", 0.0),
+    Param("pid.ki", 1000.0, "C1 integral gain", "V/(rad s)", 0.0),
+    Param("pid.kd", 0.01, "C1 derivative gain", "V s/rad", 0.0),
+    Param("bsmc.k", 300.0, "sliding-surface gain K (C0, C2-C4)", "1/s", 0.0),
+    Param("bsmc.eta", 1500.0, "eps3 gain eta (C0, C2-C4)", "1/s", 0.0),
+    Param("bsmc.lambda", 2.0, "sliding-surface slope lambda (C0, C2-C4)", "1/s", 0.0, None, True),
+    Param("eso.alpha", 800.0, "ESO-1 bandwidth alpha: poles (s + alpha)^4", "rad/s", 0.0, None,
+          True),
+    Param("eso.f2h_mode", "omit", "how C4's RBF friction estimate enters ESO-1 (README)",
+          choices=F2H_MODES),
+    Param("eso2.omega", 800.0, "C3 ESO-2 bandwidth: poles (s + omega)^3", "rad/s", 0.0, None, True),
+    Param("do.omega", 50.0, "C4 disturbance-observer gain omega", "rad/s", 0.0, None, True),
+    Param("rbf.gamma", 1.25e4, "C4 RBF adaptation gain gamma", "", 0.0),
+    Param("rbf.zeta", 0.1, "C4 RBF leakage (sigma-modification) zeta", "1/s", 0.0),
+    Param("rbf.sigma", 2.0, "C4 RBF node width", "", 0.0, None, True),
+    Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
+    Param("rbf.slope_in_dx3d", True, "include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)"),
+    Param("rbf.speed_scale", 0.0, "velocity spread of RBF centres; 0 = the reference's peak speed",
+          "rad/s", 0.0),
+    *_physical("nominal.", "controller's nominal model"),
+]
+
+_TRAJECTORY: list[Param] = [
+    Param("kind", "low", "reference: low/high = the paper's sines (T = 4 s / 2 s)",
+          choices=TRAJECTORY_KINDS),
+    Param("sine.amplitude", math.radians(30.0), "sine amplitude A0", "rad", 0.0, 1.2),
+    Param("sine.period", 4.0, "sine period T (kind = sine)", "s", 0.0, None, True),
+    Param("sine.offset", 0.0, "sine offset", "rad", -1.2, 1.2),
+    Param("multisine.amplitudes", [0.3, 0.1, 0.05], "multi-sine amplitudes", "rad", 0.0, 1.2),
+    Param("multisine.periods", [4.0, 1.3, 0.55], "multi-sine periods", "s", 0.0, None, True),
+    Param("multisine.phases", [0.0, 0.7, 1.9], "multi-sine phases", "rad"),
+    Param("p2p.waypoints", [0.0, 0.4, -0.3, 0.2, 0.0], "point-to-point waypoints, visited in order",
+          "rad", -1.2, 1.2),
+    Param("p2p.move_time", 1.5, "duration of each septic (C3-continuous) move", "s", 0.0, None,
+          True),
+    Param("p2p.dwell", 0.5, "rest at each waypoint", "s", 0.0),
+]
+
+_RUN: list[Param] = [
+    Param("duration", 20.0, "length of a run", "s", 0.0, None, True),
+    Param("metrics.transient", 1.0, "start-up transient left out of the S1 window", "s", 0.0),
+]
+
+SCHEMA: dict[str, dict[str, Param]] = {
+    "plant": {p.name: p for p in _PLANT},
+    "controller": {p.name: p for p in _CONTROLLER},
+    "trajectory": {p.name: p for p in _TRAJECTORY},
+    "run": {p.name: p for p in _RUN},
+}
+
+
+def _in_range(spec: Param, x: float) -> bool:
+    if spec.low is not None and (x < spec.low or (spec.low_open and x == spec.low)):
+        return False
+    return not (spec.high is not None and (x > spec.high or (spec.high_open and x == spec.high)))
+
+
+def validate_value(section: str, name: str, value: Any) -> Any:
+    """Return ``value`` coerced to the declared type, or raise :class:`ConfigError`.
+
+    Integers are accepted for float parameters; everything else must match the declared type.
+    Non-finite numbers are rejected except where the range is unbounded above and the value is
+    ``+inf`` (a scenario switch at ``.inf`` never happens).
+    """
+    key = f"{section}.{name}"
+    try:
+        spec = SCHEMA[section][name]
+    except KeyError:
+        known = SCHEMA.get(section)
+        if known is None:
+            raise ConfigError(f"unknown section {section!r} (known: {', '.join(SCHEMA)})") from None
+        close = [k for k in known if k.split(".")[-1] == name.split(".")[-1]]
+        hint = f"; did you mean {section}.{close[0]}?" if close else ""
+        raise ConfigError(f"unknown parameter {key!r}{hint}") from None
+    kind = spec.kind
+    allowed = spec.range_text()
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be a bool (true/false), got {value!r}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str) or (spec.choices and value not in spec.choices):
+            raise ConfigError(f"{key} must be {allowed}, got {value!r}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer in {allowed}, got {value!r}")
+        if not _in_range(spec, value):
+            raise ConfigError(f"{key} = {value!r} is outside the allowed range {allowed}")
+        return value
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number in {allowed} [{spec.unit}], got {value!r}")
+        x = float(value)
+        if math.isnan(x) or (math.isinf(x) and not (x > 0 and spec.high is None)):
+            raise ConfigError(f"{key} must be finite, got {value!r}")
+        if not _in_range(spec, x):
+            raise ConfigError(f"{key} = {x:g} is outside the allowed range {allowed} [{spec.unit}]")
+        return x
+    # float_list
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ConfigError(f"{key} must be a non-empty list of numbers, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+            raise ConfigError(f"{key}[{i}] must be a finite number, got {item!r}")
+        if not _in_range(spec, float(item)):
+            raise ConfigError(f"{key}[{i}] = {item:g} is outside the allowed range {allowed}")
+        out.append(float(item))
+    return out
+
+
+def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    for name, value in flat.items():
+        node = tree
+        *parents, leaf = name.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return tree
+
+
+class Config:
+    """A validated, complete set of parameters: ``cfg['controller']['bsmc.k']``.
+
+    Build one with :func:`load_config`; it is never half-valid.
+    """
+
+    def __init__(self, values: Mapping[str, Mapping[str, Any]]) -> None:
+        self._values = {s: dict(v) for s, v in values.items()}
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self._values[section]
+
+    def get(self, dotted: str) -> Any:
+        """Value of ``section.name``."""
+        section, _, name = dotted.partition(".")
+        return self._values[section][name]
+
+    def replace(self, overrides: Iterable[str] | Mapping[str, Any]) -> Config:
+        """A new Config with ``section.key=value`` strings or a ``{dotted: value}`` mapping applied."""
+        values = {s: dict(v) for s, v in self._values.items()}
+        items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
+        for dotted, value in items:
+            section, _, name = dotted.partition(".")
+            values.setdefault(section, {})
+            values[section][name] = validate_value(section, name, value)
+        return Config(values)
+
+    def as_dict(self) -> dict[str, dict[str, Any]]:
+        """Copy of all values, flat per section."""
+        return {s: dict(v) for s, v in self._values.items()}
+
+    def to_ros_yaml(self) -> str:
+        """The values as a ROS 2 parameter file (nested mappings)."""
+        doc = {s: {"ros__parameters": _nest(v)} for s, v in self._values.items()}
+        return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+
+
+def defaults() -> Config:
+    """The schema's defaults (equal to ``config/ehs.yaml``)."""
+    return Config({s: {n: p.default for n, p in ps.items()} for s, ps in SCHEMA.items()})
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split ``section.key=value``; the value is read as YAML (``1e-3``, ``true``, ``[1, 2]``)."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like section.key=value")
+    dotted, _, raw = text.partition("=")
+    dotted = dotted.strip()
+    if dotted.endswith(":"):  # tolerate the ROS ``key:=value`` spelling
+        dotted = dotted[:-1]
+    if "." not in dotted:
+        raise ConfigError(f"override {text!r}: the key must start with a section "
+                          f"({', '.join(SCHEMA)}), e.g. controller.bsmc.k=200")
+    try:
+        value = yaml_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as err:
+        raise ConfigError(f"override {text!r}: cannot read the value as YAML: {err}") from err
+    return dotted, value
+
+
+def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read one ROS 2 parameter file into ``{section: {dotted name: raw value}}``.
+
+    Node names may carry a leading ``/``; the ``/**`` wildcard applies to every section that
+    declares the key. Unknown sections and keys are errors naming the file and the key.
+    """
+    path = Path(path)
+    try:
+        doc = yaml_load(path.read_text())
+    except OSError as err:
+        raise ConfigError(f"cannot read parameter file {path}: {err.strerror}") from err
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from err
+    if doc is None:
+        return {}
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"{path}: top level must map node names to {{ros__parameters: ...}}")
+    out: dict[str, dict[str, Any]] = {}
+    for node, body in doc.items():
+        name = str(node).lstrip("/")
+        if not isinstance(body, Mapping) or set(body) - {"ros__parameters"}:
+            raise ConfigError(f"{path}: section {node!r} must contain only 'ros__parameters'")
+        flat = _flatten(body.get("ros__parameters") or {})
+        if name == "**":
+            for key, value in flat.items():
+                owners = [s for s in SCHEMA if key in SCHEMA[s]]
+                if not owners:
+                    raise ConfigError(f"{path}: unknown parameter '/**.{key}'")
+                for s in owners:
+                    out.setdefault(s, {})[key] = value
+            continue
+        if name not in SCHEMA:
+            raise ConfigError(f"{path}: unknown section {node!r} (known: {', '.join(SCHEMA)})")
+        out.setdefault(name, {}).update(flat)
+    return out
+
+
+def load_config(paths: Sequence[str | Path] = (), overrides: Iterable[str] = ()) -> Config:
+    """Defaults, then each parameter file in order, then ``section.key=value`` overrides.
+
+    Raises :class:`ConfigError` naming the first offending key; nothing is half-applied.
+    """
+    values = defaults().as_dict()
+    for path in paths:
+        for section, flat in read_param_file(path).items():
+            for name, raw in flat.items():
+                try:
+                    values[section][name] = validate_value(section, name, raw)
+                except ConfigError as err:
+                    raise ConfigError(f"{path}: {err}") from None
+    return Config(values).replace(list(overrides))

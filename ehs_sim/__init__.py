@@ -1,0 +1,1 @@
+"""EHPS simulator package: plant, scenarios, noise, offline engine, reports and the ``ehs`` CLI."""

@@ -1,0 +1,1 @@
+"""Pure simulation core: plant integrator, scenario timeline, noise, closed-loop engine, metrics."""

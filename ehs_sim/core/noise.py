@@ -1,0 +1,46 @@
+"""Band-limited white measurement noise, as Simulink's Band-Limited White Noise block.
+
+A zero-mean Gaussian sequence held for ``sample_time``, with variance ``power / sample_time``
+(the block's convention: ``power`` is the height of the power spectral density, rad^2 s).
+The paper gives no noise power (spec section 1). The default 1e-15 rad^2 s at 1e-4 s gives a
+standard deviation of 3.2e-6 rad (0.00018 deg), about the quantisation noise of a 19-bit absolute
+encoder (2 pi / 2^19 / sqrt 12 = 3.5e-6 rad). At 1e-13 (a 16-bit encoder) the paper's C4 with
+the full analytic dx3d diverges: see the README's noise study.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["NoiseSource", "band_limited_white_noise"]
+
+
+def band_limited_white_noise(n_ticks: int, period: float, power: float, sample_time: float,
+                             seed: int) -> np.ndarray:
+    """Noise value [rad] for each of ``n_ticks`` control ticks of length ``period`` [s]."""
+    if n_ticks <= 0:
+        return np.zeros(0)
+    t_last = (n_ticks - 1) * period
+    n_samples = int(math.floor(t_last / sample_time + 1e-9)) + 1
+    rng = np.random.Generator(np.random.PCG64(seed))
+    samples = rng.normal(0.0, math.sqrt(power / sample_time), n_samples)
+    idx = np.floor(np.arange(n_ticks) * period / sample_time + 1e-9).astype(np.int64)
+    return samples[idx]
+
+
+class NoiseSource:
+    """Noise for a run of known length, indexed by control tick (what the plant node uses).
+
+    ``enabled = False`` gives exact zeros, so noise-off runs are bit-identical to noise-free ones.
+    """
+
+    def __init__(self, enabled: bool, power: float, sample_time: float, seed: int,
+                 period: float, n_ticks: int) -> None:
+        self.values = (band_limited_white_noise(n_ticks, period, power, sample_time, seed)
+                       if enabled and power > 0 else np.zeros(max(n_ticks, 0)))
+
+    def at_tick(self, k: int) -> float:
+        """Noise added to the measurement taken at tick ``k`` (0 past the prepared horizon)."""
+        return float(self.values[k]) if 0 <= k < self.values.size else 0.0

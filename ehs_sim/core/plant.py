@@ -1,0 +1,240 @@
+"""The simulated EHPS: the physical model of spec section 1 integrated exactly enough to be truth.
+
+Integrator: Alexander's three-stage, stiffly accurate, L-stable SDIRK of order 3, with a full
+Newton solve (analytic 4x4 Jacobian, partial-pivot elimination) at every stage, ``substeps``
+steps per control period and the input held (zero-order hold). L-stability is what makes it
+right at velocity reversals: the Coulomb term tanh(kc w) has a time constant of J/(b2 kc) = 2 us
+there, which an explicit 1e-4 s step cannot follow, while an implicit stage damps it exactly as
+the true dynamics do. ``test/ehs_sim/test_plant.py`` checks it against scipy's Radau at
+rtol = 1e-12.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.jit import njit
+from ehs_control.core.model import PP_A, PP_CT, PP_J, PP_KC, PP_TAU, jacobian, physical_vector, rhs
+
+__all__ = ["Plant", "Scenario", "plant_step"]
+
+# Alexander (1977) SDIRK3, L-stable, stiffly accurate.
+_G = 0.43586652150845899941601945
+_T2 = (1.0 + _G) / 2.0
+_B1 = -(6.0 * _G * _G - 16.0 * _G + 1.0) / 4.0
+_B2 = (6.0 * _G * _G - 20.0 * _G + 5.0) / 4.0
+SDIRK_A = np.array([[_G, 0.0, 0.0], [_T2 - _G, _G, 0.0], [_B1, _B2, _G]])
+
+# Newton convergence: |dY_i| < tol * (|Y_i| + floor_i).
+_FLOOR = np.array([1.0, 1.0, 1.0e6, 1.0e6])
+_MAX_NEWTON = 12
+N_STATES = 4
+WORK_ROWS = 10  # rows of the (WORK_ROWS, 4) workspace
+STIFF_ZONE = 20.0  # |kc w| below which the Coulomb term is stiff (tanh not saturated)
+REFINE = 16  # substep multiplier inside the stiff zone
+
+
+@njit(cache=True)
+def _solve4(m: np.ndarray, b: np.ndarray) -> None:
+    """Solve m x = b in place (b becomes x) by Gaussian elimination with partial pivoting."""
+    n = 4
+    for c in range(n):
+        p = c
+        big = abs(m[c, c])
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > big:
+                big = abs(m[r, c])
+                p = r
+        if p != c:
+            for k in range(n):
+                m[c, k], m[p, k] = m[p, k], m[c, k]
+            b[c], b[p] = b[p], b[c]
+        inv = 1.0 / m[c, c]
+        for r in range(c + 1, n):
+            f = m[r, c] * inv
+            if f != 0.0:
+                for k in range(c, n):
+                    m[r, k] -= f * m[c, k]
+                b[r] -= f * b[c]
+    for c in range(n - 1, -1, -1):
+        acc = b[c]
+        for k in range(c + 1, n):
+            acc -= m[c, k] * b[k]
+        b[c] = acc / m[c, c]
+
+
+@njit(cache=True)
+def _stage(base: np.ndarray, dtg: float, u: float, ct: float, tau: float, pp: np.ndarray,
+           tol: float, y: np.ndarray, k: np.ndarray, r: np.ndarray, jac: np.ndarray) -> bool:
+    """Solve Y = base + dtg f(Y) by Newton from the guess in ``y``; leaves f(Y) in ``k``."""
+    for _ in range(_MAX_NEWTON):
+        rhs(y, u, ct, tau, pp, k)
+        for i in range(N_STATES):
+            r[i] = base[i] + dtg * k[i] - y[i]
+        jacobian(y, u, ct, pp, jac)
+        for i in range(N_STATES):
+            for j in range(N_STATES):
+                jac[i, j] = -dtg * jac[i, j]
+            jac[i, i] += 1.0
+        _solve4(jac, r)
+        done = True
+        for i in range(N_STATES):
+            y[i] += r[i]
+            if abs(r[i]) > tol * (abs(y[i]) + _FLOOR[i]):
+                done = False
+        if done:
+            rhs(y, u, ct, tau, pp, k)
+            return True
+    rhs(y, u, ct, tau, pp, k)
+    return False
+
+
+@njit(cache=True)
+def _sdirk_steps(x: np.ndarray, u: float, ct: float, tau: float, pp: np.ndarray, dt: float,
+                 n: int, tol: float, work: np.ndarray, jac: np.ndarray) -> tuple[bool, float]:
+    """``n`` SDIRK3 steps of ``dt``; returns (Newton converged, min |kc w| seen at stage values)."""
+    dtg = dt * _G
+    base, r, y = work[0], work[1], work[2]
+    k1, k2, k3 = work[3], work[4], work[5]
+    ok = True
+    stiff = abs(pp[PP_KC] * x[1])
+    for _ in range(n):
+        for i in range(N_STATES):
+            base[i] = x[i]
+            y[i] = x[i]
+        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k1, r, jac)
+        stiff = min(stiff, abs(pp[PP_KC] * y[1]))
+        for i in range(N_STATES):
+            base[i] = x[i] + dt * SDIRK_A[1, 0] * k1[i]
+        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k2, r, jac)
+        stiff = min(stiff, abs(pp[PP_KC] * y[1]))
+        for i in range(N_STATES):
+            base[i] = x[i] + dt * (SDIRK_A[2, 0] * k1[i] + SDIRK_A[2, 1] * k2[i])
+        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k3, r, jac)
+        if (y[1] > 0.0) != (x[1] > 0.0):
+            stiff = 0.0
+        stiff = min(stiff, abs(pp[PP_KC] * y[1]))
+        for i in range(N_STATES):
+            x[i] = y[i]
+    return ok, stiff
+
+
+@njit(cache=True)
+def plant_step(x: np.ndarray, u: float, ct: float, tau: float, pp: np.ndarray, h: float,
+               substeps: int, tol: float, work: np.ndarray, jac: np.ndarray) -> bool:
+    """Advance the state ``x`` in place over one period ``h`` [s] with u [V] held.
+
+    ``ct`` [m^3/(s Pa)] and ``tau`` [N m] are the leakage and load in force during the period.
+    ``substeps`` SDIRK3 steps cover the period; if the velocity comes near zero during it
+    (|kc w| < ``STIFF_ZONE``, where the Coulomb term is stiff and SDIRK's stage order of 1
+    limits accuracy), the period is redone with ``REFINE`` times as many steps. ``work`` is a
+    (WORK_ROWS, 4) scratch array, ``jac`` a (4, 4) one. Returns False if a Newton solve did not
+    converge (the step is still taken).
+    """
+    saved = work[6]
+    for i in range(N_STATES):
+        saved[i] = x[i]
+    ok, stiff = _sdirk_steps(x, u, ct, tau, pp, h / substeps, substeps, tol, work, jac)
+    if stiff < STIFF_ZONE:
+        for i in range(N_STATES):
+            x[i] = saved[i]
+        n = substeps * REFINE
+        ok, stiff = _sdirk_steps(x, u, ct, tau, pp, h / n, n, tol, work, jac)
+    return ok
+
+
+class Scenario:
+    """The paper's S1/S2/S3 timeline (section 5.1) on the control grid.
+
+    Leakage ``Ct`` from ``leak_start`` and the load torque from ``load_start``; switch times are
+    rounded up to the next control tick, so a period never straddles a switch.
+    """
+
+    def __init__(self, leak_start: float, load_start: float, leak: float, load: float,
+                 period: float) -> None:
+        self.leak_start, self.load_start = float(leak_start), float(load_start)
+        self.leak, self.load, self.period = float(leak), float(load), float(period)
+        self.leak_tick = _first_tick(self.leak_start, period)
+        self.load_tick = _first_tick(self.load_start, period)
+
+    def at_tick(self, k: int) -> tuple[float, float]:
+        """(Ct, tau_load) in force during period k."""
+        return (self.leak if k >= self.leak_tick else 0.0,
+                self.load if k >= self.load_tick else 0.0)
+
+    def windows(self, duration: float, transient: float) -> dict[str, tuple[float, float]]:
+        """Evaluation windows S1 [transient, leak), S2 [leak, load), S3 [load, end]."""
+        leak = min(self.leak_start, duration)
+        load = min(max(self.load_start, leak), duration)
+        return {"S1": (transient, leak), "S2": (leak, load), "S3": (load, duration)}
+
+
+def _first_tick(t: float, period: float) -> int:
+    if not math.isfinite(t):
+        return 2**62
+    return int(math.ceil(t / period - 1e-9))
+
+
+class Plant:
+    """The EHPS truth as an object: state, scenario, one ``step(u)`` per control period.
+
+    Used by the ROS plant node; the offline engine runs the same :func:`plant_step` kernel from
+    its compiled loop.
+    """
+
+    def __init__(self, section: Mapping[str, Any]) -> None:
+        self.pp = physical_vector(section)
+        self.period = float(section["period"])
+        self.substeps = int(section["integrator.substeps"])
+        self.tol = float(section["integrator.newton_tol"])
+        self.angle_limit = float(section["limits.angle"])
+        self.scenario = Scenario(section["scenario.leak_start"], section["scenario.load_start"],
+                                 self.pp[PP_CT], self.pp[PP_TAU], self.period)
+        self.initial = np.array([section["initial.angle"], section["initial.velocity"],
+                                 section["initial.p1"], section["initial.p2"]], dtype=float)
+        v1, v2 = section["volume_1"], section["volume_2"]
+        a = section["area"]
+        limit = min(v1, v2) / a
+        if self.angle_limit >= limit:
+            raise ValueError(f"plant.limits.angle = {self.angle_limit:g} rad must be below "
+                             f"min(V01, V02)/A = {limit:g} rad, where a chamber volume reaches 0")
+        self.x = self.initial.copy()
+        self.tick = 0
+        self._work = np.zeros((WORK_ROWS, N_STATES))
+        self._jac = np.zeros((N_STATES, N_STATES))
+
+    def reset(self) -> None:
+        """Back to the initial state at tick 0."""
+        self.x[:] = self.initial
+        self.tick = 0
+
+    @property
+    def time(self) -> float:
+        """Simulated time of the current tick [s]."""
+        return self.tick * self.period
+
+    def disturbances(self) -> tuple[float, float]:
+        """(Ct, tau_load) in force during the current period."""
+        return self.scenario.at_tick(self.tick)
+
+    def truth(self) -> np.ndarray:
+        """[phi, w, P1, P2, Ct, tau_load] now (the controller's ``TRUTH_NAMES``)."""
+        return np.concatenate([self.x, self.disturbances()])
+
+    def x3(self) -> float:
+        """Active torque per inertia x3 = A (P1 - P2) / J [rad/s^2]."""
+        return float(self.pp[PP_A] * (self.x[2] - self.x[3]) / self.pp[PP_J])
+
+    def step(self, u: float) -> None:
+        """Hold ``u`` [V] over one period and advance; raises if the state leaves its range."""
+        ct, tau = self.disturbances()
+        plant_step(self.x, float(u), ct, tau, self.pp, self.period, self.substeps, self.tol,
+                   self._work, self._jac)
+        self.tick += 1
+        if not (np.all(np.isfinite(self.x)) and abs(self.x[0]) < self.angle_limit):
+            raise FloatingPointError(f"plant state left its range at t = {self.time:.4f} s: "
+                                     f"phi = {self.x[0]:.4g} rad (limit {self.angle_limit:g})")
