@@ -202,6 +202,8 @@ _TRAJECTORY: list[Param] = [
 _RUN: list[Param] = [
     Param("duration", 20.0, "length of a run", "s", 0.0, None, True),
     Param("metrics.transient", 1.0, "start-up transient left out of the S1 window", "s", 0.0),
+    Param("metrics.switch_settle", 0.5, "time after each switch left out of the *_steady maxima",
+          "s", 0.0),
 ]
 
 SCHEMA: dict[str, dict[str, Param]] = {
@@ -284,17 +286,6 @@ def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
-    tree: dict[str, Any] = {}
-    for name, value in flat.items():
-        node = tree
-        *parents, leaf = name.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    return tree
-
-
 class Config:
     """A validated, complete set of parameters: ``cfg['controller']['bsmc.k']``.
 
@@ -326,10 +317,48 @@ class Config:
         """Copy of all values, flat per section."""
         return {s: dict(v) for s, v in self._values.items()}
 
-    def to_ros_yaml(self) -> str:
-        """The values as a ROS 2 parameter file (nested mappings)."""
-        doc = {s: {"ros__parameters": _nest(v)} for s, v in self._values.items()}
-        return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+    def to_ros_yaml(self, comments: bool = True) -> str:
+        """The values as a ROS 2 parameter file, each key commented with unit, range and meaning."""
+        lines: list[str] = []
+        for section, values in self._values.items():
+            lines += [f"{section}:", "  ros__parameters:"]
+            opened: list[str] = []
+            for name, value in values.items():
+                *parents, leaf = name.split(".")
+                common = 0
+                while common < min(len(opened), len(parents)) and opened[common] == parents[common]:
+                    common += 1
+                opened = opened[:common]
+                for part in parents[common:]:
+                    lines.append("    " + "  " * len(opened) + f"{part}:")
+                    opened.append(part)
+                text = f"    {'  ' * len(opened)}{leaf}: {_yaml_scalar(value)}"
+                spec = SCHEMA.get(section, {}).get(name)
+                if comments and spec is not None:
+                    unit = f" [{spec.unit}]" if spec.unit else ""
+                    rng = "" if spec.kind == "bool" else f" {spec.range_text()}"
+                    text = f"{text:<44} # {spec.description}{unit}{rng}"
+                lines.append(text)
+        return "\n".join(lines) + "\n"
+
+
+def _yaml_scalar(value: Any) -> str:
+    """A YAML literal that every YAML 1.1 reader (PyYAML, rcl) parses back to the same value."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return ".inf" if value > 0 else "-.inf"
+        text = repr(value)
+        if "e" in text and "." not in text.split("e")[0]:
+            mantissa, exp = text.split("e")
+            text = f"{mantissa}.0e{exp}"
+        return text
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_yaml_scalar(v) for v in value) + "]"
+    if isinstance(value, str):
+        return yaml.safe_dump(value, default_style=None).splitlines()[0].removesuffix(" ...")
+    return str(value)
 
 
 def defaults() -> Config:

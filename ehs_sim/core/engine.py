@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.jit import njit
 from ehs_control.core.model import PP_A, PP_J
 from ehs_control.core.laws import (
@@ -103,7 +104,8 @@ class RunResult:
                  "wall_time_s": self.wall_time_s}
         extra.update(self.extra)
         return compute_metrics(self.t, self.x[:, 0], self.x[:, 1], self.ref, self.u,
-                               self.windows, extra)
+                               self.windows, extra,
+                               settle=float(self.config["run"]["metrics.switch_settle"]))
 
     def columns(self) -> dict[str, np.ndarray]:
         """Named columns (SI units) for a table: t, truth, measurement, reference, u, estimates."""
@@ -153,7 +155,7 @@ def simulate(config: Config, *, voltage_profile: tuple[np.ndarray, np.ndarray] |
     csec = config["controller"]
     open_loop = voltage_profile is not None
     if not open_loop and abs(float(csec["period"]) - h) > 1e-15:
-        raise ValueError(f"controller.period ({csec['period']:g} s) must equal plant.period "
+        raise ConfigError(f"controller.period ({csec['period']:g} s) must equal plant.period "
                          f"({h:g} s) in the offline engine")
     controller = Controller(csec, traj.peak_speed())
     u_open = _sample_profile(voltage_profile, t) if open_loop else np.zeros(1)
@@ -206,10 +208,10 @@ def _sample_profile(profile: tuple[np.ndarray, np.ndarray], t: np.ndarray) -> np
     """Zero-order hold of a (t, u) table on the tick times (before the first row: first value)."""
     tp, up = (np.asarray(a, dtype=float) for a in profile)
     if tp.ndim != 1 or tp.shape != up.shape or tp.size == 0:
-        raise ValueError("voltage profile needs matching, non-empty t and u columns")
+        raise EhsError("voltage profile needs matching, non-empty t and u columns")
     if np.any(np.diff(tp) <= 0):
-        raise ValueError("voltage profile times must be strictly increasing")
+        raise EhsError("voltage profile times must be strictly increasing")
     if not (np.all(np.isfinite(tp)) and np.all(np.isfinite(up))):
-        raise ValueError("voltage profile contains non-finite values")
+        raise EhsError("voltage profile contains non-finite values")
     idx = np.clip(np.searchsorted(tp, t + 1e-12, side="right") - 1, 0, tp.size - 1)
     return np.ascontiguousarray(up[idx])

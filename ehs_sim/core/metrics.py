@@ -24,7 +24,8 @@ def _max_abs(x: np.ndarray, mask: np.ndarray) -> float | None:
 
 def compute_metrics(t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarray,
                     u: np.ndarray, windows: Mapping[str, tuple[float, float]],
-                    extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                    extra: Mapping[str, Any] | None = None,
+                    settle: float = 0.0) -> dict[str, Any]:
     """Metrics over the whole run and per scenario window.
 
     Parameters
@@ -37,13 +38,17 @@ def compute_metrics(t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarr
         ``{"S1": (t0, t1), ...}``; a sample belongs to [t0, t1), the last window to [t0, t1].
     extra : mapping, optional
         Entries copied verbatim into the result (law, trajectory, ...).
+    settle : float >= 0
+        The ``*_steady`` maxima leave out the first ``settle`` seconds of every window but the
+        first (the transient right after a leakage or load switch).
 
     Returns
     -------
     dict
         ``rmse_deg`` (true-angle RMSE over the whole run), ``max_abs_u_v`` and, per window,
-        ``max_abs_e1_deg``, ``max_abs_e2_deg_s``, ``rmse_deg``, ``max_abs_u_v``. Windows that
-        hold no sample report ``None``.
+        ``max_abs_e1_deg``, ``max_abs_e2_deg_s``, ``rmse_deg``, ``max_abs_u_v`` and the
+        ``max_abs_e1_deg_steady`` / ``max_abs_e2_deg_s_steady`` variants. Windows that hold no
+        sample report ``None``.
     """
     e1 = np.degrees(phi - ref[:, 0])
     e2 = np.degrees(w - ref[:, 1])
@@ -63,12 +68,15 @@ def compute_metrics(t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarr
         last = i == len(names) - 1
         mask = (t >= t0 - 1e-12) & ((t <= t1 + 1e-12) if last else (t < t1 - 1e-12))
         sel = e1[mask]
+        steady = mask & (t >= t0 + (settle if i > 0 else 0.0) - 1e-12)
         out["scenarios"][name] = {
             "window_s": [t0, t1],
             "max_abs_e1_deg": _max_abs(e1, mask),
             "max_abs_e2_deg_s": _max_abs(e2, mask),
             "rmse_deg": float(np.sqrt(np.mean(sel ** 2))) if sel.size else None,
             "max_abs_u_v": _max_abs(u, mask),
+            "max_abs_e1_deg_steady": _max_abs(e1, steady),
+            "max_abs_e2_deg_s_steady": _max_abs(e2, steady),
         }
     return _clean(out)
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
 from ehs_control.core.model import PP_A, PP_CT, PP_J, PP_KC, PP_TAU, jacobian, physical_vector, rhs
 
@@ -200,7 +201,7 @@ class Plant:
         a = section["area"]
         limit = min(v1, v2) / a
         if self.angle_limit >= limit:
-            raise ValueError(f"plant.limits.angle = {self.angle_limit:g} rad must be below "
+            raise ConfigError(f"plant.limits.angle = {self.angle_limit:g} rad must be below "
                              f"min(V01, V02)/A = {limit:g} rad, where a chamber volume reaches 0")
         self.x = self.initial.copy()
         self.tick = 0

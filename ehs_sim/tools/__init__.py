@@ -1,0 +1,1 @@
+"""Command-line tools, reports and plots (may import matplotlib; no rclpy)."""

@@ -1,0 +1,204 @@
+"""The ``ehs`` command: offline simulation, the paper reproduction and configuration tools.
+
+PyPI's ROS 2 has no ``ros2`` CLI, so the project ships its own entry points. Every command takes
+``--params FILE`` (ROS 2 parameter files, repeatable) and ``--set section.key=value``
+(repeatable) and rejects invalid values before running, naming the key.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ehs_control.core.errors import EhsError
+from ehs_control.core.params import LAW_NAMES, TRAJECTORY_KINDS, Config, load_config
+
+__all__ = ["main"]
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", action="append", default=[], metavar="FILE",
+                   help="ROS 2 parameter file (repeatable; later files win)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   dest="overrides",
+                   help="override one parameter, e.g. --set controller.bsmc.k=200 "
+                        "(repeatable; applied after the files)")
+
+
+def _config(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
+    return load_config(args.params, [*args.overrides, *extra])
+
+
+class _Progress:
+    """tqdm bar that appears only once a run has lasted more than a second."""
+
+    def __init__(self, desc: str, unit: str, scale: float = 1.0, enabled: bool = True) -> None:
+        self.bar = None
+        self.desc, self.unit, self.scale, self.enabled = desc, unit, scale, enabled
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=round(total * self.scale, 3), desc=self.desc, unit=self.unit,
+                            delay=1.0, leave=False, dynamic_ncols=True)
+        self.bar.n = round(done * self.scale, 3)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _read_profile(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """A two-column t [s], u [V] CSV; a non-numeric first row is taken as a header."""
+    try:
+        data = np.genfromtxt(path, delimiter=",", dtype=float)
+    except OSError as err:
+        raise EhsError(f"cannot read voltage profile {path}: {err}") from err
+    data = np.atleast_2d(data)
+    if data.size and np.isnan(data[0]).all():
+        data = data[1:]
+    if data.ndim != 2 or data.shape[1] < 2 or data.shape[0] == 0:
+        raise EhsError(f"{path}: expected two columns t,u (seconds, volts)")
+    if not np.all(np.isfinite(data[:, :2])):
+        bad = int(np.argwhere(~np.isfinite(data[:, :2]))[0, 0])
+        raise EhsError(f"{path}: row {bad + 1} of the data is not two finite numbers")
+    return data[:, 0], data[:, 1]
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ehs_sim.core.engine import simulate
+    from ehs_sim.tools.output import write_run
+
+    extra = []
+    if args.law:
+        extra.append(f"controller.law={args.law}")
+    if args.trajectory:
+        extra.append(f"trajectory.kind={args.trajectory}")
+    if args.duration is not None:
+        extra.append(f"run.duration={args.duration}")
+    if args.seed is not None:
+        extra.append(f"plant.noise.seed={args.seed}")
+    if args.no_noise:
+        extra.append("plant.noise.enabled=false")
+    cfg = _config(args, extra)
+    profile = _read_profile(args.voltage_profile) if args.voltage_profile else None
+    duration = cfg["run"]["duration"]
+    bar = _Progress("simulating", "s", duration / max(round(duration / cfg["plant"]["period"]), 1),
+                    not args.quiet)
+    try:
+        result = simulate(cfg, voltage_profile=profile, progress=bar)
+    finally:
+        bar.close()
+    out = Path(args.out)
+    metrics = write_run(result, out, every=args.every, plots=not args.no_plots)
+    if not args.quiet:
+        sc = metrics["scenarios"]
+        e1 = " / ".join(_f(sc[s]["max_abs_e1_deg"]) for s in sc)
+        print(f"{result.law} on {metrics['trajectory']}: RMSE {_f(metrics['rmse_deg'])} deg, "
+              f"max |e1| S1/S2/S3 {e1} deg, max |u| {_f(metrics['max_abs_u_v'])} V "
+              f"({result.wall_time_s:.2f} s wall) -> {out}/")
+    if result.stopped_early:
+        print(f"warning: {result.stopped_early}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _f(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.4g}"
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.reproduce import reproduce
+
+    cfg = _config(args)
+    modes = ("noise-off", "noise-on") if args.noise == "both" else (f"noise-{args.noise}",)
+    bar = _Progress("reproducing", "run", 1.0, not args.quiet)
+    try:
+        summary = reproduce(cfg, Path(args.out), jobs=args.jobs, noise_modes=modes,
+                            figures=not args.no_plots, progress=bar)
+    finally:
+        bar.close()
+    failed = [c for c in summary["checks"] if not c["passed"]]
+    if not args.quiet:
+        for c in summary["checks"]:
+            print(f"{'PASS' if c['passed'] else 'FAIL'}  [{c['noise']}] {c['check']}: {c['detail']}")
+        print(f"report: {Path(args.out) / 'report.md'} ({summary['elapsed_s']:.1f} s)")
+    return 4 if failed and args.strict else 0
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    sys.stdout.write(cfg.to_ros_yaml())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ehs", description="EHPS control stack: offline engine, paper reproduction, tools.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("simulate", help="one closed-loop (or open-loop) run",
+                       description="Run one simulation and write metrics.json, timeseries.csv, "
+                                   "params.yaml and PNG plots into --out.")
+    p.add_argument("--law", choices=LAW_NAMES, help="control law (default: controller.law)")
+    p.add_argument("--trajectory", choices=TRAJECTORY_KINDS,
+                   help="reference (default: trajectory.kind); low/high = the paper's sines")
+    p.add_argument("--duration", type=float, help="run length [s] (default: run.duration)")
+    p.add_argument("--seed", type=int, help="noise seed (default: plant.noise.seed)")
+    p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
+    p.add_argument("--voltage-profile", metavar="CSV",
+                   help="drive the plant open loop from a t,u table (zero-order hold)")
+    p.add_argument("--every", type=int, default=10, metavar="N",
+                   help="write every N-th tick to timeseries.csv (default 10 = 1 kHz; 1 = all)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="the paper's Tables 4-5 and Figures 3-10",
+                       description="Run C0-C4 on both trajectories with noise off and on; write "
+                                   "report.md, tables.json, per-run metrics and figures.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--noise", choices=("both", "off", "on"), default="both",
+                   help="which noise settings to run (default both)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--strict", action="store_true", help="exit 4 if an expected outcome fails")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("config", help="print the effective parameters as a ROS 2 parameter file",
+                       description="Validate --params/--set and print the merged parameters.")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_config)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ehs``; returns the exit status (2 = invalid input)."""
+    args = build_parser().parse_args(argv)
+    if getattr(args, "every", 1) < 1:
+        print("ehs: error: --every must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        return int(args.func(args))
+    except EhsError as err:
+        print(f"ehs: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ehs: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Matplotlib figures of single runs and of the paper reproduction (Figures 3-10 in spirit).
+
+Every function takes plain column dictionaries (``RunResult.columns()``, possibly decimated), so
+the same figures come from the engine, a ROS run or a log.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ehs_control.core import model  # noqa: E402
+
+
+__all__ = ["plot_reproduction", "plot_run"]
+
+Columns = Mapping[str, np.ndarray]
+LAW_LABELS = {"model-bsc": "C0 model-based BSC", "pid": "C1 PID", "eso-bsmc": "C2 ESO-BSMC",
+              "dual-eso-bsmc": "C3 dual-ESO BSMC", "ofnbsmc": "C4 OF-NBSMC (proposed)"}
+LAW_COLORS = {"model-bsc": "k", "pid": "tab:red", "eso-bsmc": "tab:orange",
+              "dual-eso-bsmc": "tab:green", "ofnbsmc": "tab:blue"}
+
+
+def _switches(ax: Any, switches: Sequence[float]) -> None:
+    for ts in switches:
+        ax.axvline(ts, color="0.6", lw=0.8, ls="--", zorder=0)
+
+
+def plot_run(result: Any, out_dir: Path, every: int = 5) -> list[Path]:
+    """``tracking.png`` (angle, errors, voltage) and ``estimates.png`` for one run."""
+    c = {k: v[::every] for k, v in result.columns().items()}
+    switches = [result.windows["S2"][0], result.windows["S3"][0]]
+    t = c["t"]
+    fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    axs[0].plot(t, np.degrees(c["yd"]), "k--", lw=1, label="reference $y_d$")
+    axs[0].plot(t, np.degrees(c["phi"]), lw=1, label=r"angle $\varphi$")
+    axs[0].set_ylabel("angle [deg]")
+    axs[0].legend(loc="upper right")
+    axs[1].plot(t, np.degrees(c["phi"] - c["yd"]), lw=0.8)
+    axs[1].set_ylabel(r"$e_1$ [deg]")
+    axs[2].plot(t, np.degrees(c["w"] - c["yd_dot"]), lw=0.8)
+    axs[2].set_ylabel(r"$e_2$ [deg/s]")
+    axs[3].plot(t, c["u"], lw=0.8)
+    axs[3].set_ylabel("u [V]")
+    axs[3].set_xlabel("time [s]")
+    for ax in axs:
+        _switches(ax, switches)
+        ax.grid(alpha=0.3)
+    axs[0].set_title(f"{LAW_LABELS.get(result.law, result.law)}, trajectory "
+                     f"{result.trajectory['kind']}")
+    fig.tight_layout()
+    paths = [out_dir / "tracking.png"]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    if "x2h" in c and np.any(np.isfinite(c["x2h"])):
+        f2_true = model.f2(np.ascontiguousarray(c["w"]), model.physical_vector(result.config["plant"]))
+        fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+        axs[0].plot(t, c["w"], lw=1, label="true w")
+        axs[0].plot(t, c["x2h"], lw=0.8, label=r"$\hat x_2$")
+        axs[0].set_ylabel("velocity [rad/s]")
+        axs[1].plot(t, c["x3"], lw=1, label="true $x_3$")
+        axs[1].plot(t, c["x3h"], lw=0.8, label=r"$\hat x_3$")
+        axs[1].set_ylabel(r"$x_3$ [rad/s$^2$]")
+        axs[2].plot(t, c["xe2h"], lw=0.8, label=r"$\hat x_{e2}$")
+        axs[2].set_ylabel(r"$\hat x_{e2}$ [rad/s$^3$]")
+        axs[3].plot(t, f2_true, lw=1, label="true $f_2$")
+        axs[3].plot(t, c["f2h"], lw=0.8, label=r"$\hat f_2$")
+        axs[3].plot(t, c["xe1h"], lw=0.8, label=r"$\hat x_{e1}$")
+        axs[3].set_ylabel(r"[rad/s$^2$]")
+        axs[3].set_xlabel("time [s]")
+        for ax in axs:
+            _switches(ax, switches)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right")
+        fig.tight_layout()
+        paths.append(out_dir / "estimates.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def _overlay(traces: Mapping[str, Columns], laws: Sequence[str], quantity: str, ylabel: str,
+             title: str, path: Path, switches: Sequence[float], *, log: bool = False,
+             truth: tuple[str, Columns, str] | None = None) -> Path:
+    """One panel per law (shared x) of ``quantity`` for the given laws."""
+    fig, axs = plt.subplots(len(laws), 1, figsize=(10, 2.2 * len(laws) + 0.8), sharex=True,
+                            squeeze=False)
+    for ax, law in zip(axs[:, 0], laws, strict=True):
+        c = traces[law]
+        if truth is not None:
+            tq, tc, tlabel = truth
+            ax.plot(tc["t"], tc[tq], "k", lw=1.2, alpha=0.6, label=tlabel)
+        ax.plot(c["t"], c[quantity], lw=0.8, color=LAW_COLORS[law], label=LAW_LABELS[law])
+        if log:
+            ax.set_yscale("symlog", linthresh=1e-3)
+        ax.set_ylabel(ylabel)
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+        _switches(ax, switches)
+    axs[0, 0].set_title(title)
+    axs[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_reproduction(traces: Mapping[tuple[str, str], Columns],
+                      table: Mapping[tuple[str, str], Mapping[str, Any]],
+                      paper: Mapping[tuple[str, str], Mapping[str, Any]], out_dir: Path,
+                      switches: Sequence[float]) -> list[Path]:
+    """Figures 3-10 in spirit: tracking, errors, estimates against C0, controls, RMSE bars.
+
+    ``traces[(trajectory, law)]`` are decimated columns with derived ``e1_deg``/``e2_deg_s``;
+    ``table`` our metrics, ``paper`` the paper's rows, keyed the same way.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    trajs = sorted({k[0] for k in traces}, key=["low", "high"].index)
+    observer_laws = ["eso-bsmc", "dual-eso-bsmc", "ofnbsmc"]
+    for traj in trajs:
+        tr = {law: c for (tj, law), c in traces.items() if tj == traj}
+        laws = [law for law in ("pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc") if law in tr]
+        obs = [law for law in observer_laws if law in tr]
+        c0 = tr.get("model-bsc")
+        tag = f"{traj} frequency"
+        paths.append(_overlay(tr, laws, "e1_deg", "$e_1$ [deg]",
+                              f"Fig. 3: angle tracking error, {tag}", out_dir / f"fig3_e1_{traj}.png",
+                              switches))
+        paths.append(_overlay(tr, laws, "e2_deg_s", "$e_2$ [deg/s]",
+                              f"Fig. 4: velocity tracking error, {tag}",
+                              out_dir / f"fig4_e2_{traj}.png", switches))
+        if c0 is not None and obs:
+            paths.append(_overlay(tr, obs, "xe2h", r"$\hat x_{e2}$", f"Fig. 5: lumped matched "
+                                  f"uncertainty estimate vs C0's ideal $f_3$, {tag}",
+                                  out_dir / f"fig5_xe2_{traj}.png", switches,
+                                  truth=("xe2h", c0, "ideal (C0)")))
+            paths.append(_overlay(tr, obs, "x3h", r"$\hat x_3$ [rad/s$^2$]",
+                                  f"Fig. 6: active torque estimate vs C0's $x_3$, {tag}",
+                                  out_dir / f"fig6_x3_{traj}.png", switches,
+                                  truth=("x3h", c0, "ideal (C0)")))
+            paths.append(_overlay(tr, [law for law in obs if law != "eso-bsmc"], "xe1h",
+                                  r"$\hat x_{e1}$ [rad/s$^2$]",
+                                  f"Fig. 7-8: mismatched disturbance estimate vs C0's $d_2$, {tag}",
+                                  out_dir / f"fig7_xe1_{traj}.png", switches,
+                                  truth=("xe1h", c0, "ideal $d_2$ (C0)")))
+            if "ofnbsmc" in tr:
+                paths.append(_overlay(tr, ["ofnbsmc"], "f2h", r"$\hat f_2$ [rad/s$^2$]",
+                                      f"Fig. 7: RBF friction estimate vs C0's true $f_2$, {tag}",
+                                      out_dir / f"fig7_f2_{traj}.png", switches,
+                                      truth=("f2h", c0, "true $f_2$ (C0)")))
+        paths.append(_overlay(tr, [*laws, *(["model-bsc"] if c0 is not None else [])], "u",
+                              "u [V]", f"Fig. 9: control signals, {tag}",
+                              out_dir / f"fig9_u_{traj}.png", switches))
+    # Fig. 10: RMSE bars, ours vs the paper's first column, log scale.
+    fig, axs = plt.subplots(1, len(trajs), figsize=(6 * len(trajs), 4), squeeze=False)
+    for ax, traj in zip(axs[0], trajs, strict=True):
+        laws = [law for law in ("pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc")
+                if (traj, law) in table]
+        x = np.arange(len(laws))
+        ours = [table[(traj, law)]["rmse_deg"] or np.nan for law in laws]
+        theirs = [paper.get((traj, law), {}).get("paper_first_column", np.nan) for law in laws]
+        ax.bar(x - 0.2, ours, 0.4, label="this implementation (RMSE)")
+        ax.bar(x + 0.2, theirs, 0.4, label="paper (first column)")
+        ax.set_xticks(x, [LAW_LABELS[law].split()[0] for law in laws])
+        ax.set_yscale("log")
+        ax.set_ylabel("[deg]")
+        ax.set_title(f"Fig. 10: RMSE, {traj} frequency")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, axis="y", which="both")
+    fig.tight_layout()
+    paths.append(out_dir / "fig10_rmse.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,42 @@
+"""ament_python-compatible setup: one distribution, two ROS package names (ehs_control, ehs_sim).
+
+``pip install .`` and ``colcon build`` both install the ament resource markers, package.xml and
+config files (data_files). Editable installs drop data_files (see README).
+"""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "ehs_stack"
+ROS_PACKAGES = ("ehs_control", "ehs_sim")
+
+data_files = [
+    ("share/ament_index/resource_index/packages", [f"resource/{p}" for p in (PACKAGE, *ROS_PACKAGES)]),
+    (f"share/{PACKAGE}", ["package.xml"]),
+    (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+]
+for pkg in ROS_PACKAGES:
+    data_files += [(f"share/{pkg}", ["package.xml"]), (f"share/{pkg}/config", sorted(glob("config/*.yaml")))]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["ehs_control", "ehs_control.*", "ehs_sim", "ehs_sim.*"]),
+    data_files=data_files,
+    python_requires=">=3.10",
+    install_requires=["numpy>=1.26", "numba>=0.59", "scipy>=1.11", "pyyaml>=6", "matplotlib>=3.7",
+                      "tqdm>=4.60"],
+    extras_require={"test": ["pytest>=7", "pandas>=2"]},
+    zip_safe=False,
+    maintainer="EHS stack maintainers",
+    maintainer_email="ehs-stack@example.com",
+    description="ROS 2 control stack and offline engine for an electro-hydrostatic actuator (OF-NBSMC)",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "ehs = ehs_sim.tools.cli:main",
+        ],
+    },
+)
