@@ -217,11 +217,11 @@ def controller_step(cp: np.ndarray, pp: np.ndarray, centres: np.ndarray, xs: np.
         u = 0.0
     if cp[CP_SAT_ON] != 0.0:
         u = min(max(u, -cp[CP_SAT_V]), cp[CP_SAT_V])
-    if law >= 2:
-        _advance_observers(law, cp, pp, xs, y, u, ref, f2h, slope, est, phi)
-    if law == 4:
+    if law == 4:  # the weights that produced u (read-out is pre-update, like every estimate)
         for j in range(N_NODES):
             est[E_W + j] = xs[XS_W + j]
+    if law >= 2:
+        _advance_observers(law, cp, pp, xs, y, u, ref, f2h, slope, est, phi)
     return u
 
 

@@ -1,0 +1,73 @@
+"""Closed-loop engine: parity with the object API the ROS nodes use, and every law stable."""
+
+import numpy as np
+import pytest
+
+from ehs_control.core.laws import Controller
+from ehs_control.core.params import LAW_NAMES, load_config
+from ehs_control.core.trajectories import trajectory_from_config
+from ehs_sim.core.engine import simulate
+from ehs_sim.core.noise import NoiseSource
+from ehs_sim.core.plant import Plant
+
+
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_engine_equals_a_step_by_step_loop_of_the_node_objects(law: str) -> None:
+    """The compiled loop and Plant/Controller/NoiseSource stepped from Python agree bit for bit."""
+    cfg = load_config([], [f"controller.law={law}", "run.duration=0.3", "plant.noise.seed=7",
+                           "plant.noise.power=1e-14"])
+    run = simulate(cfg)
+    plant = Plant(cfg["plant"])
+    traj = trajectory_from_config(cfg["trajectory"])
+    ctl = Controller(cfg["controller"], traj.peak_speed())
+    p = cfg["plant"]
+    noise = NoiseSource(p["noise.enabled"], p["noise.power"], p["noise.sample_time"],
+                        p["noise.seed"], plant.period, run.t.size)
+    for k in range(run.t.size):
+        y = plant.x[0] + noise.at_tick(k)
+        u = ctl.step(plant.time, y, traj.sample(plant.time)[0], plant.truth())
+        assert y == run.y_meas[k]
+        assert u == run.u[k], f"tick {k}"
+        np.testing.assert_array_equal(ctl.estimates, run.est[k])
+        plant.step(u)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("noise", [False, True], ids=["noise-off", "noise-on"])
+@pytest.mark.parametrize("trajectory", ["low", "high"])
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_every_law_is_stable_over_the_three_scenarios(law: str, trajectory: str, noise: bool) -> None:
+    cfg = load_config([], [f"controller.law={law}", f"trajectory.kind={trajectory}",
+                           f"plant.noise.enabled={str(noise).lower()}"])
+    m = simulate(cfg).metrics()
+    assert m["stable"] and m["finite"]
+    # Bounds an order of magnitude above what the laws reach, far below an unstable run's.
+    bound = {"pid": 20.0, "eso-bsmc": 2.0, "dual-eso-bsmc": 1.0, "ofnbsmc": 1.0, "model-bsc": 0.2}
+    assert m["scenarios"]["S3"]["max_abs_e1_deg"] < bound[law]
+    assert m["rmse_deg"] < bound[law] / 2
+
+
+def test_an_unstable_loop_is_stopped_and_reported() -> None:
+    cfg = load_config([], ["controller.law=pid", "controller.pid.kp=1e7", "run.duration=3"])
+    run = simulate(cfg)
+    assert run.stopped_early is not None and "unstable" in run.stopped_early
+    assert run.t[-1] < 3.0
+    assert run.metrics()["stable"] is False
+
+
+def test_voltage_profile_is_held_between_rows() -> None:
+    cfg = load_config([], ["run.duration=0.01", "plant.noise.enabled=false"])
+    run = simulate(cfg, voltage_profile=(np.array([0.0, 0.0042]), np.array([1.0, -2.0])))
+    assert run.law == "open-loop"
+    np.testing.assert_array_equal(run.u[:42], 1.0)
+    np.testing.assert_array_equal(run.u[42:], -2.0)
+
+
+def test_noise_has_the_configured_variance_and_is_reproducible() -> None:
+    a = NoiseSource(True, 1e-13, 1e-4, 3, 1e-4, 400_000).values
+    b = NoiseSource(True, 1e-13, 1e-4, 3, 1e-4, 400_000).values
+    np.testing.assert_array_equal(a, b)
+    assert np.var(a) == pytest.approx(1e-13 / 1e-4, rel=0.01)
+    held = NoiseSource(True, 1e-13, 5e-4, 3, 1e-4, 1000).values
+    assert np.all(held[:5] == held[0]) and held[5] != held[0]
+    assert not NoiseSource(False, 1e-13, 1e-4, 3, 1e-4, 10).values.any()

@@ -1,0 +1,39 @@
+"""Metrics against values computed by hand on synthetic signals."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ehs_sim.core.metrics import compute_metrics
+
+
+def test_rmse_and_window_maxima() -> None:
+    t = np.arange(0, 20.0001, 0.5)
+    e1 = np.where(t < 6, 0.01, np.where(t < 12, -0.02, 0.03))  # rad
+    phi = e1 + np.sin(t)
+    ref = np.column_stack([np.sin(t), np.cos(t)])
+    w = np.cos(t) + 0.1 * (t >= 12)
+    u = np.linspace(-5, 5, t.size)
+    windows = {"S1": (1.0, 6.0), "S2": (6.0, 12.0), "S3": (12.0, 20.0)}
+    m = compute_metrics(t, phi, w, ref, u, windows, {"law": "x"}, settle=1.0)
+    assert m["law"] == "x"
+    assert m["rmse_deg"] == pytest.approx(math.degrees(np.sqrt(np.mean(e1**2))))
+    assert m["scenarios"]["S1"]["max_abs_e1_deg"] == pytest.approx(math.degrees(0.01))
+    assert m["scenarios"]["S2"]["max_abs_e1_deg"] == pytest.approx(math.degrees(0.02))
+    assert m["scenarios"]["S3"]["max_abs_e1_deg"] == pytest.approx(math.degrees(0.03))
+    assert m["scenarios"]["S3"]["max_abs_e2_deg_s"] == pytest.approx(math.degrees(0.1))
+    assert m["scenarios"]["S2"]["max_abs_e2_deg_s"] == pytest.approx(0.0)
+    assert m["scenarios"]["S3"]["max_abs_u_v"] == pytest.approx(5.0)  # t = 20 is in S3
+    assert m["max_abs_u_v"] == pytest.approx(5.0)
+    s1 = (t >= 1) & (t < 6)
+    assert m["scenarios"]["S1"]["rmse_deg"] == pytest.approx(math.degrees(0.01))
+    assert m["samples"] == t.size and s1.sum() == 10
+
+
+def test_empty_window_and_non_finite_values_give_strict_json() -> None:
+    t = np.array([0.0, 1.0])
+    m = compute_metrics(t, np.array([0.0, np.nan]), np.zeros(2), np.zeros((2, 2)), np.zeros(2),
+                        {"S1": (5.0, 6.0)})
+    assert m["scenarios"]["S1"]["max_abs_e1_deg"] is None
+    assert m["rmse_deg"] is None and m["finite"] is False

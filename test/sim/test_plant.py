@@ -1,0 +1,105 @@
+"""The plant integrator against scipy's stiff Radau solver, and its physical bookkeeping."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from ehs_control.core.params import load_config
+from ehs_sim.core.engine import simulate
+from ehs_sim.core.plant import Plant
+
+LEAK, LOAD = 0.6, 1.3
+
+
+def _profile() -> tuple[np.ndarray, np.ndarray]:
+    """A 200 Hz staircase of sines and a square wave: several reversals and a sticking phase."""
+    tp = np.arange(0.0, 2.0, 0.005)
+    up = (20 * np.sin(2 * np.pi * 1.5 * tp) + 8 * np.sin(2 * np.pi * 4.1 * tp + 0.3)
+          + 3 * np.sign(np.sin(2 * np.pi * 0.7 * tp)))
+    return tp, up
+
+
+def _config(*extra: str):
+    return load_config([], ["run.duration=2.0", f"plant.scenario.leak_start={LEAK}",
+                            f"plant.scenario.load_start={LOAD}", "plant.noise.enabled=false",
+                            *extra])
+
+
+def _radau(cfg, tp, up, t_eval):
+    """Reference: Radau at rtol 1e-10 over every interval on which u, Ct and tau are constant.
+
+    The right-hand side is written out here from the spec, independently of ehs_control.model.
+    """
+    p = cfg["plant"]
+    beta, dp, kp, a, j = p["beta"], p["pump_displacement"], p["pump_gain"], p["area"], p["inertia"]
+    v01, v02, b1, b2, kc = p["volume_1"], p["volume_2"], p["viscous_friction"], p["coulomb_friction"], p["coulomb_sharpness"]
+    mgl = 0.5 * p["link_mass"] * p["gravity"] * p["link_length"]
+
+    def f(_t, x, u, ct, tl):
+        phi, w, p1, p2 = x
+        q = dp * kp * u - a * w - ct * (p1 - p2)
+        return [w, (a * (p1 - p2) - b1 * w - b2 * np.tanh(kc * w) - tl - mgl * np.sin(phi)) / j,
+                beta / (v01 + a * phi) * q, -beta / (v02 - a * phi) * q]
+
+    bounds = np.unique(np.round(np.concatenate([tp, [LEAK, LOAD, t_eval[-1]]]), 10))
+    x = np.zeros(4)
+    out = np.empty(t_eval.size)
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        u = up[np.searchsorted(tp, lo + 1e-12, side="right") - 1]
+        ct = p["leak_coefficient"] if lo >= LEAK - 1e-12 else 0.0
+        tl = p["load_torque"] if lo >= LOAD - 1e-12 else 0.0
+        sel = (t_eval >= lo - 1e-12) & (t_eval < hi - 1e-12)
+        sol = solve_ivp(f, (lo, hi), x, method="Radau", rtol=1e-10, atol=[1e-13, 1e-11, 1e-3, 1e-3],
+                        args=(u, ct, tl), t_eval=np.concatenate([t_eval[sel], [hi]]))
+        assert sol.success
+        out[sel] = sol.y[0, :-1]
+        x = sol.y[:, -1]
+    out[t_eval >= bounds[-1] - 1e-12] = x[0]
+    return out
+
+
+def test_open_loop_angle_matches_radau_through_reversals_leakage_and_load() -> None:
+    cfg = _config()
+    tp, up = _profile()
+    run = simulate(cfg, voltage_profile=(tp, up))
+    w = run.x[:, 1]
+    assert np.count_nonzero(np.diff(np.sign(w)) != 0) >= 3  # the test does cross w = 0
+    ref = _radau(cfg, tp, up, run.t)
+    err = np.max(np.abs(run.x[:, 0] - ref))
+    assert err < 1e-7, f"max angle difference {err:.3g} rad"
+
+
+def test_coarse_explicit_like_steps_would_fail_the_same_check() -> None:
+    """The check has teeth: a single substep without the stiff-zone refinement is far off."""
+    import ehs_sim.core.plant as plant_mod
+
+    cfg = _config("plant.integrator.substeps=1")
+    tp, up = _profile()
+    x = np.zeros(4)
+    p = Plant(cfg["plant"])
+    work, jac = np.zeros((plant_mod.WORK_ROWS, 4)), np.zeros((4, 4))
+    refined = simulate(cfg, voltage_profile=(tp, up)).x[:, 0]
+    coarse = []
+    for k in range(refined.size):
+        coarse.append(x[0])
+        u = up[np.searchsorted(tp, k * 1e-4 + 1e-12, side="right") - 1]
+        ct, tau = p.scenario.at_tick(k)
+        plant_mod._sdirk_steps(x, u, ct, tau, p.pp, 1e-4, 1, 1e-10, work, jac)
+    assert np.max(np.abs(np.array(coarse) - refined)) > 1e-6
+
+
+def test_plant_object_steps_like_the_engine() -> None:
+    cfg = _config()
+    tp, up = _profile()
+    run = simulate(cfg, voltage_profile=(tp, up))
+    plant = Plant(cfg["plant"])
+    for k in range(5000):
+        assert plant.x[0] == run.x[k, 0]
+        plant.step(run.u[k])
+
+
+def test_angle_limit_must_keep_chamber_volumes_positive() -> None:
+    from ehs_control.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="min\\(V01, V02\\)/A"):
+        Plant(_config("plant.limits.angle=1.3")["plant"])
