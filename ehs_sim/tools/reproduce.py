@@ -56,6 +56,12 @@ def _job(args: tuple[Config, str, str, str]) -> tuple[tuple[str, str, str], dict
     return (noise, traj, law), result.metrics(), trace
 
 
+def _plot(*args: Any) -> list[Path]:
+    from ehs_sim.tools.plots import plot_reproduction  # matplotlib only in the workers that plot
+
+    return plot_reproduction(*args)
+
+
 def _fmt(x: float | None, digits: int = 4) -> str:
     return "—" if x is None else f"{x:.{digits}g}"
 
@@ -73,6 +79,8 @@ def reproduce(base: Config, out_dir: Path, *, jobs: int | None = None,
     results: dict[tuple[str, str, str], dict[str, Any]] = {}
     traces: dict[tuple[str, str, str], dict[str, np.ndarray]] = {}
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    paper = load_paper_tables()
+    figs: list[Path] = []
     with ctx.Pool(jobs) as pool:
         for i, (key, metrics, trace) in enumerate(pool.imap_unordered(_job, tasks), 1):
             results[key], traces[key] = metrics, trace
@@ -81,20 +89,20 @@ def reproduce(base: Config, out_dir: Path, *, jobs: int | None = None,
             write_json(run_dir / "metrics.json", metrics)
             if progress is not None:
                 progress(i, len(tasks))
-    paper = load_paper_tables()
+        if figures:  # one figure set per noise setting, drawn in parallel
+            windows = next(iter(results.values()))["scenarios"]
+            switches = [windows["S2"]["window_s"][0], windows["S3"]["window_s"][0]]
+            jobs_args = []
+            for noise in noise_modes:
+                tr = {(tj, law): traces[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS}
+                tab = {(tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES
+                       for law in ALL_LAWS}
+                jobs_args.append((tr, tab, paper, out_dir / "figures" / noise, switches))
+            for paths in pool.starmap(_plot, jobs_args):
+                figs += paths
     checks = _checks(results, paper, noise_modes)
     tables = {"/".join(k): v for k, v in sorted(results.items())}
     write_json(out_dir / "tables.json", {"runs": tables, "checks": checks})
-    figs: list[Path] = []
-    if figures:
-        from ehs_sim.tools.plots import plot_reproduction
-
-        windows = next(iter(results.values()))["scenarios"]
-        switches = [windows["S2"]["window_s"][0], windows["S3"]["window_s"][0]]
-        for noise in noise_modes:
-            tr = {(tj, law): traces[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS}
-            tab = {(tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS}
-            figs += plot_reproduction(tr, tab, paper, out_dir / "figures" / noise, switches)
     elapsed = time.perf_counter() - start
     (out_dir / "report.md").write_text(_report(results, paper, checks, noise_modes, base,
                                                figs, out_dir, elapsed))
@@ -195,20 +203,27 @@ def _discussion(results: dict[tuple[str, str, str], dict[str, Any]],
     c1 = results[(noise, "low", "pid")]["rmse_deg"]
     c4 = results[(noise, "low", "ofnbsmc")]["rmse_deg"]
     out.append(
-        f"- **First column.** The paper labels it RMSE but its values do not fit a plain RMSE of "
-        f"the angle error over 20 s (C1 17.4 deg at low frequency against max errors of 2.4-12 "
-        f"deg). Ours is the plain RMSE (C1 {_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency), so "
-        "compare the ratios between laws, as the spec advises.")
+        "- **First column.** The paper labels it RMSE, but it cannot be a plain RMSE of the "
+        "angle error: an RMSE never exceeds the largest error, and C1's 17.4 deg (low) and "
+        "48.3 deg (high) exceed its own max e1 of 12.1 and 15.2 deg. Ours is the plain RMSE "
+        f"(C1 {_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency), so compare the ratios between "
+        "laws, as the spec advises.")
     e2_s2 = results[(noise, "low", "ofnbsmc")]["scenarios"]["S2"]
     out.append(
-        f"- **Velocity error maxima.** Our max e2 in S2/S3 is dominated by the first "
-        f"milliseconds after the leakage and load switches (C4, low: {_fmt(e2_s2['max_abs_e2_deg_s'])} "
-        f"deg/s including the switch, {_fmt(e2_s2['max_abs_e2_deg_s_steady'])} deg/s after it). "
+        "- **Velocity error maxima.** Our max e2 in S2/S3 is dominated by the first "
+        f"milliseconds after the leakage and load switches (C4, low: "
+        f"{_fmt(e2_s2['max_abs_e2_deg_s'])} deg/s including the switch, "
+        f"{_fmt(e2_s2['max_abs_e2_deg_s_steady'])} deg/s after it). "
         "The leakage flow Ct (P1 - P2) jumps from 0 to several times the motion flow A w at "
         "t = 6 s (Ct = 4.267e-12 m^3/(s Pa) at a few MPa), an abrupt disturbance that every "
         "observer needs a few ms to absorb. The paper's e2 maxima (C4: 1.3 deg/s) look like "
         "steady-state ranges, as its text says ('in the steady state'); compare with our "
-        "'(steady)' column.")
+        "'(steady)' column, which is within a factor of 2 of the paper for C1-C3 but 3.5-4x "
+        "above it for C4. The remaining peaks sit at the velocity reversals (t = 1, 3, 5, ... s at low "
+        "frequency), where the Coulomb torque flips by 2 b2 = 20 N m within microseconds "
+        "(tanh(1e4 w)) and, once leakage is on, the leakage flow reverses with P1 - P2; a "
+        "21-node network fed with the ESO's velocity cannot follow that step (test_rbf.py: "
+        "even the best offline fit is off by ~6 % of the friction near w = 0).")
     out.append(
         "- **C4's eps1 maxima** are within a factor of about 2 of the paper's (see the checks). "
         "We keep the paper's gains; lambda = 2 makes eps1 converge slowly once s is small, and "

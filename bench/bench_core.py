@@ -1,0 +1,70 @@
+"""Core speed: closed-loop ticks per second and controller step time for each law.
+
+Prints figures; asserts nothing (a shared machine cannot promise a speed). Run:
+
+    python bench/bench_core.py [--duration 5] [--steps 200000]
+
+Targets (issue 2): C4 controller step median <= 10 us; `ehs reproduce` <= 20 s wall.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from ehs_control.core.laws import Controller
+from ehs_control.core.params import LAW_NAMES, load_config
+from ehs_control.core.trajectories import trajectory_from_config
+from ehs_sim.core.engine import simulate
+from ehs_sim.core.plant import Plant
+
+
+def step_times(law: str, steps: int) -> np.ndarray:
+    """Wall time [us] of each Controller.step call, in a realistic closed loop."""
+    cfg = load_config([], [f"controller.law={law}"])
+    traj = trajectory_from_config(cfg["trajectory"])
+    ctl = Controller(cfg["controller"], traj.peak_speed())
+    plant = Plant(cfg["plant"])
+    h = plant.period
+    refs = traj.sample(np.arange(steps) * h)
+    out = np.empty(steps)
+    clock = time.perf_counter_ns
+    for k in range(steps):
+        truth = plant.truth()
+        t0 = clock()
+        u = ctl.step(k * h, plant.x[0], refs[k], truth)
+        out[k] = clock() - t0
+        plant.step(u)
+    return out / 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per law")
+    ap.add_argument("--steps", type=int, default=100_000, help="controller steps timed per law")
+    args = ap.parse_args()
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}")
+    simulate(load_config([], ["run.duration=0.01"]))  # compile / load the cache
+    print(f"{'law':15s} {'loop ticks/s':>13s} {'RTF@10kHz':>10s} {'step p50 us':>12s} "
+          f"{'step p99 us':>12s} {'step max us':>12s}")
+    for law in LAW_NAMES:
+        cfg = load_config([], [f"controller.law={law}", f"run.duration={args.duration}"])
+        t0 = time.perf_counter()
+        run = simulate(cfg)
+        rate = run.t.size / (time.perf_counter() - t0)
+        st = step_times(law, args.steps)
+        print(f"{law:15s} {rate:13,.0f} {rate / 1e4:10.1f} {np.median(st):12.2f} "
+              f"{np.percentile(st, 99):12.2f} {st.max():12.1f}")
+    cfg = load_config([], ["run.duration=2.0", "plant.noise.enabled=false"])
+    t0 = time.perf_counter()
+    run = simulate(cfg, voltage_profile=(np.array([0.0]), np.array([5.0])))
+    print(f"plant only (open loop, 5 V): {run.t.size / (time.perf_counter() - t0):,.0f} ticks/s")
+
+
+if __name__ == "__main__":
+    main()
