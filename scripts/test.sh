@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Tests from a fresh clone: set up .venv, then run the whole suite. Extra arguments go to pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+# DDS stays on loopback in every test; each ROS test picks its own ROS_DOMAIN_ID on top of this.
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-43}
+export MPLBACKEND=Agg
+.venv/bin/python -m pytest "$@"
