@@ -218,7 +218,7 @@ def _discussion(results: dict[tuple[str, str, str], dict[str, Any]],
         "t = 6 s (Ct = 4.267e-12 m^3/(s Pa) at a few MPa), an abrupt disturbance that every "
         "observer needs a few ms to absorb. The paper's e2 maxima (C4: 1.3 deg/s) look like "
         "steady-state ranges, as its text says ('in the steady state'); compare with our "
-        "'(steady)' column, which is within a factor of 2 of the paper for C1-C3 but 3.5-4x "
+        "'(steady)' column, which is within a factor of 2 of the paper for C1-C3 but 3.5-6x "
         "above it for C4. The remaining peaks sit at the velocity reversals (t = 1, 3, 5, ... s at low "
         "frequency), where the Coulomb torque flips by 2 b2 = 20 N m within microseconds "
         "(tanh(1e4 w)) and, once leakage is on, the leakage flow reverses with P1 - P2; a "
