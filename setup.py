@@ -23,6 +23,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["ehs_control", "ehs_control.*", "ehs_sim", "ehs_sim.*"]),
+    package_data={"ehs_sim.data": ["*.json"]},
     data_files=data_files,
     python_requires=">=3.10",
     install_requires=["numpy>=1.26", "numba>=0.59", "scipy>=1.11", "pyyaml>=6", "matplotlib>=3.7",
@@ -33,7 +34,6 @@ setup(
     maintainer_email="ehs-stack@example.com",
     description="ROS 2 control stack and offline engine for an electro-hydrostatic actuator (OF-NBSMC)",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "ehs = ehs_sim.tools.cli:main",
