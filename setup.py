@@ -12,12 +12,18 @@ PACKAGE = "ehs_stack"
 ROS_PACKAGES = ("ehs_control", "ehs_sim")
 
 data_files = [
-    ("share/ament_index/resource_index/packages", [f"resource/{p}" for p in (PACKAGE, *ROS_PACKAGES)]),
+    (
+        "share/ament_index/resource_index/packages",
+        [f"resource/{p}" for p in (PACKAGE, *ROS_PACKAGES)],
+    ),
     (f"share/{PACKAGE}", ["package.xml"]),
     (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
 ]
 for pkg in ROS_PACKAGES:
-    data_files += [(f"share/{pkg}", ["package.xml"]), (f"share/{pkg}/config", sorted(glob("config/*.yaml")))]
+    data_files += [
+        (f"share/{pkg}", ["package.xml"]),
+        (f"share/{pkg}/config", sorted(glob("config/*.yaml"))),
+    ]
 
 setup(
     name=PACKAGE,
@@ -26,13 +32,19 @@ setup(
     package_data={"ehs_sim.data": ["*.json"]},
     data_files=data_files,
     python_requires=">=3.10",
-    install_requires=["numpy>=1.26", "numba>=0.59", "scipy>=1.11", "pyyaml>=6", "matplotlib>=3.7",
-                      "tqdm>=4.60"],
-    extras_require={"test": ["pytest>=7", "pandas>=2"]},
+    install_requires=[
+        "numpy>=1.26",
+        "numba>=0.59",
+        "scipy>=1.11",
+        "pyyaml>=6",
+        "matplotlib>=3.7",
+        "tqdm>=4.60",
+    ],
+    extras_require={"test": ["pytest>=7", "pandas>=2", "ruff==0.17.7"]},
     zip_safe=False,
     maintainer="EHS stack maintainers",
     maintainer_email="ehs-stack@example.com",
-    description="ROS 2 control stack and offline engine for an electro-hydrostatic actuator (OF-NBSMC)",
+    description="ROS 2 control stack and offline engine for an electro-hydrostatic actuator",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

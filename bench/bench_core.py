@@ -47,19 +47,25 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per law")
     ap.add_argument("--steps", type=int, default=100_000, help="controller steps timed per law")
     args = ap.parse_args()
-    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}")
+    print(
+        f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}"
+    )
     simulate(load_config([], ["run.duration=0.01"]))  # compile / load the cache
-    print(f"{'law':15s} {'loop ticks/s':>13s} {'RTF@10kHz':>10s} {'step p50 us':>12s} "
-          f"{'step p99 us':>12s} {'step max us':>12s}")
+    print(
+        f"{'law':15s} {'loop ticks/s':>13s} {'RTF@10kHz':>10s} {'step p50 us':>12s} "
+        f"{'step p99 us':>12s} {'step max us':>12s}"
+    )
     for law in LAW_NAMES:
         cfg = load_config([], [f"controller.law={law}", f"run.duration={args.duration}"])
         t0 = time.perf_counter()
         run = simulate(cfg)
         rate = run.t.size / (time.perf_counter() - t0)
         st = step_times(law, args.steps)
-        print(f"{law:15s} {rate:13,.0f} {rate / 1e4:10.1f} {np.median(st):12.2f} "
-              f"{np.percentile(st, 99):12.2f} {st.max():12.1f}")
+        print(
+            f"{law:15s} {rate:13,.0f} {rate / 1e4:10.1f} {np.median(st):12.2f} "
+            f"{np.percentile(st, 99):12.2f} {st.max():12.1f}"
+        )
     cfg = load_config([], ["run.duration=2.0", "plant.noise.enabled=false"])
     t0 = time.perf_counter()
     run = simulate(cfg, voltage_profile=(np.array([0.0]), np.array([5.0])))

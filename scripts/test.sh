@@ -6,6 +6,8 @@ bash scripts/setup.sh
 # DDS stays on loopback in every test; each ROS test picks its own ROS_DOMAIN_ID on top of this.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-43}
 export MPLBACKEND=Agg
+.venv/bin/ruff check .
+.venv/bin/ruff format --check .
 # `pytest` (not `python -m pytest`) keeps the work tree off sys.path: the tests import the
 # installed package, as users do.
 .venv/bin/pytest "$@"

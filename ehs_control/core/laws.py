@@ -53,22 +53,82 @@ LAW_IDS = {"model-bsc": 0, "pid": 1, "eso-bsmc": 2, "dual-eso-bsmc": 3, "ofnbsmc
 assert set(LAW_IDS) == set(LAW_NAMES)
 
 # Controller parameter vector.
-(CP_LAW, CP_H, CP_FILTER_A, CP_SAT_ON, CP_SAT_V, CP_KP, CP_KI, CP_KD, CP_K, CP_ETA, CP_LAM,
- CP_ALPHA, CP_F2H_MODE, CP_OMEGA2, CP_OMEGA_DO, CP_GAMMA, CP_ZETA, CP_SIGMA, CP_SLOPE_DX3D,
- CP_SIZE) = range(20)
+(
+    CP_LAW,
+    CP_H,
+    CP_FILTER_A,
+    CP_SAT_ON,
+    CP_SAT_V,
+    CP_KP,
+    CP_KI,
+    CP_KD,
+    CP_K,
+    CP_ETA,
+    CP_LAM,
+    CP_ALPHA,
+    CP_F2H_MODE,
+    CP_OMEGA2,
+    CP_OMEGA_DO,
+    CP_GAMMA,
+    CP_ZETA,
+    CP_SIGMA,
+    CP_SLOPE_DX3D,
+    CP_SIZE,
+) = range(20)
 
 # Controller state vector.
-(XS_STARTED, XS_YF, XS_X1H, XS_X2H, XS_X3H, XS_XE2H, XS_Z1, XS_Z2, XS_Z3, XS_V, XS_PID_I,
- XS_PID_E, XS_W) = range(13)
+(
+    XS_STARTED,
+    XS_YF,
+    XS_X1H,
+    XS_X2H,
+    XS_X3H,
+    XS_XE2H,
+    XS_Z1,
+    XS_Z2,
+    XS_Z3,
+    XS_V,
+    XS_PID_I,
+    XS_PID_E,
+    XS_W,
+) = range(13)
 XS_SIZE = XS_W + N_NODES
 
 # Read-out of every internal estimate, in this order (weights last).
 ESTIMATE_NAMES = (
-    "y_filt", "x1h", "x2h", "x3h", "xe1h", "xe2h", "f2h", "s", "eps1", "eps2", "eps3", "x3d",
-    "dx3d", "u_law", *(f"w{j:02d}" for j in range(N_NODES)),
+    "y_filt",
+    "x1h",
+    "x2h",
+    "x3h",
+    "xe1h",
+    "xe2h",
+    "f2h",
+    "s",
+    "eps1",
+    "eps2",
+    "eps3",
+    "x3d",
+    "dx3d",
+    "u_law",
+    *(f"w{j:02d}" for j in range(N_NODES)),
 )
-(E_Y, E_X1H, E_X2H, E_X3H, E_XE1H, E_XE2H, E_F2H, E_S, E_EPS1, E_EPS2, E_EPS3, E_X3D, E_DX3D,
- E_ULAW, E_W) = range(15)
+(
+    E_Y,
+    E_X1H,
+    E_X2H,
+    E_X3H,
+    E_XE1H,
+    E_XE2H,
+    E_F2H,
+    E_S,
+    E_EPS1,
+    E_EPS2,
+    E_EPS3,
+    E_X3D,
+    E_DX3D,
+    E_ULAW,
+    E_W,
+) = range(15)
 N_ESTIMATES = len(ESTIMATE_NAMES)
 
 # True plant quantities, needed by C0 only: [phi, w, P1, P2, Ct in force, tau_load in force].
@@ -89,8 +149,9 @@ def _pid(cp: np.ndarray, xs: np.ndarray, y: float, yd: float, est: np.ndarray) -
 
 
 @njit(cache=True)
-def _model_bsc(cp: np.ndarray, pp: np.ndarray, ref: np.ndarray, truth: np.ndarray,
-               est: np.ndarray) -> float:
+def _model_bsc(
+    cp: np.ndarray, pp: np.ndarray, ref: np.ndarray, truth: np.ndarray, est: np.ndarray
+) -> float:
     """C0: the backstepping structure on the true states with f2, d2, f3 known (benchmark)."""
     k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
     phi, w, p1, p2, ct, tau = truth[0], truth[1], truth[2], truth[3], truth[4], truth[5]
@@ -117,13 +178,21 @@ def _model_bsc(cp: np.ndarray, pp: np.ndarray, ref: np.ndarray, truth: np.ndarra
 
 
 @njit(cache=True)
-def _observer_bsmc(law: int, cp: np.ndarray, pp: np.ndarray, centres: np.ndarray,
-                   xs: np.ndarray, y: float, ref: np.ndarray, est: np.ndarray,
-                   phi: np.ndarray) -> tuple[float, float, float]:
+def _observer_bsmc(
+    law: int,
+    cp: np.ndarray,
+    pp: np.ndarray,
+    centres: np.ndarray,
+    xs: np.ndarray,
+    y: float,
+    ref: np.ndarray,
+    est: np.ndarray,
+    phi: np.ndarray,
+) -> tuple[float, float, float]:
     """C2-C4 control voltage from the current estimates; returns (u, f2h, d f2h/d x2h)."""
     k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
     x1h, x2h, x3h, xe2h = xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H]
-    weights = xs[XS_W:XS_W + N_NODES]
+    weights = xs[XS_W : XS_W + N_NODES]
     eps1 = x1h - ref[0]
     eps2 = x2h - ref[1]
     s = eps2 + lam * eps1
@@ -157,9 +226,19 @@ def _observer_bsmc(law: int, cp: np.ndarray, pp: np.ndarray, centres: np.ndarray
 
 
 @njit(cache=True)
-def _advance_observers(law: int, cp: np.ndarray, pp: np.ndarray, xs: np.ndarray, y: float,
-                       u: float, ref: np.ndarray, f2h: float, slope: float, est: np.ndarray,
-                       phi: np.ndarray) -> None:
+def _advance_observers(
+    law: int,
+    cp: np.ndarray,
+    pp: np.ndarray,
+    xs: np.ndarray,
+    y: float,
+    u: float,
+    ref: np.ndarray,
+    f2h: float,
+    slope: float,
+    est: np.ndarray,
+    phi: np.ndarray,
+) -> None:
     """One forward-Euler step of ESO-1, and of ESO-2 (C3) or the DO and RBF weights (C4)."""
     h = cp[CP_H]
     mode = int(cp[CP_F2H_MODE])
@@ -167,15 +246,27 @@ def _advance_observers(law: int, cp: np.ndarray, pp: np.ndarray, xs: np.ndarray,
     slope_eso = slope if (law == 4 and mode == 2) else 0.0
     x3h_now = xs[XS_X3H]
     xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(
-        xs[XS_X1H], xs[XS_X2H], x3h_now, xs[XS_XE2H], y, u, model.g3(y, pp), f2h_eso, slope_eso,
-        cp[CP_ALPHA], h)
+        xs[XS_X1H],
+        xs[XS_X2H],
+        x3h_now,
+        xs[XS_XE2H],
+        y,
+        u,
+        model.g3(y, pp),
+        f2h_eso,
+        slope_eso,
+        cp[CP_ALPHA],
+        h,
+    )
     if law == 3:
-        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_step(xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, x3h_now,
-                                                   cp[CP_OMEGA2], h)
+        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_step(
+            xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, x3h_now, cp[CP_OMEGA2], h
+        )
     elif law == 4:
         s = est[E_S]
-        xs[XS_V] = disturbance_observer_step(xs[XS_V], s, x3h_now, f2h, ref[2], est[E_EPS2],
-                                             cp[CP_LAM], cp[CP_OMEGA_DO], h)
+        xs[XS_V] = disturbance_observer_step(
+            xs[XS_V], s, x3h_now, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h
+        )
         gamma, zeta = cp[CP_GAMMA], cp[CP_ZETA]
         for j in range(N_NODES):
             w = xs[XS_W + j]
@@ -183,9 +274,17 @@ def _advance_observers(law: int, cp: np.ndarray, pp: np.ndarray, xs: np.ndarray,
 
 
 @njit(cache=True)
-def controller_step(cp: np.ndarray, pp: np.ndarray, centres: np.ndarray, xs: np.ndarray,
-                    y_meas: float, ref: np.ndarray, truth: np.ndarray, est: np.ndarray,
-                    phi: np.ndarray) -> float:
+def controller_step(
+    cp: np.ndarray,
+    pp: np.ndarray,
+    centres: np.ndarray,
+    xs: np.ndarray,
+    y_meas: float,
+    ref: np.ndarray,
+    truth: np.ndarray,
+    est: np.ndarray,
+    phi: np.ndarray,
+) -> float:
     """One control period: filter, law, optional clip, observer update. Returns u [V].
 
     ``y_meas`` is the measured angle [rad], ``ref`` = [yd, yd', yd'', yd'''], ``truth`` the
@@ -245,8 +344,9 @@ class Controller:
     def __init__(self, section: Mapping[str, Any], reference_peak_speed: float) -> None:
         self.law = str(section["law"])
         if self.law not in LAW_IDS:
-            raise ConfigError(f"controller.law must be one of {', '.join(LAW_IDS)}, "
-                              f"got {self.law!r}")
+            raise ConfigError(
+                f"controller.law must be one of {', '.join(LAW_IDS)}, got {self.law!r}"
+            )
         h = float(section["period"])
         cp = np.zeros(CP_SIZE)
         cp[CP_LAW] = LAW_IDS[self.law]
@@ -284,11 +384,12 @@ class Controller:
     def reset(self) -> None:
         """Forget every estimate; the next step re-initialises from its measurement."""
         self.xs[:] = 0.0
-        self.xs[XS_W:XS_W + N_NODES] = self.initial_weight
+        self.xs[XS_W : XS_W + N_NODES] = self.initial_weight
         self.estimates[:] = np.nan
 
-    def step(self, t: float, y_meas: float, ref: np.ndarray,
-             truth: np.ndarray | None = None) -> float:
+    def step(
+        self, t: float, y_meas: float, ref: np.ndarray, truth: np.ndarray | None = None
+    ) -> float:
         """Pump voltage u [V] for this period from the measured angle ``y_meas`` [rad] at ``t`` [s].
 
         ``ref`` = [yd, yd', yd'', yd'''] at ``t``; ``truth`` (``TRUTH_NAMES``) is required by C0.
@@ -298,9 +399,17 @@ class Controller:
             if self.needs_truth:
                 raise ValueError("model-bsc needs the plant's true state (truth=...)")
             truth = self._no_truth
-        return controller_step(self.cp, self.pp, self.centres, self.xs, float(y_meas),
-                               np.ascontiguousarray(ref, dtype=np.float64), truth, self.estimates,
-                               self._phi)
+        return controller_step(
+            self.cp,
+            self.pp,
+            self.centres,
+            self.xs,
+            float(y_meas),
+            np.ascontiguousarray(ref, dtype=np.float64),
+            truth,
+            self.estimates,
+            self._phi,
+        )
 
     def estimates_dict(self) -> dict[str, float]:
         """The last step's estimates by name (NaN where the law has no such quantity)."""

@@ -30,12 +30,39 @@ __all__ = [
 
 # Order of the physical-parameter vector (keys are the schema names without prefix).
 PHYSICAL_KEYS = (
-    "beta", "pump_displacement", "pump_gain", "volume_1", "volume_2", "area", "leak_coefficient",
-    "inertia", "viscous_friction", "coulomb_friction", "coulomb_sharpness", "link_mass",
-    "link_length", "gravity", "load_torque",
+    "beta",
+    "pump_displacement",
+    "pump_gain",
+    "volume_1",
+    "volume_2",
+    "area",
+    "leak_coefficient",
+    "inertia",
+    "viscous_friction",
+    "coulomb_friction",
+    "coulomb_sharpness",
+    "link_mass",
+    "link_length",
+    "gravity",
+    "load_torque",
 )
-(PP_BETA, PP_DP, PP_KP, PP_V01, PP_V02, PP_A, PP_CT, PP_J, PP_B1, PP_B2, PP_KC, PP_M, PP_L,
- PP_G, PP_TAU) = range(len(PHYSICAL_KEYS))
+(
+    PP_BETA,
+    PP_DP,
+    PP_KP,
+    PP_V01,
+    PP_V02,
+    PP_A,
+    PP_CT,
+    PP_J,
+    PP_B1,
+    PP_B2,
+    PP_KC,
+    PP_M,
+    PP_L,
+    PP_G,
+    PP_TAU,
+) = range(len(PHYSICAL_KEYS))
 
 
 def physical_vector(section: Mapping[str, Any], prefix: str = "") -> np.ndarray:
@@ -95,8 +122,9 @@ def f3(phi: float, w: float, p1: float, p2: float, ct: float, pp: np.ndarray) ->
 
 
 @njit(cache=True)
-def rhs(x: np.ndarray, u: float, ct: float, tau_load: float, pp: np.ndarray,
-        out: np.ndarray) -> None:
+def rhs(
+    x: np.ndarray, u: float, ct: float, tau_load: float, pp: np.ndarray, out: np.ndarray
+) -> None:
     """Physical state derivative dx/dt into ``out`` (spec section 1, paper eqs. 1-3).
 
     ``ct`` is the leakage coefficient in force [m^3/(s Pa)], ``tau_load`` the load torque [N m].
@@ -105,7 +133,9 @@ def rhs(x: np.ndarray, u: float, ct: float, tau_load: float, pp: np.ndarray,
     a = pp[PP_A]
     q = pp[PP_DP] * pp[PP_KP] * u - a * w - ct * (p1 - p2)
     out[0] = w
-    out[1] = (a * (p1 - p2) - friction_torque(w, pp) - external_torque(phi, tau_load, pp)) / pp[PP_J]
+    out[1] = (a * (p1 - p2) - friction_torque(w, pp) - external_torque(phi, tau_load, pp)) / pp[
+        PP_J
+    ]
     out[2] = pp[PP_BETA] / (pp[PP_V01] + a * phi) * q
     out[3] = -pp[PP_BETA] / (pp[PP_V02] - a * phi) * q
 

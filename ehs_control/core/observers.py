@@ -13,9 +13,19 @@ __all__ = ["disturbance_observer_step", "eso1_step", "eso2_step"]
 
 
 @njit(cache=True)
-def eso1_step(x1h: float, x2h: float, x3h: float, xe2h: float, y: float, u: float, g3y: float,
-              f2h: float, f2h_slope: float, alpha: float,
-              h: float) -> tuple[float, float, float, float]:
+def eso1_step(
+    x1h: float,
+    x2h: float,
+    x3h: float,
+    xe2h: float,
+    y: float,
+    u: float,
+    g3y: float,
+    f2h: float,
+    f2h_slope: float,
+    alpha: float,
+    h: float,
+) -> tuple[float, float, float, float]:
     """ESO-1 (paper eq. 8), characteristic polynomial (s + alpha)^4.
 
     ``e = y - x1h``;  dx1h = x2h + 4 alpha e,  dx2h = x3h + f2h + 6 alpha^2 e,
@@ -37,22 +47,34 @@ def eso1_step(x1h: float, x2h: float, x3h: float, xe2h: float, y: float, u: floa
 
 
 @njit(cache=True)
-def eso2_step(z1: float, z2: float, z3: float, y: float, x3h: float, omega: float,
-              h: float) -> tuple[float, float, float]:
+def eso2_step(
+    z1: float, z2: float, z3: float, y: float, x3h: float, omega: float, h: float
+) -> tuple[float, float, float]:
     """ESO-2 of the dual-ESO law C3 (spec section 2), poles (s + omega)^3.
 
     ``ez = y - z1``;  dz1 = z2 + 3 omega ez,  dz2 = x3h + z3 + 3 omega^2 ez,  dz3 = omega^3 ez.
     ``z3`` estimates the lumped mechanical disturbance d2 + f2 [rad/s^2].
     """
     ez = y - z1
-    return (z1 + h * (z2 + 3.0 * omega * ez),
-            z2 + h * (x3h + z3 + 3.0 * omega * omega * ez),
-            z3 + h * (omega * omega * omega * ez))
+    return (
+        z1 + h * (z2 + 3.0 * omega * ez),
+        z2 + h * (x3h + z3 + 3.0 * omega * omega * ez),
+        z3 + h * (omega * omega * omega * ez),
+    )
 
 
 @njit(cache=True)
-def disturbance_observer_step(v: float, s: float, x3h: float, f2h: float, ydd: float,
-                              eps2: float, lam: float, omega: float, h: float) -> float:
+def disturbance_observer_step(
+    v: float,
+    s: float,
+    x3h: float,
+    f2h: float,
+    ydd: float,
+    eps2: float,
+    lam: float,
+    omega: float,
+    h: float,
+) -> float:
     """Auxiliary state of the disturbance observer of C4 (paper eq. 31).
 
     xe1h = v + omega s;  dv = -omega v - omega (omega s + x3h + f2h - ydd + lambda eps2).

@@ -50,9 +50,12 @@ class _Loader(yaml.SafeLoader):
 
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$"
-               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
-    list("-+0123456789."))
+    re.compile(
+        r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$"
+        r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"
+    ),
+    list("-+0123456789."),
+)
 
 
 def yaml_load(text: str) -> Any:
@@ -108,22 +111,64 @@ def _physical(prefix: str, role: str) -> list[Param]:
     p = prefix
     return [
         Param(f"{p}beta", 1.5e9, f"effective bulk modulus ({role})", "Pa", 0.0, None, True),
-        Param(f"{p}pump_displacement", 0.1544e-7, f"pump displacement Dp ({role})", "m^3/rad",
-              0.0, None, True),
-        Param(f"{p}pump_gain", 10.0, f"pump speed per volt kp ({role})", "rad/s/V", 0.0, None, True),
-        Param(f"{p}volume_1", 7.368e-6, f"chamber 1 volume at phi = 0, V01 ({role})", "m^3",
-              0.0, None, True),
-        Param(f"{p}volume_2", 7.368e-6, f"chamber 2 volume at phi = 0, V02 ({role})", "m^3",
-              0.0, None, True),
-        Param(f"{p}area", 5.8422e-6, f"rotary actuator displacement A ({role})", "m^3/rad",
-              0.0, None, True),
-        Param(f"{p}leak_coefficient", 4.267e-12, f"internal leakage Ct once leakage is on ({role})",
-              "m^3/(s Pa)", 0.0),
+        Param(
+            f"{p}pump_displacement",
+            0.1544e-7,
+            f"pump displacement Dp ({role})",
+            "m^3/rad",
+            0.0,
+            None,
+            True,
+        ),
+        Param(
+            f"{p}pump_gain", 10.0, f"pump speed per volt kp ({role})", "rad/s/V", 0.0, None, True
+        ),
+        Param(
+            f"{p}volume_1",
+            7.368e-6,
+            f"chamber 1 volume at phi = 0, V01 ({role})",
+            "m^3",
+            0.0,
+            None,
+            True,
+        ),
+        Param(
+            f"{p}volume_2",
+            7.368e-6,
+            f"chamber 2 volume at phi = 0, V02 ({role})",
+            "m^3",
+            0.0,
+            None,
+            True,
+        ),
+        Param(
+            f"{p}area",
+            5.8422e-6,
+            f"rotary actuator displacement A ({role})",
+            "m^3/rad",
+            0.0,
+            None,
+            True,
+        ),
+        Param(
+            f"{p}leak_coefficient",
+            4.267e-12,
+            f"internal leakage Ct once leakage is on ({role})",
+            "m^3/(s Pa)",
+            0.0,
+        ),
         Param(f"{p}inertia", 0.2, f"load inertia J ({role})", "kg m^2", 0.0, None, True),
         Param(f"{p}viscous_friction", 10.0, f"viscous friction b1 ({role})", "N m s/rad", 0.0),
         Param(f"{p}coulomb_friction", 10.0, f"Coulomb friction b2 ({role})", "N m", 0.0),
-        Param(f"{p}coulomb_sharpness", 1.0e4, f"tanh sharpness kc of the Coulomb term ({role})",
-              "s/rad", 0.0, None, True),
+        Param(
+            f"{p}coulomb_sharpness",
+            1.0e4,
+            f"tanh sharpness kc of the Coulomb term ({role})",
+            "s/rad",
+            0.0,
+            None,
+            True,
+        ),
         Param(f"{p}link_mass", 0.1, f"linkage mass M ({role})", "kg", 0.0),
         Param(f"{p}link_length", 0.5, f"linkage length L ({role})", "m", 0.0),
         Param(f"{p}gravity", 9.81, f"gravitational acceleration ({role})", "m/s^2", 0.0),
@@ -133,23 +178,48 @@ def _physical(prefix: str, role: str) -> list[Param]:
 
 _PLANT: list[Param] = [
     *_physical("", "plant truth"),
-    Param("period", 1.0e-4, "plant step = control period (zero-order hold on u)", "s", 0.0, 0.1,
-          True),
+    Param(
+        "period", 1.0e-4, "plant step = control period (zero-order hold on u)", "s", 0.0, 0.1, True
+    ),
     Param("integrator.substeps", 2, "SDIRK3 substeps per control period", "", 1, 1000),
-    Param("integrator.newton_tol", 1.0e-10, "Newton tolerance, relative to each state's scale", "",
-          0.0, 1.0e-3, True),
-    Param("scenario.leak_start", 6.0, "time leakage switches on (S2); beyond the run = never", "s",
-          0.0),
+    Param(
+        "integrator.newton_tol",
+        1.0e-10,
+        "Newton tolerance, relative to each state's scale",
+        "",
+        0.0,
+        1.0e-3,
+        True,
+    ),
+    Param(
+        "scenario.leak_start",
+        6.0,
+        "time leakage switches on (S2); beyond the run = never",
+        "s",
+        0.0,
+    ),
     Param("scenario.load_start", 12.0, "time the load torque switches on (S3)", "s", 0.0),
     Param("initial.angle", 0.0, "initial angle phi(0)", "rad", -math.pi, math.pi),
     Param("initial.velocity", 0.0, "initial angular velocity", "rad/s"),
     Param("initial.p1", 0.0, "initial chamber 1 gauge pressure", "Pa"),
     Param("initial.p2", 0.0, "initial chamber 2 gauge pressure", "Pa"),
-    Param("limits.angle", 1.2, "angle range the volumes stay positive in; leaving it stops the run",
-          "rad", 0.0, None, True),
+    Param(
+        "limits.angle",
+        1.2,
+        "angle range the volumes stay positive in; leaving it stops the run",
+        "rad",
+        0.0,
+        None,
+        True,
+    ),
     Param("noise.enabled", True, "add band-limited white noise to the measured angle"),
-    Param("noise.power", 1.0e-15, "noise power (Simulink convention, variance = power/sample_time)",
-          "rad^2 s", 0.0),
+    Param(
+        "noise.power",
+        1.0e-15,
+        "noise power (Simulink convention, variance = power/sample_time)",
+        "rad^2 s",
+        0.0,
+    ),
     Param("noise.sample_time", 1.0e-4, "noise sample (hold) time", "s", 0.0, None, True),
     Param("noise.seed", 0, "seed of the noise generator", "", 0, 2**63 - 1),
 ]
@@ -159,18 +229,24 @@ _CONTROLLER: list[Param] = [
     Param("period", 1.0e-4, "control period h", "s", 0.0, 0.1, True),
     Param("filter.cutoff_hz", 1.0e4, "first-order low-pass on the measurement; 0 = off", "Hz", 0.0),
     Param("saturation.enabled", False, "clip the pump voltage (off in the paper)"),
-    Param("saturation.voltage", 24.0, "voltage limit when saturation is enabled", "V", 0.0, None,
-          True),
+    Param(
+        "saturation.voltage", 24.0, "voltage limit when saturation is enabled", "V", 0.0, None, True
+    ),
     Param("pid.kp", 1000.0, "C1 proportional gain", "V/rad", 0.0),
     Param("pid.ki", 1000.0, "C1 integral gain", "V/(rad s)", 0.0),
     Param("pid.kd", 0.01, "C1 derivative gain", "V s/rad", 0.0),
     Param("bsmc.k", 300.0, "sliding-surface gain K (C0, C2-C4)", "1/s", 0.0),
     Param("bsmc.eta", 1500.0, "eps3 gain eta (C0, C2-C4)", "1/s", 0.0),
     Param("bsmc.lambda", 2.0, "sliding-surface slope lambda (C0, C2-C4)", "1/s", 0.0, None, True),
-    Param("eso.alpha", 800.0, "ESO-1 bandwidth alpha: poles (s + alpha)^4", "rad/s", 0.0, None,
-          True),
-    Param("eso.f2h_mode", "omit", "how C4's RBF friction estimate enters ESO-1 (README)",
-          choices=F2H_MODES),
+    Param(
+        "eso.alpha", 800.0, "ESO-1 bandwidth alpha: poles (s + alpha)^4", "rad/s", 0.0, None, True
+    ),
+    Param(
+        "eso.f2h_mode",
+        "omit",
+        "how C4's RBF friction estimate enters ESO-1 (README)",
+        choices=F2H_MODES,
+    ),
     Param("eso2.omega", 800.0, "C3 ESO-2 bandwidth: poles (s + omega)^3", "rad/s", 0.0, None, True),
     Param("do.omega", 50.0, "C4 disturbance-observer gain omega", "rad/s", 0.0, None, True),
     Param("rbf.gamma", 1.25e4, "C4 RBF adaptation gain gamma", "", 0.0),
@@ -178,32 +254,53 @@ _CONTROLLER: list[Param] = [
     Param("rbf.sigma", 2.0, "C4 RBF node width", "", 0.0, None, True),
     Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
     Param("rbf.slope_in_dx3d", True, "include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)"),
-    Param("rbf.speed_scale", 0.0, "velocity spread of RBF centres; 0 = the reference's peak speed",
-          "rad/s", 0.0),
+    Param(
+        "rbf.speed_scale",
+        0.0,
+        "velocity spread of RBF centres; 0 = the reference's peak speed",
+        "rad/s",
+        0.0,
+    ),
     *_physical("nominal.", "controller's nominal model"),
 ]
 
 _TRAJECTORY: list[Param] = [
-    Param("kind", "low", "reference: low/high = the paper's sines (T = 4 s / 2 s)",
-          choices=TRAJECTORY_KINDS),
+    Param(
+        "kind",
+        "low",
+        "reference: low/high = the paper's sines (T = 4 s / 2 s)",
+        choices=TRAJECTORY_KINDS,
+    ),
     Param("sine.amplitude", math.radians(30.0), "sine amplitude A0", "rad", 0.0, 1.2),
     Param("sine.period", 4.0, "sine period T (kind = sine)", "s", 0.0, None, True),
     Param("sine.offset", 0.0, "sine offset", "rad", -1.2, 1.2),
     Param("multisine.amplitudes", [0.3, 0.1, 0.05], "multi-sine amplitudes", "rad", 0.0, 1.2),
     Param("multisine.periods", [4.0, 1.3, 0.55], "multi-sine periods", "s", 0.0, None, True),
     Param("multisine.phases", [0.0, 0.7, 1.9], "multi-sine phases", "rad"),
-    Param("p2p.waypoints", [0.0, 0.4, -0.3, 0.2, 0.0], "point-to-point waypoints, visited in order",
-          "rad", -1.2, 1.2),
-    Param("p2p.move_time", 1.5, "duration of each septic (C3-continuous) move", "s", 0.0, None,
-          True),
+    Param(
+        "p2p.waypoints",
+        [0.0, 0.4, -0.3, 0.2, 0.0],
+        "point-to-point waypoints, visited in order",
+        "rad",
+        -1.2,
+        1.2,
+    ),
+    Param(
+        "p2p.move_time", 1.5, "duration of each septic (C3-continuous) move", "s", 0.0, None, True
+    ),
     Param("p2p.dwell", 0.5, "rest at each waypoint", "s", 0.0),
 ]
 
 _RUN: list[Param] = [
     Param("duration", 20.0, "length of a run", "s", 0.0, None, True),
     Param("metrics.transient", 1.0, "start-up transient left out of the S1 window", "s", 0.0),
-    Param("metrics.switch_settle", 0.5, "time after each switch left out of the *_steady maxima",
-          "s", 0.0),
+    Param(
+        "metrics.switch_settle",
+        0.5,
+        "time after each switch left out of the *_steady maxima",
+        "s",
+        0.0,
+    ),
 ]
 
 SCHEMA: dict[str, dict[str, Param]] = {
@@ -304,9 +401,11 @@ class Config:
         return self._values[section][name]
 
     def replace(self, overrides: Iterable[str] | Mapping[str, Any]) -> Config:
-        """A new Config with ``section.key=value`` strings or a ``{dotted: value}`` mapping applied."""
+        """A new Config with ``section.key=value`` strings or a ``{dotted: value}`` map applied."""
         values = {s: dict(v) for s, v in self._values.items()}
-        items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
+        items = (
+            overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
+        )
         for dotted, value in items:
             section, _, name = dotted.partition(".")
             values.setdefault(section, {})
@@ -375,8 +474,10 @@ def parse_override(text: str) -> tuple[str, Any]:
     if dotted.endswith(":"):  # tolerate the ROS ``key:=value`` spelling
         dotted = dotted[:-1]
     if "." not in dotted:
-        raise ConfigError(f"override {text!r}: the key must start with a section "
-                          f"({', '.join(SCHEMA)}), e.g. controller.bsmc.k=200")
+        raise ConfigError(
+            f"override {text!r}: the key must start with a section "
+            f"({', '.join(SCHEMA)}), e.g. controller.bsmc.k=200"
+        )
     try:
         value = yaml_load(raw) if raw.strip() else ""
     except yaml.YAMLError as err:

@@ -35,8 +35,9 @@ def rbf_features(x2h: np.ndarray | float) -> np.ndarray:
 
 
 @njit(cache=True)
-def rbf_eval(x2h: float, centres: np.ndarray, sigma: float, weights: np.ndarray,
-             phi: np.ndarray) -> tuple[float, float]:
+def rbf_eval(
+    x2h: float, centres: np.ndarray, sigma: float, weights: np.ndarray, phi: np.ndarray
+) -> tuple[float, float]:
     """Evaluate the network at ``x2h``; fills ``phi`` and returns ``(f2h, d f2h / d x2h)``.
 
     The slope uses d phi_j/d x2h = -2 phi_j / sigma^2 * sum_i (xb_i - c_ji) d xb_i/d x2h with

@@ -39,14 +39,21 @@ class Trajectory(ABC):
 class MultiSine(Trajectory):
     """y_d = offset + sum_i a_i sin(2 pi t / T_i + phase_i)."""
 
-    def __init__(self, amplitudes: Sequence[float], periods: Sequence[float],
-                 phases: Sequence[float] | None = None, offset: float = 0.0) -> None:
+    def __init__(
+        self,
+        amplitudes: Sequence[float],
+        periods: Sequence[float],
+        phases: Sequence[float] | None = None,
+        offset: float = 0.0,
+    ) -> None:
         a = np.asarray(amplitudes, dtype=float)
         p = np.asarray(periods, dtype=float)
         ph = np.zeros_like(a) if phases is None else np.asarray(phases, dtype=float)
         if not (a.shape == p.shape == ph.shape) or a.ndim != 1 or a.size == 0:
-            raise TrajectoryError("multisine amplitudes, periods and phases must be lists of the "
-                                  f"same non-zero length (got {a.size}, {p.size}, {ph.size})")
+            raise TrajectoryError(
+                "multisine amplitudes, periods and phases must be lists of the "
+                f"same non-zero length (got {a.size}, {p.size}, {ph.size})"
+            )
         if np.any(p <= 0):
             raise TrajectoryError("multisine periods must be positive")
         self.amplitudes, self.periods, self.phases, self.offset = a, p, ph, float(offset)
@@ -68,9 +75,13 @@ class MultiSine(Trajectory):
         return float(np.sum(np.abs(self.amplitudes) * self.omegas))
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "multisine", "amplitudes": self.amplitudes.tolist(),
-                "periods": self.periods.tolist(), "phases": self.phases.tolist(),
-                "offset": self.offset}
+        return {
+            "kind": "multisine",
+            "amplitudes": self.amplitudes.tolist(),
+            "periods": self.periods.tolist(),
+            "phases": self.phases.tolist(),
+            "offset": self.offset,
+        }
 
 
 class Sine(MultiSine):
@@ -80,8 +91,12 @@ class Sine(MultiSine):
         super().__init__([amplitude], [period], [0.0], offset)
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "sine", "amplitude": float(self.amplitudes[0]),
-                "period": float(self.periods[0]), "offset": self.offset}
+        return {
+            "kind": "sine",
+            "amplitude": float(self.amplitudes[0]),
+            "period": float(self.periods[0]),
+            "offset": self.offset,
+        }
 
 
 # Septic rest-to-rest profile s(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7: zero velocity,
@@ -129,8 +144,12 @@ class PointToPoint(Trajectory):
         return float(_SEPTIC_PEAK_RATE * steps.max() / self.move_time) if steps.size else 0.0
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "p2p", "waypoints": self.waypoints.tolist(), "move_time": self.move_time,
-                "dwell": self.dwell}
+        return {
+            "kind": "p2p",
+            "waypoints": self.waypoints.tolist(),
+            "move_time": self.move_time,
+            "dwell": self.dwell,
+        }
 
 
 def trajectory_from_config(section: Mapping[str, Any]) -> Trajectory:
@@ -141,10 +160,13 @@ def trajectory_from_config(section: Mapping[str, Any]) -> Trajectory:
     if kind == "sine":
         return Sine(section["sine.amplitude"], section["sine.period"], section["sine.offset"])
     if kind == "multisine":
-        return MultiSine(section["multisine.amplitudes"], section["multisine.periods"],
-                         section["multisine.phases"])
+        return MultiSine(
+            section["multisine.amplitudes"],
+            section["multisine.periods"],
+            section["multisine.phases"],
+        )
     if kind == "p2p":
-        return PointToPoint(section["p2p.waypoints"], section["p2p.move_time"],
-                            section["p2p.dwell"])
+        return PointToPoint(
+            section["p2p.waypoints"], section["p2p.move_time"], section["p2p.dwell"]
+        )
     raise TrajectoryError(f"unknown trajectory kind {kind!r}")
-

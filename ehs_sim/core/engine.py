@@ -18,7 +18,6 @@ import numpy as np
 
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.jit import njit
-from ehs_control.core.model import PP_A, PP_J
 from ehs_control.core.laws import (
     ESTIMATE_NAMES,
     N_ESTIMATES,
@@ -26,6 +25,7 @@ from ehs_control.core.laws import (
     Controller,
     controller_step,
 )
+from ehs_control.core.model import PP_A, PP_J
 from ehs_control.core.params import Config
 from ehs_control.core.rbf import N_NODES
 from ehs_control.core.trajectories import Trajectory, trajectory_from_config
@@ -39,13 +39,37 @@ CHUNK_TICKS = 5000
 
 
 @njit(cache=True)
-def run_ticks(k0: int, k1: int, x: np.ndarray, pp: np.ndarray, h: float, substeps: int,
-              tol: float, leak_tick: int, load_tick: int, ct_on: float, tau_on: float,
-              angle_limit: float, cp: np.ndarray, pp_nom: np.ndarray, centres: np.ndarray,
-              xs: np.ndarray, refs: np.ndarray, noise: np.ndarray, u_open: np.ndarray,
-              open_loop: bool, rec_x: np.ndarray, rec_y: np.ndarray, rec_u: np.ndarray,
-              rec_est: np.ndarray, work: np.ndarray, jac: np.ndarray, truth: np.ndarray,
-              est: np.ndarray, phi: np.ndarray) -> int:
+def run_ticks(
+    k0: int,
+    k1: int,
+    x: np.ndarray,
+    pp: np.ndarray,
+    h: float,
+    substeps: int,
+    tol: float,
+    leak_tick: int,
+    load_tick: int,
+    ct_on: float,
+    tau_on: float,
+    angle_limit: float,
+    cp: np.ndarray,
+    pp_nom: np.ndarray,
+    centres: np.ndarray,
+    xs: np.ndarray,
+    refs: np.ndarray,
+    noise: np.ndarray,
+    u_open: np.ndarray,
+    open_loop: bool,
+    rec_x: np.ndarray,
+    rec_y: np.ndarray,
+    rec_u: np.ndarray,
+    rec_est: np.ndarray,
+    work: np.ndarray,
+    jac: np.ndarray,
+    truth: np.ndarray,
+    est: np.ndarray,
+    phi: np.ndarray,
+) -> int:
     """Run ticks [k0, k1); returns the first tick not run (< k1 if the plant left its range)."""
     for k in range(k0, k1):
         ct = ct_on if k >= leak_tick else 0.0
@@ -78,14 +102,14 @@ class RunResult:
     law: str
     trajectory: dict[str, Any]
     t: np.ndarray
-    x: np.ndarray          # (N, 4) true phi, w, P1, P2 at t_k
-    y_meas: np.ndarray     # measured (noisy) angle
-    ref: np.ndarray        # (N, 4) yd and derivatives
-    u: np.ndarray          # applied voltage over [t_k, t_k + h)
-    est: np.ndarray        # (N, N_ESTIMATES) controller read-out (NaN for open loop)
-    ct: np.ndarray         # leakage coefficient in force
-    tau_load: np.ndarray   # load torque in force
-    x3: np.ndarray         # true A (P1 - P2) / J
+    x: np.ndarray  # (N, 4) true phi, w, P1, P2 at t_k
+    y_meas: np.ndarray  # measured (noisy) angle
+    ref: np.ndarray  # (N, 4) yd and derivatives
+    u: np.ndarray  # applied voltage over [t_k, t_k + h)
+    est: np.ndarray  # (N, N_ESTIMATES) controller read-out (NaN for open loop)
+    ct: np.ndarray  # leakage coefficient in force
+    tau_load: np.ndarray  # load torque in force
+    x3: np.ndarray  # true A (P1 - P2) / J
     windows: dict[str, tuple[float, float]]
     config: Config
     stopped_early: str | None = None
@@ -94,26 +118,37 @@ class RunResult:
 
     def metrics(self) -> dict[str, Any]:
         """``metrics.json`` content (see :func:`ehs_sim.core.metrics.compute_metrics`)."""
-        extra = {"law": self.law, "trajectory": self.trajectory["kind"],
-                 "trajectory_params": self.trajectory,
-                 "duration_s": float(self.t[-1]) if self.t.size else 0.0,
-                 "noise": bool(self.config["plant"]["noise.enabled"]),
-                 "seed": int(self.config["plant"]["noise.seed"]),
-                 "stable": self.stopped_early is None,
-                 "stopped_early": self.stopped_early,
-                 "wall_time_s": self.wall_time_s}
+        extra = {
+            "law": self.law,
+            "trajectory": self.trajectory["kind"],
+            "trajectory_params": self.trajectory,
+            "duration_s": float(self.t[-1]) if self.t.size else 0.0,
+            "noise": bool(self.config["plant"]["noise.enabled"]),
+            "seed": int(self.config["plant"]["noise.seed"]),
+            "stable": self.stopped_early is None,
+            "stopped_early": self.stopped_early,
+            "wall_time_s": self.wall_time_s,
+        }
         extra.update(self.extra)
-        return compute_metrics(self.t, self.x[:, 0], self.x[:, 1], self.ref, self.u,
-                               self.windows, extra,
-                               settle=float(self.config["run"]["metrics.switch_settle"]))
+        return compute_metrics(
+            self.t,
+            self.x[:, 0],
+            self.x[:, 1],
+            self.ref,
+            self.u,
+            self.windows,
+            extra,
+            settle=float(self.config["run"]["metrics.switch_settle"]),
+        )
 
     def columns(self) -> dict[str, np.ndarray]:
         """Named columns (SI units) for a table: t, truth, measurement, reference, u, estimates."""
         cols: dict[str, np.ndarray] = {"t": self.t}
         for i, name in enumerate(("phi", "w", "p1", "p2")):
             cols[name] = self.x[:, i]
-        cols.update({"x3": self.x3, "ct": self.ct, "tau_load": self.tau_load,
-                     "y_meas": self.y_meas})
+        cols.update(
+            {"x3": self.x3, "ct": self.ct, "tau_load": self.tau_load, "y_meas": self.y_meas}
+        )
         for i, name in enumerate(("yd", "yd_dot", "yd_ddot", "yd_dddot")):
             cols[name] = self.ref[:, i]
         cols["u"] = self.u
@@ -125,9 +160,13 @@ class RunResult:
         return cols
 
 
-def simulate(config: Config, *, voltage_profile: tuple[np.ndarray, np.ndarray] | None = None,
-             trajectory: Trajectory | None = None,
-             progress: Callable[[int, int], None] | None = None) -> RunResult:
+def simulate(
+    config: Config,
+    *,
+    voltage_profile: tuple[np.ndarray, np.ndarray] | None = None,
+    trajectory: Trajectory | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
     """Run one closed-loop (or open-loop) simulation described by ``config``.
 
     Parameters
@@ -150,13 +189,21 @@ def simulate(config: Config, *, voltage_profile: tuple[np.ndarray, np.ndarray] |
     traj = trajectory or trajectory_from_config(config["trajectory"])
     refs = np.ascontiguousarray(traj.sample(t))
     psec = config["plant"]
-    noise = NoiseSource(psec["noise.enabled"], psec["noise.power"], psec["noise.sample_time"],
-                        psec["noise.seed"], h, n).values
+    noise = NoiseSource(
+        psec["noise.enabled"],
+        psec["noise.power"],
+        psec["noise.sample_time"],
+        psec["noise.seed"],
+        h,
+        n,
+    ).values
     csec = config["controller"]
     open_loop = voltage_profile is not None
     if not open_loop and abs(float(csec["period"]) - h) > 1e-15:
-        raise ConfigError(f"controller.period ({csec['period']:g} s) must equal plant.period "
-                         f"({h:g} s) in the offline engine")
+        raise ConfigError(
+            f"controller.period ({csec['period']:g} s) must equal plant.period "
+            f"({h:g} s) in the offline engine"
+        )
     controller = Controller(csec, traj.peak_speed())
     u_open = _sample_profile(voltage_profile, t) if open_loop else np.zeros(1)
 
@@ -174,11 +221,37 @@ def simulate(config: Config, *, voltage_profile: tuple[np.ndarray, np.ndarray] |
     k = 0
     while k < n:
         k_end = min(k + CHUNK_TICKS, n)
-        reached = run_ticks(k, k_end, x, plant.pp, h, plant.substeps, plant.tol, sc.leak_tick,
-                            sc.load_tick, sc.leak, sc.load, plant.angle_limit, controller.cp,
-                            controller.pp, controller.centres, controller.xs, refs, noise, u_open,
-                            open_loop, rec_x, rec_y, rec_u, rec_est, work, jac, truth,
-                            controller.estimates, phi)
+        reached = run_ticks(
+            k,
+            k_end,
+            x,
+            plant.pp,
+            h,
+            plant.substeps,
+            plant.tol,
+            sc.leak_tick,
+            sc.load_tick,
+            sc.leak,
+            sc.load,
+            plant.angle_limit,
+            controller.cp,
+            controller.pp,
+            controller.centres,
+            controller.xs,
+            refs,
+            noise,
+            u_open,
+            open_loop,
+            rec_x,
+            rec_y,
+            rec_u,
+            rec_est,
+            work,
+            jac,
+            truth,
+            controller.estimates,
+            phi,
+        )
         if progress is not None:
             progress(reached, n)
         if reached < k_end:
@@ -189,19 +262,32 @@ def simulate(config: Config, *, voltage_profile: tuple[np.ndarray, np.ndarray] |
         n_done = n
     stopped = None
     if n_done < n:
-        stopped = (f"plant left its range at t = {t[n_done - 1]:.4f} s "
-                   f"(|phi| >= {plant.angle_limit:g} rad or non-finite): the loop is unstable")
+        stopped = (
+            f"plant left its range at t = {t[n_done - 1]:.4f} s "
+            f"(|phi| >= {plant.angle_limit:g} rad or non-finite): the loop is unstable"
+        )
     sl = slice(0, n_done)
     ct = np.where(np.arange(n_done) >= sc.leak_tick, sc.leak, 0.0)
     tau = np.where(np.arange(n_done) >= sc.load_tick, sc.load, 0.0)
     x3 = plant.pp[PP_A] * (rec_x[sl, 2] - rec_x[sl, 3]) / plant.pp[PP_J]
     law = "open-loop" if open_loop else controller.law
     return RunResult(
-        law=law, trajectory=traj.describe() | {"kind": config["trajectory"]["kind"]},
-        t=t[sl], x=rec_x[sl], y_meas=rec_y[sl], ref=refs[sl], u=rec_u[sl], est=rec_est[sl],
-        ct=ct, tau_load=tau, x3=x3,
+        law=law,
+        trajectory=traj.describe() | {"kind": config["trajectory"]["kind"]},
+        t=t[sl],
+        x=rec_x[sl],
+        y_meas=rec_y[sl],
+        ref=refs[sl],
+        u=rec_u[sl],
+        est=rec_est[sl],
+        ct=ct,
+        tau_load=tau,
+        x3=x3,
         windows=sc.windows(duration, float(config["run"]["metrics.transient"])),
-        config=config, stopped_early=stopped, wall_time_s=time.perf_counter() - start)
+        config=config,
+        stopped_early=stopped,
+        wall_time_s=time.perf_counter() - start,
+    )
 
 
 def _sample_profile(profile: tuple[np.ndarray, np.ndarray], t: np.ndarray) -> np.ndarray:

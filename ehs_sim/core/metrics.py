@@ -22,10 +22,16 @@ def _max_abs(x: np.ndarray, mask: np.ndarray) -> float | None:
     return float(np.max(np.abs(sel))) if sel.size else None
 
 
-def compute_metrics(t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarray,
-                    u: np.ndarray, windows: Mapping[str, tuple[float, float]],
-                    extra: Mapping[str, Any] | None = None,
-                    settle: float = 0.0) -> dict[str, Any]:
+def compute_metrics(
+    t: np.ndarray,
+    phi: np.ndarray,
+    w: np.ndarray,
+    ref: np.ndarray,
+    u: np.ndarray,
+    windows: Mapping[str, tuple[float, float]],
+    extra: Mapping[str, Any] | None = None,
+    settle: float = 0.0,
+) -> dict[str, Any]:
     """Metrics over the whole run and per scenario window.
 
     Parameters
@@ -54,14 +60,16 @@ def compute_metrics(t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarr
     e2 = np.degrees(w - ref[:, 1])
     finite = bool(np.all(np.isfinite(e1)) and np.all(np.isfinite(u)))
     out: dict[str, Any] = dict(extra or {})
-    out.update({
-        "rmse_deg": float(np.sqrt(np.mean(e1 ** 2))) if e1.size else None,
-        "max_abs_e1_deg": float(np.max(np.abs(e1))) if e1.size else None,
-        "max_abs_u_v": float(np.max(np.abs(u))) if u.size else None,
-        "samples": int(t.size),
-        "finite": finite,
-        "scenarios": {},
-    })
+    out.update(
+        {
+            "rmse_deg": float(np.sqrt(np.mean(e1**2))) if e1.size else None,
+            "max_abs_e1_deg": float(np.max(np.abs(e1))) if e1.size else None,
+            "max_abs_u_v": float(np.max(np.abs(u))) if u.size else None,
+            "samples": int(t.size),
+            "finite": finite,
+            "scenarios": {},
+        }
+    )
     names = list(windows)
     for i, name in enumerate(names):
         t0, t1 = windows[name]
@@ -73,7 +81,7 @@ def compute_metrics(t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarr
             "window_s": [t0, t1],
             "max_abs_e1_deg": _max_abs(e1, mask),
             "max_abs_e2_deg_s": _max_abs(e2, mask),
-            "rmse_deg": float(np.sqrt(np.mean(sel ** 2))) if sel.size else None,
+            "rmse_deg": float(np.sqrt(np.mean(sel**2))) if sel.size else None,
             "max_abs_u_v": _max_abs(u, mask),
             "max_abs_e1_deg_steady": _max_abs(e1, steady),
             "max_abs_e2_deg_s_steady": _max_abs(e2, steady),

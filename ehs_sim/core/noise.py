@@ -17,8 +17,9 @@ import numpy as np
 __all__ = ["NoiseSource", "band_limited_white_noise"]
 
 
-def band_limited_white_noise(n_ticks: int, period: float, power: float, sample_time: float,
-                             seed: int) -> np.ndarray:
+def band_limited_white_noise(
+    n_ticks: int, period: float, power: float, sample_time: float, seed: int
+) -> np.ndarray:
     """Noise value [rad] for each of ``n_ticks`` control ticks of length ``period`` [s]."""
     if n_ticks <= 0:
         return np.zeros(0)
@@ -36,10 +37,20 @@ class NoiseSource:
     ``enabled = False`` gives exact zeros, so noise-off runs are bit-identical to noise-free ones.
     """
 
-    def __init__(self, enabled: bool, power: float, sample_time: float, seed: int,
-                 period: float, n_ticks: int) -> None:
-        self.values = (band_limited_white_noise(n_ticks, period, power, sample_time, seed)
-                       if enabled and power > 0 else np.zeros(max(n_ticks, 0)))
+    def __init__(
+        self,
+        enabled: bool,
+        power: float,
+        sample_time: float,
+        seed: int,
+        period: float,
+        n_ticks: int,
+    ) -> None:
+        self.values = (
+            band_limited_white_noise(n_ticks, period, power, sample_time, seed)
+            if enabled and power > 0
+            else np.zeros(max(n_ticks, 0))
+        )
 
     def at_tick(self, k: int) -> float:
         """Noise added to the measurement taken at tick ``k`` (0 past the prepared horizon)."""

@@ -69,8 +69,19 @@ def _solve4(m: np.ndarray, b: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _stage(base: np.ndarray, dtg: float, u: float, ct: float, tau: float, pp: np.ndarray,
-           tol: float, y: np.ndarray, k: np.ndarray, r: np.ndarray, jac: np.ndarray) -> bool:
+def _stage(
+    base: np.ndarray,
+    dtg: float,
+    u: float,
+    ct: float,
+    tau: float,
+    pp: np.ndarray,
+    tol: float,
+    y: np.ndarray,
+    k: np.ndarray,
+    r: np.ndarray,
+    jac: np.ndarray,
+) -> bool:
     """Solve Y = base + dtg f(Y) by Newton from the guess in ``y``; leaves f(Y) in ``k``."""
     for _ in range(_MAX_NEWTON):
         rhs(y, u, ct, tau, pp, k)
@@ -95,8 +106,18 @@ def _stage(base: np.ndarray, dtg: float, u: float, ct: float, tau: float, pp: np
 
 
 @njit(cache=True)
-def _sdirk_steps(x: np.ndarray, u: float, ct: float, tau: float, pp: np.ndarray, dt: float,
-                 n: int, tol: float, work: np.ndarray, jac: np.ndarray) -> tuple[bool, float]:
+def _sdirk_steps(
+    x: np.ndarray,
+    u: float,
+    ct: float,
+    tau: float,
+    pp: np.ndarray,
+    dt: float,
+    n: int,
+    tol: float,
+    work: np.ndarray,
+    jac: np.ndarray,
+) -> tuple[bool, float]:
     """``n`` SDIRK3 steps of ``dt``; returns (Newton converged, min |kc w| seen at stage values)."""
     dtg = dt * _G
     base, r, y = work[0], work[1], work[2]
@@ -125,8 +146,18 @@ def _sdirk_steps(x: np.ndarray, u: float, ct: float, tau: float, pp: np.ndarray,
 
 
 @njit(cache=True)
-def plant_step(x: np.ndarray, u: float, ct: float, tau: float, pp: np.ndarray, h: float,
-               substeps: int, tol: float, work: np.ndarray, jac: np.ndarray) -> bool:
+def plant_step(
+    x: np.ndarray,
+    u: float,
+    ct: float,
+    tau: float,
+    pp: np.ndarray,
+    h: float,
+    substeps: int,
+    tol: float,
+    work: np.ndarray,
+    jac: np.ndarray,
+) -> bool:
     """Advance the state ``x`` in place over one period ``h`` [s] with u [V] held.
 
     ``ct`` [m^3/(s Pa)] and ``tau`` [N m] are the leakage and load in force during the period.
@@ -155,8 +186,9 @@ class Scenario:
     rounded up to the next control tick, so a period never straddles a switch.
     """
 
-    def __init__(self, leak_start: float, load_start: float, leak: float, load: float,
-                 period: float) -> None:
+    def __init__(
+        self, leak_start: float, load_start: float, leak: float, load: float, period: float
+    ) -> None:
         self.leak_start, self.load_start = float(leak_start), float(load_start)
         self.leak, self.load, self.period = float(leak), float(load), float(period)
         self.leak_tick = _first_tick(self.leak_start, period)
@@ -164,8 +196,10 @@ class Scenario:
 
     def at_tick(self, k: int) -> tuple[float, float]:
         """(Ct, tau_load) in force during period k."""
-        return (self.leak if k >= self.leak_tick else 0.0,
-                self.load if k >= self.load_tick else 0.0)
+        return (
+            self.leak if k >= self.leak_tick else 0.0,
+            self.load if k >= self.load_tick else 0.0,
+        )
 
     def windows(self, duration: float, transient: float) -> dict[str, tuple[float, float]]:
         """Evaluation windows S1 [transient, leak), S2 [leak, load), S3 [load, end]."""
@@ -193,16 +227,30 @@ class Plant:
         self.substeps = int(section["integrator.substeps"])
         self.tol = float(section["integrator.newton_tol"])
         self.angle_limit = float(section["limits.angle"])
-        self.scenario = Scenario(section["scenario.leak_start"], section["scenario.load_start"],
-                                 self.pp[PP_CT], self.pp[PP_TAU], self.period)
-        self.initial = np.array([section["initial.angle"], section["initial.velocity"],
-                                 section["initial.p1"], section["initial.p2"]], dtype=float)
+        self.scenario = Scenario(
+            section["scenario.leak_start"],
+            section["scenario.load_start"],
+            self.pp[PP_CT],
+            self.pp[PP_TAU],
+            self.period,
+        )
+        self.initial = np.array(
+            [
+                section["initial.angle"],
+                section["initial.velocity"],
+                section["initial.p1"],
+                section["initial.p2"],
+            ],
+            dtype=float,
+        )
         v1, v2 = section["volume_1"], section["volume_2"]
         a = section["area"]
         limit = min(v1, v2) / a
         if self.angle_limit >= limit:
-            raise ConfigError(f"plant.limits.angle = {self.angle_limit:g} rad must be below "
-                             f"min(V01, V02)/A = {limit:g} rad, where a chamber volume reaches 0")
+            raise ConfigError(
+                f"plant.limits.angle = {self.angle_limit:g} rad must be below "
+                f"min(V01, V02)/A = {limit:g} rad, where a chamber volume reaches 0"
+            )
         self.x = self.initial.copy()
         self.tick = 0
         self._work = np.zeros((WORK_ROWS, N_STATES))
@@ -233,9 +281,21 @@ class Plant:
     def step(self, u: float) -> None:
         """Hold ``u`` [V] over one period and advance; raises if the state leaves its range."""
         ct, tau = self.disturbances()
-        plant_step(self.x, float(u), ct, tau, self.pp, self.period, self.substeps, self.tol,
-                   self._work, self._jac)
+        plant_step(
+            self.x,
+            float(u),
+            ct,
+            tau,
+            self.pp,
+            self.period,
+            self.substeps,
+            self.tol,
+            self._work,
+            self._jac,
+        )
         self.tick += 1
         if not (np.all(np.isfinite(self.x)) and abs(self.x[0]) < self.angle_limit):
-            raise FloatingPointError(f"plant state left its range at t = {self.time:.4f} s: "
-                                     f"phi = {self.x[0]:.4g} rad (limit {self.angle_limit:g})")
+            raise FloatingPointError(
+                f"plant state left its range at t = {self.time:.4f} s: "
+                f"phi = {self.x[0]:.4g} rad (limit {self.angle_limit:g})"
+            )

@@ -21,12 +21,22 @@ __all__ = ["main"]
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", action="append", default=[], metavar="FILE",
-                   help="ROS 2 parameter file (repeatable; later files win)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   dest="overrides",
-                   help="override one parameter, e.g. --set controller.bsmc.k=200 "
-                        "(repeatable; applied after the files)")
+    p.add_argument(
+        "--params",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="ROS 2 parameter file (repeatable; later files win)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        dest="overrides",
+        help="override one parameter, e.g. --set controller.bsmc.k=200 "
+        "(repeatable; applied after the files)",
+    )
 
 
 def _config(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
@@ -46,8 +56,14 @@ class _Progress:
         if self.bar is None:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=round(total * self.scale, 3), desc=self.desc, unit=self.unit,
-                            delay=1.0, leave=False, dynamic_ncols=True)
+            self.bar = tqdm(
+                total=round(total * self.scale, 3),
+                desc=self.desc,
+                unit=self.unit,
+                delay=1.0,
+                leave=False,
+                dynamic_ncols=True,
+            )
         self.bar.n = round(done * self.scale, 3)
         self.bar.refresh()
 
@@ -91,8 +107,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config(args, extra)
     profile = _read_profile(args.voltage_profile) if args.voltage_profile else None
     duration = cfg["run"]["duration"]
-    bar = _Progress("simulating", "s", duration / max(round(duration / cfg["plant"]["period"]), 1),
-                    not args.quiet)
+    bar = _Progress(
+        "simulating",
+        "s",
+        duration / max(round(duration / cfg["plant"]["period"]), 1),
+        not args.quiet,
+    )
     try:
         result = simulate(cfg, voltage_profile=profile, progress=bar)
     finally:
@@ -102,9 +122,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not args.quiet:
         sc = metrics["scenarios"]
         e1 = " / ".join(_f(sc[s]["max_abs_e1_deg"]) for s in sc)
-        print(f"{result.law} on {metrics['trajectory']}: RMSE {_f(metrics['rmse_deg'])} deg, "
-              f"max |e1| S1/S2/S3 {e1} deg, max |u| {_f(metrics['max_abs_u_v'])} V "
-              f"({result.wall_time_s:.2f} s wall) -> {out}/")
+        print(
+            f"{result.law} on {metrics['trajectory']}: RMSE {_f(metrics['rmse_deg'])} deg, "
+            f"max |e1| S1/S2/S3 {e1} deg, max |u| {_f(metrics['max_abs_u_v'])} V "
+            f"({result.wall_time_s:.2f} s wall) -> {out}/"
+        )
     if result.stopped_early:
         print(f"warning: {result.stopped_early}", file=sys.stderr)
         return 3
@@ -122,14 +144,22 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     modes = ("noise-off", "noise-on") if args.noise == "both" else (f"noise-{args.noise}",)
     bar = _Progress("reproducing", "run", 1.0, not args.quiet)
     try:
-        summary = reproduce(cfg, Path(args.out), jobs=args.jobs, noise_modes=modes,
-                            figures=not args.no_plots, progress=bar)
+        summary = reproduce(
+            cfg,
+            Path(args.out),
+            jobs=args.jobs,
+            noise_modes=modes,
+            figures=not args.no_plots,
+            progress=bar,
+        )
     finally:
         bar.close()
     failed = [c for c in summary["checks"] if not c["passed"]]
     if not args.quiet:
         for c in summary["checks"]:
-            print(f"{'PASS' if c['passed'] else 'FAIL'}  [{c['noise']}] {c['check']}: {c['detail']}")
+            print(
+                f"{'PASS' if c['passed'] else 'FAIL'}  [{c['noise']}] {c['check']}: {c['detail']}"
+            )
         print(f"report: {Path(args.out) / 'report.md'} ({summary['elapsed_s']:.1f} s)")
     return 4 if failed and args.strict else 0
 
@@ -142,34 +172,56 @@ def cmd_config(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="ehs", description="EHPS control stack: offline engine, paper reproduction, tools.")
+        prog="ehs", description="EHPS control stack: offline engine, paper reproduction, tools."
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("simulate", help="one closed-loop (or open-loop) run",
-                       description="Run one simulation and write metrics.json, timeseries.csv, "
-                                   "params.yaml and PNG plots into --out.")
+    p = sub.add_parser(
+        "simulate",
+        help="one closed-loop (or open-loop) run",
+        description="Run one simulation and write metrics.json, timeseries.csv, "
+        "params.yaml and PNG plots into --out.",
+    )
     p.add_argument("--law", choices=LAW_NAMES, help="control law (default: controller.law)")
-    p.add_argument("--trajectory", choices=TRAJECTORY_KINDS,
-                   help="reference (default: trajectory.kind); low/high = the paper's sines")
+    p.add_argument(
+        "--trajectory",
+        choices=TRAJECTORY_KINDS,
+        help="reference (default: trajectory.kind); low/high = the paper's sines",
+    )
     p.add_argument("--duration", type=float, help="run length [s] (default: run.duration)")
     p.add_argument("--seed", type=int, help="noise seed (default: plant.noise.seed)")
     p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
-    p.add_argument("--voltage-profile", metavar="CSV",
-                   help="drive the plant open loop from a t,u table (zero-order hold)")
-    p.add_argument("--every", type=int, default=10, metavar="N",
-                   help="write every N-th tick to timeseries.csv (default 10 = 1 kHz; 1 = all)")
+    p.add_argument(
+        "--voltage-profile",
+        metavar="CSV",
+        help="drive the plant open loop from a t,u table (zero-order hold)",
+    )
+    p.add_argument(
+        "--every",
+        type=int,
+        default=10,
+        metavar="N",
+        help="write every N-th tick to timeseries.csv (default 10 = 1 kHz; 1 = all)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     _add_config_args(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("reproduce", help="the paper's Tables 4-5 and Figures 3-10",
-                       description="Run C0-C4 on both trajectories with noise off and on; write "
-                                   "report.md, tables.json, per-run metrics and figures.")
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's Tables 4-5 and Figures 3-10",
+        description="Run C0-C4 on both trajectories with noise off and on; write "
+        "report.md, tables.json, per-run metrics and figures.",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--noise", choices=("both", "off", "on"), default="both",
-                   help="which noise settings to run (default both)")
+    p.add_argument(
+        "--noise",
+        choices=("both", "off", "on"),
+        default="both",
+        help="which noise settings to run (default both)",
+    )
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--strict", action="store_true", help="exit 4 if an expected outcome fails")
@@ -177,8 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("config", help="print the effective parameters as a ROS 2 parameter file",
-                       description="Validate --params/--set and print the merged parameters.")
+    p = sub.add_parser(
+        "config",
+        help="print the effective parameters as a ROS 2 parameter file",
+        description="Validate --params/--set and print the merged parameters.",
+    )
     _add_config_args(p)
     p.set_defaults(func=cmd_config)
     return parser

@@ -30,7 +30,9 @@ def write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 1) -> int
     return int(data.shape[0])
 
 
-def write_run(result: RunResult, out_dir: Path, *, every: int = 10, plots: bool = True) -> dict[str, Any]:
+def write_run(
+    result: RunResult, out_dir: Path, *, every: int = 10, plots: bool = True
+) -> dict[str, Any]:
     """Write everything about ``result`` into ``out_dir``; returns the metrics."""
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics = result.metrics()

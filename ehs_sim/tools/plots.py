@@ -18,14 +18,23 @@ import numpy as np  # noqa: E402
 
 from ehs_control.core import model  # noqa: E402
 
-
 __all__ = ["plot_reproduction", "plot_run"]
 
 Columns = Mapping[str, np.ndarray]
-LAW_LABELS = {"model-bsc": "C0 model-based BSC", "pid": "C1 PID", "eso-bsmc": "C2 ESO-BSMC",
-              "dual-eso-bsmc": "C3 dual-ESO BSMC", "ofnbsmc": "C4 OF-NBSMC (proposed)"}
-LAW_COLORS = {"model-bsc": "k", "pid": "tab:red", "eso-bsmc": "tab:orange",
-              "dual-eso-bsmc": "tab:green", "ofnbsmc": "tab:blue"}
+LAW_LABELS = {
+    "model-bsc": "C0 model-based BSC",
+    "pid": "C1 PID",
+    "eso-bsmc": "C2 ESO-BSMC",
+    "dual-eso-bsmc": "C3 dual-ESO BSMC",
+    "ofnbsmc": "C4 OF-NBSMC (proposed)",
+}
+LAW_COLORS = {
+    "model-bsc": "k",
+    "pid": "tab:red",
+    "eso-bsmc": "tab:orange",
+    "dual-eso-bsmc": "tab:green",
+    "ofnbsmc": "tab:blue",
+}
 
 
 def _switches(ax: Any, switches: Sequence[float]) -> None:
@@ -53,14 +62,17 @@ def plot_run(result: Any, out_dir: Path, every: int = 5) -> list[Path]:
     for ax in axs:
         _switches(ax, switches)
         ax.grid(alpha=0.3)
-    axs[0].set_title(f"{LAW_LABELS.get(result.law, result.law)}, trajectory "
-                     f"{result.trajectory['kind']}")
+    axs[0].set_title(
+        f"{LAW_LABELS.get(result.law, result.law)}, trajectory {result.trajectory['kind']}"
+    )
     fig.tight_layout()
     paths = [out_dir / "tracking.png"]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
     if "x2h" in c and np.any(np.isfinite(c["x2h"])):
-        f2_true = model.f2(np.ascontiguousarray(c["w"]), model.physical_vector(result.config["plant"]))
+        f2_true = model.f2(
+            np.ascontiguousarray(c["w"]), model.physical_vector(result.config["plant"])
+        )
         fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
         axs[0].plot(t, c["w"], lw=1, label="true w")
         axs[0].plot(t, c["x2h"], lw=0.8, label=r"$\hat x_2$")
@@ -86,12 +98,22 @@ def plot_run(result: Any, out_dir: Path, every: int = 5) -> list[Path]:
     return paths
 
 
-def _overlay(traces: Mapping[str, Columns], laws: Sequence[str], quantity: str, ylabel: str,
-             title: str, path: Path, switches: Sequence[float], *, log: bool = False,
-             truth: tuple[str, Columns, str] | None = None) -> Path:
+def _overlay(
+    traces: Mapping[str, Columns],
+    laws: Sequence[str],
+    quantity: str,
+    ylabel: str,
+    title: str,
+    path: Path,
+    switches: Sequence[float],
+    *,
+    log: bool = False,
+    truth: tuple[str, Columns, str] | None = None,
+) -> Path:
     """One panel per law (shared x) of ``quantity`` for the given laws."""
-    fig, axs = plt.subplots(len(laws), 1, figsize=(10, 2.2 * len(laws) + 0.8), sharex=True,
-                            squeeze=False)
+    fig, axs = plt.subplots(
+        len(laws), 1, figsize=(10, 2.2 * len(laws) + 0.8), sharex=True, squeeze=False
+    )
     for ax, law in zip(axs[:, 0], laws, strict=True):
         c = traces[law]
         if truth is not None:
@@ -112,10 +134,13 @@ def _overlay(traces: Mapping[str, Columns], laws: Sequence[str], quantity: str, 
     return path
 
 
-def plot_reproduction(traces: Mapping[tuple[str, str], Columns],
-                      table: Mapping[tuple[str, str], Mapping[str, Any]],
-                      paper: Mapping[tuple[str, str], Mapping[str, Any]], out_dir: Path,
-                      switches: Sequence[float]) -> list[Path]:
+def plot_reproduction(
+    traces: Mapping[tuple[str, str], Columns],
+    table: Mapping[tuple[str, str], Mapping[str, Any]],
+    paper: Mapping[tuple[str, str], Mapping[str, Any]],
+    out_dir: Path,
+    switches: Sequence[float],
+) -> list[Path]:
     """Figures 3-10 in spirit: tracking, errors, estimates against C0, controls, RMSE bars.
 
     ``traces[(trajectory, law)]`` are decimated columns with derived ``e1_deg``/``e2_deg_s``;
@@ -131,39 +156,95 @@ def plot_reproduction(traces: Mapping[tuple[str, str], Columns],
         obs = [law for law in observer_laws if law in tr]
         c0 = tr.get("model-bsc")
         tag = f"{traj} frequency"
-        paths.append(_overlay(tr, laws, "e1_deg", "$e_1$ [deg]",
-                              f"Fig. 3: angle tracking error, {tag}", out_dir / f"fig3_e1_{traj}.png",
-                              switches))
-        paths.append(_overlay(tr, laws, "e2_deg_s", "$e_2$ [deg/s]",
-                              f"Fig. 4: velocity tracking error, {tag}",
-                              out_dir / f"fig4_e2_{traj}.png", switches))
+        paths.append(
+            _overlay(
+                tr,
+                laws,
+                "e1_deg",
+                "$e_1$ [deg]",
+                f"Fig. 3: angle tracking error, {tag}",
+                out_dir / f"fig3_e1_{traj}.png",
+                switches,
+            )
+        )
+        paths.append(
+            _overlay(
+                tr,
+                laws,
+                "e2_deg_s",
+                "$e_2$ [deg/s]",
+                f"Fig. 4: velocity tracking error, {tag}",
+                out_dir / f"fig4_e2_{traj}.png",
+                switches,
+            )
+        )
         if c0 is not None and obs:
-            paths.append(_overlay(tr, obs, "xe2h", r"$\hat x_{e2}$", f"Fig. 5: lumped matched "
-                                  f"uncertainty estimate vs C0's ideal $f_3$, {tag}",
-                                  out_dir / f"fig5_xe2_{traj}.png", switches,
-                                  truth=("xe2h", c0, "ideal (C0)")))
-            paths.append(_overlay(tr, obs, "x3h", r"$\hat x_3$ [rad/s$^2$]",
-                                  f"Fig. 6: active torque estimate vs C0's $x_3$, {tag}",
-                                  out_dir / f"fig6_x3_{traj}.png", switches,
-                                  truth=("x3h", c0, "ideal (C0)")))
-            paths.append(_overlay(tr, [law for law in obs if law != "eso-bsmc"], "xe1h",
-                                  r"$\hat x_{e1}$ [rad/s$^2$]",
-                                  f"Fig. 7-8: mismatched disturbance estimate vs C0's $d_2$, {tag}",
-                                  out_dir / f"fig7_xe1_{traj}.png", switches,
-                                  truth=("xe1h", c0, "ideal $d_2$ (C0)")))
+            paths.append(
+                _overlay(
+                    tr,
+                    obs,
+                    "xe2h",
+                    r"$\hat x_{e2}$",
+                    f"Fig. 5: lumped matched uncertainty estimate vs C0's ideal $f_3$, {tag}",
+                    out_dir / f"fig5_xe2_{traj}.png",
+                    switches,
+                    truth=("xe2h", c0, "ideal (C0)"),
+                )
+            )
+            paths.append(
+                _overlay(
+                    tr,
+                    obs,
+                    "x3h",
+                    r"$\hat x_3$ [rad/s$^2$]",
+                    f"Fig. 6: active torque estimate vs C0's $x_3$, {tag}",
+                    out_dir / f"fig6_x3_{traj}.png",
+                    switches,
+                    truth=("x3h", c0, "ideal (C0)"),
+                )
+            )
+            paths.append(
+                _overlay(
+                    tr,
+                    [law for law in obs if law != "eso-bsmc"],
+                    "xe1h",
+                    r"$\hat x_{e1}$ [rad/s$^2$]",
+                    f"Fig. 7-8: mismatched disturbance estimate vs C0's $d_2$, {tag}",
+                    out_dir / f"fig7_xe1_{traj}.png",
+                    switches,
+                    truth=("xe1h", c0, "ideal $d_2$ (C0)"),
+                )
+            )
             if "ofnbsmc" in tr:
-                paths.append(_overlay(tr, ["ofnbsmc"], "f2h", r"$\hat f_2$ [rad/s$^2$]",
-                                      f"Fig. 7: RBF friction estimate vs C0's true $f_2$, {tag}",
-                                      out_dir / f"fig7_f2_{traj}.png", switches,
-                                      truth=("f2h", c0, "true $f_2$ (C0)")))
-        paths.append(_overlay(tr, [*laws, *(["model-bsc"] if c0 is not None else [])], "u",
-                              "u [V]", f"Fig. 9: control signals, {tag}",
-                              out_dir / f"fig9_u_{traj}.png", switches))
+                paths.append(
+                    _overlay(
+                        tr,
+                        ["ofnbsmc"],
+                        "f2h",
+                        r"$\hat f_2$ [rad/s$^2$]",
+                        f"Fig. 7: RBF friction estimate vs C0's true $f_2$, {tag}",
+                        out_dir / f"fig7_f2_{traj}.png",
+                        switches,
+                        truth=("f2h", c0, "true $f_2$ (C0)"),
+                    )
+                )
+        paths.append(
+            _overlay(
+                tr,
+                [*laws, *(["model-bsc"] if c0 is not None else [])],
+                "u",
+                "u [V]",
+                f"Fig. 9: control signals, {tag}",
+                out_dir / f"fig9_u_{traj}.png",
+                switches,
+            )
+        )
     # Fig. 10: RMSE bars, ours vs the paper's first column, log scale.
     fig, axs = plt.subplots(1, len(trajs), figsize=(6 * len(trajs), 4), squeeze=False)
     for ax, traj in zip(axs[0], trajs, strict=True):
-        laws = [law for law in ("pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc")
-                if (traj, law) in table]
+        laws = [
+            law for law in ("pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc") if (traj, law) in table
+        ]
         x = np.arange(len(laws))
         ours = [table[(traj, law)]["rmse_deg"] or np.nan for law in laws]
         theirs = [paper.get((traj, law), {}).get("paper_first_column", np.nan) for law in laws]

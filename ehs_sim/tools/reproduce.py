@@ -43,11 +43,13 @@ def load_paper_tables() -> dict[tuple[str, str], dict[str, Any]]:
     return out
 
 
-def _job(args: tuple[Config, str, str, str]) -> tuple[tuple[str, str, str], dict[str, Any],
-                                                      dict[str, np.ndarray]]:
+def _job(
+    args: tuple[Config, str, str, str],
+) -> tuple[tuple[str, str, str], dict[str, Any], dict[str, np.ndarray]]:
     base, noise, traj, law = args
-    cfg = base.replace({"controller.law": law, "trajectory.kind": traj,
-                        "plant.noise.enabled": NOISE[noise]})
+    cfg = base.replace(
+        {"controller.law": law, "trajectory.kind": traj, "plant.noise.enabled": NOISE[noise]}
+    )
     result = simulate(cfg)
     cols = result.columns()
     trace = {k: cols[k][::TRACE_EVERY].copy() for k in TRACE_COLUMNS}
@@ -66,9 +68,15 @@ def _fmt(x: float | None, digits: int = 4) -> str:
     return "—" if x is None else f"{x:.{digits}g}"
 
 
-def reproduce(base: Config, out_dir: Path, *, jobs: int | None = None,
-              noise_modes: Sequence[str] = ("noise-off", "noise-on"), figures: bool = True,
-              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+def reproduce(
+    base: Config,
+    out_dir: Path,
+    *,
+    jobs: int | None = None,
+    noise_modes: Sequence[str] = ("noise-off", "noise-on"),
+    figures: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
     """Run the study, write the report into ``out_dir`` and return the checks' verdicts."""
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -94,9 +102,12 @@ def reproduce(base: Config, out_dir: Path, *, jobs: int | None = None,
             switches = [windows["S2"]["window_s"][0], windows["S3"]["window_s"][0]]
             jobs_args = []
             for noise in noise_modes:
-                tr = {(tj, law): traces[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS}
-                tab = {(tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES
-                       for law in ALL_LAWS}
+                tr = {
+                    (tj, law): traces[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS
+                }
+                tab = {
+                    (tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS
+                }
                 jobs_args.append((tr, tab, paper, out_dir / "figures" / noise, switches))
             for paths in pool.starmap(_plot, jobs_args):
                 figs += paths
@@ -104,27 +115,49 @@ def reproduce(base: Config, out_dir: Path, *, jobs: int | None = None,
     tables = {"/".join(k): v for k, v in sorted(results.items())}
     write_json(out_dir / "tables.json", {"runs": tables, "checks": checks})
     elapsed = time.perf_counter() - start
-    (out_dir / "report.md").write_text(_report(results, paper, checks, noise_modes, base,
-                                               figs, out_dir, elapsed))
+    (out_dir / "report.md").write_text(
+        _report(results, paper, checks, noise_modes, base, figs, out_dir, elapsed)
+    )
     return {"checks": checks, "elapsed_s": elapsed}
 
 
-def _checks(results: dict[tuple[str, str, str], dict[str, Any]],
-            paper: dict[tuple[str, str], dict[str, Any]],
-            noise_modes: Sequence[str]) -> list[dict[str, Any]]:
+def _checks(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    noise_modes: Sequence[str],
+) -> list[dict[str, Any]]:
     """The issue's expected outcomes, each with a verdict and the numbers behind it."""
     out = []
     for noise in noise_modes:
-        unstable = [f"{tj}/{law}" for tj in TRAJECTORIES for law in ALL_LAWS
-                    if not results[(noise, tj, law)]["stable"]]
-        out.append({"noise": noise, "check": "every law stable on both trajectories",
-                    "passed": not unstable, "detail": "unstable: " + ", ".join(unstable)
-                    if unstable else "all 10 runs finished inside the plant's range"})
+        unstable = [
+            f"{tj}/{law}"
+            for tj in TRAJECTORIES
+            for law in ALL_LAWS
+            if not results[(noise, tj, law)]["stable"]
+        ]
+        out.append(
+            {
+                "noise": noise,
+                "check": "every law stable on both trajectories",
+                "passed": not unstable,
+                "detail": "unstable: " + ", ".join(unstable)
+                if unstable
+                else "all 10 runs finished inside the plant's range",
+            }
+        )
         for tj in TRAJECTORIES:
             rm = [results[(noise, tj, law)]["rmse_deg"] for law in reversed(PAPER_LAWS)]
-            ok = all(a is not None and b is not None and a < b for a, b in zip(rm, rm[1:]))
-            out.append({"noise": noise, "check": f"RMSE C4 < C3 < C2 < C1 ({tj})", "passed": ok,
-                        "detail": " < ".join(f"{_fmt(r)}" for r in rm)})
+            ok = all(
+                a is not None and b is not None and a < b for a, b in zip(rm, rm[1:], strict=False)
+            )
+            out.append(
+                {
+                    "noise": noise,
+                    "check": f"RMSE C4 < C3 < C2 < C1 ({tj})",
+                    "passed": ok,
+                    "detail": " < ".join(f"{_fmt(r)}" for r in rm),
+                }
+            )
             ratios = []
             ok = True
             for sc in ("S1", "S2", "S3"):
@@ -133,36 +166,62 @@ def _checks(results: dict[tuple[str, str, str], dict[str, Any]],
                 r = None if ours is None else ours / theirs
                 ok &= r is not None and 1 / 3 <= r <= 3
                 ratios.append(f"{sc} {_fmt(r, 3)}")
-            out.append({"noise": noise, "check": f"C4 max e1 within 3x of the paper ({tj})",
-                        "passed": bool(ok), "detail": "ours/paper: " + ", ".join(ratios)})
+            out.append(
+                {
+                    "noise": noise,
+                    "check": f"C4 max e1 within 3x of the paper ({tj})",
+                    "passed": bool(ok),
+                    "detail": "ours/paper: " + ", ".join(ratios),
+                }
+            )
     return out
 
 
-def _report(results: dict[tuple[str, str, str], dict[str, Any]],
-            paper: dict[tuple[str, str], dict[str, Any]], checks: list[dict[str, Any]],
-            noise_modes: Sequence[str], base: Config, figs: list[Path], out_dir: Path,
-            elapsed: float) -> str:
+def _report(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    checks: list[dict[str, Any]],
+    noise_modes: Sequence[str],
+    base: Config,
+    figs: list[Path],
+    out_dir: Path,
+    elapsed: float,
+) -> str:
     lines = ["# Reproduction of Dang, Do, Truong (Machines 2024) Tables 4-5", ""]
     p = base["plant"]
-    lines += [f"Generated by `ehs reproduce` in {elapsed:.1f} s. Plant step: SDIRK3, "
-              f"{p['integrator.substeps']} substeps per {p['period']:g} s period; noise power "
-              f"{p['noise.power']:g} rad^2 s (std {np.sqrt(p['noise.power'] / p['noise.sample_time']):.2g} rad) "
-              f"when on; C4 ESO f2h mode `{base['controller']['eso.f2h_mode']}`, "
-              f"slope term in dx3d: {base['controller']['rbf.slope_in_dx3d']}.", "",
-              "Errors are true-state errors (e1 = phi - yd in deg, e2 = w - yd' in deg/s). "
-              "Windows: S1 [1, 6) s, S2 [6, 12) s, S3 [12, 20] s. 'max' columns include the "
-              "transient right after each switch; '(steady)' leaves out its first 0.5 s.", "",
-              "## Checks", "", "| noise | check | verdict | numbers |", "|---|---|---|---|"]
+    lines += [
+        f"Generated by `ehs reproduce` in {elapsed:.1f} s. Plant step: SDIRK3, "
+        f"{p['integrator.substeps']} substeps per {p['period']:g} s period; noise power "
+        f"{p['noise.power']:g} rad^2 s "
+        f"(std {np.sqrt(p['noise.power'] / p['noise.sample_time']):.2g} rad) "
+        f"when on; C4 ESO f2h mode `{base['controller']['eso.f2h_mode']}`, "
+        f"slope term in dx3d: {base['controller']['rbf.slope_in_dx3d']}.",
+        "",
+        "Errors are true-state errors (e1 = phi - yd in deg, e2 = w - yd' in deg/s). "
+        "Windows: S1 [1, 6) s, S2 [6, 12) s, S3 [12, 20] s. 'max' columns include the "
+        "transient right after each switch; '(steady)' leaves out its first 0.5 s.",
+        "",
+        "## Checks",
+        "",
+        "| noise | check | verdict | numbers |",
+        "|---|---|---|---|",
+    ]
     for c in checks:
-        lines.append(f"| {c['noise']} | {c['check']} | {'PASS' if c['passed'] else 'FAIL'} | "
-                     f"{c['detail']} |")
+        lines.append(
+            f"| {c['noise']} | {c['check']} | {'PASS' if c['passed'] else 'FAIL'} | {c['detail']} |"
+        )
     for noise in noise_modes:
         for tj, table in (("low", "Table 4"), ("high", "Table 5")):
-            lines += ["", f"## {table} ({tj} frequency, T = {4 if tj == 'low' else 2} s), {noise}",
-                      "", "Each cell: ours / paper.", "",
-                      "| law | RMSE [deg] | max e1 S1 | max e1 S2 | max e1 S3 | max e2 S1 | "
-                      "max e2 S2 | max e2 S3 | max e2 S2/S3 (steady) | max abs u [V] |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
+            lines += [
+                "",
+                f"## {table} ({tj} frequency, T = {4 if tj == 'low' else 2} s), {noise}",
+                "",
+                "Each cell: ours / paper.",
+                "",
+                "| law | RMSE [deg] | max e1 S1 | max e1 S2 | max e1 S3 | max e2 S1 | "
+                "max e2 S2 | max e2 S3 | max e2 S2/S3 (steady) | max abs u [V] |",
+                "|---|---|---|---|---|---|---|---|---|---|",
+            ]
             for law in ALL_LAWS:
                 m = results[(noise, tj, law)]
                 pr = paper.get((tj, law))
@@ -171,22 +230,39 @@ def _report(results: dict[tuple[str, str, str], dict[str, Any]],
                 def cell(ours: float | None, theirs: float | None) -> str:
                     return _fmt(ours) if theirs is None else f"{_fmt(ours)} / {_fmt(theirs)}"
 
-                row = [f"{C_NAME[law]} {law}" + ("" if m["stable"] else " (UNSTABLE)"),
-                       cell(m["rmse_deg"], pr and pr["paper_first_column"])]
+                row = [
+                    f"{C_NAME[law]} {law}" + ("" if m["stable"] else " (UNSTABLE)"),
+                    cell(m["rmse_deg"], pr and pr["paper_first_column"]),
+                ]
                 for q in ("max_abs_e1_deg", "max_abs_e2_deg_s"):
                     for s in ("S1", "S2", "S3"):
                         row.append(cell(sc[s][q], pr and pr["scenarios"][s][q]))
-                row.append(f"{_fmt(sc['S2']['max_abs_e2_deg_s_steady'])} / "
-                           f"{_fmt(sc['S3']['max_abs_e2_deg_s_steady'])}")
+                row.append(
+                    f"{_fmt(sc['S2']['max_abs_e2_deg_s_steady'])} / "
+                    f"{_fmt(sc['S3']['max_abs_e2_deg_s_steady'])}"
+                )
                 row.append(_fmt(m["max_abs_u_v"]))
                 lines.append("| " + " | ".join(row) + " |")
             rm = {law: results[(noise, tj, law)]["rmse_deg"] for law in PAPER_LAWS}
             pr_rm = {law: paper[(tj, law)]["paper_first_column"] for law in PAPER_LAWS}
-            lines += ["", "RMSE ratios to C4, ours (paper): " + ", ".join(
-                f"{C_NAME[law]}/C4 = {_fmt(_ratio(rm[law], rm['ofnbsmc']), 3)} "
-                f"({pr_rm[law] / pr_rm['ofnbsmc']:.3g})" for law in PAPER_LAWS[:-1])]
-    lines += ["", "## Where we differ from the paper, and why we think so", "",
-              *_discussion(results, paper, noise_modes), "", "## Figures", ""]
+            lines += [
+                "",
+                "RMSE ratios to C4, ours (paper): "
+                + ", ".join(
+                    f"{C_NAME[law]}/C4 = {_fmt(_ratio(rm[law], rm['ofnbsmc']), 3)} "
+                    f"({pr_rm[law] / pr_rm['ofnbsmc']:.3g})"
+                    for law in PAPER_LAWS[:-1]
+                ),
+            ]
+    lines += [
+        "",
+        "## Where we differ from the paper, and why we think so",
+        "",
+        *_discussion(results, paper, noise_modes),
+        "",
+        "## Figures",
+        "",
+    ]
     lines += [f"![{f.stem}]({f.relative_to(out_dir).as_posix()})" for f in figs]
     return "\n".join(lines) + "\n"
 
@@ -195,9 +271,11 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
-def _discussion(results: dict[tuple[str, str, str], dict[str, Any]],
-                paper: dict[tuple[str, str], dict[str, Any]],
-                noise_modes: Sequence[str]) -> list[str]:
+def _discussion(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    noise_modes: Sequence[str],
+) -> list[str]:
     noise = noise_modes[0]
     out = []
     c1 = results[(noise, "low", "pid")]["rmse_deg"]
@@ -207,7 +285,8 @@ def _discussion(results: dict[tuple[str, str, str], dict[str, Any]],
         "angle error: an RMSE never exceeds the largest error, and C1's 17.4 deg (low) and "
         "48.3 deg (high) exceed its own max e1 of 12.1 and 15.2 deg. Ours is the plain RMSE "
         f"(C1 {_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency), so compare the ratios between "
-        "laws, as the spec advises.")
+        "laws, as the spec advises."
+    )
     e2_s2 = results[(noise, "low", "ofnbsmc")]["scenarios"]["S2"]
     out.append(
         "- **Velocity error maxima.** Our max e2 in S2/S3 is dominated by the first "
@@ -219,23 +298,27 @@ def _discussion(results: dict[tuple[str, str, str], dict[str, Any]],
         "observer needs a few ms to absorb. The paper's e2 maxima (C4: 1.3 deg/s) look like "
         "steady-state ranges, as its text says ('in the steady state'); compare with our "
         "'(steady)' column, which is within a factor of 2 of the paper for C1-C3 but 3.5-6x "
-        "above it for C4. The remaining peaks sit at the velocity reversals (t = 1, 3, 5, ... s at low "
+        "above it for C4. The remaining peaks sit at the velocity reversals (t = 1, 3, 5, ... s "
+        "at low "
         "frequency), where the Coulomb torque flips by 2 b2 = 20 N m within microseconds "
         "(tanh(1e4 w)) and, once leakage is on, the leakage flow reverses with P1 - P2; a "
         "21-node network fed with the ESO's velocity cannot follow that step (test_rbf.py: "
-        "even the best offline fit is off by ~6 % of the friction near w = 0).")
+        "even the best offline fit is off by ~6 % of the friction near w = 0)."
+    )
     out.append(
         "- **C4's eps1 maxima** are within a factor of about 2 of the paper's (see the checks). "
         "We keep the paper's gains; lambda = 2 makes eps1 converge slowly once s is small, and "
         "the paper's Simulink model (solver, filter, noise power, where f2h enters the ESO) is "
-        "not fully specified, so a factor of 2 is what we expect from a faithful re-implementation.")
+        "not fully specified, so a factor of 2 is what we expect from a faithful re-implementation."
+    )
     out.append(
         "- **f2h in ESO-1.** With the RBF estimate f2h inside the discrete ESO (eq. 8), the "
         "tanh(1000 x2h) feature makes d f2h/d x2h reach ~5e4 1/s once the weights learn the "
         "Coulomb step; forward Euler at 1e-4 s is then unstable at high frequency and C4 "
         "diverges (`controller.eso.f2h_mode=explicit`; the linearly implicit variant "
         "`semi_implicit` does not cure it). We leave f2h out of ESO-1 (`omit`, the default): "
-        "x3h then absorbs the friction, and the law still compensates it through x3d.")
+        "x3h then absorbs the friction, and the law still compensates it through x3d."
+    )
     out.append(
         "- **Noise.** The paper gives no noise power. At our default (std 3.2e-6 rad, a 19-bit "
         "encoder class) every law is stable; at 1e-13 rad^2 s (std 3.2e-5 rad, 16-bit class) C4 "
@@ -243,5 +326,6 @@ def _discussion(results: dict[tuple[str, str, str], dict[str, Any]],
         "term (d f2h/d x2h) dx2 of the analytic dx3d turns it into voltage spikes of thousands of "
         "volts. `controller.rbf.slope_in_dx3d=false` drops that term; C4 then stays stable "
         "at 1e-13 and its tracking at the default noise is unchanged to within a few percent, "
-        "with much smaller voltage peaks. For hardware we recommend it.")
+        "with much smaller voltage peaks. For hardware we recommend it."
+    )
     return out

@@ -44,7 +44,7 @@ def test_analytic_dx3d_matches_a_finite_difference_along_the_observer_model(law:
     def pack(t: float, z: np.ndarray) -> np.ndarray:
         xs = np.zeros(XS_SIZE)
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H] = z[0], z[1], x3h(t)
-        xs[XS_W:XS_W + N_NODES] = z[2:]
+        xs[XS_W : XS_W + N_NODES] = z[2:]
         ref = TRAJ.sample(t)[0]
         s = (z[1] - ref[1]) + lam * (z[0] - ref[0])
         xs[XS_V] = xe1 - om * s  # so that xe1h = v + omega s = xe1
@@ -71,7 +71,9 @@ def test_analytic_dx3d_matches_a_finite_difference_along_the_observer_model(law:
     d = 1e-6
     for t in np.linspace(0.05, 0.29, 7):
         analytic = evaluate(t, sol.sol(t))[0][E_DX3D]
-        fd = (evaluate(t + d, sol.sol(t + d))[0][E_X3D] - evaluate(t - d, sol.sol(t - d))[0][E_X3D]) / (2 * d)
+        fd = (
+            evaluate(t + d, sol.sol(t + d))[0][E_X3D] - evaluate(t - d, sol.sol(t - d))[0][E_X3D]
+        ) / (2 * d)
         assert analytic == pytest.approx(fd, rel=1e-5, abs=1e-3), t
 
 
@@ -112,8 +114,11 @@ def test_pid_is_the_textbook_discrete_pid() -> None:
 
 
 def test_saturation_clips_and_observers_see_the_clipped_voltage() -> None:
-    c = defaults()["controller"] | {"law": "eso-bsmc", "saturation.enabled": True,
-                                    "saturation.voltage": 5.0}
+    c = defaults()["controller"] | {
+        "law": "eso-bsmc",
+        "saturation.enabled": True,
+        "saturation.voltage": 5.0,
+    }
     ctl = Controller(c, 0.8)
     ref = np.array([0.5, 0.0, 0.0, 0.0])
     u = ctl.step(0.0, 0.0, ref)

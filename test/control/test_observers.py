@@ -19,9 +19,12 @@ def _linear_map(step, n: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("alpha", [200.0, 800.0, 3000.0])
-def test_eso1_discrete_characteristic_polynomial_is_euler_of_s_plus_alpha_to_the_4(alpha: float) -> None:
-    a_d = _linear_map(lambda a, b, c, d: eso1_step(a, b, c, d, 0.0, 0.0, 1836.0, 0.0, 0.0,
-                                                    alpha, H), 4)
+def test_eso1_discrete_characteristic_polynomial_is_euler_of_s_plus_alpha_to_the_4(
+    alpha: float,
+) -> None:
+    a_d = _linear_map(
+        lambda a, b, c, d: eso1_step(a, b, c, d, 0.0, 0.0, 1836.0, 0.0, 0.0, alpha, H), 4
+    )
     # Forward Euler maps s -> (z - 1)/h, so (s + alpha)^4 becomes (z - (1 - alpha h))^4.
     expected = np.poly(np.full(4, 1.0 - alpha * H))
     np.testing.assert_allclose(np.poly(a_d), expected, rtol=0, atol=1e-12)
@@ -43,8 +46,13 @@ def test_eso1_converges_on_a_known_third_order_chain() -> None:
         u = (40.0 * np.sin(2 * np.pi * t) - d) / g  # keeps the chain bounded; d stays unknown
         est = eso1_step(*est, x[0], u, g, 0.0, 0.0, alpha, H)
         j = g * u + d  # exact integration of the chain over one period, jerk held
-        x = np.array([x[0] + H * x[1] + H**2 / 2 * x[2] + H**3 / 6 * j,
-                      x[1] + H * x[2] + H**2 / 2 * j, x[2] + H * j])
+        x = np.array(
+            [
+                x[0] + H * x[1] + H**2 / 2 * x[2] + H**3 / 6 * j,
+                x[1] + H * x[2] + H**2 / 2 * j,
+                x[2] + H * j,
+            ]
+        )
     assert abs(x[2]) > 1.0  # the test signal is not trivially zero
     assert est[0] == pytest.approx(x[0], abs=1e-8)
     assert est[1] == pytest.approx(x[1], rel=1e-4)
@@ -59,7 +67,12 @@ def test_disturbance_observer_recovers_a_constant_mismatched_disturbance() -> No
     rng = np.random.default_rng(1)
     for k in range(int(0.3 / H)):  # 15 time constants
         t = k * H
-        x3h, f2h, ydd, eps2 = 5 * np.sin(9 * t), -3 + np.cos(4 * t), 2 * np.sin(t), rng.normal(0, 0.1)
+        x3h, f2h, ydd, eps2 = (
+            5 * np.sin(9 * t),
+            -3 + np.cos(4 * t),
+            2 * np.sin(t),
+            rng.normal(0, 0.1),
+        )
         v = disturbance_observer_step(v, s, x3h, f2h, ydd, eps2, lam, omega, H)
         s += H * (x3h + f2h + xe1 - ydd + lam * eps2)
     assert v + omega * s == pytest.approx(xe1, rel=1e-3)

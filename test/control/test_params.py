@@ -28,8 +28,14 @@ def test_paper_gains_are_the_defaults() -> None:
 
 
 def test_overrides_read_yaml_values_including_bare_exponents() -> None:
-    cfg = load_config([], ["plant.noise.power=1e-13", "controller.saturation.enabled=true",
-                           "trajectory.multisine.periods=[2, 1]"])
+    cfg = load_config(
+        [],
+        [
+            "plant.noise.power=1e-13",
+            "controller.saturation.enabled=true",
+            "trajectory.multisine.periods=[2, 1]",
+        ],
+    )
     assert cfg.get("plant.noise.power") == pytest.approx(1e-13)
     assert cfg.get("controller.saturation.enabled") is True
     assert cfg.get("trajectory.multisine.periods") == [2.0, 1.0]
@@ -39,17 +45,23 @@ def test_ros_style_override_spelling_is_accepted() -> None:
     assert parse_override("controller.bsmc.k:=200") == ("controller.bsmc.k", 200)
 
 
-@pytest.mark.parametrize(("override", "message"), [
-    ("controller.bsmc.kk=1", r"unknown parameter 'controller\.bsmc\.kk'"),
-    ("controller.bsmc.k=-5", r"controller\.bsmc\.k = -5 is outside the allowed range \[0, inf\)"),
-    ("controller.law=lqr", r"controller\.law must be one of 'ofnbsmc'"),
-    ("controller.eso.alpha=fast", r"controller\.eso\.alpha must be a number"),
-    ("plant.integrator.substeps=2.5", r"plant\.integrator\.substeps must be an integer"),
-    ("plant.noise.enabled=1", r"plant\.noise\.enabled must be a bool"),
-    ("pump.beta=1", r"unknown section 'pump'"),
-    ("controller.eso.alpha=.nan", r"controller\.eso\.alpha must be finite"),
-    ("beta=1", r"must start with a section"),
-])
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("controller.bsmc.kk=1", r"unknown parameter 'controller\.bsmc\.kk'"),
+        (
+            "controller.bsmc.k=-5",
+            r"controller\.bsmc\.k = -5 is outside the allowed range \[0, inf\)",
+        ),
+        ("controller.law=lqr", r"controller\.law must be one of 'ofnbsmc'"),
+        ("controller.eso.alpha=fast", r"controller\.eso\.alpha must be a number"),
+        ("plant.integrator.substeps=2.5", r"plant\.integrator\.substeps must be an integer"),
+        ("plant.noise.enabled=1", r"plant\.noise\.enabled must be a bool"),
+        ("pump.beta=1", r"unknown section 'pump'"),
+        ("controller.eso.alpha=.nan", r"controller\.eso\.alpha must be finite"),
+        ("beta=1", r"must start with a section"),
+    ],
+)
 def test_invalid_overrides_name_the_key(override: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_config([], [override])

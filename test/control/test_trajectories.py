@@ -35,7 +35,9 @@ def test_point_to_point_is_continuous_to_the_third_derivative_and_reaches_waypoi
     left, right = traj.sample(knots - eps), traj.sample(knots + eps)
     np.testing.assert_allclose(left, right, atol=1e-6)
     np.testing.assert_allclose(traj.sample([1.25, 1.4, 2.5, 9.0])[:, 0], [0.4, 0.4, -0.3, -0.3])
-    assert traj.peak_speed() == pytest.approx(np.max(np.abs(traj.sample(np.linspace(0, 3, 30001))[:, 1])), rel=1e-4)
+    assert traj.peak_speed() == pytest.approx(
+        np.max(np.abs(traj.sample(np.linspace(0, 3, 30001))[:, 1])), rel=1e-4
+    )
 
 
 def test_paper_presets() -> None:

@@ -14,15 +14,28 @@ from ehs_sim.core.plant import Plant
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_engine_equals_a_step_by_step_loop_of_the_node_objects(law: str) -> None:
     """The compiled loop and Plant/Controller/NoiseSource stepped from Python agree bit for bit."""
-    cfg = load_config([], [f"controller.law={law}", "run.duration=0.3", "plant.noise.seed=7",
-                           "plant.noise.power=1e-14"])
+    cfg = load_config(
+        [],
+        [
+            f"controller.law={law}",
+            "run.duration=0.3",
+            "plant.noise.seed=7",
+            "plant.noise.power=1e-14",
+        ],
+    )
     run = simulate(cfg)
     plant = Plant(cfg["plant"])
     traj = trajectory_from_config(cfg["trajectory"])
     ctl = Controller(cfg["controller"], traj.peak_speed())
     p = cfg["plant"]
-    noise = NoiseSource(p["noise.enabled"], p["noise.power"], p["noise.sample_time"],
-                        p["noise.seed"], plant.period, run.t.size)
+    noise = NoiseSource(
+        p["noise.enabled"],
+        p["noise.power"],
+        p["noise.sample_time"],
+        p["noise.seed"],
+        plant.period,
+        run.t.size,
+    )
     for k in range(run.t.size):
         y = plant.x[0] + noise.at_tick(k)
         u = ctl.step(plant.time, y, traj.sample(plant.time)[0], plant.truth())
@@ -36,9 +49,17 @@ def test_engine_equals_a_step_by_step_loop_of_the_node_objects(law: str) -> None
 @pytest.mark.parametrize("noise", [False, True], ids=["noise-off", "noise-on"])
 @pytest.mark.parametrize("trajectory", ["low", "high"])
 @pytest.mark.parametrize("law", LAW_NAMES)
-def test_every_law_is_stable_over_the_three_scenarios(law: str, trajectory: str, noise: bool) -> None:
-    cfg = load_config([], [f"controller.law={law}", f"trajectory.kind={trajectory}",
-                           f"plant.noise.enabled={str(noise).lower()}"])
+def test_every_law_is_stable_over_the_three_scenarios(
+    law: str, trajectory: str, noise: bool
+) -> None:
+    cfg = load_config(
+        [],
+        [
+            f"controller.law={law}",
+            f"trajectory.kind={trajectory}",
+            f"plant.noise.enabled={str(noise).lower()}",
+        ],
+    )
     m = simulate(cfg).metrics()
     assert m["stable"] and m["finite"]
     # Bounds an order of magnitude above what the laws reach, far below an unstable run's.

@@ -33,7 +33,8 @@ def test_rmse_and_window_maxima() -> None:
 
 def test_empty_window_and_non_finite_values_give_strict_json() -> None:
     t = np.array([0.0, 1.0])
-    m = compute_metrics(t, np.array([0.0, np.nan]), np.zeros(2), np.zeros((2, 2)), np.zeros(2),
-                        {"S1": (5.0, 6.0)})
+    m = compute_metrics(
+        t, np.array([0.0, np.nan]), np.zeros(2), np.zeros((2, 2)), np.zeros(2), {"S1": (5.0, 6.0)}
+    )
     assert m["scenarios"]["S1"]["max_abs_e1_deg"] is None
     assert m["rmse_deg"] is None and m["finite"] is False

@@ -14,15 +14,25 @@ LEAK, LOAD = 0.6, 1.3
 def _profile() -> tuple[np.ndarray, np.ndarray]:
     """A 200 Hz staircase of sines and a square wave: several reversals and a sticking phase."""
     tp = np.arange(0.0, 2.0, 0.005)
-    up = (20 * np.sin(2 * np.pi * 1.5 * tp) + 8 * np.sin(2 * np.pi * 4.1 * tp + 0.3)
-          + 3 * np.sign(np.sin(2 * np.pi * 0.7 * tp)))
+    up = (
+        20 * np.sin(2 * np.pi * 1.5 * tp)
+        + 8 * np.sin(2 * np.pi * 4.1 * tp + 0.3)
+        + 3 * np.sign(np.sin(2 * np.pi * 0.7 * tp))
+    )
     return tp, up
 
 
 def _config(*extra: str):
-    return load_config([], ["run.duration=2.0", f"plant.scenario.leak_start={LEAK}",
-                            f"plant.scenario.load_start={LOAD}", "plant.noise.enabled=false",
-                            *extra])
+    return load_config(
+        [],
+        [
+            "run.duration=2.0",
+            f"plant.scenario.leak_start={LEAK}",
+            f"plant.scenario.load_start={LOAD}",
+            "plant.noise.enabled=false",
+            *extra,
+        ],
+    )
 
 
 def _radau(cfg, tp, up, t_eval):
@@ -32,25 +42,43 @@ def _radau(cfg, tp, up, t_eval):
     """
     p = cfg["plant"]
     beta, dp, kp, a, j = p["beta"], p["pump_displacement"], p["pump_gain"], p["area"], p["inertia"]
-    v01, v02, b1, b2, kc = p["volume_1"], p["volume_2"], p["viscous_friction"], p["coulomb_friction"], p["coulomb_sharpness"]
+    v01, v02, b1, b2, kc = (
+        p["volume_1"],
+        p["volume_2"],
+        p["viscous_friction"],
+        p["coulomb_friction"],
+        p["coulomb_sharpness"],
+    )
     mgl = 0.5 * p["link_mass"] * p["gravity"] * p["link_length"]
 
     def f(_t, x, u, ct, tl):
         phi, w, p1, p2 = x
         q = dp * kp * u - a * w - ct * (p1 - p2)
-        return [w, (a * (p1 - p2) - b1 * w - b2 * np.tanh(kc * w) - tl - mgl * np.sin(phi)) / j,
-                beta / (v01 + a * phi) * q, -beta / (v02 - a * phi) * q]
+        return [
+            w,
+            (a * (p1 - p2) - b1 * w - b2 * np.tanh(kc * w) - tl - mgl * np.sin(phi)) / j,
+            beta / (v01 + a * phi) * q,
+            -beta / (v02 - a * phi) * q,
+        ]
 
     bounds = np.unique(np.round(np.concatenate([tp, [LEAK, LOAD, t_eval[-1]]]), 10))
     x = np.zeros(4)
     out = np.empty(t_eval.size)
-    for lo, hi in zip(bounds[:-1], bounds[1:]):
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         u = up[np.searchsorted(tp, lo + 1e-12, side="right") - 1]
         ct = p["leak_coefficient"] if lo >= LEAK - 1e-12 else 0.0
         tl = p["load_torque"] if lo >= LOAD - 1e-12 else 0.0
         sel = (t_eval >= lo - 1e-12) & (t_eval < hi - 1e-12)
-        sol = solve_ivp(f, (lo, hi), x, method="Radau", rtol=1e-10, atol=[1e-13, 1e-11, 1e-3, 1e-3],
-                        args=(u, ct, tl), t_eval=np.concatenate([t_eval[sel], [hi]]))
+        sol = solve_ivp(
+            f,
+            (lo, hi),
+            x,
+            method="Radau",
+            rtol=1e-10,
+            atol=[1e-13, 1e-11, 1e-3, 1e-3],
+            args=(u, ct, tl),
+            t_eval=np.concatenate([t_eval[sel], [hi]]),
+        )
         assert sol.success
         out[sel] = sol.y[0, :-1]
         x = sol.y[:, -1]

@@ -15,8 +15,15 @@ def test_paper_tables_ship_with_the_package() -> None:
 
 
 def test_reproduce_writes_report_tables_runs_and_figures(tmp_path: Path) -> None:
-    cfg = load_config([], ["run.duration=1.6", "plant.scenario.leak_start=0.6",
-                           "plant.scenario.load_start=1.1", "run.metrics.transient=0.2"])
+    cfg = load_config(
+        [],
+        [
+            "run.duration=1.6",
+            "plant.scenario.leak_start=0.6",
+            "plant.scenario.load_start=1.1",
+            "run.metrics.transient=0.2",
+        ],
+    )
     summary = reproduce(cfg, tmp_path, jobs=2, noise_modes=("noise-on",))
     report = (tmp_path / "report.md").read_text()
     assert "Table 4" in report and "Table 5" in report and "ours / paper" in report
