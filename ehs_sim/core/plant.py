@@ -205,7 +205,9 @@ class Scenario:
         """Evaluation windows S1 [transient, leak), S2 [leak, load), S3 [load, end]."""
         leak = min(self.leak_start, duration)
         load = min(max(self.load_start, leak), duration)
-        return {"S1": (transient, leak), "S2": (leak, load), "S3": (load, duration)}
+        spans = {"S1": (transient, leak), "S2": (leak, load), "S3": (load, duration)}
+        # A window that would open only at the very end of the run holds no sample.
+        return {k: (a, b) if a < duration else (math.inf, math.inf) for k, (a, b) in spans.items()}
 
 
 def _first_tick(t: float, period: float) -> int:

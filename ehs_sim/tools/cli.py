@@ -64,8 +64,7 @@ class _Progress:
                 leave=False,
                 dynamic_ncols=True,
             )
-        self.bar.n = round(done * self.scale, 3)
-        self.bar.refresh()
+        self.bar.update(round(done * self.scale, 3) - self.bar.n)  # respects tqdm's delay
 
     def close(self) -> None:
         if self.bar is not None:

@@ -92,3 +92,10 @@ def test_noise_has_the_configured_variance_and_is_reproducible() -> None:
     held = NoiseSource(True, 1e-13, 5e-4, 3, 1e-4, 1000).values
     assert np.all(held[:5] == held[0]) and held[5] != held[0]
     assert not NoiseSource(False, 1e-13, 1e-4, 3, 1e-4, 10).values.any()
+
+
+def test_scenario_windows_a_short_run_never_reaches_are_empty() -> None:
+    m = simulate(load_config([], ["run.duration=3", "plant.noise.enabled=false"])).metrics()
+    assert m["scenarios"]["S1"]["max_abs_e1_deg"] > 0
+    assert m["scenarios"]["S2"]["max_abs_e1_deg"] is None
+    assert m["scenarios"]["S3"]["max_abs_e1_deg"] is None
