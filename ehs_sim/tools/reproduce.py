@@ -317,7 +317,9 @@ def _discussion(
         "Coulomb step; forward Euler at 1e-4 s is then unstable at high frequency and C4 "
         "diverges (`controller.eso.f2h_mode=explicit`; the linearly implicit variant "
         "`semi_implicit` does not cure it). We leave f2h out of ESO-1 (`omit`, the default): "
-        "x3h then absorbs the friction, and the law still compensates it through x3d."
+        "x3h then absorbs the friction, and the law still compensates it through x3d. The "
+        "price is visible in Fig. 6: C4's x3h stays near zero like C2's and C3's, where the "
+        "paper shows it partly following the true x3."
     )
     out.append(
         "- **Noise.** The paper gives no noise power. At our default (std 3.2e-6 rad, a 19-bit "
