@@ -36,7 +36,7 @@ import numpy as np
 from ehs_control.core import model
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
-from ehs_control.core.model import PP_A, PP_G, PP_J, PP_L, PP_M
+from ehs_control.core.model import PP_G, PP_J, PP_L, PP_M
 from ehs_control.core.observers import disturbance_observer_step, eso1_step, eso2_step
 from ehs_control.core.params import F2H_MODES, LAW_NAMES
 from ehs_control.core.rbf import N_NODES, rbf_centres, rbf_eval
@@ -135,6 +135,9 @@ N_ESTIMATES = len(ESTIMATE_NAMES)
 TRUTH_NAMES = ("phi", "w", "p1", "p2", "ct", "tau_load")
 N_TRUTH = len(TRUTH_NAMES)
 
+# Scratch of the C4 law: row 0 RBF activations phi, row 1 weight derivative dxi.
+RBF_WORK_SHAPE = (2, N_NODES)
+
 
 @njit(cache=True)
 def _pid(cp: np.ndarray, xs: np.ndarray, y: float, yd: float, est: np.ndarray) -> float:
@@ -155,7 +158,7 @@ def _model_bsc(
     """C0: the backstepping structure on the true states with f2, d2, f3 known (benchmark)."""
     k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
     phi, w, p1, p2, ct, tau = truth[0], truth[1], truth[2], truth[3], truth[4], truth[5]
-    x3 = pp[PP_A] * (p1 - p2) / pp[PP_J]
+    x3 = model.active_torque(p1, p2, pp)
     f2 = model.f2(w, pp)
     d2 = model.d2(phi, tau, pp)
     f3 = model.f3(phi, w, p1, p2, ct, pp)
@@ -187,7 +190,7 @@ def _observer_bsmc(
     y: float,
     ref: np.ndarray,
     est: np.ndarray,
-    phi: np.ndarray,
+    rbf_work: np.ndarray,
 ) -> tuple[float, float, float]:
     """C2-C4 control voltage from the current estimates; returns (u, f2h, d f2h/d x2h)."""
     k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
@@ -200,7 +203,7 @@ def _observer_bsmc(
     slope = 0.0
     xe1h = 0.0
     if law == 4:
-        f2h, slope = rbf_eval(x2h, centres, cp[CP_SIGMA], weights, phi)
+        f2h, slope = rbf_eval(x2h, centres, cp[CP_SIGMA], weights, rbf_work[0])
         xe1h = xs[XS_V] + cp[CP_OMEGA_DO] * s
     elif law == 3:
         xe1h = xs[XS_Z3]
@@ -212,8 +215,10 @@ def _observer_bsmc(
     df2h = 0.0
     if law == 4:
         gamma, zeta = cp[CP_GAMMA], cp[CP_ZETA]
+        phi, dxi = rbf_work[0], rbf_work[1]
         for j in range(N_NODES):
-            df2h += (gamma * s * phi[j] - zeta * weights[j]) * phi[j]
+            dxi[j] = gamma * s * phi[j] - zeta * weights[j]  # adaptive law, paper eq. 32
+            df2h += dxi[j] * phi[j]
         if cp[CP_SLOPE_DX3D] != 0.0:
             df2h += slope * dx2
     dx3d = ref[3] - df2h - lam * deps2 - k * ds
@@ -237,7 +242,7 @@ def _advance_observers(
     f2h: float,
     slope: float,
     est: np.ndarray,
-    phi: np.ndarray,
+    rbf_work: np.ndarray,
 ) -> None:
     """One forward-Euler step of ESO-1, and of ESO-2 (C3) or the DO and RBF weights (C4)."""
     h = cp[CP_H]
@@ -267,10 +272,8 @@ def _advance_observers(
         xs[XS_V] = disturbance_observer_step(
             xs[XS_V], s, x3h_now, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h
         )
-        gamma, zeta = cp[CP_GAMMA], cp[CP_ZETA]
-        for j in range(N_NODES):
-            w = xs[XS_W + j]
-            xs[XS_W + j] = w + h * (gamma * s * phi[j] - zeta * w)
+        for j in range(N_NODES):  # dxi from the law's own step (the same s and weights)
+            xs[XS_W + j] += h * rbf_work[1, j]
 
 
 @njit(cache=True)
@@ -283,14 +286,15 @@ def controller_step(
     ref: np.ndarray,
     truth: np.ndarray,
     est: np.ndarray,
-    phi: np.ndarray,
+    rbf_work: np.ndarray,
 ) -> float:
     """One control period: filter, law, optional clip, observer update. Returns u [V].
 
     ``y_meas`` is the measured angle [rad], ``ref`` = [yd, yd', yd'', yd'''], ``truth`` the
     ``TRUTH_NAMES`` vector (read by C0 only), ``est`` receives the ``ESTIMATE_NAMES`` read-out,
-    ``phi`` is scratch space for the RBF activations. The first call initialises the filter and
-    the observers' angle to the first measurement (bumpless start).
+    ``rbf_work`` is a ``RBF_WORK_SHAPE`` scratch array: row 0 the RBF activations phi, row 1
+    the weight derivative dxi, both written by the law and reused by the update. The first
+    call initialises the filter and the observers' angle to the first measurement (bumpless).
     """
     law = int(cp[CP_LAW])
     if xs[XS_STARTED] == 0.0:
@@ -310,7 +314,7 @@ def controller_step(
     elif law == 0:
         u = _model_bsc(cp, pp, ref, truth, est)
     else:
-        u, f2h, slope = _observer_bsmc(law, cp, pp, centres, xs, y, ref, est, phi)
+        u, f2h, slope = _observer_bsmc(law, cp, pp, centres, xs, y, ref, est, rbf_work)
     est[E_ULAW] = u
     if not math.isfinite(u):
         u = 0.0
@@ -320,7 +324,7 @@ def controller_step(
         for j in range(N_NODES):
             est[E_W + j] = xs[XS_W + j]
     if law >= 2:
-        _advance_observers(law, cp, pp, xs, y, u, ref, f2h, slope, est, phi)
+        _advance_observers(law, cp, pp, xs, y, u, ref, f2h, slope, est, rbf_work)
     return u
 
 
@@ -372,7 +376,7 @@ class Controller:
         self.initial_weight = float(section["rbf.initial_weight"])
         self.xs = np.zeros(XS_SIZE)
         self.estimates = np.zeros(N_ESTIMATES)
-        self._phi = np.zeros(N_NODES)
+        self._rbf_work = np.zeros(RBF_WORK_SHAPE)
         self._no_truth = np.full(N_TRUTH, np.nan)
         self.reset()
 
@@ -408,7 +412,7 @@ class Controller:
             np.ascontiguousarray(ref, dtype=np.float64),
             truth,
             self.estimates,
-            self._phi,
+            self._rbf_work,
         )
 
     def estimates_dict(self) -> dict[str, float]:

@@ -102,6 +102,12 @@ def d2(phi: float, tau_load: float, pp: np.ndarray) -> float:
 
 
 @njit(cache=True)
+def active_torque(p1: float, p2: float, pp: np.ndarray) -> float:
+    """x3 = A (P1 - P2) / J [rad/s^2] (paper eq. 5); also works on arrays."""
+    return pp[PP_A] * (p1 - p2) / pp[PP_J]
+
+
+@njit(cache=True)
 def volume_factor(phi: float, pp: np.ndarray) -> float:
     """1/V1 + 1/V2 with V1 = V01 + A phi, V2 = V02 - A phi [1/m^3]."""
     a = pp[PP_A]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,12 +22,12 @@ from ehs_control.core.laws import (
     ESTIMATE_NAMES,
     N_ESTIMATES,
     N_TRUTH,
+    RBF_WORK_SHAPE,
     Controller,
     controller_step,
 )
-from ehs_control.core.model import PP_A, PP_J
+from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
-from ehs_control.core.rbf import N_NODES
 from ehs_control.core.trajectories import Trajectory, trajectory_from_config
 from ehs_sim.core.metrics import compute_metrics
 from ehs_sim.core.noise import NoiseSource
@@ -68,7 +68,7 @@ def run_ticks(
     jac: np.ndarray,
     truth: np.ndarray,
     est: np.ndarray,
-    phi: np.ndarray,
+    rbf_work: np.ndarray,
 ) -> int:
     """Run ticks [k0, k1); returns the first tick not run (< k1 if the plant left its range)."""
     for k in range(k0, k1):
@@ -82,7 +82,7 @@ def run_ticks(
         if open_loop:
             u = u_open[k]
         else:
-            u = controller_step(cp, pp_nom, centres, xs, y, refs[k], truth, est, phi)
+            u = controller_step(cp, pp_nom, centres, xs, y, refs[k], truth, est, rbf_work)
             for i in range(est.size):
                 rec_est[k, i] = est[i]
         for i in range(4):
@@ -114,7 +114,6 @@ class RunResult:
     config: Config
     stopped_early: str | None = None
     wall_time_s: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def metrics(self) -> dict[str, Any]:
         """``metrics.json`` content (see :func:`ehs_sim.core.metrics.compute_metrics`)."""
@@ -129,7 +128,6 @@ class RunResult:
             "stopped_early": self.stopped_early,
             "wall_time_s": self.wall_time_s,
         }
-        extra.update(self.extra)
         return compute_metrics(
             self.t,
             self.x[:, 0],
@@ -215,7 +213,7 @@ def simulate(
     work = np.zeros((WORK_ROWS, N_STATES))
     jac = np.zeros((N_STATES, N_STATES))
     truth = np.zeros(N_TRUTH)
-    phi = np.zeros(N_NODES)
+    rbf_work = np.zeros(RBF_WORK_SHAPE)
     sc = plant.scenario
     start = time.perf_counter()
     k = 0
@@ -250,7 +248,7 @@ def simulate(
             jac,
             truth,
             controller.estimates,
-            phi,
+            rbf_work,
         )
         if progress is not None:
             progress(reached, n)
@@ -267,9 +265,8 @@ def simulate(
             f"(|phi| >= {plant.angle_limit:g} rad or non-finite): the loop is unstable"
         )
     sl = slice(0, n_done)
-    ct = np.where(np.arange(n_done) >= sc.leak_tick, sc.leak, 0.0)
-    tau = np.where(np.arange(n_done) >= sc.load_tick, sc.load, 0.0)
-    x3 = plant.pp[PP_A] * (rec_x[sl, 2] - rec_x[sl, 3]) / plant.pp[PP_J]
+    ct, tau = sc.at_ticks(np.arange(n_done))
+    x3 = active_torque(rec_x[sl, 2], rec_x[sl, 3], plant.pp)
     law = "open-loop" if open_loop else controller.law
     return RunResult(
         law=law,

@@ -19,7 +19,15 @@ import numpy as np
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
-from ehs_control.core.model import PP_A, PP_CT, PP_J, PP_KC, PP_TAU, jacobian, physical_vector, rhs
+from ehs_control.core.model import (
+    PP_CT,
+    PP_KC,
+    PP_TAU,
+    active_torque,
+    jacobian,
+    physical_vector,
+    rhs,
+)
 
 __all__ = ["Plant", "Scenario", "plant_step"]
 
@@ -194,12 +202,17 @@ class Scenario:
         self.leak_tick = _first_tick(self.leak_start, period)
         self.load_tick = _first_tick(self.load_start, period)
 
+    def at_ticks(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Ct, tau_load) in force during each period in ``k`` (the compiled engine loop applies
+        the same rule to ``leak_tick``/``load_tick``)."""
+        return np.where(k >= self.leak_tick, self.leak, 0.0), np.where(
+            k >= self.load_tick, self.load, 0.0
+        )
+
     def at_tick(self, k: int) -> tuple[float, float]:
         """(Ct, tau_load) in force during period k."""
-        return (
-            self.leak if k >= self.leak_tick else 0.0,
-            self.load if k >= self.load_tick else 0.0,
-        )
+        ct, tau = self.at_ticks(np.asarray(k))
+        return float(ct), float(tau)
 
     def windows(self, duration: float, transient: float) -> dict[str, tuple[float, float]]:
         """Evaluation windows S1 [transient, leak), S2 [leak, load), S3 [load, end]."""
@@ -278,7 +291,7 @@ class Plant:
 
     def x3(self) -> float:
         """Active torque per inertia x3 = A (P1 - P2) / J [rad/s^2]."""
-        return float(self.pp[PP_A] * (self.x[2] - self.x[3]) / self.pp[PP_J])
+        return float(active_torque(self.x[2], self.x[3], self.pp))
 
     def step(self, u: float) -> None:
         """Hold ``u`` [V] over one period and advance; raises if the state leaves its range."""

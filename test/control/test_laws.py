@@ -35,7 +35,8 @@ def test_analytic_dx3d_matches_a_finite_difference_along_the_observer_model(law:
     lam, om = ctl.cp[laws.CP_LAM], ctl.cp[laws.CP_OMEGA_DO]
     gamma, zeta = ctl.cp[laws.CP_GAMMA], ctl.cp[laws.CP_ZETA]
     xe1 = -12.0  # constant lumped disturbance estimate (DO for C4, z3 for C3)
-    phi = np.zeros(N_NODES)
+    work = np.zeros(laws.RBF_WORK_SHAPE)
+    phi = work[0]  # RBF activations, written by the law
     est = np.zeros(len(ESTIMATE_NAMES))
 
     def x3h(t: float) -> float:
@@ -54,7 +55,7 @@ def test_analytic_dx3d_matches_a_finite_difference_along_the_observer_model(law:
     def evaluate(t: float, z: np.ndarray) -> tuple[np.ndarray, float]:
         xs = pack(t, z)
         ref = np.ascontiguousarray(TRAJ.sample(t)[0])
-        laws._observer_bsmc(LAW_IDS[law], ctl.cp, ctl.pp, ctl.centres, xs, 0.0, ref, est, phi)
+        laws._observer_bsmc(LAW_IDS[law], ctl.cp, ctl.pp, ctl.centres, xs, 0.0, ref, est, work)
         return est.copy(), float(np.dot(z[2:], phi))
 
     def rhs(t: float, z: np.ndarray) -> np.ndarray:
