@@ -37,6 +37,12 @@ plant:
       power: 1.0e-15                         # noise power (Simulink convention, variance = power/sample_time) [rad^2 s] [0, inf)
       sample_time: 0.0001                    # noise sample (hold) time [s] (0, inf)
       seed: 0                                # seed of the noise generator [0, 9.22337e+18]
+    ros:
+      clock_mode: sim                        # plant node: sim = lockstep on simulated time, wall = real time one of 'sim', 'wall'
+      record: ''                             # plant node: write the node's full-rate record here (.npz) any text
+      publish_truth: true                    # plant node: publish the true state on /ehs/sim/truth
+      clock_every: 10                        # plant node (sim): publish /clock every N ticks [1, inf)
+      resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
 controller:
   ros__parameters:
     law: ofnbsmc                             # control law one of 'ofnbsmc', 'pid', 'eso-bsmc', 'dual-eso-bsmc', 'model-bsc'
@@ -84,6 +90,10 @@ controller:
       link_length: 0.5                       # linkage length L (controller's nominal model) [m] [0, inf)
       gravity: 9.81                          # gravitational acceleration (controller's nominal model) [m/s^2] [0, inf)
       load_torque: 20.0                      # external load torque once the load is on (controller's nominal model) [N m] (-inf, inf)
+    ros:
+      clock_mode: sim                        # controller node: sim = lockstep on simulated time, wall = real time one of 'sim', 'wall'
+      record: ''                             # controller node: write the node's full-rate record here (.npz) any text
+      state_every: 1                         # controller node: publish /ehs/controller/state every N ticks (0 = never) [0, inf)
 trajectory:
   ros__parameters:
     kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s) one of 'low', 'high', 'sine', 'multisine', 'p2p'
@@ -99,6 +109,10 @@ trajectory:
       waypoints: [0.0, 0.4, -0.3, 0.2, 0.0]  # point-to-point waypoints, visited in order [rad] [-1.2, 1.2]
       move_time: 1.5                         # duration of each septic (C3-continuous) move [s] (0, inf)
       dwell: 0.5                             # rest at each waypoint [s] [0, inf)
+    ros:
+      clock_mode: sim                        # trajectory node: sim or wall one of 'sim', 'wall'
+      start_delay: 1.0                       # trajectory node (wall): the reference starts this long after it is published [s] [0, inf)
+      preview_rate: 100.0                    # rate of the /ehs/reference/preview samples [Hz] (0, inf)
 run:
   ros__parameters:
     duration: 20.0                           # length of a run [s] (0, inf)

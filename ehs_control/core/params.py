@@ -42,6 +42,21 @@ __all__ = [
 LAW_NAMES = ("ofnbsmc", "pid", "eso-bsmc", "dual-eso-bsmc", "model-bsc")
 TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p")
 F2H_MODES = ("omit", "explicit", "semi_implicit")
+CLOCK_MODES = ("sim", "wall")
+
+
+def _ros(role: str) -> list[Param]:
+    """Settings of the ROS node of a section (ignored by the offline engine)."""
+    return [
+        Param(
+            "ros.clock_mode",
+            "sim",
+            f"{role}: sim = lockstep on simulated time, wall = real time",
+            choices=CLOCK_MODES,
+        ),
+        Param("ros.record", "", f"{role}: write the node's full-rate record here (.npz)"),
+    ]
+
 
 
 class _Loader(yaml.SafeLoader):
@@ -99,6 +114,8 @@ class Param:
         """Human-readable allowed range, used in error messages and the README table."""
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind == "str":
+            return "any text"
         lo = "-inf" if self.low is None else f"{self.low:g}"
         hi = "inf" if self.high is None else f"{self.high:g}"
         left = "(" if self.low_open or self.low is None else "["
@@ -222,6 +239,18 @@ _PLANT: list[Param] = [
     ),
     Param("noise.sample_time", 1.0e-4, "noise sample (hold) time", "s", 0.0, None, True),
     Param("noise.seed", 0, "seed of the noise generator", "", 0, 2**63 - 1),
+    *_ros("plant node"),
+    Param("ros.publish_truth", True, "plant node: publish the true state on /ehs/sim/truth"),
+    Param("ros.clock_every", 10, "plant node (sim): publish /clock every N ticks", "", 1),
+    Param(
+        "ros.resend_timeout",
+        0.05,
+        "plant node (sim): re-send the angle if no command came within this wall time",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
 ]
 
 _CONTROLLER: list[Param] = [
@@ -262,6 +291,14 @@ _CONTROLLER: list[Param] = [
         0.0,
     ),
     *_physical("nominal.", "controller's nominal model"),
+    *_ros("controller node"),
+    Param(
+        "ros.state_every",
+        1,
+        "controller node: publish /ehs/controller/state every N ticks (0 = never)",
+        "",
+        0,
+    ),
 ]
 
 _TRAJECTORY: list[Param] = [
@@ -289,6 +326,15 @@ _TRAJECTORY: list[Param] = [
         "p2p.move_time", 1.5, "duration of each septic (C3-continuous) move", "s", 0.0, None, True
     ),
     Param("p2p.dwell", 0.5, "rest at each waypoint", "s", 0.0),
+    Param("ros.clock_mode", "sim", "trajectory node: sim or wall", choices=CLOCK_MODES),
+    Param(
+        "ros.start_delay",
+        1.0,
+        "trajectory node (wall): the reference starts this long after it is published",
+        "s",
+        0.0,
+    ),
+    Param("ros.preview_rate", 100.0, "rate of the /ehs/reference/preview samples", "Hz", 0.0, None, True),
 ]
 
 _RUN: list[Param] = [

@@ -1,0 +1,92 @@
+"""The reference as the controller receives it: a whole trajectory, sampled at its own rate.
+
+As ros2_control's joint_trajectory_controller takes a whole trajectory and samples it each
+control period, the controller takes the *definition* of the reference once (a ``trajectory``
+parameter section plus a start time, :func:`spec_to_text`) and evaluates y_d and its three
+derivatives analytically at every tick (:class:`TickSampler`). Nothing at 10 kHz depends on the
+trajectory node, and the samples are the very numbers the offline engine uses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ehs_control.core.errors import TrajectoryError
+from ehs_control.core.params import SCHEMA, validate_value, yaml_load
+from ehs_control.core.trajectories import Trajectory, trajectory_from_config
+
+__all__ = ["ReferenceSpec", "TickSampler", "spec_from_text", "spec_to_text"]
+
+BLOCK_TICKS = 4096
+
+
+class ReferenceSpec:
+    """A validated ``trajectory`` section and the run-clock time [ns] where its t = 0 lies."""
+
+    def __init__(self, section: Mapping[str, Any], start_ns: int) -> None:
+        values = {}
+        for name in SCHEMA["trajectory"]:
+            if name.startswith("ros."):
+                continue
+            if name not in section:
+                raise TrajectoryError(f"reference spec lacks trajectory.{name}")
+            values[name] = validate_value("trajectory", name, section[name])
+        self.section = values
+        self.start_ns = int(start_ns)
+        self.trajectory: Trajectory = trajectory_from_config(values)
+
+
+def spec_to_text(section: Mapping[str, Any], start_ns: int) -> str:
+    """YAML text of a reference spec (the ``std_msgs/String`` payload)."""
+    body = {k: v for k, v in section.items() if not k.startswith("ros.")}
+    return yaml.safe_dump({"start_ns": int(start_ns), "trajectory": body}, sort_keys=True)
+
+
+def spec_from_text(text: str) -> ReferenceSpec:
+    """Parse and validate a spec; raises :class:`TrajectoryError` or ``ConfigError``."""
+    try:
+        doc = yaml_load(text)
+    except yaml.YAMLError as err:
+        raise TrajectoryError(f"reference spec is not YAML: {err}") from err
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("trajectory"), Mapping):
+        raise TrajectoryError("reference spec must map 'trajectory' to a parameter section")
+    start = doc.get("start_ns", 0)
+    if isinstance(start, bool) or not isinstance(start, int):
+        raise TrajectoryError(f"reference spec start_ns must be an integer, got {start!r}")
+    return ReferenceSpec(doc["trajectory"], start)
+
+
+class TickSampler:
+    """[yd, yd', yd'', yd'''] at tick k of a grid t_k = epoch + k h, in blocks of ticks.
+
+    The reference time of tick k is ``k * h - offset`` with ``offset = (start - epoch) / 1e9``,
+    which is exactly the offline engine's ``k * h`` when the reference starts at the epoch.
+    Before the start the reference holds its initial position at rest.
+    """
+
+    def __init__(
+        self, trajectory: Trajectory, period: float, offset_s: float, block: int = BLOCK_TICKS
+    ) -> None:
+        self.trajectory, self.period, self.offset = trajectory, float(period), float(offset_s)
+        self._block = block
+        self._k0 = 0
+        self._rows = np.zeros((0, 4))
+        self._initial = np.array([float(trajectory.sample(np.zeros(1))[0, 0]), 0.0, 0.0, 0.0])
+
+    def at_tick(self, k: int) -> np.ndarray:
+        """The reference row for tick ``k`` (a view; do not modify)."""
+        i = k - self._k0
+        if not 0 <= i < self._rows.shape[0]:
+            self._k0 = k
+            t = np.arange(k, k + self._block) * self.period
+            if self.offset != 0.0:
+                t = t - self.offset
+            rows = np.ascontiguousarray(self.trajectory.sample(t))
+            rows[t < 0.0] = self._initial
+            self._rows = rows
+            i = 0
+        return self._rows[i]

@@ -1,0 +1,1 @@
+"""ROS 2 nodes of the controller side (control law, reference)."""

@@ -1,0 +1,315 @@
+"""The controller node (``ros2 run ehs_control ofnbsmc``): the selected law at 10 kHz.
+
+Subscribes to the measured angle (and, for ``model-bsc`` only, the simulated truth) and to the
+reference spec; publishes the pump voltage, the law's per-tick state and 1 Hz diagnostics.
+The law is :class:`ehs_control.core.laws.Controller`, the object the offline engine runs.
+
+Two clock modes (``ros.clock_mode``):
+
+- ``sim`` (lockstep): every angle sample is a tick. The tick index is its stamp divided by the
+  period; the answer carries the same stamp. A repeated sample (the plant re-sends after a
+  timeout) is answered with the same command without stepping the law again, so no tick is
+  ever counted twice.
+- ``wall``: the node's own 10 kHz deadline loop is the master. Each period it uses the newest
+  angle (zero-order hold), publishes the voltage, and measures period jitter, per-tick work,
+  missed deadlines and measurement age, published on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.core.laws import N_TRUTH, Controller
+from ehs_control.core.reference import TickSampler, spec_from_text
+from ehs_control.ros import wire
+from ehs_control.ros.contract import (
+    CONTROLLER_STATE_FIELDS,
+    JOINT_NAME,
+    PUMP_NAME,
+    TOPIC_ANGLE,
+    TOPIC_COMMAND,
+    TOPIC_CONTROLLER_STATE,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_REFERENCE_SPEC,
+    TOPIC_TRUTH,
+    TRUTH_FIELDS,
+    latched_qos,
+    period_ns,
+    stream_qos,
+)
+from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
+from ehs_control.ros.loop import WaitLoop, run_node
+from ehs_control.ros.node_params import declare_sections, usage_text
+from ehs_control.ros.record import FlightRecord
+
+__all__ = ["ControllerNode", "main"]
+
+NODE_NAME = "controller"
+RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:])
+
+
+class ControllerNode:
+    """State and loops of the controller process (built by :func:`main`)."""
+
+    def __init__(self, node: Any, args: Sequence[str]) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray, String
+
+        self.node = node
+        self.log = node.get_logger()
+        self.cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
+        self.mode = self.cfg["ros.clock_mode"]
+        self.period = float(self.cfg["period"])
+        self.period_ns = period_ns(self.period)
+        self.state_every = int(self.cfg["ros.state_every"])
+        self.law_name = self.cfg["law"]
+        self.controller: Controller | None = None
+        self.sampler: TickSampler | None = None
+        self.spec = None
+        self.needs_truth = self.law_name == "model-bsc"
+        if self.needs_truth and self.mode == "wall":
+            raise ConfigError("controller.law = 'model-bsc' needs lockstep (ros.clock_mode = sim)")
+
+        qos = stream_qos()
+        self.pub_cmd = node.create_publisher(JointState, TOPIC_COMMAND, qos)
+        self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_CONTROLLER_STATE, qos)
+        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.loop = WaitLoop(node)
+        self.loop.install_signal_handlers()
+        self.loop.add(
+            node.create_subscription(JointState, TOPIC_ANGLE, _noop, qos, raw=True),
+            self.on_angle,
+        )
+        self.loop.add(
+            node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos()),
+            self.on_spec,
+        )
+        if self.needs_truth:
+            self.loop.add(
+                node.create_subscription(Float64MultiArray, TOPIC_TRUTH, _noop, qos, raw=True),
+                self.on_truth,
+            )
+        self.state_encoder = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
+        self.state_row = np.zeros(len(CONTROLLER_STATE_FIELDS))
+        self.record = FlightRecord(RECORD_FIELDS)
+        self.counters = {
+            "ticks": 0,
+            "duplicates_answered": 0,
+            "stale_samples": 0,
+            "tick_gaps": 0,
+            "off_grid_samples": 0,
+            "samples_before_reference": 0,
+            "undecodable": 0,
+            "missed_deadlines": 0,
+        }
+        self.last_tick = -1
+        self.last_command = b""
+        self.truth = np.full(N_TRUTH, np.nan)
+        self.truth_stamp = -1
+        self.pending: tuple[int, float] | None = None
+        # wall mode: newest sample (zero-order hold)
+        self.y_latest = float("nan")
+        self.y_stamp = -1
+        self.work = TimingStats()
+        self.jitter = TimingStats()
+        self.age = TimingStats()
+        self.started_wall = time.monotonic()
+        self.log.info(
+            f"law {self.law_name}, {1 / self.period:.0f} Hz, clock mode {self.mode}; "
+            f"waiting for the reference on {TOPIC_REFERENCE_SPEC}"
+        )
+
+    # -- inputs ---------------------------------------------------------------------------
+    def on_spec(self, msg: Any) -> None:
+        try:
+            spec = spec_from_text(msg.data)
+        except EhsError as err:
+            self.log.error(f"rejected reference spec: {err}")
+            return
+        epoch = 0 if self.mode == "sim" else self.epoch_ns
+        sampler = TickSampler(spec.trajectory, self.period, (spec.start_ns - epoch) / 1e9)
+        if self.controller is None:
+            self.controller = Controller(self.cfg, spec.trajectory.peak_speed())
+        self.spec, self.sampler = spec, sampler
+        self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
+
+    def on_truth(self, data: bytes) -> None:
+        _, values = wire.decode_float64_array(data)
+        if values.size != len(TRUTH_FIELDS):
+            self.counters["undecodable"] += 1
+            return
+        self.truth_stamp = round(values[0] * 1e9)
+        self.truth[:] = values[1:]
+        if self.pending is not None and self.pending[0] == self.truth_stamp:
+            stamp, y = self.pending
+            self.pending = None
+            self.lockstep_tick(stamp, y)
+
+    def on_angle(self, data: bytes) -> None:
+        try:
+            sample = wire.decode_joint_state(data)
+            y = sample.position[sample.names.index(JOINT_NAME)]
+        except (wire.WireError, ValueError, IndexError):
+            self.counters["undecodable"] += 1
+            return
+        if self.mode == "wall":
+            self.y_latest, self.y_stamp = y, sample.stamp_ns
+            return
+        stamp = sample.stamp_ns
+        if self.needs_truth and self.truth_stamp != stamp:
+            self.pending = (stamp, y)
+            return
+        self.lockstep_tick(stamp, y)
+
+    # -- lockstep -------------------------------------------------------------------------
+    def lockstep_tick(self, stamp: int, y: float) -> None:
+        k, rem = divmod(stamp, self.period_ns)
+        c = self.counters
+        if rem:
+            c["off_grid_samples"] += 1
+            return
+        if self.controller is None:
+            c["samples_before_reference"] += 1
+            return
+        if k == self.last_tick:
+            c["duplicates_answered"] += 1
+            self.pub_cmd.publish(self.last_command)
+            return
+        if k < self.last_tick:
+            c["stale_samples"] += 1
+            return
+        if self.last_tick >= 0 and k != self.last_tick + 1:
+            c["tick_gaps"] += k - self.last_tick - 1
+        self.compute(k, stamp, y)
+
+    def compute(self, k: int, stamp: int, y: float) -> float:
+        """One control period: law, command, state, record. Returns u [V]."""
+        ref = self.sampler.at_tick(k)
+        truth = self.truth if self.needs_truth else None
+        u = self.controller.step(k * self.period, y, ref, truth)
+        cmd = wire.encode_joint_state(stamp, (PUMP_NAME,), effort=(u,))
+        self.pub_cmd.publish(cmd)
+        self.last_command, self.last_tick = cmd, k
+        self.counters["ticks"] += 1
+        row = self.record.next_row()
+        row[0], row[1] = k, stamp
+        row[2:6] = ref
+        row[6], row[7] = y, u
+        row[8:] = self.controller.estimates
+        if self.state_every and k % self.state_every == 0:
+            s = self.state_row
+            s[0] = stamp / 1e9
+            s[1:] = row[2:]
+            self.pub_state.publish(self.state_encoder.encode(s))
+        return u
+
+    # -- loops ----------------------------------------------------------------------------
+    def run(self) -> None:
+        if self.mode == "sim":
+            self.run_lockstep()
+        else:
+            self.run_wall()
+
+    def run_lockstep(self) -> None:
+        next_diag = time.monotonic() + 1.0
+        while not self.loop.stop_requested:
+            self.loop.spin_once(0.05)
+            if time.monotonic() >= next_diag:
+                next_diag += 1.0
+                self.publish_diagnostics(self.last_tick * self.period_ns)
+
+    epoch_ns = 0
+
+    def run_wall(self) -> None:
+        """Deadline loop at the control period on the system clock (ROS time)."""
+        h = self.period_ns
+        self.epoch_ns = (time.time_ns() // h + 1) * h
+        k = 0
+        last_start = None
+        next_diag = time.monotonic() + 1.0
+        while not self.loop.stop_requested:
+            deadline = self.epoch_ns + k * h
+            now = time.time_ns()
+            if now < deadline:
+                self.loop.spin_once((deadline - now) / 1e9)
+                continue
+            late = (now - deadline) // h
+            if late:
+                self.counters["missed_deadlines"] += late
+                k += late
+                deadline += late * h
+            if last_start is not None:
+                self.jitter.add(now - last_start)
+            last_start = now
+            if self.controller is not None and self.y_stamp >= 0:
+                self.age.add(now - self.y_stamp)
+                self.compute(k, deadline, self.y_latest)
+                self.work.add(time.time_ns() - now)
+            k += 1
+            if time.monotonic() >= next_diag:
+                next_diag += 1.0
+                self.publish_diagnostics(time.time_ns())
+
+    # -- reporting ------------------------------------------------------------------------
+    def timing(self) -> dict[str, Any]:
+        """Counters and timing figures (diagnostics and the record's meta)."""
+        out: dict[str, Any] = dict(self.counters)
+        elapsed = time.monotonic() - self.started_wall
+        out["rate_hz"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
+        for name, stats in (("period", self.jitter), ("work", self.work), ("age", self.age)):
+            for key, value in stats.summary_us().items():
+                out[f"{name}_{key}_us"] = value
+        return out
+
+    def publish_diagnostics(self, stamp_ns: int) -> None:
+        values = self.timing()
+        waiting = self.controller is None
+        level = 1 if waiting or values["tick_gaps"] or values["missed_deadlines"] else 0
+        text = "waiting for the reference" if waiting else f"{self.law_name} running"
+        self.pub_diag.publish(
+            diagnostic_array(stamp_ns, "ehs: controller", self.law_name, level, text, values)
+        )
+
+    def close(self) -> None:
+        path = self.cfg["ros.record"]
+        if path:
+            meta = {
+                "node": NODE_NAME,
+                "law": self.law_name,
+                "mode": self.mode,
+                "period": self.period,
+                "epoch_ns": self.epoch_ns,
+                "reference_start_ns": None if self.spec is None else self.spec.start_ns,
+                "counters": self.timing(),
+            }
+            self.record.save(path, meta)
+        self.log.info(f"stopped after {self.counters['ticks']} ticks: {self.timing()}")
+
+
+def _noop(_: Any) -> None:
+    """Placeholder callback: the wait loop dispatches messages itself."""
+
+
+USAGE = usage_text(
+    "ros2 run ehs_control ofnbsmc [--ros-args --params-file FILE -p name:=value ...]\n\n"
+    "The EHPS controller node: runs controller.law (default ofnbsmc) at 1/period Hz on\n"
+    f"{TOPIC_ANGLE}, publishes {TOPIC_COMMAND}, {TOPIC_CONTROLLER_STATE} and {TOPIC_DIAGNOSTICS}.",
+    NODE_NAME,
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run ehs_control ofnbsmc``."""
+    args = list(sys.argv if argv is None else argv)
+    return run_node(NODE_NAME, lambda node: ControllerNode(node, args), USAGE, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

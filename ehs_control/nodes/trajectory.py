@@ -1,0 +1,107 @@
+"""The reference node (``ros2 run ehs_control trajectory``).
+
+Publishes the reference once, latched (transient local), as its definition: the ``trajectory``
+parameter section and the run-clock time of its t = 0 (``/ehs/reference/spec``, YAML in a
+``std_msgs/String``). The controller samples it analytically at every tick, the way
+joint_trajectory_controller samples the whole trajectory it was given; nothing at 10 kHz waits
+for this node. For display and for tools, the node also publishes the reference sampled at
+``ros.preview_rate`` as a ``trajectory_msgs/JointTrajectory`` (positions, velocities,
+accelerations) on ``/ehs/reference/preview``.
+
+In ``sim`` mode the reference starts at simulated time 0; in ``wall`` mode ``ros.start_delay``
+seconds after it is published.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.reference import spec_from_text, spec_to_text
+from ehs_control.ros.contract import (
+    JOINT_NAME,
+    TOPIC_REFERENCE_PREVIEW,
+    TOPIC_REFERENCE_SPEC,
+    latched_qos,
+)
+from ehs_control.ros.loop import WaitLoop, run_node
+from ehs_control.ros.node_params import declare_sections, usage_text
+from ehs_control.ros.wire import split_ns
+
+__all__ = ["TrajectoryNode", "main"]
+
+NODE_NAME = "trajectory"
+PREVIEW_SECONDS = 60.0
+
+
+class TrajectoryNode:
+    """Publishes the spec and the preview, then serves parameters until stopped."""
+
+    def __init__(self, node: Any, args: Sequence[str]) -> None:
+        from std_msgs.msg import String
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.node = node
+        self.log = node.get_logger()
+        self.cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
+        mode = self.cfg["ros.clock_mode"]
+        start_ns = 0 if mode == "sim" else time.time_ns() + round(self.cfg["ros.start_delay"] * 1e9)
+        text = spec_to_text(self.cfg, start_ns)
+        self.spec = spec_from_text(text)  # validates (and builds) exactly what is sent
+        qos = latched_qos()
+        self.pub_spec = node.create_publisher(String, TOPIC_REFERENCE_SPEC, qos)
+        self.pub_preview = node.create_publisher(JointTrajectory, TOPIC_REFERENCE_PREVIEW, qos)
+        self.pub_spec.publish(String(data=text))
+        self.pub_preview.publish(self.preview(start_ns))
+        self.loop = WaitLoop(node)
+        self.loop.install_signal_handlers()
+        self.log.info(f"reference {self.spec.trajectory.describe()} starts at {start_ns} ns")
+
+    def preview(self, start_ns: int) -> Any:
+        """The reference over its first ``PREVIEW_SECONDS`` as a JointTrajectory."""
+        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+        rate = float(self.cfg["ros.preview_rate"])
+        t = np.arange(0.0, PREVIEW_SECONDS, 1.0 / rate)
+        rows = self.spec.trajectory.sample(t)
+        msg = JointTrajectory()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = split_ns(start_ns)
+        msg.joint_names = [JOINT_NAME]
+        points = []
+        for ti, row in zip(t.tolist(), rows.tolist(), strict=True):
+            p = JointTrajectoryPoint(
+                positions=[row[0]], velocities=[row[1]], accelerations=[row[2]]
+            )
+            p.time_from_start.sec, p.time_from_start.nanosec = split_ns(round(ti * 1e9))
+            points.append(p)
+        msg.points = points
+        return msg
+
+    def run(self) -> None:
+        while not self.loop.stop_requested:
+            self.loop.spin_once(0.05)
+
+    def close(self) -> None:
+        pass
+
+
+USAGE = usage_text(
+    "ros2 run ehs_control trajectory [--ros-args --params-file FILE -p name:=value ...]\n\n"
+    f"Publishes the reference definition on {TOPIC_REFERENCE_SPEC} (latched) and a preview on\n"
+    f"{TOPIC_REFERENCE_PREVIEW}; the controller samples the definition at every tick.",
+    NODE_NAME,
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run ehs_control trajectory``."""
+    args = list(sys.argv if argv is None else argv)
+    return run_node(NODE_NAME, lambda node: TrajectoryNode(node, args), USAGE, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

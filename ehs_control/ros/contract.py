@@ -1,0 +1,93 @@
+"""The topic contract between the controller and "the actuator side" (simulated or real).
+
+This is what a real pump driver implements; the README's "Topic contract" table is written from
+these constants. All times are in the run's clock: simulated time in lockstep mode (the plant
+owns it and publishes ``/clock``), ROS (system) time in wall-clock mode.
+
+========================  ===============================  ========================================
+topic                     type                             content
+========================  ===============================  ========================================
+/ehs/angle                sensor_msgs/msg/JointState       name [ehs_joint], position [y] rad;
+                                                           stamp = sample time
+/ehs/pump_voltage         sensor_msgs/msg/JointState       name [ehs_pump], effort [u] V (voltage is
+                                                           the effort variable of the motor);
+                                                           stamp = stamp of the angle it answers
+/ehs/controller/state     std_msgs/msg/Float64MultiArray   CONTROLLER_STATE_FIELDS (label of dim 0)
+/ehs/sim/truth            std_msgs/msg/Float64MultiArray   TRUTH_FIELDS (simulation only)
+/ehs/reference/spec       std_msgs/msg/String              YAML: the trajectory section + start_ns
+/ehs/reference/preview    trajectory_msgs/JointTrajectory  the reference at 100 Hz, for display
+/diagnostics              diagnostic_msgs/DiagnosticArray  1 Hz health and timing
+/clock                    rosgraph_msgs/msg/Clock          lockstep mode only
+========================  ===============================  ========================================
+"""
+
+from __future__ import annotations
+
+from ehs_control.core.errors import ConfigError
+from ehs_control.core.laws import ESTIMATE_NAMES, TRUTH_NAMES
+
+NS_PER_S = 1_000_000_000
+
+TOPIC_ANGLE = "/ehs/angle"
+TOPIC_COMMAND = "/ehs/pump_voltage"
+TOPIC_CONTROLLER_STATE = "/ehs/controller/state"
+TOPIC_TRUTH = "/ehs/sim/truth"
+TOPIC_REFERENCE_SPEC = "/ehs/reference/spec"
+TOPIC_REFERENCE_PREVIEW = "/ehs/reference/preview"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+TOPIC_CLOCK = "/clock"
+
+JOINT_NAME = "ehs_joint"
+PUMP_NAME = "ehs_pump"
+
+#: Per-tick controller read-out: tick time [s], the reference used, the measurement, the voltage
+#: sent, then the law's estimates (``ehs_control.core.laws.ESTIMATE_NAMES``).
+CONTROLLER_STATE_FIELDS = (
+    "t",
+    "yd",
+    "yd_dot",
+    "yd_ddot",
+    "yd_dddot",
+    "y_meas",
+    "u",
+    *ESTIMATE_NAMES,
+)
+#: Simulated truth at the sample time t [s] (``ehs_control.core.laws.TRUTH_NAMES``).
+TRUTH_FIELDS = ("t", *TRUTH_NAMES)
+
+
+#: Depth of the reliable per-tick topics: in lockstep one message is in flight per topic; in
+#: wall-clock mode readers keep only the newest sample.
+STREAM_DEPTH = 10
+
+
+def period_ns(period_s: float) -> int:
+    """The control period as whole nanoseconds; rejects periods that are not (stamps are ns)."""
+    ns = round(period_s * NS_PER_S)
+    if ns <= 0 or abs(ns / NS_PER_S - period_s) > 1e-12 * max(period_s, 1e-9):
+        raise ConfigError(f"period {period_s!r} s is not a whole number of nanoseconds")
+    return ns
+
+
+def stream_qos():  # noqa: ANN201 - rclpy types are imported lazily
+    """QoS of the per-tick topics: reliable, volatile, keep last ``STREAM_DEPTH``."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=STREAM_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def latched_qos():  # noqa: ANN201
+    """QoS of the reference topics: reliable, transient local (late joiners get the last one)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )

@@ -1,0 +1,60 @@
+"""Loop timing statistics and their ``diagnostic_msgs/DiagnosticArray`` form.
+
+:class:`TimingStats` keeps the last ``window`` samples of a duration (tick period, per-tick work,
+measurement age) and reports p50/p99/max in microseconds, the way a real-time loop is judged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TimingStats", "diagnostic_array"]
+
+
+class TimingStats:
+    """Ring buffer of durations [ns]; percentiles over the buffer, counts over the whole run."""
+
+    def __init__(self, window: int = 20000) -> None:
+        self._buf = np.zeros(window, dtype=np.int64)
+        self._n = 0
+
+    def add(self, ns: int) -> None:
+        self._buf[self._n % self._buf.size] = ns
+        self._n += 1
+
+    @property
+    def count(self) -> int:
+        return self._n
+
+    def summary_us(self) -> dict[str, float]:
+        """``{p50, p99, max}`` in microseconds over the window (NaN before the first sample)."""
+        data = self._buf[: min(self._n, self._buf.size)]
+        if data.size == 0:
+            return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+        p50, p99 = np.percentile(data, [50, 99])
+        return {"p50": p50 / 1e3, "p99": p99 / 1e3, "max": float(data.max()) / 1e3}
+
+
+def diagnostic_array(
+    stamp_ns: int, name: str, hardware_id: str, level: int, message: str, values: Mapping[str, Any]
+) -> Any:
+    """A one-status ``DiagnosticArray`` (level: 0 OK, 1 WARN, 2 ERROR, 3 STALE)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    msg = DiagnosticArray()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    status = DiagnosticStatus(
+        level=bytes([level]), name=name, message=message, hardware_id=hardware_id
+    )
+    status.values = [KeyValue(key=k, value=_text(v)) for k, v in values.items()]
+    msg.status = [status]
+    return msg
+
+
+def _text(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)

@@ -1,0 +1,149 @@
+"""A lean single-threaded event loop over an rcl wait set, and the node process runner.
+
+Why not an rclpy executor: at 10 kHz the executors' per-callback machinery (tasks, generators,
+guard conditions) is most of the budget. ``SingleThreadedExecutor.spin`` reached about 4,100
+round trips/s between two processes and ``EventsExecutor`` hangs when spun without a timeout
+(``../shared/design/ros-on-pypi.md``). This loop waits on the hot subscriptions only, takes
+serialized messages and calls plain functions; services (parameters, ours) are polled from a
+second wait set at most every ``service_period`` seconds, so they cost nothing per tick.
+
+Signals: SIGINT and SIGTERM set :attr:`WaitLoop.stop_requested`; waits are bounded by
+``max_wait`` so the flag is seen within that time. Nodes then finish their record and exit 0.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ehs_control.core.errors import ConfigError, EhsError
+
+__all__ = ["WaitLoop", "run_node"]
+
+
+class WaitLoop:
+    """Wait on subscriptions, dispatch each taken message to its handler in arrival order."""
+
+    def __init__(self, node: Any, max_wait: float = 0.05, service_period: float = 0.01) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self._rclpy = _rclpy
+        self.node = node
+        self.max_wait = max_wait
+        self.service_period = service_period
+        self._subs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._ws = None
+        self._next_service_poll = 0.0
+        self.stop_requested = False
+
+    def add(self, subscription: Any, handler: Callable[[Any], None]) -> None:
+        """Call ``handler(message)`` (bytes for raw subscriptions) for each message taken."""
+        self._subs.append((subscription, handler))
+        self._ws = self._rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
+
+    def spin_once(self, timeout: float) -> int:
+        """Wait up to ``timeout`` s (capped at ``max_wait``) and handle what arrived.
+
+        Returns the number of messages handled.
+        """
+        now = time.monotonic()
+        if now >= self._next_service_poll:
+            self._next_service_poll = now + self.service_period
+            self.poll_services()
+        ws = self._ws
+        if ws is None:
+            time.sleep(max(0.0, min(timeout, self.max_wait)))
+            return 0
+        ws.clear_entities()
+        for sub, _ in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(int(max(0.0, min(timeout, self.max_wait)) * 1e9))
+        ready = ws.get_ready_entities("subscription")
+        if not ready:
+            return 0
+        handled = 0
+        for sub, handler in self._subs:
+            if sub.handle.pointer not in ready:
+                continue
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                handler(taken[0])
+                handled += 1
+        return handled
+
+    def poll_services(self) -> None:
+        """Serve pending requests of every service of the node (parameter services included)."""
+        services = list(self.node.services)
+        if not services:
+            return
+        ws = self._rclpy.WaitSet(0, 0, 0, 0, len(services), 0, self.node.context.handle)
+        for srv in services:
+            ws.add_service(srv.handle)
+        ws.wait(0)
+        ready = ws.get_ready_entities("service")
+        for srv in services:
+            if srv.handle.pointer not in ready:
+                continue
+            with srv.handle:
+                taken = srv.handle.service_take_request(srv.srv_type.Request)
+                if taken is None or taken[0] is None:
+                    continue
+                request, header = taken
+                response = srv.callback(request, srv.srv_type.Response())
+                srv.handle.service_send_response(response, header)
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT/SIGTERM request a clean stop instead of raising inside a callback."""
+
+        def _stop(signum: int, frame: Any) -> None:
+            del frame
+            self.stop_requested = True
+            self.node.get_logger().info(f"{signal.Signals(signum).name}: stopping")
+
+        signal.signal(signal.SIGINT, _stop)
+        signal.signal(signal.SIGTERM, _stop)
+
+
+def run_node(
+    name: str, build: Callable[[Any], Any], usage: str, argv: Sequence[str] | None = None
+) -> int:
+    """Process entry point shared by the nodes: init rclpy, build, run, always clean up.
+
+    ``build(node)`` returns an object with ``run()`` (blocking until done or stopped) and
+    ``close()`` (persist records; called even after an error). Invalid parameters give exit
+    code 2 and one error line naming the key. ``-h``/``--help`` prints ``usage``.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    args = list(sys.argv if argv is None else argv)
+    own = args[1 : args.index("--ros-args")] if "--ros-args" in args else args[1:]
+    if "-h" in own or "--help" in own:
+        print(usage)
+        return 0
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    app = None
+    code = 0
+    try:
+        node = rclpy.create_node(name, start_parameter_services=True)
+        app = build(node)
+        app.run()
+    except (ConfigError, EhsError) as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        code = 2
+    except KeyboardInterrupt:
+        code = 0
+    finally:
+        if app is not None:
+            app.close()
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

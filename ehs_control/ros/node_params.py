@@ -1,0 +1,115 @@
+"""ROS parameters of a node, declared from the one schema (:mod:`ehs_control.core.params`).
+
+A node named after a schema section (``plant``, ``controller``, ``trajectory``) declares every
+parameter of that section, so ``--ros-args --params-file config/ehs.yaml -p noise.power:=1e-13``
+works the ROS way and the offline engine reads the very same file. Values are validated with
+:func:`ehs_control.core.params.validate_value`: an unknown key, a wrong type or an out-of-range
+value stops the node at start with the key named. Sections the node needs but does not own
+(the plant needs ``run.duration``) are declared with the section as prefix (``run.duration``)
+and also read from the ``run:`` part of the parameter files given on the command line.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ehs_control.core.errors import ConfigError
+from ehs_control.core.params import SCHEMA, Param, validate_value, yaml_load
+
+__all__ = ["declare_sections", "params_files_in", "usage_text"]
+
+#: Parameters rclpy itself declares or understands on every node.
+_RCLPY_OWN = ("use_sim_time", "start_type_description_service", "qos_overrides.")
+
+
+def params_files_in(args: Sequence[str]) -> list[Path]:
+    """The ``--params-file`` paths of a ``--ros-args`` command line, in order."""
+    out: list[Path] = []
+    in_ros = False
+    it = iter(args)
+    for a in it:
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and a == "--params-file":
+            out.append(Path(next(it, "")))
+    return out
+
+
+def _section_from_files(section: str, files: Sequence[Path]) -> dict[str, Any]:
+    """Flat ``{name: raw value}`` of ``section`` (and ``/**``) in ROS 2 parameter files."""
+    values: dict[str, Any] = {}
+    for path in files:
+        try:
+            doc = yaml_load(path.read_text()) or {}
+        except OSError as err:
+            raise ConfigError(f"cannot read parameter file {path}: {err.strerror}") from err
+        for node, body in doc.items() if isinstance(doc, dict) else ():
+            if str(node).lstrip("/") not in (section, "**") or not isinstance(body, dict):
+                continue
+            stack = [("", body.get("ros__parameters") or {})]
+            while stack:
+                prefix, tree = stack.pop()
+                for key, value in tree.items():
+                    if isinstance(value, dict):
+                        stack.append((f"{prefix}{key}.", value))
+                    elif str(node).lstrip("/") == section or f"{prefix}{key}" in SCHEMA[section]:
+                        values[f"{prefix}{key}"] = value
+    return values
+
+
+def _descriptor(spec: Param, read_only: bool) -> Any:
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    unit = f" [{spec.unit}]" if spec.unit else ""
+    return ParameterDescriptor(
+        description=f"{spec.description}{unit}",
+        additional_constraints="" if spec.kind == "bool" else spec.range_text(),
+        read_only=read_only,
+        dynamic_typing=True,
+    )
+
+
+def declare_sections(
+    node: Any, own: str, extra: Sequence[str] = (), args: Sequence[str] = ()
+) -> dict[str, dict[str, Any]]:
+    """Declare the parameters of section ``own`` (plain names) and of ``extra`` sections
+    (prefixed names); return ``{section: {name: validated value}}``.
+
+    Raises :class:`ConfigError` naming the first unknown, mistyped or out-of-range key. Every
+    parameter is read-only while the node runs (changing one means restarting the node).
+    """
+    overrides = dict(getattr(node, "_parameter_overrides", {}))
+    known = set(SCHEMA[own]) | {f"{s}.{n}" for s in extra for n in SCHEMA[s]}
+    for key in overrides:
+        if key not in known and not key.startswith(_RCLPY_OWN):
+            raise ConfigError(f"unknown parameter {own}.{key} for node '{node.get_name()}'")
+    out: dict[str, dict[str, Any]] = {own: {}}
+    from_files = {s: _section_from_files(s, params_files_in(args)) for s in extra}
+    for section, prefix in [(own, ""), *((s, f"{s}.") for s in extra)]:
+        out.setdefault(section, {})
+        for name, spec in SCHEMA[section].items():
+            ros_name = prefix + name
+            default = from_files.get(section, {}).get(name, spec.default)
+            param = node.declare_parameter(ros_name, default, _descriptor(spec, True))
+            value = param.value
+            if isinstance(value, float) and math.isnan(value) and spec.kind != "float":
+                value = spec.default
+            out[section][name] = validate_value(section, name, value)
+    return out
+
+
+def usage_text(summary: str, own: str, extra: Sequence[str] = ()) -> str:
+    """``--help`` text of a node: what it does and every parameter with default and range."""
+    lines = [summary.strip(), "", "Parameters (--ros-args -p name:=value, or --params-file F):"]
+    for section, prefix in [(own, ""), *((s, f"{s}.") for s in extra)]:
+        for name, spec in SCHEMA[section].items():
+            unit = f" [{spec.unit}]" if spec.unit else ""
+            rng = "" if spec.kind == "bool" else f" {spec.range_text()}"
+            lines.append(f"  {prefix + name} (default {spec.default!r}){unit}{rng}")
+            lines.append(f"      {spec.description}")
+    return "\n".join(lines)

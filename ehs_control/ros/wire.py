@@ -1,0 +1,209 @@
+"""CDR (XCDR1, little endian) encoding of the stack's per-tick messages, in plain Python.
+
+The 10 kHz topics are published and taken as serialized bytes (``publish(bytes)``,
+``create_subscription(..., raw=True)``): building and converting rclpy message objects costs
+more than the control law itself (README, "Where the time goes"). This module writes and reads
+exactly the bytes rmw_fastrtps produces for
+
+- ``sensor_msgs/msg/JointState`` (angle, pump command),
+- ``std_msgs/msg/Float64MultiArray`` (controller state, simulated truth),
+- ``rosgraph_msgs/msg/Clock``.
+
+The decoders accept any valid message of the type (any frame_id, names, lengths), so a real
+driver built on other tools interoperates; the tests compare both directions with rclpy's own
+serialization. No rclpy import: this is pure byte layout.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehs_control.core.errors import EhsError
+
+__all__ = [
+    "JointSample",
+    "WireError",
+    "decode_clock",
+    "decode_float64_array",
+    "decode_joint_state",
+    "encode_clock",
+    "encode_joint_state",
+    "Float64ArrayEncoder",
+    "split_ns",
+]
+
+_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE, no options
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+
+
+class WireError(EhsError):
+    """A serialized message that does not decode as the expected type."""
+
+
+def split_ns(stamp_ns: int) -> tuple[int, int]:
+    """builtin_interfaces/Time (sec, nanosec) of a time in integer nanoseconds."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return sec, nsec
+
+
+def _pad(buf: bytearray, align: int) -> None:
+    """Zero padding so the next field starts at a multiple of ``align`` (after the header)."""
+    buf += b"\x00" * (-(len(buf) - 4) % align)
+
+
+def _put_string(buf: bytearray, text: str) -> None:
+    raw = text.encode()
+    _pad(buf, 4)
+    buf += _U32.pack(len(raw) + 1) + raw + b"\x00"
+
+
+def _put_doubles(buf: bytearray, values: Sequence[float]) -> None:
+    _pad(buf, 4)
+    buf += _U32.pack(len(values))
+    if len(values):
+        _pad(buf, 8)
+        buf += np.asarray(values, dtype="<f8").tobytes()
+
+
+def encode_joint_state(
+    stamp_ns: int,
+    names: Sequence[str],
+    position: Sequence[float] = (),
+    velocity: Sequence[float] = (),
+    effort: Sequence[float] = (),
+    frame_id: str = "",
+) -> bytes:
+    """Serialized ``sensor_msgs/msg/JointState``."""
+    buf = bytearray(_ENCAPSULATION)
+    buf += _STAMP.pack(*split_ns(stamp_ns))
+    _put_string(buf, frame_id)
+    _pad(buf, 4)
+    buf += _U32.pack(len(names))
+    for name in names:
+        _put_string(buf, name)
+    for values in (position, velocity, effort):
+        _put_doubles(buf, values)
+    return bytes(buf)
+
+
+@dataclass(frozen=True)
+class JointSample:
+    """A decoded JointState: stamp [ns] and its arrays (names index the arrays)."""
+
+    stamp_ns: int
+    names: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class _Reader:
+    def __init__(self, data: bytes, what: str) -> None:
+        if len(data) < 4 or data[:2] != b"\x00\x01":
+            raise WireError(f"{what}: not little-endian CDR (header {bytes(data[:4])!r})")
+        self.data, self.pos, self.what = data, 4, what
+
+    def align(self, n: int) -> None:
+        self.pos += -(self.pos - 4) % n
+
+    def take(self, fmt: struct.Struct) -> tuple:
+        if self.pos + fmt.size > len(self.data):
+            raise WireError(f"{self.what}: truncated at byte {self.pos} of {len(self.data)}")
+        out = fmt.unpack_from(self.data, self.pos)
+        self.pos += fmt.size
+        return out
+
+    def u32(self) -> int:
+        self.align(4)
+        return self.take(_U32)[0]
+
+    def string(self) -> str:
+        n = self.u32()
+        end = self.pos + n
+        if n == 0 or end > len(self.data):
+            raise WireError(f"{self.what}: bad string length {n} at byte {self.pos}")
+        text = bytes(self.data[self.pos : end - 1]).decode(errors="replace")
+        self.pos = end
+        return text
+
+    def doubles(self) -> tuple[float, ...]:
+        n = self.u32()
+        if n == 0:
+            return ()
+        self.align(8)
+        end = self.pos + 8 * n
+        if end > len(self.data):
+            raise WireError(f"{self.what}: sequence of {n} doubles runs past the end")
+        out = struct.unpack_from(f"<{n}d", self.data, self.pos)
+        self.pos = end
+        return out
+
+
+def decode_joint_state(data: bytes) -> JointSample:
+    """Decode a serialized ``sensor_msgs/msg/JointState``; raises :class:`WireError`."""
+    r = _Reader(data, "JointState")
+    sec, nsec = r.take(_STAMP)
+    r.string()  # frame_id
+    names = tuple(r.string() for _ in range(r.u32()))
+    position, velocity, effort = r.doubles(), r.doubles(), r.doubles()
+    return JointSample(sec * 1_000_000_000 + nsec, names, position, velocity, effort)
+
+
+class Float64ArrayEncoder:
+    """Serialized ``std_msgs/msg/Float64MultiArray`` with a fixed one-dimensional layout.
+
+    The layout (one dimension labelled with the comma-separated field names) is encoded once;
+    each call appends only the data.
+    """
+
+    def __init__(self, fields: Sequence[str]) -> None:
+        self.fields = tuple(fields)
+        n = len(self.fields)
+        buf = bytearray(_ENCAPSULATION)
+        buf += _U32.pack(1)  # layout.dim: one dimension
+        _put_string(buf, ",".join(self.fields))
+        _pad(buf, 4)
+        buf += _U32.pack(n) + _U32.pack(n)  # size, stride
+        buf += _U32.pack(0)  # data_offset
+        buf += _U32.pack(n)
+        if n:
+            _pad(buf, 8)
+        self._head = bytes(buf)
+        self._n = n
+
+    def encode(self, values: np.ndarray | Sequence[float]) -> bytes:
+        """Bytes of the message holding ``values`` (length must match the fields)."""
+        data = np.asarray(values, dtype="<f8")
+        if data.shape != (self._n,):
+            raise ValueError(f"expected {self._n} values, got shape {data.shape}")
+        return self._head + data.tobytes()
+
+
+def decode_float64_array(data: bytes) -> tuple[tuple[str, ...], np.ndarray]:
+    """(field names from the first dimension's label, data) of a ``Float64MultiArray``."""
+    r = _Reader(data, "Float64MultiArray")
+    labels = []
+    for _ in range(r.u32()):
+        labels.append(r.string())
+        r.u32()
+        r.u32()
+    r.u32()  # data_offset
+    values = np.array(r.doubles(), dtype=float)
+    fields = tuple(labels[0].split(",")) if labels and labels[0] else ()
+    return fields, values
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    """Serialized ``rosgraph_msgs/msg/Clock``."""
+    return _ENCAPSULATION + _STAMP.pack(*split_ns(stamp_ns))
+
+
+def decode_clock(data: bytes) -> int:
+    """Time [ns] carried by a serialized ``rosgraph_msgs/msg/Clock``."""
+    sec, nsec = _Reader(data, "Clock").take(_STAMP)
+    return sec * 1_000_000_000 + nsec

@@ -1,0 +1,1 @@
+"""ROS 2 nodes of the simulator (the simulated EHPS plant)."""
