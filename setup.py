@@ -23,6 +23,8 @@ for pkg in ROS_PACKAGES:
     data_files += [
         (f"share/{pkg}", ["package.xml"]),
         (f"share/{pkg}/config", sorted(glob("config/*.yaml"))),
+        # `ros2 run <pkg> <exe>` looks for <prefix>/lib/<pkg>/<exe> (executable bit kept)
+        (f"lib/{pkg}", sorted(glob(f"executables/{pkg}/*"))),
     ]
 
 setup(
@@ -40,7 +42,12 @@ setup(
         "matplotlib>=3.7",
         "tqdm>=4.60",
     ],
-    extras_require={"test": ["pytest>=7", "pandas>=2", "ruff==0.17.7"]},
+    extras_require={
+        # ROS 2 Jazzy from PyPI wheels; on a full ROS install, rclpy comes from the distro
+        # instead and this extra is not needed.
+        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        "test": ["pytest>=7", "pandas>=2", "ruff==0.17.7"],
+    },
     zip_safe=False,
     maintainer="EHS stack maintainers",
     maintainer_email="ehs-stack@example.com",

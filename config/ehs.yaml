@@ -41,6 +41,7 @@ plant:
       clock_mode: sim                        # plant node: sim = lockstep on simulated time, wall = real time one of 'sim', 'wall'
       record: ''                             # plant node: write the node's full-rate record here (.npz) any text
       publish_truth: true                    # plant node: publish the true state on /ehs/sim/truth
+      start_ns: 0                            # plant node (wall): system time [ns] of tick 0; 0 = the next period [ns] [0, inf)
       clock_every: 10                        # plant node (sim): publish /clock every N ticks [1, inf)
       resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
 controller:
@@ -112,6 +113,7 @@ trajectory:
     ros:
       clock_mode: sim                        # trajectory node: sim or wall one of 'sim', 'wall'
       start_delay: 1.0                       # trajectory node (wall): the reference starts this long after it is published [s] [0, inf)
+      start_ns: 0                            # trajectory node (wall): system time [ns] of the reference's t = 0; 0 = now + start_delay [ns] [0, inf)
       preview_rate: 100.0                    # rate of the /ehs/reference/preview samples [Hz] (0, inf)
 run:
   ros__parameters:

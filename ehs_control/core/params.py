@@ -241,6 +241,13 @@ _PLANT: list[Param] = [
     Param("noise.seed", 0, "seed of the noise generator", "", 0, 2**63 - 1),
     *_ros("plant node"),
     Param("ros.publish_truth", True, "plant node: publish the true state on /ehs/sim/truth"),
+    Param(
+        "ros.start_ns",
+        0,
+        "plant node (wall): system time [ns] of tick 0; 0 = the next period",
+        "ns",
+        0,
+    ),
     Param("ros.clock_every", 10, "plant node (sim): publish /clock every N ticks", "", 1),
     Param(
         "ros.resend_timeout",
@@ -333,6 +340,13 @@ _TRAJECTORY: list[Param] = [
         "trajectory node (wall): the reference starts this long after it is published",
         "s",
         0.0,
+    ),
+    Param(
+        "ros.start_ns",
+        0,
+        "trajectory node (wall): system time [ns] of the reference's t = 0; 0 = now + start_delay",
+        "ns",
+        0,
     ),
     Param("ros.preview_rate", 100.0, "rate of the /ehs/reference/preview samples", "Hz", 0.0, None, True),
 ]

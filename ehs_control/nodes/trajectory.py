@@ -49,7 +49,12 @@ class TrajectoryNode:
         self.log = node.get_logger()
         self.cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
         mode = self.cfg["ros.clock_mode"]
-        start_ns = 0 if mode == "sim" else time.time_ns() + round(self.cfg["ros.start_delay"] * 1e9)
+        if mode == "sim":
+            start_ns = 0
+        else:
+            start_ns = self.cfg["ros.start_ns"] or time.time_ns() + round(
+                self.cfg["ros.start_delay"] * 1e9
+            )
         text = spec_to_text(self.cfg, start_ns)
         self.spec = spec_from_text(text)  # validates (and builds) exactly what is sent
         qos = latched_qos()

@@ -29,13 +29,13 @@ class TimingStats:
     def count(self) -> int:
         return self._n
 
-    def summary_us(self) -> dict[str, float]:
-        """``{p50, p99, max}`` in microseconds over the window (NaN before the first sample)."""
+    def summary_us(self) -> dict[str, float | None]:
+        """``{p50, p99, max}`` in microseconds over the window (None before the first sample)."""
         data = self._buf[: min(self._n, self._buf.size)]
         if data.size == 0:
-            return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+            return {"p50": None, "p99": None, "max": None}
         p50, p99 = np.percentile(data, [50, 99])
-        return {"p50": p50 / 1e3, "p99": p99 / 1e3, "max": float(data.max()) / 1e3}
+        return {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(data.max()) / 1e3}
 
 
 def diagnostic_array(
@@ -55,6 +55,8 @@ def diagnostic_array(
 
 
 def _text(v: Any) -> str:
+    if v is None:
+        return "n/a"
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)

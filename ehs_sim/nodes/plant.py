@@ -110,6 +110,7 @@ class PlantNode:
         self.stopped_early: str | None = None
         self.jitter = TimingStats()
         self.started_wall = time.monotonic()
+        self.first_tick_wall: float | None = None  # when tick 0 was answered (lockstep)
         record = c["ros.record"]
         self.progress_path = Path(record).with_suffix(".progress") if record else None
         self.log.info(
@@ -186,6 +187,8 @@ class PlantNode:
                     sent = time.monotonic()
                     continue
                 self.loop.spin_once(left)
+            if self.first_tick_wall is None:
+                self.first_tick_wall = time.monotonic()
             if not self.advance(k, stamp, y, self.u_latest):
                 return
             if time.monotonic() >= next_note:
@@ -194,7 +197,9 @@ class PlantNode:
 
     def run_wall(self) -> None:
         h = self.period_ns
-        epoch = (time.time_ns() // h + 1) * h
+        epoch = self.cfg["ros.start_ns"] or (time.time_ns() // h + 1) * h
+        if epoch < time.time_ns():
+            self.log.warning("ros.start_ns has passed: catching up from tick 0 with u = 0 V")
         k = 0
         last = None
         next_note = time.monotonic() + 1.0
@@ -242,6 +247,8 @@ class PlantNode:
                 "n_ticks": self.n_ticks,
                 "stopped_early": self.stopped_early,
                 "wall_time_s": time.monotonic() - self.started_wall,
+                # ticks after the first over the wall time they took (start-up excluded)
+                "loop_wall_s": time.monotonic() - (self.first_tick_wall or self.started_wall),
                 "counters": self.counters,
                 "complete": self.counters["ticks"] == self.n_ticks or self.stopped_early is not None,
             }

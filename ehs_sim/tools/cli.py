@@ -39,6 +39,31 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--law", choices=LAW_NAMES, help="control law (default: controller.law)")
+    p.add_argument(
+        "--trajectory",
+        choices=TRAJECTORY_KINDS,
+        help="reference (default: trajectory.kind); low/high = the paper's sines",
+    )
+    p.add_argument("--duration", type=float, help="run length [s] (default: run.duration)")
+    p.add_argument("--seed", type=int, help="noise seed (default: plant.noise.seed)")
+    p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
+
+
+def _add_output_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--every",
+        type=int,
+        default=10,
+        metavar="N",
+        help="write every N-th tick to timeseries.csv (default 10 = 1 kHz; 1 = all)",
+    )
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+
+
 def _config(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
     return load_config(args.params, [*args.overrides, *extra])
 
@@ -92,18 +117,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ehs_sim.core.engine import simulate
     from ehs_sim.tools.output import write_run
 
-    extra = []
-    if args.law:
-        extra.append(f"controller.law={args.law}")
-    if args.trajectory:
-        extra.append(f"trajectory.kind={args.trajectory}")
-    if args.duration is not None:
-        extra.append(f"run.duration={args.duration}")
-    if args.seed is not None:
-        extra.append(f"plant.noise.seed={args.seed}")
-    if args.no_noise:
-        extra.append("plant.noise.enabled=false")
-    cfg = _config(args, extra)
+    cfg = _config(args, _run_overrides(args))
     profile = _read_profile(args.voltage_profile) if args.voltage_profile else None
     duration = cfg["run"]["duration"]
     bar = _Progress(
@@ -163,6 +177,58 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 4 if failed and args.strict else 0
 
 
+def cmd_up(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.up import up
+
+    cfg = _config(args, _run_overrides(args))
+    duration = cfg["run"]["duration"]
+    period = cfg["plant"]["period"]
+    bar = _Progress(f"ehs up ({args.mode})", "s", period, not args.quiet)
+    try:
+        res = up(
+            cfg,
+            Path(args.out),
+            mode=args.mode,
+            timeout=args.timeout,
+            progress=bar,
+            every=args.every,
+            plots=not args.no_plots,
+        )
+    finally:
+        bar.close()
+    m, ros = res.metrics, res.nodes
+    if not args.quiet:
+        ctl = ros.get("controller", {})
+        print(
+            f"{res.result.law} on {m['trajectory']} ({args.mode}): RMSE {_f(m['rmse_deg'])} deg, "
+            f"{res.result.t.size} ticks at {ros['ticks_per_s']:.0f} ticks/s "
+            f"(real-time factor {ros['real_time_factor']:.2f}); controller ticks "
+            f"{ctl.get('ticks')}, gaps {ctl.get('tick_gaps')}, missed deadlines "
+            f"{ctl.get('missed_deadlines')} -> {args.out}/"
+        )
+        del duration
+    if res.result.stopped_early:
+        print(f"warning: {res.result.stopped_early}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _run_overrides(args: argparse.Namespace) -> list[str]:
+    """``--law/--trajectory/--duration/--seed/--no-noise`` as ``section.key=value`` overrides."""
+    extra = []
+    if args.law:
+        extra.append(f"controller.law={args.law}")
+    if args.trajectory:
+        extra.append(f"trajectory.kind={args.trajectory}")
+    if args.duration is not None:
+        extra.append(f"run.duration={args.duration}")
+    if args.seed is not None:
+        extra.append(f"plant.noise.seed={args.seed}")
+    if args.no_noise:
+        extra.append("plant.noise.enabled=false")
+    return extra
+
+
 def cmd_config(args: argparse.Namespace) -> int:
     cfg = _config(args)
     sys.stdout.write(cfg.to_ros_yaml())
@@ -181,32 +247,35 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run one simulation and write metrics.json, timeseries.csv, "
         "params.yaml and PNG plots into --out.",
     )
-    p.add_argument("--law", choices=LAW_NAMES, help="control law (default: controller.law)")
-    p.add_argument(
-        "--trajectory",
-        choices=TRAJECTORY_KINDS,
-        help="reference (default: trajectory.kind); low/high = the paper's sines",
-    )
-    p.add_argument("--duration", type=float, help="run length [s] (default: run.duration)")
-    p.add_argument("--seed", type=int, help="noise seed (default: plant.noise.seed)")
-    p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
+    _add_run_args(p)
     p.add_argument(
         "--voltage-profile",
         metavar="CSV",
         help="drive the plant open loop from a t,u table (zero-order hold)",
     )
-    p.add_argument(
-        "--every",
-        type=int,
-        default=10,
-        metavar="N",
-        help="write every N-th tick to timeseries.csv (default 10 = 1 kHz; 1 = all)",
-    )
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    _add_output_args(p)
     _add_config_args(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser(
+        "up",
+        help="run plant, controller and trajectory as three ROS 2 processes",
+        description="Bring up the three nodes (found through the ament index, as ros2 run "
+        "does), run for --duration, stop them cleanly (also on Ctrl-C) and write the same "
+        "outputs as 'simulate' from what the nodes exchanged. DDS stays on this machine "
+        "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("sim", "wall"),
+        default="sim",
+        help="sim = lockstep on simulated time (deterministic, default); wall = real time",
+    )
+    _add_run_args(p)
+    p.add_argument("--timeout", type=float, help="give up after this many seconds of wall time")
+    _add_output_args(p)
+    _add_config_args(p)
+    p.set_defaults(func=cmd_up)
 
     p = sub.add_parser(
         "reproduce",

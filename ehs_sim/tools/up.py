@@ -1,0 +1,276 @@
+"""``ehs up``: bring up plant, controller and trajectory as separate ROS 2 processes.
+
+The executables are found the way ``ros2 run`` finds them: the package's install prefix from the
+ament resource index, then ``lib/<package>/<executable>`` (:func:`resolve_executable`). Each node
+gets the run's parameter file and writes its full-rate record; when the plant has run its
+duration (or on Ctrl-C / SIGTERM) the others are stopped with SIGINT, and the records are
+joined by tick into the same ``metrics.json``, ``timeseries.csv`` and plots as ``ehs simulate``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.errors import EhsError
+from ehs_control.core.laws import ESTIMATE_NAMES, N_ESTIMATES
+from ehs_control.core.model import active_torque
+from ehs_control.core.params import Config
+from ehs_control.core.trajectories import trajectory_from_config
+from ehs_control.ros.record import load_record
+from ehs_sim.core.engine import RunResult
+from ehs_sim.core.plant import Plant
+
+__all__ = ["NODES", "UpResult", "collect", "resolve_executable", "up"]
+
+#: (package, executable, node name) in start order: the plant last, so that it finds the others.
+NODES = (
+    ("ehs_control", "trajectory", "trajectory"),
+    ("ehs_control", "ofnbsmc", "controller"),
+    ("ehs_sim", "plant", "plant"),
+)
+STOP_GRACE_S = 10.0
+
+
+def ament_env(env: dict[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default: os.environ) with this interpreter's prefix on AMENT_PREFIX_PATH."""
+    env = dict(os.environ if env is None else env)
+    paths = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in paths:
+        paths.append(sys.prefix)
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join(paths)
+    return env
+
+
+def resolve_executable(package: str, executable: str) -> Path:
+    """``<prefix>/lib/<package>/<executable>`` via the ament index, as ``ros2 run`` does."""
+    os.environ.update({"AMENT_PREFIX_PATH": ament_env()["AMENT_PREFIX_PATH"]})
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError as err:
+        raise EhsError(
+            f"package {package!r} is not in the ament index ({os.environ['AMENT_PREFIX_PATH']}); "
+            "install the project with 'pip install .' (editable installs drop the index markers)"
+        ) from err
+    path = prefix / "lib" / package / executable
+    if not os.access(path, os.X_OK):
+        raise EhsError(f"{path} is missing or not executable")
+    return path
+
+
+@dataclass
+class UpResult:
+    """What ``ehs up`` leaves: the joined run, its metrics and the nodes' counters."""
+
+    result: RunResult
+    metrics: dict[str, Any]
+    nodes: dict[str, Any] = field(default_factory=dict)
+
+
+def up(
+    config: Config,
+    out_dir: Path,
+    *,
+    mode: str = "sim",
+    env: dict[str, str] | None = None,
+    timeout: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    every: int = 10,
+    plots: bool = True,
+) -> UpResult:
+    """Run the three-node stack on ``config`` and write its outputs into ``out_dir``.
+
+    ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
+    on timeout the nodes are stopped and what they recorded is still reported.
+    """
+    from ehs_sim.tools.output import write_run
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "logs").mkdir(exist_ok=True)
+    duration = float(config["run"]["duration"])
+    settings = {f"{s}.ros.clock_mode": mode for s in ("plant", "controller", "trajectory")}
+    if mode == "wall":
+        start = (time.time_ns() // 10**9 + 4) * 10**9  # the nodes need ~1-2 s to come up
+        settings |= {"plant.ros.start_ns": start, "trajectory.ros.start_ns": start}
+    for name in ("plant", "controller"):
+        settings[f"{name}.ros.record"] = str((out_dir / f"{name}.npz").resolve())
+    config = config.replace(settings)
+    params = out_dir / "params.yaml"
+    params.write_text(config.to_ros_yaml())
+    for stale in ("plant.npz", "controller.npz", "plant.progress"):
+        (out_dir / stale).unlink(missing_ok=True)
+    env = ament_env(env)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    if timeout is None:
+        timeout = 60.0 + duration * (1.5 if mode == "wall" else 20.0)
+    procs: dict[str, subprocess.Popen] = {}
+    interrupted = False
+
+    def _forward(signum: int, frame: Any) -> None:
+        nonlocal interrupted
+        del frame
+        interrupted = True
+
+    previous = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    try:
+        for package, exe, name in NODES:
+            cmd = [str(resolve_executable(package, exe)), "--ros-args", "--params-file", str(params)]
+            log = (out_dir / "logs" / f"{name}.log").open("w")
+            procs[name] = subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+            )
+            log.close()
+        plant = procs["plant"]
+        while plant.poll() is None:
+            if interrupted or time.monotonic() - started > timeout:
+                break
+            for name, p in procs.items():
+                if name != "plant" and p.poll() is not None:
+                    raise EhsError(_failure(out_dir, name, p.returncode))
+            if progress is not None:
+                _report_progress(out_dir / "plant.progress", progress)
+            time.sleep(0.1)
+        timed_out = plant.poll() is None and not interrupted
+        _stop(procs)
+        if plant.returncode not in (0, None, -signal.SIGINT) and not (out_dir / "plant.npz").exists():
+            raise EhsError(_failure(out_dir, "plant", plant.returncode))
+    finally:
+        _stop(procs)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    result, nodes = collect(config, out_dir, mode)
+    if timed_out and result.stopped_early is None:
+        result.stopped_early = f"timed out after {timeout:.0f} s of wall time"
+    if interrupted and result.stopped_early is None:
+        result.stopped_early = f"interrupted at t = {result.t[-1] if result.t.size else 0:.4f} s"
+    result.wall_time_s = time.monotonic() - started
+    metrics = write_run(result, out_dir, every=every, plots=plots)
+    metrics["ros"] = nodes
+    from ehs_sim.tools.output import write_json
+
+    write_json(out_dir / "metrics.json", metrics)
+    return UpResult(result, metrics, nodes)
+
+
+def _report_progress(path: Path, progress: Callable[[int, int], None]) -> None:
+    try:
+        state = json.loads(path.read_text())
+        progress(int(state["done"]), int(state["total"]))
+    except (OSError, ValueError, KeyError):
+        pass
+
+
+def _failure(out_dir: Path, name: str, code: int | None) -> str:
+    log = out_dir / "logs" / f"{name}.log"
+    tail = log.read_text().strip().splitlines()[-5:] if log.exists() else []
+    lines = "\n  ".join(tail)
+    return f"node {name} exited with code {code}; last lines of {log}:\n  {lines}"
+
+
+def _stop(procs: dict[str, subprocess.Popen]) -> None:
+    """SIGINT the plant first, then the others; SIGKILL whatever outlives the grace period."""
+    order = sorted(procs, key=lambda n: n != "plant")
+    for name in order:
+        p = procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            if name == "plant":
+                _wait(p, STOP_GRACE_S)
+    killed = False
+    for name in order:
+        if not _wait(procs[name], STOP_GRACE_S):
+            procs[name].kill()
+            procs[name].wait()
+            killed = True
+    if killed:  # SIGKILL leaves Fast DDS shared-memory segments behind
+        fastdds = Path(sys.prefix) / "bin" / "fastdds"
+        if fastdds.exists():
+            subprocess.run([str(fastdds), "shm", "clean"], capture_output=True, check=False)
+
+
+def _wait(p: subprocess.Popen, seconds: float) -> bool:
+    try:
+        p.wait(timeout=seconds)
+        return True
+    except subprocess.TimeoutExpired:
+        return False
+
+
+def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[str, Any]]:
+    """Join ``plant.npz`` and ``controller.npz`` by tick into a :class:`RunResult`.
+
+    Lockstep: both records hold the same ticks; the reference and the estimates come from the
+    controller's record. Wall clock: the plant's ticks are the time base; the reference is
+    evaluated at the plant's stamps and the controller's estimates are held (ZOH) between its
+    ticks.
+    """
+    try:
+        p, pmeta = load_record(out_dir / "plant.npz")
+    except (OSError, ValueError, KeyError) as err:
+        raise EhsError(f"no usable plant record in {out_dir}: {err}") from err
+    try:
+        c, cmeta = load_record(out_dir / "controller.npz")
+    except (OSError, ValueError, KeyError):
+        c, cmeta = None, {}
+    plant = Plant(config["plant"])
+    n = p["tick"].size
+    k = p["tick"].astype(np.int64)
+    t = k * plant.period
+    x = np.column_stack([p[f] for f in ("phi", "w", "p1", "p2")])
+    traj = trajectory_from_config(config["trajectory"])
+    est = np.full((n, N_ESTIMATES), np.nan)
+    nodes = {"plant": pmeta.get("counters", {}), "controller": cmeta.get("counters", {})}
+    if mode == "sim" and c is not None:
+        index = {int(tick): i for i, tick in enumerate(c["tick"].astype(np.int64))}
+        rows = np.array([index.get(int(tick), -1) for tick in k])
+        missing = int(np.sum(rows < 0))
+        nodes["unmatched_ticks"] = missing
+        ref = np.full((n, 4), np.nan)
+        ok = rows >= 0
+        ref[ok] = np.column_stack([c[f] for f in ("yd", "yd_dot", "yd_ddot", "yd_dddot")])[rows[ok]]
+        est[ok] = np.column_stack([c[f] for f in ESTIMATE_NAMES])[rows[ok]]
+    else:
+        start = cmeta.get("reference_start_ns") or (int(p["stamp_ns"][0]) if n else 0)
+        ref = traj.sample((p["stamp_ns"] - start) / 1e9) if n else np.zeros((0, 4))
+        if c is not None and c["tick"].size:
+            j = np.searchsorted(c["stamp_ns"], p["stamp_ns"], side="right") - 1
+            ok = j >= 0
+            est[ok] = np.column_stack([c[f] for f in ESTIMATE_NAMES])[j[ok]]
+    windows = plant.scenario.windows(float(config["run"]["duration"]), config["run"]["metrics.transient"])
+    result = RunResult(
+        law=config["controller"]["law"],
+        trajectory=traj.describe() | {"kind": config["trajectory"]["kind"]},
+        t=t,
+        x=x,
+        y_meas=p["y_meas"],
+        ref=ref,
+        u=p["u"],
+        est=est,
+        ct=p["ct"],
+        tau_load=p["tau_load"],
+        x3=active_torque(x[:, 2], x[:, 3], plant.pp),
+        windows=windows,
+        config=config,
+        stopped_early=pmeta.get("stopped_early"),
+        wall_time_s=float(pmeta.get("wall_time_s", 0.0)),
+    )
+    if not pmeta.get("complete", False) and result.stopped_early is None:
+        result.stopped_early = f"the plant stopped after {n} of {pmeta.get('n_ticks')} ticks"
+    wall = float(pmeta.get("loop_wall_s", 0.0))
+    nodes["ticks_per_s"] = (n - 1) / wall if wall > 0 and n > 1 else 0.0
+    nodes["real_time_factor"] = nodes["ticks_per_s"] * plant.period
+    return result, nodes
