@@ -44,7 +44,7 @@ from ehs_control.ros.contract import (
     stream_qos,
 )
 from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
-from ehs_control.ros.loop import WaitLoop, run_node
+from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.record import FlightRecord
 
@@ -97,7 +97,10 @@ class ControllerNode:
                 self.on_truth,
             )
         self.state_encoder = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
+        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
+        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
         self.state_row = np.zeros(len(CONTROLLER_STATE_FIELDS))
+        self.state_listened = SubscriberGate(self.pub_state)
         self.record = FlightRecord(RECORD_FIELDS)
         self.counters = {
             "ticks": 0,
@@ -154,15 +157,13 @@ class ControllerNode:
 
     def on_angle(self, data: bytes) -> None:
         try:
-            sample = wire.decode_joint_state(data)
-            y = sample.position[sample.names.index(JOINT_NAME)]
-        except (wire.WireError, ValueError, IndexError):
+            stamp, y = self.angle_codec.decode(data)
+        except wire.WireError:
             self.counters["undecodable"] += 1
             return
         if self.mode == "wall":
-            self.y_latest, self.y_stamp = y, sample.stamp_ns
+            self.y_latest, self.y_stamp = y, stamp
             return
-        stamp = sample.stamp_ns
         if self.needs_truth and self.truth_stamp != stamp:
             self.pending = (stamp, y)
             return
@@ -194,7 +195,7 @@ class ControllerNode:
         ref = self.sampler.at_tick(k)
         truth = self.truth if self.needs_truth else None
         u = self.controller.step(k * self.period, y, ref, truth)
-        cmd = wire.encode_joint_state(stamp, (PUMP_NAME,), effort=(u,))
+        cmd = self.command_codec.encode(stamp, u)
         self.pub_cmd.publish(cmd)
         self.last_command, self.last_tick = cmd, k
         self.counters["ticks"] += 1
@@ -203,7 +204,7 @@ class ControllerNode:
         row[2:6] = ref
         row[6], row[7] = y, u
         row[8:] = self.controller.estimates
-        if self.state_every and k % self.state_every == 0:
+        if self.state_every and k % self.state_every == 0 and self.state_listened:
             s = self.state_row
             s[0] = stamp / 1e9
             s[1:] = row[2:]

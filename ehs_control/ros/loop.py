@@ -21,13 +21,47 @@ from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
 
-__all__ = ["WaitLoop", "run_node"]
+__all__ = ["SubscriberGate", "WaitLoop", "low_timer_slack", "run_node"]
+
+
+def low_timer_slack() -> None:
+    """Set this thread's timer slack to 1 ns (Linux; inherited by threads created later).
+
+    The default 50 us slack lets the kernel defer every timed wait, which is half a 10 kHz
+    period: measured here, an rcl ``wait(0)`` took 80 us with the default and 27 us with 1 ns.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
+
+
+class SubscriberGate:
+    """Whether a publisher has subscribers, re-checked at most every ``period`` seconds.
+
+    Optional per-tick topics (truth, controller state, /clock) are only serialized and sent
+    while someone listens; in lockstep a late subscriber costs at most one re-sent sample.
+    """
+
+    def __init__(self, publisher: Any, period: float = 0.25) -> None:
+        self.publisher, self.period = publisher, period
+        self._next = 0.0
+        self._open = False
+
+    def __bool__(self) -> bool:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + self.period
+            self._open = self.publisher.get_subscription_count() > 0
+        return self._open
 
 
 class WaitLoop:
     """Wait on subscriptions, dispatch each taken message to its handler in arrival order."""
 
-    def __init__(self, node: Any, max_wait: float = 0.05, service_period: float = 0.01) -> None:
+    def __init__(self, node: Any, max_wait: float = 0.05, service_period: float = 0.05) -> None:
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
         self._rclpy = _rclpy
@@ -36,6 +70,8 @@ class WaitLoop:
         self.service_period = service_period
         self._subs: list[tuple[Any, Callable[[Any], None]]] = []
         self._ws = None
+        self._service_ws = None
+        self._services: list[Any] = []
         self._next_service_poll = 0.0
         self.stop_requested = False
 
@@ -81,7 +117,13 @@ class WaitLoop:
         services = list(self.node.services)
         if not services:
             return
-        ws = self._rclpy.WaitSet(0, 0, 0, 0, len(services), 0, self.node.context.handle)
+        if services != self._services:
+            self._services = services
+            self._service_ws = self._rclpy.WaitSet(
+                0, 0, 0, 0, len(services), 0, self.node.context.handle
+            )
+        ws = self._service_ws
+        ws.clear_entities()
         for srv in services:
             ws.add_service(srv.handle)
         ws.wait(0)
@@ -126,6 +168,7 @@ def run_node(
     if "-h" in own or "--help" in own:
         print(usage)
         return 0
+    low_timer_slack()  # before rclpy.init, so that the DDS threads inherit it
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     app = None

@@ -33,6 +33,7 @@ __all__ = [
     "encode_clock",
     "encode_joint_state",
     "Float64ArrayEncoder",
+    "JointValueCodec",
     "split_ns",
 ]
 
@@ -152,6 +153,60 @@ def decode_joint_state(data: bytes) -> JointSample:
     names = tuple(r.string() for _ in range(r.u32()))
     position, velocity, effort = r.doubles(), r.doubles(), r.doubles()
     return JointSample(sec * 1_000_000_000 + nsec, names, position, velocity, effort)
+
+
+class JointValueCodec:
+    """Fast path for the stack's single-value JointState messages (angle, pump command).
+
+    ``field`` is ``position``, ``velocity`` or ``effort``. Encoding patches stamp and value into
+    a template; decoding reads them at fixed offsets when the message has exactly the
+    template's layout (our own publishers) and otherwise falls back to
+    :func:`decode_joint_state`, so any valid JointState carrying ``name`` is understood.
+    """
+
+    _SENTINEL = struct.pack("<d", 1.2345678901234567e-300)
+    _D = struct.Struct("<d")
+
+    def __init__(self, name: str, field: str) -> None:
+        if field not in ("position", "velocity", "effort"):
+            raise ValueError(f"unknown JointState field {field!r}")
+        self.name, self.field = name, field
+        arrays = {"position": (), "velocity": (), "effort": ()}
+        arrays[field] = (self._D.unpack(self._SENTINEL)[0],)
+        template = encode_joint_state(0, (name,), **arrays)
+        self._off = template.index(self._SENTINEL)
+        self._head = template[12 : self._off]
+        self._tail = template[self._off + 8 :]
+        self._template = bytearray(template)
+        self._len = len(template)
+
+    def encode(self, stamp_ns: int, value: float) -> bytes:
+        """Serialized JointState with ``name`` and ``field = [value]`` at ``stamp_ns``."""
+        buf = self._template
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        _STAMP.pack_into(buf, 4, sec, nsec)
+        self._D.pack_into(buf, self._off, value)
+        return bytes(buf)
+
+    def decode(self, data: bytes) -> tuple[int, float]:
+        """(stamp [ns], value of ``name`` in ``field``); raises :class:`WireError`."""
+        off = self._off
+        if (
+            len(data) == self._len
+            and data[12:off] == self._head
+            and data[off + 8 :] == self._tail
+            and data[:2] == b"\x00\x01"
+        ):
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            return sec * 1_000_000_000 + nsec, self._D.unpack_from(data, off)[0]
+        sample = decode_joint_state(data)
+        values = getattr(sample, self.field)
+        try:
+            return sample.stamp_ns, values[sample.names.index(self.name)]
+        except (ValueError, IndexError):
+            raise WireError(
+                f"JointState without {self.field} for {self.name!r} (names {sample.names})"
+            ) from None
 
 
 class Float64ArrayEncoder:

@@ -210,9 +210,8 @@ class Scenario:
         )
 
     def at_tick(self, k: int) -> tuple[float, float]:
-        """(Ct, tau_load) in force during period k."""
-        ct, tau = self.at_ticks(np.asarray(k))
-        return float(ct), float(tau)
+        """(Ct, tau_load) in force during period k (the rule of :meth:`at_ticks`, on a scalar)."""
+        return (self.leak if k >= self.leak_tick else 0.0, self.load if k >= self.load_tick else 0.0)
 
     def windows(self, duration: float, transient: float) -> dict[str, tuple[float, float]]:
         """Evaluation windows S1 [transient, leak), S2 [leak, load), S3 [load, end]."""
@@ -309,7 +308,9 @@ class Plant:
             self._jac,
         )
         self.tick += 1
-        if not (np.all(np.isfinite(self.x)) and abs(self.x[0]) < self.angle_limit):
+        phi, w, p1, p2 = self.x.tolist()
+        finite = math.isfinite(phi + w + p1 + p2)  # a NaN or inf in any term propagates
+        if not (finite and abs(phi) < self.angle_limit):
             raise FloatingPointError(
                 f"plant state left its range at t = {self.time:.4f} s: "
                 f"phi = {self.x[0]:.4g} rad (limit {self.angle_limit:g})"

@@ -42,7 +42,7 @@ from ehs_control.ros.contract import (
     stream_qos,
 )
 from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
-from ehs_control.ros.loop import WaitLoop, run_node
+from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.record import FlightRecord
 from ehs_sim.core.noise import NoiseSource
@@ -94,6 +94,10 @@ class PlantNode:
         self.sub_cmd = node.create_subscription(JointState, TOPIC_COMMAND, _noop, qos, raw=True)
         self.loop.add(self.sub_cmd, self.on_command)
         self.truth_encoder = wire.Float64ArrayEncoder(TRUTH_FIELDS)
+        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
+        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        self.truth_listened = SubscriberGate(self.pub_truth)
+        self.clock_listened = SubscriberGate(self.pub_clock)
         self.record = FlightRecord(RECORD_FIELDS)
         self.counters = {
             "ticks": 0,
@@ -119,41 +123,38 @@ class PlantNode:
 
     def on_command(self, data: bytes) -> None:
         try:
-            s = wire.decode_joint_state(data)
-            u = s.effort[s.names.index(PUMP_NAME)]
-        except (wire.WireError, ValueError, IndexError):
+            stamp, u = self.command_codec.decode(data)
+        except wire.WireError:
             self.counters["undecodable"] += 1
             return
         if self.mode == "wall":
-            self.u_latest, self.u_stamp = u, s.stamp_ns
+            self.u_latest, self.u_stamp = u, stamp
             return
-        if s.stamp_ns == self.waiting_for:
+        if stamp == self.waiting_for:
             self.u_latest, self.answered = u, True
-        elif s.stamp_ns < self.waiting_for:
+        elif stamp < self.waiting_for:
             self.counters["stale_commands"] += 1  # an answer to a re-sent sample
         else:
             self.counters["future_commands"] += 1
 
     def publish_sample(self, k: int, stamp: int) -> float:
         """Publish /clock (every clock_every ticks), truth and the measured angle of tick k."""
-        x = self.plant.x
-        y = float(x[0]) + self.noise.at_tick(k)
-        if self.mode == "sim" and k % self.clock_every == 0:
+        phi, w, p1, p2 = self.plant.x.tolist()
+        y = phi + self.noise.at_tick(k)
+        if self.mode == "sim" and k % self.clock_every == 0 and self.clock_listened:
             self.pub_clock.publish(wire.encode_clock(stamp))
-        if self.publish_truth:
-            ct, tau = self.plant.disturbances()
-            self.pub_truth.publish(
-                self.truth_encoder.encode((stamp / 1e9, x[0], x[1], x[2], x[3], ct, tau))
-            )
-        self.pub_angle.publish(wire.encode_joint_state(stamp, (JOINT_NAME,), position=(y,)))
+        if self.publish_truth and self.truth_listened:
+            ct, tau = self.plant.scenario.at_tick(k)
+            self.pub_truth.publish(self.truth_encoder.encode((stamp / 1e9, phi, w, p1, p2, ct, tau)))
+        self.pub_angle.publish(self.angle_codec.encode(stamp, y))
         return y
 
     def advance(self, k: int, stamp: int, y: float, u: float) -> bool:
         """Record tick k and hold ``u`` over it; False once the plant has left its range."""
-        x = self.plant.x
-        ct, tau = self.plant.disturbances()
+        phi, w, p1, p2 = self.plant.x.tolist()
+        ct, tau = self.plant.scenario.at_tick(k)
         row = self.record.next_row()
-        row[:] = (k, stamp, x[0], x[1], x[2], x[3], y, u, ct, tau)
+        row[:] = (k, stamp, phi, w, p1, p2, y, u, ct, tau)
         self.counters["ticks"] += 1
         try:
             self.plant.step(u)
