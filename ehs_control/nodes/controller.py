@@ -51,6 +51,8 @@ from ehs_control.ros.record import FlightRecord
 __all__ = ["ControllerNode", "main"]
 
 NODE_NAME = "controller"
+#: Wall-clock mode: an angle older than this many periods is stale; the pump gets 0 V.
+STALE_PERIODS = 100
 RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:])
 
 
@@ -111,6 +113,7 @@ class ControllerNode:
             "samples_before_reference": 0,
             "undecodable": 0,
             "missed_deadlines": 0,
+            "stale_measurement_ticks": 0,
         }
         self.last_tick = -1
         self.last_command = b""
@@ -139,7 +142,11 @@ class ControllerNode:
         epoch = 0 if self.mode == "sim" else self.epoch_ns
         sampler = TickSampler(spec.trajectory, self.period, (spec.start_ns - epoch) / 1e9)
         if self.controller is None:
-            self.controller = Controller(self.cfg, spec.trajectory.peak_speed())
+            controller = Controller(self.cfg, spec.trajectory.peak_speed())
+            # Load the compiled law now, not inside the first 100 us period (~0.3 s).
+            controller.step(0.0, 0.0, np.zeros(4), np.zeros(N_TRUTH))
+            controller.reset()
+            self.controller = controller
         self.spec, self.sampler = spec, sampler
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
 
@@ -249,10 +256,16 @@ class ControllerNode:
             if last_start is not None:
                 self.jitter.add(now - last_start)
             last_start = now
+            self.loop.drain()
             if self.controller is not None and self.y_stamp >= 0:
-                self.age.add(now - self.y_stamp)
-                self.compute(k, deadline, self.y_latest)
-                self.work.add(time.time_ns() - now)
+                age = now - self.y_stamp
+                if age > STALE_PERIODS * h:  # the angle stream stopped: hold the pump at 0 V
+                    self.counters["stale_measurement_ticks"] += 1
+                    self.pub_cmd.publish(self.command_codec.encode(deadline, 0.0))
+                else:
+                    self.age.add(age)
+                    self.compute(k, deadline, self.y_latest)
+                    self.work.add(time.time_ns() - now)
             k += 1
             if time.monotonic() >= next_diag:
                 next_diag += 1.0

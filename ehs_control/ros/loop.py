@@ -112,6 +112,22 @@ class WaitLoop:
                 handled += 1
         return handled
 
+    def drain(self) -> int:
+        """Handle every message already received, without waiting (a few us when empty).
+
+        Deadline loops call this at each tick, so a loop that runs late still sees the newest
+        sample instead of leaving it in the queue.
+        """
+        handled = 0
+        for sub, handler in self._subs:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                handler(taken[0])
+                handled += 1
+        return handled
+
     def poll_services(self) -> None:
         """Serve pending requests of every service of the node (parameter services included)."""
         services = list(self.node.services)

@@ -69,6 +69,7 @@ class PlantNode:
         self.cfg, self.run_cfg = sections[NODE_NAME], sections["run"]
         self.mode = self.cfg["ros.clock_mode"]
         self.plant = Plant(self.cfg)
+        Plant(self.cfg).step(0.0)  # load the compiled integrator before the first period
         self.period_ns = period_ns(self.plant.period)
         duration = float(self.run_cfg["duration"])
         self.n_ticks = int(round(duration / self.plant.period)) + 1
@@ -212,7 +213,10 @@ class PlantNode:
                 continue
             if last is not None:
                 self.jitter.add(now - last)
+            else:
+                self.first_tick_wall = time.monotonic()
             last = now
+            self.loop.drain()
             behind = min((now - deadline) // h, self.n_ticks - 1 - k)
             for _ in range(behind):  # catch up: simulated time follows the wall clock
                 self.counters["catch_up_steps"] += 1

@@ -153,10 +153,11 @@ def up(
         for s, h in previous.items():
             signal.signal(s, h)
     result, nodes = collect(config, out_dir, mode)
-    if timed_out and result.stopped_early is None:
-        result.stopped_early = f"timed out after {timeout:.0f} s of wall time"
-    if interrupted and result.stopped_early is None:
-        result.stopped_early = f"interrupted at t = {result.t[-1] if result.t.size else 0:.4f} s"
+    t_end = float(result.t[-1]) if result.t.size else 0.0
+    if timed_out:
+        result.stopped_early = f"timed out after {timeout:.0f} s of wall time at t = {t_end:.4f} s"
+    elif interrupted:
+        result.stopped_early = f"interrupted at t = {t_end:.4f} s"
     result.wall_time_s = time.monotonic() - started
     metrics = write_run(result, out_dir, every=every, plots=plots)
     metrics["ros"] = nodes

@@ -1,0 +1,134 @@
+"""The three-node stack as separate processes over real DDS (loopback, a domain per test)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from ehs_control.core.params import LAW_NAMES, load_config  # noqa: E402
+from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.tools.up import NODES, resolve_executable, up  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+EHS = Path(sys.prefix) / "bin" / "ehs"
+SKIP_KEYS = {"wall_time_s", "timeseries_every", "ros"}
+
+
+def _flatten(obj, prefix=""):
+    if isinstance(obj, dict):
+        out = {}
+        for k, v in obj.items():
+            if k not in SKIP_KEYS:
+                out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: obj}
+
+
+def _assert_same_metrics(ros: dict, offline: dict, rel: float = 1e-9) -> None:
+    a, b = _flatten(ros), _flatten(offline)
+    assert a.keys() == b.keys()
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, float) and isinstance(y, float) and math.isfinite(y):
+            assert x == pytest.approx(y, rel=rel, abs=1e-300), key
+        else:
+            assert x == y, key
+
+
+def test_executables_resolve_through_the_ament_index(ros_env) -> None:
+    from ament_index_python.packages import get_package_prefix, get_resource
+
+    for package, exe, _ in NODES:
+        assert get_resource("packages", package) is not None
+        path = resolve_executable(package, exe)
+        assert path == Path(get_package_prefix(package)) / "lib" / package / exe
+        assert Path(get_package_prefix(package)) == Path(sys.prefix)
+        # a non-editable install: the installed copy, not a link into the work tree
+        assert path.resolve() != (ROOT / "executables" / package / exe).resolve()
+        done = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+        assert "Parameters (--ros-args" in done.stdout
+
+
+def test_the_tests_use_the_installed_package() -> None:
+    import ehs_control
+
+    assert Path(ehs_control.__file__).is_relative_to(sys.prefix)
+
+
+def test_a_bad_parameter_stops_the_node_naming_the_key(ros_env) -> None:
+    plant = resolve_executable("ehs_sim", "plant")
+    for arg, words in [
+        ("noise.power:=-1.0", "noise.power = -1 is outside"),
+        ("bogus:=1", "unknown parameter plant.bogus"),
+        ("integrator.substeps:=2.5", "integrator.substeps must be an integer"),
+    ]:
+        done = subprocess.run(
+            [str(plant), "--ros-args", "-p", arg], capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == 2, done.stdout + done.stderr
+        assert words in done.stderr
+
+
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_lockstep_run_equals_the_offline_engine(law: str, ros_env, tmp_path: Path) -> None:
+    cfg = load_config(
+        [ROOT / "config" / "ehs.yaml"],
+        [f"controller.law={law}", "run.duration=1.0", "plant.noise.seed=7"],
+    )
+    res = up(cfg, tmp_path, mode="sim", plots=False, timeout=120)
+    offline = simulate(cfg).metrics()
+    n = round(1.0 / 1e-4) + 1
+    plant, ctl = res.nodes["plant"], res.nodes["controller"]
+    # every tick accounted for: stepped once, answered once, none missing or repeated
+    assert plant["ticks"] == n and ctl["ticks"] == n
+    assert ctl["tick_gaps"] == 0 and ctl["stale_samples"] == 0 and ctl["off_grid_samples"] == 0
+    assert res.nodes["unmatched_ticks"] == 0
+    assert ctl["duplicates_answered"] <= plant["resends"]
+    _assert_same_metrics(res.metrics, offline)
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["rmse_deg"] == res.metrics["rmse_deg"]
+    assert (tmp_path / "timeseries.csv").exists() and (tmp_path / "params.yaml").exists()
+
+
+def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path) -> None:
+    cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=1.5"])
+    res = up(cfg, tmp_path, mode="wall", plots=False, timeout=120)
+    ctl = res.nodes["controller"]
+    assert res.result.stopped_early is None  # PID stays stable whatever the jitter
+    assert res.nodes["plant"]["ticks"] == 15001  # the plant keeps simulated = wall time
+    assert ctl["ticks"] > 1000
+    # sanity, not speed: a period is positive and its median near the 100 us target
+    assert 20 < ctl["period_p50_us"] < 2000
+    assert ctl["period_p50_us"] <= ctl["period_p99_us"] <= ctl["period_max_us"]
+    assert ctl["work_p99_us"] > 0 and ctl["age_p50_us"] > 0
+    assert ctl["missed_deadlines"] >= 0
+
+
+def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap) -> None:
+    cmd = [str(EHS), "up", "--duration", "60", "--out", str(tmp_path), "--no-plots", "--quiet"]
+    p = subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, text=True,
+                         stderr=subprocess.PIPE)  # fmt: skip
+    reap(p)
+    progress = tmp_path / "plant.progress"
+    deadline = time.monotonic() + 90
+    while not progress.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 3, err
+    assert "interrupted at t =" in err
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["stable"] is False and metrics["stopped_early"].startswith("interrupted")
+    assert 0.5 < metrics["duration_s"] < 60

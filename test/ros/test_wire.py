@@ -1,0 +1,100 @@
+"""The hand-written CDR codec against rclpy's own serialization (the independent reference)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+rclpy_serialization = pytest.importorskip("rclpy.serialization")
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
+
+from ehs_control.ros import wire  # noqa: E402
+
+serialize = rclpy_serialization.serialize_message
+deserialize = rclpy_serialization.deserialize_message
+
+
+def _joint_state(stamp_ns, names, position=(), velocity=(), effort=(), frame_id=""):
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    m.header.frame_id = frame_id
+    m.name, m.position, m.velocity, m.effort = list(names), list(position), list(velocity), list(
+        effort
+    )
+    return m
+
+
+CASES = [
+    (123_456_789_012, ("ehs_joint",), (0.25,), (), (), ""),
+    (5, ("ehs_pump",), (), (), (-312.5,), ""),
+    (10**9, ("a", "bb", "ccc"), (1.0, 2.0, 3.0), (4.0, 5.0, 6.0), (), "base_link"),
+    (0, (), (), (), (), "odd_len"),
+    (7, ("x",), (), (1e-300,), (np.inf,), "f"),
+]
+
+
+def _fields(m: JointState) -> tuple:
+    s = m.header.stamp
+    return (s.sec, s.nanosec, m.header.frame_id, list(m.name), list(m.position),
+            list(m.velocity), list(m.effort))  # fmt: skip
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_rclpy_reads_what_we_write(case) -> None:
+    # Byte equality is not the test: Fast CDR leaves padding uninitialised and pads the end.
+    ours = wire.encode_joint_state(*case[:5], frame_id=case[5])
+    assert _fields(deserialize(ours, JointState)) == _fields(_joint_state(*case))
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_joint_state_decodes_what_rclpy_writes(case) -> None:
+    stamp, names, pos, vel, eff, _ = case
+    got = wire.decode_joint_state(serialize(_joint_state(*case)))
+    assert (got.stamp_ns, got.names, got.position, got.velocity, got.effort) == (
+        stamp,
+        names,
+        pos,
+        vel,
+        eff,
+    )
+
+
+def test_value_codec_fast_path_and_fallback() -> None:
+    codec = wire.JointValueCodec("ehs_pump", "effort")
+    data = codec.encode(1_234_567_890_123, -42.125)
+    back = deserialize(data, JointState)
+    assert (back.header.stamp.sec, back.header.stamp.nanosec) == (1234, 567_890_123)
+    assert list(back.name) == ["ehs_pump"] and list(back.effort) == [-42.125]
+    assert codec.decode(data) == (1_234_567_890_123, -42.125)
+    # a driver built elsewhere: other joints, a frame id, position and velocity filled in
+    other = _joint_state(99, ("fan", "ehs_pump"), (1.0, 2.0), (3.0, 4.0), (5.0, 6.5), "pump")
+    assert codec.decode(serialize(other)) == (99, 6.5)
+    with pytest.raises(wire.WireError, match="ehs_pump"):
+        codec.decode(serialize(_joint_state(1, ("fan",), effort=(1.0,))))
+    with pytest.raises(wire.WireError, match="truncated|past the end|string"):
+        codec.decode(data[:-9] + b"\x00")
+
+
+def test_float64_array_and_clock_equal_rclpy() -> None:
+    fields = ("t", "phi", "w")
+    enc = wire.Float64ArrayEncoder(fields)
+    m = Float64MultiArray()
+    m.layout.dim = [MultiArrayDimension(label="t,phi,w", size=3, stride=3)]
+    m.data = [0.5, -1.0, 2.0]
+    back = deserialize(enc.encode([0.5, -1.0, 2.0]), Float64MultiArray)
+    assert [d.label for d in back.layout.dim] == ["t,phi,w"] and list(back.data) == list(m.data)
+    names, values = wire.decode_float64_array(serialize(m))
+    assert names == fields and values.tolist() == [0.5, -1.0, 2.0]
+    c = Clock()
+    c.clock.sec, c.clock.nanosec = 12, 300
+    back = deserialize(wire.encode_clock(12 * 10**9 + 300), Clock)
+    assert (back.clock.sec, back.clock.nanosec) == (12, 300)
+    assert wire.decode_clock(serialize(c)) == 12 * 10**9 + 300
+
+
+def test_garbage_is_a_wire_error() -> None:
+    for data in (b"", b"\x01\x00\x00\x00" + b"\x00" * 20, b"\x00\x01\x00\x00\x01"):
+        with pytest.raises(wire.WireError):
+            wire.decode_joint_state(data)
