@@ -58,7 +58,6 @@ def _ros(role: str) -> list[Param]:
     ]
 
 
-
 class _Loader(yaml.SafeLoader):
     """YAML 1.1 safe loader that also reads ``1e-10`` (no dot) as a float, as YAML 1.2 does."""
 
@@ -348,7 +347,15 @@ _TRAJECTORY: list[Param] = [
         "ns",
         0,
     ),
-    Param("ros.preview_rate", 100.0, "rate of the /ehs/reference/preview samples", "Hz", 0.0, None, True),
+    Param(
+        "ros.preview_rate",
+        100.0,
+        "rate of the /ehs/reference/preview samples",
+        "Hz",
+        0.0,
+        None,
+        True,
+    ),
 ]
 
 _RUN: list[Param] = [

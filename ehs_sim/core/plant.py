@@ -211,7 +211,10 @@ class Scenario:
 
     def at_tick(self, k: int) -> tuple[float, float]:
         """(Ct, tau_load) in force during period k (the rule of :meth:`at_ticks`, on a scalar)."""
-        return (self.leak if k >= self.leak_tick else 0.0, self.load if k >= self.load_tick else 0.0)
+        return (
+            self.leak if k >= self.leak_tick else 0.0,
+            self.load if k >= self.load_tick else 0.0,
+        )
 
     def windows(self, duration: float, transient: float) -> dict[str, tuple[float, float]]:
         """Evaluation windows S1 [transient, leak), S2 [leak, load), S3 [load, end]."""

@@ -146,7 +146,9 @@ class PlantNode:
             self.pub_clock.publish(wire.encode_clock(stamp))
         if self.publish_truth and self.truth_listened:
             ct, tau = self.plant.scenario.at_tick(k)
-            self.pub_truth.publish(self.truth_encoder.encode((stamp / 1e9, phi, w, p1, p2, ct, tau)))
+            self.pub_truth.publish(
+                self.truth_encoder.encode((stamp / 1e9, phi, w, p1, p2, ct, tau))
+            )
         self.pub_angle.publish(self.angle_codec.encode(stamp, y))
         return y
 
@@ -255,7 +257,8 @@ class PlantNode:
                 # ticks after the first over the wall time they took (start-up excluded)
                 "loop_wall_s": time.monotonic() - (self.first_tick_wall or self.started_wall),
                 "counters": self.counters,
-                "complete": self.counters["ticks"] == self.n_ticks or self.stopped_early is not None,
+                "complete": self.counters["ticks"] == self.n_ticks
+                or self.stopped_early is not None,
             }
             self.record.save(path, meta)
         self.log.info(f"stopped after {self.counters['ticks']} ticks: {self.counters}")

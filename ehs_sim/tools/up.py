@@ -128,7 +128,12 @@ def up(
     started = time.monotonic()
     try:
         for package, exe, name in NODES:
-            cmd = [str(resolve_executable(package, exe)), "--ros-args", "--params-file", str(params)]
+            cmd = [
+                str(resolve_executable(package, exe)),
+                "--ros-args",
+                "--params-file",
+                str(params),
+            ]
             log = (out_dir / "logs" / f"{name}.log").open("w")
             procs[name] = subprocess.Popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
@@ -146,7 +151,10 @@ def up(
             time.sleep(0.1)
         timed_out = plant.poll() is None and not interrupted
         _stop(procs)
-        if plant.returncode not in (0, None, -signal.SIGINT) and not (out_dir / "plant.npz").exists():
+        if (
+            plant.returncode not in (0, None, -signal.SIGINT)
+            and not (out_dir / "plant.npz").exists()
+        ):
             raise EhsError(_failure(out_dir, "plant", plant.returncode))
     finally:
         _stop(procs)
@@ -251,7 +259,9 @@ def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[s
             j = np.searchsorted(c["stamp_ns"], p["stamp_ns"], side="right") - 1
             ok = j >= 0
             est[ok] = np.column_stack([c[f] for f in ESTIMATE_NAMES])[j[ok]]
-    windows = plant.scenario.windows(float(config["run"]["duration"]), config["run"]["metrics.transient"])
+    windows = plant.scenario.windows(
+        float(config["run"]["duration"]), config["run"]["metrics.transient"]
+    )
     result = RunResult(
         law=config["controller"]["law"],
         trajectory=traj.describe() | {"kind": config["trajectory"]["kind"]},

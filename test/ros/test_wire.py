@@ -20,8 +20,11 @@ def _joint_state(stamp_ns, names, position=(), velocity=(), effort=(), frame_id=
     m = JointState()
     m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 10**9)
     m.header.frame_id = frame_id
-    m.name, m.position, m.velocity, m.effort = list(names), list(position), list(velocity), list(
-        effort
+    m.name, m.position, m.velocity, m.effort = (
+        list(names),
+        list(position),
+        list(velocity),
+        list(effort),
     )
     return m
 
