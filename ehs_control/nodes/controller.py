@@ -53,6 +53,8 @@ __all__ = ["ControllerNode", "main"]
 NODE_NAME = "controller"
 #: Wall-clock mode: an angle older than this many periods is stale; the pump gets 0 V.
 STALE_PERIODS = 100
+#: Wall-clock mode: at most this many missed periods are re-run by the law (see catch_up).
+MAX_CATCH_UP = 50
 RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:])
 
 
@@ -114,12 +116,14 @@ class ControllerNode:
             "undecodable": 0,
             "missed_deadlines": 0,
             "stale_measurement_ticks": 0,
+            "catch_up_steps": 0,
         }
         self.last_tick = -1
         self.last_command = b""
         self.truth = np.full(N_TRUTH, np.nan)
         self.truth_stamp = -1
         self.pending: tuple[int, float] | None = None
+        self.t_taken = 0
         # wall mode: newest sample (zero-order hold)
         self.y_latest = float("nan")
         self.y_stamp = -1
@@ -163,6 +167,7 @@ class ControllerNode:
             self.lockstep_tick(stamp, y)
 
     def on_angle(self, data: bytes) -> None:
+        self.t_taken = time.perf_counter_ns()
         try:
             stamp, y = self.angle_codec.decode(data)
         except wire.WireError:
@@ -196,6 +201,8 @@ class ControllerNode:
         if self.last_tick >= 0 and k != self.last_tick + 1:
             c["tick_gaps"] += k - self.last_tick - 1
         self.compute(k, stamp, y)
+        # per-tick work: from taking the sample to the last publish (decode, law, encode, send)
+        self.work.add(time.perf_counter_ns() - self.t_taken)
 
     def compute(self, k: int, stamp: int, y: float) -> float:
         """One control period: law, command, state, record. Returns u [V]."""
@@ -251,6 +258,7 @@ class ControllerNode:
             late = (now - deadline) // h
             if late:
                 self.counters["missed_deadlines"] += late
+                self.catch_up(k, late)
                 k += late
                 deadline += late * h
             if last_start is not None:
@@ -270,6 +278,19 @@ class ControllerNode:
             if time.monotonic() >= next_diag:
                 next_diag += 1.0
                 self.publish_diagnostics(time.time_ns())
+
+    def catch_up(self, k: int, missed: int) -> None:
+        """Run the law over missed periods with the newest angle held, without publishing.
+
+        The observers integrate with a fixed step h; skipping periods would let their time run
+        slow against the plant's. Up to ``MAX_CATCH_UP`` periods (2 us each) are re-run.
+        """
+        if self.controller is None or self.y_stamp < 0:
+            return
+        n = min(missed, MAX_CATCH_UP)
+        for j in range(k, k + n):
+            self.controller.step(j * self.period, self.y_latest, self.sampler.at_tick(j))
+        self.counters["catch_up_steps"] += n
 
     # -- reporting ------------------------------------------------------------------------
     def timing(self) -> dict[str, Any]:
