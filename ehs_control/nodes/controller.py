@@ -131,6 +131,7 @@ class ControllerNode:
         self.jitter = TimingStats()
         self.age = TimingStats()
         self.started_wall = time.monotonic()
+        self.epoch_ns = 0  # wall mode: system time of tick 0 (set when the loop starts)
         self.log.info(
             f"law {self.law_name}, {1 / self.period:.0f} Hz, clock mode {self.mode}; "
             f"waiting for the reference on {TOPIC_REFERENCE_SPEC}"
@@ -240,8 +241,6 @@ class ControllerNode:
                 next_diag += 1.0
                 self.publish_diagnostics(self.last_tick * self.period_ns)
 
-    epoch_ns = 0
-
     def run_wall(self) -> None:
         """Deadline loop at the control period on the system clock (ROS time)."""
         h = self.period_ns
@@ -251,10 +250,9 @@ class ControllerNode:
         next_diag = time.monotonic() + 1.0
         while not self.loop.stop_requested:
             deadline = self.epoch_ns + k * h
-            now = time.time_ns()
-            if now < deadline:
-                self.loop.spin_once((deadline - now) / 1e9)
-                continue
+            now = self.loop.sleep_until(deadline)
+            if self.loop.stop_requested:
+                break
             late = (now - deadline) // h
             if late:
                 self.counters["missed_deadlines"] += late

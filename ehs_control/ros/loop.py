@@ -24,6 +24,15 @@ from ehs_control.core.errors import ConfigError, EhsError
 __all__ = ["SubscriberGate", "WaitLoop", "low_timer_slack", "run_node"]
 
 
+def _take_all(sub: Any, handler: Callable[[Any], None]) -> int:
+    """Take and handle every queued message of ``sub``; returns how many."""
+    n = 0
+    while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+        handler(taken[0])
+        n += 1
+    return n
+
+
 def low_timer_slack() -> None:
     """Set this thread's timer slack to 1 ns (Linux; inherited by threads created later).
 
@@ -100,17 +109,7 @@ class WaitLoop:
         ready = ws.get_ready_entities("subscription")
         if not ready:
             return 0
-        handled = 0
-        for sub, handler in self._subs:
-            if sub.handle.pointer not in ready:
-                continue
-            while True:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                handler(taken[0])
-                handled += 1
-        return handled
+        return sum(_take_all(sub, h) for sub, h in self._subs if sub.handle.pointer in ready)
 
     def drain(self) -> int:
         """Handle every message already received, without waiting (a few us when empty).
@@ -118,15 +117,19 @@ class WaitLoop:
         Deadline loops call this at each tick, so a loop that runs late still sees the newest
         sample instead of leaving it in the queue.
         """
-        handled = 0
-        for sub, handler in self._subs:
-            while True:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                handler(taken[0])
-                handled += 1
-        return handled
+        return sum(_take_all(sub, h) for sub, h in self._subs)
+
+    def sleep_until(self, deadline_ns: int) -> int:
+        """Handle messages until the system clock reaches ``deadline_ns``; returns the time then.
+
+        Returns at once (with the current time) when the deadline has passed, or when a stop
+        was requested.
+        """
+        now = time.time_ns()
+        while now < deadline_ns and not self.stop_requested:
+            self.spin_once((deadline_ns - now) / 1e9)
+            now = time.time_ns()
+        return now
 
     def poll_services(self) -> None:
         """Serve pending requests of every service of the node (parameter services included)."""

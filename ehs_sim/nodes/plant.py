@@ -209,10 +209,9 @@ class PlantNode:
         next_note = time.monotonic() + 1.0
         while k < self.n_ticks and not self.loop.stop_requested:
             deadline = epoch + k * h
-            now = time.time_ns()
-            if now < deadline:
-                self.loop.spin_once((deadline - now) / 1e9)
-                continue
+            now = self.loop.sleep_until(deadline)
+            if self.loop.stop_requested:
+                break
             if last is not None:
                 self.jitter.add(now - last)
             else:
