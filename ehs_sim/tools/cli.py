@@ -122,7 +122,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     duration = cfg["run"]["duration"]
     bar = _Progress(
         "simulating",
-        "s",
+        "sim-s",
         duration / max(round(duration / cfg["plant"]["period"]), 1),
         not args.quiet,
     )
@@ -183,7 +183,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     cfg = _config(args, _run_overrides(args))
     duration = cfg["run"]["duration"]
     period = cfg["plant"]["period"]
-    bar = _Progress(f"ehs up ({args.mode})", "s", period, not args.quiet)
+    bar = _Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet)
     try:
         res = up(
             cfg,

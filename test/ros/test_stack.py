@@ -101,12 +101,42 @@ def test_lockstep_run_equals_the_offline_engine(law: str, ros_env, tmp_path: Pat
     assert (tmp_path / "timeseries.csv").exists() and (tmp_path / "params.yaml").exists()
 
 
-def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path) -> None:
-    cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=1.5"])
+LISTENER = """
+import json, sys, time, rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+rclpy.init()
+node = rclpy.create_node("diagnostics_listener")
+seen = {}
+def on(msg):
+    for s in msg.status:
+        seen[s.name] = {kv.key: kv.value for kv in s.values}
+node.create_subscription(DiagnosticArray, "/diagnostics", on, 10)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+    c = seen.get("ehs: controller", {})
+    if c.get("ticks", "0") not in ("0", "") and c.get("period_p99_us", "n/a") != "n/a":
+        break
+print(json.dumps(seen))
+"""
+
+
+def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, reap) -> None:
+    listener = subprocess.Popen(
+        [sys.executable, "-c", LISTENER, "40"], stdout=subprocess.PIPE, text=True, env=ros_env
+    )
+    reap(listener)
+    cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=3.0"])
     res = up(cfg, tmp_path, mode="wall", plots=False, timeout=120)
+    # what the controller published on /diagnostics while it ran
+    published = json.loads(listener.communicate(timeout=60)[0])["ehs: controller"]
+    for key in ("rate_hz", "period_p50_us", "period_p99_us", "period_max_us",
+                "missed_deadlines", "age_p50_us", "age_p99_us", "work_p99_us"):  # fmt: skip
+        assert float(published[key]) >= 0, key
+    assert int(published["ticks"]) > 0
     ctl = res.nodes["controller"]
     assert res.result.stopped_early is None  # PID stays stable whatever the jitter
-    assert res.nodes["plant"]["ticks"] == 15001  # the plant keeps simulated = wall time
+    assert res.nodes["plant"]["ticks"] == 30001  # the plant keeps simulated = wall time
     assert ctl["ticks"] > 1000
     # sanity, not speed: a period is positive and its median near the 100 us target
     assert 20 < ctl["period_p50_us"] < 2000
