@@ -41,12 +41,20 @@ setup(
         "pyyaml>=6",
         "matplotlib>=3.7",
         "tqdm>=4.60",
+        "mcap>=1.1",
     ],
     extras_require={
         # ROS 2 Jazzy from PyPI wheels; on a full ROS install, rclpy comes from the distro
         # instead and this extra is not needed.
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=7", "pandas>=2", "ruff==0.17.7"],
+        # independent MCAP readers the tests check our files against
+        "test": [
+            "pytest>=7",
+            "pandas>=2",
+            "ruff==0.17.7",
+            "mcap-ros2-support>=0.5",
+            "rosbags>=0.10",
+        ],
     },
     zip_safe=False,
     maintainer="EHS stack maintainers",

@@ -1,0 +1,197 @@
+"""MCAP files laid out as rosbag2's MCAP storage writes them (foundation of issue 4).
+
+- profile ``ros2``, message encoding ``cdr``, schemas in ``ros2msg`` encoding holding the full
+  definition with every dependency (the ``====`` / ``MSG: pkg/Type`` layout), read from the
+  installed ``share/<pkg>/msg/<Type>.msg`` files;
+- channel metadata ``offered_qos_profiles`` (rosbag2's YAML list of QoS profiles);
+- a ``rosbag2`` metadata record at the end; zstd-compressed chunks and a summary.
+
+Messages are written as serialized CDR bytes (what a raw subscription hands over, or what
+:mod:`ehs_control.ros.wire` encodes), so nothing is deserialized and serialized again.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from ehs_control.core.errors import EhsError
+
+__all__ = ["BagWriter", "QosYaml", "message_definition"]
+
+_PRIMITIVES = {
+    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
+    "uint32", "int64", "uint64", "string", "wstring",
+}  # fmt: skip
+_SEPARATOR = "=" * 80
+
+
+def _share_dirs() -> list[Path]:
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in prefixes:
+        prefixes.append(sys.prefix)
+    return [Path(p) / "share" for p in prefixes]
+
+
+def _msg_text(full_name: str) -> str:
+    pkg, _, name = (
+        full_name.partition("/msg/") if "/msg/" in full_name else full_name.partition("/")
+    )
+    for share in _share_dirs():
+        path = share / pkg / "msg" / f"{name}.msg"
+        if path.exists():
+            return path.read_text()
+    raise EhsError(f"no definition of {full_name} under {[str(s) for s in _share_dirs()]}")
+
+
+def _dependencies(pkg: str, text: str) -> list[str]:
+    """``pkg/Type`` names of the non-primitive field types in a .msg text, in order."""
+    out = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line or "=" in line.split()[0]:
+            continue
+        parts = line.split()
+        if len(parts) < 2 or "=" in parts[1:2][0]:
+            continue
+        if re.match(r"^[A-Za-z_]\w*\s*=", " ".join(parts[1:])):  # a constant
+            continue
+        base = re.sub(r"\[.*\]$", "", parts[0])
+        base = re.sub(r"<=\d+$", "", base)
+        if base in _PRIMITIVES:
+            continue
+        if base == "Header":
+            base = "std_msgs/Header"
+        out.append(base if "/" in base else f"{pkg}/{base}")
+    return out
+
+
+def message_definition(type_name: str) -> str:
+    """The ros2msg schema text of ``pkg/msg/Type``: its .msg, then each dependency once."""
+    pkg = type_name.split("/")[0]
+    main = _msg_text(type_name)
+    seen: list[str] = []
+    stack = list(reversed(_dependencies(pkg, main)))
+    parts = [main.rstrip("\n")]
+    while stack:
+        dep = stack.pop()
+        if dep in seen:
+            continue
+        seen.append(dep)
+        text = _msg_text(dep)
+        parts.append(f"{_SEPARATOR}\nMSG: {dep}\n{text.rstrip(chr(10))}")
+        stack.extend(reversed(_dependencies(dep.split("/")[0], text)))
+    return "\n".join(parts) + "\n"
+
+
+@dataclass(frozen=True)
+class QosYaml:
+    """One offered QoS profile in rosbag2's ``offered_qos_profiles`` YAML form."""
+
+    reliability: str = "best_effort"  # or "reliable"
+    durability: str = "volatile"  # or "transient_local"
+    depth: int = 10
+
+    def text(self) -> str:
+        infinite = "    sec: 9223372036\n    nsec: 854775807\n"
+        return (
+            f"- history: keep_last\n  depth: {self.depth}\n  reliability: {self.reliability}\n"
+            f"  durability: {self.durability}\n  deadline:\n{infinite}  lifespan:\n{infinite}"
+            f"  liveliness: automatic\n  liveliness_lease_duration:\n{infinite}"
+            "  avoid_ros_namespace_conventions: false\n"
+        )
+
+
+class BagWriter:
+    """Append serialized messages to an MCAP file; :meth:`close` writes the summary.
+
+    ``chunk_size`` [bytes] bounds what an abrupt end can lose: completed chunks stay readable.
+    """
+
+    def __init__(self, path: str | Path, chunk_size: int = 1 << 20) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: BinaryIO = self.path.open("wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="ehs_stack")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._topics: dict[str, tuple[str, str]] = {}
+        self._counts: dict[str, int] = {}
+        self._sequence = 0
+        self._t0: int | None = None
+        self._t1 = 0
+
+    def add_topic(self, topic: str, type_name: str, qos: QosYaml) -> None:
+        """Register ``topic`` of ``pkg/msg/Type`` before writing to it."""
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._writer.register_schema(
+                name=type_name, encoding="ros2msg", data=message_definition(type_name).encode()
+            )
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic,
+            message_encoding="cdr",
+            schema_id=self._schemas[type_name],
+            metadata={"offered_qos_profiles": qos.text()},
+        )
+        self._topics[topic] = (type_name, qos.text())
+        self._counts[topic] = 0
+
+    def write(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None):
+        """One serialized message; times in ns of the run's clock."""
+        self._writer.add_message(
+            channel_id=self._channels[topic],
+            log_time=log_time_ns,
+            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+            data=data,
+            sequence=self._sequence,
+        )
+        self._sequence += 1
+        self._counts[topic] += 1
+        self._t0 = log_time_ns if self._t0 is None else min(self._t0, log_time_ns)
+        self._t1 = max(self._t1, log_time_ns)
+
+    def close(self) -> None:
+        """Write the ``rosbag2`` metadata record, the summary and the footer."""
+        if self._file.closed:
+            return
+        self._writer.add_metadata(
+            name="rosbag2",
+            data={"serialized_metadata": self._bag_info(), "ROS_DISTRO": "jazzy"},
+        )
+        self._writer.finish()
+        self._file.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _bag_info(self) -> str:
+        t0 = self._t0 or 0
+        lines = [
+            "rosbag2_bagfile_information:",
+            "  version: 9",
+            "  storage_identifier: mcap",
+            f"  duration:\n    nanoseconds: {self._t1 - t0}",
+            f"  starting_time:\n    nanoseconds_since_epoch: {t0}",
+            f"  message_count: {self._sequence}",
+            "  topics_with_message_count:",
+        ]
+        for topic, (type_name, _) in self._topics.items():
+            lines += [
+                "    - topic_metadata:",
+                f"        name: {topic}",
+                f"        type: {type_name}",
+                "        serialization_format: cdr",
+                f"      message_count: {self._counts[topic]}",
+            ]
+        lines += ["  compression_format: ''", "  compression_mode: ''", "  files: []"]
+        return "\n".join(lines) + "\n"

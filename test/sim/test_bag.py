@@ -1,0 +1,82 @@
+"""MCAP files in rosbag2's layout, read back by two independent readers (rosbags, mcap_ros2)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("mcap")
+from ehs_control.ros import wire  # noqa: E402
+from ehs_control.ros.contract import CONTROLLER_STATE_FIELDS  # noqa: E402
+from ehs_sim.tools.bag import BagWriter, QosYaml, message_definition  # noqa: E402
+
+
+def test_definitions_carry_every_dependency_once() -> None:
+    text = message_definition("sensor_msgs/msg/JointState")
+    assert text.count("MSG: std_msgs/Header") == 1
+    assert text.count("MSG: builtin_interfaces/Time") == 1
+    assert text.startswith("# This is a message that holds data to describe the state")
+    text = message_definition("std_msgs/msg/Float64MultiArray")
+    assert "MSG: std_msgs/MultiArrayLayout" in text and "MSG: std_msgs/MultiArrayDimension" in text
+
+
+def _write(path: Path, n: int) -> None:
+    angle = wire.JointValueCodec("ehs_joint", "position")
+    state = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
+    with BagWriter(path, chunk_size=4096) as w:
+        w.add_topic("/ehs/angle", "sensor_msgs/msg/JointState", QosYaml())
+        w.add_topic("/ehs/controller/state", "std_msgs/msg/Float64MultiArray", QosYaml())
+        w.add_topic("/clock", "rosgraph_msgs/msg/Clock", QosYaml("reliable"))
+        for k in range(n):
+            t = k * 100_000
+            w.write("/ehs/angle", t, angle.encode(t, k * 1e-3))
+            w.write("/ehs/controller/state", t, state.encode([k] * len(CONTROLLER_STATE_FIELDS)))
+            if k % 10 == 0:
+                w.write("/clock", t, wire.encode_clock(t))
+
+
+def test_rosbags_reads_counts_and_values(tmp_path: Path) -> None:
+    rosbags = pytest.importorskip("rosbags.highlevel")
+    from rosbags.typesys import Stores, get_typestore
+
+    path = tmp_path / "run.mcap"
+    _write(path, 2000)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with rosbags.AnyReader([path], default_typestore=store) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {"/ehs/angle": 2000, "/ehs/controller/state": 2000, "/clock": 200}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        # rosbags parses rosbag2's offered_qos_profiles YAML itself
+        assert qos["/ehs/angle"][0].reliability.name == "BEST_EFFORT"
+        assert qos["/clock"][0].reliability.name == "RELIABLE"
+        assert qos["/clock"][0].depth == 10
+        angles = [
+            (t, reader.deserialize(raw, c.msgtype))
+            for c, t, raw in reader.messages()
+            if c.topic == "/ehs/angle"
+        ]
+    assert [t for t, _ in angles] == [k * 100_000 for k in range(2000)]
+    assert [m.position[0] for _, m in angles] == [k * 1e-3 for k in range(2000)]
+    assert angles[7][1].header.stamp.nanosec == 700_000
+
+
+def test_mcap_ros2_decodes_and_finds_the_rosbag2_record(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+    from mcap_ros2.reader import read_ros2_messages
+
+    path = tmp_path / "run.mcap"
+    _write(path, 500)
+    states = [m.ros_msg for m in read_ros2_messages(str(path), topics=["/ehs/controller/state"])]
+    assert len(states) == 500
+    assert states[-1].layout.dim[0].label == ",".join(CONTROLLER_STATE_FIELDS)
+    assert list(states[3].data) == [3.0] * len(CONTROLLER_STATE_FIELDS)
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        summary = reader.get_summary()
+    assert "message_count: 1050" in meta["rosbag2"]["serialized_metadata"]
+    assert summary.statistics.message_count == 1050
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
