@@ -181,7 +181,6 @@ def cmd_up(args: argparse.Namespace) -> int:
     from ehs_sim.tools.up import up
 
     cfg = _config(args, _run_overrides(args))
-    duration = cfg["run"]["duration"]
     period = cfg["plant"]["period"]
     bar = _Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet)
     try:
@@ -206,7 +205,6 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"{ctl.get('ticks')}, gaps {ctl.get('tick_gaps')}, missed deadlines "
             f"{ctl.get('missed_deadlines')} -> {args.out}/"
         )
-        del duration
     if res.result.stopped_early:
         print(f"warning: {res.result.stopped_early}", file=sys.stderr)
         return 3

@@ -31,12 +31,21 @@ def write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 1) -> int
 
 
 def write_run(
-    result: RunResult, out_dir: Path, *, every: int = 10, plots: bool = True
+    result: RunResult,
+    out_dir: Path,
+    *,
+    every: int = 10,
+    plots: bool = True,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write everything about ``result`` into ``out_dir``; returns the metrics."""
+    """Write everything about ``result`` into ``out_dir``; returns the metrics.
+
+    ``extra`` entries are added to ``metrics.json`` (``ehs up`` adds the nodes' counters).
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics = result.metrics()
     metrics["timeseries_every"] = every
+    metrics.update(extra or {})
     write_json(out_dir / "metrics.json", metrics)
     (out_dir / "params.yaml").write_text(result.config.to_ros_yaml())
     write_csv(out_dir / "timeseries.csv", result.columns(), every)

@@ -167,11 +167,7 @@ def up(
     elif interrupted:
         result.stopped_early = f"interrupted at t = {t_end:.4f} s"
     result.wall_time_s = time.monotonic() - started
-    metrics = write_run(result, out_dir, every=every, plots=plots)
-    metrics["ros"] = nodes
-    from ehs_sim.tools.output import write_json
-
-    write_json(out_dir / "metrics.json", metrics)
+    metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
     return UpResult(result, metrics, nodes)
 
 
