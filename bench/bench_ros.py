@@ -7,7 +7,7 @@ environment (``bash scripts/setup.sh`` first):
 
 Targets (issue 3): lockstep real-time factor >= 0.5 at 10 kHz (5,000 ticks/s) with three
 separate processes; the controller's per-tick work (decode + law + encode + publish) p99 <= 50 us.
-DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, ROS_DOMAIN_ID 90 unless set).
+DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST always; ROS_DOMAIN_ID 90 unless set).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     ap.add_argument("--laws", nargs="+", default=["ofnbsmc", "pid"])
     args = ap.parse_args()
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # never off this machine
     os.environ.setdefault("ROS_DOMAIN_ID", "90")
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     print("\n## lockstep (sim time), three processes")
