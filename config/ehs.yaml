@@ -43,6 +43,7 @@ plant:
       publish_truth: true                    # plant node: publish the true state on /ehs/sim/truth
       start_ns: 0                            # plant node (wall): system time [ns] of tick 0; 0 = the next period [ns] [0, inf)
       clock_every: 10                        # plant node (sim): publish /clock every N ticks [1, inf)
+      wait_for_recorders: 0                  # plant node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
       resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
 controller:
   ros__parameters:
@@ -95,6 +96,7 @@ controller:
       clock_mode: sim                        # controller node: sim = lockstep on simulated time, wall = real time one of 'sim', 'wall'
       record: ''                             # controller node: write the node's full-rate record here (.npz) any text
       state_every: 1                         # controller node: publish /ehs/controller/state every N ticks (0 = never) [0, inf)
+      wait_for_recorders: 0                  # controller node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
 trajectory:
   ros__parameters:
     kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s) one of 'low', 'high', 'sine', 'multisine', 'p2p'
@@ -121,3 +123,12 @@ run:
     metrics:
       transient: 1.0                         # start-up transient left out of the S1 window [s] [0, inf)
       switch_settle: 0.5                     # time after each switch left out of the *_steady maxima [s] [0, inf)
+recorder:
+  ros__parameters:
+    path: ''                                 # recorder node: the MCAP file to write; '' = ehs_<date>-<time>.mcap here any text
+    topics: ''                               # recorder node: comma-separated topics to record; '' = every topic of the contract any text
+    chunk_size: 1048576                      # recorder node: an MCAP chunk is closed when its messages reach this size [bytes] [4096, inf)
+    flush_period: 0.5                        # recorder node: ... or when it is this old; bounds what a SIGKILL can lose [s] [0.01, inf)
+    queue_depth: 10000                       # recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz) [1, inf)
+    ros:
+      clock_mode: sim                        # recorder node: sim = log times from the run's simulated clock, wall = system time one of 'sim', 'wall'

@@ -58,6 +58,16 @@ def _ros(role: str) -> list[Param]:
     ]
 
 
+def _wait_for_recorders(role: str) -> Param:
+    return Param(
+        "ros.wait_for_recorders",
+        0,
+        f"{role} (sim): hold tick 0 until this many recorders listen to its per-tick topics",
+        "",
+        0,
+    )
+
+
 class _Loader(yaml.SafeLoader):
     """YAML 1.1 safe loader that also reads ``1e-10`` (no dot) as a float, as YAML 1.2 does."""
 
@@ -248,6 +258,7 @@ _PLANT: list[Param] = [
         0,
     ),
     Param("ros.clock_every", 10, "plant node (sim): publish /clock every N ticks", "", 1),
+    _wait_for_recorders("plant node"),
     Param(
         "ros.resend_timeout",
         0.05,
@@ -305,6 +316,7 @@ _CONTROLLER: list[Param] = [
         "",
         0,
     ),
+    _wait_for_recorders("controller node"),
 ]
 
 _TRAJECTORY: list[Param] = [
@@ -370,11 +382,52 @@ _RUN: list[Param] = [
     ),
 ]
 
+_RECORDER: list[Param] = [
+    Param(
+        "path",
+        "",
+        "recorder node: the MCAP file to write; '' = ehs_<date>-<time>.mcap here",
+    ),
+    Param(
+        "topics",
+        "",
+        "recorder node: comma-separated topics to record; '' = every topic of the contract",
+    ),
+    Param(
+        "chunk_size",
+        1048576,
+        "recorder node: an MCAP chunk is closed when its messages reach this size",
+        "bytes",
+        4096,
+    ),
+    Param(
+        "flush_period",
+        0.5,
+        "recorder node: ... or when it is this old; bounds what a SIGKILL can lose",
+        "s",
+        0.01,
+    ),
+    Param(
+        "queue_depth",
+        10000,
+        "recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz)",
+        "",
+        1,
+    ),
+    Param(
+        "ros.clock_mode",
+        "sim",
+        "recorder node: sim = log times from the run's simulated clock, wall = system time",
+        choices=CLOCK_MODES,
+    ),
+]
+
 SCHEMA: dict[str, dict[str, Param]] = {
     "plant": {p.name: p for p in _PLANT},
     "controller": {p.name: p for p in _CONTROLLER},
     "trajectory": {p.name: p for p in _TRAJECTORY},
     "run": {p.name: p for p in _RUN},
+    "recorder": {p.name: p for p in _RECORDER},
 }
 
 
@@ -525,6 +578,27 @@ def _yaml_scalar(value: Any) -> str:
     if isinstance(value, str):
         return yaml.safe_dump(value, default_style=None).splitlines()[0].removesuffix(" ...")
     return str(value)
+
+
+def sections_to_text(sections: Mapping[str, Mapping[str, Any]]) -> str:
+    """YAML ``{section: {dotted key: value}}``: how nodes publish (and logs keep) their settings."""
+    return yaml.safe_dump({s: dict(v) for s, v in sections.items()}, sort_keys=False)
+
+
+def sections_from_text(text: str) -> dict[str, dict[str, Any]]:
+    """Parse and validate :func:`sections_to_text` output; ``ConfigError`` names the bad key."""
+    try:
+        doc = yaml_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"parameter text is not YAML: {err}") from err
+    if not isinstance(doc, Mapping):
+        raise ConfigError("parameter text must map section names to {key: value}")
+    out: dict[str, dict[str, Any]] = {}
+    for section, values in doc.items():
+        if section not in SCHEMA or not isinstance(values, Mapping):
+            raise ConfigError(f"unknown section {section!r} (known: {', '.join(SCHEMA)})")
+        out[section] = {str(k): validate_value(section, str(k), v) for k, v in values.items()}
+    return out
 
 
 def defaults() -> Config:

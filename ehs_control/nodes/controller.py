@@ -26,6 +26,7 @@ import numpy as np
 
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import N_TRUTH, Controller
+from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import TickSampler, spec_from_text
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
@@ -34,6 +35,7 @@ from ehs_control.ros.contract import (
     PUMP_NAME,
     TOPIC_ANGLE,
     TOPIC_COMMAND,
+    TOPIC_CONTROLLER_CONFIG,
     TOPIC_CONTROLLER_STATE,
     TOPIC_DIAGNOSTICS,
     TOPIC_REFERENCE_SPEC,
@@ -85,6 +87,9 @@ class ControllerNode:
         self.pub_cmd = node.create_publisher(JointState, TOPIC_COMMAND, qos)
         self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_CONTROLLER_STATE, qos)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        # the settings in force, latched: a log of the run says which law and gains ran
+        self.pub_config = node.create_publisher(String, TOPIC_CONTROLLER_CONFIG, latched_qos())
+        self.pub_config.publish(String(data=sections_to_text({NODE_NAME: self.cfg})))
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.loop.add(
@@ -117,7 +122,9 @@ class ControllerNode:
             "missed_deadlines": 0,
             "stale_measurement_ticks": 0,
             "catch_up_steps": 0,
+            "held_for_recorders": 0,
         }
+        self.recorders = int(self.cfg["ros.wait_for_recorders"])
         self.last_tick = -1
         self.last_command = b""
         self.truth = np.full(N_TRUTH, np.nan)
@@ -192,6 +199,9 @@ class ControllerNode:
         if self.controller is None:
             c["samples_before_reference"] += 1
             return
+        if self.recorders and not self.recorders_listen():
+            c["held_for_recorders"] += 1  # unanswered: the plant re-sends the sample
+            return
         if k == self.last_tick:
             c["duplicates_answered"] += 1
             self.pub_cmd.publish(self.last_command)
@@ -225,6 +235,17 @@ class ControllerNode:
             s[1:] = row[2:]
             self.pub_state.publish(self.state_encoder.encode(s))
         return u
+
+    def recorders_listen(self) -> bool:
+        """Lockstep with ``ros.wait_for_recorders``: are the recorders matched yet? Once they
+        are, stop checking (a recorder leaving later does not stop the run)."""
+        if self.pub_cmd.get_subscription_count() < 1 + self.recorders:
+            return False
+        if self.state_every and self.pub_state.get_subscription_count() < self.recorders:
+            return False
+        self.recorders = 0
+        self.state_listened.refresh()
+        return True
 
     # -- loops ----------------------------------------------------------------------------
     def run(self) -> None:

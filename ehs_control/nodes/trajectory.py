@@ -19,23 +19,19 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from ehs_control.core.reference import spec_from_text, spec_to_text
 from ehs_control.ros.contract import (
-    JOINT_NAME,
     TOPIC_REFERENCE_PREVIEW,
     TOPIC_REFERENCE_SPEC,
     latched_qos,
 )
 from ehs_control.ros.loop import WaitLoop, run_node
+from ehs_control.ros.messages import reference_preview
 from ehs_control.ros.node_params import declare_sections, usage_text
-from ehs_control.ros.wire import split_ns
 
 __all__ = ["TrajectoryNode", "main"]
 
 NODE_NAME = "trajectory"
-PREVIEW_SECONDS = 60.0
 
 
 class TrajectoryNode:
@@ -61,30 +57,12 @@ class TrajectoryNode:
         self.pub_spec = node.create_publisher(String, TOPIC_REFERENCE_SPEC, qos)
         self.pub_preview = node.create_publisher(JointTrajectory, TOPIC_REFERENCE_PREVIEW, qos)
         self.pub_spec.publish(String(data=text))
-        self.pub_preview.publish(self.preview(start_ns))
+        self.pub_preview.publish(
+            reference_preview(self.spec.trajectory, start_ns, self.cfg["ros.preview_rate"])
+        )
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.log.info(f"reference {self.spec.trajectory.describe()} starts at {start_ns} ns")
-
-    def preview(self, start_ns: int) -> Any:
-        """The reference over its first ``PREVIEW_SECONDS`` as a JointTrajectory."""
-        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-
-        rate = float(self.cfg["ros.preview_rate"])
-        t = np.arange(0.0, PREVIEW_SECONDS, 1.0 / rate)
-        rows = self.spec.trajectory.sample(t)
-        msg = JointTrajectory()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = split_ns(start_ns)
-        msg.joint_names = [JOINT_NAME]
-        points = []
-        for ti, row in zip(t.tolist(), rows.tolist(), strict=True):
-            p = JointTrajectoryPoint(
-                positions=[row[0]], velocities=[row[1]], accelerations=[row[2]]
-            )
-            p.time_from_start.sec, p.time_from_start.nanosec = split_ns(round(ti * 1e9))
-            points.append(p)
-        msg.points = points
-        return msg
 
     def run(self) -> None:
         while not self.loop.stop_requested:

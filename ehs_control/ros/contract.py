@@ -16,6 +16,8 @@ topic                     type                             content
 /ehs/sim/truth            std_msgs/msg/Float64MultiArray   TRUTH_FIELDS (simulation only)
 /ehs/reference/spec       std_msgs/msg/String              YAML: the trajectory section + start_ns
 /ehs/reference/preview    trajectory_msgs/JointTrajectory  the reference at 100 Hz, for display
+/ehs/controller/config    std_msgs/msg/String              YAML: the controller section in force
+/ehs/sim/config           std_msgs/msg/String              YAML: the plant and run sections (sim)
 /diagnostics              diagnostic_msgs/DiagnosticArray  1 Hz health and timing
 /clock                    rosgraph_msgs/msg/Clock          lockstep mode only
 ========================  ===============================  ========================================
@@ -34,8 +36,26 @@ TOPIC_CONTROLLER_STATE = "/ehs/controller/state"
 TOPIC_TRUTH = "/ehs/sim/truth"
 TOPIC_REFERENCE_SPEC = "/ehs/reference/spec"
 TOPIC_REFERENCE_PREVIEW = "/ehs/reference/preview"
+TOPIC_CONTROLLER_CONFIG = "/ehs/controller/config"
+TOPIC_SIM_CONFIG = "/ehs/sim/config"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
+
+#: Every topic of the stack: (type, QoS kind). ``stream`` = :func:`stream_qos`, ``latched`` =
+#: :func:`latched_qos`, ``reliable`` = rclpy's default (reliable, volatile, depth 10). The
+#: recorder records these; the offline engine writes the same into ``run.mcap``.
+TOPICS: dict[str, tuple[str, str]] = {
+    TOPIC_ANGLE: ("sensor_msgs/msg/JointState", "stream"),
+    TOPIC_COMMAND: ("sensor_msgs/msg/JointState", "stream"),
+    TOPIC_CONTROLLER_STATE: ("std_msgs/msg/Float64MultiArray", "stream"),
+    TOPIC_TRUTH: ("std_msgs/msg/Float64MultiArray", "stream"),
+    TOPIC_REFERENCE_SPEC: ("std_msgs/msg/String", "latched"),
+    TOPIC_REFERENCE_PREVIEW: ("trajectory_msgs/msg/JointTrajectory", "latched"),
+    TOPIC_CONTROLLER_CONFIG: ("std_msgs/msg/String", "latched"),
+    TOPIC_SIM_CONFIG: ("std_msgs/msg/String", "latched"),
+    TOPIC_DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
+    TOPIC_CLOCK: ("rosgraph_msgs/msg/Clock", "reliable"),
+}
 
 JOINT_NAME = "ehs_joint"
 PUMP_NAME = "ehs_pump"
@@ -85,6 +105,21 @@ def stream_qos():  # noqa: ANN201 - rclpy types are imported lazily
         reliability=ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.VOLATILE,
     )
+
+
+def qos_for(kind: str, depth: int | None = None):  # noqa: ANN201
+    """The QoS profile of a :data:`TOPICS` kind; ``depth`` overrides the history depth."""
+    from rclpy.qos import QoSProfile
+
+    if kind == "stream":
+        qos = stream_qos()
+    elif kind == "latched":
+        qos = latched_qos()
+    else:
+        qos = QoSProfile(depth=10)
+    if depth is not None:
+        qos.depth = depth
+    return qos
 
 
 def latched_qos():  # noqa: ANN201

@@ -21,16 +21,47 @@ from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
 
-__all__ = ["SubscriberGate", "WaitLoop", "low_timer_slack", "run_node"]
+__all__ = ["SubscriberGate", "WaitLoop", "low_timer_slack", "run_node", "wait_for_subscribers"]
 
 
-def _take_all(sub: Any, handler: Callable[[Any], None]) -> int:
-    """Take and handle every queued message of ``sub``; returns how many."""
+def _take_all(sub: Any, handler: Callable[..., None], with_info: bool = False) -> int:
+    """Take and handle every queued message of ``sub``; returns how many.
+
+    ``with_info``: the handler also gets rmw's message info (``source_timestamp``,
+    ``received_timestamp`` [ns, system clock], ``publication_sequence_number``).
+    """
     n = 0
-    while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-        handler(taken[0])
+    take = sub.handle.take_message
+    while (taken := take(sub.msg_type, sub.raw)) is not None:
+        if with_info:
+            handler(taken[0], taken[1])
+        else:
+            handler(taken[0])
         n += 1
     return n
+
+
+def wait_for_subscribers(
+    loop: WaitLoop, needs: Sequence[tuple[Any, int]], what: str, note_every: float = 5.0
+) -> bool:
+    """Serve the loop until every ``(publisher, count)`` has at least ``count`` subscribers.
+
+    Returns False if a stop was requested first. Logs what is missing every ``note_every`` s.
+    """
+    next_note = time.monotonic() + note_every
+    while not all(pub.get_subscription_count() >= n for pub, n in needs):
+        if loop.stop_requested:
+            return False
+        loop.spin_once(0.01)
+        if time.monotonic() >= next_note:
+            next_note += note_every
+            missing = [
+                f"{pub.topic_name} {pub.get_subscription_count()}/{n}"
+                for pub, n in needs
+                if pub.get_subscription_count() < n
+            ]
+            loop.node.get_logger().info(f"waiting for {what}: {', '.join(missing)}")
+    return True
 
 
 def low_timer_slack() -> None:
@@ -59,6 +90,10 @@ class SubscriberGate:
         self._next = 0.0
         self._open = False
 
+    def refresh(self) -> None:
+        """Re-check at the next use (after waiting for subscribers to match)."""
+        self._next = 0.0
+
     def __bool__(self) -> bool:
         now = time.monotonic()
         if now >= self._next:
@@ -77,16 +112,17 @@ class WaitLoop:
         self.node = node
         self.max_wait = max_wait
         self.service_period = service_period
-        self._subs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._subs: list[tuple[Any, Callable[..., None], bool]] = []
         self._ws = None
         self._service_ws = None
         self._services: list[Any] = []
         self._next_service_poll = 0.0
         self.stop_requested = False
 
-    def add(self, subscription: Any, handler: Callable[[Any], None]) -> None:
-        """Call ``handler(message)`` (bytes for raw subscriptions) for each message taken."""
-        self._subs.append((subscription, handler))
+    def add(self, subscription: Any, handler: Callable[..., None], with_info: bool = False) -> None:
+        """Call ``handler(message)`` (bytes for raw subscriptions) for each message taken;
+        ``handler(message, info)`` with rmw's message info if ``with_info``."""
+        self._subs.append((subscription, handler, with_info))
         self._ws = self._rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
 
     def spin_once(self, timeout: float) -> int:
@@ -103,13 +139,15 @@ class WaitLoop:
             time.sleep(max(0.0, min(timeout, self.max_wait)))
             return 0
         ws.clear_entities()
-        for sub, _ in self._subs:
+        for sub, _, _ in self._subs:
             ws.add_subscription(sub.handle)
         ws.wait(int(max(0.0, min(timeout, self.max_wait)) * 1e9))
         ready = ws.get_ready_entities("subscription")
         if not ready:
             return 0
-        return sum(_take_all(sub, h) for sub, h in self._subs if sub.handle.pointer in ready)
+        return sum(
+            _take_all(sub, h, info) for sub, h, info in self._subs if sub.handle.pointer in ready
+        )
 
     def drain(self) -> int:
         """Handle every message already received, without waiting (a few us when empty).
@@ -117,7 +155,7 @@ class WaitLoop:
         Deadline loops call this at each tick, so a loop that runs late still sees the newest
         sample instead of leaving it in the queue.
         """
-        return sum(_take_all(sub, h) for sub, h in self._subs)
+        return sum(_take_all(sub, h, info) for sub, h, info in self._subs)
 
     def sleep_until(self, deadline_ns: int) -> int:
         """Handle messages until the system clock reaches ``deadline_ns``; returns the time then.

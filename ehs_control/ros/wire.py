@@ -30,8 +30,11 @@ __all__ = [
     "decode_clock",
     "decode_float64_array",
     "decode_joint_state",
+    "decode_string",
     "encode_clock",
     "encode_joint_state",
+    "encode_string",
+    "header_stamp",
     "Float64ArrayEncoder",
     "JointValueCodec",
     "split_ns",
@@ -251,6 +254,27 @@ def decode_float64_array(data: bytes) -> tuple[tuple[str, ...], np.ndarray]:
     values = np.array(r.doubles(), dtype=float)
     fields = tuple(labels[0].split(",")) if labels and labels[0] else ()
     return fields, values
+
+
+def encode_string(text: str) -> bytes:
+    """Serialized ``std_msgs/msg/String``."""
+    buf = bytearray(_ENCAPSULATION)
+    _put_string(buf, text)
+    return bytes(buf)
+
+
+def decode_string(data: bytes) -> str:
+    """Text of a serialized ``std_msgs/msg/String``."""
+    return _Reader(data, "String").string()
+
+
+def header_stamp(data: bytes) -> int | None:
+    """Stamp [ns] of a serialized message that starts with a Header or a Time (JointState,
+    DiagnosticArray, JointTrajectory, Clock); None if too short."""
+    if len(data) < 12:
+        return None
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 def encode_clock(stamp_ns: int) -> bytes:

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ehs_control.core.params import sections_to_text
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     JOINT_NAME,
@@ -36,13 +37,15 @@ from ehs_control.ros.contract import (
     TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_DIAGNOSTICS,
+    TOPIC_SIM_CONFIG,
     TOPIC_TRUTH,
     TRUTH_FIELDS,
+    latched_qos,
     period_ns,
     stream_qos,
 )
 from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
-from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
+from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node, wait_for_subscribers
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.record import FlightRecord
 from ehs_sim.core.noise import NoiseSource
@@ -61,7 +64,7 @@ class PlantNode:
         from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
         self.node = node
         self.log = node.get_logger()
@@ -90,6 +93,10 @@ class PlantNode:
         self.pub_truth = node.create_publisher(Float64MultiArray, TOPIC_TRUTH, qos)
         self.pub_clock = node.create_publisher(Clock, TOPIC_CLOCK, 10)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        # the simulation's settings, latched, so that a log of the run describes it fully
+        self.pub_config = node.create_publisher(String, TOPIC_SIM_CONFIG, latched_qos())
+        text = sections_to_text({NODE_NAME: self.cfg, "run": self.run_cfg})
+        self.pub_config.publish(String(data=text))
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.sub_cmd = node.create_subscription(JointState, TOPIC_COMMAND, _noop, qos, raw=True)
@@ -175,6 +182,15 @@ class PlantNode:
 
     def run_lockstep(self) -> None:
         h = self.period_ns
+        recorders = int(self.cfg["ros.wait_for_recorders"])
+        if recorders:  # a recorder that joins late would miss the first ticks
+            needs = [(self.pub_angle, 1 + recorders), (self.pub_clock, recorders)]
+            if self.publish_truth:
+                needs.append((self.pub_truth, recorders))
+            if not wait_for_subscribers(self.loop, needs, f"{recorders} recorder(s)"):
+                return
+            self.truth_listened.refresh()
+            self.clock_listened.refresh()
         next_note = time.monotonic() + 1.0
         for k in range(self.n_ticks):
             stamp = k * h

@@ -132,6 +132,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         bar.close()
     out = Path(args.out)
     metrics = write_run(result, out, every=args.every, plots=not args.no_plots)
+    if not args.no_mcap:
+        _write_mcap(result, out / "run.mcap", args.quiet)
     if not args.quiet:
         sc = metrics["scenarios"]
         e1 = " / ".join(_f(sc[s]["max_abs_e1_deg"]) for s in sc)
@@ -143,6 +145,135 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if result.stopped_early:
         print(f"warning: {result.stopped_early}", file=sys.stderr)
         return 3
+    return 0
+
+
+def _write_mcap(result, path: Path, quiet: bool) -> None:  # noqa: ANN001
+    """``run.mcap``: the run as the ROS nodes would have exchanged it (needs the ROS messages)."""
+    import importlib.util
+
+    if importlib.util.find_spec("rclpy") is None:
+        print(
+            "warning: no run.mcap: the ROS 2 messages are not installed (the 'ros' extra)",
+            file=sys.stderr,
+        )
+        return
+    from ehs_sim.log.run_log import write_run_log
+
+    bar = _Progress("writing run.mcap", "tick", 1.0, not quiet)
+    try:
+        write_run_log(result, path, progress=bar)
+    finally:
+        bar.close()
+
+
+def _read_log_or_fail(path: str, quiet: bool):  # noqa: ANN202
+    """The log, with its problems printed as warnings; EhsError if nothing is readable."""
+    from ehs_sim.log.reader import describe_problems, read_log
+
+    data = read_log(path)
+    if not quiet:
+        for line in describe_problems(data):
+            print(f"warning: {line}", file=sys.stderr)
+    return data
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from ehs_sim.log.run_log import result_from_log
+    from ehs_sim.tools.output import write_run
+
+    data = _read_log_or_fail(args.log, args.quiet)
+    result, info = result_from_log(data, args.params, args.overrides)
+    out = Path(args.out)
+    metrics = write_run(result, out, every=args.every, plots=not args.no_plots, extra={"log": info})
+    if not args.quiet:
+        print(
+            f"{result.law} on {metrics['trajectory']} from {args.log}: RMSE "
+            f"{_f(metrics['rmse_deg'])} deg over {info['ticks']} ticks ({info['clock']} clock), "
+            f"max |u| {_f(metrics['max_abs_u_v'])} V -> {out}/"
+        )
+    return 3 if data.problems or result.stopped_early else 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from ehs_sim.log.reader import describe_problems, read_log
+
+    data = read_log(args.log)
+    print(
+        f"file: {args.log}  profile: {data.profile or '?'}  "
+        f"{'complete' if data.complete else 'INCOMPLETE (no footer)'}"
+    )
+    spans = [(m[0].log_time, m[-1].log_time) for m in data.messages.values() if m]
+    if spans:
+        t0, t1 = min(s[0] for s in spans), max(s[1] for s in spans)
+        print(f"log time: {t0} .. {t1} ns ({(t1 - t0) / 1e9:.4f} s)")
+    width = max((len(t) for t in data.types), default=5)
+    for topic, type_name in data.types.items():
+        print(f"  {topic:<{width}}  {data.count(topic):>9}  {type_name}")
+    for name, values in data.metadata.items():
+        if name != "rosbag2":
+            print(f"metadata {name}: {values}")
+    for line in describe_problems(data):
+        print(f"warning: {line}", file=sys.stderr)
+    return 3 if data.problems else 0
+
+
+def cmd_rerun(args: argparse.Namespace) -> int:
+    from ehs_sim.log.rerun import rerun, write_rerun
+    from ehs_sim.log.run_log import result_from_log
+
+    data = _read_log_or_fail(args.log, args.quiet)
+    run, _ = result_from_log(data, args.params, args.overrides)
+    res = rerun(run, args.law)
+    summary = write_rerun(res, Path(args.out), plots=not args.no_plots, every=args.every)
+    if not args.quiet:
+        print(
+            f"{summary['rerun_law']} on the measurements of {args.log} (recorded: "
+            f"{summary['recorded_law']}): {summary['compared_ticks']} ticks, command difference "
+            f"RMS {_f(summary['rms_difference_v'])} V, max {_f(summary['max_abs_difference_v'])} V"
+            f"{' (identical)' if summary['identical'] else ''} -> {args.out}/"
+        )
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import os
+
+    from ehs_sim.log.replay import replay
+    from ehs_sim.tools.up import ament_env
+
+    os.environ.update(ament_env())
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    stop = {"now": False}
+
+    def _stop(signum: int, frame: object) -> None:
+        del signum, frame
+        stop["now"] = True
+
+    import signal
+
+    previous = signal.signal(signal.SIGINT, _stop)
+    bar = _Progress("replaying", "log-s", 1.0, not args.quiet)
+    try:
+        stats = replay(
+            args.log,
+            rate=args.rate,
+            topics=args.topics or None,
+            loop=args.loop,
+            progress=lambda done, total: bar(done, max(total, done)),
+            should_stop=lambda: stop["now"],
+        )
+    finally:
+        bar.close()
+        signal.signal(signal.SIGINT, previous)
+    for line in stats.problems:
+        print(f"warning: {line}", file=sys.stderr)
+    if not args.quiet:
+        total = sum(stats.published.values())
+        print(
+            f"replayed {total} messages ({stats.passes} pass(es), {stats.log_span_s:.3f} log-s in "
+            f"{stats.wall_s:.3f} s, max lag {stats.max_lag_s * 1e3:.1f} ms): {stats.published}"
+        )
     return 0
 
 
@@ -192,6 +323,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             progress=bar,
             every=args.every,
             plots=not args.no_plots,
+            record=not args.no_record,
         )
     finally:
         bar.close()
@@ -251,6 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="CSV",
         help="drive the plant open loop from a t,u table (zero-order hold)",
     )
+    p.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
     _add_output_args(p)
     _add_config_args(p)
     p.set_defaults(func=cmd_simulate)
@@ -271,9 +404,58 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_args(p)
     p.add_argument("--timeout", type=float, help="give up after this many seconds of wall time")
+    p.add_argument("--no-record", action="store_true", help="do not run the recorder (no run.mcap)")
     _add_output_args(p)
     _add_config_args(p)
     p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser(
+        "report",
+        help="metrics.json, timeseries.csv and plots from an MCAP log",
+        description="Compute from a log alone (ehs simulate's or ehs up's run.mcap, or a "
+        "recording of hardware) the same outputs as 'simulate'. The settings come from the log "
+        "(/ehs/sim/config, /ehs/controller/config, /ehs/reference/spec); --params/--set "
+        "override them. A damaged log is reported on and what can be read is used (exit 3).",
+    )
+    p.add_argument("log", metavar="FILE.mcap")
+    _add_output_args(p)
+    _add_config_args(p)
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "rerun",
+        help="feed a log's measurements to a law offline; compare the commands",
+        description="Step --law (default: the recorded one) over the recorded angles and "
+        "references and write rerun.csv, summary.json and rerun.png: what it would have "
+        "commanded next to what was commanded (open loop: its commands act on nothing).",
+    )
+    p.add_argument("log", metavar="FILE.mcap")
+    p.add_argument("--law", choices=LAW_NAMES, help="law to run (default: the recorded one)")
+    _add_output_args(p)
+    _add_config_args(p)
+    p.set_defaults(func=cmd_rerun)
+
+    p = sub.add_parser(
+        "replay",
+        help="republish a log's messages with their recorded timing",
+        description="Publish every message of FILE.mcap (raw bytes, recorded QoS) at its "
+        "recorded time, scaled by --rate; /clock is replayed with the rest. Ctrl-C stops. "
+        "DDS stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).",
+    )
+    p.add_argument("log", metavar="FILE.mcap")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (+ /clock)")
+    p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser(
+        "info",
+        help="topics, counts, times and health of an MCAP log",
+        description="Like 'ros2 bag info': what FILE.mcap holds; exit 3 if it is damaged.",
+    )
+    p.add_argument("log", metavar="FILE.mcap")
+    p.set_defaults(func=cmd_info)
 
     p = sub.add_parser(
         "reproduce",

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from ehs_control.core import model  # noqa: E402
 
-__all__ = ["plot_reproduction", "plot_run"]
+__all__ = ["plot_reproduction", "plot_rerun", "plot_run"]
 
 Columns = Mapping[str, np.ndarray]
 LAW_LABELS = {
@@ -261,3 +261,30 @@ def plot_reproduction(
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
+
+
+def plot_rerun(res: Any, path: Path, every: int = 5) -> Path:
+    """``rerun.png``: recorded vs rerun command, their difference, and the measured angle."""
+    run = res.run
+    t = run.t[::every]
+    fig, axs = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    axs[0].plot(t, np.degrees(run.ref[::every, 0]), "k--", lw=1, label="reference $y_d$")
+    axs[0].plot(t, np.degrees(run.y_meas[::every]), lw=0.8, label="measured angle (log)")
+    axs[0].set_ylabel("angle [deg]")
+    axs[1].plot(t, run.u[::every], lw=0.8, label=f"recorded: {LAW_LABELS.get(run.law, run.law)}")
+    axs[1].plot(
+        t, res.u[::every], lw=0.8, alpha=0.8, label=f"rerun: {LAW_LABELS.get(res.law, res.law)}"
+    )
+    axs[1].set_ylabel("u [V]")
+    axs[2].plot(t, res.u[::every] - run.u[::every], lw=0.8)
+    axs[2].set_ylabel("rerun - recorded [V]")
+    axs[2].set_xlabel("time [s]")
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    axs[0].legend(loc="upper right")
+    axs[1].legend(loc="upper right")
+    axs[0].set_title("open-loop rerun on the recorded measurements")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,10 +1,12 @@
-"""``ehs up``: bring up plant, controller and trajectory as separate ROS 2 processes.
+"""``ehs up``: bring up recorder, trajectory, controller and plant as separate ROS 2 processes.
 
 The executables are found the way ``ros2 run`` finds them: the package's install prefix from the
 ament resource index, then ``lib/<package>/<executable>`` (:func:`resolve_executable`). Each node
 gets the run's parameter file and writes its full-rate record; when the plant has run its
 duration (or on Ctrl-C / SIGTERM) the others are stopped with SIGINT, and the records are
 joined by tick into the same ``metrics.json``, ``timeseries.csv`` and plots as ``ehs simulate``.
+The recorder writes everything that went over DDS to ``run.mcap`` (stopped last, so that it
+takes the final messages); in lockstep the plant and the controller hold tick 0 until it listens.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ __all__ = ["NODES", "UpResult", "collect", "resolve_executable", "up"]
 
 #: (package, executable, node name) in start order: the plant last, so that it finds the others.
 NODES = (
+    ("ehs_sim", "recorder", "recorder"),
     ("ehs_control", "trajectory", "trajectory"),
     ("ehs_control", "ofnbsmc", "controller"),
     ("ehs_sim", "plant", "plant"),
@@ -89,8 +92,11 @@ def up(
     progress: Callable[[int, int], None] | None = None,
     every: int = 10,
     plots: bool = True,
+    record: bool = True,
 ) -> UpResult:
-    """Run the three-node stack on ``config`` and write its outputs into ``out_dir``.
+    """Run the node stack on ``config`` and write its outputs into ``out_dir``.
+
+    ``record``: also run the recorder, which writes ``out_dir/run.mcap``.
 
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
@@ -106,10 +112,17 @@ def up(
         settings |= {"plant.ros.start_ns": start, "trajectory.ros.start_ns": start}
     for name in ("plant", "controller"):
         settings[f"{name}.ros.record"] = str((out_dir / f"{name}.npz").resolve())
+    if record:
+        settings |= {
+            "recorder.path": str((out_dir / "run.mcap").resolve()),
+            "recorder.ros.clock_mode": mode,
+        }
+        if mode == "sim":  # every tick in the log: hold tick 0 until the recorder listens
+            settings |= {"plant.ros.wait_for_recorders": 1, "controller.ros.wait_for_recorders": 1}
     config = config.replace(settings)
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml())
-    for stale in ("plant.npz", "controller.npz", "plant.progress"):
+    for stale in ("plant.npz", "controller.npz", "plant.progress", "run.mcap"):
         (out_dir / stale).unlink(missing_ok=True)
     env = ament_env(env)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -128,6 +141,8 @@ def up(
     started = time.monotonic()
     try:
         for package, exe, name in NODES:
+            if name == "recorder" and not record:
+                continue
             cmd = [
                 str(resolve_executable(package, exe)),
                 "--ros-args",
@@ -187,10 +202,13 @@ def _failure(out_dir: Path, name: str, code: int | None) -> str:
 
 
 def _stop(procs: dict[str, subprocess.Popen]) -> None:
-    """SIGINT the plant first, then the others; SIGKILL whatever outlives the grace period."""
-    order = sorted(procs, key=lambda n: n != "plant")
+    """SIGINT the plant first, the recorder last; SIGKILL whatever outlives the grace period."""
+    order = sorted(procs, key=lambda n: (n != "plant", n == "recorder"))
     for name in order:
         p = procs[name]
+        if name == "recorder":  # after the others have sent their last messages
+            for other in order[:-1]:
+                _wait(procs[other], STOP_GRACE_S)
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
             if name == "plant":

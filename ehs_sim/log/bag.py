@@ -1,4 +1,4 @@
-"""MCAP files laid out as rosbag2's MCAP storage writes them (foundation of issue 4).
+"""MCAP files laid out as rosbag2's MCAP storage writes them.
 
 - profile ``ros2``, message encoding ``cdr``, schemas in ``ros2msg`` encoding holding the full
   definition with every dependency (the ``====`` / ``MSG: pkg/Type`` layout), read from the
@@ -157,6 +157,19 @@ class BagWriter:
         self._t0 = log_time_ns if self._t0 is None else min(self._t0, log_time_ns)
         self._t1 = max(self._t1, log_time_ns)
 
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        """A named MCAP metadata record (string to string)."""
+        self._writer.add_metadata(name=name, data=dict(values))
+
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return dict(self._counts)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS: a process killed after
+        this loses nothing written before it (a power cut can, without fsync)."""
+        self._writer.flush()
+
     def close(self) -> None:
         """Write the ``rosbag2`` metadata record, the summary and the footer."""
         if self._file.closed:
@@ -175,23 +188,38 @@ class BagWriter:
         self.close()
 
     def _bag_info(self) -> str:
+        """rosbag2's ``metadata.yaml`` content (format version 9), as its MCAP storage embeds it."""
+        import yaml
+
         t0 = self._t0 or 0
-        lines = [
-            "rosbag2_bagfile_information:",
-            "  version: 9",
-            "  storage_identifier: mcap",
-            f"  duration:\n    nanoseconds: {self._t1 - t0}",
-            f"  starting_time:\n    nanoseconds_since_epoch: {t0}",
-            f"  message_count: {self._sequence}",
-            "  topics_with_message_count:",
-        ]
-        for topic, (type_name, _) in self._topics.items():
-            lines += [
-                "    - topic_metadata:",
-                f"        name: {topic}",
-                f"        type: {type_name}",
-                "        serialization_format: cdr",
-                f"      message_count: {self._counts[topic]}",
-            ]
-        lines += ["  compression_format: ''", "  compression_mode: ''", "  files: []"]
-        return "\n".join(lines) + "\n"
+        span = {"duration": {"nanoseconds": self._t1 - t0}}
+        start = {"starting_time": {"nanoseconds_since_epoch": t0}}
+        info = {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [self.path.name],
+            **start,
+            **span,
+            "message_count": self._sequence,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": topic,
+                        "type": type_name,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": qos,
+                        "type_description_hash": "",
+                    },
+                    "message_count": self._counts[topic],
+                }
+                for topic, (type_name, qos) in self._topics.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [
+                {"path": self.path.name, **start, **span, "message_count": self._sequence}
+            ],
+            "custom_data": None,
+            "ros_distro": "jazzy",
+        }
+        return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)

@@ -1,0 +1,225 @@
+"""The recorder node (``ros2 run ehs_sim recorder``): the stack's topics into one MCAP file.
+
+Writes what rosbag2's MCAP storage writes (profile ``ros2``, ``cdr`` messages, ``ros2msg``
+schemas with dependencies, ``offered_qos_profiles`` per channel, the ``rosbag2`` metadata
+record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosbags and the
+``mcap`` tools open it, and ``ehs report``/``replay``/``rerun`` work on it.
+
+- Messages are taken serialized (raw subscriptions) and never decoded; the taking thread only
+  appends them to a queue, a writer thread compresses and writes.
+- Times: in ``sim`` mode log time is the run's simulated clock when the message was taken (the
+  newest stamp seen on ``/clock`` or ``/ehs/angle``) and publish time the message's own stamp
+  where it has one; in ``wall`` mode rmw's receive and source timestamps (system time).
+- Per-tick subscriptions are best effort (as the publishers offer) with a deep history
+  (``recorder.queue_depth``); publication sequence numbers show any loss (counted, on
+  ``/diagnostics`` and in the log's ``ehs_recorder`` metadata).
+- Crash safety: a chunk is closed when it reaches ``recorder.chunk_size`` bytes or is
+  ``recorder.flush_period`` s old, and handed to the OS. A SIGKILL loses at most that period
+  (plus the queue, milliseconds); the rest reads without the summary. SIGINT/SIGTERM drain the
+  subscriptions and finish the file (summary, statistics, rosbag2 record).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.ros.contract import TOPIC_ANGLE, TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPICS, qos_for
+from ehs_control.ros.diagnostics import diagnostic_array
+from ehs_control.ros.loop import WaitLoop, run_node
+from ehs_control.ros.messages import message_class
+from ehs_control.ros.node_params import declare_sections, usage_text
+from ehs_control.ros.wire import header_stamp
+from ehs_sim.log.bag import BagWriter
+from ehs_sim.log.run_log import qos_yaml
+
+__all__ = ["RecorderNode", "main"]
+
+NODE_NAME = "recorder"
+#: Types whose serialized form starts with a stamp (Header or Time): publish time = that stamp.
+_STAMPED = {
+    "sensor_msgs/msg/JointState",
+    "diagnostic_msgs/msg/DiagnosticArray",
+    "trajectory_msgs/msg/JointTrajectory",
+    "rosgraph_msgs/msg/Clock",
+}
+#: After a stop request, keep taking until the topics are quiet this long [s] (at most 2 s).
+_DRAIN_QUIET_S = 0.2
+
+
+def parse_topics(text: str) -> list[str]:
+    """``recorder.topics``: comma-separated contract topics, '' = all."""
+    topics = [t.strip() for t in text.split(",") if t.strip()]
+    for t in topics:
+        if t not in TOPICS:
+            raise ConfigError(
+                f"recorder.topics: {t!r} is not a topic of the stack (known: {', '.join(TOPICS)})"
+            )
+    return topics or list(TOPICS)
+
+
+class RecorderNode:
+    """Subscriptions, queue and writer thread (built by :func:`main`)."""
+
+    def __init__(self, node: Any, args: Sequence[str]) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.node = node
+        self.log = node.get_logger()
+        self.cfg = cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
+        self.mode = cfg["ros.clock_mode"]
+        self.topics = parse_topics(cfg["topics"])
+        self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
+        self.flush_period = float(cfg["flush_period"])
+        self.writer = BagWriter(self.path, chunk_size=int(cfg["chunk_size"]))
+        self.writer.add_metadata("ehs_run", {"source": "recorder", "clock": self.mode})
+        self.queue: deque[tuple[str, int, bytes, int]] = deque()
+        self.received = dict.fromkeys(self.topics, 0)
+        self.lost = dict.fromkeys(self.topics, 0)
+        self._last_seq: dict[str, int] = {}
+        self.clock_ns = 0
+        self.max_queue = 0
+        self.loop = WaitLoop(node)
+        self.loop.install_signal_handlers()
+        for topic in self.topics:
+            type_name, kind = TOPICS[topic]
+            self.writer.add_topic(topic, type_name, qos_yaml(kind))
+            depth = int(cfg["queue_depth"]) if kind == "stream" else 100
+            sub = node.create_subscription(
+                message_class(type_name), topic, _noop, qos_for(kind, depth), raw=True
+            )
+            self.loop.add(sub, self._handler(topic, type_name), with_info=True)
+        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.stop_writing = threading.Event()
+        self.write_error: BaseException | None = None
+        self.thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
+        self.thread.start()
+        self.log.info(f"recording {len(self.topics)} topics to {self.path} ({self.mode} clock)")
+
+    def _handler(self, topic: str, type_name: str) -> Any:
+        stamped = type_name in _STAMPED
+        drives_clock = topic in (TOPIC_ANGLE, TOPIC_CLOCK)
+        sequenced = TOPICS[topic][1] == "stream" or topic == TOPIC_CLOCK  # one publisher each
+        queue, received, lost, last = self.queue, self.received, self.lost, self._last_seq
+        sim = self.mode == "sim"
+
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
+            received[topic] += 1
+            if sequenced:
+                seq = info.get("publication_sequence_number")
+                if seq is not None:
+                    prev = last.get(topic)
+                    if prev is not None and seq > prev + 1:
+                        lost[topic] += seq - prev - 1
+                    last[topic] = seq
+            if sim:
+                stamp = header_stamp(data) if stamped else None
+                if drives_clock and stamp is not None and stamp > self.clock_ns:
+                    self.clock_ns = stamp
+                log_time = self.clock_ns
+                queue.append((topic, log_time, data, log_time if stamp is None else stamp))
+            else:
+                log_time = info.get("received_timestamp") or time.time_ns()
+                queue.append((topic, log_time, data, info.get("source_timestamp") or log_time))
+
+        return on_message
+
+    def _write_loop(self) -> None:
+        """Writer thread: queue -> MCAP; closes a chunk at least every ``flush_period``."""
+        q, w = self.queue, self.writer
+        next_flush = time.monotonic() + self.flush_period
+        try:
+            while True:
+                n = len(q)
+                self.max_queue = max(self.max_queue, n)
+                for _ in range(min(n, 4096)):
+                    topic, log_time, data, publish_time = q.popleft()
+                    w.write(topic, log_time, data, publish_time)
+                now = time.monotonic()
+                if now >= next_flush:
+                    w.flush()
+                    next_flush = now + self.flush_period
+                if n == 0:
+                    if self.stop_writing.is_set() and not q:
+                        return
+                    time.sleep(0.002)
+        except BaseException as err:  # noqa: BLE001 - reported by close()
+            self.write_error = err
+
+    def run(self) -> None:
+        next_diag = time.monotonic() + 1.0
+        while not self.loop.stop_requested:
+            self.loop.spin_once(0.05)
+            if self.write_error is not None:
+                raise EhsError(f"cannot write {self.path}: {self.write_error}")
+            if time.monotonic() >= next_diag:
+                next_diag += 1.0
+                self.publish_diagnostics()
+        # take what is still queued in DDS before finishing the file
+        deadline = time.monotonic() + 2.0
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - quiet_since < _DRAIN_QUIET_S:
+            if self.loop.spin_once(0.02):
+                quiet_since = time.monotonic()
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "received": sum(self.received.values()),
+            "written": sum(self.writer.counts().values()),
+            "lost": sum(self.lost.values()),
+            "queue": len(self.queue),
+            "max_queue": self.max_queue,
+            **{f"lost {t}": n for t, n in self.lost.items() if n},
+        }
+
+    def publish_diagnostics(self) -> None:
+        values = self.stats()
+        level = 1 if values["lost"] else 0
+        text = f"{values['lost']} messages lost" if level else "recording"
+        stamp = self.clock_ns if self.mode == "sim" else time.time_ns()
+        self.pub_diag.publish(
+            diagnostic_array(stamp, "ehs: recorder", str(self.path), level, text, values)
+        )
+
+    def close(self) -> None:
+        self.stop_writing.set()
+        self.thread.join()
+        stats = self.stats()
+        self.writer.add_metadata(
+            "ehs_recorder",
+            {
+                "received": str(stats["received"]),
+                "lost": str(stats["lost"]),
+                **{f"lost {t}": str(n) for t, n in self.lost.items() if n},
+            },
+        )
+        self.writer.close()
+        self.log.info(f"wrote {self.path}: {self.writer.counts()}; lost {self.lost}")
+
+
+def _noop(_: Any) -> None:
+    """Placeholder callback: the wait loop dispatches messages itself."""
+
+
+USAGE = usage_text(
+    "ros2 run ehs_sim recorder [--ros-args --params-file FILE -p name:=value ...]\n\n"
+    "Records the stack's topics (recorder.topics, default all) into recorder.path (MCAP in\n"
+    "rosbag2's layout). Ctrl-C finishes the file; a killed recorder's file stays readable.",
+    NODE_NAME,
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run ehs_sim recorder``."""
+    args = list(sys.argv if argv is None else argv)
+    return run_node(NODE_NAME, lambda node: RecorderNode(node, args), USAGE, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
