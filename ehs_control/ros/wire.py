@@ -33,6 +33,7 @@ __all__ = [
     "decode_string",
     "encode_clock",
     "encode_joint_state",
+    "encode_joint_trajectory",
     "encode_string",
     "header_stamp",
     "Float64ArrayEncoder",
@@ -92,6 +93,34 @@ def encode_joint_state(
         _put_string(buf, name)
     for values in (position, velocity, effort):
         _put_doubles(buf, values)
+    return bytes(buf)
+
+
+def encode_joint_trajectory(
+    stamp_ns: int,
+    joint_names: Sequence[str],
+    times_ns: Sequence[int],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray,
+) -> bytes:
+    """Serialized ``trajectory_msgs/msg/JointTrajectory``: one point per ``times_ns`` entry
+    (time_from_start), each with the (N, joints) rows of positions, velocities, accelerations
+    and no effort."""
+    buf = bytearray(_ENCAPSULATION)
+    buf += _STAMP.pack(*split_ns(stamp_ns))
+    _put_string(buf, "")
+    _pad(buf, 4)
+    buf += _U32.pack(len(joint_names))
+    for name in joint_names:
+        _put_string(buf, name)
+    _pad(buf, 4)
+    buf += _U32.pack(len(times_ns))
+    for i, t in enumerate(times_ns):
+        for values in (positions[i], velocities[i], accelerations[i], ()):
+            _put_doubles(buf, values)
+        _pad(buf, 4)
+        buf += _STAMP.pack(*split_ns(t))
     return bytes(buf)
 
 

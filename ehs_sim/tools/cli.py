@@ -260,6 +260,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             rate=args.rate,
             topics=args.topics or None,
             loop=args.loop,
+            delay=args.delay,
             progress=lambda done, total: bar(done, max(total, done)),
             should_stop=lambda: stop["now"],
         )
@@ -446,6 +447,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (+ /clock)")
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="wait this long after creating the publishers, for discovery (default 0.5)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=cmd_replay)
 

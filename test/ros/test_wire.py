@@ -101,3 +101,25 @@ def test_garbage_is_a_wire_error() -> None:
     for data in (b"", b"\x01\x00\x00\x00" + b"\x00" * 20, b"\x00\x01\x00\x00\x01"):
         with pytest.raises(wire.WireError):
             wire.decode_joint_state(data)
+
+
+def test_trajectory_and_string_encoders_read_back_by_rclpy() -> None:
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    rows = np.array([[0.1, 0.2, 0.3], [-1.5, 2.5, 1e-9], [0.0, 0.0, 0.0]])
+    data = wire.encode_joint_trajectory(
+        3 * 10**9 + 7, ["ehs_joint"], [0, 10_000_000, 2 * 10**9 + 1],
+        rows[:, 0:1], rows[:, 1:2], rows[:, 2:3],
+    )  # fmt: skip
+    m = deserialize(data, JointTrajectory)
+    assert (m.header.stamp.sec, m.header.stamp.nanosec) == (3, 7)
+    assert m.joint_names == ["ehs_joint"] and len(m.points) == 3
+    assert [p.positions[0] for p in m.points] == [0.1, -1.5, 0.0]
+    assert [p.accelerations[0] for p in m.points] == [0.3, 1e-9, 0.0]
+    assert list(m.points[1].effort) == []
+    assert (m.points[2].time_from_start.sec, m.points[2].time_from_start.nanosec) == (2, 1)
+    for text in ("", "a", "start_ns: 0\ntrajectory: {kind: low}\n", "ünïcode"):
+        data = wire.encode_string(text)
+        assert deserialize(data, String).data == text
+        assert wire.decode_string(serialize(String(data=text))) == text
