@@ -115,14 +115,12 @@ def test_rerun_of_the_recorded_law_reproduces_its_commands(run_and_log) -> None:
 
 def test_report_and_rerun_commands(run_and_log, tmp_path: Path) -> None:
     result, path, _ = run_and_log
-    done = subprocess.run([str(EHS), "report", str(path), "--out", str(tmp_path / "r"),
-                           "--no-plots", "--quiet"], capture_output=True, text=True)  # fmt: skip
+    done = _ehs("report", str(path), "--out", str(tmp_path / "r"), "--no-plots", "--quiet")
     assert done.returncode == 0, done.stderr
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert metrics["rmse_deg"] == result.metrics()["rmse_deg"]
     assert metrics["log"]["ticks"] == N
-    done = subprocess.run([str(EHS), "rerun", str(path), "--law", "eso-bsmc", "--out",
-                           str(tmp_path / "x"), "--quiet"], capture_output=True, text=True)  # fmt: skip
+    done = _ehs("rerun", str(path), "--law", "eso-bsmc", "--out", str(tmp_path / "x"), "--quiet")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "x" / "rerun.png").exists()
     summary = json.loads((tmp_path / "x" / "summary.json").read_text())
