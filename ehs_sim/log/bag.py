@@ -96,6 +96,18 @@ class QosYaml:
     durability: str = "volatile"  # or "transient_local"
     depth: int = 10
 
+    @classmethod
+    def for_kind(cls, kind: str) -> QosYaml:
+        """What the stack's publishers offer for a QoS kind of
+        :data:`ehs_control.ros.contract.TOPICS` (``stream``, ``latched``, ``reliable``)."""
+        from ehs_control.ros.contract import STREAM_DEPTH
+
+        if kind == "stream":
+            return cls("best_effort", "volatile", STREAM_DEPTH)
+        if kind == "latched":
+            return cls("reliable", "transient_local", 1)
+        return cls("reliable", "volatile", 10)
+
     def text(self) -> str:
         infinite = "    sec: 9223372036\n    nsec: 854775807\n"
         return (

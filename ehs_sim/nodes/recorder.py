@@ -36,8 +36,7 @@ from ehs_control.ros.loop import WaitLoop, run_node
 from ehs_control.ros.messages import message_class
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.wire import header_stamp
-from ehs_sim.log.bag import BagWriter
-from ehs_sim.log.run_log import qos_yaml
+from ehs_sim.log.bag import BagWriter, QosYaml
 
 __all__ = ["RecorderNode", "main"]
 
@@ -89,7 +88,7 @@ class RecorderNode:
         self.loop.install_signal_handlers()
         for topic in self.topics:
             type_name, kind = TOPICS[topic]
-            self.writer.add_topic(topic, type_name, qos_yaml(kind))
+            self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind))
             depth = int(cfg["queue_depth"]) if kind == "stream" else 100
             sub = node.create_subscription(
                 message_class(type_name), topic, _noop, qos_for(kind, depth), raw=True

@@ -17,6 +17,8 @@ pytest.importorskip("rclpy")
 
 from ehs_control.core.params import LAW_NAMES, load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.log.reader import read_log  # noqa: E402
+from ehs_sim.log.run_log import result_from_log  # noqa: E402
 from ehs_sim.tools.up import NODES, resolve_executable, up  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -96,6 +98,16 @@ def test_lockstep_run_equals_the_offline_engine(law: str, ros_env, tmp_path: Pat
     assert res.nodes["unmatched_ticks"] == 0
     assert ctl["duplicates_answered"] <= plant["resends"]
     _assert_same_metrics(res.metrics, offline)
+    # the recorder's log holds every tick, and the log alone gives the same metrics
+    data = read_log(tmp_path / "run.mcap")
+    assert data.complete and not data.problems
+    for topic in ("/ehs/angle", "/ehs/pump_voltage", "/ehs/controller/state", "/ehs/sim/truth"):
+        assert data.count(topic) >= n, topic  # re-sent samples and answers may add a few
+    assert data.count("/clock") >= (n + 9) // 10
+    from_log, info = result_from_log(data)
+    assert info["ticks"] == n and info["ticks_without_command"] == 0
+    assert info["ticks_without_controller_state"] == 0
+    _assert_same_metrics(from_log.metrics(), res.metrics)
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["rmse_deg"] == res.metrics["rmse_deg"]
     assert (tmp_path / "timeseries.csv").exists() and (tmp_path / "params.yaml").exists()
@@ -162,3 +174,7 @@ def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap) -
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["stable"] is False and metrics["stopped_early"].startswith("interrupted")
     assert 0.5 < metrics["duration_s"] < 60
+    # the recorder was stopped with SIGINT too: its file is finished, and holds the run
+    data = read_log(tmp_path / "run.mcap")
+    assert data.complete and not data.problems
+    assert data.count("/ehs/angle") >= metrics["samples"]
