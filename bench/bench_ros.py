@@ -5,6 +5,8 @@ environment (``bash scripts/setup.sh`` first):
 
     .venv/bin/python bench/bench_ros.py [--duration 5] [--laws ofnbsmc pid]
 
+The wall-clock runs include the recorder (as ``ehs up`` does by default).
+
 Targets (issue 3): lockstep real-time factor >= 0.5 at 10 kHz (5,000 ticks/s) with three
 separate processes; the controller's per-tick work (decode + law + encode + publish) p99 <= 50 us.
 DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST always; ROS_DOMAIN_ID 90 unless set).
@@ -24,13 +26,13 @@ from ehs_sim.tools.up import up
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(mode: str, law: str, duration: float, extra: list[str]) -> dict:
+def _run(mode: str, law: str, duration: float, extra: list[str], record: bool = True) -> dict:
     cfg = load_config(
         [ROOT / "config" / "ehs.yaml"],
         [f"controller.law={law}", f"run.duration={duration}", *extra],
     )
     with tempfile.TemporaryDirectory() as tmp:
-        res = up(cfg, Path(tmp), mode=mode, plots=False)
+        res = up(cfg, Path(tmp), mode=mode, plots=False, record=record)
     return {"metrics": res.metrics, "nodes": res.nodes, "stopped": res.result.stopped_early}
 
 
@@ -42,13 +44,14 @@ def main() -> None:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # never off this machine
     os.environ.setdefault("ROS_DOMAIN_ID", "90")
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
-    print("\n## lockstep (sim time), three processes")
-    print("law | ticks/s | RTF | work p50 / p99 / max [us] | resends | RMSE [deg]")
-    for law in args.laws:
-        r = _run("sim", law, args.duration, [])
+    print("\n## lockstep (sim time), three node processes, with and without the recorder")
+    print("law | recorder | ticks/s | RTF | work p50 / p99 / max [us] | resends | RMSE [deg]")
+    for law, record in [(law, rec) for law in args.laws for rec in (False, True)]:
+        r = _run("sim", law, args.duration, [], record)
         n, c = r["nodes"], r["nodes"]["controller"]
         print(
-            f"{law} | {n['ticks_per_s']:.0f} | {n['real_time_factor']:.2f} | "
+            f"{law} | {'yes' if record else 'no'} | {n['ticks_per_s']:.0f} | "
+            f"{n['real_time_factor']:.2f} | "
             f"{c['work_p50_us']:.1f} / {c['work_p99_us']:.1f} / {c['work_max_us']:.0f} | "
             f"{n['plant']['resends']} | {r['metrics']['rmse_deg']:.4f}"
         )
