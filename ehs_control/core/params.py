@@ -408,6 +408,15 @@ _RECORDER: list[Param] = [
         0.01,
     ),
     Param(
+        "nice",
+        10,
+        "recorder node: CPU niceness (0-19): on few cores the control loop comes first, the "
+        "recorder catches up from its queue",
+        "",
+        0,
+        19,
+    ),
+    Param(
         "queue_depth",
         10000,
         "recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz)",

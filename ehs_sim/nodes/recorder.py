@@ -21,6 +21,7 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -73,6 +74,8 @@ class RecorderNode:
         self.log = node.get_logger()
         self.cfg = cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
         self.mode = cfg["ros.clock_mode"]
+        if cfg["nice"]:
+            os.nice(int(cfg["nice"]))  # this process and the writer thread started below
         self.topics = parse_topics(cfg["topics"])
         self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
         self.flush_period = float(cfg["flush_period"])
