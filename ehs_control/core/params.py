@@ -132,6 +132,102 @@ class Param:
         return f"{left}{lo}, {hi}{right}"
 
 
+def _limits(role: str) -> list[Param]:
+    """Voltage and slew-rate limits, enforced by the controller node and the actuator side."""
+    return [
+        Param(
+            "safety.voltage_limit",
+            math.inf,
+            f"{role}: |u| above this is clamped (.inf = off, as in the paper)",
+            "V",
+            0.0,
+            None,
+            True,
+        ),
+        Param(
+            "safety.slew_limit",
+            math.inf,
+            f"{role}: |du/dt| above this is limited (.inf = off)",
+            "V/s",
+            0.0,
+            None,
+            True,
+        ),
+    ]
+
+
+#: Actuator-side safety settings: every driver node (the simulated plant, a real pump driver)
+#: declares these in its own section.
+DRIVER_SAFETY: list[Param] = [
+    *_limits("actuator side"),
+    Param(
+        "safety.command_timeout",
+        0.1,
+        "actuator side: no new command for this long (wall clock; lockstep: the controller "
+        "gone this long) -> 0 V and disarm",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "safety.arm_on_start",
+        False,
+        "actuator side: start armed (simulation convenience; a real pump starts disarmed and "
+        "is armed by the ~/arm service)",
+    ),
+]
+
+#: Controller-side safety settings.
+CONTROLLER_SAFETY: list[Param] = [
+    *_limits("controller node"),
+    Param(
+        "safety.angle_limit",
+        1.2,
+        "controller node: a measured |angle| above this is invalid (as is a non-finite one)",
+        "rad",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "safety.hold_ticks",
+        10,
+        "controller node: invalid samples replaced by the last valid one this many ticks, "
+        "then fault",
+        "",
+        0,
+    ),
+    Param(
+        "safety.measurement_timeout",
+        0.01,
+        "controller node (wall): newest angle older than this -> fault",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "safety.reference_timeout",
+        0.5,
+        "controller node: the reference's publisher gone this long -> fault",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "safety.saturation_time",
+        0.5,
+        "controller node: command pinned at safety.voltage_limit this long -> fault",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+]
+
+
 def _physical(prefix: str, role: str) -> list[Param]:
     """The EHPS physical parameters (spec section 1, paper Tables 1-2) under ``prefix``."""
     p = prefix
@@ -259,6 +355,7 @@ _PLANT: list[Param] = [
     ),
     Param("ros.clock_every", 10, "plant node (sim): publish /clock every N ticks", "", 1),
     _wait_for_recorders("plant node"),
+    *DRIVER_SAFETY,
     Param(
         "ros.resend_timeout",
         0.05,
@@ -317,6 +414,7 @@ _CONTROLLER: list[Param] = [
         0,
     ),
     _wait_for_recorders("controller node"),
+    *CONTROLLER_SAFETY,
 ]
 
 _TRAJECTORY: list[Param] = [

@@ -1,0 +1,333 @@
+"""Safety logic shared by the controller and the actuator side (pure: no rclpy, no clock).
+
+The rule everywhere: a non-finite or out-of-range number never reaches the pump, and when in
+doubt the output is 0 V. Each class takes the time or the tick it needs as an argument, so the
+same code runs in lockstep (simulated time) and wall-clock mode and is tested without ROS.
+
+- :class:`CommandLimiter`: voltage limit |u| <= U and slew-rate limit |du/dt| <= S (both off at
+  ``inf``, the default, so the paper's runs are unchanged); used on both sides.
+- :class:`MeasurementGuard`: the controller's input check (finite, within the physical range);
+  an invalid sample is replaced by the last valid one for a bounded number of ticks.
+- :class:`FaultLatch`: the first fault wins and stays until :meth:`FaultLatch.reset`.
+- :class:`SaturationWatch`: the command pinned at the voltage limit for too long.
+- :class:`ControllerSafety`: all of the above around the law, per controller tick.
+- :class:`DriverSafety`: the actuator side's arming, e-stop, watchdog and limits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "CommandLimiter",
+    "ControllerSafety",
+    "DriverSafety",
+    "Fault",
+    "FaultLatch",
+    "MeasurementGuard",
+    "SaturationWatch",
+]
+
+
+class CommandLimiter:
+    """Clamp a voltage command: |u| <= ``voltage_limit`` [V], |u_k - u_{k-1}| <= ``slew_limit`` h.
+
+    ``slew_limit`` [V/s] acts against the previous *output*, so a step is spread over several
+    periods; a non-finite input gives 0 V (through the slew limit, which then ramps to 0).
+    """
+
+    def __init__(self, voltage_limit: float, slew_limit: float, period: float) -> None:
+        self.configure(voltage_limit, slew_limit, period)
+        self.last = 0.0
+
+    def configure(self, voltage_limit: float, slew_limit: float, period: float) -> None:
+        if not voltage_limit > 0 or not slew_limit > 0 or not period > 0:
+            raise ValueError("voltage_limit, slew_limit and period must be > 0")
+        self.voltage_limit, self.slew_limit, self.period = voltage_limit, slew_limit, period
+        self.max_step = slew_limit * period
+
+    def reset(self, u: float = 0.0) -> None:
+        """Forget the history; the next output slews from ``u``."""
+        self.last = u
+
+    def __call__(self, u: float) -> float:
+        if not math.isfinite(u):
+            u = 0.0
+        v = self.voltage_limit
+        u = -v if u < -v else (v if u > v else u)
+        d = u - self.last
+        if d > self.max_step:
+            u = self.last + self.max_step
+        elif d < -self.max_step:
+            u = self.last - self.max_step
+        self.last = u
+        return u
+
+    @property
+    def active(self) -> bool:
+        """Whether any limit is finite."""
+        return math.isfinite(self.voltage_limit) or math.isfinite(self.slew_limit)
+
+
+class MeasurementGuard:
+    """Accept a measured angle only if finite and |y| <= ``angle_limit`` [rad].
+
+    An invalid sample is replaced by the last valid one, for at most ``hold_ticks`` consecutive
+    ticks; after that :meth:`check` returns None (the caller trips a fault). Counts what it saw.
+    """
+
+    def __init__(self, angle_limit: float, hold_ticks: int) -> None:
+        self.angle_limit, self.hold_ticks = angle_limit, hold_ticks
+        self.last_valid: float | None = None
+        self.invalid_run = 0
+        self.invalid_total = 0
+
+    def reset(self) -> None:
+        self.last_valid, self.invalid_run = None, 0
+
+    def valid(self, y: float) -> bool:
+        return math.isfinite(y) and abs(y) <= self.angle_limit
+
+    def check(self, y: float) -> float | None:
+        """The value to use this tick, or None when no valid value may be used any more."""
+        if self.valid(y):
+            self.last_valid, self.invalid_run = y, 0
+            return y
+        self.invalid_run += 1
+        self.invalid_total += 1
+        if self.last_valid is None or self.invalid_run > self.hold_ticks:
+            return None
+        return self.last_valid
+
+    def describe(self, y: float) -> str:
+        kind = "not finite" if not math.isfinite(y) else f"outside +-{self.angle_limit:g} rad"
+        return (
+            f"measured angle {y!r} {kind} for {self.invalid_run} ticks "
+            f"(hold limit {self.hold_ticks})"
+        )
+
+
+@dataclass
+class Fault:
+    """A latched fault: what, and when (tick and run-clock time [ns])."""
+
+    code: str
+    message: str
+    tick: int
+    stamp_ns: int
+
+
+class FaultLatch:
+    """The first fault is kept, with its time, until :meth:`reset`; later ones are counted."""
+
+    def __init__(self) -> None:
+        self.fault: Fault | None = None
+        self.trips = 0
+
+    def __bool__(self) -> bool:
+        return self.fault is not None
+
+    def trip(self, code: str, message: str, tick: int, stamp_ns: int) -> bool:
+        """Latch a fault; returns True if this call latched it (the first since reset)."""
+        self.trips += 1
+        if self.fault is None:
+            self.fault = Fault(code, message, tick, stamp_ns)
+            return True
+        return False
+
+    def reset(self) -> Fault | None:
+        fault, self.fault = self.fault, None
+        return fault
+
+
+class SaturationWatch:
+    """True once the raw command has been at or beyond ``limit`` for more than ``max_ticks``
+    consecutive ticks (never when ``limit`` is infinite)."""
+
+    def __init__(self, limit: float, max_ticks: int) -> None:
+        self.limit, self.max_ticks = limit, max_ticks
+        self.run = 0
+
+    def reset(self) -> None:
+        self.run = 0
+
+    def __call__(self, u: float) -> bool:
+        if math.isfinite(self.limit) and abs(u) >= self.limit:
+            self.run += 1
+        else:
+            self.run = 0
+        return self.run > self.max_ticks
+
+
+class ControllerSafety:
+    """The controller's per-tick supervision around a law (spec: never output a bad number).
+
+    Each tick: the measurement guard, the law, a divergence check (non-finite output, or an
+    estimate that was finite at the first tick turning non-finite), the saturation watch and the
+    limiter. Any fault latches and the output is 0 V until :meth:`reset`. Section keys:
+    ``safety.*`` of the controller (see the schema).
+    """
+
+    def __init__(self, section: Mapping[str, Any], period: float) -> None:
+        self.period = period
+        self.latch = FaultLatch()
+        self.guard = MeasurementGuard(1.0, 0)
+        self.limiter = CommandLimiter(math.inf, math.inf, period)
+        self.saturation = SaturationWatch(math.inf, 0)
+        self.defined: np.ndarray | None = None
+        self.configure(section)
+
+    def configure(self, section: Mapping[str, Any]) -> None:
+        """Apply (validated) ``safety.*`` values; counters and the latch are kept."""
+        self.guard.angle_limit = float(section["safety.angle_limit"])
+        self.guard.hold_ticks = int(section["safety.hold_ticks"])
+        self.limiter.configure(
+            float(section["safety.voltage_limit"]), float(section["safety.slew_limit"]), self.period
+        )
+        self.saturation.limit = float(section["safety.voltage_limit"])
+        self.saturation.max_ticks = int(
+            round(float(section["safety.saturation_time"]) / self.period)
+        )
+
+    def reset(self) -> Fault | None:
+        """Clear the fault and every history; returns the fault that was latched."""
+        self.guard.reset()
+        self.limiter.reset()
+        self.saturation.reset()
+        self.defined = None
+        return self.latch.reset()
+
+    def trip(self, code: str, message: str, tick: int, stamp_ns: int) -> bool:
+        return self.latch.trip(code, message, tick, stamp_ns)
+
+    def step(
+        self,
+        tick: int,
+        stamp_ns: int,
+        y: float,
+        law: Callable[[float], float],
+        estimates: np.ndarray,
+    ) -> float:
+        """The voltage to send this tick; ``law(y)`` is called only with a valid measurement."""
+        if self.latch:
+            return 0.0
+        y_use = self.guard.check(y)
+        if y_use is None:
+            self.trip("measurement", self.guard.describe(y), tick, stamp_ns)
+            return 0.0
+        u = law(y_use)
+        if self.defined is None:
+            self.defined = np.isfinite(estimates)
+        if not math.isfinite(u) or not np.all(np.isfinite(estimates[self.defined])):
+            bad = "u" if not math.isfinite(u) else "an estimate"
+            message = f"the law diverged: {bad} is not finite (u = {u!r})"
+            self.trip("divergence", message, tick, stamp_ns)
+            return 0.0
+        if self.saturation(u):
+            self.trip(
+                "saturation",
+                f"command pinned at the {self.saturation.limit:g} V limit for more than "
+                f"{self.saturation.max_ticks * self.period:g} s (u = {u:.4g} V)",
+                tick,
+                stamp_ns,
+            )
+            return 0.0
+        return self.limiter(u)
+
+
+class DriverSafety:
+    """The actuator side's gate between the command it receives and the voltage it applies.
+
+    Applied voltage is 0 V unless armed, not e-stopped, not blocked (a second command
+    publisher), and a fresh, finite command is in force; then it is the command through the
+    limiter. A non-finite command or a command timeout disarms (re-arming is required).
+    Times are integer ns of the caller's clock.
+    """
+
+    def __init__(self, section: Mapping[str, Any], period: float) -> None:
+        self.period = period
+        self.limiter = CommandLimiter(math.inf, math.inf, period)
+        self.configure(section)
+        self.armed = False
+        self.estop = False
+        self.blocked: str | None = None
+        self.disarm_reason = "starting disarmed"
+        self.u = 0.0
+        self.command_ns: int | None = None
+        self.armed_ns = 0
+        self.counters = {"nan_commands": 0, "timeouts": 0, "disarms": 0, "arms": 0}
+        if section["safety.arm_on_start"]:
+            self.arm(0)
+
+    def configure(self, section: Mapping[str, Any]) -> None:
+        self.limiter.configure(
+            float(section["safety.voltage_limit"]), float(section["safety.slew_limit"]), self.period
+        )
+        self.timeout_ns = int(round(float(section["safety.command_timeout"]) * 1e9))
+
+    def arm(self, now_ns: int) -> tuple[bool, str]:
+        """Arm (the ~/arm service). Refused while e-stopped or blocked."""
+        if self.estop:
+            return False, "e-stop is engaged: release it first"
+        if self.blocked:
+            return False, f"refusing to arm: {self.blocked}"
+        self.armed, self.armed_ns, self.command_ns = True, now_ns, None
+        self.limiter.reset()
+        self.counters["arms"] += 1
+        self.disarm_reason = ""
+        return True, "armed: following commands newer than now"
+
+    def disarm(self, reason: str) -> None:
+        if self.armed:
+            self.counters["disarms"] += 1
+        self.armed, self.disarm_reason = False, reason
+        self.limiter.reset()
+
+    def set_estop(self, engaged: bool) -> None:
+        self.estop = engaged
+        if engaged:
+            self.disarm("e-stop")
+
+    def set_blocked(self, why: str | None) -> None:
+        """A reason not to follow any command (None = resolved; re-arming is still needed)."""
+        if why and not self.blocked:
+            self.disarm(why)
+        self.blocked = why
+
+    def command(self, u: float, now_ns: int) -> None:
+        """A command arrived at ``now_ns``."""
+        if not math.isfinite(u):
+            self.counters["nan_commands"] += 1
+            self.disarm(f"non-finite command {u!r}")
+            return
+        self.u, self.command_ns = u, now_ns
+
+    def output(self, now_ns: int, check_age: bool = True) -> float:
+        """The voltage to apply now [V]."""
+        if not self.armed or self.estop or self.blocked:
+            return 0.0
+        if self.command_ns is None or self.command_ns < self.armed_ns:
+            if check_age and now_ns - self.armed_ns > self.timeout_ns:
+                self.timed_out("no command since arming")
+            return 0.0
+        if check_age and now_ns - self.command_ns > self.timeout_ns:
+            self.timed_out(f"no command for {(now_ns - self.command_ns) / 1e6:.1f} ms")
+            return 0.0
+        return self.limiter(self.u)
+
+    def timed_out(self, why: str) -> None:
+        self.counters["timeouts"] += 1
+        self.disarm(f"command timeout: {why}")
+
+    @property
+    def state(self) -> str:
+        if self.estop:
+            return "estop"
+        if self.blocked:
+            return "blocked"
+        return "armed" if self.armed else "disarmed"

@@ -1,0 +1,129 @@
+"""The pure safety logic: limits, measurement guard, fault latch, controller and driver gates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ehs_control.core.params import defaults
+from ehs_control.core.safety import (
+    CommandLimiter,
+    ControllerSafety,
+    DriverSafety,
+    MeasurementGuard,
+    SaturationWatch,
+)
+
+H = 1e-4
+MS = 1_000_000
+
+
+def test_limiter_clamps_and_slews_from_its_last_output() -> None:
+    lim = CommandLimiter(10.0, 1e4, H)  # 1 V per period
+    assert [lim(100.0) for _ in range(3)] == [1.0, 2.0, 3.0]
+    out = [lim(100.0) for _ in range(20)]
+    assert out[-1] == 10.0 and max(out) == 10.0
+    assert lim(-100.0) == 9.0  # slews down, one volt per period
+    for bad in (math.nan, math.inf, -math.inf):
+        assert math.isfinite(lim(bad))
+    off = CommandLimiter(math.inf, math.inf, H)
+    assert off(305.4783) == 305.4783 and not off.active  # the paper's runs pass unchanged
+    with pytest.raises(ValueError):
+        CommandLimiter(0.0, 1.0, H)
+
+
+def test_guard_holds_the_last_valid_sample_for_a_bounded_number_of_ticks() -> None:
+    g = MeasurementGuard(1.2, 3)
+    assert g.check(math.nan) is None  # nothing valid yet: no value to hold
+    assert g.check(0.5) == 0.5
+    assert [g.check(v) for v in (math.nan, 2.0, -math.inf)] == [0.5, 0.5, 0.5]
+    assert g.check(math.nan) is None  # the fourth invalid tick in a row
+    assert "not finite for 4 ticks" in g.describe(math.nan)
+    assert g.check(0.1) == 0.1 and g.invalid_run == 0 and g.invalid_total == 5
+    assert g.check(1.2) == 1.2 and g.check(-1.2000001) == 1.2
+
+
+def test_saturation_watch_counts_consecutive_ticks_at_the_limit() -> None:
+    w = SaturationWatch(24.0, 2)
+    assert [w(30.0), w(-24.0), w(25.0)] == [False, False, True]
+    assert not w(23.9) and not SaturationWatch(math.inf, 0)(1e9)
+
+
+def _controller_safety(**over: float) -> ControllerSafety:
+    section = dict(defaults()["controller"])
+    section.update({f"safety.{k}": v for k, v in over.items()})
+    return ControllerSafety(section, H)
+
+
+def test_controller_safety_latches_the_first_fault_and_outputs_zero_until_reset() -> None:
+    s = _controller_safety(hold_ticks=2)
+    est = np.array([0.0, np.nan, 1.0])
+    calls: list[float] = []
+
+    def law(y: float) -> float:
+        calls.append(y)
+        return 5.0
+
+    assert s.step(0, 0, 0.1, law, est) == 5.0
+    assert s.step(1, 1, math.nan, law, est) == 5.0 and calls[-1] == 0.1  # held
+    assert s.step(2, 2, math.nan, law, est) == 5.0
+    assert s.step(3, 3, math.nan, law, est) == 0.0  # hold exhausted: fault
+    assert s.latch.fault.code == "measurement" and s.latch.fault.tick == 3
+    n = len(calls)
+    assert s.step(4, 4, 0.1, law, est) == 0.0 and len(calls) == n  # latched: law not called
+    assert s.reset().code == "measurement" and not s.latch
+    assert s.step(5, 5, 0.1, law, est) == 5.0
+    assert all(math.isfinite(y) for y in calls)  # the law never saw a bad sample
+
+
+def test_controller_safety_catches_divergence_and_pinned_commands() -> None:
+    s = _controller_safety()
+    est = np.array([0.0, np.nan, 1.0])
+    assert s.step(0, 0, 0.0, lambda y: 1.0, est) == 1.0
+    est[2] = np.inf  # an estimate that was finite at the first tick
+    assert s.step(1, 0, 0.0, lambda y: 1.0, est) == 0.0 and s.latch.fault.code == "divergence"
+    s.reset()
+    assert s.step(0, 0, 0.0, lambda y: math.nan, est) == 0.0 and "u = nan" in s.latch.fault.message
+    s = _controller_safety(voltage_limit=24.0, saturation_time=3 * H)
+    outs = [s.step(k, k, 0.0, lambda y: 300.0, np.zeros(2)) for k in range(5)]
+    assert outs == [24.0, 24.0, 24.0, 0.0, 0.0] and s.latch.fault.code == "saturation"
+
+
+def _driver(**over) -> DriverSafety:
+    section = dict(defaults()["plant"])
+    section.update({f"safety.{k}": v for k, v in over.items()})
+    return DriverSafety(section, H)
+
+
+def test_driver_starts_disarmed_and_follows_only_fresh_commands_once_armed() -> None:
+    d = _driver(command_timeout=0.01)
+    d.command(5.0, 0)
+    assert d.output(1) == 0.0 and d.state == "disarmed"
+    assert d.arm(2 * MS) == (True, "armed: following commands newer than now")
+    assert d.output(3 * MS) == 0.0  # the command from before arming is not followed
+    d.command(5.0, 4 * MS)
+    assert d.output(5 * MS) == 5.0
+    assert d.output(15 * MS) == 0.0 and not d.armed and "command timeout" in d.disarm_reason
+    d.command(5.0, 16 * MS)
+    assert d.output(16 * MS) == 0.0  # stays safe until re-armed
+
+
+def test_driver_nan_estop_and_second_publisher() -> None:
+    d = _driver(voltage_limit=24.0)
+    d.arm(0)
+    d.command(100.0, 1)
+    assert d.output(2) == 24.0
+    d.command(math.nan, 3)
+    assert d.output(4) == 0.0 and not d.armed and d.counters["nan_commands"] == 1
+    d.arm(5)
+    d.set_estop(True)
+    assert d.output(6) == 0.0 and d.arm(7)[0] is False and d.state == "estop"
+    d.set_estop(False)
+    assert d.arm(8)[0]
+    d.set_blocked("2 publishers on /ehs/pump_voltage")
+    assert not d.armed and d.arm(9) == (False, "refusing to arm: 2 publishers on /ehs/pump_voltage")
+    d.set_blocked(None)
+    assert d.state == "disarmed" and d.arm(10)[0]
+    assert _driver(arm_on_start=True).armed
