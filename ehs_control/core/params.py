@@ -687,6 +687,15 @@ def _yaml_scalar(value: Any) -> str:
     return str(value)
 
 
+def register_section(name: str, params: Sequence[Param]) -> None:
+    """Add the section of a node that is not part of this stack to the schema, so that its
+    parameters are declared, validated and documented like ours. A third-party pump driver
+    registers ``[*DRIVER_SAFETY, *its own]`` under its node name."""
+    if name in SCHEMA:
+        raise ConfigError(f"section {name!r} exists already")
+    SCHEMA[name] = {p.name: p for p in params}
+
+
 def sections_to_text(sections: Mapping[str, Mapping[str, Any]]) -> str:
     """YAML ``{section: {dotted key: value}}``: how nodes publish (and logs keep) their settings."""
     return yaml.safe_dump({s: dict(v) for s, v in sections.items()}, sort_keys=False)

@@ -13,6 +13,13 @@ Two clock modes (``ros.clock_mode``):
 - ``wall``: the node's own 10 kHz deadline loop is the master. Each period it uses the newest
   angle (zero-order hold), publishes the voltage, and measures period jitter, per-tick work,
   missed deadlines and measurement age, published on ``/diagnostics``.
+
+Safety (:class:`ehs_control.core.safety.ControllerSafety`): a non-finite or out-of-range angle
+is replaced by the last valid one for ``safety.hold_ticks`` ticks, then the node latches a fault
+and sends 0 V until ``~/reset`` (std_srvs/Trigger). So do a stale angle (wall mode), a reference
+whose publisher is gone, a diverging law, a command pinned at ``safety.voltage_limit``, and
+measurement stamps going backwards (the actuator side restarted). ``safety.*`` parameters can be
+changed at run time (validated, all or nothing); the others are read-only.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import TickSampler, spec_from_text
+from ehs_control.core.safety import ControllerSafety
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
@@ -47,17 +55,17 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
-from ehs_control.ros.node_params import declare_sections, usage_text
+from ehs_control.ros.node_params import declare_sections, on_change, usage_text
 from ehs_control.ros.record import FlightRecord
 
 __all__ = ["ControllerNode", "main"]
 
 NODE_NAME = "controller"
-#: Wall-clock mode: an angle older than this many periods is stale; the pump gets 0 V.
-STALE_PERIODS = 100
+#: How often the graph is asked whether the reference's publisher is still there [s].
+GRAPH_CHECK_S = 0.25
 #: Wall-clock mode: at most this many missed periods are re-run by the law (see catch_up).
 MAX_CATCH_UP = 50
-RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:])
+RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:], "faulted")
 
 
 class ControllerNode:
@@ -70,7 +78,7 @@ class ControllerNode:
 
         self.node = node
         self.log = node.get_logger()
-        self.cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
+        self.cfg = declare_sections(node, NODE_NAME, args=args, dynamic=("safety.",))[NODE_NAME]
         self.mode = self.cfg["ros.clock_mode"]
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
@@ -96,10 +104,8 @@ class ControllerNode:
             node.create_subscription(JointState, TOPIC_ANGLE, _noop, qos, raw=True),
             self.on_angle,
         )
-        self.loop.add(
-            node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos()),
-            self.on_spec,
-        )
+        self.sub_spec = node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos())
+        self.loop.add(self.sub_spec, self.on_spec)
         if self.needs_truth:
             self.loop.add(
                 node.create_subscription(Float64MultiArray, TOPIC_TRUTH, _noop, qos, raw=True),
@@ -123,7 +129,17 @@ class ControllerNode:
             "stale_measurement_ticks": 0,
             "catch_up_steps": 0,
             "held_for_recorders": 0,
+            "faulted_ticks": 0,
+            "resets": 0,
         }
+        self.safety = ControllerSafety(self.cfg, self.period)
+        self.announced = None
+        on_change(node, NODE_NAME, self.cfg, self.apply_parameters)
+        self.reference_lost_at: float | None = None
+        self.next_graph_check = 0.0
+        from std_srvs.srv import Trigger
+
+        node.create_service(Trigger, "~/reset", self.on_reset)
         self.recorders = int(self.cfg["ros.wait_for_recorders"])
         self.last_tick = -1
         self.last_command = b""
@@ -206,20 +222,46 @@ class ControllerNode:
             c["duplicates_answered"] += 1
             self.pub_cmd.publish(self.last_command)
             return
+        if k < self.last_tick - 1 and not self.safety.latch:
+            self.trip(
+                "restart",
+                f"the measurement went back from tick {self.last_tick} to {k}: the actuator side "
+                "restarted",
+                k,
+                stamp,
+            )
         if k < self.last_tick:
             c["stale_samples"] += 1
+            if self.safety.latch:  # answer the restarted side with the safe output
+                self.pub_cmd.publish(self.command_codec.encode(stamp, 0.0))
             return
         if self.last_tick >= 0 and k != self.last_tick + 1:
             c["tick_gaps"] += k - self.last_tick - 1
-        self.compute(k, stamp, y)
+        self.compute_safely(k, stamp, y)
         # per-tick work: from taking the sample to the last publish (decode, law, encode, send)
         self.work.add(time.perf_counter_ns() - self.t_taken)
+
+    def compute_safely(self, k: int, stamp: int, y: float) -> None:
+        """:meth:`compute`; an unexpected error latches a fault and sends 0 V, never a crash."""
+        try:
+            self.compute(k, stamp, y)
+        except Exception as err:  # noqa: BLE001 - the pump must get a safe answer regardless
+            if not self.safety.latch:
+                self.log.error(f"internal error at tick {k}: {err!r}")
+            self.trip("internal_error", f"{type(err).__name__}: {err}", k, stamp)
+            self.pub_cmd.publish(self.command_codec.encode(stamp, 0.0))
+            self.last_tick = k
 
     def compute(self, k: int, stamp: int, y: float) -> float:
         """One control period: law, command, state, record. Returns u [V]."""
         ref = self.sampler.at_tick(k)
         truth = self.truth if self.needs_truth else None
-        u = self.controller.step(k * self.period, y, ref, truth)
+        ctl, t = self.controller, k * self.period
+        u = self.safety.step(k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates)
+        faulted = bool(self.safety.latch)
+        if faulted:
+            self.counters["faulted_ticks"] += 1
+            self.announce_fault()
         cmd = self.command_codec.encode(stamp, u)
         self.pub_cmd.publish(cmd)
         self.last_command, self.last_tick = cmd, k
@@ -228,11 +270,12 @@ class ControllerNode:
         row[0], row[1] = k, stamp
         row[2:6] = ref
         row[6], row[7] = y, u
-        row[8:] = self.controller.estimates
+        row[8:-1] = self.controller.estimates
+        row[-1] = faulted
         if self.state_every and k % self.state_every == 0 and self.state_listened:
             s = self.state_row
             s[0] = stamp / 1e9
-            s[1:] = row[2:]
+            s[1:] = row[2:-1]
             self.pub_state.publish(self.state_encoder.encode(s))
         return u
 
@@ -258,6 +301,7 @@ class ControllerNode:
         next_diag = time.monotonic() + 1.0
         while not self.loop.stop_requested:
             self.loop.spin_once(0.05)
+            self.check_reference(self.last_tick, self.last_tick * self.period_ns)
             if time.monotonic() >= next_diag:
                 next_diag += 1.0
                 self.publish_diagnostics(self.last_tick * self.period_ns)
@@ -286,14 +330,23 @@ class ControllerNode:
             self.loop.drain()
             if self.controller is not None and self.y_stamp >= 0:
                 age = now - self.y_stamp
-                if age > STALE_PERIODS * h:  # the angle stream stopped: hold the pump at 0 V
+                if age > self.cfg["safety.measurement_timeout"] * 1e9:
                     self.counters["stale_measurement_ticks"] += 1
+                    if not self.safety.latch:
+                        self.trip(
+                            "measurement_stale",
+                            f"newest angle is {age / 1e6:.1f} ms old (limit "
+                            f"{self.cfg['safety.measurement_timeout'] * 1e3:g} ms)",
+                            k,
+                            deadline,
+                        )
                     self.pub_cmd.publish(self.command_codec.encode(deadline, 0.0))
                 else:
                     self.age.add(age)
-                    self.compute(k, deadline, self.y_latest)
+                    self.compute_safely(k, deadline, self.y_latest)
                     self.work.add(time.time_ns() - now)
             k += 1
+            self.check_reference(k, deadline)
             if time.monotonic() >= next_diag:
                 next_diag += 1.0
                 self.publish_diagnostics(time.time_ns())
@@ -311,10 +364,60 @@ class ControllerNode:
             self.controller.step(j * self.period, self.y_latest, self.sampler.at_tick(j))
         self.counters["catch_up_steps"] += n
 
+    # -- safety ---------------------------------------------------------------------------
+    def check_reference(self, k: int, stamp: int) -> None:
+        """Every GRAPH_CHECK_S: has the reference's publisher been gone for too long?"""
+        now = time.monotonic()
+        if now < self.next_graph_check or self.spec is None:
+            return
+        self.next_graph_check = now + GRAPH_CHECK_S
+        if self.sub_spec.get_publisher_count() > 0:
+            self.reference_lost_at = None
+            return
+        if self.reference_lost_at is None:
+            self.reference_lost_at = now
+        gone = now - self.reference_lost_at
+        if gone > self.cfg["safety.reference_timeout"] and not self.safety.latch:
+            message = f"the reference's publisher has been gone for {gone:.2f} s"
+            self.trip("reference_stale", message, k, stamp)
+
+    def trip(self, code: str, message: str, k: int, stamp: int) -> None:
+        self.safety.trip(code, message, k, stamp)
+        self.announce_fault()
+
+    def announce_fault(self) -> None:
+        """Log and publish a newly latched fault once (right away, not at the next 1 Hz)."""
+        f = self.safety.latch.fault
+        if f is None or f is self.announced:
+            return
+        self.announced = f
+        self.log.error(f"FAULT {f.code} at tick {f.tick}: {f.message}; sending 0 V until ~/reset")
+        self.publish_diagnostics(f.stamp_ns)
+
+    def on_reset(self, request: Any, response: Any) -> Any:
+        """~/reset: clear the fault, forget the law's state, take the next sample as new."""
+        del request
+        fault = self.safety.reset()
+        if self.controller is not None:
+            self.controller.reset()
+        self.last_tick, self.last_command = -1, b""
+        self.counters["resets"] += 1
+        response.success = True
+        response.message = "no fault" if fault is None else f"cleared {fault.code}: {fault.message}"
+        self.log.info(f"reset: {response.message}")
+        return response
+
+    def apply_parameters(self, section: dict[str, Any]) -> None:
+        """Run-time ``safety.*`` change: built on a scratch object first, then applied."""
+        ControllerSafety(section, self.period)  # raises on an inconsistent set
+        self.safety.configure(section)
+
     # -- reporting ------------------------------------------------------------------------
     def timing(self) -> dict[str, Any]:
         """Counters and timing figures (diagnostics and the record's meta)."""
         out: dict[str, Any] = dict(self.counters)
+        out["invalid_samples"] = self.safety.guard.invalid_total
+        out["fault"] = self.safety.latch.fault.code if self.safety.latch else ""
         elapsed = time.monotonic() - self.started_wall
         out["rate_hz"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
         for name, stats in (("period", self.jitter), ("work", self.work), ("age", self.age)):
@@ -327,6 +430,14 @@ class ControllerNode:
         waiting = self.controller is None
         level = 1 if waiting or values["tick_gaps"] or values["missed_deadlines"] else 0
         text = "waiting for the reference" if waiting else f"{self.law_name} running"
+        fault = self.safety.latch.fault
+        if fault is not None:
+            level, text = 2, f"FAULT {fault.code}: {fault.message} (0 V until ~/reset)"
+            values |= {
+                "fault": fault.code,
+                "fault_tick": fault.tick,
+                "fault_message": fault.message,
+            }
         self.pub_diag.publish(
             diagnostic_array(stamp_ns, "ehs: controller", self.law_name, level, text, values)
         )

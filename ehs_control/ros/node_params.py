@@ -12,14 +12,14 @@ and also read from the ``run:`` part of the parameter files given on the command
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import SCHEMA, Param, validate_value, yaml_load
 
-__all__ = ["declare_sections", "params_files_in", "usage_text"]
+__all__ = ["declare_sections", "on_change", "params_files_in", "usage_text"]
 
 #: Parameters rclpy itself declares or understands on every node.
 _RCLPY_OWN = ("use_sim_time", "start_type_description_service", "qos_overrides.")
@@ -75,13 +75,18 @@ def _descriptor(spec: Param, read_only: bool) -> Any:
 
 
 def declare_sections(
-    node: Any, own: str, extra: Sequence[str] = (), args: Sequence[str] = ()
+    node: Any,
+    own: str,
+    extra: Sequence[str] = (),
+    args: Sequence[str] = (),
+    dynamic: Sequence[str] = (),
 ) -> dict[str, dict[str, Any]]:
     """Declare the parameters of section ``own`` (plain names) and of ``extra`` sections
     (prefixed names); return ``{section: {name: validated value}}``.
 
     Raises :class:`ConfigError` naming the first unknown, mistyped or out-of-range key. Every
-    parameter is read-only while the node runs (changing one means restarting the node).
+    parameter is read-only while the node runs (changing one means restarting the node), except
+    those of ``own`` whose names start with a prefix in ``dynamic`` (see :func:`on_change`).
     """
     overrides = dict(getattr(node, "_parameter_overrides", {}))
     known = set(SCHEMA[own]) | {f"{s}.{n}" for s in extra for n in SCHEMA[s]}
@@ -95,12 +100,46 @@ def declare_sections(
         for name, spec in SCHEMA[section].items():
             ros_name = prefix + name
             default = from_files.get(section, {}).get(name, spec.default)
-            param = node.declare_parameter(ros_name, default, _descriptor(spec, True))
+            writable = section == own and name.startswith(tuple(dynamic)) if dynamic else False
+            param = node.declare_parameter(ros_name, default, _descriptor(spec, not writable))
             value = param.value
             if isinstance(value, float) and math.isnan(value) and spec.kind != "float":
                 value = spec.default
             out[section][name] = validate_value(section, name, value)
     return out
+
+
+def on_change(
+    node: Any,
+    section: str,
+    current: dict[str, Any],
+    apply: Callable[[dict[str, Any]], None],
+) -> None:
+    """Validate run-time changes of ``section``'s writable parameters, all or nothing.
+
+    A request (one parameter or an atomic set) is checked key by key against the schema, then
+    as a whole by ``apply(new_section)`` (which may raise ``ConfigError`` or ``ValueError``);
+    only if every check passes is ``current`` updated and the change accepted. A rejected
+    request leaves the node exactly as it was and returns the reason to the caller.
+    """
+    from rcl_interfaces.msg import SetParametersResult
+
+    def _callback(params: list[Any]) -> Any:
+        new = dict(current)
+        try:
+            for p in params:
+                new[p.name] = validate_value(section, p.name, p.value)
+            apply(new)
+        except (ConfigError, ValueError) as err:
+            node.get_logger().warning(f"parameter change rejected: {err}")
+            return SetParametersResult(successful=False, reason=str(err))
+        current.update(new)
+        node.get_logger().info(
+            "parameters changed: " + ", ".join(f"{p.name} = {p.value!r}" for p in params)
+        )
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(_callback)
 
 
 def usage_text(summary: str, own: str, extra: Sequence[str] = ()) -> str:
