@@ -44,6 +44,12 @@ plant:
       start_ns: 0                            # plant node (wall): system time [ns] of tick 0; 0 = the next period [ns] [0, inf)
       clock_every: 10                        # plant node (sim): publish /clock every N ticks [1, inf)
       wait_for_recorders: 0                  # plant node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
+    safety:
+      voltage_limit: .inf                    # actuator side: |u| above this is clamped (.inf = off, as in the paper) [V] (0, inf)
+      slew_limit: .inf                       # actuator side: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
+      command_timeout: 0.1                   # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
+      arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
+    ros:
       resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
 controller:
   ros__parameters:
@@ -97,6 +103,14 @@ controller:
       record: ''                             # controller node: write the node's full-rate record here (.npz) any text
       state_every: 1                         # controller node: publish /ehs/controller/state every N ticks (0 = never) [0, inf)
       wait_for_recorders: 0                  # controller node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
+    safety:
+      voltage_limit: .inf                    # controller node: |u| above this is clamped (.inf = off, as in the paper) [V] (0, inf)
+      slew_limit: .inf                       # controller node: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
+      angle_limit: 1.2                       # controller node: a measured |angle| above this is invalid (as is a non-finite one) [rad] (0, inf)
+      hold_ticks: 10                         # controller node: invalid samples replaced by the last valid one this many ticks, then fault [0, inf)
+      measurement_timeout: 0.01              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
+      reference_timeout: 0.5                 # controller node: the reference's publisher gone this long -> fault [s] (0, inf)
+      saturation_time: 0.5                   # controller node: command pinned at safety.voltage_limit this long -> fault [s] (0, inf)
 trajectory:
   ros__parameters:
     kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s) one of 'low', 'high', 'sine', 'multisine', 'p2p'
@@ -129,6 +143,7 @@ recorder:
     topics: ''                               # recorder node: comma-separated topics to record; '' = every topic of the contract any text
     chunk_size: 1048576                      # recorder node: an MCAP chunk is closed when its messages reach this size [bytes] [4096, inf)
     flush_period: 0.5                        # recorder node: ... or when it is this old; bounds what a SIGKILL can lose [s] [0.01, inf)
+    nice: 10                                 # recorder node: CPU niceness (0-19): on few cores the control loop comes first, the recorder catches up from its queue [0, 19]
     queue_depth: 10000                       # recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz) [1, inf)
     ros:
       clock_mode: sim                        # recorder node: sim = log times from the run's simulated clock, wall = system time one of 'sim', 'wall'

@@ -357,6 +357,14 @@ _PLANT: list[Param] = [
     _wait_for_recorders("plant node"),
     *DRIVER_SAFETY,
     Param(
+        "inject.kind",
+        "none",
+        "plant node, fault injection: what the published angle does from inject.at on",
+        choices=("none", "nan", "out_of_range", "silence"),
+    ),
+    Param("inject.at", math.inf, "plant node, fault injection: from this simulated time", "s", 0.0),
+    Param("inject.ticks", 1, "plant node, fault injection: for this many ticks", "", 1),
+    Param(
         "ros.resend_timeout",
         0.05,
         "plant node (sim): re-send the angle if no command came within this wall time",

@@ -18,6 +18,9 @@ topic                     type                             content
 /ehs/reference/preview    trajectory_msgs/JointTrajectory  the reference at 100 Hz, for display
 /ehs/controller/config    std_msgs/msg/String              YAML: the controller section in force
 /ehs/sim/config           std_msgs/msg/String              YAML: the plant and run sections (sim)
+/ehs/driver/state         std_msgs/msg/Float64MultiArray   DRIVER_STATE_FIELDS: what the actuator
+                                                           side received and applied
+/ehs/estop                std_msgs/msg/Bool                true = stop now (latched), false = off
 /diagnostics              diagnostic_msgs/DiagnosticArray  1 Hz health and timing
 /clock                    rosgraph_msgs/msg/Clock          lockstep mode only
 ========================  ===============================  ========================================
@@ -38,6 +41,8 @@ TOPIC_REFERENCE_SPEC = "/ehs/reference/spec"
 TOPIC_REFERENCE_PREVIEW = "/ehs/reference/preview"
 TOPIC_CONTROLLER_CONFIG = "/ehs/controller/config"
 TOPIC_SIM_CONFIG = "/ehs/sim/config"
+TOPIC_DRIVER_STATE = "/ehs/driver/state"
+TOPIC_ESTOP = "/ehs/estop"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
 
@@ -53,6 +58,8 @@ TOPICS: dict[str, tuple[str, str]] = {
     TOPIC_REFERENCE_PREVIEW: ("trajectory_msgs/msg/JointTrajectory", "latched"),
     TOPIC_CONTROLLER_CONFIG: ("std_msgs/msg/String", "latched"),
     TOPIC_SIM_CONFIG: ("std_msgs/msg/String", "latched"),
+    TOPIC_DRIVER_STATE: ("std_msgs/msg/Float64MultiArray", "stream"),
+    TOPIC_ESTOP: ("std_msgs/msg/Bool", "latched"),
     TOPIC_DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
     TOPIC_CLOCK: ("rosgraph_msgs/msg/Clock", "reliable"),
 }
@@ -74,6 +81,11 @@ CONTROLLER_STATE_FIELDS = (
 )
 #: Simulated truth at the sample time t [s] (``ehs_control.core.laws.TRUTH_NAMES``).
 TRUTH_FIELDS = ("t", *TRUTH_NAMES)
+#: Per-tick actuator-side read-out: tick time [s], the command in force as received [V] (NaN
+#: before the first), the voltage applied [V], and the state code (DRIVER_STATES index).
+DRIVER_STATE_FIELDS = ("t", "u_received", "u_applied", "state")
+#: Actuator-side states: the pump moves only when ``armed``.
+DRIVER_STATES = ("disarmed", "armed", "estop", "blocked")
 
 
 #: Depth of the per-tick topics: in lockstep one message is in flight per topic; in wall-clock

@@ -190,11 +190,11 @@ class WaitLoop:
                 continue
             with srv.handle:
                 taken = srv.handle.service_take_request(srv.srv_type.Request)
-                if taken is None or taken[0] is None:
-                    continue
-                request, header = taken
-                response = srv.callback(request, srv.srv_type.Response())
-                srv.handle.service_send_response(response, header)
+            if taken is None or taken[0] is None:
+                continue
+            request, header = taken
+            response = srv.callback(request, srv.srv_type.Response())
+            srv.send_response(response, header)
 
     def install_signal_handlers(self) -> None:
         """SIGINT/SIGTERM request a clean stop instead of raising inside a callback."""

@@ -278,6 +278,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_trigger(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.ops import call_trigger
+
+    ok, message = call_trigger(f"/{args.node.strip('/')}/{args.command}", timeout=args.timeout)
+    print(f"{args.command} {args.node}: {'ok' if ok else 'REFUSED'}: {message}")
+    return 0 if ok else 1
+
+
+def cmd_estop(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.ops import publish_estop
+
+    n = publish_estop(not args.release, timeout=args.timeout)
+    what = "released" if args.release else "ENGAGED"
+    print(f"e-stop {what} on /ehs/estop ({n} subscriber(s) acknowledged)")
+    return 0 if n else 1
+
+
 def _f(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.4g}"
 
@@ -456,6 +473,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=cmd_replay)
+
+    for name, node, what in (
+        ("arm", "plant", "arm the actuator side (it starts disarmed and moves nothing)"),
+        ("disarm", "plant", "disarm the actuator side (0 V)"),
+        ("reset", "controller", "clear the controller's latched fault and reset its law"),
+    ):
+        text = f"Call the std_srvs/Trigger service /NODE/{name}; exit 1 if it refuses."
+        p = sub.add_parser(name, help=what, description=text)
+        p.add_argument("--node", default=node, help=f"node name (default {node})")
+        p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait (default 10)")
+        p.set_defaults(func=cmd_trigger, command=name)
+
+    p = sub.add_parser(
+        "estop",
+        help="engage (or --release) the e-stop on /ehs/estop",
+        description="Publish std_msgs/Bool on the latched /ehs/estop: every actuator side goes to "
+        "0 V and disarms at once, and refuses to arm until released. Exit 1 if nobody listened.",
+    )
+    p.add_argument("--release", action="store_true", help="release instead (then re-arm)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
+    p.set_defaults(func=cmd_estop)
 
     p = sub.add_parser(
         "info",

@@ -155,6 +155,12 @@ def up(
             )
             log.close()
         plant = procs["plant"]
+        # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
+        from ehs_sim.tools.ops import call_trigger
+
+        ok, message = call_trigger("/plant/arm", timeout=min(timeout, 120.0))
+        if not ok:
+            raise EhsError(f"the plant refused to arm: {message}")
         while plant.poll() is None:
             if interrupted or time.monotonic() - started > timeout:
                 break

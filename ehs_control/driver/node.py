@@ -1,0 +1,421 @@
+"""The actuator side of the topic contract, with its safety, for any pump driver.
+
+A driver node subclasses :class:`ActuatorDriverNode` and implements the hardware calls only:
+
+- :meth:`~ActuatorDriverNode.read_angle` -- the measured angle [rad] at this tick (None: no
+  sample this tick);
+- :meth:`~ActuatorDriverNode.write_voltage` -- hold the pump at u [V] until the next tick;
+- :meth:`~ActuatorDriverNode.enable` / :meth:`~ActuatorDriverNode.disable` -- power stage on /
+  off (``disable`` must leave the pump at 0 V; it is called on disarm, e-stop and shutdown);
+- :meth:`~ActuatorDriverNode.health` -- extra values for ``/diagnostics``.
+
+It inherits the contract (``/ehs/angle`` out, ``/ehs/pump_voltage`` in, ``/ehs/driver/state``,
+``/diagnostics``), the wall-clock deadline loop at ``period``, arming (``~/arm``,
+``~/disarm``: std_srvs/Trigger; the node starts disarmed), the e-stop (``/ehs/estop``,
+std_msgs/Bool, latched: true disarms at once from any state and blocks arming until false), the
+command watchdog (``safety.command_timeout``), NaN rejection, voltage and slew limits, the
+second-publisher check on the command topic, run-time validated ``safety.*`` parameters and the
+full-rate record. The decisions are :class:`ehs_control.core.safety.DriverSafety`'s.
+
+What reaches the pump each tick is ``write_voltage(DriverSafety.output(...))``: 0 V unless
+armed, not e-stopped, not blocked, and a finite command newer than the arming and younger than
+the timeout is in force; then that command through the limits. A simulator can also run in
+lockstep (``lockstep_capable``): time advances one period per answered sample.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from ehs_control.core.safety import DriverSafety
+from ehs_control.ros import wire
+from ehs_control.ros.contract import (
+    DRIVER_STATE_FIELDS,
+    DRIVER_STATES,
+    JOINT_NAME,
+    PUMP_NAME,
+    TOPIC_ANGLE,
+    TOPIC_COMMAND,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_DRIVER_STATE,
+    TOPIC_ESTOP,
+    latched_qos,
+    period_ns,
+    stream_qos,
+)
+from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
+from ehs_control.ros.loop import SubscriberGate, WaitLoop, wait_for_subscribers
+from ehs_control.ros.node_params import declare_sections, on_change
+from ehs_control.ros.record import FlightRecord
+
+__all__ = ["ActuatorDriverNode"]
+
+#: How often the command topic's publishers are counted [s] (second publisher, controller gone).
+GRAPH_CHECK_S = 0.1
+#: Columns of the driver's record; subclasses add theirs after these.
+RECORD_FIELDS = ("tick", "stamp_ns", "y_meas", "u_received", "u", "state")
+
+
+class ActuatorDriverNode:
+    """Base of every actuator-side node; see the module docstring."""
+
+    #: A simulator that can advance time per answered sample (``ros.clock_mode = sim``).
+    lockstep_capable = False
+
+    def __init__(
+        self,
+        node: Any,
+        section: str,
+        args: Sequence[str],
+        extra_sections: Sequence[str] = (),
+        record_fields: Sequence[str] = (),
+    ) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Float64MultiArray
+        from std_srvs.srv import Trigger
+
+        self.node = node
+        self.log = node.get_logger()
+        self.section = section
+        self.sections = declare_sections(node, section, extra_sections, args, dynamic=("safety.",))
+        self.cfg = self.sections[section]
+        self.mode = self.cfg.get("ros.clock_mode", "wall")
+        if self.mode == "sim" and not self.lockstep_capable:
+            raise ValueError(f"{type(self).__name__} cannot run in lockstep (ros.clock_mode)")
+        self.period = float(self.cfg["period"])
+        self.period_ns = period_ns(self.period)
+        self.safety = DriverSafety(self.cfg, self.period)
+        on_change(node, section, self.cfg, self.apply_parameters)
+        self.n_ticks: int | None = None  # None = run until stopped
+        qos = stream_qos()
+        self.pub_angle = node.create_publisher(JointState, TOPIC_ANGLE, qos)
+        self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_DRIVER_STATE, qos)
+        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.loop = WaitLoop(node)
+        self.loop.install_signal_handlers()
+        self.sub_cmd = node.create_subscription(JointState, TOPIC_COMMAND, _noop, qos, raw=True)
+        self.loop.add(self.sub_cmd, self.on_command)
+        self.loop.add(
+            node.create_subscription(Bool, TOPIC_ESTOP, _noop, latched_qos()), self.on_estop
+        )
+        node.create_service(Trigger, "~/arm", self.on_arm)
+        node.create_service(Trigger, "~/disarm", self.on_disarm)
+        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
+        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        self.state_encoder = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
+        self.state_listened = SubscriberGate(self.pub_state)
+        self.record = FlightRecord((*RECORD_FIELDS, *record_fields))
+        self.counters = {
+            "ticks": 0,
+            "resends": 0,
+            "stale_commands": 0,
+            "future_commands": 0,
+            "undecodable": 0,
+            "catch_up_steps": 0,
+            "second_publisher_events": 0,
+        }
+        self.u_received = math.nan
+        self.u_stamp = -1
+        self.waiting_for = -1
+        self.answered = False
+        self.powered = False
+        self.jitter = TimingStats()
+        self.started_wall = time.monotonic()
+        self.first_tick_wall: float | None = None
+        self.next_graph_check = 0.0
+        self.command_gone_since: float | None = None
+        self.last_state = self.safety.state
+
+    # -- the hardware calls a driver implements -------------------------------------------
+    def read_angle(self, k: int, stamp_ns: int) -> float | None:
+        """The measured angle [rad] at tick ``k`` (None: no sample this tick)."""
+        raise NotImplementedError
+
+    def write_voltage(self, u: float, k: int, stamp_ns: int) -> bool:
+        """Hold the pump at ``u`` [V] until the next tick; False = cannot go on (stop)."""
+        raise NotImplementedError
+
+    def enable(self) -> None:
+        """Power stage on (called when armed)."""
+
+    def disable(self) -> None:
+        """Power stage off, pump at 0 V (disarm, e-stop, shutdown)."""
+
+    def health(self) -> dict[str, Any]:
+        """Extra diagnostic values (hardware temperatures, bus errors, ...)."""
+        return {}
+
+    def publish_extras(self, k: int, stamp_ns: int) -> None:
+        """Hook before the angle is published (the simulator publishes /clock and its truth)."""
+
+    def record_extras(self, row: Any, k: int) -> None:
+        """Hook to fill the subclass's record columns of tick ``k`` (before the write)."""
+
+    # -- inputs ---------------------------------------------------------------------------
+    def on_command(self, data: bytes) -> None:
+        try:
+            stamp, u = self.command_codec.decode(data)
+        except wire.WireError:
+            self.counters["undecodable"] += 1
+            return
+        now = self.now_ns()
+        if self.mode == "wall":
+            self.u_received, self.u_stamp = u, stamp
+            self.safety.command(u, now)
+            return
+        if stamp == self.waiting_for:
+            self.u_received, self.answered = u, True
+            self.safety.command(u, now)
+        elif stamp < self.waiting_for:
+            self.counters["stale_commands"] += 1  # an answer to a re-sent sample
+        else:
+            self.counters["future_commands"] += 1
+
+    def on_estop(self, msg: Any) -> None:
+        engaged = bool(msg.data)
+        if engaged != self.safety.estop:
+            self.log.warning("E-STOP engaged: 0 V" if engaged else "e-stop released (disarmed)")
+        self.safety.set_estop(engaged)
+        self.sync_power()
+
+    def on_arm(self, request: Any, response: Any) -> Any:
+        del request
+        response.success, response.message = self.safety.arm(self.now_ns())
+        self.log.info(f"arm: {response.message}")
+        self.sync_power()
+        return response
+
+    def on_disarm(self, request: Any, response: Any) -> Any:
+        del request
+        self.safety.disarm("disarmed by ~/disarm")
+        self.sync_power()
+        response.success, response.message = True, "disarmed"
+        self.log.info("disarmed by ~/disarm")
+        return response
+
+    def apply_parameters(self, section: dict[str, Any]) -> None:
+        """Run-time ``safety.*`` change: built on a scratch object first, then applied."""
+        DriverSafety(section | {"safety.arm_on_start": False}, self.period)
+        self.safety.configure(section)
+
+    # -- helpers --------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """The driver's clock for command times: the system clock (both modes)."""
+        return time.time_ns()
+
+    def sync_power(self) -> None:
+        """Call enable()/disable() when the armed state changed; log the change."""
+        armed = self.safety.armed and not self.safety.estop and not self.safety.blocked
+        if armed != self.powered:
+            self.powered = armed
+            self.enable() if armed else self.disable()
+        state = self.safety.state
+        if state != self.last_state:
+            reason = f" ({self.safety.disarm_reason})" if self.safety.disarm_reason else ""
+            log = self.log.info if state == "armed" else self.log.warning
+            log(f"{self.last_state} -> {state}{reason}")
+            self.last_state = state
+
+    def check_graph(self) -> None:
+        """Every GRAPH_CHECK_S: one publisher on the command topic at most."""
+        now = time.monotonic()
+        if now < self.next_graph_check:
+            return
+        self.next_graph_check = now + GRAPH_CHECK_S
+        count = self.sub_cmd.get_publisher_count()
+        if count > 1:
+            if not self.safety.blocked:
+                self.counters["second_publisher_events"] += 1
+                why = (
+                    f"{count} publishers on {TOPIC_COMMAND}: following none until only one is "
+                    "left (then re-arm)"
+                )
+                self.log.error(why)
+                self.safety.set_blocked(why)
+        elif self.safety.blocked:
+            self.safety.set_blocked(None)
+        self.command_gone_since = (self.command_gone_since or now) if count == 0 else None
+        self.sync_power()
+
+    def controller_gone(self) -> bool:
+        """No command publisher for longer than ``safety.command_timeout`` (lockstep watchdog)."""
+        since = self.command_gone_since
+        return since is not None and time.monotonic() - since > self.cfg["safety.command_timeout"]
+
+    def tick(self, k: int, stamp: int, y: float | None, check_age: bool) -> bool:
+        """Apply the safe output for tick ``k``, record it; False once the driver must stop."""
+        u = self.safety.output(self.now_ns(), check_age)
+        self.sync_power()
+        state = DRIVER_STATES.index(self.safety.state)
+        row = self.record.next_row()
+        row[:6] = (k, stamp, math.nan if y is None else y, self.u_received, u, state)
+        self.record_extras(row, k)
+        if self.state_listened:
+            values = (stamp / 1e9, self.u_received, u, state)
+            self.pub_state.publish(self.state_encoder.encode(values))
+        self.counters["ticks"] += 1
+        return self.write_voltage(u, k, stamp)
+
+    def sample(self, k: int, stamp: int) -> float | None:
+        """Publish the extras and the angle of tick ``k``; returns the angle (None: none)."""
+        self.publish_extras(k, stamp)
+        y = self.read_angle(k, stamp)
+        if y is not None:
+            self.pub_angle.publish(self.angle_codec.encode(stamp, y))
+        return y
+
+    # -- loops ----------------------------------------------------------------------------
+    def run(self) -> None:
+        if self.mode == "sim":
+            self.run_lockstep()
+        else:
+            self.run_wall()
+
+    def wait_before_start(self, recorders: int) -> bool:
+        """Lockstep: hold tick 0 until armed (and until ``recorders`` recorders listen)."""
+        if recorders:
+            needs = [(self.pub_angle, 1 + recorders), (self.pub_state, recorders)]
+            needs += self.extra_needs(recorders)
+            if not wait_for_subscribers(self.loop, needs, f"{recorders} recorder(s)"):
+                return False
+            self.state_listened.refresh()
+        note = time.monotonic() + 5.0
+        while not self.safety.armed:
+            if self.loop.stop_requested:
+                return False
+            self.loop.spin_once(0.02)
+            if time.monotonic() > note:
+                note += 5.0
+                self.log.info(f"{self.safety.state}: waiting for ~/arm before tick 0")
+        return True
+
+    def extra_needs(self, recorders: int) -> list[tuple[Any, int]]:
+        """Subclass publishers a recorder must be matched with before tick 0."""
+        del recorders
+        return []
+
+    def run_lockstep(self) -> None:
+        """Sample k, wait for the command stamped k (re-send after ``ros.resend_timeout``),
+        apply the safe output, advance. With no command publisher for longer than
+        ``safety.command_timeout`` the watchdog disarms and time runs on at the wall-clock
+        period with 0 V until a controller is back (and the driver is re-armed)."""
+        h = self.period_ns
+        if not self.wait_before_start(int(self.cfg.get("ros.wait_for_recorders", 0))):
+            return
+        resend = float(self.cfg["ros.resend_timeout"])
+        next_note = time.monotonic() + 1.0
+        k = 0
+        while self.n_ticks is None or k < self.n_ticks:
+            stamp = k * h
+            self.waiting_for, self.answered = stamp, False
+            y = self.sample(k, stamp)
+            sent = time.monotonic()
+            paced = None
+            while not self.answered:
+                if self.loop.stop_requested:
+                    return
+                self.check_graph()
+                if self.controller_gone():
+                    if self.safety.armed:
+                        self.safety.timed_out("no command publisher: the controller is gone")
+                        self.sync_power()
+                    paced = paced or sent + self.period
+                    if time.monotonic() >= paced:
+                        break  # time runs on at 0 V while there is no controller
+                    self.loop.spin_once(paced - time.monotonic())
+                    continue
+                left = resend - (time.monotonic() - sent)
+                if left <= 0:
+                    self.counters["resends"] += 1
+                    y = self.sample(k, stamp)
+                    sent = time.monotonic()
+                    continue
+                self.loop.spin_once(left)
+            if self.first_tick_wall is None:
+                self.first_tick_wall = time.monotonic()
+            if not self.tick(k, stamp, y, check_age=False):
+                return
+            k += 1
+            if time.monotonic() >= next_note:
+                next_note += 1.0
+                self.note_progress(k, stamp)
+
+    def run_wall(self) -> None:
+        """Deadline loop at ``period`` on the system clock: drain, sample, apply, publish."""
+        h = self.period_ns
+        epoch = self.cfg.get("ros.start_ns", 0) or (time.time_ns() // h + 1) * h
+        if epoch < time.time_ns():
+            self.log.warning("ros.start_ns has passed: catching up from tick 0 with u = 0 V")
+        k = 0
+        last = None
+        next_note = time.monotonic() + 1.0
+        while (self.n_ticks is None or k < self.n_ticks) and not self.loop.stop_requested:
+            deadline = epoch + k * h
+            now = self.loop.sleep_until(deadline)
+            if self.loop.stop_requested:
+                break
+            if last is not None:
+                self.jitter.add(now - last)
+            else:
+                self.first_tick_wall = time.monotonic()
+            last = now
+            self.loop.drain()
+            self.check_graph()
+            behind = (now - deadline) // h
+            if self.n_ticks is not None:
+                behind = min(behind, self.n_ticks - 1 - k)
+            for _ in range(max(behind, 0)):
+                if not self.catch_up(k, epoch + k * h):
+                    return
+                k += 1
+            stamp = epoch + k * h
+            y = self.sample(k, stamp)
+            if not self.tick(k, stamp, y, check_age=True):
+                return
+            k += 1
+            if time.monotonic() >= next_note:
+                next_note += 1.0
+                self.note_progress(k, stamp)
+
+    def catch_up(self, k: int, stamp: int) -> bool:
+        """A missed period in wall mode: a simulator steps it (default: nothing to do)."""
+        del k, stamp
+        return True
+
+    # -- reporting ------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        values: dict[str, Any] = dict(self.counters)
+        values.update(self.safety.counters)
+        values["state"] = self.safety.state
+        values["disarm_reason"] = self.safety.disarm_reason
+        elapsed = max(time.monotonic() - self.started_wall, 1e-9)
+        values["rate_hz"] = self.counters["ticks"] / elapsed
+        values.update({f"period_{k}_us": v for k, v in self.jitter.summary_us().items()})
+        values.update(self.health())
+        return values
+
+    def note_progress(self, done: int, stamp: int) -> None:
+        """1 Hz: diagnostics (subclasses add more)."""
+        state = self.safety.state
+        level = 0 if state == "armed" else (2 if state in ("estop", "blocked") else 1)
+        reason = self.safety.disarm_reason
+        text = state if not reason else f"{state}: {reason}"
+        name = f"ehs: {self.section}"
+        values = self.status()
+        self.pub_diag.publish(
+            diagnostic_array(stamp, name, type(self).__name__, level, text, values)
+        )
+
+    def shutdown(self) -> None:
+        """Disarm and power off (the pump at 0 V) before the node goes away."""
+        self.safety.disarm("shutdown")
+        self.powered = False
+        self.disable()
+
+
+def _noop(_: Any) -> None:
+    """Placeholder callback: the wait loop dispatches messages itself."""
