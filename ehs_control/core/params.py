@@ -200,7 +200,7 @@ CONTROLLER_SAFETY: list[Param] = [
     ),
     Param(
         "safety.measurement_timeout",
-        0.01,
+        0.05,
         "controller node (wall): newest angle older than this -> fault",
         "s",
         0.0,

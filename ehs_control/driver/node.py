@@ -178,7 +178,7 @@ class ActuatorDriverNode:
     def on_estop(self, msg: Any) -> None:
         engaged = bool(msg.data)
         if engaged != self.safety.estop:
-            self.log.warning("E-STOP engaged: 0 V" if engaged else "e-stop released (disarmed)")
+            self.log.warning(f"e-stop {'ENGAGED: 0 V' if engaged else 'released (disarmed)'}")
         self.safety.set_estop(engaged)
         self.sync_power()
 
@@ -216,8 +216,11 @@ class ActuatorDriverNode:
         state = self.safety.state
         if state != self.last_state:
             reason = f" ({self.safety.disarm_reason})" if self.safety.disarm_reason else ""
-            log = self.log.info if state == "armed" else self.log.warning
-            log(f"{self.last_state} -> {state}{reason}")
+            text = f"{self.last_state} -> {state}{reason}"
+            if state == "armed":  # rclpy wants one severity per call site
+                self.log.info(text)
+            else:
+                self.log.warning(text)
             self.last_state = state
 
     def check_graph(self) -> None:

@@ -304,7 +304,7 @@ class ControllerNode:
             self.check_reference(self.last_tick, self.last_tick * self.period_ns)
             if time.monotonic() >= next_diag:
                 next_diag += 1.0
-                self.publish_diagnostics(self.last_tick * self.period_ns)
+                self.publish_diagnostics(max(self.last_tick, 0) * self.period_ns)
 
     def run_wall(self) -> None:
         """Deadline loop at the control period on the system clock (ROS time)."""

@@ -142,7 +142,8 @@ class RecorderNode:
                 self.max_queue = max(self.max_queue, n)
                 for _ in range(min(n, 4096)):
                     topic, log_time, data, publish_time = q.popleft()
-                    w.write(topic, log_time, data, publish_time)
+                    # MCAP times are unsigned: a stamp before the epoch is written as 0
+                    w.write(topic, max(log_time, 0), data, max(publish_time, 0))
                 now = time.monotonic()
                 if now >= next_flush:
                     w.flush()
