@@ -1,0 +1,443 @@
+"""Conformance suite for actuator-side nodes (pytest): what every pump driver must do.
+
+A driver package runs it against itself by importing the tests into one of its test modules and
+saying how to start the driver (in wall-clock mode, with its own parameters)::
+
+    # test/test_conformance.py of my_pump_driver
+    import pytest
+    from ehs_control.driver.conformance import *  # noqa: F401,F403  (the tests and fixtures)
+
+    @pytest.fixture
+    def driver_command():
+        return ["ros2", "run", "my_pump_driver", "driver", "--ros-args", "-p", "port:=/dev/ttyX"]
+
+    @pytest.fixture
+    def driver_node():      # the node name: services are /<name>/arm and /<name>/disarm
+        return "pump_driver"
+
+The suite appends ``--ros-args -p key:=value`` for the settings a test needs (limits,
+timeouts). Every test starts the driver afresh on loopback with a domain id of its own, plays
+the controller's part (commands at 1 kHz, services, e-stop, a second publisher) and watches
+``/ehs/angle`` and ``/ehs/driver/state``. It checks: the topic contract and rate; starting
+disarmed; arming; NaN rejection; voltage and slew limits; run-time parameter validation; the
+command watchdog; the e-stop; the second-publisher lock-out; a clean shutdown on SIGINT.
+``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ehs_control.ros import wire
+from ehs_control.ros.contract import (
+    DRIVER_STATE_FIELDS,
+    DRIVER_STATES,
+    JOINT_NAME,
+    PUMP_NAME,
+    TOPIC_ANGLE,
+    TOPIC_COMMAND,
+    TOPIC_DRIVER_STATE,
+    TOPIC_ESTOP,
+    latched_qos,
+    stream_qos,
+)
+
+__all__ = [
+    "DriverProbe",
+    "command_timeout",
+    "conformance_env",
+    "driver",
+    "driver_command",
+    "driver_node",
+    "driver_period",
+    "test_arming_makes_it_follow_commands",
+    "test_clean_shutdown_on_sigint",
+    "test_e_stop_stops_at_once_and_blocks_arming",
+    "test_non_finite_commands_never_reach_the_pump",
+    "test_parameters_are_validated_at_run_time",
+    "test_publishes_the_angle_contract",
+    "test_second_command_publisher_locks_the_driver_out",
+    "test_starts_disarmed_and_moves_nothing",
+    "test_voltage_and_slew_limits",
+    "test_watchdog_zeroes_a_stale_command",
+]
+
+_DOMAINS = itertools.count(180 + os.getpid() % 20)
+ARMED = DRIVER_STATES.index("armed")
+U = 5.0  # the test command [V]
+
+
+# -- fixtures a driver package overrides ---------------------------------------------------
+@pytest.fixture
+def driver_command() -> list[str]:
+    """How to start the driver under test (wall-clock mode). Default: ehs_sim's plant."""
+    exe = Path(sys.prefix) / "lib" / "ehs_sim" / "plant"
+    return [str(exe), "--ros-args", "-p", "ros.clock_mode:=wall", "-p", "run.duration:=600.0"]
+
+
+@pytest.fixture
+def driver_node() -> str:
+    """The driver's node name (its services are /<name>/arm and /<name>/disarm)."""
+    return "plant"
+
+
+@pytest.fixture
+def driver_period() -> float:
+    """The driver's sample period [s]."""
+    return 1e-4
+
+
+@pytest.fixture
+def command_timeout() -> float:
+    """The ``safety.command_timeout`` the suite starts the driver with [s]."""
+    return 0.1
+
+
+@pytest.fixture
+def conformance_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """Loopback-only DDS and a domain id of this test's own."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next(_DOMAINS) % 230))
+    paths = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+    if sys.prefix not in paths:
+        monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join([*filter(None, paths), sys.prefix]))
+    return dict(os.environ)
+
+
+class DriverProbe:
+    """The controller's side of the contract, for tests: commands, services, observations."""
+
+    def __init__(self, node_name: str) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Float64MultiArray
+        from std_srvs.srv import Trigger
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(f"conformance_probe_{os.getpid()}", context=self.context)
+        self.driver_name = node_name
+        self.pub_cmd = self.node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
+        self.pub_estop = self.node.create_publisher(Bool, TOPIC_ESTOP, latched_qos())
+        self.angles: list[tuple[int, float]] = []
+        self.states: list[tuple[float, ...]] = []
+        self.lock = threading.Lock()
+        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
+        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        qos = stream_qos()
+        self.node.create_subscription(JointState, TOPIC_ANGLE, self._on_angle, qos, raw=True)
+        self.node.create_subscription(
+            Float64MultiArray, TOPIC_DRIVER_STATE, self._on_state, stream_qos(), raw=True
+        )
+        self.clients = {
+            name: self.node.create_client(Trigger, f"/{node_name}/{name}")
+            for name in ("arm", "disarm")
+        }
+        self._Trigger = Trigger
+        self._Bool = Bool
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.command: Callable[[], float] | None = None
+        self.running = True
+        self.spinner = threading.Thread(target=self._spin, daemon=True)
+        self.spinner.start()
+        self.sender = threading.Thread(target=self._send, daemon=True)
+        self.sender.start()
+
+    def _spin(self) -> None:
+        while self.running:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def _send(self) -> None:
+        while self.running:
+            fn = self.command
+            if fn is not None:
+                self.pub_cmd.publish(self.command_codec.encode(time.time_ns(), fn()))
+            time.sleep(0.001)
+
+    def _on_angle(self, data: bytes) -> None:
+        try:
+            sample = self.angle_codec.decode(data)
+        except wire.WireError:
+            sample = (-1, math.nan)
+        with self.lock:
+            self.angles.append(sample)
+
+    def _on_state(self, data: bytes) -> None:
+        names, values = wire.decode_float64_array(data)
+        if names == DRIVER_STATE_FIELDS:
+            with self.lock:
+                self.states.append(tuple(values.tolist()))
+
+    def send(self, u: float | Callable[[], float] | None) -> None:
+        """Publish this command (a value or a function of nothing) at 1 kHz; None = stop."""
+        self.command = u if callable(u) or u is None else (lambda: u)
+
+    def call(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
+        client = self.clients[service]
+        assert client.wait_for_service(timeout_sec=timeout), f"no /{self.driver_name}/{service}"
+        future = client.call_async(self._Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert future.done(), f"/{self.driver_name}/{service} did not answer"
+        return future.result().success, future.result().message
+
+    def estop(self, engaged: bool) -> None:
+        self.pub_estop.publish(self._Bool(data=engaged))
+
+    def states_since(self, t_s: float) -> list[tuple[float, ...]]:
+        """Driver states (t, u_received, u_applied, state) stamped at or after ``t_s``."""
+        with self.lock:
+            return [s for s in self.states if s[0] >= t_s]
+
+    def wait_for(self, pred: Callable[[tuple[float, ...]], bool], since: float, timeout: float):
+        """The first state since ``since`` [s, system clock] satisfying ``pred``, or None."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for s in self.states_since(since):
+                if pred(s):
+                    return s
+            time.sleep(0.005)
+        return None
+
+    def close(self) -> None:
+        self.running = False
+        self.spinner.join(timeout=2)
+        self.sender.join(timeout=2)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def driver(conformance_env, driver_command, driver_node, command_timeout, tmp_path):  # noqa: ANN001, ANN201
+    """``driver(**params)`` starts the driver with these parameters, and a probe; returns
+    (process, probe). The driver's output goes to ``tmp_path/driver.log``."""
+    procs: list[subprocess.Popen] = []
+    probes: list[DriverProbe] = []
+
+    def _launch(**params: Any) -> tuple[subprocess.Popen, DriverProbe]:
+        settings = {"safety.command_timeout": float(command_timeout), **params}
+        args = [a for k, v in settings.items() for a in ("-p", f"{k}:={_ros(v)}")]
+        with (tmp_path / "driver.log").open("a") as log:
+            proc = subprocess.Popen(
+                [*driver_command, "--ros-args", *args],
+                env=conformance_env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        procs.append(proc)
+        probe = DriverProbe(driver_node)
+        probes.append(probe)
+        assert probe.wait_for(lambda s: True, 0.0, 30.0) is not None, (
+            "no /ehs/driver/state from the driver within 30 s"
+        )
+        return proc, probe
+
+    yield _launch
+    for probe in probes:
+        probe.close()
+    for proc in procs:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _ros(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def _now() -> float:
+    return time.time_ns() / 1e9
+
+
+def _applied(states: Sequence[tuple[float, ...]]) -> list[float]:
+    return [s[2] for s in states]
+
+
+# -- the tests ----------------------------------------------------------------------------
+def test_publishes_the_angle_contract(driver, driver_period) -> None:  # noqa: ANN001
+    _, probe = driver()
+    time.sleep(2.0)
+    with probe.lock:
+        samples = list(probe.angles)
+    assert len(samples) > 100, "too few /ehs/angle samples"
+    stamps = [s for s, _ in samples]
+    assert all(math.isfinite(y) for _, y in samples)
+    assert all(b > a for a, b in itertools.pairwise(stamps)), "stamps must increase"
+    period_ns = round(driver_period * 1e9)
+    assert all((b - a) % period_ns == 0 for a, b in itertools.pairwise(stamps)), "off the grid"
+    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
+    assert rate > 0.3 / driver_period, f"rate {rate:.0f} Hz, nominal {1 / driver_period:.0f} Hz"
+
+
+def test_starts_disarmed_and_moves_nothing(driver) -> None:  # noqa: ANN001
+    _, probe = driver()
+    t0 = _now()
+    probe.send(U)
+    time.sleep(0.5)
+    states = probe.states_since(t0)
+    assert states and all(s[2] == 0.0 and s[3] != ARMED for s in states)
+
+
+def test_arming_makes_it_follow_commands(driver) -> None:  # noqa: ANN001
+    _, probe = driver()
+    probe.send(U)
+    time.sleep(0.2)
+    ok, message = probe.call("arm")
+    assert ok, message
+    t0 = _now()
+    assert probe.wait_for(lambda s: s[2] == U and s[3] == ARMED, t0, 2.0), "does not follow"
+    ok, _ = probe.call("disarm")
+    t1 = _now()
+    assert ok and probe.wait_for(lambda s: s[2] == 0.0 and s[3] != ARMED, t1, 1.0)
+
+
+def test_non_finite_commands_never_reach_the_pump(driver) -> None:  # noqa: ANN001
+    _, probe = driver()
+    probe.send(U)
+    assert probe.call("arm")[0]
+    t0 = _now()
+    assert probe.wait_for(lambda s: s[2] == U, t0, 2.0)
+    for bad in (math.nan, math.inf, -math.inf):
+        t1 = _now()
+        probe.send(bad)
+        assert probe.wait_for(lambda s: s[3] != ARMED, t1, 1.0), f"{bad} did not disarm"
+        probe.send(U)
+        time.sleep(0.05)
+        assert probe.call("arm")[0]
+        assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert all(math.isfinite(u) for u in _applied(probe.states_since(t0)))
+
+
+def test_voltage_and_slew_limits(driver, driver_period) -> None:  # noqa: ANN001
+    _, probe = driver(**{"safety.voltage_limit": 10.0, "safety.slew_limit": 2000.0})
+    probe.send(1e6)
+    assert probe.call("arm")[0]
+    t0 = _now()
+    assert probe.wait_for(lambda s: s[2] == 10.0, t0, 2.0), "never reached the limit"
+    probe.send(-1e6)
+    time.sleep(0.1)
+    states = probe.states_since(t0)
+    applied = _applied(states)
+    assert max(abs(u) for u in applied) <= 10.0
+    step = 2000.0 * driver_period * 1.000001
+    pairs = itertools.pairwise(states)
+    steps = [abs(b[2] - a[2]) / max(round((b[0] - a[0]) / driver_period), 1) for a, b in pairs]
+    assert max(steps) <= step, f"slew {max(steps) / driver_period:.0f} V/s > 2000 V/s"
+
+
+def test_parameters_are_validated_at_run_time(driver, driver_node) -> None:  # noqa: ANN001
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    _, probe = driver()
+    client = probe.node.create_client(SetParameters, f"/{driver_node}/set_parameters")
+    assert client.wait_for_service(timeout_sec=10.0)
+
+    def _set(name: str, value: float) -> Any:
+        req = SetParameters.Request()
+        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        req.parameters = [Parameter(name=name, value=v)]
+        future = client.call_async(req)
+        deadline = time.monotonic() + 10.0
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        return future.result().results[0]
+
+    bad = _set("safety.voltage_limit", -5.0)
+    assert not bad.successful and "safety.voltage_limit" in bad.reason
+    assert not _set("period", 1e-3).successful  # read-only while running
+    assert _set("safety.voltage_limit", 3.0).successful
+    probe.send(U)
+    assert probe.call("arm")[0]
+    t0 = _now()
+    assert probe.wait_for(lambda s: s[2] == 3.0, t0, 2.0), "the accepted limit is not in force"
+
+
+def test_watchdog_zeroes_a_stale_command(driver, command_timeout) -> None:  # noqa: ANN001
+    _, probe = driver()
+    probe.send(U)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    probe.send(None)
+    t_stop = _now()
+    zero = probe.wait_for(lambda s: s[2] == 0.0, t_stop, command_timeout + 2.0)
+    assert zero is not None, "the pump kept the stale command"
+    reaction = zero[0] - t_stop
+    assert reaction <= command_timeout + 0.1, f"reacted after {reaction * 1e3:.0f} ms"
+    probe.send(U)  # commands again: no motion until re-armed
+    t1 = _now()
+    time.sleep(0.3)
+    assert all(u == 0.0 for u in _applied(probe.states_since(t1)))
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+
+
+def test_e_stop_stops_at_once_and_blocks_arming(driver) -> None:  # noqa: ANN001
+    _, probe = driver()
+    probe.send(U)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    t0 = _now()
+    probe.estop(True)
+    zero = probe.wait_for(lambda s: s[2] == 0.0, t0, 2.0)
+    assert zero is not None and zero[0] - t0 < 0.1, "e-stop slower than 100 ms"
+    ok, message = probe.call("arm")
+    assert not ok and "e-stop" in message
+    probe.estop(False)
+    time.sleep(0.2)
+    t1 = _now()
+    time.sleep(0.1)
+    assert all(u == 0.0 for u in _applied(probe.states_since(t1)))  # released is not armed
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+
+
+def test_second_command_publisher_locks_the_driver_out(driver) -> None:  # noqa: ANN001
+    from sensor_msgs.msg import JointState
+
+    _, probe = driver()
+    probe.send(U)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    t0 = _now()
+    intruder = probe.node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
+    blocked = DRIVER_STATES.index("blocked")
+    hit = probe.wait_for(lambda s: s[2] == 0.0 and s[3] == blocked, t0, 5.0)
+    assert hit is not None, "a second publisher went unnoticed"
+    # ``intruder`` shares the probe's node: the driver counts publishers, not nodes
+    ok, message = probe.call("arm")
+    assert not ok and "publishers" in message
+    probe.node.destroy_publisher(intruder)
+    assert probe.wait_for(lambda s: s[3] == DRIVER_STATES.index("disarmed"), _now(), 5.0)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+
+
+def test_clean_shutdown_on_sigint(driver, tmp_path) -> None:  # noqa: ANN001
+    proc, probe = driver()
+    probe.send(U)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=10)
+    out = (tmp_path / "driver.log").read_text()
+    assert proc.returncode == 0, out[-2000:]
+    assert "Traceback" not in out

@@ -1,0 +1,54 @@
+"""The conformance suite fails a driver that ignores its safety gate (the suite can fail)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+RECKLESS = """
+import sys
+from ehs_control.core.safety import DriverSafety
+from ehs_sim.nodes.plant import main
+
+# a driver that applies whatever command came last: armed or not, stale or not, e-stop or not
+DriverSafety.output = lambda self, now_ns, check_age=True: self.u
+sys.exit(main())
+"""
+
+SUITE = """
+import sys
+import pytest
+from ehs_control.driver.conformance import *  # noqa
+
+@pytest.fixture
+def driver_command():
+    return [sys.executable, {script!r}, "--ros-args", "-p", "ros.clock_mode:=wall",
+            "-p", "run.duration:=600.0"]
+"""
+
+
+def test_a_driver_without_its_safety_gate_fails(tmp_path: Path) -> None:
+    script = tmp_path / "reckless_driver.py"
+    script.write_text(RECKLESS)
+    (tmp_path / "test_reckless.py").write_text(SUITE.format(script=str(script)))
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path),
+         "-k", "disarmed or watchdog or e_stop or angle_contract"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    out = done.stdout
+    assert done.returncode == 1, out[-3000:]
+    failed = {
+        line.split("::")[1].split()[0] for line in out.splitlines() if line.startswith("FAILED")
+    }
+    assert failed == {
+        "test_starts_disarmed_and_moves_nothing",
+        "test_watchdog_zeroes_a_stale_command",
+        "test_e_stop_stops_at_once_and_blocks_arming",
+    }, out[-3000:]
+    assert "1 passed" in out  # the angle contract still holds: only the gate is broken
