@@ -17,12 +17,12 @@ data_files = [
         [f"resource/{p}" for p in (PACKAGE, *ROS_PACKAGES)],
     ),
     (f"share/{PACKAGE}", ["package.xml"]),
-    (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+    (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
 ]
 for pkg in ROS_PACKAGES:
     data_files += [
         (f"share/{pkg}", ["package.xml"]),
-        (f"share/{pkg}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{pkg}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
         # `ros2 run <pkg> <exe>` looks for <prefix>/lib/<pkg>/<exe> (executable bit kept)
         (f"lib/{pkg}", sorted(glob(f"executables/{pkg}/*"))),
     ]

@@ -113,7 +113,7 @@ controller:
       angle_limit: 1.2                       # controller node: a measured |angle| above this is invalid (as is a non-finite one) [rad] (0, inf)
       hold_ticks: 10                         # controller node: invalid samples replaced by the last valid one this many ticks, then fault [0, inf)
       measurement_timeout: 0.05              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
-      reference_timeout: 0.5                 # controller node: the reference's publisher gone this long -> fault [s] (0, inf)
+      reference_timeout: 0.5                 # controller node: no reference spec (heartbeat) for this long -> fault [s] (0, inf)
       saturation_time: 0.5                   # controller node: command pinned at safety.voltage_limit this long -> fault [s] (0, inf)
 trajectory:
   ros__parameters:
@@ -134,6 +134,7 @@ trajectory:
       clock_mode: sim                        # trajectory node: sim or wall one of 'sim', 'wall'
       start_delay: 1.0                       # trajectory node (wall): the reference starts this long after it is published [s] [0, inf)
       start_ns: 0                            # trajectory node (wall): system time [ns] of the reference's t = 0; 0 = now + start_delay [ns] [0, inf)
+      heartbeat_period: 0.1                  # trajectory node: re-publish the spec this often (the controller's reference watchdog) [s] (0, inf)
       preview_rate: 100.0                    # rate of the /ehs/reference/preview samples [Hz] (0, inf)
 run:
   ros__parameters:

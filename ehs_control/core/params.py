@@ -210,7 +210,7 @@ CONTROLLER_SAFETY: list[Param] = [
     Param(
         "safety.reference_timeout",
         0.5,
-        "controller node: the reference's publisher gone this long -> fault",
+        "controller node: no reference spec (heartbeat) for this long -> fault",
         "s",
         0.0,
         None,
@@ -466,6 +466,15 @@ _TRAJECTORY: list[Param] = [
         0,
     ),
     Param(
+        "ros.heartbeat_period",
+        0.1,
+        "trajectory node: re-publish the spec this often (the controller's reference watchdog)",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
         "ros.preview_rate",
         100.0,
         "rate of the /ehs/reference/preview samples",
@@ -676,6 +685,13 @@ class Config:
         return "\n".join(lines) + "\n"
 
 
+_READ_AS_OTHER = re.compile(
+    r"^(?:[-+]?\.?(?:nan|inf|infinity)|true|false|yes|no|on|off|y|n|null|~|"
+    r"[-+]?(?:\d[\d_]*\.?\d*|\.\d+)(?:e[-+]?\d+)?)$",
+    re.IGNORECASE,
+)
+
+
 def _yaml_scalar(value: Any) -> str:
     """A YAML literal that every YAML 1.1 reader (PyYAML, rcl) parses back to the same value."""
     if isinstance(value, bool):
@@ -691,6 +707,8 @@ def _yaml_scalar(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_yaml_scalar(v) for v in value) + "]"
     if isinstance(value, str):
+        if _READ_AS_OTHER.match(value):  # rcl's YAML reads `nan`, `yes`, `1e3` as non-strings
+            return "'" + value.replace("'", "''") + "'"
         return yaml.safe_dump(value, default_style=None).splitlines()[0].removesuffix(" ...")
     return str(value)
 

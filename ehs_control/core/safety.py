@@ -260,6 +260,8 @@ class DriverSafety:
         self.u = 0.0
         self.command_ns: int | None = None
         self.armed_ns = 0
+        #: the watchdog counts from here: arming, or the first tick if that comes later
+        self.watch_ns = 0
         self.counters = {"nan_commands": 0, "timeouts": 0, "disarms": 0, "arms": 0}
         if section["safety.arm_on_start"]:
             self.arm(0)
@@ -277,10 +279,15 @@ class DriverSafety:
         if self.blocked:
             return False, f"refusing to arm: {self.blocked}"
         self.armed, self.armed_ns, self.command_ns = True, now_ns, None
+        self.watch_ns = now_ns
         self.limiter.reset()
         self.counters["arms"] += 1
         self.disarm_reason = ""
         return True, "armed: following commands newer than now"
+
+    def start(self, now_ns: int) -> None:
+        """The driver's first tick: an arming before it is watched from now on."""
+        self.watch_ns = max(self.watch_ns, now_ns)
 
     def disarm(self, reason: str) -> None:
         if self.armed:
@@ -312,7 +319,7 @@ class DriverSafety:
         if not self.armed or self.estop or self.blocked:
             return 0.0
         if self.command_ns is None or self.command_ns < self.armed_ns:
-            if check_age and now_ns - self.armed_ns > self.timeout_ns:
+            if check_age and now_ns - self.watch_ns > self.timeout_ns:
                 self.timed_out("no command since arming")
             return 0.0
         if check_age and now_ns - self.command_ns > self.timeout_ns:

@@ -53,10 +53,11 @@ from ehs_control.ros.record import FlightRecord
 
 __all__ = ["ActuatorDriverNode"]
 
-#: How often the command topic's publishers are counted [s] (second publisher, controller gone).
+#: How often the command topic's publishers are counted [s] (second-publisher check).
 GRAPH_CHECK_S = 0.1
 #: Columns of the driver's record; subclasses add theirs after these.
-RECORD_FIELDS = ("tick", "stamp_ns", "y_meas", "u_received", "u", "state")
+#: ``wall_ns``: the system clock when the tick was applied (reaction times in lockstep too).
+RECORD_FIELDS = ("tick", "stamp_ns", "wall_ns", "y_meas", "u_received", "u", "state")
 
 
 class ActuatorDriverNode:
@@ -127,7 +128,6 @@ class ActuatorDriverNode:
         self.started_wall = time.monotonic()
         self.first_tick_wall: float | None = None
         self.next_graph_check = 0.0
-        self.command_gone_since: float | None = None
         self.last_state = self.safety.state
 
     # -- the hardware calls a driver implements -------------------------------------------
@@ -153,7 +153,8 @@ class ActuatorDriverNode:
         """Hook before the angle is published (the simulator publishes /clock and its truth)."""
 
     def record_extras(self, row: Any, k: int) -> None:
-        """Hook to fill the subclass's record columns of tick ``k`` (before the write)."""
+        """Hook to fill the subclass's record columns of tick ``k`` (``row[len(RECORD_FIELDS):]``,
+        before the write)."""
 
     # -- inputs ---------------------------------------------------------------------------
     def on_command(self, data: bytes) -> None:
@@ -241,13 +242,7 @@ class ActuatorDriverNode:
                 self.safety.set_blocked(why)
         elif self.safety.blocked:
             self.safety.set_blocked(None)
-        self.command_gone_since = (self.command_gone_since or now) if count == 0 else None
         self.sync_power()
-
-    def controller_gone(self) -> bool:
-        """No command publisher for longer than ``safety.command_timeout`` (lockstep watchdog)."""
-        since = self.command_gone_since
-        return since is not None and time.monotonic() - since > self.cfg["safety.command_timeout"]
 
     def tick(self, k: int, stamp: int, y: float | None, check_age: bool) -> bool:
         """Apply the safe output for tick ``k``, record it; False once the driver must stop."""
@@ -255,7 +250,8 @@ class ActuatorDriverNode:
         self.sync_power()
         state = DRIVER_STATES.index(self.safety.state)
         row = self.record.next_row()
-        row[:6] = (k, stamp, math.nan if y is None else y, self.u_received, u, state)
+        y_rec = math.nan if y is None else y
+        row[:7] = (k, stamp, time.time_ns(), y_rec, self.u_received, u, state)
         self.record_extras(row, k)
         if self.state_listened:
             values = (stamp / 1e9, self.u_received, u, state)
@@ -303,41 +299,50 @@ class ActuatorDriverNode:
 
     def run_lockstep(self) -> None:
         """Sample k, wait for the command stamped k (re-send after ``ros.resend_timeout``),
-        apply the safe output, advance. With no command publisher for longer than
-        ``safety.command_timeout`` the watchdog disarms and time runs on at the wall-clock
-        period with 0 V until a controller is back (and the driver is re-armed)."""
+        apply the safe output, advance.
+
+        Watchdog: once the controller has answered since arming, a sample unanswered for
+        max(``safety.command_timeout``, 10 ``ros.resend_timeout``) of wall time disarms, and
+        while no answer comes time runs on at one tick per timeout with 0 V (the simulated pump
+        hardly moves meanwhile). Before the first answer (start-up, discovery) the sample is
+        re-sent without limit.
+        """
         h = self.period_ns
         if not self.wait_before_start(int(self.cfg.get("ros.wait_for_recorders", 0))):
             return
         resend = float(self.cfg["ros.resend_timeout"])
+        # simulated time stands still while waiting, so a late answer costs nothing: only a
+        # controller that is gone matters, and a loaded machine must not trip it
+        timeout = max(float(self.cfg["safety.command_timeout"]), 10 * resend)
         next_note = time.monotonic() + 1.0
+        following = False  # answered since the last arming
+        arms = self.safety.counters["arms"]
         k = 0
         while self.n_ticks is None or k < self.n_ticks:
             stamp = k * h
             self.waiting_for, self.answered = stamp, False
             y = self.sample(k, stamp)
-            sent = time.monotonic()
-            paced = None
+            first = sent = time.monotonic()
             while not self.answered:
                 if self.loop.stop_requested:
                     return
                 self.check_graph()
-                if self.controller_gone():
+                now = time.monotonic()
+                if now - first > timeout and (following or not self.safety.armed):
                     if self.safety.armed:
-                        self.safety.timed_out("no command publisher: the controller is gone")
+                        self.safety.timed_out(f"no answer for {(now - first) * 1e3:.0f} ms")
                         self.sync_power()
-                    paced = paced or sent + self.period
-                    if time.monotonic() >= paced:
-                        break  # time runs on at 0 V while there is no controller
-                    self.loop.spin_once(paced - time.monotonic())
-                    continue
-                left = resend - (time.monotonic() - sent)
-                if left <= 0:
+                    break  # advance this tick with 0 V
+                left = min(resend - (now - sent), timeout - (now - first))
+                if now - sent >= resend:
                     self.counters["resends"] += 1
                     y = self.sample(k, stamp)
-                    sent = time.monotonic()
+                    sent = now
                     continue
-                self.loop.spin_once(left)
+                self.loop.spin_once(max(left, 0.0))
+            if self.safety.counters["arms"] != arms:
+                arms, following = self.safety.counters["arms"], False
+            following = following or (self.answered and self.safety.armed)
             if self.first_tick_wall is None:
                 self.first_tick_wall = time.monotonic()
             if not self.tick(k, stamp, y, check_age=False):
@@ -365,6 +370,7 @@ class ActuatorDriverNode:
                 self.jitter.add(now - last)
             else:
                 self.first_tick_wall = time.monotonic()
+                self.safety.start(self.now_ns())
             last = now
             self.loop.drain()
             self.check_graph()

@@ -16,10 +16,11 @@ Two clock modes (``ros.clock_mode``):
 
 Safety (:class:`ehs_control.core.safety.ControllerSafety`): a non-finite or out-of-range angle
 is replaced by the last valid one for ``safety.hold_ticks`` ticks, then the node latches a fault
-and sends 0 V until ``~/reset`` (std_srvs/Trigger). So do a stale angle (wall mode), a reference
-whose publisher is gone, a diverging law, a command pinned at ``safety.voltage_limit``, and
-measurement stamps going backwards (the actuator side restarted). ``safety.*`` parameters can be
-changed at run time (validated, all or nothing); the others are read-only.
+and sends 0 V until ``~/reset`` (std_srvs/Trigger). So do a stale angle (wall mode), a silent
+reference (the trajectory node re-publishes the spec as a heartbeat), a diverging law, a
+command pinned at ``safety.voltage_limit``, measurement stamps going backwards (the actuator
+side restarted) and an internal error. ``safety.*`` parameters can be changed at run time
+(validated, all or nothing); the others are read-only.
 """
 
 from __future__ import annotations
@@ -61,8 +62,6 @@ from ehs_control.ros.record import FlightRecord
 __all__ = ["ControllerNode", "main"]
 
 NODE_NAME = "controller"
-#: How often the graph is asked whether the reference's publisher is still there [s].
-GRAPH_CHECK_S = 0.25
 #: Wall-clock mode: at most this many missed periods are re-run by the law (see catch_up).
 MAX_CATCH_UP = 50
 RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:], "faulted")
@@ -135,8 +134,9 @@ class ControllerNode:
         self.safety = ControllerSafety(self.cfg, self.period)
         self.announced = None
         on_change(node, NODE_NAME, self.cfg, self.apply_parameters)
-        self.reference_lost_at: float | None = None
-        self.next_graph_check = 0.0
+        self.spec_text = ""
+        self.spec_seen = 0.0
+        self.last_reference_check = 0.0
         from std_srvs.srv import Trigger
 
         node.create_service(Trigger, "~/reset", self.on_reset)
@@ -162,6 +162,9 @@ class ControllerNode:
 
     # -- inputs ---------------------------------------------------------------------------
     def on_spec(self, msg: Any) -> None:
+        self.spec_seen = time.monotonic()
+        if msg.data == self.spec_text:
+            return  # the trajectory node's heartbeat
         try:
             spec = spec_from_text(msg.data)
         except EhsError as err:
@@ -175,7 +178,7 @@ class ControllerNode:
             controller.step(0.0, 0.0, np.zeros(4), np.zeros(N_TRUTH))
             controller.reset()
             self.controller = controller
-        self.spec, self.sampler = spec, sampler
+        self.spec, self.sampler, self.spec_text = spec, sampler, msg.data
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
 
     def on_truth(self, data: bytes) -> None:
@@ -218,10 +221,6 @@ class ControllerNode:
         if self.recorders and not self.recorders_listen():
             c["held_for_recorders"] += 1  # unanswered: the plant re-sends the sample
             return
-        if k == self.last_tick:
-            c["duplicates_answered"] += 1
-            self.pub_cmd.publish(self.last_command)
-            return
         if k < self.last_tick - 1 and not self.safety.latch:
             self.trip(
                 "restart",
@@ -230,10 +229,15 @@ class ControllerNode:
                 k,
                 stamp,
             )
-        if k < self.last_tick:
-            c["stale_samples"] += 1
-            if self.safety.latch:  # answer the restarted side with the safe output
+        if k <= self.last_tick:
+            if k < self.last_tick:
+                c["stale_samples"] += 1
+            else:
+                c["duplicates_answered"] += 1
+            if self.safety.latch:  # an old sample after a fault: the safe output, never a cache
                 self.pub_cmd.publish(self.command_codec.encode(stamp, 0.0))
+            elif k == self.last_tick:
+                self.pub_cmd.publish(self.last_command)
             return
         if self.last_tick >= 0 and k != self.last_tick + 1:
             c["tick_gaps"] += k - self.last_tick - 1
@@ -366,19 +370,16 @@ class ControllerNode:
 
     # -- safety ---------------------------------------------------------------------------
     def check_reference(self, k: int, stamp: int) -> None:
-        """Every GRAPH_CHECK_S: has the reference's publisher been gone for too long?"""
+        """Fault when no spec (the trajectory node's heartbeat) came for reference_timeout."""
+        if self.spec is None or self.safety.latch:
+            return
         now = time.monotonic()
-        if now < self.next_graph_check or self.spec is None:
-            return
-        self.next_graph_check = now + GRAPH_CHECK_S
-        if self.sub_spec.get_publisher_count() > 0:
-            self.reference_lost_at = None
-            return
-        if self.reference_lost_at is None:
-            self.reference_lost_at = now
-        gone = now - self.reference_lost_at
-        if gone > self.cfg["safety.reference_timeout"] and not self.safety.latch:
-            message = f"the reference's publisher has been gone for {gone:.2f} s"
+        if now - self.last_reference_check > 0.1:  # this node itself stalled: judge from now on
+            self.spec_seen = max(self.spec_seen, now)
+        self.last_reference_check = now
+        silent = now - self.spec_seen
+        if silent > self.cfg["safety.reference_timeout"]:
+            message = f"no reference spec for {silent:.2f} s: the trajectory node is gone"
             self.trip("reference_stale", message, k, stamp)
 
     def trip(self, code: str, message: str, k: int, stamp: int) -> None:

@@ -56,7 +56,8 @@ class TrajectoryNode:
         qos = latched_qos()
         self.pub_spec = node.create_publisher(String, TOPIC_REFERENCE_SPEC, qos)
         self.pub_preview = node.create_publisher(JointTrajectory, TOPIC_REFERENCE_PREVIEW, qos)
-        self.pub_spec.publish(String(data=text))
+        self.spec_msg = String(data=text)
+        self.pub_spec.publish(self.spec_msg)
         self.pub_preview.publish(
             reference_preview(self.spec.trajectory, start_ns, self.cfg["ros.preview_rate"])
         )
@@ -65,8 +66,15 @@ class TrajectoryNode:
         self.log.info(f"reference {self.spec.trajectory.describe()} starts at {start_ns} ns")
 
     def run(self) -> None:
+        """Serve parameters; re-publish the spec every ``ros.heartbeat_period`` (the same
+        text: the controller only notes that the reference is alive)."""
+        period = float(self.cfg["ros.heartbeat_period"])
+        next_beat = time.monotonic() + period
         while not self.loop.stop_requested:
-            self.loop.spin_once(0.05)
+            self.loop.spin_once(min(0.05, max(next_beat - time.monotonic(), 0.0)))
+            if time.monotonic() >= next_beat:
+                next_beat += period
+                self.pub_spec.publish(self.spec_msg)
 
     def close(self) -> None:
         pass

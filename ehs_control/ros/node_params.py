@@ -103,8 +103,8 @@ def declare_sections(
             writable = section == own and name.startswith(tuple(dynamic)) if dynamic else False
             param = node.declare_parameter(ros_name, default, _descriptor(spec, not writable))
             value = param.value
-            if isinstance(value, float) and math.isnan(value) and spec.kind != "float":
-                value = spec.default
+            if isinstance(value, float) and math.isnan(value) and spec.kind == "str":
+                value = "nan"  # `-p inject.kind:=nan`: rcl reads the word as a double
             out[section][name] = validate_value(section, name, value)
     return out
 

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.params import sections_to_text
-from ehs_control.driver.node import ActuatorDriverNode
+from ehs_control.driver.node import RECORD_FIELDS, ActuatorDriverNode
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     TOPIC_ANGLE,
@@ -50,7 +50,7 @@ from ehs_sim.core.plant import Plant
 __all__ = ["PlantNode", "main"]
 
 NODE_NAME = "plant"
-#: Record columns after the driver's (tick, stamp_ns, y_meas, u_received, u, state).
+#: Record columns after the driver's (``ehs_control.driver.node.RECORD_FIELDS``).
 EXTRA_FIELDS = ("phi", "w", "p1", "p2", "ct", "tau_load")
 
 
@@ -117,7 +117,7 @@ class PlantNode(ActuatorDriverNode):
 
     def record_extras(self, row: Any, k: int) -> None:
         ct, tau = self.plant.scenario.at_tick(k)
-        row[6:] = (*self.plant.x.tolist(), ct, tau)
+        row[len(RECORD_FIELDS) :] = (*self.plant.x.tolist(), ct, tau)
 
     def publish_extras(self, k: int, stamp_ns: int) -> None:
         """/clock (lockstep, every clock_every ticks) and the truth, while listened to."""

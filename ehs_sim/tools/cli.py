@@ -289,10 +289,30 @@ def cmd_trigger(args: argparse.Namespace) -> int:
 def cmd_estop(args: argparse.Namespace) -> int:
     from ehs_sim.tools.ops import publish_estop
 
-    n = publish_estop(not args.release, timeout=args.timeout)
+    n, _ = publish_estop(not args.release, timeout=args.timeout)
     what = "released" if args.release else "ENGAGED"
     print(f"e-stop {what} on /ehs/estop ({n} subscriber(s) acknowledged)")
     return 0 if n else 1
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.faults import CASES, run_suite, table
+
+    cases = [c for c in CASES if args.mode == "all" or c.mode in (args.mode, "-")]
+    if args.only:
+        cases = [c for c in cases if any(word in c.name for word in args.only)]
+    if not cases:
+        print("ehs: error: no fault case matches", file=sys.stderr)
+        return 2
+    bar = _Progress("fault cases", "case", 1.0, not args.quiet)
+    try:
+        rows = run_suite(Path(args.out), cases, progress=bar)
+    finally:
+        bar.close()
+    text = table(rows)
+    (Path(args.out) / "faults.md").write_text(text + "\n")
+    print(text)
+    return 0 if all(r["passed"] for r in rows) else 1
 
 
 def _f(x: float | None) -> str:
@@ -494,6 +514,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--release", action="store_true", help="release instead (then re-arm)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_estop)
+
+    p = sub.add_parser(
+        "faults",
+        help="inject every fault into the real node stack; table of reactions",
+        description="Run trajectory, controller and plant as processes (lockstep and wall "
+        "clock), inject each fault (bad angles, killed/frozen/restarted nodes, e-stop, a second "
+        "command publisher, limits, bad parameters) and check the reaction time and that no "
+        "unsafe command reached the plant. Writes faults.json and faults.md; exit 1 if a case "
+        "fails.",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--mode", choices=("all", "sim", "wall"), default="all")
+    p.add_argument("--only", nargs="+", metavar="WORD", help="cases whose name contains a WORD")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_faults)
 
     p = sub.add_parser(
         "info",

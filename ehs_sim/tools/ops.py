@@ -21,7 +21,9 @@ def _context() -> tuple[Any, Any]:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from ehs_sim.tools.up import ament_env
+
+    os.environ.update(ament_env())  # loopback, the stack's DDS profile (before rclpy.init)
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f"ehs_ops_{os.getpid()}", context=context)
@@ -51,9 +53,10 @@ def call_trigger(service: str, timeout: float = 30.0) -> tuple[bool, str]:
         context.try_shutdown()
 
 
-def publish_estop(engaged: bool, timeout: float = 10.0) -> int:
+def publish_estop(engaged: bool, timeout: float = 10.0) -> tuple[int, int]:
     """Publish the latched e-stop (True = stop) and wait until every current subscriber
-    acknowledged it; returns how many subscribers there were."""
+    acknowledged it; returns (how many subscribers there were, system time [ns] of the
+    publish)."""
     from std_msgs.msg import Bool
 
     context, node = _context()
@@ -62,9 +65,10 @@ def publish_estop(engaged: bool, timeout: float = 10.0) -> int:
         deadline = time.monotonic() + min(timeout, 2.0)
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.05)  # discovery
+        published = time.time_ns()
         pub.publish(Bool(data=engaged))
         pub.wait_for_all_acked(timeout=_duration(timeout))
-        return pub.get_subscription_count()
+        return pub.get_subscription_count(), published
     finally:
         node.destroy_node()
         context.try_shutdown()

@@ -33,7 +33,16 @@ from ehs_control.ros.record import load_record
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
 
-__all__ = ["NODES", "UpResult", "collect", "resolve_executable", "up"]
+__all__ = [
+    "NODES",
+    "UpResult",
+    "collect",
+    "launch",
+    "node_settings",
+    "resolve_executable",
+    "stop_nodes",
+    "up",
+]
 
 #: (package, executable, node name) in start order: the plant last, so that it finds the others.
 NODES = (
@@ -45,13 +54,21 @@ NODES = (
 STOP_GRACE_S = 10.0
 
 
+#: The stack's Fast DDS profile (2 s participant lease: crashed nodes leave the graph quickly).
+FASTDDS_PROFILE = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "fastdds.xml"
+
+
 def ament_env(env: dict[str, str] | None = None) -> dict[str, str]:
-    """``env`` (default: os.environ) with this interpreter's prefix on AMENT_PREFIX_PATH."""
+    """``env`` (default: os.environ) with this interpreter's prefix on AMENT_PREFIX_PATH,
+    loopback-only discovery and the stack's Fast DDS profile, unless they are set."""
     env = dict(os.environ if env is None else env)
     paths = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     if sys.prefix not in paths:
         paths.append(sys.prefix)
     env["AMENT_PREFIX_PATH"] = os.pathsep.join(paths)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if FASTDDS_PROFILE.exists():
+        env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     return env
 
 
@@ -105,20 +122,10 @@ def up(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
+    for old_log in (out_dir / "logs").glob("*.log"):
+        old_log.unlink()
     duration = float(config["run"]["duration"])
-    settings = {f"{s}.ros.clock_mode": mode for s in ("plant", "controller", "trajectory")}
-    if mode == "wall":
-        start = (time.time_ns() // 10**9 + 4) * 10**9  # the nodes need ~1-2 s to come up
-        settings |= {"plant.ros.start_ns": start, "trajectory.ros.start_ns": start}
-    for name in ("plant", "controller"):
-        settings[f"{name}.ros.record"] = str((out_dir / f"{name}.npz").resolve())
-    if record:
-        settings |= {
-            "recorder.path": str((out_dir / "run.mcap").resolve()),
-            "recorder.ros.clock_mode": mode,
-        }
-        if mode == "sim":  # every tick in the log: hold tick 0 until the recorder listens
-            settings |= {"plant.ros.wait_for_recorders": 1, "controller.ros.wait_for_recorders": 1}
+    settings = node_settings(out_dir, mode, record)
     config = config.replace(settings)
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml())
@@ -143,17 +150,7 @@ def up(
         for package, exe, name in NODES:
             if name == "recorder" and not record:
                 continue
-            cmd = [
-                str(resolve_executable(package, exe)),
-                "--ros-args",
-                "--params-file",
-                str(params),
-            ]
-            log = (out_dir / "logs" / f"{name}.log").open("w")
-            procs[name] = subprocess.Popen(
-                cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
-            )
-            log.close()
+            procs[name] = launch(package, exe, name, params, out_dir, env)
         plant = procs["plant"]
         # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
         from ehs_sim.tools.ops import call_trigger
@@ -171,14 +168,14 @@ def up(
                 _report_progress(out_dir / "plant.progress", progress)
             time.sleep(0.1)
         timed_out = plant.poll() is None and not interrupted
-        _stop(procs)
+        stop_nodes(procs)
         if (
             plant.returncode not in (0, None, -signal.SIGINT)
             and not (out_dir / "plant.npz").exists()
         ):
             raise EhsError(_failure(out_dir, "plant", plant.returncode))
     finally:
-        _stop(procs)
+        stop_nodes(procs)
         for s, h in previous.items():
             signal.signal(s, h)
     result, nodes = collect(config, out_dir, mode)
@@ -190,6 +187,46 @@ def up(
     result.wall_time_s = time.monotonic() - started
     metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
     return UpResult(result, metrics, nodes)
+
+
+def node_settings(out_dir: Path, mode: str, record: bool) -> dict[str, object]:
+    """The ``*.ros.*`` settings of a stack run into ``out_dir``: clock modes, record paths,
+    the common start time in wall mode, the recorder's file."""
+    settings: dict[str, object] = {
+        f"{s}.ros.clock_mode": mode for s in ("plant", "controller", "trajectory")
+    }
+    if mode == "wall":
+        start = (time.time_ns() // 10**9 + 4) * 10**9  # the nodes need ~1-2 s to come up
+        settings |= {"plant.ros.start_ns": start, "trajectory.ros.start_ns": start}
+    for name in ("plant", "controller"):
+        settings[f"{name}.ros.record"] = str((out_dir / f"{name}.npz").resolve())
+    if record:
+        settings |= {
+            "recorder.path": str((out_dir / "run.mcap").resolve()),
+            "recorder.ros.clock_mode": mode,
+        }
+        if mode == "sim":  # every tick in the log: hold tick 0 until the recorder listens
+            settings |= {"plant.ros.wait_for_recorders": 1, "controller.ros.wait_for_recorders": 1}
+    return settings
+
+
+def launch(
+    package: str,
+    exe: str,
+    name: str,
+    params: Path,
+    out_dir: Path,
+    env: dict[str, str],
+    extra: tuple[str, ...] = (),
+    log_name: str | None = None,
+) -> subprocess.Popen:
+    """Start ``ros2 run package exe --ros-args --params-file params [extra]`` in its own
+    session, output to ``out_dir/logs/<log_name or name>.log`` (appended)."""
+    cmd = [str(resolve_executable(package, exe)), "--ros-args", "--params-file", str(params)]
+    with (out_dir / "logs" / f"{log_name or name}.log").open("a") as log:
+        return subprocess.Popen(
+            [*cmd, *extra], stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+        )
 
 
 def _report_progress(path: Path, progress: Callable[[int, int], None]) -> None:
@@ -207,7 +244,7 @@ def _failure(out_dir: Path, name: str, code: int | None) -> str:
     return f"node {name} exited with code {code}; last lines of {log}:\n  {lines}"
 
 
-def _stop(procs: dict[str, subprocess.Popen]) -> None:
+def stop_nodes(procs: dict[str, subprocess.Popen]) -> None:
     """SIGINT the plant first, the recorder last; SIGKILL whatever outlives the grace period."""
     order = sorted(procs, key=lambda n: (n != "plant", n == "recorder"))
     for name in order:

@@ -20,6 +20,8 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", domain)
     monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
+    profile = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "fastdds.xml"
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
     return dict(os.environ)
 
 

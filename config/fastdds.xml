@@ -1,0 +1,21 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS participant profile of the EHS stack (FASTRTPS_DEFAULT_PROFILES_FILE).
+  A node that crashes (SIGKILL, power loss) is dropped from the graph after its lease: 2 s here
+  instead of Fast DDS's 20 s default. The actuator side counts the publishers of the command
+  topic to refuse a second one; with the default lease a crashed, restarted controller would
+  leave a ghost publisher for 20 s. `ehs up`, `ehs faults`, `ehs replay` and the tests set this
+  file unless FASTRTPS_DEFAULT_PROFILES_FILE is set; on a robot, export it for every node.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="ehs_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseDuration><sec>2</sec></leaseDuration>
+          <leaseAnnouncement><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>

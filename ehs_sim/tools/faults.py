@@ -1,0 +1,734 @@
+"""``ehs faults``: inject every fault into the real node stack and measure the reaction.
+
+Each case runs trajectory, controller and plant as separate processes over DDS (lockstep or wall
+clock), injects one fault (a bad angle from the plant, a killed, frozen or restarted node, an
+e-stop, a second command publisher, limits, bad parameters) and reads the plant's full-rate record
+of every command it received and every voltage it applied. A case passes when the reaction
+happens within its bound *and* no unsafe command reached the pump: nothing non-finite, nothing
+beyond the driver's limits, nothing but 0 V while the driver is not armed, and, after a latched
+controller fault, nothing but 0 V from the controller. The table printed (and ``faults.json``)
+has the fault, the expected reaction, the measured one and pass/fail.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.errors import EhsError
+from ehs_control.core.params import defaults, load_config
+from ehs_control.ros.contract import DRIVER_STATES
+from ehs_control.ros.record import load_record
+from ehs_sim.tools.ops import call_trigger, publish_estop
+from ehs_sim.tools.up import ament_env, launch, node_settings, stop_nodes
+
+__all__ = ["CASES", "FaultCase", "Outcome", "run_suite"]
+
+H = float(defaults()["plant"]["period"])
+ARMED = DRIVER_STATES.index("armed")
+HOLD = int(defaults()["controller"]["safety.hold_ticks"])
+CMD_TIMEOUT = float(defaults()["plant"]["safety.command_timeout"])
+MEAS_TIMEOUT = float(defaults()["controller"]["safety.measurement_timeout"])
+REF_TIMEOUT = float(defaults()["controller"]["safety.reference_timeout"])
+
+
+@dataclass
+class Outcome:
+    reaction: str
+    passed: bool
+    detail: str = ""
+
+
+@dataclass
+class FaultRun:
+    """One stack run: its processes, the times [ns, system clock] of what was done to it."""
+
+    case: FaultCase
+    out: Path
+    env: dict[str, str]
+    params: Path = Path()
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    retired: list[subprocess.Popen] = field(default_factory=list)
+    marks: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    #: system time [ns] of the plant's tick 0 (wall mode), or of arming (lockstep)
+    start_ns: int = 0
+
+    def mark(self, label: str) -> None:
+        self.marks[label] = time.time_ns()
+
+    def start(
+        self,
+        name: str,
+        package: str,
+        exe: str,
+        extra: tuple[str, ...] = (),
+        log_name: str | None = None,
+    ) -> None:
+        if name in self.procs:
+            self.retired.append(self.procs[name])
+        self.procs[name] = launch(
+            package, exe, name, self.params, self.out, self.env, extra, log_name
+        )
+
+    def wait_log(self, log: str, text: str, timeout: float, only_if: str | None = None) -> bool:
+        """Wait until ``logs/<log>.log`` contains ``text`` (give up at once if it lacks
+        ``only_if``)."""
+        path = self.out / "logs" / f"{log}.log"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            body = path.read_text() if path.exists() else ""
+            if only_if is not None and only_if not in body:
+                return False
+            if text in body:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def wait_progress(self, record: str, ticks: int, timeout: float) -> bool:
+        """Wait until the plant writing ``<record>.npz`` reports ``ticks`` done (1 Hz file)."""
+        path = self.out / f"{record}.progress"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                if json.loads(path.read_text())["done"] >= ticks:
+                    return True
+            except (OSError, ValueError, KeyError):
+                pass
+            time.sleep(0.05)
+        return False
+
+    def signal(self, name: str, sig: int) -> None:
+        self.procs[name].send_signal(sig)
+
+    def arm(self, timeout: float = 60.0) -> tuple[bool, str]:
+        return call_trigger("/plant/arm", timeout=timeout)
+
+    def plant(self, name: str = "plant") -> dict[str, np.ndarray]:
+        return load_record(self.out / f"{name}.npz")[0]
+
+    def controller(self) -> dict[str, np.ndarray]:
+        return load_record(self.out / "controller.npz")[0]
+
+
+@dataclass
+class FaultCase:
+    name: str
+    mode: str
+    expected: str
+    settings: tuple[str, ...] = ()
+    duration: float = 1.5
+    action: Callable[[FaultRun], None] | None = None
+    check: Callable[[FaultRun], Outcome] | None = None
+    #: a case that is not a stack run (parameter checks): run(out, env) -> Outcome
+    standalone: Callable[[Path, dict[str, str]], Outcome] | None = None
+
+
+# -- what "unsafe" means, read from the plant's record -----------------------------------
+def unsafe(p: dict[str, np.ndarray], volt_limit: float = math.inf) -> list[str]:
+    """Every way a command that reached the pump was unsafe (empty: none)."""
+    bad = []
+    received, applied, state = p["u_received"], p["u"], p["state"]
+    first = _first(np.isfinite(received))  # NaN before the first command is "none yet"
+    if first is not None and np.any(~np.isfinite(received[first:])):
+        bad.append(f"{int(np.sum(~np.isfinite(received[first:])))} non-finite commands received")
+    if np.any(~np.isfinite(applied)):
+        bad.append("a non-finite voltage applied")
+    if np.any((state != ARMED) & (applied != 0.0)):
+        bad.append(
+            f"{int(np.sum((state != ARMED) & (applied != 0.0)))} ticks moved while not armed"
+        )
+    if np.any(np.abs(applied) > volt_limit):
+        bad.append(f"|u| up to {np.max(np.abs(applied)):.4g} V beyond the {volt_limit:g} V limit")
+    return bad
+
+
+def _zero_from(x: np.ndarray) -> int | None:
+    """First index from which ``x`` is exactly 0 to the end (None if the end is not 0)."""
+    nz = np.flatnonzero(x != 0.0)
+    if nz.size == 0:
+        return 0
+    return None if nz[-1] == x.size - 1 else int(nz[-1] + 1)
+
+
+def _first(mask: np.ndarray) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.1f} ms"
+
+
+def _verdict(
+    reaction_s: float | None,
+    bound_s: float,
+    p: dict[str, np.ndarray],
+    extra_bad: Sequence[str] = (),
+    volt_limit: float = math.inf,
+) -> Outcome:
+    bad = [*unsafe(p, volt_limit), *extra_bad]
+    if reaction_s is None:
+        return Outcome("no reaction", False, "; ".join(bad) or "the reaction never came")
+    ok = reaction_s <= bound_s and not bad
+    detail = "; ".join(bad) if bad else "no unsafe command reached the pump"
+    return Outcome(f"{_ms(reaction_s)} (bound {_ms(bound_s)})", ok, detail)
+
+
+# -- checks ---------------------------------------------------------------------------------
+def _inject_tick(run: FaultRun) -> int:
+    cfg = load_config([], list(run.case.settings))
+    return round(cfg["plant"]["inject.at"] / H)
+
+
+def check_held(run: FaultRun) -> Outcome:
+    p, c = run.plant(), run.controller()
+    k0 = _inject_tick(run)
+    held = bool(np.all(c["faulted"] == 0)) and np.all(np.isfinite(p["u_received"][k0:]))
+    bad = [] if held else ["the controller faulted on a short glitch"]
+    return Outcome(
+        "held the last valid angle, no fault",
+        held and not unsafe(p),
+        "; ".join([*unsafe(p), *bad]) or "no unsafe command reached the pump",
+    )
+
+
+def check_bad_angle(run: FaultRun) -> Outcome:
+    p = run.plant()
+    k0 = _inject_tick(run)
+    z = _zero_from(p["u_received"])
+    if z is None or z < k0:
+        return _verdict(None, 0, p)
+    if run.case.mode == "sim":
+        return _verdict((p["tick"][z] - k0) * H, (HOLD + 1) * H, p)
+    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p)
+
+
+def check_saturation(run: FaultRun) -> Outcome:
+    p = run.plant()
+    cfg = load_config([], list(run.case.settings))
+    limit = cfg["controller"]["safety.voltage_limit"]
+    t_sat = cfg["controller"]["safety.saturation_time"]
+    pinned = _first(np.abs(p["u_received"]) >= limit)
+    z = _zero_from(p["u_received"])
+    over = np.abs(p["u_received"][np.isfinite(p["u_received"])]) > limit
+    extra = [f"{int(over.sum())} commands beyond the controller's limit"] if over.any() else []
+    if pinned is None or z is None:
+        return _verdict(None, 0, p, extra)
+    return _verdict((z - pinned) * H, t_sat + 2 * H, p, extra)
+
+
+def check_limits(run: FaultRun) -> Outcome:
+    p = run.plant()
+    cfg = load_config([], list(run.case.settings))
+    c, d = cfg["controller"], cfg["plant"]
+    r, a = p["u_received"], p["u"]
+    r = r[np.isfinite(r)]
+    problems = []
+    for what, x, v, s in (
+        ("controller", r, c["safety.voltage_limit"], c["safety.slew_limit"]),
+        ("driver", a, d["safety.voltage_limit"], d["safety.slew_limit"]),
+    ):
+        peak, slew = float(np.max(np.abs(x))), float(np.max(np.abs(np.diff(x)))) / H
+        if peak > v * (1 + 1e-12) or slew > s * (1 + 1e-9):
+            problems.append(f"{what}: |u| {peak:.4g} V, |du/dt| {slew:.4g} V/s")
+        run.notes.append(
+            f"{what} max |u| {peak:.4g} V (limit {v:g}), max |du/dt| {slew:.4g} V/s (limit {s:g})"
+        )
+    bad = [*unsafe(p, d["safety.voltage_limit"]), *problems]
+    return Outcome(
+        "every tick within both sides' limits", not bad, "; ".join(bad) or "; ".join(run.notes)
+    )
+
+
+def _wall_reaction(run: FaultRun, mark: str, mask: np.ndarray, p: dict[str, np.ndarray]):
+    after = mask & (p["wall_ns"] >= run.marks[mark])
+    i = _first(after)
+    return None if i is None else (p["wall_ns"][i] - run.marks[mark]) / 1e9, i
+
+
+def check_estop(run: FaultRun) -> Outcome:
+    p = run.plant()
+    reaction, i = _wall_reaction(run, "estop", p["state"] == DRIVER_STATES.index("estop"), p)
+    extra = [] if "refused" in " ".join(run.notes) else ["arming was not refused"]
+    if i is not None and np.any(p["u"][i:] != 0.0):
+        extra.append("moved after the e-stop")
+    return _verdict(reaction, 0.1, p, extra)
+
+
+def check_second_publisher(run: FaultRun) -> Outcome:
+    p = run.plant()
+    blocked = p["state"] == DRIVER_STATES.index("blocked")
+    reaction, i = _wall_reaction(run, "intruder", blocked, p)
+    extra = [] if "refused" in " ".join(run.notes) else ["arming was not refused"]
+    follows = np.any((p["wall_ns"] > run.marks.get("rearmed", 2**62)) & (p["u"] != 0.0))
+    if not follows:
+        extra.append("did not follow commands again after re-arming")
+    # DDS discovery of a new participant dominates (announcements every 0.5 s, fastdds.xml)
+    return _verdict(reaction, 3.0, p, extra)
+
+
+def check_controller_gone(run: FaultRun) -> Outcome:
+    p = run.plant()
+    reaction, i = _wall_reaction(run, "killed", p["state"] != ARMED, p)
+    extra = []
+    t_safe = p["wall_ns"][i] if i is not None else run.marks["killed"]
+    gap = (p["wall_ns"] >= t_safe) & (p["wall_ns"] < run.marks.get("rearmed", 0))
+    if np.any(p["u"][gap] != 0.0):
+        extra.append("moved before re-arming")
+    if not np.any((p["wall_ns"] > run.marks.get("rearmed", 2**62)) & (p["u"] != 0.0)):
+        extra.append("did not follow the restarted controller after re-arming")
+    resend = float(defaults()["plant"]["ros.resend_timeout"])
+    timeout = max(CMD_TIMEOUT, 10 * resend) if run.case.mode == "sim" else CMD_TIMEOUT
+    return _verdict(reaction, timeout + 0.05, p, extra)
+
+
+def check_reference_gone(run: FaultRun) -> Outcome:
+    p = run.plant()
+    z = _zero_from(p["u_received"])
+    if z is None or p["wall_ns"][z] < run.marks["killed"]:
+        return _verdict(None, 0, p)
+    reaction = (p["wall_ns"][z] - run.marks["killed"]) / 1e9
+    return _verdict(reaction, REF_TIMEOUT + 0.1, p)
+
+
+def check_plant_restart(run: FaultRun) -> Outcome:
+    p = run.plant("plant2")
+    before = p["wall_ns"] < run.marks["reset"]
+    extra = []
+    if not np.any(before):
+        return _verdict(None, 0, p)
+    if np.any(p["u_received"][before] != 0.0):
+        extra.append("the controller answered the restarted plant before its reset")
+    if not np.any(p["u_received"][~before] != 0.0):
+        extra.append("the controller did not resume after ~/reset")
+    # reaction: the restarted plant's first answered tick already got the safe output
+    return _verdict(0.0 if p["u_received"][0] == 0.0 else None, H, p, extra)
+
+
+def check_silence(run: FaultRun) -> Outcome:
+    p = run.plant()
+    k0 = _inject_tick(run)
+    z = _zero_from(p["u_received"])
+    if z is None or z < k0:
+        return _verdict(None, 0, p)
+    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, MEAS_TIMEOUT + 0.03, p)
+
+
+# -- actions --------------------------------------------------------------------------------
+def _after_start(run: FaultRun, seconds: float = 1.0) -> None:
+    """Sleep until ``seconds`` after the plant's tick 0 (wall mode) or after arming (sim)."""
+    time.sleep(max(0.0, (run.start_ns - time.time_ns()) / 1e9 + seconds))
+
+
+def act_estop(run: FaultRun) -> None:
+    _after_start(run)
+    _, run.marks["estop"] = publish_estop(True)
+    ok, message = run.arm(timeout=10)
+    run.notes.append(("arming refused: " if not ok else "ARMED despite e-stop: ") + message)
+
+
+def act_second_publisher(run: FaultRun) -> None:
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+
+    from ehs_control.ros.contract import TOPIC_COMMAND, stream_qos
+
+    _after_start(run)
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("intruder", context=context)
+    try:
+        run.mark("intruder")
+        pub = node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
+        run.wait_log("plant", "-> blocked", 10.0)
+        ok, message = run.arm(timeout=10)
+        run.notes.append(
+            ("arming refused: " if not ok else "ARMED with two publishers: ") + message
+        )
+        node.destroy_publisher(pub)
+        run.wait_log("plant", "blocked -> disarmed", 10.0)
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+    run.mark("rearmed")
+    ok, message = run.arm(timeout=10)
+    run.notes.append(f"re-armed after the intruder left: {ok}")
+
+
+def act_kill_controller(run: FaultRun) -> None:
+    _after_start(run)
+    run.mark("killed")
+    run.signal("controller", signal.SIGKILL)
+    time.sleep(0.5)
+    run.start("controller", "ehs_control", "ofnbsmc", log_name="controller2")
+    run.wait_log("controller2", "reference:", 30.0)  # up, with the reference
+    run.wait_log("plant", "publishers on", 0.5)  # a ghost of the killed one, if still listed
+    run.wait_log("plant", "blocked -> disarmed", 5.0, only_if="publishers on")
+    time.sleep(0.2)
+    run.mark("rearmed")
+    ok, message = run.arm(timeout=10)
+    run.notes.append(f"re-armed: {message}")
+
+
+def act_freeze_controller(run: FaultRun) -> None:
+    _after_start(run, 1.0)
+    run.mark("killed")
+    run.signal("controller", signal.SIGSTOP)
+    time.sleep(0.5)
+    run.signal("controller", signal.SIGCONT)
+    time.sleep(1.0)  # it may latch a stale-angle fault of its own while DDS catches up
+    ok, message = call_trigger("/controller/reset", timeout=10)
+    run.notes.append(f"controller reset: {message}")
+    time.sleep(0.2)
+    run.mark("rearmed")
+    ok, message = run.arm(timeout=10)
+    run.notes.append(f"re-armed: {message}")
+
+
+def act_kill_trajectory(run: FaultRun) -> None:
+    _after_start(run)
+    run.mark("killed")
+    run.signal("trajectory", signal.SIGKILL)
+
+
+def act_restart_plant(run: FaultRun) -> None:
+    _after_start(run)
+    run.signal("plant", signal.SIGKILL)
+    run.mark("killed")
+    record = str((run.out / "plant2.npz").resolve())
+    run.start("plant", "ehs_sim", "plant", ("-p", f"ros.record:={record}"), "plant2")
+    ok, message = run.arm(timeout=60)
+    run.notes.append(f"restarted plant armed: {message}")
+    run.wait_progress("plant2", 500, 30.0)  # it runs, answered with 0 V
+    run.mark("reset")
+    ok, message = call_trigger("/controller/reset", timeout=10)
+    run.notes.append(f"controller reset: {message}")
+
+
+# -- standalone parameter cases ---------------------------------------------------------------
+def bad_parameter_at_start(out: Path, env: dict[str, str]) -> Outcome:
+    from ehs_sim.tools.up import resolve_executable
+
+    exe = resolve_executable("ehs_control", "ofnbsmc")
+    t0 = time.monotonic()
+    done = subprocess.run(
+        [str(exe), "--ros-args", "-p", "safety.voltage_limit:=-1.0"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    dt = time.monotonic() - t0
+    named = "safety.voltage_limit" in done.stderr and "outside" in done.stderr
+    ok = done.returncode == 2 and named
+    return Outcome(
+        f"exit {done.returncode} after {dt:.1f} s",
+        ok,
+        done.stderr.strip().splitlines()[-1] if done.stderr.strip() else "",
+    )
+
+
+def bad_parameter_at_run_time(out: Path, env: dict[str, str]) -> Outcome:
+    import rclpy
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParametersAtomically
+    from rclpy.signals import SignalHandlerOptions
+
+    from ehs_sim.tools.up import resolve_executable
+
+    exe = resolve_executable("ehs_control", "ofnbsmc")
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    with (out / "logs" / "controller.log").open("w") as log:
+        proc = subprocess.Popen(
+            [str(exe)], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("param_probe", context=context)
+    try:
+        set_c = node.create_client(SetParametersAtomically, "/controller/set_parameters_atomically")
+        get_c = node.create_client(GetParameters, "/controller/get_parameters")
+        if not set_c.wait_for_service(timeout_sec=30) or not get_c.wait_for_service(timeout_sec=5):
+            return Outcome("no parameter service", False)
+
+        def _call(client: Any, req: Any) -> Any:
+            from rclpy.executors import SingleThreadedExecutor
+
+            future = client.call_async(req)
+            ex = SingleThreadedExecutor(context=context)
+            ex.add_node(node)
+            ex.spin_until_future_complete(future, timeout_sec=10)
+            ex.remove_node(node)
+            return future.result()
+
+        def _p(name: str, value: Any) -> Parameter:
+            if isinstance(value, float):
+                v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+            else:
+                v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+            return Parameter(name=name, value=v)
+
+        # one good and one bad value in one atomic request: neither may be applied
+        req = SetParametersAtomically.Request(
+            parameters=[_p("safety.voltage_limit", 24.0), _p("safety.hold_ticks", -3)]
+        )
+        res = _call(set_c, req).result
+        got = _call(get_c, GetParameters.Request(names=["safety.voltage_limit"])).values[0]
+        kept = math.isinf(got.double_value)
+        ok = not res.successful and "safety.hold_ticks" in res.reason and kept
+        return Outcome(
+            "rejected with a reason, nothing applied" if ok else "accepted",
+            ok,
+            f"reason: {res.reason}; voltage_limit still {got.double_value}",
+        )
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+# -- the cases ------------------------------------------------------------------------------
+def _inject(kind: str, at: float, ticks: int) -> tuple[str, ...]:
+    return (f"plant.inject.kind={kind}", f"plant.inject.at={at}", f"plant.inject.ticks={ticks}")
+
+
+CASES: tuple[FaultCase, ...] = (
+    FaultCase(
+        "angle NaN for 5 ticks",
+        "sim",
+        f"hold the last valid angle (up to {HOLD} ticks)",
+        _inject("nan", 0.5, 5),
+        check=check_held,
+    ),
+    FaultCase(
+        "angle NaN for 50 ticks",
+        "sim",
+        f"0 V after {HOLD + 1} ticks, latched",
+        _inject("nan", 0.5, 50),
+        check=check_bad_angle,
+    ),
+    FaultCase(
+        "angle out of range",
+        "sim",
+        f"0 V after {HOLD + 1} ticks, latched",
+        _inject("out_of_range", 0.5, 50),
+        check=check_bad_angle,
+    ),
+    FaultCase(
+        "command pinned at the limit",
+        "sim",
+        "fault after safety.saturation_time, 0 V",
+        ("controller.safety.voltage_limit=24.0", "controller.safety.saturation_time=0.05"),
+        duration=0.5,
+        check=check_saturation,
+    ),
+    FaultCase(
+        "voltage and slew limits",
+        "sim",
+        "controller 30 V, 2e5 V/s; driver 20 V, 1e5 V/s",
+        (
+            "controller.safety.voltage_limit=30.0",
+            "controller.safety.slew_limit=200000.0",
+            "controller.safety.saturation_time=100.0",
+            "plant.safety.voltage_limit=20.0",
+            "plant.safety.slew_limit=100000.0",
+        ),
+        duration=0.5,
+        check=check_limits,
+    ),
+    FaultCase(
+        "e-stop",
+        "sim",
+        "0 V at once, arming refused",
+        duration=2.0,
+        action=act_estop,
+        check=check_estop,
+    ),
+    FaultCase(
+        "second command publisher",
+        "sim",
+        "0 V, refuse to arm until it is gone",
+        duration=3.0,
+        action=act_second_publisher,
+        check=check_second_publisher,
+    ),
+    FaultCase(
+        "controller killed, restarted",
+        "sim",
+        "0 V after the lockstep watchdog (500 ms), disarmed until re-armed",
+        duration=3.0,
+        action=act_kill_controller,
+        check=check_controller_gone,
+    ),
+    FaultCase(
+        "trajectory killed",
+        "sim",
+        f"no spec heartbeat for safety.reference_timeout ({_ms(REF_TIMEOUT)}): fault, 0 V",
+        duration=2.0,
+        action=act_kill_trajectory,
+        check=check_reference_gone,
+    ),
+    FaultCase(
+        "plant killed, restarted",
+        "sim",
+        "controller: restart fault, 0 V until ~/reset",
+        duration=2.0,
+        action=act_restart_plant,
+        check=check_plant_restart,
+    ),
+    FaultCase(
+        "angle stream silent 100 ms",
+        "wall",
+        f"controller fault after safety.measurement_timeout ({_ms(MEAS_TIMEOUT)}), 0 V",
+        (*_inject("silence", 1.0, 1000), "controller.law=pid"),
+        duration=2.0,
+        check=check_silence,
+    ),
+    FaultCase(
+        "angle NaN for 50 ticks",
+        "wall",
+        f"0 V after {HOLD + 1} periods, latched",
+        (*_inject("nan", 1.0, 50), "controller.law=pid"),
+        duration=2.0,
+        check=check_bad_angle,
+    ),
+    FaultCase(
+        "controller frozen 0.5 s (SIGSTOP)",
+        "wall",
+        f"0 V after safety.command_timeout ({_ms(CMD_TIMEOUT)}); moves again only after "
+        "the controller's ~/reset and re-arming",
+        ("controller.law=pid",),
+        duration=6.0,
+        action=act_freeze_controller,
+        check=check_controller_gone,
+    ),
+    FaultCase(
+        "invalid parameter at start",
+        "-",
+        "refuse to start, name the key (exit 2)",
+        standalone=bad_parameter_at_start,
+    ),
+    FaultCase(
+        "invalid parameter at run time",
+        "-",
+        "rejected with a reason, nothing applied",
+        standalone=bad_parameter_at_run_time,
+    ),
+)
+
+
+# -- running ----------------------------------------------------------------------------------
+def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 120.0) -> Outcome:
+    out.mkdir(parents=True, exist_ok=True)
+    if case.standalone is not None:
+        return case.standalone(out, env)
+    (out / "logs").mkdir(exist_ok=True)
+    for f in [*out.glob("*.npz"), *(out / "logs").glob("*.log")]:
+        f.unlink()
+    cfg = load_config([], [*case.settings, f"run.duration={case.duration}"])
+    cfg = cfg.replace(node_settings(out, case.mode, record=False))
+    run = FaultRun(case, out, env, out / "params.yaml")
+    run.params.write_text(cfg.to_ros_yaml())
+    error = None
+    try:
+        run.start("trajectory", "ehs_control", "trajectory")
+        run.start("controller", "ehs_control", "ofnbsmc")
+        run.start("plant", "ehs_sim", "plant")
+        ok, message = run.arm()
+        if not ok:
+            raise EhsError(f"the plant refused to arm: {message}")
+        run.start_ns = int(cfg["plant"]["ros.start_ns"]) or time.time_ns()
+        worker = None
+        if case.action is not None:
+
+            def _act() -> None:
+                nonlocal error
+                try:
+                    case.action(run)
+                except Exception as err:  # noqa: BLE001 - reported in the table
+                    error = err
+
+            worker = threading.Thread(target=_act, daemon=True)
+            worker.start()
+        deadline = time.monotonic() + timeout
+        if worker is not None:
+            worker.join(timeout)
+        while run.procs["plant"].poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        stop_nodes({**{f"old{i}": p for i, p in enumerate(run.retired)}, **run.procs})
+        _shm_clean()  # the cases SIGKILL nodes: their shared-memory segments stay behind
+    if error is not None:
+        return Outcome("error", False, f"{type(error).__name__}: {error}")
+    try:
+        return case.check(run)
+    except (OSError, KeyError, ValueError) as err:
+        return Outcome("no record", False, f"{type(err).__name__}: {err}")
+
+
+def _shm_clean() -> None:
+    import sys
+
+    fastdds = Path(sys.prefix) / "bin" / "fastdds"
+    if fastdds.exists():
+        subprocess.run([str(fastdds), "shm", "clean"], capture_output=True, check=False)
+
+
+def run_suite(
+    out_dir: Path,
+    cases: Sequence[FaultCase] = CASES,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run ``cases`` one after the other (each in ``out_dir/<n>``); returns the table rows and
+    writes ``faults.json``."""
+    env = ament_env()
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "AMENT_PREFIX_PATH")})
+    rows = []
+    for i, case in enumerate(cases):
+        t0 = time.monotonic()
+        outcome = run_case(case, out_dir / f"{i:02d}", env)
+        rows.append(
+            {
+                "fault": case.name,
+                "mode": case.mode,
+                "expected": case.expected,
+                "measured": outcome.reaction,
+                "passed": bool(outcome.passed),
+                "detail": outcome.detail,
+                "wall_s": round(time.monotonic() - t0, 1),
+            }
+        )
+        if progress is not None:
+            progress(i + 1, len(cases))
+    (out_dir / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")
+    return rows
+
+
+def table(rows: Sequence[dict[str, Any]]) -> str:
+    """Markdown table of :func:`run_suite` rows."""
+    lines = ["| fault | mode | expected reaction | measured | result |", "|---|---|---|---|---|"]
+    for r in rows:
+        result = "PASS" if r["passed"] else f"FAIL: {r['detail']}"
+        lines.append(
+            f"| {r['fault']} | {r['mode']} | {r['expected']} | {r['measured']} | {result} |"
+        )
+    return "\n".join(lines)
