@@ -112,7 +112,7 @@ controller:
       slew_limit: .inf                       # controller node: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
       angle_limit: 1.2                       # controller node: a measured |angle| above this is invalid (as is a non-finite one) [rad] (0, inf)
       hold_ticks: 10                         # controller node: invalid samples replaced by the last valid one this many ticks, then fault [0, inf)
-      measurement_timeout: 0.05              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
+      measurement_timeout: 0.1               # controller node (wall): newest angle older than this -> fault [s] (0, inf)
       reference_timeout: 0.5                 # controller node: no reference spec (heartbeat) for this long -> fault [s] (0, inf)
       saturation_time: 0.5                   # controller node: command pinned at safety.voltage_limit this long -> fault [s] (0, inf)
 trajectory:

@@ -200,7 +200,7 @@ CONTROLLER_SAFETY: list[Param] = [
     ),
     Param(
         "safety.measurement_timeout",
-        0.05,
+        0.1,
         "controller node (wall): newest angle older than this -> fault",
         "s",
         0.0,

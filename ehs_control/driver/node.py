@@ -274,22 +274,28 @@ class ActuatorDriverNode:
         else:
             self.run_wall()
 
+    def hold_while_disarmed(self) -> bool:
+        """Lockstep: serve services and the e-stop until armed; False if stopped meanwhile."""
+        note = time.monotonic() + 5.0
+        while not (self.safety.armed and not self.safety.estop and not self.safety.blocked):
+            if self.loop.stop_requested:
+                return False
+            self.loop.spin_once(0.02)
+            self.check_graph()
+            if time.monotonic() > note:
+                note += 5.0
+                self.log.info(f"{self.safety.state}: simulated time holds until ~/arm")
+        return True
+
     def wait_before_start(self, recorders: int) -> bool:
-        """Lockstep: hold tick 0 until armed (and until ``recorders`` recorders listen)."""
+        """Lockstep: hold tick 0 until ``recorders`` recorders listen (arming is awaited by
+        :meth:`hold_while_disarmed`)."""
         if recorders:
             needs = [(self.pub_angle, 1 + recorders), (self.pub_state, recorders)]
             needs += self.extra_needs(recorders)
             if not wait_for_subscribers(self.loop, needs, f"{recorders} recorder(s)"):
                 return False
             self.state_listened.refresh()
-        note = time.monotonic() + 5.0
-        while not self.safety.armed:
-            if self.loop.stop_requested:
-                return False
-            self.loop.spin_once(0.02)
-            if time.monotonic() > note:
-                note += 5.0
-                self.log.info(f"{self.safety.state}: waiting for ~/arm before tick 0")
         return True
 
     def extra_needs(self, recorders: int) -> list[tuple[Any, int]]:
@@ -301,11 +307,14 @@ class ActuatorDriverNode:
         """Sample k, wait for the command stamped k (re-send after ``ros.resend_timeout``),
         apply the safe output, advance.
 
+        Simulated time stands still while the driver is not armed (before the first arming,
+        after a disarm, an e-stop, a second publisher): the simulated pump is off and waits
+        for the operator, and the run resumes where it stopped once re-armed.
+
         Watchdog: once the controller has answered since arming, a sample unanswered for
-        max(``safety.command_timeout``, 10 ``ros.resend_timeout``) of wall time disarms, and
-        while no answer comes time runs on at one tick per timeout with 0 V (the simulated pump
-        hardly moves meanwhile). Before the first answer (start-up, discovery) the sample is
-        re-sent without limit.
+        max(``safety.command_timeout``, 10 ``ros.resend_timeout``) of wall time disarms; that
+        tick gets 0 V. Before the first answer (start-up, discovery) the sample is re-sent
+        without limit.
         """
         h = self.period_ns
         if not self.wait_before_start(int(self.cfg.get("ros.wait_for_recorders", 0))):
@@ -319,6 +328,8 @@ class ActuatorDriverNode:
         arms = self.safety.counters["arms"]
         k = 0
         while self.n_ticks is None or k < self.n_ticks:
+            if not self.hold_while_disarmed():
+                return
             stamp = k * h
             self.waiting_for, self.answered = stamp, False
             y = self.sample(k, stamp)
@@ -328,11 +339,11 @@ class ActuatorDriverNode:
                     return
                 self.check_graph()
                 now = time.monotonic()
-                if now - first > timeout and (following or not self.safety.armed):
+                if now - first > timeout and following or not self.safety.armed:
                     if self.safety.armed:
                         self.safety.timed_out(f"no answer for {(now - first) * 1e3:.0f} ms")
                         self.sync_power()
-                    break  # advance this tick with 0 V
+                    break  # this tick gets 0 V; then time holds until re-armed
                 left = min(resend - (now - sent), timeout - (now - first))
                 if now - sent >= resend:
                     self.counters["resends"] += 1

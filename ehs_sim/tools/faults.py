@@ -594,10 +594,10 @@ CASES: tuple[FaultCase, ...] = (
         check=check_plant_restart,
     ),
     FaultCase(
-        "angle stream silent 100 ms",
+        "angle stream silent 200 ms",
         "wall",
         f"controller fault after safety.measurement_timeout ({_ms(MEAS_TIMEOUT)}), 0 V",
-        (*_inject("silence", 1.0, 1000), "controller.law=pid"),
+        (*_inject("silence", 1.0, 2000), "controller.law=pid"),
         duration=2.0,
         check=check_silence,
     ),
@@ -668,8 +668,9 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
             worker = threading.Thread(target=_act, daemon=True)
             worker.start()
         deadline = time.monotonic() + timeout
-        if worker is not None:
+        if worker is not None:  # then the run may hold (lockstep, disarmed): allow 10 s
             worker.join(timeout)
+            deadline = min(deadline, time.monotonic() + 10.0)
         while run.procs["plant"].poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
     finally:
