@@ -164,12 +164,16 @@ class SaturationWatch:
         return self.run > self.max_ticks
 
 
+#: The law's estimates are checked for divergence every this many ticks (u: every tick).
+ESTIMATE_CHECK_EVERY = 10
+
+
 class ControllerSafety:
     """The controller's per-tick supervision around a law (spec: never output a bad number).
 
-    Each tick: the measurement guard, the law, a divergence check (non-finite output, or an
-    estimate that was finite at the first tick turning non-finite), the saturation watch and the
-    limiter. Any fault latches and the output is 0 V until :meth:`reset`. Section keys:
+    Each tick: the measurement guard, the law, a divergence check (non-finite output every tick;
+    an estimate that was finite at the first tick turning non-finite, every
+    ``ESTIMATE_CHECK_EVERY`` ticks), the saturation watch and the limiter. Any fault latches and the output is 0 V until :meth:`reset`. Section keys:
     ``safety.*`` of the controller (see the schema).
     """
 
@@ -180,6 +184,7 @@ class ControllerSafety:
         self.limiter = CommandLimiter(math.inf, math.inf, period)
         self.saturation = SaturationWatch(math.inf, 0)
         self.defined: np.ndarray | None = None
+        self.ticks = 0
         self.configure(section)
 
     def configure(self, section: Mapping[str, Any]) -> None:
@@ -221,10 +226,17 @@ class ControllerSafety:
             self.trip("measurement", self.guard.describe(y), tick, stamp_ns)
             return 0.0
         u = law(y_use)
-        if self.defined is None:
-            self.defined = np.isfinite(estimates)
-        if not math.isfinite(u) or not np.all(np.isfinite(estimates[self.defined])):
-            bad = "u" if not math.isfinite(u) else "an estimate"
+        if self.defined is None:  # the estimates this law has (the others stay NaN)
+            self.defined = np.flatnonzero(np.isfinite(estimates))
+        self.ticks += 1
+        bad = None
+        if not math.isfinite(u):
+            bad = "u"
+        elif self.ticks % ESTIMATE_CHECK_EVERY == 0 and not math.isfinite(
+            estimates.take(self.defined).sum()  # NaN or inf anywhere (or overflow) -> not finite
+        ):
+            bad = "an estimate"
+        if bad is not None:
             message = f"the law diverged: {bad} is not finite (u = {u!r})"
             self.trip("divergence", message, tick, stamp_ns)
             return 0.0

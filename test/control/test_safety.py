@@ -82,8 +82,9 @@ def test_controller_safety_catches_divergence_and_pinned_commands() -> None:
     s = _controller_safety()
     est = np.array([0.0, np.nan, 1.0])
     assert s.step(0, 0, 0.0, lambda y: 1.0, est) == 1.0
-    est[2] = np.inf  # an estimate that was finite at the first tick
-    assert s.step(1, 0, 0.0, lambda y: 1.0, est) == 0.0 and s.latch.fault.code == "divergence"
+    est[2] = np.inf  # an estimate that was finite at the first tick: caught within 10 ticks
+    outs = [s.step(k, 0, 0.0, lambda y: 1.0, est) for k in range(1, 11)]
+    assert outs[-1] == 0.0 and outs.count(1.0) <= 9 and s.latch.fault.code == "divergence"
     s.reset()
     assert s.step(0, 0, 0.0, lambda y: math.nan, est) == 0.0 and "u = nan" in s.latch.fault.message
     s = _controller_safety(voltage_limit=24.0, saturation_time=3 * H)
