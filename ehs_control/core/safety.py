@@ -173,8 +173,9 @@ class ControllerSafety:
 
     Each tick: the measurement guard, the law, a divergence check (non-finite output every tick;
     an estimate that was finite at the first tick turning non-finite, every
-    ``ESTIMATE_CHECK_EVERY`` ticks), the saturation watch and the limiter. Any fault latches and the output is 0 V until :meth:`reset`. Section keys:
-    ``safety.*`` of the controller (see the schema).
+    ``ESTIMATE_CHECK_EVERY`` ticks), the saturation watch and the limiter. Any fault latches
+    and the output is 0 V until :meth:`reset`. Section keys: ``safety.*`` of the controller
+    (see the schema).
     """
 
     def __init__(self, section: Mapping[str, Any], period: float) -> None:
