@@ -5,7 +5,8 @@ environment (``bash scripts/setup.sh`` first):
 
     .venv/bin/python bench/bench_ros.py [--duration 5] [--laws ofnbsmc pid]
 
-The wall-clock runs include the recorder (as ``ehs up`` does by default).
+The wall-clock runs leave the recorder out: on 2 cores it costs the 10 kHz loop much of its
+timing (README, "Benchmarks").
 
 Targets (issue 3): lockstep real-time factor >= 0.5 at 10 kHz (5,000 ticks/s) with three
 separate processes; the controller's per-tick work (decode + law + encode + publish) p99 <= 50 us.
@@ -63,7 +64,7 @@ def main() -> None:
     cases = [(law, []) for law in args.laws]
     cases.append(("ofnbsmc slope off", ["controller.rbf.slope_in_dx3d=false"]))
     for name, extra in cases:
-        r = _run("wall", name.split()[0], args.duration, extra)
+        r = _run("wall", name.split()[0], args.duration, extra, record=False)
         c = r["nodes"]["controller"]
         ticks = c["ticks"] - c["stale_measurement_ticks"]
         hz = ticks / (ticks + c["missed_deadlines"]) * 1e4 if ticks else 0.0

@@ -1,8 +1,9 @@
-"""The ``ehs`` command: offline simulation, the paper reproduction and configuration tools.
+"""The ``ehs`` command: simulation, the ROS stack, logs, operator actions, fault injection.
 
-PyPI's ROS 2 has no ``ros2`` CLI, so the project ships its own entry points. Every command takes
-``--params FILE`` (ROS 2 parameter files, repeatable) and ``--set section.key=value``
-(repeatable) and rejects invalid values before running, naming the key.
+PyPI's ROS 2 has no ``ros2`` CLI, so the project ships its own entry points. Every command that
+builds a configuration (simulate, up, reproduce, report, rerun, config) takes ``--params FILE``
+(ROS 2 parameter files, repeatable) and ``--set section.key=value`` (repeatable) and rejects
+invalid values before running, naming the key.
 """
 
 from __future__ import annotations
@@ -428,11 +429,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "up",
-        help="run plant, controller and trajectory as three ROS 2 processes",
-        description="Bring up the three nodes (found through the ament index, as ros2 run "
-        "does), run for --duration, stop them cleanly (also on Ctrl-C) and write the same "
-        "outputs as 'simulate' from what the nodes exchanged. DDS stays on this machine "
-        "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).",
+        help="run recorder, trajectory, controller and plant as ROS 2 processes",
+        description="Bring up the nodes (found through the ament index, as ros2 run does), arm "
+        "the plant, run for --duration, stop them cleanly (also on Ctrl-C) and write the same "
+        "outputs as 'simulate' from what the nodes exchanged, plus the recorder's run.mcap. "
+        "DDS stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).",
     )
     p.add_argument(
         "--mode",
