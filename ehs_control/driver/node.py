@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from ehs_control.core.errors import ConfigError
 from ehs_control.core.safety import DriverSafety
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
@@ -86,7 +87,9 @@ class ActuatorDriverNode:
         self.cfg = self.sections[section]
         self.mode = self.cfg.get("ros.clock_mode", "wall")
         if self.mode == "sim" and not self.lockstep_capable:
-            raise ValueError(f"{type(self).__name__} cannot run in lockstep (ros.clock_mode)")
+            raise ConfigError(
+                f"{section}.ros.clock_mode = 'sim': {type(self).__name__} cannot run in lockstep"
+            )
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
         self.safety = DriverSafety(self.cfg, self.period)

@@ -1,0 +1,1 @@
+"""Run logs: MCAP writing (rosbag2 layout), robust reading, runs from logs, replay, rerun."""

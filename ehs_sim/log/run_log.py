@@ -1,0 +1,349 @@
+"""A run as an MCAP log: what the offline engine writes and what every log tool reads back.
+
+A log holds the stack's topics (:data:`ehs_control.ros.contract.TOPICS`) in rosbag2's layout.
+``ehs simulate`` writes ``run.mcap`` with exactly the messages the ROS nodes would have
+exchanged in lockstep (same topics, types, stamps, layouts); the recorder node writes the same
+from the wire. :func:`result_from_log` turns either back into a
+:class:`ehs_sim.core.engine.RunResult`, so ``ehs report`` computes ``metrics.json`` and plots
+from a log alone:
+
+- the settings come from the latched ``/ehs/sim/config`` (plant, run), ``/ehs/controller/config``
+  and ``/ehs/reference/spec`` messages, under the user's ``--params``/``--set``;
+- the tick index of a message is its stamp minus the reference's start, in periods;
+- per tick: truth from ``/ehs/sim/truth`` (a log from hardware has none: the measured angle
+  stands in and the velocity is unknown), the measurement from ``/ehs/angle``, the voltage from
+  ``/ehs/driver/state`` (what the actuator side applied, where logged) or else
+  ``/ehs/pump_voltage`` (the command stamped with that sample in lockstep; otherwise the newest
+  command stamped at or before it), reference and estimates from ``/ehs/controller/state``
+  (exact in lockstep, held from the newest controller tick otherwise). Re-sent samples and
+  repeated answers (lockstep) are counted once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.core.laws import ESTIMATE_NAMES
+from ehs_control.core.model import active_torque
+from ehs_control.core.params import (
+    Config,
+    defaults,
+    read_param_file,
+    sections_from_text,
+    sections_to_text,
+    validate_value,
+)
+from ehs_control.core.reference import spec_from_text, spec_to_text
+from ehs_control.core.trajectories import trajectory_from_config
+from ehs_control.ros import wire
+from ehs_control.ros.contract import (
+    CONTROLLER_STATE_FIELDS,
+    DRIVER_STATE_FIELDS,
+    DRIVER_STATES,
+    JOINT_NAME,
+    PUMP_NAME,
+    TOPIC_ANGLE,
+    TOPIC_CLOCK,
+    TOPIC_COMMAND,
+    TOPIC_CONTROLLER_CONFIG,
+    TOPIC_CONTROLLER_STATE,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_DRIVER_STATE,
+    TOPIC_REFERENCE_PREVIEW,
+    TOPIC_REFERENCE_SPEC,
+    TOPIC_SIM_CONFIG,
+    TOPIC_TRUTH,
+    TOPICS,
+    TRUTH_FIELDS,
+    period_ns,
+)
+from ehs_sim.core.engine import RunResult
+from ehs_sim.core.plant import Plant
+from ehs_sim.log.bag import BagWriter, QosYaml
+from ehs_sim.log.reader import LogData
+
+__all__ = ["config_from_log", "result_from_log", "write_run_log"]
+
+#: Ticks encoded per batch by :func:`write_run_log` (progress granularity).
+_BATCH = 20000
+
+
+def write_run_log(
+    result: RunResult,
+    path: str | Path,
+    *,
+    chunk_size: int = 1 << 20,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, int]:
+    """Write ``result`` as the lockstep stack would have exchanged it; returns message counts.
+
+    Times are simulated time [ns], t = 0 at tick 0 (log time = publish time = the stamp of
+    the tick). ``/diagnostics`` is left out: no node ran.
+    """
+    from ehs_control.ros.messages import reference_preview
+
+    cfg = result.config
+    h_ns = period_ns(float(cfg["plant"]["period"]))
+    clock_every = int(cfg["plant"]["ros.clock_every"])
+    closed_loop = result.law != "open-loop"
+    traj = trajectory_from_config(cfg["trajectory"])
+    with BagWriter(path, chunk_size=chunk_size) as w:
+        for topic, (type_name, kind) in TOPICS.items():
+            if topic != TOPIC_DIAGNOSTICS:
+                w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+        w.add_metadata(
+            "ehs_run",
+            {"source": "ehs simulate", "law": result.law, "clock": "sim"},
+        )
+        w.write(TOPIC_REFERENCE_SPEC, 0, wire.encode_string(spec_to_text(cfg["trajectory"], 0)))
+        rate = float(cfg["trajectory"]["ros.preview_rate"])
+        w.write(TOPIC_REFERENCE_PREVIEW, 0, reference_preview(traj, 0, rate))
+        sim = {"plant": cfg["plant"], "run": cfg["run"]}
+        w.write(TOPIC_SIM_CONFIG, 0, wire.encode_string(sections_to_text(sim)))
+        if closed_loop:
+            text = sections_to_text({"controller": cfg["controller"]})
+            w.write(TOPIC_CONTROLLER_CONFIG, 0, wire.encode_string(text))
+
+        n = result.t.size
+        stamps = (np.arange(n, dtype=np.int64) * h_ns).tolist()
+        t_s = [s / 1e9 for s in stamps]  # the nodes' t field: stamp / 1e9
+        truth = np.column_stack([t_s, result.x, result.ct, result.tau_load]).astype("<f8")
+        state = np.column_stack(
+            [t_s, result.ref, result.y_meas, result.u, result.est]
+        ).astype("<f8")
+        armed = float(DRIVER_STATES.index("armed"))
+        driver = np.column_stack([t_s, result.u, result.u, np.full(n, armed)]).astype("<f8")
+        truth_enc = wire.Float64ArrayEncoder(TRUTH_FIELDS)
+        state_enc = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
+        driver_enc = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
+        angle = wire.JointValueCodec(JOINT_NAME, "position")
+        command = wire.JointValueCodec(PUMP_NAME, "effort")
+        y, u = result.y_meas.tolist(), result.u.tolist()
+        for k0 in range(0, n, _BATCH):
+            k1 = min(k0 + _BATCH, n)
+            truth_rows = [truth_enc.encode(r) for r in truth[k0:k1]]
+            state_rows = [state_enc.encode(r) for r in state[k0:k1]] if closed_loop else None
+            driver_rows = [driver_enc.encode(r) for r in driver[k0:k1]]
+            for k in range(k0, k1):
+                s = stamps[k]
+                if k % clock_every == 0:
+                    w.write(TOPIC_CLOCK, s, wire.encode_clock(s))
+                w.write(TOPIC_TRUTH, s, truth_rows[k - k0])
+                w.write(TOPIC_ANGLE, s, angle.encode(s, y[k]))
+                w.write(TOPIC_COMMAND, s, command.encode(s, u[k]))
+                w.write(TOPIC_DRIVER_STATE, s, driver_rows[k - k0])
+                if state_rows is not None:
+                    w.write(TOPIC_CONTROLLER_STATE, s, state_rows[k - k0])
+            if progress is not None:
+                progress(k1, n)
+        return w.counts()
+
+
+def _latest_text(data: LogData, topic: str) -> str | None:
+    msgs = data.messages.get(topic)
+    if not msgs:
+        return None
+    try:
+        return wire.decode_string(msgs[-1].data)
+    except wire.WireError as err:
+        data.problems.append(f"{topic}: undecodable ({err}); ignored")
+        return None
+
+
+def config_from_log(
+    data: LogData, params: Sequence[str | Path] = (), overrides: Sequence[str] = ()
+) -> Config:
+    """Defaults, then the settings the log carries, then ``params`` files and ``overrides``."""
+    values = defaults().as_dict()
+    for topic in (TOPIC_SIM_CONFIG, TOPIC_CONTROLLER_CONFIG):
+        text = _latest_text(data, topic)
+        if text is None:
+            continue
+        try:
+            for section, flat in sections_from_text(text).items():
+                values[section].update(flat)
+        except ConfigError as err:
+            data.problems.append(f"{topic}: {err}; the defaults stand in")
+    text = _latest_text(data, TOPIC_REFERENCE_SPEC)
+    if text is not None:
+        try:
+            values["trajectory"].update(spec_from_text(text).section)
+        except EhsError as err:
+            data.problems.append(f"{TOPIC_REFERENCE_SPEC}: {err}; the defaults stand in")
+    for path in params:
+        for section, flat in read_param_file(path).items():
+            for name, raw in flat.items():
+                values[section][name] = validate_value(section, name, raw)
+    return Config(values).replace(list(overrides))
+
+
+def _joint_values(data: LogData, topic: str, codec: wire.JointValueCodec) -> dict[int, float]:
+    """stamp -> value (a repeated stamp keeps its last value); undecodable ones are counted."""
+    out: dict[int, float] = {}
+    bad = 0
+    for m in data.messages.get(topic, ()):
+        try:
+            stamp, value = codec.decode(m.data)
+        except wire.WireError:
+            bad += 1
+            continue
+        out[stamp] = value
+    if bad:
+        data.problems.append(f"{topic}: {bad} undecodable messages skipped")
+    return out
+
+
+def _array_rows(data: LogData, topic: str, fields: Sequence[str]) -> np.ndarray:
+    """(N, len(fields)) rows of a Float64MultiArray topic; rows of another layout are skipped."""
+    rows = []
+    bad = 0
+    for m in data.messages.get(topic, ()):
+        try:
+            names, values = wire.decode_float64_array(m.data)
+        except wire.WireError:
+            bad += 1
+            continue
+        if values.size != len(fields) or (names and names != tuple(fields)):
+            bad += 1
+            continue
+        rows.append(values)
+    if bad:
+        data.problems.append(f"{topic}: {bad} messages of another layout skipped")
+    return np.array(rows) if rows else np.zeros((0, len(fields)))
+
+
+def _ticks(stamps_ns: np.ndarray, origin_ns: int, h_ns: int) -> np.ndarray:
+    """Tick index of each stamp (nearest period; stamps in float seconds carry ~0.2 us error)."""
+    return np.rint((stamps_ns - origin_ns) / h_ns).astype(np.int64)
+
+
+def _hold(keys: np.ndarray, values: np.ndarray, at: np.ndarray, exact: bool) -> np.ndarray:
+    """``values`` (rows keyed by sorted ``keys``) at ``at``: equal key, or the newest at or before
+    (zero-order hold) unless ``exact``; NaN where there is none."""
+    shape = (at.size, *values.shape[1:])
+    out = np.full(shape, np.nan)
+    if keys.size == 0:
+        return out
+    j = np.searchsorted(keys, at, side="right") - 1
+    ok = j >= 0
+    if exact:
+        ok &= keys[np.clip(j, 0, None)] == at
+    out[ok] = values[j[ok]]
+    return out
+
+
+def _clock_of(data: LogData, cfg: Config) -> str:
+    """``sim`` (lockstep: every sample answered by a command with its stamp) or ``wall``."""
+    clock = data.metadata.get("ehs_run", {}).get("clock")
+    if clock in ("sim", "wall"):
+        return clock
+    for topic, section in ((TOPIC_SIM_CONFIG, "plant"), (TOPIC_CONTROLLER_CONFIG, "controller")):
+        if data.messages.get(topic):
+            return str(cfg[section]["ros.clock_mode"])
+    return "wall"
+
+
+def result_from_log(
+    data: LogData, params: Sequence[str | Path] = (), overrides: Sequence[str] = ()
+) -> tuple[RunResult, dict[str, Any]]:
+    """The run a log describes, and what was found on the way (counts, gaps, problems)."""
+    cfg = config_from_log(data, params, overrides)
+    plant = Plant(cfg["plant"])
+    h_ns = period_ns(plant.period)
+    spec_text = _latest_text(data, TOPIC_REFERENCE_SPEC)
+    spec = None
+    if spec_text is not None:
+        try:
+            spec = spec_from_text(spec_text)
+        except EhsError:
+            spec = None  # reported by config_from_log
+    angles = _joint_values(data, TOPIC_ANGLE, wire.JointValueCodec(JOINT_NAME, "position"))
+    commands = _joint_values(data, TOPIC_COMMAND, wire.JointValueCodec(PUMP_NAME, "effort"))
+    if not angles:
+        raise EhsError(f"{data.path}: no {TOPIC_ANGLE} message: nothing to report on")
+    origin = spec.start_ns if spec is not None else min(angles)
+    a_stamps = np.array(sorted(angles), dtype=np.int64)
+    a_ticks = _ticks(a_stamps, origin, h_ns)
+    truth = _array_rows(data, TOPIC_TRUTH, TRUTH_FIELDS)
+    state = _array_rows(data, TOPIC_CONTROLLER_STATE, CONTROLLER_STATE_FIELDS)
+    lockstep = _clock_of(data, cfg) == "sim"
+
+    # the time base: every tick the plant reported, else every measured tick
+    if truth.size:
+        t_ticks, order = np.unique(_ticks(truth[:, 0] * 1e9, origin, h_ns), return_index=True)
+        truth = truth[order]
+        base = t_ticks
+    else:
+        base = np.unique(a_ticks)
+    base = base[base >= 0]
+    n = base.size
+    y_meas = _hold(a_ticks, np.array([angles[s] for s in a_stamps.tolist()]), base, True)
+    c_stamps = np.array(sorted(commands), dtype=np.int64)
+    c_ticks = _ticks(c_stamps, origin, h_ns) if c_stamps.size else c_stamps
+    c_values = np.array([commands[s] for s in c_stamps.tolist()])
+    u = _hold(c_ticks, c_values, base, lockstep)
+    applied = _array_rows(data, TOPIC_DRIVER_STATE, DRIVER_STATE_FIELDS)
+    if applied.size:  # what the actuator side applied (limits, disarmed) beats what was sent
+        d_ticks, order = np.unique(_ticks(applied[:, 0] * 1e9, origin, h_ns), return_index=True)
+        held = _hold(d_ticks, applied[order, 2], base, True)
+        u = np.where(np.isfinite(held), held, u)
+    if truth.size:
+        x = _hold(t_ticks, truth[:, 1:5], base, True)
+        ct, tau = _hold(t_ticks, truth[:, 5], base, True), _hold(t_ticks, truth[:, 6], base, True)
+    else:
+        x = np.full((n, 4), np.nan)
+        x[:, 0] = y_meas  # hardware: the measurement is the best angle there is
+        ct = tau = np.full(n, np.nan)
+    traj = spec.trajectory if spec is not None else trajectory_from_config(cfg["trajectory"])
+    ref = traj.sample(base * plant.period)
+    est = np.full((n, len(ESTIMATE_NAMES)), np.nan)
+    s_ticks = np.zeros(0, dtype=np.int64)
+    if state.size:
+        s_ticks, order = np.unique(_ticks(state[:, 0] * 1e9, origin, h_ns), return_index=True)
+        state = state[order]
+        held = _hold(s_ticks, state[:, 1:], base, lockstep)
+        have = np.isfinite(held[:, 0])
+        ref[have] = held[have, :4]
+        est = held[:, 6:]
+    duration = float(cfg["run"]["duration"])
+    expected = int(round(duration / plant.period)) + 1
+    info: dict[str, Any] = {
+        "log": str(data.path),
+        "complete_file": data.complete,
+        "messages": data.counts(),
+        "ticks": int(n),
+        "expected_ticks": expected,
+        "clock": "sim" if lockstep else "wall",
+        "ticks_without_angle": int(np.sum(~np.isin(base, a_ticks))),
+        "ticks_without_command": int(np.sum(~np.isin(base, c_ticks))),
+        "ticks_without_controller_state": int(np.sum(~np.isin(base, s_ticks)))
+        if state.size
+        else int(n),
+        "repeated_angle_samples": int(data.count(TOPIC_ANGLE) - a_stamps.size),
+        "problems": data.problems,
+    }
+    law = cfg["controller"]["law"] if data.messages.get(TOPIC_CONTROLLER_CONFIG) else None
+    law = law or data.metadata.get("ehs_run", {}).get("law") or "unknown"
+    result = RunResult(
+        law=law,
+        trajectory=traj.describe() | {"kind": cfg["trajectory"]["kind"]},
+        t=base * plant.period,
+        x=x,
+        y_meas=y_meas,
+        ref=ref,
+        u=u,
+        est=est,
+        ct=ct,
+        tau_load=tau,
+        x3=active_torque(x[:, 2], x[:, 3], plant.pp),
+        windows=plant.scenario.windows(duration, cfg["run"]["metrics.transient"]),
+        config=cfg,
+    )
+    if n < expected:
+        result.stopped_early = f"the log holds {n} of the run's {expected} ticks"
+    return result, info
