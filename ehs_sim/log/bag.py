@@ -228,9 +228,7 @@ class BagWriter:
             ],
             "compression_format": "",
             "compression_mode": "",
-            "files": [
-                {"path": self.path.name, **start, **span, "message_count": self._sequence}
-            ],
+            "files": [{"path": self.path.name, **start, **span, "message_count": self._sequence}],
             "custom_data": None,
             "ros_distro": "jazzy",
         }

@@ -15,7 +15,15 @@ from typing import Any
 
 from ehs_control.core.errors import EhsError
 
-__all__ = ["LogData", "LogError", "LogMessage", "describe_problems", "iter_log", "qos_of", "read_log"]
+__all__ = [
+    "LogData",
+    "LogError",
+    "LogMessage",
+    "describe_problems",
+    "iter_log",
+    "qos_of",
+    "read_log",
+]
 
 
 class LogError(EhsError):

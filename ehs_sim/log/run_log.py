@@ -113,9 +113,9 @@ def write_run_log(
         stamps = (np.arange(n, dtype=np.int64) * h_ns).tolist()
         t_s = [s / 1e9 for s in stamps]  # the nodes' t field: stamp / 1e9
         truth = np.column_stack([t_s, result.x, result.ct, result.tau_load]).astype("<f8")
-        state = np.column_stack(
-            [t_s, result.ref, result.y_meas, result.u, result.est]
-        ).astype("<f8")
+        state = np.column_stack([t_s, result.ref, result.y_meas, result.u, result.est]).astype(
+            "<f8"
+        )
         armed = float(DRIVER_STATES.index("armed"))
         driver = np.column_stack([t_s, result.u, result.u, np.full(n, armed)]).astype("<f8")
         truth_enc = wire.Float64ArrayEncoder(TRUTH_FIELDS)
