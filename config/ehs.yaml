@@ -47,7 +47,7 @@ plant:
     safety:
       voltage_limit: .inf                    # actuator side: |u| above this is clamped (.inf = off, as in the paper) [V] (0, inf)
       slew_limit: .inf                       # actuator side: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
-      command_timeout: 0.1                   # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
+      command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
     inject:
       kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'silence'
@@ -112,7 +112,7 @@ controller:
       slew_limit: .inf                       # controller node: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
       angle_limit: 1.2                       # controller node: a measured |angle| above this is invalid (as is a non-finite one) [rad] (0, inf)
       hold_ticks: 10                         # controller node: invalid samples replaced by the last valid one this many ticks, then fault [0, inf)
-      measurement_timeout: 0.1               # controller node (wall): newest angle older than this -> fault [s] (0, inf)
+      measurement_timeout: 0.25              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
       reference_timeout: 0.5                 # controller node: no reference spec (heartbeat) for this long -> fault [s] (0, inf)
       saturation_time: 0.5                   # controller node: command pinned at safety.voltage_limit this long -> fault [s] (0, inf)
 trajectory:

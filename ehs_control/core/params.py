@@ -162,7 +162,7 @@ DRIVER_SAFETY: list[Param] = [
     *_limits("actuator side"),
     Param(
         "safety.command_timeout",
-        0.1,
+        0.25,
         "actuator side: no new command for this long (wall clock; lockstep: the controller "
         "gone this long) -> 0 V and disarm",
         "s",
@@ -200,7 +200,7 @@ CONTROLLER_SAFETY: list[Param] = [
     ),
     Param(
         "safety.measurement_timeout",
-        0.1,
+        0.25,
         "controller node (wall): newest angle older than this -> fault",
         "s",
         0.0,
@@ -805,12 +805,17 @@ def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def load_config(paths: Sequence[str | Path] = (), overrides: Iterable[str] = ()) -> Config:
-    """Defaults, then each parameter file in order, then ``section.key=value`` overrides.
+def load_config(
+    paths: Sequence[str | Path] = (),
+    overrides: Iterable[str] = (),
+    base: Config | None = None,
+) -> Config:
+    """Defaults (or ``base``), then each parameter file in order, then ``section.key=value``
+    overrides.
 
     Raises :class:`ConfigError` naming the first offending key; nothing is half-applied.
     """
-    values = defaults().as_dict()
+    values = (base or defaults()).as_dict()
     for path in paths:
         for section, flat in read_param_file(path).items():
             for name, raw in flat.items():

@@ -33,10 +33,9 @@ from ehs_control.core.model import active_torque
 from ehs_control.core.params import (
     Config,
     defaults,
-    read_param_file,
+    load_config,
     sections_from_text,
     sections_to_text,
-    validate_value,
 )
 from ehs_control.core.reference import spec_from_text, spec_to_text
 from ehs_control.core.trajectories import trajectory_from_config
@@ -175,11 +174,7 @@ def config_from_log(
             values["trajectory"].update(spec_from_text(text).section)
         except EhsError as err:
             data.problems.append(f"{TOPIC_REFERENCE_SPEC}: {err}; the defaults stand in")
-    for path in params:
-        for section, flat in read_param_file(path).items():
-            for name, raw in flat.items():
-                values[section][name] = validate_value(section, name, raw)
-    return Config(values).replace(list(overrides))
+    return load_config(params, overrides, base=Config(values))
 
 
 def _joint_values(data: LogData, topic: str, codec: wire.JointValueCodec) -> dict[int, float]:

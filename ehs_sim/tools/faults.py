@@ -594,10 +594,10 @@ CASES: tuple[FaultCase, ...] = (
         check=check_plant_restart,
     ),
     FaultCase(
-        "angle stream silent 200 ms",
+        "angle stream silent 500 ms",
         "wall",
         f"controller fault after safety.measurement_timeout ({_ms(MEAS_TIMEOUT)}), 0 V",
-        (*_inject("silence", 1.0, 2000), "controller.law=pid"),
+        (*_inject("silence", 1.0, 5000), "controller.law=pid"),
         duration=2.0,
         check=check_silence,
     ),

@@ -174,3 +174,16 @@ def test_a_corrupt_chunk_and_a_non_mcap_file_give_clear_errors(run_and_log, tmp_
         assert "is not an MCAP file" in done.stderr and "Traceback" not in done.stderr
     done = _ehs("info", str(tmp_path / "missing.mcap"))
     assert done.returncode == 2 and "cannot open" in done.stderr
+
+
+def test_the_user_overrides_what_the_log_says(run_and_log, tmp_path: Path) -> None:
+    _, path, _ = run_and_log
+    data = read_log(path)
+    run, _ = result_from_log(data)
+    assert run.config["plant"]["noise.seed"] == 3  # from the log, not the default 0
+    params = tmp_path / "p.yaml"
+    params.write_text("run:\n  ros__parameters:\n    metrics:\n      transient: 0.25\n")
+    over, _ = result_from_log(data, [params], ["controller.pid.kp=5.0"])
+    assert over.config["run"]["metrics.transient"] == 0.25
+    assert over.windows["S1"][0] == 0.25 and over.windows != run.windows
+    assert over.config["controller"]["pid.kp"] == 5.0 and over.config["plant"]["noise.seed"] == 3
