@@ -10,8 +10,8 @@ A driver node subclasses :class:`ActuatorDriverNode` and implements the hardware
 - :meth:`~ActuatorDriverNode.health` -- extra values for ``/diagnostics``.
 
 It inherits the contract (``/ehs/angle`` out, ``/ehs/pump_voltage`` in, ``/ehs/driver/state``,
-``/diagnostics``), the wall-clock deadline loop at ``period``, arming (``~/arm``,
-``~/disarm``: std_srvs/Trigger; the node starts disarmed), the e-stop (``/ehs/estop``,
+``/ehs/driver/armed``, ``/diagnostics``), the wall-clock deadline loop at ``period``, arming
+(``~/arm``, ``~/disarm``: std_srvs/Trigger; the node starts disarmed), the e-stop (``/ehs/estop``,
 std_msgs/Bool, latched: true disarms at once from any state and blocks arming until false), the
 command watchdog (``safety.command_timeout``), NaN rejection, voltage and slew limits, the
 second-publisher check on the command topic, run-time validated ``safety.*`` parameters and the
@@ -41,6 +41,7 @@ from ehs_control.ros.contract import (
     TOPIC_ANGLE,
     TOPIC_COMMAND,
     TOPIC_DIAGNOSTICS,
+    TOPIC_DRIVER_ARMED,
     TOPIC_DRIVER_STATE,
     TOPIC_ESTOP,
     latched_qos,
@@ -99,6 +100,9 @@ class ActuatorDriverNode:
         self.pub_angle = node.create_publisher(JointState, TOPIC_ANGLE, qos)
         self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_DRIVER_STATE, qos)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.pub_armed = node.create_publisher(Bool, TOPIC_DRIVER_ARMED, latched_qos())
+        self.pub_armed.publish(Bool(data=False))
+        self._Bool = Bool
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.sub_cmd = node.create_subscription(JointState, TOPIC_COMMAND, _noop, qos, raw=True)
@@ -217,6 +221,7 @@ class ActuatorDriverNode:
         if armed != self.powered:
             self.powered = armed
             self.enable() if armed else self.disable()
+            self.pub_armed.publish(self._Bool(data=armed))  # the controller restarts its law
         state = self.safety.state
         if state != self.last_state:
             reason = f" ({self.safety.disarm_reason})" if self.safety.disarm_reason else ""

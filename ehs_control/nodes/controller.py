@@ -47,6 +47,7 @@ from ehs_control.ros.contract import (
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_CONTROLLER_STATE,
     TOPIC_DIAGNOSTICS,
+    TOPIC_DRIVER_ARMED,
     TOPIC_REFERENCE_SPEC,
     TOPIC_TRUTH,
     TRUTH_FIELDS,
@@ -73,7 +74,7 @@ class ControllerNode:
     def __init__(self, node: Any, args: Sequence[str]) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray, String
+        from std_msgs.msg import Bool, Float64MultiArray, String
 
         self.node = node
         self.log = node.get_logger()
@@ -105,6 +106,11 @@ class ControllerNode:
         )
         self.sub_spec = node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos())
         self.loop.add(self.sub_spec, self.on_spec)
+        self.driver_armed: bool | None = None
+        self.loop.add(
+            node.create_subscription(Bool, TOPIC_DRIVER_ARMED, _noop, latched_qos()),
+            self.on_driver_armed,
+        )
         if self.needs_truth:
             self.loop.add(
                 node.create_subscription(Float64MultiArray, TOPIC_TRUTH, _noop, qos, raw=True),
@@ -130,6 +136,7 @@ class ControllerNode:
             "held_for_recorders": 0,
             "faulted_ticks": 0,
             "resets": 0,
+            "law_restarts_on_arming": 0,
         }
         self.safety = ControllerSafety(self.cfg, self.period)
         self.announced = None
@@ -180,6 +187,21 @@ class ControllerNode:
             self.controller = controller
         self.spec, self.sampler, self.spec_text = spec, sampler, msg.data
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
+
+    def on_driver_armed(self, msg: Any) -> None:
+        """The actuator side (re)armed: restart the law from the next sample (bumpless: while
+        disarmed its integrators and observers ran against a pump that did not follow)."""
+        armed = bool(msg.data)
+        stepped = self.controller is not None and self.counters["ticks"] > 0
+        if armed and self.driver_armed is False and stepped:
+            self.controller.reset()
+            self.safety.guard.reset()
+            self.safety.limiter.reset()
+            self.safety.saturation.reset()
+            self.safety.defined = None
+            self.counters["law_restarts_on_arming"] += 1
+            self.log.info("the actuator side re-armed: law restarted from the next sample")
+        self.driver_armed = armed
 
     def on_truth(self, data: bytes) -> None:
         _, values = wire.decode_float64_array(data)

@@ -20,6 +20,7 @@ topic                     type                             content
 /ehs/sim/config           std_msgs/msg/String              YAML: the plant and run sections (sim)
 /ehs/driver/state         std_msgs/msg/Float64MultiArray   DRIVER_STATE_FIELDS: what the actuator
                                                            side received and applied
+/ehs/driver/armed         std_msgs/msg/Bool                the actuator side follows (latched)
 /ehs/estop                std_msgs/msg/Bool                true = stop now (latched), false = off
 /diagnostics              diagnostic_msgs/DiagnosticArray  1 Hz health and timing
 /clock                    rosgraph_msgs/msg/Clock          lockstep mode only
@@ -42,6 +43,7 @@ TOPIC_REFERENCE_PREVIEW = "/ehs/reference/preview"
 TOPIC_CONTROLLER_CONFIG = "/ehs/controller/config"
 TOPIC_SIM_CONFIG = "/ehs/sim/config"
 TOPIC_DRIVER_STATE = "/ehs/driver/state"
+TOPIC_DRIVER_ARMED = "/ehs/driver/armed"
 TOPIC_ESTOP = "/ehs/estop"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
@@ -59,6 +61,7 @@ TOPICS: dict[str, tuple[str, str]] = {
     TOPIC_CONTROLLER_CONFIG: ("std_msgs/msg/String", "latched"),
     TOPIC_SIM_CONFIG: ("std_msgs/msg/String", "latched"),
     TOPIC_DRIVER_STATE: ("std_msgs/msg/Float64MultiArray", "stream"),
+    TOPIC_DRIVER_ARMED: ("std_msgs/msg/Bool", "latched"),
     TOPIC_ESTOP: ("std_msgs/msg/Bool", "latched"),
     TOPIC_DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
     TOPIC_CLOCK: ("rosgraph_msgs/msg/Clock", "reliable"),

@@ -97,6 +97,7 @@ def replay(
 
     from ehs_control.ros.loop import low_timer_slack
     from ehs_control.ros.messages import message_class
+    from ehs_sim.tools.ops import LEAN_NODE
 
     if not rate > 0:
         raise EhsError(f"--rate must be > 0, got {rate}")
@@ -104,7 +105,7 @@ def replay(
     low_timer_slack()
     stats = ReplayStats()
     rclpy.init(args=None)
-    node = rclpy.create_node("ehs_replay")
+    node = rclpy.create_node("ehs_replay", **LEAN_NODE)
     pubs: dict[str, Any] = {}
     started = time.monotonic()
     try:

@@ -30,7 +30,7 @@ from ehs_control.core.errors import EhsError
 from ehs_control.core.params import defaults, load_config
 from ehs_control.ros.contract import DRIVER_STATES
 from ehs_control.ros.record import load_record
-from ehs_sim.tools.ops import call_trigger, publish_estop
+from ehs_sim.tools.ops import LEAN_NODE, call_trigger, publish_estop
 from ehs_sim.tools.up import ament_env, launch, node_settings, stop_nodes
 
 __all__ = ["CASES", "FaultCase", "Outcome", "run_suite"]
@@ -349,7 +349,7 @@ def act_second_publisher(run: FaultRun) -> None:
     _after_start(run)
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("intruder", context=context)
+    node = rclpy.create_node("intruder", context=context, **LEAN_NODE)
     try:
         run.mark("intruder")
         pub = node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
@@ -389,13 +389,42 @@ def act_freeze_controller(run: FaultRun) -> None:
     run.signal("controller", signal.SIGSTOP)
     time.sleep(0.5)
     run.signal("controller", signal.SIGCONT)
-    time.sleep(1.0)  # it may latch a stale-angle fault of its own while DDS catches up
+    # it latches a stale-angle fault of its own, and DDS takes a while to deliver to a process
+    # that was stopped (faults of 300-500 ms old angles seen up to 1 s after SIGCONT)
+    time.sleep(3.0)
     ok, message = call_trigger("/controller/reset", timeout=10)
     run.notes.append(f"controller reset: {message}")
     time.sleep(0.2)
     run.mark("rearmed")
     ok, message = run.arm(timeout=10)
     run.notes.append(f"re-armed: {message}")
+
+
+def act_disarm_rearm(run: FaultRun) -> None:
+    _after_start(run)
+    run.mark("disarm")
+    ok, message = call_trigger("/plant/disarm", timeout=10)
+    run.notes.append(f"disarmed: {message}")
+    time.sleep(1.0)
+    run.mark("rearmed")
+    ok, message = run.arm(timeout=10)
+    run.notes.append(f"re-armed: {message}")
+
+
+def check_rearm_restarts_law(run: FaultRun) -> Outcome:
+    p = run.plant()
+    meta = load_record(run.out / "controller.npz")[1]
+    restarts = int(meta.get("counters", {}).get("law_restarts_on_arming", 0))
+    bad = unsafe(p)
+    gap = (p["wall_ns"] > run.marks["disarm"]) & (p["wall_ns"] < run.marks["rearmed"])
+    if not np.any(p["state"][gap] != ARMED):
+        bad.append("never disarmed")
+    if not np.any((p["wall_ns"] > run.marks["rearmed"]) & (p["u"] != 0.0)):
+        bad.append("did not follow after re-arming")
+    if restarts < 1:
+        bad.append("the controller did not restart its law at re-arming")
+    detail = "; ".join(bad) or "0 V while disarmed, follows again, no unsafe command"
+    return Outcome(f"law restarted {restarts} time(s) at re-arming", not bad, detail)
 
 
 def act_kill_trajectory(run: FaultRun) -> None:
@@ -457,7 +486,7 @@ def bad_parameter_at_run_time(out: Path, env: dict[str, str]) -> Outcome:
         )
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("param_probe", context=context)
+    node = rclpy.create_node("param_probe", context=context, **LEAN_NODE)
     try:
         set_c = node.create_client(SetParametersAtomically, "/controller/set_parameters_atomically")
         get_c = node.create_client(GetParameters, "/controller/get_parameters")
@@ -615,9 +644,18 @@ CASES: tuple[FaultCase, ...] = (
         f"0 V after safety.command_timeout ({_ms(CMD_TIMEOUT)}); moves again only after "
         "the controller's ~/reset and re-arming",
         ("controller.law=pid",),
-        duration=6.0,
+        duration=9.0,
         action=act_freeze_controller,
         check=check_controller_gone,
+    ),
+    FaultCase(
+        "disarmed 1 s, re-armed",
+        "wall",
+        "0 V while disarmed; the controller restarts its law at re-arming (no wind-up)",
+        ("controller.law=pid",),
+        duration=4.0,
+        action=act_disarm_rearm,
+        check=check_rearm_restarts_law,
     ),
     FaultCase(
         "invalid parameter at start",

@@ -14,7 +14,12 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 from ehs_control.ros.contract import TOPIC_ESTOP, latched_qos
 
-__all__ = ["call_trigger", "publish_estop"]
+__all__ = ["LEAN_NODE", "call_trigger", "publish_estop"]
+
+#: Options of the short-lived tool nodes: no parameter services, no /rosout. Each endpoint of a
+#: new participant has to be matched by every running node; measured here, a full rclpy node
+#: joining stalled both 10 kHz Python loops by up to 250 ms.
+LEAN_NODE = {"start_parameter_services": False, "enable_rosout": False}
 
 
 def _context() -> tuple[Any, Any]:
@@ -26,7 +31,7 @@ def _context() -> tuple[Any, Any]:
     os.environ.update(ament_env())  # loopback, the stack's DDS profile (before rclpy.init)
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"ehs_ops_{os.getpid()}", context=context)
+    node = rclpy.create_node(f"ehs_ops_{os.getpid()}", context=context, **LEAN_NODE)
     return context, node
 
 

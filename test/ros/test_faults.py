@@ -14,7 +14,7 @@ from ehs_sim.tools.faults import CASES, run_suite, table  # noqa: E402
 def test_every_injected_fault_gets_its_safe_reaction(ros_env, tmp_path: Path) -> None:
     rows = run_suite(tmp_path, CASES)
     print("\n" + table(rows))
-    assert len(rows) == len(CASES) >= 15
+    assert len(rows) == len(CASES) >= 16
     failed = [f"{r['fault']} ({r['mode']}): {r['measured']}; {r['detail']}" for r in rows
               if not r["passed"]]  # fmt: skip
     assert not failed, "\n".join(failed)
