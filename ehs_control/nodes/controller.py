@@ -106,7 +106,7 @@ class ControllerNode:
         )
         self.sub_spec = node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos())
         self.loop.add(self.sub_spec, self.on_spec)
-        self.driver_armed: bool | None = None
+        self.ticks_at_disarm: int | None = None  # law ticks when the driver said "disarmed"
         self.loop.add(
             node.create_subscription(Bool, TOPIC_DRIVER_ARMED, _noop, latched_qos()),
             self.on_driver_armed,
@@ -189,11 +189,18 @@ class ControllerNode:
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
 
     def on_driver_armed(self, msg: Any) -> None:
-        """The actuator side (re)armed: restart the law from the next sample (bumpless: while
-        disarmed its integrators and observers ran against a pump that did not follow)."""
+        """Wall clock: the actuator side re-armed after a disarm during the run. Restart the law
+        from the next sample (bumpless: while disarmed its integrators and observers ran against
+        a pump that did not follow). Lockstep needs none of it: time holds while disarmed."""
         armed = bool(msg.data)
-        stepped = self.controller is not None and self.counters["ticks"] > 0
-        if armed and self.driver_armed is False and stepped:
+        if not armed:
+            self.ticks_at_disarm = self.counters["ticks"]
+            return
+        ran_disarmed = self.ticks_at_disarm is not None and self.counters["ticks"] > (
+            self.ticks_at_disarm
+        )
+        self.ticks_at_disarm = None
+        if ran_disarmed and self.mode == "wall" and self.controller is not None:
             self.controller.reset()
             self.safety.guard.reset()
             self.safety.limiter.reset()
@@ -201,7 +208,6 @@ class ControllerNode:
             self.safety.defined = None
             self.counters["law_restarts_on_arming"] += 1
             self.log.info("the actuator side re-armed: law restarted from the next sample")
-        self.driver_armed = armed
 
     def on_truth(self, data: bytes) -> None:
         _, values = wire.decode_float64_array(data)
