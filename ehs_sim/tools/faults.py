@@ -30,7 +30,7 @@ from ehs_control.core.errors import EhsError
 from ehs_control.core.params import defaults, load_config
 from ehs_control.ros.contract import DRIVER_STATES
 from ehs_control.ros.record import load_record
-from ehs_sim.tools.ops import LEAN_NODE, call_trigger, publish_estop
+from ehs_sim.tools.ops import LEAN_NODE, Operator
 from ehs_sim.tools.up import ament_env, launch, node_settings, stop_nodes
 
 __all__ = ["CASES", "FaultCase", "Outcome", "run_suite"]
@@ -64,6 +64,11 @@ class FaultRun:
     notes: list[str] = field(default_factory=list)
     #: system time [ns] of the plant's tick 0 (wall mode), or of arming (lockstep)
     start_ns: int = 0
+    #: the operator's node, joined before the nodes start (joining mid-run stalls them)
+    operator: Operator | None = None
+
+    def trigger(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
+        return self.operator.trigger(service, timeout)
 
     def mark(self, label: str) -> None:
         self.marks[label] = time.time_ns()
@@ -113,7 +118,7 @@ class FaultRun:
         self.procs[name].send_signal(sig)
 
     def arm(self, timeout: float = 60.0) -> tuple[bool, str]:
-        return call_trigger("/plant/arm", timeout=timeout)
+        return self.trigger("/plant/arm", timeout=timeout)
 
     def plant(self, name: str = "plant") -> dict[str, np.ndarray]:
         return load_record(self.out / f"{name}.npz")[0]
@@ -334,7 +339,7 @@ def _after_start(run: FaultRun, seconds: float = 1.0) -> None:
 
 def act_estop(run: FaultRun) -> None:
     _after_start(run)
-    _, run.marks["estop"] = publish_estop(True)
+    _, run.marks["estop"] = run.operator.estop(True)
     ok, message = run.arm(timeout=10)
     run.notes.append(("arming refused: " if not ok else "ARMED despite e-stop: ") + message)
 
@@ -392,7 +397,7 @@ def act_freeze_controller(run: FaultRun) -> None:
     # it latches a stale-angle fault of its own, and DDS takes a while to deliver to a process
     # that was stopped (faults of 300-500 ms old angles seen up to 1 s after SIGCONT)
     time.sleep(3.0)
-    ok, message = call_trigger("/controller/reset", timeout=10)
+    ok, message = run.trigger("/controller/reset")
     run.notes.append(f"controller reset: {message}")
     time.sleep(0.2)
     run.mark("rearmed")
@@ -403,7 +408,7 @@ def act_freeze_controller(run: FaultRun) -> None:
 def act_disarm_rearm(run: FaultRun) -> None:
     _after_start(run)
     run.mark("disarm")
-    ok, message = call_trigger("/plant/disarm", timeout=10)
+    ok, message = run.trigger("/plant/disarm")
     run.notes.append(f"disarmed: {message}")
     time.sleep(1.0)
     run.mark("rearmed")
@@ -443,7 +448,7 @@ def act_restart_plant(run: FaultRun) -> None:
     run.notes.append(f"restarted plant armed: {message}")
     run.wait_progress("plant2", 500, 30.0)  # it runs, answered with 0 V
     run.mark("reset")
-    ok, message = call_trigger("/controller/reset", timeout=10)
+    ok, message = run.trigger("/controller/reset")
     run.notes.append(f"controller reset: {message}")
 
 
@@ -685,6 +690,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
     run = FaultRun(case, out, env, out / "params.yaml")
     run.params.write_text(cfg.to_ros_yaml())
     error = None
+    run.operator = Operator()
     try:
         run.start("trajectory", "ehs_control", "trajectory")
         run.start("controller", "ehs_control", "ofnbsmc")
@@ -712,6 +718,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         while run.procs["plant"].poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
     finally:
+        run.operator.close()
         stop_nodes({**{f"old{i}": p for i, p in enumerate(run.retired)}, **run.procs})
         _shm_clean()  # the cases SIGKILL nodes: their shared-memory segments stay behind
     if error is not None:

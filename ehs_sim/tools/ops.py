@@ -14,69 +14,100 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 from ehs_control.ros.contract import TOPIC_ESTOP, latched_qos
 
-__all__ = ["LEAN_NODE", "call_trigger", "publish_estop"]
+__all__ = ["LEAN_NODE", "Operator", "call_trigger", "publish_estop"]
 
 #: Options of the short-lived tool nodes: no parameter services, no /rosout. Each endpoint of a
 #: new participant has to be matched by every running node; measured here, a full rclpy node
 #: joining stalled both 10 kHz Python loops by up to 250 ms.
 LEAN_NODE = {"start_parameter_services": False, "enable_rosout": False}
+#: A Trigger request unanswered this long is sent again [s].
+RETRY_S = 2.0
 
 
-def _context() -> tuple[Any, Any]:
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
+class Operator:
+    """One lean tool node for a series of operator actions (services, e-stop).
 
-    from ehs_sim.tools.up import ament_env
+    Joining the graph is what costs the running nodes (see ``LEAN_NODE``): a script that acts
+    during a run creates one Operator before the run and reuses it. Close it when done.
+    """
 
-    os.environ.update(ament_env())  # loopback, the stack's DDS profile (before rclpy.init)
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"ehs_ops_{os.getpid()}", context=context, **LEAN_NODE)
-    return context, node
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        from ehs_sim.tools.up import ament_env
+
+        os.environ.update(ament_env())  # loopback, the stack's DDS profile (before rclpy.init)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(f"ehs_ops_{os.getpid()}", context=self.context, **LEAN_NODE)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.estop_pub: Any = None
+
+    def trigger(self, service: str, timeout: float = 30.0) -> tuple[bool, str]:
+        """Call a std_srvs/Trigger service; (success, message). EhsError if it never answers."""
+        from std_srvs.srv import Trigger
+
+        # a client per call: one made for a server that has since restarted waits for ever
+        client = self.node.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise EhsError(f"service {service} did not appear within {timeout:g} s")
+            deadline = time.monotonic() + timeout
+            while True:
+                # a request sent before the server's reply writer has matched us is lost (DDS
+                # discovery is not atomic), so ask again; Trigger services here are idempotent
+                future = client.call_async(Trigger.Request())
+                wait = min(RETRY_S, deadline - time.monotonic())
+                self.executor.spin_until_future_complete(future, timeout_sec=max(wait, 0.0))
+                if future.done() and future.result() is not None:
+                    result = future.result()
+                    return bool(result.success), str(result.message)
+                client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise EhsError(f"service {service} did not answer within {timeout:g} s")
+        finally:
+            self.node.destroy_client(client)
+
+    def estop(self, engaged: bool, timeout: float = 10.0) -> tuple[int, int]:
+        """Publish the latched e-stop (True = stop) and wait until every current subscriber
+        acknowledged it; returns (how many subscribers there were, system time [ns] of the
+        publish)."""
+        from std_msgs.msg import Bool
+
+        if self.estop_pub is None:
+            self.estop_pub = self.node.create_publisher(Bool, TOPIC_ESTOP, latched_qos())
+            deadline = time.monotonic() + min(timeout, 2.0)
+            while self.estop_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)  # discovery
+        published = time.time_ns()
+        self.estop_pub.publish(Bool(data=engaged))
+        self.estop_pub.wait_for_all_acked(timeout=_duration(timeout))
+        return self.estop_pub.get_subscription_count(), published
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.context.try_shutdown()
 
 
 def call_trigger(service: str, timeout: float = 30.0) -> tuple[bool, str]:
-    """Call a std_srvs/Trigger service; (success, message). EhsError if it never answers."""
-    from rclpy.executors import SingleThreadedExecutor
-    from std_srvs.srv import Trigger
-
-    context, node = _context()
+    """One Trigger call from a fresh :class:`Operator`."""
+    op = Operator()
     try:
-        client = node.create_client(Trigger, service)
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise EhsError(f"service {service} did not appear within {timeout:g} s")
-        future = client.call_async(Trigger.Request())
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        if not future.done() or future.result() is None:
-            raise EhsError(f"service {service} did not answer within {timeout:g} s")
-        result = future.result()
-        return bool(result.success), str(result.message)
+        return op.trigger(service, timeout)
     finally:
-        node.destroy_node()
-        context.try_shutdown()
+        op.close()
 
 
 def publish_estop(engaged: bool, timeout: float = 10.0) -> tuple[int, int]:
-    """Publish the latched e-stop (True = stop) and wait until every current subscriber
-    acknowledged it; returns (how many subscribers there were, system time [ns] of the
-    publish)."""
-    from std_msgs.msg import Bool
-
-    context, node = _context()
+    """One e-stop publication from a fresh :class:`Operator`."""
+    op = Operator()
     try:
-        pub = node.create_publisher(Bool, TOPIC_ESTOP, latched_qos())
-        deadline = time.monotonic() + min(timeout, 2.0)
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)  # discovery
-        published = time.time_ns()
-        pub.publish(Bool(data=engaged))
-        pub.wait_for_all_acked(timeout=_duration(timeout))
-        return pub.get_subscription_count(), published
+        return op.estop(engaged, timeout)
     finally:
-        node.destroy_node()
-        context.try_shutdown()
+        op.close()
 
 
 def _duration(seconds: float) -> Any:

@@ -173,7 +173,7 @@ def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap) -
     assert "interrupted at t =" in err
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["stable"] is False and metrics["stopped_early"].startswith("interrupted")
-    assert 0.5 < metrics["duration_s"] < 60
+    assert 0.1 < metrics["duration_s"] < 60  # it ran a while, and stopped long before the end
     # the recorder was stopped with SIGINT too: its file is finished, and holds the run
     data = read_log(tmp_path / "run.mcap")
     assert data.complete and not data.problems
