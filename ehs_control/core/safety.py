@@ -200,12 +200,17 @@ class ControllerSafety:
             round(float(section["safety.saturation_time"]) / self.period)
         )
 
-    def reset(self) -> Fault | None:
-        """Clear the fault and every history; returns the fault that was latched."""
+    def restart(self) -> None:
+        """Forget every history (held sample, slew state, saturation run, estimate set); a
+        latched fault stays."""
         self.guard.reset()
         self.limiter.reset()
         self.saturation.reset()
         self.defined = None
+
+    def reset(self) -> Fault | None:
+        """:meth:`restart` and clear the fault; returns the fault that was latched."""
+        self.restart()
         return self.latch.reset()
 
     def trip(self, code: str, message: str, tick: int, stamp_ns: int) -> bool:

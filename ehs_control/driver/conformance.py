@@ -44,6 +44,7 @@ from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     DRIVER_STATE_FIELDS,
     DRIVER_STATES,
+    FASTDDS_PROFILE,
     JOINT_NAME,
     PUMP_NAME,
     TOPIC_ANGLE,
@@ -110,9 +111,8 @@ def conformance_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """Loopback-only DDS and a domain id of this test's own."""
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(next(_DOMAINS) % 230))
-    profile = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "fastdds.xml"
-    if profile.exists() and "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ:
-        monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
+    if FASTDDS_PROFILE.exists() and "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ:
+        monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     paths = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
     if sys.prefix not in paths:
         monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join([*filter(None, paths), sys.prefix]))

@@ -127,7 +127,6 @@ class ActuatorDriverNode:
             "second_publisher_events": 0,
         }
         self.u_received = math.nan
-        self.u_stamp = -1
         self.waiting_for = -1
         self.answered = False
         self.powered = False
@@ -172,7 +171,7 @@ class ActuatorDriverNode:
             return
         now = self.now_ns()
         if self.mode == "wall":
-            self.u_received, self.u_stamp = u, stamp
+            self.u_received = u
             self.safety.command(u, now)
             return
         if stamp == self.waiting_for:

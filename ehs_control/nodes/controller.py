@@ -202,10 +202,7 @@ class ControllerNode:
         self.ticks_at_disarm = None
         if ran_disarmed and self.mode == "wall" and self.controller is not None:
             self.controller.reset()
-            self.safety.guard.reset()
-            self.safety.limiter.reset()
-            self.safety.saturation.reset()
-            self.safety.defined = None
+            self.safety.restart()
             self.counters["law_restarts_on_arming"] += 1
             self.log.info("the actuator side re-armed: law restarted from the next sample")
 

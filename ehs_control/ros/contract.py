@@ -29,10 +29,17 @@ topic                     type                             content
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.laws import ESTIMATE_NAMES, TRUTH_NAMES
 
 NS_PER_S = 1_000_000_000
+
+#: The stack's Fast DDS profile as installed (``config/fastdds.xml``: a 2 s participant lease,
+#: so crashed nodes leave the graph quickly); ``FASTRTPS_DEFAULT_PROFILES_FILE`` points to it.
+FASTDDS_PROFILE = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "fastdds.xml"
 
 TOPIC_ANGLE = "/ehs/angle"
 TOPIC_COMMAND = "/ehs/pump_voltage"

@@ -66,6 +66,8 @@ class FaultRun:
     start_ns: int = 0
     #: the operator's node, joined before the nodes start (joining mid-run stalls them)
     operator: Operator | None = None
+    #: the configuration the stack ran with
+    cfg: Any = None
 
     def trigger(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
         return self.operator.trigger(service, timeout)
@@ -193,8 +195,7 @@ def _verdict(
 
 # -- checks ---------------------------------------------------------------------------------
 def _inject_tick(run: FaultRun) -> int:
-    cfg = load_config([], list(run.case.settings))
-    return round(cfg["plant"]["inject.at"] / H)
+    return round(run.cfg["plant"]["inject.at"] / H)
 
 
 def check_held(run: FaultRun) -> Outcome:
@@ -222,7 +223,7 @@ def check_bad_angle(run: FaultRun) -> Outcome:
 
 def check_saturation(run: FaultRun) -> Outcome:
     p = run.plant()
-    cfg = load_config([], list(run.case.settings))
+    cfg = run.cfg
     limit = cfg["controller"]["safety.voltage_limit"]
     t_sat = cfg["controller"]["safety.saturation_time"]
     pinned = _first(np.abs(p["u_received"]) >= limit)
@@ -236,7 +237,7 @@ def check_saturation(run: FaultRun) -> Outcome:
 
 def check_limits(run: FaultRun) -> Outcome:
     p = run.plant()
-    cfg = load_config([], list(run.case.settings))
+    cfg = run.cfg
     c, d = cfg["controller"], cfg["plant"]
     r, a = p["u_received"], p["u"]
     r = r[np.isfinite(r)]
@@ -687,7 +688,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         f.unlink()
     cfg = load_config([], [*case.settings, f"run.duration={case.duration}"])
     cfg = cfg.replace(node_settings(out, case.mode, record=False))
-    run = FaultRun(case, out, env, out / "params.yaml")
+    run = FaultRun(case, out, env, out / "params.yaml", cfg=cfg)
     run.params.write_text(cfg.to_ros_yaml())
     error = None
     run.operator = Operator()

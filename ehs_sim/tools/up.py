@@ -29,6 +29,7 @@ from ehs_control.core.laws import ESTIMATE_NAMES, N_ESTIMATES
 from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
 from ehs_control.core.trajectories import trajectory_from_config
+from ehs_control.ros.contract import FASTDDS_PROFILE
 from ehs_control.ros.record import load_record
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
@@ -52,10 +53,6 @@ NODES = (
     ("ehs_sim", "plant", "plant"),
 )
 STOP_GRACE_S = 10.0
-
-
-#: The stack's Fast DDS profile (2 s participant lease: crashed nodes leave the graph quickly).
-FASTDDS_PROFILE = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "fastdds.xml"
 
 
 def ament_env(env: dict[str, str] | None = None) -> dict[str, str]:

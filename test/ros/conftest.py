@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from ehs_control.ros.contract import FASTDDS_PROFILE
+
 _DOMAINS = itertools.count(120 + os.getpid() % 40)
 
 
@@ -20,8 +22,7 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", domain)
     monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
-    profile = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "fastdds.xml"
-    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     return dict(os.environ)
 
 
