@@ -50,6 +50,7 @@ setup(
         # independent MCAP readers the tests check our files against
         "test": [
             "pytest>=7",
+            "pytest-timeout>=2.2",
             "pandas>=2",
             "ruff==0.17.7",
             "mcap-ros2-support>=0.5",

@@ -42,16 +42,33 @@ def step_times(law: str, steps: int) -> np.ndarray:
     return out / 1e3
 
 
+def plant_only_rate() -> float:
+    """The machine's baseline: open-loop plant ticks/s (5 V, 2 s, no noise), compiled path.
+
+    Timing figures of other benches are printed next to it, so that runs on different machines
+    (2-3x apart for the same kind) can be compared."""
+    cfg = load_config([], ["run.duration=2.0", "plant.noise.enabled=false"])
+    t0 = time.perf_counter()
+    run = simulate(cfg, voltage_profile=(np.array([0.0]), np.array([5.0])))
+    return run.t.size / (time.perf_counter() - t0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per law")
     ap.add_argument("--steps", type=int, default=100_000, help="controller steps timed per law")
+    ap.add_argument(
+        "--baseline-only", action="store_true", help="print only the plant-only baseline"
+    )
     args = ap.parse_args()
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}"
     )
     simulate(load_config([], ["run.duration=0.01"]))  # compile / load the cache
+    if args.baseline_only:
+        print(f"plant only (open loop, 5 V): {plant_only_rate():,.0f} ticks/s")
+        return
     print(
         f"{'law':15s} {'loop ticks/s':>13s} {'RTF@10kHz':>10s} {'step p50 us':>12s} "
         f"{'step p99 us':>12s} {'step max us':>12s}"
@@ -66,10 +83,7 @@ def main() -> None:
             f"{law:15s} {rate:13,.0f} {rate / 1e4:10.1f} {np.median(st):12.2f} "
             f"{np.percentile(st, 99):12.2f} {st.max():12.1f}"
         )
-    cfg = load_config([], ["run.duration=2.0", "plant.noise.enabled=false"])
-    t0 = time.perf_counter()
-    run = simulate(cfg, voltage_profile=(np.array([0.0]), np.array([5.0])))
-    print(f"plant only (open loop, 5 V): {run.t.size / (time.perf_counter() - t0):,.0f} ticks/s")
+    print(f"plant only (open loop, 5 V): {plant_only_rate():,.0f} ticks/s")
 
 
 if __name__ == "__main__":

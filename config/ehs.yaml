@@ -43,7 +43,10 @@ plant:
       publish_truth: true                    # plant node: publish the true state on /ehs/sim/truth
       start_ns: 0                            # plant node (wall): system time [ns] of tick 0; 0 = the next period [ns] [0, inf)
       clock_every: 10                        # plant node (sim): publish /clock every N ticks [1, inf)
+      resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
       wait_for_recorders: 0                  # plant node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
+      recorder_window: 32                    # plant node (sim, with recorders): run at most this many ticks ahead of the slowest recorder's acknowledged tick, so that no per-tick message can be lost [1, 1000]
+      recorder_timeout: 10.0                 # plant node (sim, with recorders): stop waiting for a recorder that acknowledged nothing new for this long (wall time; logged as an error) [s] (0, inf)
     safety:
       voltage_limit: .inf                    # actuator side: |u| above this is clamped (.inf = off, as in the paper) [V] (0, inf)
       slew_limit: .inf                       # actuator side: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
@@ -53,8 +56,6 @@ plant:
       kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'silence'
       at: .inf                               # plant node, fault injection: from this simulated time [s] [0, inf)
       ticks: 1                               # plant node, fault injection: for this many ticks [1, inf)
-    ros:
-      resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
 controller:
   ros__parameters:
     law: ofnbsmc                             # control law one of 'ofnbsmc', 'pid', 'eso-bsmc', 'dual-eso-bsmc', 'model-bsc'

@@ -354,16 +354,6 @@ _PLANT: list[Param] = [
         0,
     ),
     Param("ros.clock_every", 10, "plant node (sim): publish /clock every N ticks", "", 1),
-    _wait_for_recorders("plant node"),
-    *DRIVER_SAFETY,
-    Param(
-        "inject.kind",
-        "none",
-        "plant node, fault injection: what the published angle does from inject.at on",
-        choices=("none", "nan", "out_of_range", "silence"),
-    ),
-    Param("inject.at", math.inf, "plant node, fault injection: from this simulated time", "s", 0.0),
-    Param("inject.ticks", 1, "plant node, fault injection: for this many ticks", "", 1),
     Param(
         "ros.resend_timeout",
         0.05,
@@ -373,6 +363,35 @@ _PLANT: list[Param] = [
         None,
         True,
     ),
+    _wait_for_recorders("plant node"),
+    Param(
+        "ros.recorder_window",
+        32,
+        "plant node (sim, with recorders): run at most this many ticks ahead of the slowest "
+        "recorder's acknowledged tick, so that no per-tick message can be lost",
+        "",
+        1,
+        1000,
+    ),
+    Param(
+        "ros.recorder_timeout",
+        10.0,
+        "plant node (sim, with recorders): stop waiting for a recorder that acknowledged "
+        "nothing new for this long (wall time; logged as an error)",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    *DRIVER_SAFETY,
+    Param(
+        "inject.kind",
+        "none",
+        "plant node, fault injection: what the published angle does from inject.at on",
+        choices=("none", "nan", "out_of_range", "silence"),
+    ),
+    Param("inject.at", math.inf, "plant node, fault injection: from this simulated time", "s", 0.0),
+    Param("inject.ticks", 1, "plant node, fault injection: for this many ticks", "", 1),
 ]
 
 _CONTROLLER: list[Param] = [

@@ -18,10 +18,18 @@ saying how to start the driver (in wall-clock mode, with its own parameters)::
 The suite appends ``--ros-args -p key:=value`` for the settings a test needs (limits,
 timeouts). Every test starts the driver afresh on loopback with a domain id of its own, plays
 the controller's part (commands at 1 kHz, services, e-stop, a second publisher) and watches
-``/ehs/angle`` and ``/ehs/driver/state``. It checks: the topic contract and rate; starting
-disarmed; arming; NaN rejection; voltage and slew limits; run-time parameter validation; the
-command watchdog; the e-stop; the second-publisher lock-out; a clean shutdown on SIGINT.
-``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
+``/ehs/angle`` and ``/ehs/driver/state``. It checks: the topic contract (stamps on the period
+grid, on the system clock); starting disarmed; arming; NaN rejection; voltage and slew limits;
+run-time parameter validation; the command watchdog; the e-stop; the second-publisher lock-out;
+a clean shutdown on SIGINT. ``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
+
+No test asserts a speed: the suite is for drivers on unknown hardware and machines. The probe is
+a Python subscriber on a best-effort stream and sees only part of a 10 kHz stream on a slow
+machine, so the contract is checked on what it does see (every stamp on the period grid, the
+stamps on the system clock), and reactions (e-stop, watchdog) within :data:`REACTION_BOUND_S`,
+a bound in seconds that includes DDS delivery and a loaded machine's stalls. A driver package
+can tighten it by overriding the ``reaction_bound`` fixture. Waits for something that must
+happen end as soon as it does; :data:`WAIT_S` only bounds a failure.
 """
 
 from __future__ import annotations
@@ -63,6 +71,7 @@ __all__ = [
     "driver_command",
     "driver_node",
     "driver_period",
+    "reaction_bound",
     "test_arming_makes_it_follow_commands",
     "test_clean_shutdown_on_sigint",
     "test_e_stop_stops_at_once_and_blocks_arming",
@@ -76,6 +85,14 @@ __all__ = [
 ]
 
 _DOMAINS = itertools.count(180 + os.getpid() % 20)
+#: How late a reaction (e-stop, command watchdog) may be seen by the probe [s], beyond the
+#: driver's own timeout: DDS delivery both ways plus stalls of a loaded 2-core machine
+#: (100-300 ms seen), with margin. It is not a real-time figure: measure those in a benchmark.
+REACTION_BOUND_S = 1.0
+#: How long to wait for something that must happen before calling it a failure [s].
+WAIT_S = 10.0
+#: How far the newest sample's stamp may trail the system clock when the probe takes it [s].
+STAMP_LAG_BOUND_S = 1.0
 ARMED = DRIVER_STATES.index("armed")
 U = 5.0  # the test command [V]
 
@@ -104,6 +121,12 @@ def driver_period() -> float:
 def command_timeout() -> float:
     """The ``safety.command_timeout`` the suite starts the driver with [s]."""
     return 0.1
+
+
+@pytest.fixture
+def reaction_bound() -> float:
+    """How late an e-stop or watchdog reaction may be seen [s] (:data:`REACTION_BOUND_S`)."""
+    return REACTION_BOUND_S
 
 
 @pytest.fixture
@@ -136,6 +159,7 @@ class DriverProbe:
         self.pub_cmd = self.node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
         self.pub_estop = self.node.create_publisher(Bool, TOPIC_ESTOP, latched_qos())
         self.angles: list[tuple[int, float]] = []
+        self.angle_taken_ns: list[int] = []  # system clock when each sample was taken
         self.states: list[tuple[float, ...]] = []
         self.lock = threading.Lock()
         self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
@@ -178,6 +202,7 @@ class DriverProbe:
             sample = (-1, math.nan)
         with self.lock:
             self.angles.append(sample)
+            self.angle_taken_ns.append(time.time_ns())
 
     def _on_state(self, data: bytes) -> None:
         names, values = wire.decode_float64_array(data)
@@ -276,18 +301,30 @@ def _applied(states: Sequence[tuple[float, ...]]) -> list[float]:
 
 # -- the tests ----------------------------------------------------------------------------
 def test_publishes_the_angle_contract(driver, driver_period) -> None:  # noqa: ANN001
+    """Every sample the probe sees: finite, stamps increasing on the period grid and on the
+    system clock (a sample time, not a counter). The probe may miss samples (best effort, a
+    Python subscriber): how many arrive is not the driver's rate and is not judged."""
     _, probe = driver()
     time.sleep(2.0)
     with probe.lock:
         samples = list(probe.angles)
-    assert len(samples) > 100, "too few /ehs/angle samples"
+        taken = list(probe.angle_taken_ns)
+    assert len(samples) > 10, f"only {len(samples)} /ehs/angle samples in 2 s"
     stamps = [s for s, _ in samples]
     assert all(math.isfinite(y) for _, y in samples)
     assert all(b > a for a, b in itertools.pairwise(stamps)), "stamps must increase"
     period_ns = round(driver_period * 1e9)
     assert all((b - a) % period_ns == 0 for a, b in itertools.pairwise(stamps)), "off the grid"
-    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
-    assert rate > 0.3 / driver_period, f"rate {rate:.0f} Hz, nominal {1 / driver_period:.0f} Hz"
+    lag = [(t - s) / 1e9 for s, t in zip(stamps, taken, strict=True)]
+    assert min(lag) > -0.05, f"a sample stamped {-min(lag):.3f} s in the future"
+    assert sorted(lag)[len(lag) // 2] < STAMP_LAG_BOUND_S, (
+        f"stamps trail the system clock by {sorted(lag)[len(lag) // 2]:.2f} s (median)"
+    )
+    seen_s = (taken[-1] - taken[0]) / 1e9
+    covered_s = (stamps[-1] - stamps[0]) / 1e9
+    assert covered_s > seen_s - 2 * STAMP_LAG_BOUND_S, (
+        f"stamps advanced {covered_s:.2f} s in {seen_s:.2f} s of system time"
+    )
 
 
 def test_starts_disarmed_and_moves_nothing(driver) -> None:  # noqa: ANN001
@@ -306,10 +343,10 @@ def test_arming_makes_it_follow_commands(driver) -> None:  # noqa: ANN001
     ok, message = probe.call("arm")
     assert ok, message
     t0 = _now()
-    assert probe.wait_for(lambda s: s[2] == U and s[3] == ARMED, t0, 2.0), "does not follow"
+    assert probe.wait_for(lambda s: s[2] == U and s[3] == ARMED, t0, WAIT_S), "does not follow"
     ok, _ = probe.call("disarm")
     t1 = _now()
-    assert ok and probe.wait_for(lambda s: s[2] == 0.0 and s[3] != ARMED, t1, 1.0)
+    assert ok and probe.wait_for(lambda s: s[2] == 0.0 and s[3] != ARMED, t1, WAIT_S)
 
 
 def test_non_finite_commands_never_reach_the_pump(driver) -> None:  # noqa: ANN001
@@ -317,15 +354,15 @@ def test_non_finite_commands_never_reach_the_pump(driver) -> None:  # noqa: ANN0
     probe.send(U)
     assert probe.call("arm")[0]
     t0 = _now()
-    assert probe.wait_for(lambda s: s[2] == U, t0, 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, t0, WAIT_S)
     for bad in (math.nan, math.inf, -math.inf):
         t1 = _now()
         probe.send(bad)
-        assert probe.wait_for(lambda s: s[3] != ARMED, t1, 1.0), f"{bad} did not disarm"
+        assert probe.wait_for(lambda s: s[3] != ARMED, t1, WAIT_S), f"{bad} did not disarm"
         probe.send(U)
         time.sleep(0.05)
         assert probe.call("arm")[0]
-        assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+        assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
     assert all(math.isfinite(u) for u in _applied(probe.states_since(t0)))
 
 
@@ -334,7 +371,7 @@ def test_voltage_and_slew_limits(driver, driver_period) -> None:  # noqa: ANN001
     probe.send(1e6)
     assert probe.call("arm")[0]
     t0 = _now()
-    assert probe.wait_for(lambda s: s[2] == 10.0, t0, 2.0), "never reached the limit"
+    assert probe.wait_for(lambda s: s[2] == 10.0, t0, WAIT_S), "never reached the limit"
     probe.send(-1e6)
     time.sleep(0.1)
     states = probe.states_since(t0)
@@ -371,37 +408,38 @@ def test_parameters_are_validated_at_run_time(driver, driver_node) -> None:  # n
     probe.send(U)
     assert probe.call("arm")[0]
     t0 = _now()
-    assert probe.wait_for(lambda s: s[2] == 3.0, t0, 2.0), "the accepted limit is not in force"
+    assert probe.wait_for(lambda s: s[2] == 3.0, t0, WAIT_S), "the accepted limit is not in force"
 
 
-def test_watchdog_zeroes_a_stale_command(driver, command_timeout) -> None:  # noqa: ANN001
+def test_watchdog_zeroes_a_stale_command(driver, command_timeout, reaction_bound) -> None:  # noqa: ANN001
     _, probe = driver()
     probe.send(U)
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
     probe.send(None)
     t_stop = _now()
-    zero = probe.wait_for(lambda s: s[2] == 0.0, t_stop, command_timeout + 2.0)
+    zero = probe.wait_for(lambda s: s[2] == 0.0, t_stop, command_timeout + WAIT_S)
     assert zero is not None, "the pump kept the stale command"
     reaction = zero[0] - t_stop
-    assert reaction <= command_timeout + 0.1, f"reacted after {reaction * 1e3:.0f} ms"
+    assert reaction <= command_timeout + reaction_bound, f"reacted after {reaction * 1e3:.0f} ms"
     probe.send(U)  # commands again: no motion until re-armed
     t1 = _now()
     time.sleep(0.3)
     assert all(u == 0.0 for u in _applied(probe.states_since(t1)))
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
 
 
-def test_e_stop_stops_at_once_and_blocks_arming(driver) -> None:  # noqa: ANN001
+def test_e_stop_stops_at_once_and_blocks_arming(driver, reaction_bound) -> None:  # noqa: ANN001
     _, probe = driver()
     probe.send(U)
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
     t0 = _now()
     probe.estop(True)
-    zero = probe.wait_for(lambda s: s[2] == 0.0, t0, 2.0)
-    assert zero is not None and zero[0] - t0 < 0.1, "e-stop slower than 100 ms"
+    zero = probe.wait_for(lambda s: s[2] == 0.0, t0, WAIT_S)
+    assert zero is not None, "the e-stop did not stop the pump"
+    assert zero[0] - t0 < reaction_bound, f"e-stop seen after {(zero[0] - t0) * 1e3:.0f} ms"
     ok, message = probe.call("arm")
     assert not ok and "e-stop" in message
     probe.estop(False)
@@ -410,7 +448,7 @@ def test_e_stop_stops_at_once_and_blocks_arming(driver) -> None:  # noqa: ANN001
     time.sleep(0.1)
     assert all(u == 0.0 for u in _applied(probe.states_since(t1)))  # released is not armed
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
 
 
 def test_second_command_publisher_locks_the_driver_out(driver) -> None:  # noqa: ANN001
@@ -419,26 +457,26 @@ def test_second_command_publisher_locks_the_driver_out(driver) -> None:  # noqa:
     _, probe = driver()
     probe.send(U)
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
     t0 = _now()
     intruder = probe.node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
     blocked = DRIVER_STATES.index("blocked")
-    hit = probe.wait_for(lambda s: s[2] == 0.0 and s[3] == blocked, t0, 5.0)
+    hit = probe.wait_for(lambda s: s[2] == 0.0 and s[3] == blocked, t0, WAIT_S)
     assert hit is not None, "a second publisher went unnoticed"
     # ``intruder`` shares the probe's node: the driver counts publishers, not nodes
     ok, message = probe.call("arm")
     assert not ok and "publishers" in message
     probe.node.destroy_publisher(intruder)
-    assert probe.wait_for(lambda s: s[3] == DRIVER_STATES.index("disarmed"), _now(), 5.0)
+    assert probe.wait_for(lambda s: s[3] == DRIVER_STATES.index("disarmed"), _now(), WAIT_S)
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
 
 
 def test_clean_shutdown_on_sigint(driver, tmp_path) -> None:  # noqa: ANN001
     proc, probe = driver()
     probe.send(U)
     assert probe.call("arm")[0]
-    assert probe.wait_for(lambda s: s[2] == U, _now(), 2.0)
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=10)
     out = (tmp_path / "driver.log").read_text()

@@ -44,6 +44,7 @@ from ehs_control.ros.contract import (
     TOPIC_DRIVER_ARMED,
     TOPIC_DRIVER_STATE,
     TOPIC_ESTOP,
+    TOPIC_RECORDER_PROGRESS,
     latched_qos,
     period_ns,
     stream_qos,
@@ -78,7 +79,7 @@ class ActuatorDriverNode:
     ) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Bool, Float64MultiArray
+        from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray
         from std_srvs.srv import Trigger
 
         self.node = node
@@ -110,6 +111,12 @@ class ActuatorDriverNode:
         self.loop.add(
             node.create_subscription(Bool, TOPIC_ESTOP, _noop, latched_qos()), self.on_estop
         )
+        #: lockstep flow control: recorder id -> the newest stamp it acknowledged [ns]
+        self.recorder_acks: dict[int, int] = {}
+        self.flow_control_given_up = False
+        if self.mode == "sim" and int(self.cfg.get("ros.wait_for_recorders", 0)):
+            sub = node.create_subscription(Int64MultiArray, TOPIC_RECORDER_PROGRESS, _noop, 10)
+            self.loop.add(sub, self.on_recorder_progress)
         node.create_service(Trigger, "~/arm", self.on_arm)
         node.create_service(Trigger, "~/disarm", self.on_disarm)
         self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
@@ -125,6 +132,7 @@ class ActuatorDriverNode:
             "undecodable": 0,
             "catch_up_steps": 0,
             "second_publisher_events": 0,
+            "held_for_recorders": 0,
         }
         self.u_received = math.nan
         self.waiting_for = -1
@@ -181,6 +189,13 @@ class ActuatorDriverNode:
             self.counters["stale_commands"] += 1  # an answer to a re-sent sample
         else:
             self.counters["future_commands"] += 1
+
+    def on_recorder_progress(self, msg: Any) -> None:
+        """A recorder's acknowledgement: [id, newest per-tick stamp it has taken, ns]."""
+        if len(msg.data) != 2:
+            return
+        rid, stamp = int(msg.data[0]), int(msg.data[1])
+        self.recorder_acks[rid] = max(stamp, self.recorder_acks.get(rid, stamp))
 
     def on_estop(self, msg: Any) -> None:
         engaged = bool(msg.data)
@@ -324,8 +339,10 @@ class ActuatorDriverNode:
         without limit.
         """
         h = self.period_ns
-        if not self.wait_before_start(int(self.cfg.get("ros.wait_for_recorders", 0))):
+        recorders = int(self.cfg.get("ros.wait_for_recorders", 0))
+        if not self.wait_before_start(recorders):
             return
+        window = int(self.cfg.get("ros.recorder_window", 32))
         resend = float(self.cfg["ros.resend_timeout"])
         # simulated time stands still while waiting, so a late answer costs nothing: only a
         # controller that is gone matters, and a loaded machine must not trip it
@@ -338,6 +355,8 @@ class ActuatorDriverNode:
             if not self.hold_while_disarmed():
                 return
             stamp = k * h
+            if recorders and not self.wait_for_recorders(recorders, (k - window) * h):
+                return
             self.waiting_for, self.answered = stamp, False
             y = self.sample(k, stamp)
             first = sent = time.monotonic()
@@ -369,6 +388,42 @@ class ActuatorDriverNode:
             if time.monotonic() >= next_note:
                 next_note += 1.0
                 self.note_progress(k, stamp)
+
+    def wait_for_recorders(self, recorders: int, needed_ns: int) -> bool:
+        """Lockstep flow control: hold until each of ``recorders`` recorders says (on
+        ``/ehs/recorder/progress``) that it has taken the per-tick messages up to
+        ``needed_ns``. So at most ``ros.recorder_window`` ticks are in flight, and no DDS
+        queue can overflow and drop a message of the log. Waiting for ``ros.recorder_timeout``
+        without any progress ends the flow control for the rest of the run (an error is
+        logged: the log may then be incomplete). False if stopped meanwhile."""
+        acks = self.recorder_acks
+        if needed_ns < 0 or self.flow_control_given_up:
+            return True
+        timeout = float(self.cfg.get("ros.recorder_timeout", 10.0))
+        last_move = time.monotonic()
+        slowest = None
+        held = False
+        while True:
+            if len(acks) >= recorders:
+                now_slowest = min(acks.values())
+                if now_slowest >= needed_ns:
+                    return True
+                if now_slowest != slowest:
+                    slowest, last_move = now_slowest, time.monotonic()
+            if self.loop.stop_requested:
+                return False
+            if not held:
+                held = True
+                self.counters["held_for_recorders"] += 1  # ticks that had to wait
+            self.loop.spin_once(0.01)
+            self.check_graph()
+            if time.monotonic() - last_move > timeout:
+                self.flow_control_given_up = True
+                self.log.error(
+                    f"{len(acks)} of {recorders} recorder(s) acknowledge, none moved for "
+                    f"{timeout:g} s: running on without waiting (the log may be incomplete)"
+                )
+                return True
 
     def run_wall(self) -> None:
         """Deadline loop at ``period`` on the system clock: drain, sample, apply, publish."""

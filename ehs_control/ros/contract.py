@@ -24,6 +24,8 @@ topic                     type                             content
 /ehs/estop                std_msgs/msg/Bool                true = stop now (latched), false = off
 /diagnostics              diagnostic_msgs/DiagnosticArray  1 Hz health and timing
 /clock                    rosgraph_msgs/msg/Clock          lockstep mode only
+/ehs/recorder/progress    std_msgs/msg/Int64MultiArray     [recorder id, newest per-tick stamp
+                                                           taken, ns]: lockstep flow control
 ========================  ===============================  ========================================
 """
 
@@ -54,6 +56,9 @@ TOPIC_DRIVER_ARMED = "/ehs/driver/armed"
 TOPIC_ESTOP = "/ehs/estop"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
+#: Lockstep flow control, not recorded: each recorder says how far it has taken the per-tick
+#: streams; the lockstep driver keeps at most ``ros.recorder_window`` ticks ahead of it.
+TOPIC_RECORDER_PROGRESS = "/ehs/recorder/progress"
 
 #: Every topic of the stack: (type, QoS kind). ``stream`` = :func:`stream_qos`, ``latched`` =
 #: :func:`latched_qos`, ``reliable`` = rclpy's default (reliable, volatile, depth 10). The

@@ -13,6 +13,12 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 - Per-tick subscriptions are best effort (as the publishers offer) with a deep history
   (``recorder.queue_depth``); publication sequence numbers show any loss (counted, on
   ``/diagnostics`` and in the log's ``ehs_recorder`` metadata).
+- Lockstep logs are complete by construction: in ``sim`` mode the recorder publishes how far
+  it has taken the stamped per-tick streams (``/ehs/recorder/progress``: [id, stamp ns], on
+  every advance, at most every ``PROGRESS_EVERY_S``, and as a heartbeat), and the plant runs
+  at most ``plant.ros.recorder_window`` ticks ahead of it. No DDS queue on the way can fill up
+  however slowly the recorder is scheduled. In ``wall`` mode nothing waits for the recorder:
+  what it misses is counted.
 - Crash safety: a chunk is closed when it reaches ``recorder.chunk_size`` bytes or is
   ``recorder.flush_period`` s old, and handed to the OS. A SIGKILL loses at most that period
   (plus the queue, milliseconds); the rest reads without the summary. SIGINT/SIGTERM drain the
@@ -31,7 +37,15 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
-from ehs_control.ros.contract import TOPIC_ANGLE, TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPICS, qos_for
+from ehs_control.ros.contract import (
+    TOPIC_ANGLE,
+    TOPIC_CLOCK,
+    TOPIC_COMMAND,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_RECORDER_PROGRESS,
+    TOPICS,
+    qos_for,
+)
 from ehs_control.ros.diagnostics import diagnostic_array
 from ehs_control.ros.loop import WaitLoop, run_node
 from ehs_control.ros.messages import message_class
@@ -51,6 +65,11 @@ _STAMPED = {
 }
 #: After a stop request, keep taking until the topics are quiet this long [s] (at most 2 s).
 _DRAIN_QUIET_S = 0.2
+#: Lockstep progress: published on an advance at most this often, else as a heartbeat [s].
+PROGRESS_EVERY_S = 0.0005
+PROGRESS_HEARTBEAT_S = 0.02
+#: The stamped per-tick topics whose progress the recorder acknowledges (lockstep).
+_ACKED = (TOPIC_ANGLE, TOPIC_COMMAND)
 
 
 def parse_topics(text: str) -> list[str]:
@@ -69,6 +88,7 @@ class RecorderNode:
 
     def __init__(self, node: Any, args: Sequence[str]) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import Int64MultiArray
 
         self.node = node
         self.log = node.get_logger()
@@ -98,6 +118,12 @@ class RecorderNode:
             )
             self.loop.add(sub, self._handler(topic, type_name), with_info=True)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        # lockstep flow control: how far the stamped per-tick streams have been taken [ns]
+        self.taken_ns = -1
+        self.acks_anything = any(t in _ACKED for t in self.topics)
+        self.pub_progress = node.create_publisher(Int64MultiArray, TOPIC_RECORDER_PROGRESS, 10)
+        self.progress = Int64MultiArray()  # data = [this recorder's pid, taken_ns]
+        self._progress_sent, self._progress_ns = 0.0, -2
         self.stop_writing = threading.Event()
         self.write_error: BaseException | None = None
         self.thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
@@ -107,6 +133,7 @@ class RecorderNode:
     def _handler(self, topic: str, type_name: str) -> Any:
         stamped = type_name in _STAMPED
         drives_clock = topic in (TOPIC_ANGLE, TOPIC_CLOCK)
+        acked = topic in _ACKED
         sequenced = TOPICS[topic][1] == "stream" or topic == TOPIC_CLOCK  # one publisher each
         queue, received, lost, last = self.queue, self.received, self.lost, self._last_seq
         sim = self.mode == "sim"
@@ -124,6 +151,8 @@ class RecorderNode:
                 stamp = header_stamp(data) if stamped else None
                 if drives_clock and stamp is not None and stamp > self.clock_ns:
                     self.clock_ns = stamp
+                if acked and stamp is not None and stamp > self.taken_ns:
+                    self.taken_ns = stamp
                 log_time = self.clock_ns
                 queue.append((topic, log_time, data, log_time if stamp is None else stamp))
             else:
@@ -155,10 +184,27 @@ class RecorderNode:
         except BaseException as err:  # noqa: BLE001 - reported by close()
             self.write_error = err
 
+    def publish_progress(self, now: float) -> None:
+        """Lockstep: [id, newest stamp taken] on an advance (rate-limited) and as a heartbeat.
+
+        A recorder of none of the stamped streams acknowledges everything (int64 max)."""
+        taken = self.taken_ns if self.acks_anything else 2**63 - 1
+        since = now - self._progress_sent
+        if since < PROGRESS_EVERY_S or (
+            taken == self._progress_ns and since < PROGRESS_HEARTBEAT_S
+        ):
+            return
+        self.progress.data = [os.getpid(), taken]
+        self.pub_progress.publish(self.progress)
+        self._progress_sent, self._progress_ns = now, taken
+
     def run(self) -> None:
         next_diag = time.monotonic() + 1.0
+        sim = self.mode == "sim"
         while not self.loop.stop_requested:
-            self.loop.spin_once(0.05)
+            self.loop.spin_once(PROGRESS_HEARTBEAT_S if sim else 0.05)
+            if sim:
+                self.publish_progress(time.monotonic())
             if self.write_error is not None:
                 raise EhsError(f"cannot write {self.path}: {self.write_error}")
             if time.monotonic() >= next_diag:
