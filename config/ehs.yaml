@@ -48,12 +48,12 @@ plant:
       recorder_window: 32                    # plant node (sim, with recorders): run at most this many ticks ahead of the slowest recorder's acknowledged tick, so that no per-tick message can be lost [1, 1000]
       recorder_timeout: 10.0                 # plant node (sim, with recorders): stop waiting for a recorder that acknowledged nothing new for this long (wall time; logged as an error) [s] (0, inf)
     safety:
-      voltage_limit: .inf                    # actuator side: |u| above this is clamped (.inf = off, as in the paper) [V] (0, inf)
-      slew_limit: .inf                       # actuator side: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
+      voltage_limit: 1000.0                  # actuator side: |u| above this is clamped (the paper's laws reach 817 V at most; .inf = off, as in the paper) [V] (0, inf)
+      slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
     inject:
-      kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'silence'
+      kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'jump', 'silence'
       at: .inf                               # plant node, fault injection: from this simulated time [s] [0, inf)
       ticks: 1                               # plant node, fault injection: for this many ticks [1, inf)
 controller:
@@ -109,9 +109,11 @@ controller:
       state_every: 1                         # controller node: publish /ehs/controller/state every N ticks (0 = never) [0, inf)
       wait_for_recorders: 0                  # controller node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
     safety:
-      voltage_limit: .inf                    # controller node: |u| above this is clamped (.inf = off, as in the paper) [V] (0, inf)
-      slew_limit: .inf                       # controller node: |du/dt| above this is limited (.inf = off) [V/s] (0, inf)
+      voltage_limit: 1000.0                  # controller node: |u| above this is clamped (the paper's laws reach 817 V at most; .inf = off, as in the paper) [V] (0, inf)
+      slew_limit: 20000000.0                 # controller node: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       angle_limit: 1.2                       # controller node: a measured |angle| above this is invalid (as is a non-finite one) [rad] (0, inf)
+      max_rate: 50.0                         # controller node: a measured angle moving faster than this since the last valid one is invalid (the plant reaches 46 rad/s open loop at the 1000 V envelope) [rad/s] (0, inf)
+      rate_margin: 0.01                      # controller node: allowance for noise and quantisation on top of safety.max_rate (100x the per-sample noise at noise power 1e-12) [rad] [0, inf)
       hold_ticks: 10                         # controller node: invalid samples replaced by the last valid one this many ticks, then fault [0, inf)
       measurement_timeout: 0.25              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
       reference_timeout: 0.5                 # controller node: no reference spec (heartbeat) for this long -> fault [s] (0, inf)

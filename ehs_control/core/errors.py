@@ -1,8 +1,8 @@
-"""Named exceptions of the controller core."""
+"""Named exceptions of the project; the ``ehs`` command maps every :class:`EhsError` to exit 2."""
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "EhsError", "TrajectoryError"]
+__all__ = ["ConfigError", "EhsError", "OutputError", "TrajectoryError"]
 
 
 class EhsError(Exception):
@@ -11,6 +11,11 @@ class EhsError(Exception):
 
 class ConfigError(EhsError, ValueError):
     """A parameter file or override is invalid; the message names the offending key."""
+
+
+class OutputError(EhsError):
+    """An output file or directory cannot be written (disk full, permissions, not a directory);
+    the message names the path and the cause."""
 
 
 class TrajectoryError(EhsError, ValueError):

@@ -82,6 +82,14 @@ _Loader.add_implicit_resolver(
 )
 
 
+def _yaml_problem(err: yaml.YAMLError) -> str:
+    """A YAML error in one line: where (line, column) and what."""
+    mark = getattr(err, "problem_mark", None)
+    what = getattr(err, "problem", None) or str(err).splitlines()[0]
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return f"{where}{what}"
+
+
 def yaml_load(text: str) -> Any:
     """Parse YAML with the project's loader (floats like ``1e-10`` stay floats)."""
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
@@ -92,7 +100,9 @@ class Param:
     """One declared parameter.
 
     ``low``/``high`` are inclusive bounds unless ``low_open``/``high_open``; ``choices`` restricts
-    strings. The type is that of ``default`` (float, int, bool, str, or a list of floats).
+    strings. The type is that of ``default`` (float, int, bool, str, or a list of floats). Numbers
+    must be finite; ``allow_inf`` admits ``+inf`` where it means "off" or "never" (a limit, a
+    switch time), and needs ``high = None``.
     """
 
     name: str
@@ -105,6 +115,11 @@ class Param:
     high_open: bool = False
     choices: tuple[str, ...] | None = None
     read_only: bool = False
+    allow_inf: bool = False
+
+    def __post_init__(self) -> None:
+        if self.allow_inf and self.high is not None:
+            raise ValueError(f"{self.name}: allow_inf needs an unbounded range (high = None)")
 
     @property
     def kind(self) -> str:
@@ -132,26 +147,41 @@ class Param:
         return f"{left}{lo}, {hi}{right}"
 
 
+#: Default command envelope of the node stack (both sides). Above every voltage the paper's
+#: laws command on its two trajectories (offline engine, default noise: at most 817 V, C4 on
+#: the high one; 99.9 % of ticks below 301 V), so the reproduction is unchanged, and finite,
+#: so that a bug upstream cannot command kilovolts. A real pump's parameter file sets its
+#: drive's own figures. The slew bound lets one period swing the whole envelope: it catches
+#: non-physical numbers, not fast laws (C4 chatters at up to 1.4e7 V/s; a slew limit that bites
+#: changes the law's behaviour and the node runs would no longer equal the offline engine's).
+VOLTAGE_LIMIT_V = 1000.0
+SLEW_LIMIT_V_PER_S = 2.0 * VOLTAGE_LIMIT_V / 1.0e-4
+
+
 def _limits(role: str) -> list[Param]:
     """Voltage and slew-rate limits, enforced by the controller node and the actuator side."""
     return [
         Param(
             "safety.voltage_limit",
-            math.inf,
-            f"{role}: |u| above this is clamped (.inf = off, as in the paper)",
+            VOLTAGE_LIMIT_V,
+            f"{role}: |u| above this is clamped (the paper's laws reach 817 V at most; "
+            ".inf = off, as in the paper)",
             "V",
             0.0,
             None,
             True,
+            allow_inf=True,
         ),
         Param(
             "safety.slew_limit",
-            math.inf,
-            f"{role}: |du/dt| above this is limited (.inf = off)",
+            SLEW_LIMIT_V_PER_S,
+            f"{role}: |du/dt| above this is limited (the paper's laws chatter at up to "
+            "1.4e7 V/s; .inf = off)",
             "V/s",
             0.0,
             None,
             True,
+            allow_inf=True,
         ),
     ]
 
@@ -189,6 +219,24 @@ CONTROLLER_SAFETY: list[Param] = [
         0.0,
         None,
         True,
+    ),
+    Param(
+        "safety.max_rate",
+        50.0,
+        "controller node: a measured angle moving faster than this since the last valid one "
+        "is invalid (the plant reaches 46 rad/s open loop at the 1000 V envelope)",
+        "rad/s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "safety.rate_margin",
+        0.01,
+        "controller node: allowance for noise and quantisation on top of safety.max_rate "
+        "(100x the per-sample noise at noise power 1e-12)",
+        "rad",
+        0.0,
     ),
     Param(
         "safety.hold_ticks",
@@ -319,8 +367,16 @@ _PLANT: list[Param] = [
         "time leakage switches on (S2); beyond the run = never",
         "s",
         0.0,
+        allow_inf=True,
     ),
-    Param("scenario.load_start", 12.0, "time the load torque switches on (S3)", "s", 0.0),
+    Param(
+        "scenario.load_start",
+        12.0,
+        "time the load torque switches on (S3)",
+        "s",
+        0.0,
+        allow_inf=True,
+    ),
     Param("initial.angle", 0.0, "initial angle phi(0)", "rad", -math.pi, math.pi),
     Param("initial.velocity", 0.0, "initial angular velocity", "rad/s"),
     Param("initial.p1", 0.0, "initial chamber 1 gauge pressure", "Pa"),
@@ -388,9 +444,16 @@ _PLANT: list[Param] = [
         "inject.kind",
         "none",
         "plant node, fault injection: what the published angle does from inject.at on",
-        choices=("none", "nan", "out_of_range", "silence"),
+        choices=("none", "nan", "out_of_range", "jump", "silence"),
     ),
-    Param("inject.at", math.inf, "plant node, fault injection: from this simulated time", "s", 0.0),
+    Param(
+        "inject.at",
+        math.inf,
+        "plant node, fault injection: from this simulated time",
+        "s",
+        0.0,
+        allow_inf=True,
+    ),
     Param("inject.ticks", 1, "plant node, fault injection: for this many ticks", "", 1),
 ]
 
@@ -574,6 +637,19 @@ SCHEMA: dict[str, dict[str, Param]] = {
 }
 
 
+#: ROS 2 integer parameters are 64-bit.
+_INT64 = (-(2**63), 2**63 - 1)
+_INF_HINT = " (a number beyond 1.8e308 reads as inf)"
+
+
+def _as_float(value: int | float) -> float:
+    """``float(value)``; an integer beyond the float range becomes +-inf (not OverflowError)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 def _in_range(spec: Param, x: float) -> bool:
     if spec.low is not None and (x < spec.low or (spec.low_open and x == spec.low)):
         return False
@@ -584,8 +660,8 @@ def validate_value(section: str, name: str, value: Any) -> Any:
     """Return ``value`` coerced to the declared type, or raise :class:`ConfigError`.
 
     Integers are accepted for float parameters; everything else must match the declared type.
-    Non-finite numbers are rejected except where the range is unbounded above and the value is
-    ``+inf`` (a scenario switch at ``.inf`` never happens).
+    Numbers must be finite, except ``+inf`` where the parameter declares ``allow_inf`` (a limit
+    at ``.inf`` is off, a scenario switch at ``.inf`` never happens); integers must fit 64 bits.
     """
     key = f"{section}.{name}"
     try:
@@ -610,15 +686,18 @@ def validate_value(section: str, name: str, value: Any) -> Any:
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{key} must be an integer in {allowed}, got {value!r}")
+        if not _INT64[0] <= value <= _INT64[1]:
+            raise ConfigError(f"{key} = {value!r} does not fit a 64-bit integer")
         if not _in_range(spec, value):
             raise ConfigError(f"{key} = {value!r} is outside the allowed range {allowed}")
         return value
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key} must be a number in {allowed} [{spec.unit}], got {value!r}")
-        x = float(value)
-        if math.isnan(x) or (math.isinf(x) and not (x > 0 and spec.high is None)):
-            raise ConfigError(f"{key} must be finite, got {value!r}")
+        x = _as_float(value)
+        if not math.isfinite(x) and not (spec.allow_inf and x == math.inf):
+            hint = _INF_HINT if math.isinf(x) else ""
+            raise ConfigError(f"{key} must be finite, in {allowed}, got {x!r}{hint}")
         if not _in_range(spec, x):
             raise ConfigError(f"{key} = {x:g} is outside the allowed range {allowed} [{spec.unit}]")
         return x
@@ -627,11 +706,13 @@ def validate_value(section: str, name: str, value: Any) -> Any:
         raise ConfigError(f"{key} must be a non-empty list of numbers, got {value!r}")
     out = []
     for i, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+        x = math.nan if isinstance(item, bool) or not isinstance(item, (int, float)) else item
+        x = _as_float(x)
+        if not math.isfinite(x):
             raise ConfigError(f"{key}[{i}] must be a finite number, got {item!r}")
-        if not _in_range(spec, float(item)):
-            raise ConfigError(f"{key}[{i}] = {item:g} is outside the allowed range {allowed}")
-        out.append(float(item))
+        if not _in_range(spec, x):
+            raise ConfigError(f"{key}[{i}] = {x:g} is outside the allowed range {allowed}")
+        out.append(x)
     return out
 
 
@@ -751,7 +832,7 @@ def sections_from_text(text: str) -> dict[str, dict[str, Any]]:
     try:
         doc = yaml_load(text)
     except yaml.YAMLError as err:
-        raise ConfigError(f"parameter text is not YAML: {err}") from err
+        raise ConfigError(f"parameter text is not YAML: {_yaml_problem(err)}") from err
     if not isinstance(doc, Mapping):
         raise ConfigError("parameter text must map section names to {key: value}")
     out: dict[str, dict[str, Any]] = {}
@@ -783,7 +864,8 @@ def parse_override(text: str) -> tuple[str, Any]:
     try:
         value = yaml_load(raw) if raw.strip() else ""
     except yaml.YAMLError as err:
-        raise ConfigError(f"override {text!r}: cannot read the value as YAML: {err}") from err
+        msg = f"override {text!r}: cannot read the value as YAML: {_yaml_problem(err)}"
+        raise ConfigError(msg) from err
     return dotted, value
 
 
@@ -795,11 +877,13 @@ def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """
     path = Path(path)
     try:
-        doc = yaml_load(path.read_text())
+        doc = yaml_load(path.read_bytes().decode("utf-8"))
     except OSError as err:
-        raise ConfigError(f"cannot read parameter file {path}: {err.strerror}") from err
+        raise ConfigError(f"cannot read parameter file {path}: {err.strerror or err}") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not a text (UTF-8) parameter file: {err.reason}") from err
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from err
+        raise ConfigError(f"{path}: not valid YAML: {_yaml_problem(err)}") from err
     if doc is None:
         return {}
     if not isinstance(doc, Mapping):
@@ -807,9 +891,9 @@ def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for node, body in doc.items():
         name = str(node).lstrip("/")
-        if not isinstance(body, Mapping) or set(body) - {"ros__parameters"}:
-            raise ConfigError(f"{path}: section {node!r} must contain only 'ros__parameters'")
-        flat = _flatten(body.get("ros__parameters") or {})
+        if name != "**" and name not in SCHEMA:
+            raise ConfigError(f"{path}: unknown section {node!r} (known: {', '.join(SCHEMA)})")
+        flat = _node_parameters(path, node, body)
         if name == "**":
             for key, value in flat.items():
                 owners = [s for s in SCHEMA if key in SCHEMA[s]]
@@ -818,10 +902,25 @@ def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
                 for s in owners:
                     out.setdefault(s, {})[key] = value
             continue
-        if name not in SCHEMA:
-            raise ConfigError(f"{path}: unknown section {node!r} (known: {', '.join(SCHEMA)})")
         out.setdefault(name, {}).update(flat)
     return out
+
+
+def _node_parameters(path: Path, node: Any, body: Any) -> dict[str, Any]:
+    """The flattened ``ros__parameters`` of one node entry of a parameter file."""
+    if not isinstance(body, Mapping) or set(body) - {"ros__parameters"}:
+        raise ConfigError(
+            f"{path}: {node!r} must map to {{ros__parameters: {{key: value}}}}, got {body!r:.80}"
+        )
+    params = body.get("ros__parameters") or {}
+    if not isinstance(params, Mapping):
+        raise ConfigError(
+            f"{path}: {node}.ros__parameters must map parameter names to values, got {params!r:.80}"
+        )
+    try:
+        return _flatten(params)
+    except RecursionError:
+        raise ConfigError(f"{path}: {node}: nested too deeply (a recursive YAML alias?)") from None
 
 
 def load_config(

@@ -4,10 +4,12 @@ The rule everywhere: a non-finite or out-of-range number never reaches the pump,
 doubt the output is 0 V. Each class takes the time or the tick it needs as an argument, so the
 same code runs in lockstep (simulated time) and wall-clock mode and is tested without ROS.
 
-- :class:`CommandLimiter`: voltage limit |u| <= U and slew-rate limit |du/dt| <= S (both off at
-  ``inf``, the default, so the paper's runs are unchanged); used on both sides.
-- :class:`MeasurementGuard`: the controller's input check (finite, within the physical range);
-  an invalid sample is replaced by the last valid one for a bounded number of ticks.
+- :class:`CommandLimiter`: voltage limit |u| <= U and slew-rate limit |du/dt| <= S (finite by
+  default, above what the paper's laws command: ``VOLTAGE_LIMIT_V`` in the schema); used on
+  both sides.
+- :class:`MeasurementGuard`: the controller's input check (finite, within the physical range,
+  no faster than the plant can move); an invalid sample is replaced by the last valid one for
+  a bounded number of ticks.
 - :class:`FaultLatch`: the first fault wins and stays until :meth:`FaultLatch.reset`.
 - :class:`SaturationWatch`: the command pinned at the voltage limit for too long.
 - :class:`ControllerSafety`: all of the above around the law, per controller tick.
@@ -75,28 +77,43 @@ class CommandLimiter:
 
 
 class MeasurementGuard:
-    """Accept a measured angle only if finite and |y| <= ``angle_limit`` [rad].
+    """Accept a measured angle only if finite, |y| <= ``angle_limit`` [rad] and plausible: no
+    faster than ``max_rate`` [rad/s] since the last valid sample, plus ``margin`` [rad] for
+    noise and quantisation: |y - y_v| <= max_rate (t - t_v) + margin, with t the sample's stamp.
 
     An invalid sample is replaced by the last valid one, for at most ``hold_ticks`` consecutive
     ticks; after that :meth:`check` returns None (the caller trips a fault). Counts what it saw.
     """
 
-    def __init__(self, angle_limit: float, hold_ticks: int) -> None:
+    def __init__(
+        self, angle_limit: float, hold_ticks: int, max_rate: float = math.inf, margin: float = 0.0
+    ) -> None:
         self.angle_limit, self.hold_ticks = angle_limit, hold_ticks
+        self.max_rate, self.margin = max_rate, margin
         self.last_valid: float | None = None
+        self.last_valid_ns = 0
         self.invalid_run = 0
         self.invalid_total = 0
 
     def reset(self) -> None:
         self.last_valid, self.invalid_run = None, 0
 
-    def valid(self, y: float) -> bool:
-        return math.isfinite(y) and abs(y) <= self.angle_limit
+    def max_step(self, t_ns: int) -> float:
+        """The largest plausible move from the last valid sample to one stamped ``t_ns``."""
+        if math.isinf(self.max_rate):
+            return math.inf  # (inf * 0 would be NaN)
+        return self.max_rate * max(t_ns - self.last_valid_ns, 0) / 1e9 + self.margin
 
-    def check(self, y: float) -> float | None:
-        """The value to use this tick, or None when no valid value may be used any more."""
-        if self.valid(y):
-            self.last_valid, self.invalid_run = y, 0
+    def valid(self, y: float, t_ns: int) -> bool:
+        if not (math.isfinite(y) and abs(y) <= self.angle_limit):
+            return False
+        return self.last_valid is None or abs(y - self.last_valid) <= self.max_step(t_ns)
+
+    def check(self, y: float, t_ns: int) -> float | None:
+        """The value to use for the sample stamped ``t_ns`` [ns], or None when no valid value
+        may be used any more."""
+        if self.valid(y, t_ns):
+            self.last_valid, self.last_valid_ns, self.invalid_run = y, t_ns, 0
             return y
         self.invalid_run += 1
         self.invalid_total += 1
@@ -104,8 +121,16 @@ class MeasurementGuard:
             return None
         return self.last_valid
 
-    def describe(self, y: float) -> str:
-        kind = "not finite" if not math.isfinite(y) else f"outside +-{self.angle_limit:g} rad"
+    def describe(self, y: float, t_ns: int) -> str:
+        if not math.isfinite(y):
+            kind = "not finite"
+        elif abs(y) > self.angle_limit:
+            kind = f"outside +-{self.angle_limit:g} rad"
+        else:
+            jump = abs(y - (self.last_valid or 0.0))
+            kind = (
+                f"{jump:.4g} rad from the last valid sample (plausible {self.max_step(t_ns):.4g})"
+            )
         return (
             f"measured angle {y!r} {kind} for {self.invalid_run} ticks "
             f"(hold limit {self.hold_ticks})"
@@ -192,6 +217,8 @@ class ControllerSafety:
         """Apply (validated) ``safety.*`` values; counters and the latch are kept."""
         self.guard.angle_limit = float(section["safety.angle_limit"])
         self.guard.hold_ticks = int(section["safety.hold_ticks"])
+        self.guard.max_rate = float(section["safety.max_rate"])
+        self.guard.margin = float(section["safety.rate_margin"])
         self.limiter.configure(
             float(section["safety.voltage_limit"]), float(section["safety.slew_limit"]), self.period
         )
@@ -223,13 +250,22 @@ class ControllerSafety:
         y: float,
         law: Callable[[float], float],
         estimates: np.ndarray,
+        send: bool = True,
+        sample_ns: int | None = None,
     ) -> float:
-        """The voltage to send this tick; ``law(y)`` is called only with a valid measurement."""
+        """The voltage to send this tick; ``law(y)`` is called only with a valid measurement.
+
+        ``sample_ns``: the stamp of the sample ``y`` (default ``stamp_ns``, as in lockstep; in
+        wall-clock mode the newest sample is older than the tick). ``send=False``: a period
+        whose output is not sent (the wall-clock catch-up re-runs the law over missed
+        periods): every check runs, the limiter's state is left alone (it follows what the
+        pump got)."""
         if self.latch:
             return 0.0
-        y_use = self.guard.check(y)
+        t_ns = stamp_ns if sample_ns is None else sample_ns
+        y_use = self.guard.check(y, t_ns)
         if y_use is None:
-            self.trip("measurement", self.guard.describe(y), tick, stamp_ns)
+            self.trip("measurement", self.guard.describe(y, t_ns), tick, stamp_ns)
             return 0.0
         u = law(y_use)
         if self.defined is None:  # the estimates this law has (the others stay NaN)
@@ -255,7 +291,7 @@ class ControllerSafety:
                 stamp_ns,
             )
             return 0.0
-        return self.limiter(u)
+        return self.limiter(u) if send else u
 
 
 class DriverSafety:

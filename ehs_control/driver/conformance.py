@@ -20,8 +20,9 @@ timeouts). Every test starts the driver afresh on loopback with a domain id of i
 the controller's part (commands at 1 kHz, services, e-stop, a second publisher) and watches
 ``/ehs/angle`` and ``/ehs/driver/state``. It checks: the topic contract (stamps on the period
 grid, on the system clock); starting disarmed; arming; NaN rejection; voltage and slew limits;
-run-time parameter validation; the command watchdog; the e-stop; the second-publisher lock-out;
-a clean shutdown on SIGINT. ``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
+run-time parameter validation; the command watchdog; the e-stop; commands followed only when
+they answer the driver's own samples with its session token; the second-publisher lock-out; a
+clean shutdown on SIGINT. ``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
 
 No test asserts a speed: the suite is for drivers on unknown hardware and machines. The probe is
 a Python subscriber on a best-effort stream and sees only part of a 10 kHz stream on a slow
@@ -74,6 +75,7 @@ __all__ = [
     "reaction_bound",
     "test_arming_makes_it_follow_commands",
     "test_clean_shutdown_on_sigint",
+    "test_commands_must_answer_the_drivers_own_samples",
     "test_e_stop_stops_at_once_and_blocks_arming",
     "test_non_finite_commands_never_reach_the_pump",
     "test_parameters_are_validated_at_run_time",
@@ -178,6 +180,8 @@ class DriverProbe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.command: Callable[[], float] | None = None
+        self.newest: tuple[int, str] | None = None  # (stamp, token) of the newest sample
+        self.forge: Callable[[int, str], tuple[int, str]] | None = None
         self.running = True
         self.spinner = threading.Thread(target=self._spin, daemon=True)
         self.spinner.start()
@@ -189,20 +193,27 @@ class DriverProbe:
             self.executor.spin_once(timeout_sec=0.01)
 
     def _send(self) -> None:
+        """1 kHz: the command answers the newest sample, with the driver's token (as the
+        controller does); ``forge`` replaces (stamp, token) to play an impostor."""
         while self.running:
-            fn = self.command
-            if fn is not None:
-                self.pub_cmd.publish(self.command_codec.encode(time.time_ns(), fn()))
+            fn, newest = self.command, self.newest
+            if fn is not None and newest is not None:
+                stamp, token = self.forge(*newest) if self.forge else newest
+                if token != self.command_codec.frame_id:
+                    self.command_codec = self.command_codec.with_frame(token)
+                self.pub_cmd.publish(self.command_codec.encode(stamp, fn()))
             time.sleep(0.001)
 
     def _on_angle(self, data: bytes) -> None:
         try:
-            sample = self.angle_codec.decode(data)
+            stamp, y, token = self.angle_codec.decode_framed(data)
         except wire.WireError:
-            sample = (-1, math.nan)
+            stamp, y, token = -1, math.nan, ""
         with self.lock:
-            self.angles.append(sample)
+            self.angles.append((stamp, y))
             self.angle_taken_ns.append(time.time_ns())
+        if stamp >= 0:
+            self.newest = (stamp, token)
 
     def _on_state(self, data: bytes) -> None:
         names, values = wire.decode_float64_array(data)
@@ -447,6 +458,30 @@ def test_e_stop_stops_at_once_and_blocks_arming(driver, reaction_bound) -> None:
     t1 = _now()
     time.sleep(0.1)
     assert all(u == 0.0 for u in _applied(probe.states_since(t1)))  # released is not armed
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
+
+
+def test_commands_must_answer_the_drivers_own_samples(driver) -> None:  # noqa: ANN001
+    """One publisher per stream from the first message: a command without the driver's
+    session token (the angle's frame_id), or answering no sample it published, never acts.
+    A stream of such commands is no command at all: the watchdog disarms."""
+    _, probe = driver()
+    forgeries = (
+        lambda stamp, token: (stamp, "ehs-impostor"),  # another session token
+        lambda stamp, token: (time.time_ns(), token),  # a stamp it never published
+        lambda stamp, token: (stamp + 10**9, token),  # a sample from the future
+    )
+    for forge in forgeries:
+        probe.forge, probe.command = None, (lambda: U)
+        assert probe.call("arm")[0]
+        assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S), "does not follow"
+        t0 = _now()
+        probe.forge, probe.command = forge, (lambda: 2 * U)
+        assert probe.wait_for(lambda s: s[3] != ARMED, t0, WAIT_S), "forgeries kept it armed"
+        applied = _applied(probe.states_since(t0))
+        assert applied and 2 * U not in applied, "a forged command reached the pump"
+    probe.forge, probe.command = None, (lambda: U)  # the real controller's are followed again
     assert probe.call("arm")[0]
     assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
 

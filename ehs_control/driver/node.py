@@ -26,6 +26,7 @@ lockstep (``lockstep_capable``): time advances one period per answered sample.
 from __future__ import annotations
 
 import math
+import secrets
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -119,11 +120,21 @@ class ActuatorDriverNode:
             self.loop.add(sub, self.on_recorder_progress)
         node.create_service(Trigger, "~/arm", self.on_arm)
         node.create_service(Trigger, "~/disarm", self.on_disarm)
-        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
+        #: this driver's session token, sent as the angle's frame_id; a command is followed only
+        #: if it carries it back and answers a sample this driver published (one publisher
+        #: per stream, from the first message: see the contract)
+        self.token = f"ehs-{secrets.token_hex(6)}"
+        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position", self.token)
         self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        self.first_sample_ns: int | None = None  # stamps of the samples published so far
+        self.last_sample_ns = -1
+        self.next_refusal_note = 0.0
         self.state_encoder = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
         self.state_listened = SubscriberGate(self.pub_state)
         self.record = FlightRecord((*RECORD_FIELDS, *record_fields))
+        if self.cfg.get("ros.record"):  # rows spooled at 1 Hz: a killed node leaves its data
+            spool_meta = {"node": section, "mode": self.mode, "period": self.period}
+            self.record.spool_to(self.cfg["ros.record"], spool_meta)
         self.counters = {
             "ticks": 0,
             "resends": 0,
@@ -133,6 +144,7 @@ class ActuatorDriverNode:
             "catch_up_steps": 0,
             "second_publisher_events": 0,
             "held_for_recorders": 0,
+            "refused_commands": 0,
         }
         self.u_received = math.nan
         self.waiting_for = -1
@@ -173,9 +185,13 @@ class ActuatorDriverNode:
     # -- inputs ---------------------------------------------------------------------------
     def on_command(self, data: bytes) -> None:
         try:
-            stamp, u = self.command_codec.decode(data)
+            stamp, u, frame = self.command_codec.decode_framed(data)
         except wire.WireError:
             self.counters["undecodable"] += 1
+            return
+        why = self.refusal(stamp, frame)
+        if why:
+            self.refuse(why)
             return
         now = self.now_ns()
         if self.mode == "wall":
@@ -196,6 +212,28 @@ class ActuatorDriverNode:
             return
         rid, stamp = int(msg.data[0]), int(msg.data[1])
         self.recorder_acks[rid] = max(stamp, self.recorder_acks.get(rid, stamp))
+
+    def refusal(self, stamp: int, frame: str) -> str:
+        """Why a command cannot be this driver's controller's ('' = it can): it must carry
+        this driver's token and answer a sample it published (on the period grid, between
+        the first and the newest)."""
+        if frame != self.token:
+            return f"session token {frame!r}, not this driver's"
+        first = self.first_sample_ns
+        if first is None or not first <= stamp <= self.last_sample_ns:
+            return f"stamp {stamp} answers no sample this driver published"
+        if (stamp - first) % self.period_ns:
+            return f"stamp {stamp} is off this driver's period grid"
+        return ""
+
+    def refuse(self, why: str) -> None:
+        """Count a refused command; log it at most once a second."""
+        self.counters["refused_commands"] += 1
+        now = time.monotonic()
+        if now >= self.next_refusal_note:
+            self.next_refusal_note = now + 1.0
+            n = self.counters["refused_commands"]
+            self.log.error(f"refused {n} command(s) on {TOPIC_COMMAND} so far; the last: {why}")
 
     def on_estop(self, msg: Any) -> None:
         engaged = bool(msg.data)
@@ -287,6 +325,9 @@ class ActuatorDriverNode:
         y = self.read_angle(k, stamp)
         if y is not None:
             self.pub_angle.publish(self.angle_codec.encode(stamp, y))
+            if self.first_sample_ns is None:
+                self.first_sample_ns = stamp
+            self.last_sample_ns = max(self.last_sample_ns, stamp)
         return y
 
     # -- loops ----------------------------------------------------------------------------
@@ -491,6 +532,7 @@ class ActuatorDriverNode:
         self.pub_diag.publish(
             diagnostic_array(stamp, name, type(self).__name__, level, text, values)
         )
+        self.record.flush()
 
     def shutdown(self) -> None:
         """Disarm and power off (the pump at 0 V) before the node goes away."""

@@ -122,6 +122,9 @@ class ControllerNode:
         self.state_row = np.zeros(len(CONTROLLER_STATE_FIELDS))
         self.state_listened = SubscriberGate(self.pub_state)
         self.record = FlightRecord(RECORD_FIELDS)
+        if self.cfg["ros.record"]:  # rows spooled at 1 Hz: a killed node leaves its data
+            spool_meta = {"node": NODE_NAME, "law": self.law_name, "mode": self.mode}
+            self.record.spool_to(self.cfg["ros.record"], spool_meta | {"period": self.period})
         self.counters = {
             "ticks": 0,
             "duplicates_answered": 0,
@@ -137,6 +140,7 @@ class ControllerNode:
             "faulted_ticks": 0,
             "resets": 0,
             "law_restarts_on_arming": 0,
+            "foreign_samples": 0,
         }
         self.safety = ControllerSafety(self.cfg, self.period)
         self.announced = None
@@ -157,6 +161,11 @@ class ControllerNode:
         # wall mode: newest sample (zero-order hold)
         self.y_latest = float("nan")
         self.y_stamp = -1
+        #: the actuator side's session token (the angle's frame_id) this controller follows;
+        #: None = the next sample's (at start and after ~/reset)
+        self.source: str | None = None
+        self.source_seen = 0.0  # monotonic time of its newest sample
+        self.next_foreign_note = 0.0
         self.work = TimingStats()
         self.jitter = TimingStats()
         self.age = TimingStats()
@@ -221,10 +230,13 @@ class ControllerNode:
     def on_angle(self, data: bytes) -> None:
         self.t_taken = time.perf_counter_ns()
         try:
-            stamp, y = self.angle_codec.decode(data)
+            stamp, y, frame = self.angle_codec.decode_framed(data)
         except wire.WireError:
             self.counters["undecodable"] += 1
             return
+        if frame != self.source and not self.follow_source(frame, stamp):
+            return
+        self.source_seen = time.monotonic()
         if self.mode == "wall":
             self.y_latest, self.y_stamp = y, stamp
             return
@@ -232,6 +244,41 @@ class ControllerNode:
             self.pending = (stamp, y)
             return
         self.lockstep_tick(stamp, y)
+
+    def follow_source(self, frame: str, stamp: int) -> bool:
+        """One publisher per measurement stream: the first sample's session token (its
+        frame_id) is followed until ~/reset; commands carry it back. A sample with another
+        token while the followed source is alive (it sent within
+        ``safety.measurement_timeout``) is a second publisher: ignored before it acts, counted,
+        logged. After that much silence it is the actuator side restarted: a latched
+        ``restart`` fault, and the new source is followed (with 0 V until ~/reset)."""
+        now = time.monotonic()
+        silent = now - self.source_seen
+        if self.source is not None and silent <= self.cfg["safety.measurement_timeout"]:
+            self.counters["foreign_samples"] += 1
+            self.note_foreign(frame, now)
+            return False
+        if self.source is not None and not self.safety.latch:
+            self.trip(
+                "restart",
+                f"new session token {frame!r} on {TOPIC_ANGLE} after {silent:.2f} s without "
+                f"samples from {self.source!r}: the actuator side restarted",
+                max(self.last_tick, 0),
+                stamp,
+            )
+        self.source, self.source_seen = frame, now
+        self.command_codec = self.command_codec.with_frame(frame)
+        self.log.info(f"following the actuator side with session token {frame!r}")
+        return True
+
+    def note_foreign(self, frame: str, now: float) -> None:
+        """Log ignored samples of a second publisher, at most once a second."""
+        if now >= self.next_foreign_note:
+            self.next_foreign_note = now + 1.0
+            self.log.error(
+                f"{self.counters['foreign_samples']} sample(s) on {TOPIC_ANGLE} with session "
+                f"token {frame!r} while {self.source!r} is alive: ignored (a second publisher)"
+            )
 
     # -- lockstep -------------------------------------------------------------------------
     def lockstep_tick(self, stamp: int, y: float) -> None:
@@ -270,28 +317,35 @@ class ControllerNode:
         # per-tick work: from taking the sample to the last publish (decode, law, encode, send)
         self.work.add(time.perf_counter_ns() - self.t_taken)
 
-    def compute_safely(self, k: int, stamp: int, y: float) -> None:
+    def compute_safely(self, k: int, stamp: int, y: float, answers: int | None = None) -> None:
         """:meth:`compute`; an unexpected error latches a fault and sends 0 V, never a crash."""
+        answers = stamp if answers is None else answers
         try:
-            self.compute(k, stamp, y)
+            self.compute(k, stamp, y, answers)
         except Exception as err:  # noqa: BLE001 - the pump must get a safe answer regardless
             if not self.safety.latch:
                 self.log.error(f"internal error at tick {k}: {err!r}")
             self.trip("internal_error", f"{type(err).__name__}: {err}", k, stamp)
-            self.pub_cmd.publish(self.command_codec.encode(stamp, 0.0))
+            self.pub_cmd.publish(self.command_codec.encode(answers, 0.0))
             self.last_tick = k
 
-    def compute(self, k: int, stamp: int, y: float) -> float:
-        """One control period: law, command, state, record. Returns u [V]."""
+    def compute(self, k: int, stamp: int, y: float, answers: int) -> float:
+        """One control period at tick ``k`` (time ``stamp``): law, command, state, record.
+
+        The command is stamped ``answers``, the stamp of the sample it answers (the actuator
+        side accepts only answers to samples it published). Returns u [V]."""
         ref = self.sampler.at_tick(k)
         truth = self.truth if self.needs_truth else None
         ctl, t = self.controller, k * self.period
-        u = self.safety.step(k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates)
+        u = self.safety.step(
+            k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates,
+            sample_ns=answers,
+        )  # fmt: skip
         faulted = bool(self.safety.latch)
         if faulted:
             self.counters["faulted_ticks"] += 1
             self.announce_fault()
-        cmd = self.command_codec.encode(stamp, u)
+        cmd = self.command_codec.encode(answers, u)
         self.pub_cmd.publish(cmd)
         self.last_command, self.last_tick = cmd, k
         self.counters["ticks"] += 1
@@ -369,10 +423,10 @@ class ControllerNode:
                             k,
                             deadline,
                         )
-                    self.pub_cmd.publish(self.command_codec.encode(deadline, 0.0))
+                    self.pub_cmd.publish(self.command_codec.encode(self.y_stamp, 0.0))
                 else:
                     self.age.add(age)
-                    self.compute_safely(k, deadline, self.y_latest)
+                    self.compute_safely(k, deadline, self.y_latest, self.y_stamp)
                     self.work.add(time.time_ns() - now)
             k += 1
             self.check_reference(k, deadline)
@@ -384,13 +438,24 @@ class ControllerNode:
         """Run the law over missed periods with the newest angle held, without publishing.
 
         The observers integrate with a fixed step h; skipping periods would let their time run
-        slow against the plant's. Up to ``MAX_CATCH_UP`` periods (2 us each) are re-run.
+        slow against the plant's. Up to ``MAX_CATCH_UP`` periods (2 us each) are re-run, each
+        through :meth:`ControllerSafety.step` like a sent period (measurement guard,
+        divergence and saturation checks; only the limiter's state is left alone).
         """
-        if self.controller is None or self.y_stamp < 0:
+        if self.controller is None or self.y_stamp < 0 or self.safety.latch:
             return
         n = min(missed, MAX_CATCH_UP)
+        ctl, y, h = self.controller, self.y_latest, self.period
         for j in range(k, k + n):
-            self.controller.step(j * self.period, self.y_latest, self.sampler.at_tick(j))
+            ref = self.sampler.at_tick(j)
+            self.safety.step(
+                j, self.epoch_ns + j * self.period_ns, y,
+                lambda y_ok, t=j * h, ref=ref: ctl.step(t, y_ok, ref), ctl.estimates,
+                send=False, sample_ns=self.y_stamp,
+            )  # fmt: skip
+            if self.safety.latch:
+                self.announce_fault()
+                break
         self.counters["catch_up_steps"] += n
 
     # -- safety ---------------------------------------------------------------------------
@@ -427,6 +492,7 @@ class ControllerNode:
         if self.controller is not None:
             self.controller.reset()
         self.last_tick, self.last_command = -1, b""
+        self.source = None  # follow the next sample's actuator side
         self.counters["resets"] += 1
         response.success = True
         response.message = "no fault" if fault is None else f"cleared {fault.code}: {fault.message}"
@@ -467,6 +533,7 @@ class ControllerNode:
         self.pub_diag.publish(
             diagnostic_array(stamp_ns, "ehs: controller", self.law_name, level, text, values)
         )
+        self.record.flush()
 
     def close(self) -> None:
         path = self.cfg["ros.record"]

@@ -133,6 +133,7 @@ class JointSample:
     position: tuple[float, ...]
     velocity: tuple[float, ...]
     effort: tuple[float, ...]
+    frame_id: str = ""
 
 
 class _Reader:
@@ -181,36 +182,45 @@ def decode_joint_state(data: bytes) -> JointSample:
     """Decode a serialized ``sensor_msgs/msg/JointState``; raises :class:`WireError`."""
     r = _Reader(data, "JointState")
     sec, nsec = r.take(_STAMP)
-    r.string()  # frame_id
+    frame_id = r.string()
     names = tuple(r.string() for _ in range(r.u32()))
     position, velocity, effort = r.doubles(), r.doubles(), r.doubles()
-    return JointSample(sec * 1_000_000_000 + nsec, names, position, velocity, effort)
+    return JointSample(sec * 1_000_000_000 + nsec, names, position, velocity, effort, frame_id)
 
 
 class JointValueCodec:
     """Fast path for the stack's single-value JointState messages (angle, pump command).
 
-    ``field`` is ``position``, ``velocity`` or ``effort``. Encoding patches stamp and value into
-    a template; decoding reads them at fixed offsets when the message has exactly the
-    template's layout (our own publishers) and otherwise falls back to
-    :func:`decode_joint_state`, so any valid JointState carrying ``name`` is understood.
+    ``field`` is ``position``, ``velocity`` or ``effort``; ``frame_id`` is the header's frame,
+    which carries the actuator side's session token (see the contract). Encoding patches stamp
+    and value into a template; decoding reads stamp, value and frame at fixed offsets when the
+    message has the template's layout (our own publishers, any frame of the same length) and
+    otherwise falls back to :func:`decode_joint_state`, so any valid JointState carrying
+    ``name`` is understood. Strict: ``name`` exactly once, and the field's array as long as
+    ``names`` (ROS's JointState rule), else :class:`WireError`.
     """
 
     _SENTINEL = struct.pack("<d", 1.2345678901234567e-300)
     _D = struct.Struct("<d")
 
-    def __init__(self, name: str, field: str) -> None:
+    def __init__(self, name: str, field: str, frame_id: str = "") -> None:
         if field not in ("position", "velocity", "effort"):
             raise ValueError(f"unknown JointState field {field!r}")
-        self.name, self.field = name, field
+        self.name, self.field, self.frame_id = name, field, frame_id
         arrays = {"position": (), "velocity": (), "effort": ()}
         arrays[field] = (self._D.unpack(self._SENTINEL)[0],)
-        template = encode_joint_state(0, (name,), **arrays)
+        template = encode_joint_state(0, (name,), **arrays, frame_id=frame_id)
         self._off = template.index(self._SENTINEL)
-        self._head = template[12 : self._off]
+        self._frame = slice(16, 16 + len(frame_id.encode()))  # after the u32 length
+        self._len_field = template[12:16]
+        self._head = template[self._frame.stop : self._off]
         self._tail = template[self._off + 8 :]
         self._template = bytearray(template)
         self._len = len(template)
+
+    def with_frame(self, frame_id: str) -> JointValueCodec:
+        """The same codec encoding ``frame_id``."""
+        return JointValueCodec(self.name, self.field, frame_id)
 
     def encode(self, stamp_ns: int, value: float) -> bytes:
         """Serialized JointState with ``name`` and ``field = [value]`` at ``stamp_ns``."""
@@ -222,23 +232,33 @@ class JointValueCodec:
 
     def decode(self, data: bytes) -> tuple[int, float]:
         """(stamp [ns], value of ``name`` in ``field``); raises :class:`WireError`."""
+        stamp, value, _ = self.decode_framed(data)
+        return stamp, value
+
+    def decode_framed(self, data: bytes) -> tuple[int, float, str]:
+        """(stamp [ns], value, header frame_id); raises :class:`WireError`."""
         off = self._off
         if (
             len(data) == self._len
-            and data[12:off] == self._head
+            and data[12:16] == self._len_field
+            and data[self._frame.stop : off] == self._head
             and data[off + 8 :] == self._tail
             and data[:2] == b"\x00\x01"
         ):
             sec, nsec = _STAMP.unpack_from(data, 4)
-            return sec * 1_000_000_000 + nsec, self._D.unpack_from(data, off)[0]
+            try:
+                frame = data[self._frame].decode()
+            except UnicodeDecodeError:
+                raise WireError("JointState frame_id is not UTF-8") from None
+            return sec * 1_000_000_000 + nsec, self._D.unpack_from(data, off)[0], frame
         sample = decode_joint_state(data)
         values = getattr(sample, self.field)
-        try:
-            return sample.stamp_ns, values[sample.names.index(self.name)]
-        except (ValueError, IndexError):
+        if sample.names.count(self.name) != 1 or len(values) != len(sample.names):
             raise WireError(
-                f"JointState without {self.field} for {self.name!r} (names {sample.names})"
-            ) from None
+                f"JointState needs {self.name!r} once and one {self.field} per name "
+                f"(names {sample.names}, {len(values)} {self.field} values)"
+            )
+        return sample.stamp_ns, values[sample.names.index(self.name)], sample.frame_id
 
 
 class Float64ArrayEncoder:

@@ -126,6 +126,9 @@ class RunResult:
             "seed": int(self.config["plant"]["noise.seed"]),
             "stable": self.stopped_early is None,
             "stopped_early": self.stopped_early,
+            # the record ends before run.duration: the run was cut short (``stopped_early``)
+            "partial": self.stopped_early is not None,
+            "requested_duration_s": float(self.config["run"]["duration"]),
             "wall_time_s": self.wall_time_s,
         }
         return compute_metrics(

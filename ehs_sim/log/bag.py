@@ -12,6 +12,7 @@ Messages are written as serialized CDR bytes (what a raw subscription hands over
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
@@ -21,13 +22,20 @@ from typing import Any, BinaryIO
 
 from ehs_control.core.errors import EhsError
 
-__all__ = ["BagWriter", "QosYaml", "message_definition"]
+__all__ = ["BagWriter", "QosYaml", "message_definition", "partial_path"]
 
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
     "uint32", "int64", "uint64", "string", "wstring",
 }  # fmt: skip
 _SEPARATOR = "=" * 80
+
+
+def partial_path(path: str | Path) -> Path:
+    """The name a file has while it is written (``run.mcap`` -> ``run.mcap.partial``), in the same
+    directory so that the final rename is atomic."""
+    path = Path(path)
+    return path.with_name(path.name + ".partial")
 
 
 def _share_dirs() -> list[Path]:
@@ -122,14 +130,23 @@ class BagWriter:
     """Append serialized messages to an MCAP file; :meth:`close` writes the summary.
 
     ``chunk_size`` [bytes] bounds what an abrupt end can lose: completed chunks stay readable.
+
+    ``atomic`` (opt-in): write to :func:`partial_path` and rename it to ``path`` in :meth:`close`;
+    an exception inside a ``with`` block, or :meth:`abort`, removes it instead, so a file under
+    the final name is always complete. Off by default: a recorder wants every finished chunk on
+    disk under the final name, readable after a crash.
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = 1 << 20) -> None:
+    def __init__(
+        self, path: str | Path, chunk_size: int = 1 << 20, *, atomic: bool = False
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
+        self.atomic = atomic
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO = self.path.open("wb")
+        self._target = partial_path(self.path) if atomic else self.path
+        self._file: BinaryIO = self._target.open("wb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="ehs_stack")
         self._schemas: dict[str, int] = {}
@@ -183,21 +200,40 @@ class BagWriter:
         self._writer.flush()
 
     def close(self) -> None:
-        """Write the ``rosbag2`` metadata record, the summary and the footer."""
+        """Write the ``rosbag2`` metadata record, the summary and the footer (``atomic``: then
+        rename the file into place; if any of this fails, remove it)."""
         if self._file.closed:
             return
-        self._writer.add_metadata(
-            name="rosbag2",
-            data={"serialized_metadata": self._bag_info(), "ROS_DISTRO": "jazzy"},
-        )
-        self._writer.finish()
-        self._file.close()
+        try:
+            self._writer.add_metadata(
+                name="rosbag2",
+                data={"serialized_metadata": self._bag_info(), "ROS_DISTRO": "jazzy"},
+            )
+            self._writer.finish()
+            self._file.close()
+            if self.atomic:
+                os.replace(self._target, self.path)
+        except BaseException:
+            if self.atomic:
+                self.abort()
+            raise
+
+    def abort(self) -> None:
+        """Stop without a summary: close the file (``atomic``: and remove it; otherwise what was
+        flushed stays, readable without a footer)."""
+        with contextlib.suppress(OSError):  # flushing the rest may fail again (disk full)
+            self._file.close()
+        if self.atomic:
+            self._target.unlink(missing_ok=True)
 
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: Any) -> None:
+        if exc_type is not None and self.atomic:
+            self.abort()
+        else:
+            self.close()
 
     def _bag_info(self) -> str:
         """rosbag2's ``metadata.yaml`` content (format version 9), as its MCAP storage embeds it."""

@@ -1,13 +1,32 @@
 """Reading MCAP logs, whole or damaged, without a traceback.
 
-The file is read sequentially (chunk by chunk), so a log whose writer was killed, which has no
-summary or footer, reads up to its last complete chunk. What cannot be read is described in
-:attr:`LogData.problems`, in words that name the file, the byte offset and what was wrong;
-the tools print these and go on with what was read.
+The data section is read record by record (MCAP records are an opcode byte and a u64 length).
+A record that cannot be read is skipped and reading goes on after it:
+
+- a chunk whose content does not decompress or fails its CRC is skipped by its length;
+- where a record header is garbage (invalid opcode, impossible length), reading resumes at the
+  next chunk the summary's chunk index lists (when the footer and summary are intact, which
+  also gives the messages lost, from the message index records), or else at the next place that
+  holds a plausible chunk record whose content decompresses and passes its CRC;
+- a file without footer (its writer was killed) reads up to its last complete chunk;
+- bytes after the footer's closing magic are reported, the data is used.
+
+Opcode 0x00 and the reserved 0x10-0x7F mark garbage; private records (0x80-0xFF) are skipped.
+The file is memory-mapped; records are parsed by ``mcap``'s record classes, except the messages
+inside chunks, which take one ``struct`` unpack each (the bulk of the work).
+
+Every unreadable region is a :class:`Damage` in :attr:`LogData.damage`; it and every other
+problem is described in :attr:`LogData.problems`, in words that name the file, the byte offset
+and what was wrong. The tools print these and go on with what was read.
 """
 
 from __future__ import annotations
 
+import io
+import mmap
+import struct
+import zlib
+from bisect import bisect_left, bisect_right
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +35,7 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 
 __all__ = [
+    "Damage",
     "LogData",
     "LogError",
     "LogMessage",
@@ -24,6 +44,16 @@ __all__ = [
     "qos_of",
     "read_log",
 ]
+
+_MAGIC = b"\x89MCAP0\r\n"
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+#: a Message record: opcode, length, channel id, sequence, log time, publish time, then data
+_MESSAGE = struct.Struct("<BQHIQQ")
+_FOOTER_SIZE = 9 + 20  # opcode, length, summary start, summary offset start, summary CRC
+#: a Chunk record's body before its compression name: start/end time, size, CRC, name length
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4
+_MAX_COMPRESSION_NAME = 16
 
 
 class LogError(EhsError):
@@ -38,6 +68,34 @@ class LogMessage:
     log_time: int
     publish_time: int
     data: bytes
+
+
+@dataclass(frozen=True)
+class Damage:
+    """An unreadable region of a log: ``start`` (the record that failed) to ``end`` (where
+    reading went on, or the end of the file) [byte offsets]."""
+
+    start: int
+    end: int
+    #: ``chunk`` or ``record``
+    what: str
+    cause: str
+    #: messages in the region, from the file's index (None: unknown, no usable index)
+    lost: int | None = None
+
+    def describe(self, path: Path, size: int) -> str:
+        lost = (
+            "messages lost: unknown"
+            if self.lost is None
+            else f"{self.lost:,} messages lost"
+            if self.lost
+            else "no message lost"
+        )
+        to = "the end of the file" if self.end >= size else f"byte {self.end:,}"
+        return (
+            f"{path}: {self.what} at byte {self.start:,}: {self.cause}; unreadable from about "
+            f"byte {self.start:,} to {to} ({lost})"
+        )
 
 
 @dataclass
@@ -57,6 +115,8 @@ class LogData:
     #: the file ended properly (footer read): it was closed by its writer
     complete: bool = False
     problems: list[str] = field(default_factory=list)
+    #: the unreadable regions, in file order (each is also in ``problems``)
+    damage: list[Damage] = field(default_factory=list)
 
     def count(self, topic: str) -> int:
         return len(self.messages.get(topic, ()))
@@ -65,19 +125,348 @@ class LogData:
         return {t: len(m) for t, m in self.messages.items()}
 
 
-def _describe(err: BaseException) -> str:
-    from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
-    from mcap.stream_reader import CRCValidationError
+class _Bad(Exception):
+    """A record that cannot be read; the message says why."""
 
-    if isinstance(err, EndOfFile):
-        return "the file ends inside a record (truncated: the writer did not finish)"
-    if isinstance(err, InvalidMagic):
-        return "bad MCAP magic bytes"
-    if isinstance(err, CRCValidationError):
-        return f"a checksum does not match ({err})"
-    if isinstance(err, RecordLengthLimitExceeded):
-        return f"a record claims an impossible length ({err})"
-    return f"{type(err).__name__}: {err}"
+
+def _parse(cls: Any, body: bytes) -> Any:
+    """``cls`` (an mcap record class) read from its record body."""
+    from mcap.data_stream import ReadDataStream
+
+    try:
+        return cls.read(ReadDataStream(io.BytesIO(body)))
+    except Exception as err:  # noqa: BLE001 - garbage fields fail in many ways
+        raise _Bad(f"malformed {cls.__name__} record ({type(err).__name__}: {err})") from None
+
+
+class _Scan:
+    """One pass over a mapped MCAP file, filling a :class:`LogData`."""
+
+    def __init__(self, m: mmap.mmap, data: LogData) -> None:
+        self.m, self.data, self.size = m, data, len(m)
+        self.channels: dict[int, str] = {}
+        self.schemas: dict[int, str] = {}
+        self.limit = self.size  # where the data section ends (summary or footer start)
+        self.footer_at: int | None = None
+        #: offset -> the ChunkIndex record, sorted offsets (empty without a usable summary)
+        self.index: dict[int, Any] = {}
+        self.offsets: list[int] = []
+        self.metadata_index: list[Any] = []
+        self.orphans = 0  # messages on channels whose Channel record was lost
+        from mcap.stream_reader import lz4, zstandard  # None where not installed
+
+        #: compression name -> (data, uncompressed size) -> content
+        self.decompress: dict[str, Any] = {"": lambda data, size: data}
+        if zstandard is not None:
+            dctx = zstandard.ZstdDecompressor()
+            self.decompress["zstd"] = lambda data, size: dctx.decompress(data, size)
+        if lz4 is not None:
+            self.decompress["lz4"] = lambda data, size: lz4.decompress(data)
+
+    def problem(self, text: str) -> None:
+        self.data.problems.append(f"{self.data.path}: {text}")
+
+    # -- the end of the file: footer, summary -------------------------------------------------
+
+    def _is_footer(self, pos: int) -> bool:
+        m = self.m
+        return (
+            8 <= pos
+            and pos + _FOOTER_SIZE + 8 <= self.size
+            and m[pos] == 0x02
+            and _U64.unpack_from(m, pos + 1)[0] == 20
+            and m[pos + _FOOTER_SIZE : pos + _FOOTER_SIZE + 8] == _MAGIC
+        )
+
+    def read_end(self) -> None:
+        """Find the footer (reporting bytes after its magic) and read the summary."""
+        from mcap.records import Footer
+
+        pos = self.size - _FOOTER_SIZE - 8
+        if not self._is_footer(pos):
+            magic = self.m.find(_MAGIC, 8)
+            while magic != -1 and not self._is_footer(magic - _FOOTER_SIZE):
+                magic = self.m.find(_MAGIC, magic + 1)
+            if magic == -1:
+                return
+            pos = magic - _FOOTER_SIZE
+            extra = self.size - magic - 8
+            self.problem(
+                f"{extra:,} bytes of garbage after the end magic at byte {magic:,} (ignored; "
+                "the data is usable)"
+            )
+        self.footer_at = self.limit = pos
+        self.data.complete = True
+        footer = _parse(Footer, self.m[pos + 9 : pos + _FOOTER_SIZE])
+        if footer.summary_start:
+            self._read_summary(footer, pos)
+
+    def _read_summary(self, footer: Any, pos: int) -> None:
+        """The summary of the footer at ``pos``: definitions, chunk and metadata indexes."""
+        from mcap.records import Channel, ChunkIndex, MetadataIndex, Schema
+        from mcap.stream_reader import StreamReader
+
+        start = footer.summary_start
+        where = f"summary section at byte {start:,}"
+        if not 8 <= start <= pos:
+            self.problem(f"the footer gives a summary start ({start:,}) outside the file: ignored")
+            return
+        if footer.summary_crc:
+            crc = zlib.crc32(self.m[start : pos + 9 + 16])
+            if crc != footer.summary_crc:
+                self.problem(f"{where}: CRC mismatch; not used (the data is read without index)")
+                return
+        index, meta, channels = [], [], []
+        try:
+            body = io.BytesIO(self.m[start : pos + _FOOTER_SIZE + 8])
+            for record in StreamReader(body, skip_magic=True).records:
+                if isinstance(record, ChunkIndex):
+                    index.append(record)
+                elif isinstance(record, MetadataIndex):
+                    meta.append(record)
+                elif isinstance(record, Schema):
+                    self.schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels.append(record)
+        except Exception as err:  # noqa: BLE001 - a damaged summary is not used
+            self.problem(f"{where}: unreadable ({type(err).__name__}: {err}); not used")
+            return
+        for channel in channels:
+            self._channel(channel)
+        self.limit = start
+        self.index = {ci.chunk_start_offset: ci for ci in index}
+        self.offsets = sorted(self.index)
+        self.metadata_index = meta
+
+    # -- records -------------------------------------------------------------------------------
+
+    def _channel(self, record: Any) -> None:
+        data = self.data
+        self.channels[record.id] = record.topic
+        data.channel_metadata[record.topic] = dict(record.metadata)
+        data.types[record.topic] = self.schemas.get(record.schema_id, "")
+        data.messages.setdefault(record.topic, [])
+
+    def _definition(self, opcode: int, body: bytes) -> None:
+        """A Schema or Channel record."""
+        from mcap.records import Channel, Schema
+
+        if opcode == 0x03:
+            schema = _parse(Schema, body)
+            self.schemas[schema.id] = schema.name
+        else:
+            self._channel(_parse(Channel, body))
+
+    def _header_problem(self, pos: int) -> str | None:
+        """Why the record header at ``pos`` cannot be trusted, or None."""
+        m = self.m
+        if pos + 9 > self.limit:
+            return f"only {self.limit - pos} bytes left, less than a record header"
+        opcode, length = m[pos], _U64.unpack_from(m, pos + 1)[0]
+        end = pos + 9 + length
+        indexed = self.index.get(pos)
+        if opcode == 0 or 0x10 <= opcode < 0x80:  # 0x80.. are private records: skipped
+            return f"invalid opcode 0x{opcode:02x}"
+        if end > self.limit:
+            place = "file" if self.footer_at is None else "data section"
+            return f"claims {length:,} bytes, past the end of the {place} at byte {self.limit:,}"
+        if indexed is not None and (opcode != 0x06 or indexed.chunk_length != 9 + length):
+            return (
+                f"opcode 0x{opcode:02x}, length {length:,} where the index lists a chunk of "
+                f"{indexed.chunk_length - 9:,} bytes"
+            )
+        nxt = bisect_right(self.offsets, pos)
+        if nxt < len(self.offsets) and end > self.offsets[nxt]:
+            return f"its length ({length:,}) runs over the chunk at byte {self.offsets[nxt]:,}"
+        if (opcode == 0x0F and length < 4) or (opcode == 0x02 and length != 20):
+            return f"opcode 0x{opcode:02x} with a length of {length}"
+        return None
+
+    def _chunk_end(self, pos: int) -> int:
+        """The end of the chunk record at ``pos`` if its fields are consistent, else 0."""
+        m, limit = self.m, self.limit
+        if pos + 9 + _CHUNK_FIXED + 8 > limit or m[pos] != 0x06:
+            return 0
+        length = _U64.unpack_from(m, pos + 1)[0]
+        name = _U32.unpack_from(m, pos + 9 + _CHUNK_FIXED - 4)[0]
+        if pos + 9 + length > limit or name > _MAX_COMPRESSION_NAME:
+            return 0
+        if _CHUNK_FIXED + name + 8 > length:
+            return 0
+        size = _U64.unpack_from(m, pos + 9 + _CHUNK_FIXED + name)[0]
+        return pos + 9 + length if _CHUNK_FIXED + name + 8 + size <= length else 0
+
+    def _content(self, pos: int, end: int) -> bytes:
+        """The decompressed, CRC-checked content of the chunk record at ``pos``."""
+        from mcap.records import Chunk
+
+        if not self._chunk_end(pos):
+            raise _Bad("its header fields are inconsistent")
+        chunk = _parse(Chunk, self.m[pos + 9 : end])
+        decompress = self.decompress.get(chunk.compression)
+        if decompress is None:
+            raise _Bad(f"compression {chunk.compression!r} is not supported here")
+        try:
+            out = decompress(chunk.data, chunk.uncompressed_size)
+        except Exception as err:  # noqa: BLE001 - zstd.ZstdError, lz4's RuntimeError
+            raise _Bad(f"{chunk.compression} frame corrupt ({err})") from None
+        if len(out) != chunk.uncompressed_size:
+            raise _Bad(
+                f"decompresses to {len(out):,} bytes, not the {chunk.uncompressed_size:,} its "
+                "header gives"
+            )
+        if chunk.uncompressed_crc and zlib.crc32(out) != chunk.uncompressed_crc:
+            raise _Bad(
+                f"CRC mismatch (stored 0x{chunk.uncompressed_crc:08x}, content "
+                f"0x{zlib.crc32(out):08x})"
+            )
+        return out
+
+    def _records(self, content: bytes, wanted: set[str] | None) -> Iterator[LogMessage]:
+        """The messages of a run of records (a chunk's content), registering definitions."""
+        channels, unpack, u64 = self.channels, _MESSAGE.unpack_from, _U64.unpack_from
+        n, p = len(content), 0
+        try:
+            while p < n:
+                opcode = content[p]
+                if opcode == 0x05:
+                    _, length, channel, _, log_time, publish_time = unpack(content, p)
+                    body, p = p + 31, p + 9 + length
+                    if p > n or length < 22:
+                        raise _Bad("a Message record in its content is cut or too short")
+                    topic = channels.get(channel)
+                    if topic is None:
+                        self.orphans += 1
+                    elif wanted is None or topic in wanted:
+                        yield LogMessage(topic, log_time, publish_time, content[body:p])
+                else:
+                    body = p + 9
+                    p = body + u64(content, p + 1)[0]
+                    if opcode in (0x03, 0x04):
+                        self._definition(opcode, content[body:p])
+        except struct.error:
+            raise _Bad("its content ends inside a record header") from None
+        if p != n:
+            raise _Bad("a record in its content runs past the content's end")
+
+    # -- resynchronisation and damage ----------------------------------------------------------
+
+    def _resync(self, pos: int) -> int:
+        """Where reading goes on after damage at ``pos``: the next indexed chunk, else the next
+        plausible chunk that reads whole, else the end of the data section."""
+        if self.index:
+            nxt = bisect_right(self.offsets, pos)
+            return self.offsets[nxt] if nxt < len(self.offsets) else self.limit
+        p = pos
+        while (p := self.m.find(b"\x06", p + 1, self.limit)) != -1:
+            end = self._chunk_end(p)
+            if end:
+                try:
+                    self._content(p, end)
+                    return p
+                except _Bad:
+                    pass
+        return self.limit
+
+    def _lost(self, start: int, end: int) -> int | None:
+        """Messages of the indexed chunks that start in [start, end), from their message index
+        records (None without index or if one is unreadable)."""
+        if not self.index:
+            return None
+        m, total = self.m, 0
+        for off in self.offsets[bisect_left(self.offsets, start) :]:
+            if off >= end:
+                break
+            for at in self.index[off].message_index_offsets.values():
+                if at + 15 > self.size or m[at] != 0x07:
+                    return None
+                total += _U32.unpack_from(m, at + 11)[0] // 16
+        return total
+
+    def _damage(self, pos: int, end: int | None, cause: str) -> int:
+        """Record the damage of the record at ``pos``; returns where reading goes on (``end``,
+        the record's end, if its length can be trusted)."""
+        resume = end if end is not None else self._resync(pos)
+        m, size = self.m, self.size
+        what = "chunk" if pos in self.index or m[pos] == 0x06 else "record"
+        cut = pos + 9 > size or pos + 9 + _U64.unpack_from(m, pos + 1)[0] > size
+        if end is None and cut and resume >= size and self.footer_at is None:
+            cause = f"truncated at byte {size:,} (end of file) inside it: the writer did not finish"
+        damage = Damage(pos, resume, what, cause, self._lost(pos, resume))
+        self.data.damage.append(damage)
+        self.data.problems.append(damage.describe(self.data.path, size))
+        return resume
+
+    # -- the pass ------------------------------------------------------------------------------
+
+    def messages(self, wanted: set[str] | None) -> Iterator[LogMessage]:
+        """Every readable message in file order, filling in the rest of ``data`` on the way."""
+        from mcap.records import DataEnd, Header, Metadata
+
+        m, data, pos, data_end = self.m, self.data, 8, None
+        while pos < self.limit:
+            cause = self._header_problem(pos)
+            if cause is not None:
+                pos = self._damage(pos, None, cause)
+                continue
+            opcode = m[pos]
+            end = pos + 9 + _U64.unpack_from(m, pos + 1)[0]
+            try:
+                if opcode == 0x06:
+                    yield from self._records(self._content(pos, end), wanted)
+                elif opcode in (0x03, 0x04, 0x05):  # outside chunks
+                    yield from self._records(m[pos:end], wanted)
+                elif opcode == 0x0C:
+                    meta = _parse(Metadata, m[pos + 9 : end])
+                    data.metadata[meta.name] = dict(meta.metadata)
+                elif opcode == 0x01:
+                    data.profile = _parse(Header, m[pos + 9 : end]).profile
+                elif opcode == 0x0F:
+                    data_end = (pos, _parse(DataEnd, m[pos + 9 : end]).data_section_crc)
+                    break
+                elif opcode == 0x02:
+                    break
+            except _Bad as bad:
+                self._damage(pos, end, str(bad))
+            pos = end
+        self._finish(pos, data_end)
+
+    def _finish(self, pos: int, data_end: tuple[int, int] | None) -> None:
+        """Problems found at the end: metadata only the index reaches, the data section CRC,
+        messages without channel, a missing footer."""
+        from mcap.records import Metadata
+
+        m, data = self.m, self.data
+        for entry in self.metadata_index:
+            at, end = entry.offset, entry.offset + entry.length
+            if entry.name not in data.metadata and end <= self.limit and m[at] == 0x0C:
+                try:
+                    meta = _parse(Metadata, m[at + 9 : end])
+                    data.metadata[meta.name] = dict(meta.metadata)
+                except _Bad:
+                    pass
+        if data_end is not None and data_end[1] and not data.damage:
+            crc = zlib.crc32(m[: data_end[0]])
+            if crc != data_end[1]:
+                self.problem(
+                    f"data section CRC mismatch (stored 0x{data_end[1]:08x}, content "
+                    f"0x{crc:08x}): damage outside the chunks, which all read whole"
+                )
+        if self.orphans:
+            self.problem(
+                f"{self.orphans:,} messages on channels whose Channel record was lost: skipped"
+            )
+        if self.footer_at is None and not (data.damage and data.damage[-1].end >= self.size):
+            if data_end is not None:
+                self.problem(
+                    f"no footer: the file is cut or damaged after its data section (at byte "
+                    f"{data_end[0]:,}); all the data is read"
+                )
+            else:
+                self.problem(
+                    f"truncated at byte {pos:,}, between two records: no footer (the writer "
+                    "did not finish the file); what comes before is used"
+                )
 
 
 def iter_log(
@@ -86,10 +475,8 @@ def iter_log(
     """Yield the messages of ``path`` in file order (only ``topics`` if given).
 
     Channel, schema and metadata records, and any problem met, are collected into ``data``
-    (pass a :class:`LogData` to see them). Reading stops at the first unreadable record.
+    (pass a :class:`LogData` to see them). Damaged parts are skipped (see the module's doc).
     """
-    from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
-
     path = Path(path)
     data = data if data is not None else LogData(path)
     wanted = None if topics is None else set(topics)
@@ -101,44 +488,10 @@ def iter_log(
         head = stream.read(8)
         if len(head) < 8 or not head.startswith(b"\x89MCAP"):
             raise LogError(f"{path} is not an MCAP file (it does not start with the MCAP magic)")
-        stream.seek(0)
-        from mcap.stream_reader import StreamReader
-
-        reader = StreamReader(stream, validate_crcs=True)
-        channels: dict[int, str] = {}
-        schemas: dict[int, str] = {}
-        n = 0
-        try:
-            for record in reader.records:
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic is None:
-                        continue
-                    if wanted is None or topic in wanted:
-                        n += 1
-                        yield LogMessage(topic, record.log_time, record.publish_time, record.data)
-                elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                    data.channel_metadata[record.topic] = dict(record.metadata)
-                    data.types[record.topic] = schemas.get(record.schema_id, "")
-                    data.messages.setdefault(record.topic, [])
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Metadata):
-                    data.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Header):
-                    data.profile = record.profile
-                elif isinstance(record, Footer):
-                    data.complete = True
-        except (EhsError, GeneratorExit, MemoryError):
-            raise
-        except Exception as err:  # noqa: BLE001 - any damage becomes a problem report
-            data.problems.append(
-                f"{path}: unreadable from about byte {stream.tell()} on, after {n} messages: "
-                f"{_describe(err)}; what comes before is used"
-            )
-        if not data.complete and not data.problems:
-            data.problems.append(f"{path}: no footer (the writer did not finish the file)")
+        with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as m:
+            scan = _Scan(m, data)
+            scan.read_end()
+            yield from scan.messages(wanted)
 
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:

@@ -85,9 +85,16 @@ def _peak_speed(run: RunResult) -> float:
     return trajectory_from_config(run.config["trajectory"]).peak_speed()
 
 
-def write_rerun(res: RerunResult, out_dir: Path, plots: bool = True, every: int = 1) -> dict:
-    """``rerun.csv`` (t, y_meas, yd, u_recorded, u_rerun, rerun estimates), ``summary.json``,
-    and ``rerun.png``; returns the summary."""
+def write_rerun(
+    res: RerunResult,
+    out_dir: Path,
+    plots: bool = True,
+    every: int = 1,
+    extra: dict[str, Any] | None = None,
+) -> dict:
+    """``rerun.csv`` (t, y_meas, yd, u_recorded, u_rerun, rerun estimates), ``summary.json``
+    (with ``extra`` entries, e.g. what reading the log found), and ``rerun.png``; returns the
+    summary."""
     from ehs_sim.tools.output import write_csv, write_json
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -102,7 +109,7 @@ def write_rerun(res: RerunResult, out_dir: Path, plots: bool = True, every: int 
         if np.isfinite(res.est[:, i]).any():
             cols[f"rerun_{name}"] = res.est[:, i]
     write_csv(out_dir / "rerun.csv", cols, every)
-    summary = res.summary()
+    summary = res.summary() | (extra or {})
     write_json(out_dir / "summary.json", summary)
     if plots:
         from ehs_sim.tools.plots import plot_rerun

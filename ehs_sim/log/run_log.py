@@ -78,11 +78,14 @@ def write_run_log(
     *,
     chunk_size: int = 1 << 20,
     progress: Callable[[int, int], None] | None = None,
+    atomic: bool = False,
 ) -> dict[str, int]:
     """Write ``result`` as the lockstep stack would have exchanged it; returns message counts.
 
     Times are simulated time [ns], t = 0 at tick 0 (log time = publish time = the stamp of
-    the tick). ``/diagnostics`` is left out: no node ran.
+    the tick). ``/diagnostics`` is left out: no node ran. ``atomic``: written under a temporary
+    name and renamed into place when complete; removed if writing fails or is interrupted
+    (:class:`ehs_sim.log.bag.BagWriter`).
     """
     from ehs_control.ros.messages import reference_preview
 
@@ -91,7 +94,7 @@ def write_run_log(
     clock_every = int(cfg["plant"]["ros.clock_every"])
     closed_loop = result.law != "open-loop"
     traj = trajectory_from_config(cfg["trajectory"])
-    with BagWriter(path, chunk_size=chunk_size) as w:
+    with BagWriter(path, chunk_size=chunk_size, atomic=atomic) as w:
         for topic, (type_name, kind) in TOPICS.items():
             if topic != TOPIC_DIAGNOSTICS:
                 w.add_topic(topic, type_name, QosYaml.for_kind(kind))

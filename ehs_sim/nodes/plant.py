@@ -50,6 +50,8 @@ from ehs_sim.core.plant import Plant
 __all__ = ["PlantNode", "main"]
 
 NODE_NAME = "plant"
+#: ``inject.kind = jump``: the published angle is this far off [rad] (in range, implausible).
+JUMP_RAD = 0.5
 #: Record columns after the driver's (``ehs_control.driver.node.RECORD_FIELDS``).
 EXTRA_FIELDS = ("phi", "w", "p1", "p2", "ct", "tau_load")
 
@@ -103,6 +105,8 @@ class PlantNode(ActuatorDriverNode):
         y = float(self.plant.x[0]) + self.noise.at_tick(k)
         kind, at, ticks = self.inject
         if kind != "none" and at <= k < at + ticks:
+            if kind == "jump":
+                return y + JUMP_RAD
             return {"nan": math.nan, "out_of_range": 10.0 * self.plant.angle_limit}.get(kind)
         return y
 

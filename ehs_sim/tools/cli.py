@@ -9,13 +9,16 @@ invalid values before running, naming the key.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ehs_control.core.errors import EhsError
+from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.params import LAW_NAMES, TRAJECTORY_KINDS, Config, load_config
 
 __all__ = ["main"]
@@ -47,7 +50,12 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
         choices=TRAJECTORY_KINDS,
         help="reference (default: trajectory.kind); low/high = the paper's sines",
     )
-    p.add_argument("--duration", type=float, help="run length [s] (default: run.duration)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        help="run length [s] (default: run.duration; at most what fits in memory, about "
+        "1.2 kB per tick)",
+    )
     p.add_argument("--seed", type=int, help="noise seed (default: plant.noise.seed)")
     p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
 
@@ -75,8 +83,10 @@ class _Progress:
     def __init__(self, desc: str, unit: str, scale: float = 1.0, enabled: bool = True) -> None:
         self.bar = None
         self.desc, self.unit, self.scale, self.enabled = desc, unit, scale, enabled
+        self.done = 0  # units done so far, times ``scale`` in the bar's unit
 
     def __call__(self, done: int, total: int) -> None:
+        self.done = done
         if not self.enabled:
             return
         if self.bar is None:
@@ -97,44 +107,164 @@ class _Progress:
             self.bar.close()
 
 
-def _read_profile(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """A two-column t [s], u [V] CSV; a non-numeric first row is taken as a header."""
+#: Share of a run's memory that is not the engine's full-rate record: the CSV table and the
+#: run.mcap message tables are copies of it. Measured: ``ehs simulate --every 1`` with run.mcap
+#: peaks at 1.16 kB per tick over the 408 B the engine records; 3x bounds that.
+_WRITER_COPIES = 3
+
+
+def _record_floats() -> int:
+    """float64 values the engine keeps per tick: t, reference (4), noise, state, measurement,
+    command, estimates, Ct, load torque, x3, open-loop voltage."""
+    from ehs_control.core.laws import N_ESTIMATES
+    from ehs_sim.core.plant import N_STATES
+
+    return 1 + 4 + 1 + N_STATES + 1 + 1 + N_ESTIMATES + 3 + 1
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available now (Linux ``MemAvailable``), else free physical pages."""
     try:
-        data = np.genfromtxt(path, delimiter=",", dtype=float)
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _check_run_size(cfg: Config) -> None:
+    """ConfigError unless the run's full-rate record fits in the memory available.
+
+    A run of ``run.duration / plant.period + 1`` ticks keeps :func:`_record_floats` float64 per
+    tick, and the writers copy it (:data:`_WRITER_COPIES`); the noise adds one float64 per
+    ``plant.noise.sample_time``.
+    """
+    plant = cfg["plant"]
+    duration, period = float(cfg["run"]["duration"]), float(plant["period"])
+    per_tick = 8 * _record_floats() * _WRITER_COPIES
+    ticks = duration / period + 1.0
+    noisy = plant["noise.enabled"] and plant["noise.power"] > 0
+    samples = duration / float(plant["noise.sample_time"]) + 1.0 if noisy else 0.0
+    available = _available_memory()
+    if available is None or ticks * per_tick + 8 * samples <= available:
+        return
+    fit = available // per_tick
+    noise = (
+        f" and {samples:.3g} noise samples (plant.noise.sample_time = "
+        f"{plant['noise.sample_time']:g} s)"
+        if samples > ticks
+        else ""
+    )
+    raise ConfigError(
+        f"run.duration = {duration:g} s at plant.period = {period:g} s is {ticks:.3g} ticks"
+        f"{noise}: a run keeps about {per_tick} bytes per tick in memory (the engine's "
+        f"full-rate record and the writers' copies of it), so at most {fit:.3g} ticks "
+        f"({fit * period:.4g} s at this period) fit in the {available / 2**30:.1f} GiB "
+        "available here"
+    )
+
+
+def _voltage_bound(plant: Mapping[str, Any]) -> float:
+    """|u| [V] at which the pump would sweep the actuator across its whole angle range
+    (2 ``limits.angle``) within one period: u = 2 phi_max A / (Dp kp h). No experiment needs
+    more (the plant's Newton solve divides by zero at 1e30 V)."""
+    flow_per_volt = plant["pump_displacement"] * plant["pump_gain"]  # [m^3/s/V]
+    return 2 * plant["limits.angle"] * plant["area"] / (flow_per_volt * plant["period"])
+
+
+def _read_profile(path: str, plant: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """A two-column t [s], u [V] CSV; a first row that is not numbers is a header, blank lines
+    and ``#`` comments are skipped. EhsError names the file and the row; |u| is bounded by
+    :func:`_voltage_bound` of ``plant``."""
+    try:
+        raw = Path(path).read_bytes()
+        text = None if b"\0" in raw else raw.decode("utf-8")
     except OSError as err:
-        raise EhsError(f"cannot read voltage profile {path}: {err}") from err
-    data = np.atleast_2d(data)
-    if data.size and np.isnan(data[0]).all():
-        data = data[1:]
-    if data.ndim != 2 or data.shape[1] < 2 or data.shape[0] == 0:
-        raise EhsError(f"{path}: expected two columns t,u (seconds, volts)")
-    if not np.all(np.isfinite(data[:, :2])):
-        bad = int(np.argwhere(~np.isfinite(data[:, :2]))[0, 0])
-        raise EhsError(f"{path}: row {bad + 1} of the data is not two finite numbers")
+        raise EhsError(f"cannot read voltage profile {path}: {err.strerror or err}") from err
+    except UnicodeDecodeError:
+        text = None
+    if text is None:
+        raise EhsError(f"{path}: not a text CSV (binary content); expected two columns t,u")
+    bound = _voltage_bound(plant)
+    rows: list[tuple[float, float]] = []
+    first = True
+    for line_no, line in enumerate(text.splitlines(), 1):
+        fields = [f.strip() for f in line.split("#", 1)[0].split(",")]
+        if fields == [""]:
+            continue
+        where = f"{path}: row {len(rows) + 1} of the data (line {line_no})"
+        if len(fields) != 2:
+            raise EhsError(f"{where} has {len(fields)} fields; expected two columns t,u")
+        values = [_number(f) for f in fields]
+        header, first = first and values == [None, None], False
+        if header:
+            continue
+        if None in values or not all(math.isfinite(v) for v in values):
+            raise EhsError(f"{where} is not two finite numbers: {line.strip()!r:.60}")
+        t, u = values
+        if abs(u) > bound:
+            raise EhsError(
+                f"{where}: |u| = {abs(u):g} V is beyond {bound:.3g} V, at which the pump would "
+                "sweep the whole angle range (2 plant.limits.angle) in one plant.period"
+            )
+        rows.append((t, u))
+    if not rows:
+        raise EhsError(f"{path}: no data rows; expected two columns t,u (seconds, volts)")
+    data = np.array(rows)
     return data[:, 0], data[:, 1]
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from ehs_sim.core.engine import simulate
-    from ehs_sim.tools.output import write_run
+def _number(text: str) -> float | None:
+    """``text`` as a float, None if it is not a number."""
+    try:
+        return float(text)
+    except ValueError:
+        return None
 
-    cfg = _config(args, _run_overrides(args))
-    profile = _read_profile(args.voltage_profile) if args.voltage_profile else None
+
+def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool):  # noqa: ANN202
+    """The engine's run with a progress bar; Ctrl-C and a numerical failure become one line."""
+    from ehs_sim.core.engine import simulate
+
     duration = cfg["run"]["duration"]
     bar = _Progress(
         "simulating",
         "sim-s",
         duration / max(round(duration / cfg["plant"]["period"]), 1),
-        not args.quiet,
+        not quiet,
     )
     try:
-        result = simulate(cfg, voltage_profile=profile, progress=bar)
+        return simulate(cfg, voltage_profile=profile, progress=bar)
+    except KeyboardInterrupt:
+        reached = bar.done * bar.scale
+        raise KeyboardInterrupt(
+            f"during the simulation, after t = {reached:.4f} s of {duration:g} s: "
+            f"nothing written to {out}"
+        ) from None
+    except ArithmeticError as err:
+        raise EhsError(
+            f"the simulation failed ({type(err).__name__}: {err}): the model cannot follow "
+            "these settings (extreme gains, noise or voltages?)"
+        ) from err
     finally:
         bar.close()
-    out = Path(args.out)
-    metrics = write_run(result, out, every=args.every, plots=not args.no_plots)
-    if not args.no_mcap:
-        _write_mcap(result, out / "run.mcap", args.quiet)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.output import RUN_FILES, prepare_out_dir, write_run
+
+    cfg = _config(args, _run_overrides(args))
+    _check_run_size(cfg)
+    profile = _read_profile(args.voltage_profile, cfg["plant"]) if args.voltage_profile else None
+    out = prepare_out_dir(Path(args.out), RUN_FILES)
+    result = _simulate(cfg, profile, out, args.quiet)
+    files = {} if args.no_mcap else {"run.mcap": lambda p: _write_mcap(result, p, args.quiet)}
+    metrics = write_run(result, out, every=args.every, plots=not args.no_plots, files=files)
     if not args.quiet:
         sc = metrics["scenarios"]
         e1 = " / ".join(_f(sc[s]["max_abs_e1_deg"]) for s in sc)
@@ -150,7 +280,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _write_mcap(result, path: Path, quiet: bool) -> None:  # noqa: ANN001
-    """``run.mcap``: the run as the ROS nodes would have exchanged it (needs the ROS messages)."""
+    """``run.mcap``: the run as the ROS nodes would have exchanged it (needs the ROS messages);
+    written under a temporary name and renamed when complete."""
     import importlib.util
 
     if importlib.util.find_spec("rclpy") is None:
@@ -163,7 +294,7 @@ def _write_mcap(result, path: Path, quiet: bool) -> None:  # noqa: ANN001
 
     bar = _Progress("writing run.mcap", "tick", 1.0, not quiet)
     try:
-        write_run_log(result, path, progress=bar)
+        write_run_log(result, path, progress=bar, atomic=True)
     finally:
         bar.close()
 
@@ -200,10 +331,11 @@ def cmd_info(args: argparse.Namespace) -> int:
     from ehs_sim.log.reader import describe_problems, read_log
 
     data = read_log(args.log)
-    print(
-        f"file: {args.log}  profile: {data.profile or '?'}  "
-        f"{'complete' if data.complete else 'INCOMPLETE (no footer)'}"
-    )
+    state = "complete" if data.complete else "INCOMPLETE (no footer)"
+    if data.damage:
+        n = len(data.damage)
+        state += f", DAMAGED ({n} unreadable region{'s' if n > 1 else ''})"
+    print(f"file: {args.log}  profile: {data.profile or '?'}  {state}")
     spans = [(m[0].log_time, m[-1].log_time) for m in data.messages.values() if m]
     if spans:
         t0, t1 = min(s[0] for s in spans), max(s[1] for s in spans)
@@ -224,9 +356,11 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     from ehs_sim.log.run_log import result_from_log
 
     data = _read_log_or_fail(args.log, args.quiet)
-    run, _ = result_from_log(data, args.params, args.overrides)
+    run, info = result_from_log(data, args.params, args.overrides)
     res = rerun(run, args.law)
-    summary = write_rerun(res, Path(args.out), plots=not args.no_plots, every=args.every)
+    summary = write_rerun(
+        res, Path(args.out), plots=not args.no_plots, every=args.every, extra={"log": info}
+    )
     if not args.quiet:
         print(
             f"{summary['rerun_law']} on the measurements of {args.log} (recorded: "
@@ -234,7 +368,7 @@ def cmd_rerun(args: argparse.Namespace) -> int:
             f"RMS {_f(summary['rms_difference_v'])} V, max {_f(summary['max_abs_difference_v'])} V"
             f"{' (identical)' if summary['identical'] else ''} -> {args.out}/"
         )
-    return 0
+    return 3 if data.problems or run.stopped_early else 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -324,6 +458,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from ehs_sim.tools.reproduce import reproduce
 
     cfg = _config(args)
+    _check_run_size(cfg)
     modes = ("noise-off", "noise-on") if args.noise == "both" else (f"noise-{args.noise}",)
     bar = _Progress("reproducing", "run", 1.0, not args.quiet)
     try:
@@ -348,9 +483,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.output import RUN_FILES, prepare_out_dir
     from ehs_sim.tools.up import up
 
     cfg = _config(args, _run_overrides(args))
+    _check_run_size(cfg)
+    prepare_out_dir(Path(args.out), RUN_FILES)
     period = cfg["plant"]["period"]
     bar = _Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet)
     try:
@@ -570,7 +708,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``ehs``; returns the exit status (2 = invalid input)."""
+    """Entry point of ``ehs``; returns the exit status.
+
+    2 = invalid input or an output that cannot be written (one line naming the key or file),
+    3 = the run ended early or a log is damaged (the command's own result), 130 = Ctrl-C.
+    """
     args = build_parser().parse_args(argv)
     if getattr(args, "every", 1) < 1:
         print("ehs: error: --every must be >= 1", file=sys.stderr)
@@ -578,10 +720,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except EhsError as err:
-        print(f"ehs: error: {err}", file=sys.stderr)
+        print(f"ehs: error: {' '.join(str(err).split())}", file=sys.stderr)  # one line
         return 2
-    except KeyboardInterrupt:
-        print("ehs: interrupted", file=sys.stderr)
+    except OSError as err:  # a file error no command named: still one line, no traceback
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"ehs: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 2
+    except MemoryError as err:
+        print(f"ehs: error: out of memory ({err or 'no detail'})", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as err:
+        print(f"ehs: interrupted{f' {err}' if err.args else ''}", file=sys.stderr)
         return 130
 
 

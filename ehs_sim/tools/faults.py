@@ -453,6 +453,127 @@ def act_restart_plant(run: FaultRun) -> None:
     run.notes.append(f"controller reset: {message}")
 
 
+# -- impostors: a second publisher on a contract stream ---------------------------------------
+def _impostor(run: FaultRun, topic: str, payload: Callable[[], bytes], rate: float, n: int) -> None:
+    """Publish ``n`` messages ``payload()`` at ``rate`` Hz on ``topic`` from the operator's node
+    (joined before the stack started: a participant joining mid-run stalls the loops)."""
+    from sensor_msgs.msg import JointState
+
+    from ehs_control.ros.contract import stream_qos
+
+    _after_start(run)
+    pub = run.operator.node.create_publisher(JointState, topic, stream_qos())
+    try:
+        run.mark("impostor")
+        for _ in range(n):
+            pub.publish(payload())
+            time.sleep(1.0 / rate)
+        run.mark("impostor_done")
+        time.sleep(0.3)
+    finally:
+        run.operator.node.destroy_publisher(pub)
+
+
+def _angle(value: float, positions: int = 1) -> Callable[[], bytes]:
+    """An /ehs/angle sample stamped now, without the driver's session token."""
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import JOINT_NAME
+
+    return lambda: wire.encode_joint_state(
+        time.time_ns(), (JOINT_NAME,), position=(value,) * positions
+    )
+
+
+def act_angle_impostor_huge(run: FaultRun) -> None:
+    _impostor(run, "/ehs/angle", _angle(1e6), 1000.0, 1)
+
+
+def act_angle_impostor_plausible(run: FaultRun) -> None:
+    _impostor(run, "/ehs/angle", _angle(0.8), 2000.0, 1000)
+
+
+def act_angle_malformed(run: FaultRun) -> None:
+    _impostor(run, "/ehs/angle", _angle(0.8, positions=5), 2000.0, 200)
+
+
+def act_command_impostor(run: FaultRun) -> None:
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import PUMP_NAME
+
+    codec = wire.JointValueCodec(PUMP_NAME, "effort")
+    _impostor(run, "/ehs/pump_voltage", lambda: codec.encode(time.time_ns(), 500.0), 2000.0, 1000)
+
+
+def _counters(run: FaultRun, node: str) -> dict[str, Any]:
+    return load_record(run.out / f"{node}.npz")[1].get("counters", {})
+
+
+def check_angle_ignored(run: FaultRun) -> Outcome:
+    """The impostor's samples never reached the law: counted, no fault, no jump of the
+    command, the controller's record never saw the impostor's value."""
+    p, c = run.plant(), run.controller()
+    counters = _counters(run, "controller")
+    seen = int(counters.get("foreign_samples", 0)) + int(counters.get("undecodable", 0))
+    bad = unsafe(p)
+    if seen == 0:
+        bad.append("the impostor's samples were not noticed")
+    if np.any(c["faulted"] != 0):
+        bad.append("the controller faulted")
+    if np.any(np.abs(c["y_meas"][np.isfinite(c["y_meas"])]) >= 0.79):
+        bad.append("the law was given the impostor's angle")
+    during = p["wall_ns"] >= run.marks["impostor"]
+    peak = float(np.max(np.abs(p["u"][during]))) if np.any(during) else 0.0
+    before = float(np.max(np.abs(p["u"][~during]))) if np.any(~during) else 0.0
+    if peak > 2.0 * before + 5.0:
+        bad.append(f"|u| rose to {peak:.4g} V (before: {before:.4g} V)")
+    detail = "; ".join(bad) or (
+        f"{seen} impostor samples ignored; |u| {peak:.3g} V during, {before:.3g} V before"
+    )
+    return Outcome(f"{seen} ignored, no fault", not bad, detail)
+
+
+def check_command_refused(run: FaultRun) -> Outcome:
+    """Not one of the impostor's 500 V commands acts, from the first one on."""
+    p = run.plant()
+    refused = int(_counters(run, "plant").get("refused_commands", 0))
+    bad = unsafe(p)
+    after = p["wall_ns"] >= run.marks["impostor"]
+    peak = float(np.max(np.abs(p["u"][after]))) if np.any(after) else 0.0
+    if peak >= 400.0:
+        bad.append(f"{int(np.sum(np.abs(p['u'][after]) >= 400.0))} ticks at >= 400 V")
+    if refused == 0:
+        bad.append("no command was refused")
+    detail = "; ".join(bad) or f"{refused} commands refused; |u| at most {peak:.3g} V after"
+    return Outcome(f"{refused} refused, none applied", not bad, detail)
+
+
+def check_controller_killed_wall(run: FaultRun) -> Outcome:
+    """0 V within the command timeout, and the driver's loop kept its period meanwhile."""
+    p = run.plant()
+    reaction, i = _wall_reaction(run, "killed", p["state"] != ARMED, p)
+    after = p["wall_ns"] >= run.marks["killed"]
+    gaps = np.diff(p["wall_ns"][after]) / 1e9
+    worst = float(gaps.max()) if gaps.size else 0.0
+    extra = [f"the driver's loop stalled {_ms(worst)}"] if worst > LOOP_STALL_BOUND_S else []
+    if i is not None and np.any(p["u"][i:] != 0.0):
+        extra.append("moved after the watchdog")
+    run.notes.append(f"largest driver loop gap after the kill {_ms(worst)}")
+    out = _verdict(reaction, CMD_TIMEOUT + 0.1, p, extra)
+    out.detail += f"; largest loop gap after the kill {_ms(worst)}"
+    return out
+
+
+def act_kill_controller_wall(run: FaultRun) -> None:
+    _after_start(run, 1.5)
+    run.mark("killed")
+    run.signal("controller", signal.SIGKILL)
+
+
+#: How long the driver's loop may stall after a controller is killed (wall mode) [s]: a
+#: loaded 2-core machine stalls Python loops 50-100 ms; the bug seen was 3 s.
+LOOP_STALL_BOUND_S = 0.5
+
+
 # -- standalone parameter cases ---------------------------------------------------------------
 def bad_parameter_at_start(out: Path, env: dict[str, str]) -> Outcome:
     from ehs_sim.tools.up import resolve_executable
@@ -522,7 +643,7 @@ def bad_parameter_at_run_time(out: Path, env: dict[str, str]) -> Outcome:
         )
         res = _call(set_c, req).result
         got = _call(get_c, GetParameters.Request(names=["safety.voltage_limit"])).values[0]
-        kept = math.isinf(got.double_value)
+        kept = got.double_value == float(defaults()["controller"]["safety.voltage_limit"])
         ok = not res.successful and "safety.hold_ticks" in res.reason and kept
         return Outcome(
             "rejected with a reason, nothing applied" if ok else "accepted",
@@ -662,6 +783,59 @@ CASES: tuple[FaultCase, ...] = (
         duration=4.0,
         action=act_disarm_rearm,
         check=check_rearm_restarts_law,
+    ),
+    FaultCase(
+        "angle jumps 0.5 rad for 5 ticks",
+        "sim",
+        "implausible (faster than safety.max_rate): hold the last valid angle, no fault",
+        _inject("jump", 0.5, 5),
+        check=check_held,
+    ),
+    FaultCase(
+        "second /ehs/angle publisher: 1e6 rad",
+        "wall",
+        "not the driver's session token: ignored before it acts, counted, no fault",
+        ("controller.law=pid",),
+        duration=3.0,
+        action=act_angle_impostor_huge,
+        check=check_angle_ignored,
+    ),
+    FaultCase(
+        "second /ehs/angle publisher: 0.8 rad at 2 kHz",
+        "wall",
+        "ignored (session token), counted, the law never sees it",
+        ("controller.law=pid",),
+        duration=3.0,
+        action=act_angle_impostor_plausible,
+        check=check_angle_ignored,
+    ),
+    FaultCase(
+        "malformed JointState on /ehs/angle (5 positions, 1 name)",
+        "wall",
+        "refused by the decoder (counted), no fault",
+        ("controller.law=pid",),
+        duration=3.0,
+        action=act_angle_malformed,
+        check=check_angle_ignored,
+    ),
+    FaultCase(
+        "second /ehs/pump_voltage publisher: 500 V at 2 kHz",
+        "wall",
+        "refused from the first message (answers no sample of the driver's)",
+        ("controller.law=pid",),
+        duration=3.0,
+        action=act_command_impostor,
+        check=check_command_refused,
+    ),
+    FaultCase(
+        "controller killed (SIGKILL)",
+        "wall",
+        f"0 V after safety.command_timeout ({_ms(CMD_TIMEOUT)}); the driver's loop never "
+        f"stalls > {_ms(LOOP_STALL_BOUND_S)}",
+        ("controller.law=pid",),
+        duration=4.0,
+        action=act_kill_controller_wall,
+        check=check_controller_killed_wall,
     ),
     FaultCase(
         "invalid parameter at start",

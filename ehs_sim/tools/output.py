@@ -1,33 +1,144 @@
-"""Writing a run to disk: ``metrics.json``, ``timeseries.csv``, ``params.yaml`` and PNG plots."""
+"""Writing a run to disk: ``metrics.json``, ``timeseries.csv``, ``params.yaml`` and PNG plots.
+
+Every file is written under a temporary name in its directory (``<name>.partial``) and renamed
+into place when complete, so a file under its final name is never cut short. ``metrics.json``
+comes last: its presence means that the run's outputs are complete. A write that fails (an
+``OSError`` such as a full disk) or is interrupted (Ctrl-C) removes its partial file and raises
+:class:`~ehs_control.core.errors.OutputError` or ``KeyboardInterrupt`` naming the file. No fsync:
+a power cut can still lose what the OS had not written.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ehs_control.core.errors import OutputError
 from ehs_sim.core.engine import RunResult
+from ehs_sim.log.bag import partial_path
 
-__all__ = ["write_csv", "write_json", "write_run"]
+__all__ = [
+    "RUN_FILES",
+    "atomic_path",
+    "prepare_out_dir",
+    "write_csv",
+    "write_json",
+    "write_run",
+    "write_text",
+    "writing",
+]
+
+#: What ``ehs simulate`` and ``ehs up`` write into their output directory, ``metrics.json`` last.
+RUN_FILES = (
+    "params.yaml",
+    "timeseries.csv",
+    "tracking.png",
+    "estimates.png",
+    "run.mcap",
+    "metrics.json",
+)
+_PLOTS_DIR = "plots.partial"
+
+
+@contextlib.contextmanager
+def writing(what: Path | str) -> Iterator[None]:
+    """Name ``what`` in whatever goes wrong inside the block: an ``OSError`` becomes
+    :class:`OutputError`, a bare Ctrl-C a ``KeyboardInterrupt`` saying what was being written."""
+    try:
+        yield
+    except OutputError:
+        raise
+    except OSError as err:
+        raise OutputError(f"cannot write {what}: {err.strerror or err}") from err
+    except KeyboardInterrupt as err:
+        if err.args:  # already says where
+            raise
+        raise KeyboardInterrupt(f"while writing {what}") from None
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """The name to write ``path`` under (:func:`~ehs_sim.log.bag.partial_path`): renamed onto
+    ``path`` when the block completes, removed when it fails (errors as in :func:`writing`)."""
+    tmp = partial_path(path)
+    with writing(path):
+        try:
+            yield tmp
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """``text`` into ``path``, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def write_json(path: Path, obj: Any) -> None:
-    """Strict JSON (no NaN), indented, newline-terminated."""
-    path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """Strict JSON (no NaN), indented, newline-terminated, written atomically."""
+    write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 1) -> int:
     """A header row of column names and one row per ``every``-th sample; returns the row count.
 
     Plain comma-separated text with 9 significant digits, NaN written as ``nan``: pandas
-    (``read_csv``), numpy and spreadsheets open it directly.
+    (``read_csv``), numpy and spreadsheets open it directly. Written atomically.
     """
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float)[::every] for n in names])
-    np.savetxt(path, data, delimiter=",", fmt="%.9g", header=",".join(names), comments="")
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, data, delimiter=",", fmt="%.9g", header=",".join(names), comments="")
     return int(data.shape[0])
+
+
+def prepare_out_dir(out_dir: Path, stale: Iterable[str] = ()) -> Path:
+    """Create ``out_dir``, check that files can be written into it, and remove an earlier run's
+    ``metrics.json`` (first: it marks a complete run), the ``stale`` files and partial files.
+
+    Raises :class:`OutputError` naming the directory (a regular file, read-only, missing parent).
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"output directory {out_dir} is an existing file, not a directory")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "metrics.json").unlink(missing_ok=True)
+        for name in stale:
+            (out_dir / name).unlink(missing_ok=True)
+        for name in RUN_FILES:
+            partial_path(out_dir / name).unlink(missing_ok=True)
+        probe = partial_path(out_dir / "metrics.json")  # can files be created here at all?
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        cause = err.strerror or err
+        raise OutputError(f"cannot write into output directory {out_dir}: {cause}") from err
+    shutil.rmtree(out_dir / _PLOTS_DIR, ignore_errors=True)
+    return out_dir
+
+
+def _write_plots(result: RunResult, out_dir: Path) -> None:
+    """The PNG plots, drawn into a scratch directory and moved into place when all are done."""
+    from ehs_sim.tools.plots import plot_run  # matplotlib only when plotting
+
+    scratch = out_dir / _PLOTS_DIR
+    with writing(f"the plots in {out_dir}"):
+        try:
+            scratch.mkdir(exist_ok=True)
+            for path in plot_run(result, scratch):
+                os.replace(path, out_dir / path.name)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
 def write_run(
@@ -37,20 +148,35 @@ def write_run(
     every: int = 10,
     plots: bool = True,
     extra: dict[str, Any] | None = None,
+    files: Mapping[str, Callable[[Path], None]] | None = None,
 ) -> dict[str, Any]:
     """Write everything about ``result`` into ``out_dir``; returns the metrics.
 
-    ``extra`` entries are added to ``metrics.json`` (``ehs up`` adds the nodes' counters).
+    In order: ``params.yaml``, ``timeseries.csv``, the plots, ``files`` (name -> a function that
+    writes that path atomically, e.g. ``run.mcap``) and ``metrics.json`` last. ``extra`` entries
+    are added to ``metrics.json`` (``ehs up`` adds the nodes' counters). ``partial`` in it is true
+    when the record ends before ``run.duration`` (``requested_duration_s``); ``stopped_early``
+    says why and at what simulated time.
+
+    A file that cannot be written (:class:`OutputError`) or an interruption (``KeyboardInterrupt``)
+    leaves no partial file and no ``metrics.json``, and the error says so.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_out_dir(out_dir)
     metrics = result.metrics()
     metrics["timeseries_every"] = every
     metrics.update(extra or {})
-    write_json(out_dir / "metrics.json", metrics)
-    (out_dir / "params.yaml").write_text(result.config.to_ros_yaml())
-    write_csv(out_dir / "timeseries.csv", result.columns(), every)
-    if plots:
-        from ehs_sim.tools.plots import plot_run  # matplotlib only when plotting
-
-        plot_run(result, out_dir)
+    incomplete = f"no metrics.json: {out_dir} does not hold a complete run"
+    try:
+        write_text(out_dir / "params.yaml", result.config.to_ros_yaml())
+        write_csv(out_dir / "timeseries.csv", result.columns(), every)
+        if plots:
+            _write_plots(result, out_dir)
+        for name, write in (files or {}).items():
+            with writing(out_dir / name):
+                write(out_dir / name)
+        write_json(out_dir / "metrics.json", metrics)
+    except OutputError as err:
+        raise OutputError(f"{err}; {incomplete}") from err
+    except KeyboardInterrupt as err:
+        raise KeyboardInterrupt(f"{err or f'while writing into {out_dir}'}; {incomplete}") from None
     return metrics

@@ -36,13 +36,26 @@ def test_limiter_clamps_and_slews_from_its_last_output() -> None:
 
 def test_guard_holds_the_last_valid_sample_for_a_bounded_number_of_ticks() -> None:
     g = MeasurementGuard(1.2, 3)
-    assert g.check(math.nan) is None  # nothing valid yet: no value to hold
-    assert g.check(0.5) == 0.5
-    assert [g.check(v) for v in (math.nan, 2.0, -math.inf)] == [0.5, 0.5, 0.5]
-    assert g.check(math.nan) is None  # the fourth invalid tick in a row
-    assert "not finite for 4 ticks" in g.describe(math.nan)
-    assert g.check(0.1) == 0.1 and g.invalid_run == 0 and g.invalid_total == 5
-    assert g.check(1.2) == 1.2 and g.check(-1.2000001) == 1.2
+    assert g.check(math.nan, 0) is None  # nothing valid yet: no value to hold
+    assert g.check(0.5, 0) == 0.5
+    assert [g.check(v, 0) for v in (math.nan, 2.0, -math.inf)] == [0.5, 0.5, 0.5]
+    assert g.check(math.nan, 0) is None  # the fourth invalid tick in a row
+    assert "not finite for 4 ticks" in g.describe(math.nan, 0)
+    assert g.check(0.1, 0) == 0.1 and g.invalid_run == 0 and g.invalid_total == 5
+    assert g.check(1.2, 0) == 1.2 and g.check(-1.2000001, 0) == 1.2
+
+
+def test_guard_rejects_moves_faster_than_the_plant_can_make() -> None:
+    us = 1000  # ns
+    g = MeasurementGuard(1.2, 10, max_rate=50.0, margin=0.01)
+    assert g.check(0.0, 0) == 0.0
+    # 50 rad/s for 100 us is 5 mrad, plus the 10 mrad margin: 15 mrad is the bound
+    assert g.check(0.0149, 100 * us) == 0.0149
+    assert g.check(0.0149 + 0.0151, 200 * us) == 0.0149  # 15.1 mrad in 100 us: held
+    assert "plausible 0.015" in g.describe(0.03, 200 * us)
+    assert g.check(0.8, 300 * us) == 0.0149  # an in-range spoof is as invalid as 1e6 rad
+    # the bound follows the samples' stamps: 0.1 rad is plausible 10 ms later
+    assert g.check(0.1149, 10_100 * us) == 0.1149 and g.invalid_run == 0
 
 
 def test_saturation_watch_counts_consecutive_ticks_at_the_limit() -> None:

@@ -1,0 +1,281 @@
+"""Interrupted or failed output never looks complete.
+
+Every output is written under ``<name>.partial`` and renamed when complete, ``metrics.json``
+last; a full disk or Ctrl-C leaves no partial file, no ``metrics.json`` and one line naming the
+file (exit 2 for a write error, 130 for Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ehs_control.core.errors import OutputError
+from ehs_control.core.params import load_config
+from ehs_sim.core.engine import simulate
+from ehs_sim.tools import output
+from ehs_sim.tools.cli import main
+from ehs_sim.tools.output import write_run
+
+EHS = Path(sys.prefix) / "bin" / "ehs"
+SHORT = ["--duration", "0.3", "--quiet"]
+TICKS = 3001
+
+
+def _one_error_line(err: str, *names: str) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for name in names:
+        assert name in lines[0], (name, err)
+    return lines[0]
+
+
+def _assert_nothing_looks_complete(out: Path, missing: str) -> None:
+    """No metrics.json, no ``missing``, no partial file; what is there is whole."""
+    names = sorted(p.name for p in out.iterdir())
+    assert "metrics.json" not in names and missing not in names, names
+    assert not [n for n in names if "partial" in n], names
+    if "params.yaml" in names:
+        assert load_config([out / "params.yaml"]).get("run.duration") == 0.3
+    if "timeseries.csv" in names:
+        assert len(pd.read_csv(out / "timeseries.csv")) == TICKS // 10 + 1
+
+
+def _fault(kind: str) -> BaseException:
+    """What a fake write raises half way: a full disk or Ctrl-C."""
+    if kind == "enospc":
+        return OSError(errno.ENOSPC, "No space left on device")
+    return KeyboardInterrupt()
+
+
+def _inject(monkeypatch: pytest.MonkeyPatch, stage: str, kind: str) -> None:
+    """Make the writer of ``stage`` write part of its file, then fail with ``_fault(kind)``."""
+    if stage in ("params.yaml", "metrics.json"):
+        original = Path.write_text
+
+        def write_text(self: Path, data: str, *args, **kwargs) -> int:  # noqa: ANN002, ANN003
+            if self.name.startswith(stage):
+                original(self, data[: len(data) // 2], *args, **kwargs)
+                raise _fault(kind)
+            return original(self, data, *args, **kwargs)
+
+        monkeypatch.setattr(Path, "write_text", write_text)
+    elif stage == "timeseries.csv":
+        original_savetxt = np.savetxt
+
+        def savetxt(path, data, **kwargs) -> None:  # noqa: ANN001, ANN003
+            original_savetxt(path, data[: len(data) // 2], **kwargs)
+            raise _fault(kind)
+
+        monkeypatch.setattr(output.np, "savetxt", savetxt)
+    elif stage == "tracking.png":
+        import ehs_sim.tools.plots as plots
+
+        def plot_run(result, out_dir: Path, every: int = 5) -> list[Path]:  # noqa: ANN001
+            (out_dir / "tracking.png").write_bytes(b"\x89PNG half")
+            raise _fault(kind)
+
+        monkeypatch.setattr(plots, "plot_run", plot_run)
+    else:  # run.mcap: fail after some chunks are on disk
+        pytest.importorskip("rclpy")
+        from ehs_sim.log.bag import BagWriter
+
+        original_write = BagWriter.write
+
+        def write(self, *args, **kwargs) -> None:  # noqa: ANN001, ANN002, ANN003
+            if self._sequence == 8000:
+                raise _fault(kind)
+            original_write(self, *args, **kwargs)
+
+        monkeypatch.setattr(BagWriter, "write", write)
+
+
+@pytest.mark.parametrize("kind", ["enospc", "sigint"])
+@pytest.mark.parametrize(
+    "stage", ["params.yaml", "timeseries.csv", "tracking.png", "run.mcap", "metrics.json"]
+)
+def test_a_write_that_fails_half_way_leaves_nothing_that_looks_complete(
+    tmp_path: Path, capsys, monkeypatch, stage: str, kind: str
+) -> None:
+    out = tmp_path / "run"
+    # an earlier complete run in the same directory must not survive as "complete"
+    assert main(["simulate", *SHORT, "--no-plots", "--no-mcap", "--out", str(out)]) == 0
+    assert (out / "metrics.json").exists()
+    _inject(monkeypatch, stage, kind)
+    extra = [] if stage == "tracking.png" else ["--no-plots"]
+    extra += [] if stage in ("run.mcap", "metrics.json") else ["--no-mcap"]
+    status = main(["simulate", *SHORT, *extra, "--out", str(out)])
+    err = capsys.readouterr().err
+    if kind == "enospc":
+        assert status == 2
+        line = _one_error_line(err, "No space left on device", "no metrics.json")
+    else:
+        assert status == 130
+        line = _one_error_line(err, "interrupted", "no metrics.json")
+    named = "the plots" if stage == "tracking.png" else str(out / stage)
+    assert named in line
+    _assert_nothing_looks_complete(out, stage)
+
+
+def test_ctrl_c_during_the_simulation_writes_nothing(tmp_path: Path, capsys, monkeypatch) -> None:
+    import ehs_sim.core.engine as engine
+
+    def interrupted(cfg, *, voltage_profile=None, progress=None, **kw):  # noqa: ANN001, ANN003
+        progress(5000, 10001)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(engine, "simulate", interrupted)
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "1", "--quiet", "--out", str(out)]) == 130
+    line = _one_error_line(capsys.readouterr().err, "during the simulation", "nothing written")
+    assert "t = 0.5000 s of 1 s" in line
+    assert list(out.iterdir()) == []
+
+
+def _ehs_until(out: Path, ready: Path, *args: str) -> subprocess.CompletedProcess:
+    """Start ``ehs simulate``, send SIGINT once ``ready`` exists, and collect the result."""
+    p = subprocess.Popen(
+        [str(EHS), "simulate", "--quiet", "--out", str(out), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # a test runner started in the background may ignore SIGINT; the child must not
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not ready.exists() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert p.poll() is None, "the run ended before it could be interrupted"
+        time.sleep(0.3)
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+
+
+def test_sigint_while_run_mcap_is_written_leaves_no_run_mcap_or_metrics(tmp_path: Path) -> None:
+    pytest.importorskip("rclpy")
+    out = tmp_path / "run"
+    done = _ehs_until(out, out / "run.mcap.partial", "--duration", "20", "--no-plots")
+    assert done.returncode == 130, done.stderr
+    _one_error_line(done.stderr, "interrupted while writing", str(out / "run.mcap"))
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["params.yaml", "timeseries.csv"], names  # both complete
+    assert len(pd.read_csv(out / "timeseries.csv")) == 200001 // 10 + 1
+
+
+def test_sigint_during_the_simulation_leaves_an_empty_directory(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    done = _ehs_until(out, out, "--duration", "60", "--no-plots", "--no-mcap")
+    assert done.returncode == 130, done.stderr
+    _one_error_line(done.stderr, "interrupted during the simulation", "nothing written")
+    assert list(out.iterdir()) == []
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):  # noqa: ANN201
+    """A 2 MB tmpfs (needs mount rights: skipped without them)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True
+    )
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.mark.parametrize(
+    ("args", "full_at"),
+    [(["--every", "1", "--no-mcap"], "timeseries.csv"), ([], "run.mcap")],
+)
+def test_a_full_disk_gives_one_line_and_no_metrics(small_disk: Path, capsys, args, full_at):
+    if full_at == "run.mcap":
+        pytest.importorskip("rclpy")
+    out = small_disk / "run"
+    argv = ["simulate", "--duration", "1", "--no-plots", "--quiet", *args, "--out", str(out)]
+    assert main(argv) == 2
+    _one_error_line(capsys.readouterr().err, str(out / full_at), "No space left on device")
+    names = sorted(p.name for p in out.iterdir())
+    assert "metrics.json" not in names and full_at not in names, names
+    assert not [n for n in names if "partial" in n], names
+
+
+def test_metrics_say_partial_when_the_record_ends_early(tmp_path: Path) -> None:
+    result = simulate(load_config([], ["run.duration=0.2", "plant.noise.enabled=false"]))
+    whole = write_run(result, tmp_path / "whole", plots=False)
+    assert whole["partial"] is False and whole["requested_duration_s"] == 0.2
+    result.stopped_early = "interrupted at t = 0.2000 s"
+    metrics = write_run(result, tmp_path / "cut", plots=False)
+    on_disk = json.loads((tmp_path / "cut" / "metrics.json").read_text())
+    assert on_disk == metrics
+    assert on_disk["partial"] is True and on_disk["stopped_early"].startswith("interrupted")
+
+
+def test_an_unstable_run_is_marked_partial(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    csv = tmp_path / "u.csv"
+    csv.write_text("t,u\n0,300\n")  # full speed into the end stop
+    argv = ["simulate", *SHORT, "--no-plots", "--no-mcap", "--voltage-profile", str(csv)]
+    assert main([*argv, "--out", str(out)]) == 3
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["partial"] is True and "left its range" in m["stopped_early"]
+    assert m["duration_s"] < m["requested_duration_s"] == 0.3
+
+
+def test_the_atomic_bag_writer_shows_its_file_only_when_complete(tmp_path: Path) -> None:
+    pytest.importorskip("rclpy")
+    from ehs_sim.log.bag import BagWriter, QosYaml, partial_path
+    from ehs_sim.log.reader import read_log
+
+    path = tmp_path / "a.mcap"
+    with BagWriter(path, atomic=True) as w:
+        w.add_topic("/t", "std_msgs/msg/String", QosYaml())
+        w.write("/t", 1, b"\0\1\0\0\2\0\0\0a\0\0\0")
+        assert partial_path(path).exists() and not path.exists()
+    assert path.exists() and not partial_path(path).exists()
+    data = read_log(path)
+    assert data.complete and data.count("/t") == 1
+    info = data.metadata["rosbag2"]["serialized_metadata"]
+    assert f"- {path.name}" in info and "partial" not in info  # the final name, not the temporary
+    with pytest.raises(KeyboardInterrupt), BagWriter(tmp_path / "b.mcap", atomic=True) as w:
+        w.add_topic("/t", "std_msgs/msg/String", QosYaml())
+        raise KeyboardInterrupt
+    assert list(tmp_path.glob("b.mcap*")) == []
+
+
+def test_the_default_bag_writer_is_unchanged_for_the_recorder(tmp_path: Path) -> None:
+    pytest.importorskip("rclpy")
+    from ehs_sim.log.bag import BagWriter, QosYaml
+    from ehs_sim.log.reader import read_log
+
+    path = tmp_path / "r.mcap"
+    w = BagWriter(path)
+    w.add_topic("/t", "std_msgs/msg/String", QosYaml())
+    assert path.exists()  # written under its final name from the start (crash safety)
+    w.close()
+    with pytest.raises(RuntimeError), BagWriter(tmp_path / "s.mcap") as w:
+        raise RuntimeError
+    assert read_log(tmp_path / "s.mcap").complete  # finished on the way out, as before
+
+
+def test_writing_names_the_file_in_an_os_error(tmp_path: Path) -> None:
+    target = tmp_path / "x.json"
+    with pytest.raises(OutputError, match=r"cannot write .*x\.json: No space left"):
+        with output.atomic_path(target) as tmp:
+            tmp.write_text("{")
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert list(tmp_path.iterdir()) == []
