@@ -43,6 +43,7 @@ plant:
       publish_truth: true                    # plant node: publish the true state on /ehs/sim/truth
       start_ns: 0                            # plant node (wall): system time [ns] of tick 0; 0 = the next period [ns] [0, inf)
       clock_every: 10                        # plant node (sim): publish /clock every N ticks [1, inf)
+      state_every: 1                         # plant node: publish /ehs/sim/truth and /ehs/driver/state every N ticks (while listened to; 0 = never) [0, inf)
       resend_timeout: 0.05                   # plant node (sim): re-send the angle if no command came within this wall time [s] (0, inf)
       wait_for_recorders: 0                  # plant node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
       recorder_window: 32                    # plant node (sim, with recorders): run at most this many ticks ahead of the slowest recorder's acknowledged tick, so that no per-tick message can be lost [1, 1000]

@@ -411,6 +411,14 @@ _PLANT: list[Param] = [
     ),
     Param("ros.clock_every", 10, "plant node (sim): publish /clock every N ticks", "", 1),
     Param(
+        "ros.state_every",
+        1,
+        "plant node: publish /ehs/sim/truth and /ehs/driver/state every N ticks (while "
+        "listened to; 0 = never)",
+        "",
+        0,
+    ),
+    Param(
         "ros.resend_timeout",
         0.05,
         "plant node (sim): re-send the angle if no command came within this wall time",

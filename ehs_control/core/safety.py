@@ -252,6 +252,7 @@ class ControllerSafety:
         estimates: np.ndarray,
         send: bool = True,
         sample_ns: int | None = None,
+        pump_follows: bool = True,
     ) -> float:
         """The voltage to send this tick; ``law(y)`` is called only with a valid measurement.
 
@@ -259,7 +260,9 @@ class ControllerSafety:
         wall-clock mode the newest sample is older than the tick). ``send=False``: a period
         whose output is not sent (the wall-clock catch-up re-runs the law over missed
         periods): every check runs, the limiter's state is left alone (it follows what the
-        pump got)."""
+        pump got). ``pump_follows=False``: the actuator side says it is disarmed, so a command
+        pinned at the limit means nothing (a law winding up against a pump that does not
+        move); the saturation watch is reset instead of tripping."""
         if self.latch:
             return 0.0
         t_ns = stamp_ns if sample_ns is None else sample_ns
@@ -282,7 +285,9 @@ class ControllerSafety:
             message = f"the law diverged: {bad} is not finite (u = {u!r})"
             self.trip("divergence", message, tick, stamp_ns)
             return 0.0
-        if self.saturation(u):
+        if not pump_follows:
+            self.saturation.reset()
+        elif self.saturation(u):
             self.trip(
                 "saturation",
                 f"command pinned at the {self.saturation.limit:g} V limit for more than "

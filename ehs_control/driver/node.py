@@ -131,6 +131,8 @@ class ActuatorDriverNode:
         self.next_refusal_note = 0.0
         self.state_encoder = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
         self.state_listened = SubscriberGate(self.pub_state)
+        #: per-tick read-outs (driver state, a simulator's truth) every N ticks, 0 = never
+        self.state_every = int(self.cfg.get("ros.state_every", 1))
         self.record = FlightRecord((*RECORD_FIELDS, *record_fields))
         if self.cfg.get("ros.record"):  # rows spooled at 1 Hz: a killed node leaves its data
             spool_meta = {"node": section, "mode": self.mode, "period": self.period}
@@ -313,7 +315,7 @@ class ActuatorDriverNode:
         y_rec = math.nan if y is None else y
         row[:7] = (k, stamp, time.time_ns(), y_rec, self.u_received, u, state)
         self.record_extras(row, k)
-        if self.state_listened:
+        if self.state_every and k % self.state_every == 0 and self.state_listened:
             values = (stamp / 1e9, self.u_received, u, state)
             self.pub_state.publish(self.state_encoder.encode(values))
         self.counters["ticks"] += 1
@@ -535,10 +537,12 @@ class ActuatorDriverNode:
         self.record.flush()
 
     def shutdown(self) -> None:
-        """Disarm and power off (the pump at 0 V) before the node goes away."""
+        """Disarm and power off (the pump at 0 V) before the node goes away; say so on
+        ``/ehs/driver/armed`` (the controller then expects no more samples)."""
         self.safety.disarm("shutdown")
         self.powered = False
         self.disable()
+        self.pub_armed.publish(self._Bool(data=False))
 
 
 def _noop(_: Any) -> None:

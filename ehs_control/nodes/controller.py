@@ -197,6 +197,11 @@ class ControllerNode:
         self.spec, self.sampler, self.spec_text = spec, sampler, msg.data
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
 
+    @property
+    def pump_follows(self) -> bool:
+        """Whether the actuator side follows commands (it has not said it is disarmed)."""
+        return self.ticks_at_disarm is None
+
     def on_driver_armed(self, msg: Any) -> None:
         """Wall clock: the actuator side re-armed after a disarm during the run. Restart the law
         from the next sample (bumpless: while disarmed its integrators and observers ran against
@@ -339,7 +344,7 @@ class ControllerNode:
         ctl, t = self.controller, k * self.period
         u = self.safety.step(
             k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates,
-            sample_ns=answers,
+            sample_ns=answers, pump_follows=self.pump_follows,
         )  # fmt: skip
         faulted = bool(self.safety.latch)
         if faulted:
@@ -415,7 +420,8 @@ class ControllerNode:
                 age = now - self.y_stamp
                 if age > self.cfg["safety.measurement_timeout"] * 1e9:
                     self.counters["stale_measurement_ticks"] += 1
-                    if not self.safety.latch:
+                    # a driver that said it is disarmed (or shutting down) owes no samples
+                    if not self.safety.latch and self.pump_follows:
                         self.trip(
                             "measurement_stale",
                             f"newest angle is {age / 1e6:.1f} ms old (limit "
@@ -451,7 +457,7 @@ class ControllerNode:
             self.safety.step(
                 j, self.epoch_ns + j * self.period_ns, y,
                 lambda y_ok, t=j * h, ref=ref: ctl.step(t, y_ok, ref), ctl.estimates,
-                send=False, sample_ns=self.y_stamp,
+                send=False, sample_ns=self.y_stamp, pump_follows=self.pump_follows,
             )  # fmt: skip
             if self.safety.latch:
                 self.announce_fault()

@@ -127,7 +127,8 @@ class PlantNode(ActuatorDriverNode):
         """/clock (lockstep, every clock_every ticks) and the truth, while listened to."""
         if self.mode == "sim" and k % self.clock_every == 0 and self.clock_listened:
             self.pub_clock.publish(wire.encode_clock(stamp_ns))
-        if self.publish_truth and self.truth_listened:
+        every = self.state_every
+        if self.publish_truth and every and k % every == 0 and self.truth_listened:
             phi, w, p1, p2 = self.plant.x.tolist()
             ct, tau = self.plant.scenario.at_tick(k)
             values = (stamp_ns / 1e9, phi, w, p1, p2, ct, tau)

@@ -501,6 +501,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             every=args.every,
             plots=not args.no_plots,
             record=not args.no_record,
+            state_every=args.state_every,
         )
     finally:
         bar.close()
@@ -582,6 +583,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_args(p)
     p.add_argument("--timeout", type=float, help="give up after this many seconds of wall time")
     p.add_argument("--no-record", action="store_true", help="do not run the recorder (no run.mcap)")
+    p.add_argument(
+        "--state-every",
+        type=int,
+        metavar="N",
+        help="publish (and so record) the per-tick read-outs /ehs/sim/truth, /ehs/driver/state "
+        "and /ehs/controller/state every N ticks (default: 1 in sim, 10 in wall mode, where "
+        "full rate costs the loops their periods); angle and command stay at full rate",
+    )
     _add_output_args(p)
     _add_config_args(p)
     p.set_defaults(func=cmd_up)

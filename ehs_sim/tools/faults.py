@@ -140,6 +140,8 @@ class FaultCase:
     check: Callable[[FaultRun], Outcome] | None = None
     #: a case that is not a stack run (parameter checks): run(out, env) -> Outcome
     standalone: Callable[[Path, dict[str, str]], Outcome] | None = None
+    #: also run the recorder (run.mcap), as ``ehs up`` does by default
+    record: bool = False
 
 
 # -- what "unsafe" means, read from the plant's record -----------------------------------
@@ -463,6 +465,9 @@ def _impostor(run: FaultRun, topic: str, payload: Callable[[], bytes], rate: flo
 
     _after_start(run)
     pub = run.operator.node.create_publisher(JointState, topic, stream_qos())
+    matched = time.monotonic() + 5.0  # discovery of the new endpoint, else the first is lost
+    while pub.get_subscription_count() == 0 and time.monotonic() < matched:
+        time.sleep(0.01)
     try:
         run.mark("impostor")
         for _ in range(n):
@@ -485,7 +490,7 @@ def _angle(value: float, positions: int = 1) -> Callable[[], bytes]:
 
 
 def act_angle_impostor_huge(run: FaultRun) -> None:
-    _impostor(run, "/ehs/angle", _angle(1e6), 1000.0, 1)
+    _impostor(run, "/ehs/angle", _angle(1e6), 1000.0, 3)  # 3: best effort may drop one
 
 
 def act_angle_impostor_plausible(run: FaultRun) -> None:
@@ -567,6 +572,27 @@ def act_kill_controller_wall(run: FaultRun) -> None:
     _after_start(run, 1.5)
     run.mark("killed")
     run.signal("controller", signal.SIGKILL)
+
+
+def check_recording_holds(run: FaultRun) -> Outcome:
+    """Wall mode with the recorder: no watchdog of the stack's own trips during the run; what
+    the loops and the recorder missed is counted (reported, not judged)."""
+    p, c = run.plant(), run.controller()
+    ctl = _counters(run, "controller")
+    bad = unsafe(p)
+    if np.any(c["faulted"] != 0):
+        bad.append(f"the controller latched a fault ({ctl.get('fault')})")
+    if np.any(p["state"][p["wall_ns"] > run.start_ns + 10**9] != ARMED):
+        bad.append("the driver disarmed during the run")
+    if not (run.out / "run.mcap").exists():
+        bad.append("no run.mcap")
+    missed = int(ctl.get("missed_deadlines", 0))
+    caught = int(_counters(run, "plant").get("catch_up_steps", 0))
+    detail = "; ".join(bad) or (
+        f"no fault; controller missed {missed} periods, the plant caught up {caught} of "
+        f"{p['tick'].size} ticks"
+    )
+    return Outcome("no fault, losses counted" if not bad else "tripped", not bad, detail)
 
 
 #: How long the driver's loop may stall after a controller is killed (wall mode) [s]: a
@@ -792,7 +818,7 @@ CASES: tuple[FaultCase, ...] = (
         check=check_held,
     ),
     FaultCase(
-        "second /ehs/angle publisher: 1e6 rad",
+        "second /ehs/angle publisher: 1e6 rad (3 samples)",
         "wall",
         "not the driver's session token: ignored before it acts, counted, no fault",
         ("controller.law=pid",),
@@ -838,6 +864,15 @@ CASES: tuple[FaultCase, ...] = (
         check=check_controller_killed_wall,
     ),
     FaultCase(
+        "recording on, 5 s",
+        "wall",
+        "no watchdog trips on the stack's own load; missed periods counted",
+        ("controller.law=pid",),
+        duration=5.0,
+        check=check_recording_holds,
+        record=True,
+    ),
+    FaultCase(
         "invalid parameter at start",
         "-",
         "refuse to start, name the key (exit 2)",
@@ -861,12 +896,14 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
     for f in [*out.glob("*.npz"), *(out / "logs").glob("*.log")]:
         f.unlink()
     cfg = load_config([], [*case.settings, f"run.duration={case.duration}"])
-    cfg = cfg.replace(node_settings(out, case.mode, record=False))
+    cfg = cfg.replace(node_settings(out, case.mode, record=case.record))
     run = FaultRun(case, out, env, out / "params.yaml", cfg=cfg)
     run.params.write_text(cfg.to_ros_yaml())
     error = None
     run.operator = Operator()
     try:
+        if case.record:
+            run.start("recorder", "ehs_sim", "recorder")
         run.start("trajectory", "ehs_control", "trajectory")
         run.start("controller", "ehs_control", "ofnbsmc")
         run.start("plant", "ehs_sim", "plant")

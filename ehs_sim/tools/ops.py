@@ -88,6 +88,9 @@ class Operator:
         return self.estop_pub.get_subscription_count(), published
 
     def close(self) -> None:
+        # the executor first: left to the garbage collector after the context's shutdown, its
+        # __del__ prints "Exception ignored ... InvalidHandle" at exit
+        self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
 

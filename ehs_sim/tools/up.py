@@ -107,10 +107,12 @@ def up(
     every: int = 10,
     plots: bool = True,
     record: bool = True,
+    state_every: int | None = None,
 ) -> UpResult:
     """Run the node stack on ``config`` and write its outputs into ``out_dir``.
 
-    ``record``: also run the recorder, which writes ``out_dir/run.mcap``.
+    ``record``: also run the recorder, which writes ``out_dir/run.mcap``. ``state_every``: see
+    :func:`node_settings`.
 
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
@@ -122,7 +124,7 @@ def up(
     for old_log in (out_dir / "logs").glob("*.log"):
         old_log.unlink()
     duration = float(config["run"]["duration"])
-    settings = node_settings(out_dir, mode, record)
+    settings = node_settings(out_dir, mode, record, state_every)
     config = config.replace(settings)
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml())
@@ -186,12 +188,24 @@ def up(
     return UpResult(result, metrics, nodes)
 
 
-def node_settings(out_dir: Path, mode: str, record: bool) -> dict[str, object]:
+#: ``ehs up`` in wall mode publishes the optional per-tick read-outs (truth, driver and
+#: controller state) every this many ticks by default: at full rate, with the recorder
+#: listening, they cost both 10 kHz loops about half their periods on 2 cores (README).
+WALL_STATE_EVERY = 10
+
+
+def node_settings(
+    out_dir: Path, mode: str, record: bool, state_every: int | None = None
+) -> dict[str, object]:
     """The ``*.ros.*`` settings of a stack run into ``out_dir``: clock modes, record paths,
-    the common start time in wall mode, the recorder's file."""
+    the common start time in wall mode, the recorder's file, the read-outs' decimation
+    (``state_every``; None = every tick in lockstep, :data:`WALL_STATE_EVERY` in wall mode)."""
     settings: dict[str, object] = {
         f"{s}.ros.clock_mode": mode for s in ("plant", "controller", "trajectory")
     }
+    if state_every is None:
+        state_every = WALL_STATE_EVERY if mode == "wall" else 1
+    settings |= {f"{s}.ros.state_every": state_every for s in ("plant", "controller")}
     if mode == "wall":
         start = (time.time_ns() // 10**9 + 4) * 10**9  # the nodes need ~1-2 s to come up
         settings |= {"plant.ros.start_ns": start, "trajectory.ros.start_ns": start}

@@ -103,6 +103,14 @@ def test_controller_safety_catches_divergence_and_pinned_commands() -> None:
     s = _controller_safety(voltage_limit=24.0, saturation_time=3 * H)
     outs = [s.step(k, k, 0.0, lambda y: 300.0, np.zeros(2)) for k in range(5)]
     assert outs == [24.0, 24.0, 24.0, 0.0, 0.0] and s.latch.fault.code == "saturation"
+    # while the pump does not follow (driver disarmed) a law winding up is no fault ...
+    s = _controller_safety(voltage_limit=24.0, saturation_time=3 * H)
+    est = np.zeros(2)
+    outs = [s.step(k, k, 0.0, lambda y: 300.0, est, pump_follows=False) for k in range(10)]
+    assert outs == [24.0] * 10 and not s.latch
+    # ... and the watch starts afresh when it follows again
+    outs = [s.step(k, k, 0.0, lambda y: 300.0, est) for k in range(10, 14)]
+    assert outs == [24.0, 24.0, 24.0, 0.0] and s.latch.fault.code == "saturation"
 
 
 def _driver(**over) -> DriverSafety:

@@ -140,19 +140,10 @@ def test_out_in_a_read_only_directory_is_refused(tmp_path: Path, capsys) -> None
     _fails_naming(capsys, ["simulate", *QUICK, "--out", str(locked / "x")], str(locked / "x"))
 
 
-def test_out_on_a_read_only_filesystem_is_refused(tmp_path: Path, capsys) -> None:
-    mnt = tmp_path / "ro"
-    mnt.mkdir()
-    mounted = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(mnt)], capture_output=True
-    )
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.decode().strip()}")
-    try:
-        line = _fails_naming(capsys, ["simulate", *QUICK, "--out", str(mnt / "x")], str(mnt / "x"))
-        assert "Read-only" in line
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
+def test_out_on_a_read_only_filesystem_is_refused(tmpfs, capsys) -> None:  # noqa: ANN001
+    mnt = tmpfs("ro", "size=1m,ro")
+    line = _fails_naming(capsys, ["simulate", *QUICK, "--out", str(mnt / "x")], str(mnt / "x"))
+    assert "Read-only" in line
 
 
 @pytest.mark.parametrize(

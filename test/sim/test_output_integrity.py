@@ -185,17 +185,9 @@ def test_sigint_during_the_simulation_leaves_an_empty_directory(tmp_path: Path) 
 
 
 @pytest.fixture
-def small_disk(tmp_path: Path):  # noqa: ANN201
+def small_disk(tmpfs):  # noqa: ANN001, ANN201
     """A 2 MB tmpfs (needs mount rights: skipped without them)."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True
-    )
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=False)
+    return tmpfs("disk", "size=2m")
 
 
 @pytest.mark.parametrize(
