@@ -130,10 +130,7 @@ class WaitLoop:
 
         Returns the number of messages handled.
         """
-        now = time.monotonic()
-        if now >= self._next_service_poll:
-            self._next_service_poll = now + self.service_period
-            self.poll_services()
+        self.poll_services_if_due()
         ws = self._ws
         if ws is None:
             time.sleep(max(0.0, min(timeout, self.max_wait)))
@@ -153,9 +150,19 @@ class WaitLoop:
         """Handle every message already received, without waiting (a few us when empty).
 
         Deadline loops call this at each tick, so a loop that runs late still sees the newest
-        sample instead of leaving it in the queue.
+        sample instead of leaving it in the queue. Services are served here too when due: a
+        loop that is always behind never waits in :meth:`spin_once`, and its ``~/arm`` went
+        unanswered on a loaded machine.
         """
+        self.poll_services_if_due()
         return sum(_take_all(sub, h, info) for sub, h, info in self._subs)
+
+    def poll_services_if_due(self) -> None:
+        """:meth:`poll_services` at most every ``service_period`` seconds."""
+        now = time.monotonic()
+        if now >= self._next_service_poll:
+            self._next_service_poll = now + self.service_period
+            self.poll_services()
 
     def sleep_until(self, deadline_ns: int) -> int:
         """Handle messages until the system clock reaches ``deadline_ns``; returns the time then.
