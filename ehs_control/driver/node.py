@@ -9,7 +9,9 @@ A driver node subclasses :class:`ActuatorDriverNode` and implements the hardware
   off (``disable`` must leave the pump at 0 V; it is called on disarm, e-stop and shutdown);
 - :meth:`~ActuatorDriverNode.health` -- extra values for ``/diagnostics``.
 
-It inherits the contract (``/ehs/angle`` out, ``/ehs/pump_voltage`` in, ``/ehs/driver/state``,
+It inherits the contract (``/ehs/angle`` out with this driver's session token as the
+``frame_id``; ``/ehs/pump_voltage`` in, followed only when a command carries the token back and
+answers a sample this driver published; ``/ehs/driver/state``,
 ``/ehs/driver/armed``, ``/diagnostics``), the wall-clock deadline loop at ``period``, arming
 (``~/arm``, ``~/disarm``: std_srvs/Trigger; the node starts disarmed), the e-stop (``/ehs/estop``,
 std_msgs/Bool, latched: true disarms at once from any state and blocks arming until false), the
@@ -218,12 +220,14 @@ class ActuatorDriverNode:
     def refusal(self, stamp: int, frame: str) -> str:
         """Why a command cannot be this driver's controller's ('' = it can): it must carry
         this driver's token and answer a sample it published (on the period grid, between
-        the first and the newest)."""
+        the first and the newest, and not older than ``safety.command_timeout``)."""
         if frame != self.token:
             return f"session token {frame!r}, not this driver's"
         first = self.first_sample_ns
         if first is None or not first <= stamp <= self.last_sample_ns:
             return f"stamp {stamp} answers no sample this driver published"
+        if stamp < self.last_sample_ns - self.safety.timeout_ns:
+            return f"stamp {stamp} answers a sample older than the command timeout"
         if (stamp - first) % self.period_ns:
             return f"stamp {stamp} is off this driver's period grid"
         return ""

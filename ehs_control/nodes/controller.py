@@ -14,9 +14,15 @@ Two clock modes (``ros.clock_mode``):
   angle (zero-order hold), publishes the voltage, and measures period jitter, per-tick work,
   missed deadlines and measurement age, published on ``/diagnostics``.
 
-Safety (:class:`ehs_control.core.safety.ControllerSafety`): a non-finite or out-of-range angle
-is replaced by the last valid one for ``safety.hold_ticks`` ticks, then the node latches a fault
-and sends 0 V until ``~/reset`` (std_srvs/Trigger). So do a stale angle (wall mode), a silent
+One publisher per stream: the controller follows the session token (``frame_id``) of the first
+angle sample it takes and answers with it and with the answered sample's stamp; samples with
+another token while that source is alive are ignored and counted (``foreign_samples``), a new
+token after its silence is a restart (latched fault). See the README's topic contract.
+
+Safety (:class:`ehs_control.core.safety.ControllerSafety`): a non-finite, out-of-range or
+implausibly fast-moving angle is replaced by the last valid one for ``safety.hold_ticks``
+ticks, then the node latches a fault and sends 0 V until ``~/reset`` (std_srvs/Trigger). So do
+a stale angle (wall mode, while the actuator side follows), a silent
 reference (the trajectory node re-publishes the spec as a heartbeat), a diverging law, a
 command pinned at ``safety.voltage_limit``, measurement stamps going backwards (the actuator
 side restarted) and an internal error. ``safety.*`` parameters can be changed at run time
