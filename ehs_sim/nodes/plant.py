@@ -146,7 +146,7 @@ class PlantNode(ActuatorDriverNode):
         """Wall mode, a missed period: step it with the output in force (no sample sent)."""
         self.counters["catch_up_steps"] += 1
         y = float(self.plant.x[0]) + self.noise.at_tick(k)
-        return self.tick(k, stamp, y, check_age=True)
+        return self.tick(k, stamp, y, check_age=True, publish=False)
 
     # -- reporting ------------------------------------------------------------------------
     def note_progress(self, done: int, stamp: int) -> None:
