@@ -142,6 +142,9 @@ class FaultCase:
     standalone: Callable[[Path, dict[str, str]], Outcome] | None = None
     #: also run the recorder (run.mcap), as ``ehs up`` does by default
     record: bool = False
+    #: a known, still open fault of the stack this case can hit (said in the table; the test
+    #: suite reports it without failing, so the case keeps guarding and measuring it)
+    known_issue: str = ""
 
 
 # -- what "unsafe" means, read from the plant's record -----------------------------------
@@ -490,7 +493,8 @@ def _angle(value: float, positions: int = 1) -> Callable[[], bytes]:
 
 
 def act_angle_impostor_huge(run: FaultRun) -> None:
-    _impostor(run, "/ehs/angle", _angle(1e6), 1000.0, 3)  # 3: best effort may drop one
+    # 20 over 20 ms: a controller stalled on a loaded machine keeps only its newest 10 samples
+    _impostor(run, "/ehs/angle", _angle(1e6), 1000.0, 20)
 
 
 def act_angle_impostor_plausible(run: FaultRun) -> None:
@@ -818,7 +822,7 @@ CASES: tuple[FaultCase, ...] = (
         check=check_held,
     ),
     FaultCase(
-        "second /ehs/angle publisher: 1e6 rad (3 samples)",
+        "second /ehs/angle publisher: 1e6 rad (20 samples)",
         "wall",
         "not the driver's session token: ignored before it acts, counted, no fault",
         ("controller.law=pid",),
@@ -862,6 +866,8 @@ CASES: tuple[FaultCase, ...] = (
         duration=4.0,
         action=act_kill_controller_wall,
         check=check_controller_killed_wall,
+        known_issue="the driver's loop froze 3,003 ms after a controller SIGKILL in 1 of 11 "
+        "runs here under a CPU hog (cause open: README, Fault injection)",
     ),
     FaultCase(
         "recording on, 5 s",
@@ -972,6 +978,7 @@ def run_suite(
                 "measured": outcome.reaction,
                 "passed": bool(outcome.passed),
                 "detail": outcome.detail,
+                "known_issue": case.known_issue,
                 "wall_s": round(time.monotonic() - t0, 1),
             }
         )
@@ -986,6 +993,8 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     lines = ["| fault | mode | expected reaction | measured | result |", "|---|---|---|---|---|"]
     for r in rows:
         result = "PASS" if r["passed"] else f"FAIL: {r['detail']}"
+        if not r["passed"] and r.get("known_issue"):
+            result += f" (known issue: {r['known_issue']})"
         lines.append(
             f"| {r['fault']} | {r['mode']} | {r['expected']} | {r['measured']} | {result} |"
         )

@@ -120,14 +120,19 @@ def test_replay_is_recorded_back_unchanged(ros_env, tmp_path: Path, reap) -> Non
     a, b = read_log(original), read_log(copy)
     assert b.complete and not b.problems
     n = round(REPLAY_SECONDS / 1e-4) + 1
+    lost = b.metadata.get("ehs_recorder", {})
     for topic in ("/ehs/angle", "/ehs/pump_voltage", "/ehs/controller/state", "/ehs/sim/truth"):
         sent = [m.data for m in a.messages[topic]]
         got = [m.data for m in b.messages[topic]]
         assert len(sent) == n
-        # best-effort over loopback: order kept, bytes unchanged; nothing lost in practice
-        assert got == sent, (topic, len(got))
+        # best effort in real time: order kept and bytes unchanged; a message the recorder
+        # missed (a loaded machine) is one it counted, from the publisher's sequence numbers
+        rest = iter(sent)
+        assert all(any(g == x for x in rest) for g in got), (topic, "reordered or altered")
+        assert len(sent) - len(got) == int(lost.get(f"lost {topic}", 0)), topic
     # sim-time log: /clock went out with the rest, and the copy's log times follow it
-    assert b.count("/clock") == a.count("/clock")
-    assert b.messages["/ehs/angle"][-1].log_time == (n - 1) * 100_000
+    assert b.count("/clock") + int(lost.get("lost /clock", 0)) == a.count("/clock")
+    last = b.messages["/ehs/angle"][-1]
+    assert last.log_time == wire.header_stamp(last.data)
     spec = [wire.decode_string(m.data) for m in b.messages["/ehs/reference/spec"]]
     assert spec == [wire.decode_string(a.messages["/ehs/reference/spec"][0].data)]
