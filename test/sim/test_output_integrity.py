@@ -177,6 +177,10 @@ def test_sigint_while_run_mcap_is_written_leaves_no_run_mcap_or_metrics(tmp_path
 
 
 def test_sigint_during_the_simulation_leaves_an_empty_directory(tmp_path: Path) -> None:
+    # compile and cache the kernels first: in a fresh clone a SIGINT 0.3 s in lands in numba's
+    # compilation (its ctypes callbacks swallow the KeyboardInterrupt), not in the simulation
+    warm = [str(EHS), "simulate", "--quiet", "--duration", "0.01", "--no-plots", "--no-mcap"]
+    subprocess.run([*warm, "--out", str(tmp_path / "warm")], check=True, timeout=300)
     out = tmp_path / "run"
     done = _ehs_until(out, out, "--duration", "60", "--no-plots", "--no-mcap")
     assert done.returncode == 130, done.stderr
