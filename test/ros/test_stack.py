@@ -124,26 +124,32 @@ def on(msg):
         seen[s.name] = {kv.key: kv.value for kv in s.values}
 node.create_subscription(DiagnosticArray, "/diagnostics", on, 10)
 end = time.monotonic() + float(sys.argv[1])
+keys = sys.argv[2].split(",")
 while time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.1)
     c = seen.get("ehs: controller", {})
-    if c.get("ticks", "0") not in ("0", "") and c.get("period_p99_us", "n/a") != "n/a":
+    # every figure has a value (the age needs a measured tick, which can come later than one)
+    if c.get("ticks", "0") not in ("0", "") and all(c.get(k, "n/a") != "n/a" for k in keys):
         break
 print(json.dumps(seen))
 """
+DIAGNOSED = ("rate_hz", "period_p50_us", "period_p99_us", "period_max_us",
+             "missed_deadlines", "age_p50_us", "age_p99_us", "work_p99_us")  # fmt: skip
 
 
 def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, reap) -> None:
     listener = subprocess.Popen(
-        [sys.executable, "-c", LISTENER, "40"], stdout=subprocess.PIPE, text=True, env=ros_env
+        [sys.executable, "-c", LISTENER, "40", ",".join(DIAGNOSED)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=ros_env,
     )
     reap(listener)
     cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=3.0"])
     res = up(cfg, tmp_path, mode="wall", plots=False, timeout=120)
     # what the controller published on /diagnostics while it ran
     published = json.loads(listener.communicate(timeout=60)[0])["ehs: controller"]
-    for key in ("rate_hz", "period_p50_us", "period_p99_us", "period_max_us",
-                "missed_deadlines", "age_p50_us", "age_p99_us", "work_p99_us"):  # fmt: skip
+    for key in DIAGNOSED:
         assert float(published[key]) >= 0, key
     assert int(published["ticks"]) > 0
     ctl = res.nodes["controller"]
