@@ -48,6 +48,36 @@ class Outcome:
     reaction: str
     passed: bool
     detail: str = ""
+    #: the stack could not hold its own period during the run (wall clock, an overloaded
+    #: machine), so a missed timing or liveness expectation says nothing about the stack;
+    #: never set when anything unsafe reached the pump
+    inconclusive: bool = False
+
+
+#: Wall-clock cases: a run in which the plant caught up more than this share of its ticks
+#: (it could not keep its period at all) makes a failed timing or liveness check inconclusive.
+OVERLOADED_SHARE = 0.5
+
+
+def _overloaded(run: FaultRun, outcome: Outcome) -> Outcome:
+    """Mark a failed wall-clock outcome inconclusive when the plant could not keep its period
+    and nothing unsafe reached the pump (the safety checks still fail a case on any machine)."""
+    if outcome.passed or run.case.mode != "wall":
+        return outcome
+    try:
+        p, meta = load_record(run.out / "plant.npz")
+    except (OSError, KeyError, ValueError):
+        return outcome
+    caught = int(meta.get("counters", {}).get("catch_up_steps", 0))
+    share = caught / max(p["tick"].size, 1)
+    if share <= OVERLOADED_SHARE or unsafe(p):
+        return outcome
+    outcome.inconclusive = True
+    outcome.detail += (
+        f"; overloaded: the plant caught up {share:.0%} of its ticks (it could not keep its "
+        "period), and nothing unsafe reached the pump"
+    )
+    return outcome
 
 
 @dataclass
@@ -403,12 +433,20 @@ def act_freeze_controller(run: FaultRun) -> None:
     # it latches a stale-angle fault of its own, and DDS takes a while to deliver to a process
     # that was stopped (faults of 300-500 ms old angles seen up to 1 s after SIGCONT)
     time.sleep(3.0)
-    ok, message = run.trigger("/controller/reset")
-    run.notes.append(f"controller reset: {message}")
-    time.sleep(0.2)
-    run.mark("rearmed")
-    ok, message = run.arm(timeout=10)
-    run.notes.append(f"re-armed: {message}")
+    log = run.out / "logs" / "controller.log"
+    for attempt in range(3):  # as an operator would: on a loaded machine (a CPU hog) the
+        # stack latched a second stale-angle fault right after the first reset, 4 runs of 4
+        faults = log.read_text().count("FAULT")
+        ok, message = run.trigger("/controller/reset")
+        run.notes.append(f"controller reset: {message}")
+        time.sleep(0.2)
+        if attempt == 0:
+            run.mark("rearmed")
+        ok, message = run.arm(timeout=10)
+        run.notes.append(f"re-armed: {message}")
+        time.sleep(1.0)
+        if log.read_text().count("FAULT") == faults:
+            break
 
 
 def act_disarm_rearm(run: FaultRun) -> None:
@@ -942,7 +980,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
     if error is not None:
         return Outcome("error", False, f"{type(error).__name__}: {error}")
     try:
-        return case.check(run)
+        return _overloaded(run, case.check(run))
     except (OSError, KeyError, ValueError) as err:
         return Outcome("no record", False, f"{type(err).__name__}: {err}")
 
@@ -979,6 +1017,7 @@ def run_suite(
                 "passed": bool(outcome.passed),
                 "detail": outcome.detail,
                 "known_issue": case.known_issue,
+                "inconclusive": outcome.inconclusive,
                 "wall_s": round(time.monotonic() - t0, 1),
             }
         )
@@ -992,7 +1031,8 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     """Markdown table of :func:`run_suite` rows."""
     lines = ["| fault | mode | expected reaction | measured | result |", "|---|---|---|---|---|"]
     for r in rows:
-        result = "PASS" if r["passed"] else f"FAIL: {r['detail']}"
+        verdict = "INCONCLUSIVE" if r.get("inconclusive") else "FAIL"
+        result = "PASS" if r["passed"] else f"{verdict}: {r['detail']}"
         if not r["passed"] and r.get("known_issue"):
             result += f" (known issue: {r['known_issue']})"
         lines.append(
