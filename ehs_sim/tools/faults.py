@@ -454,7 +454,9 @@ def act_disarm_rearm(run: FaultRun) -> None:
     run.mark("disarm")
     ok, message = run.trigger("/plant/disarm")
     run.notes.append(f"disarmed: {message}")
-    time.sleep(1.0)
+    # 0.5 s: a disarmed actuator sags under its load and leaves its range (the plant stops)
+    # after about 1.2 s; 1 s plus a loaded machine's delays reached that once
+    time.sleep(0.5)
     run.mark("rearmed")
     ok, message = run.arm(timeout=10)
     run.notes.append(f"re-armed: {message}")
@@ -844,7 +846,7 @@ CASES: tuple[FaultCase, ...] = (
         check=check_controller_gone,
     ),
     FaultCase(
-        "disarmed 1 s, re-armed",
+        "disarmed 0.5 s, re-armed",
         "wall",
         "0 V while disarmed; the controller restarts its law at re-arming (no wind-up)",
         ("controller.law=pid",),
