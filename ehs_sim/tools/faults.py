@@ -98,6 +98,10 @@ class FaultRun:
     operator: Operator | None = None
     #: the configuration the stack ran with
     cfg: Any = None
+    #: set when the run is being torn down: an action still running may start no more nodes
+    #: (one started after the teardown outlived its run and answered a later test's ~/arm)
+    closed: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
     def trigger(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
         return self.operator.trigger(service, timeout)
@@ -113,11 +117,20 @@ class FaultRun:
         extra: tuple[str, ...] = (),
         log_name: str | None = None,
     ) -> None:
-        if name in self.procs:
-            self.retired.append(self.procs[name])
-        self.procs[name] = launch(
-            package, exe, name, self.params, self.out, self.env, extra, log_name
-        )
+        with self.lock:
+            if self.closed:
+                raise EhsError(f"the run is over: {name} not started")
+            if name in self.procs:
+                self.retired.append(self.procs[name])
+            self.procs[name] = launch(
+                package, exe, name, self.params, self.out, self.env, extra, log_name
+            )
+
+    def close(self) -> None:
+        """Stop every node this run started (no more can start from now on)."""
+        with self.lock:
+            self.closed = True
+        stop_nodes({**{f"old{i}": p for i, p in enumerate(self.retired)}, **self.procs})
 
     def wait_log(self, log: str, text: str, timeout: float, only_if: str | None = None) -> bool:
         """Wait until ``logs/<log>.log`` contains ``text`` (give up at once if it lacks
@@ -976,8 +989,8 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         while run.procs["plant"].poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
     finally:
+        run.close()
         run.operator.close()
-        stop_nodes({**{f"old{i}": p for i, p in enumerate(run.retired)}, **run.procs})
         _shm_clean()  # the cases SIGKILL nodes: their shared-memory segments stay behind
     if error is not None:
         return Outcome("error", False, f"{type(error).__name__}: {error}")

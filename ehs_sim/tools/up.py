@@ -305,6 +305,10 @@ def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[s
         c, cmeta = None, {}
     plant = Plant(config["plant"])
     n = p["tick"].size
+    if n == 0:
+        raise EhsError(
+            f"the plant in {out_dir} ran no tick (was it ever armed? see {out_dir}/logs/plant.log)"
+        )
     k = p["tick"].astype(np.int64)
     t = k * plant.period
     x = np.column_stack([p[f] for f in ("phi", "w", "p1", "p2")])
