@@ -13,12 +13,12 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 - Per-tick subscriptions are best effort (as the publishers offer) with a deep history
   (``recorder.queue_depth``); publication sequence numbers show any loss (counted, on
   ``/diagnostics`` and in the log's ``ehs_recorder`` metadata).
-- Lockstep logs are complete by construction: in ``sim`` mode the recorder publishes how far
+- Lockstep flow control: in ``sim`` mode the recorder publishes how far
   it has taken the stamped per-tick streams (``/ehs/recorder/progress``: [id, stamp ns], on
   every advance, at most every ``PROGRESS_EVERY_S``, and as a heartbeat), and the plant runs
   at most ``plant.ros.recorder_window`` ticks ahead of it. No DDS queue on the way can fill up
-  however slowly the recorder is scheduled. In ``wall`` mode nothing waits for the recorder:
-  what it misses is counted.
+  however slowly the recorder is scheduled; a sample the best-effort transport drops is still
+  lost (counted). In ``wall`` mode nothing waits for the recorder: what it misses is counted.
 - Crash safety: a chunk is closed when it reaches ``recorder.chunk_size`` bytes or is
   ``recorder.flush_period`` s old, and handed to the OS. A SIGKILL loses at most that period
   (plus the queue, milliseconds); the rest reads without the summary. SIGINT/SIGTERM drain the
