@@ -52,7 +52,7 @@ from ehs_control.ros.contract import (
     period_ns,
     stream_qos,
 )
-from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
+from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, wait_for_subscribers
 from ehs_control.ros.node_params import declare_sections, on_change
 from ehs_control.ros.record import FlightRecord
@@ -130,7 +130,7 @@ class ActuatorDriverNode:
         self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
         self.first_sample_ns: int | None = None  # stamps of the samples published so far
         self.last_sample_ns = -1
-        self.next_refusal_note = 0.0
+        self.refusal_note = Throttle()
         self.state_encoder = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
         self.state_listened = SubscriberGate(self.pub_state)
         #: per-tick read-outs (driver state, a simulator's truth) every N ticks, 0 = never
@@ -236,9 +236,7 @@ class ActuatorDriverNode:
     def refuse(self, why: str) -> None:
         """Count a refused command; log it at most once a second."""
         self.counters["refused_commands"] += 1
-        now = time.monotonic()
-        if now >= self.next_refusal_note:
-            self.next_refusal_note = now + 1.0
+        if self.refusal_note():
             n = self.counters["refused_commands"]
             self.log.error(f"refused {n} command(s) on {TOPIC_COMMAND} so far; the last: {why}")
 

@@ -61,7 +61,7 @@ from ehs_control.ros.contract import (
     period_ns,
     stream_qos,
 )
-from ehs_control.ros.diagnostics import TimingStats, diagnostic_array
+from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
 from ehs_control.ros.node_params import declare_sections, on_change, usage_text
 from ehs_control.ros.record import FlightRecord
@@ -129,8 +129,13 @@ class ControllerNode:
         self.state_listened = SubscriberGate(self.pub_state)
         self.record = FlightRecord(RECORD_FIELDS)
         if self.cfg["ros.record"]:  # rows spooled at 1 Hz: a killed node leaves its data
-            spool_meta = {"node": NODE_NAME, "law": self.law_name, "mode": self.mode}
-            self.record.spool_to(self.cfg["ros.record"], spool_meta | {"period": self.period})
+            spool_meta = {
+                "node": NODE_NAME,
+                "law": self.law_name,
+                "mode": self.mode,
+                "period": self.period,
+            }
+            self.record.spool_to(self.cfg["ros.record"], spool_meta)
         self.counters = {
             "ticks": 0,
             "duplicates_answered": 0,
@@ -171,7 +176,7 @@ class ControllerNode:
         #: None = the next sample's (at start and after ~/reset)
         self.source: str | None = None
         self.source_seen = 0.0  # monotonic time of its newest sample
-        self.next_foreign_note = 0.0
+        self.foreign_note = Throttle()
         self.work = TimingStats()
         self.jitter = TimingStats()
         self.age = TimingStats()
@@ -267,7 +272,12 @@ class ControllerNode:
         silent = now - self.source_seen
         if self.source is not None and silent <= self.cfg["safety.measurement_timeout"]:
             self.counters["foreign_samples"] += 1
-            self.note_foreign(frame, now)
+            if self.foreign_note():
+                self.log.error(
+                    f"{self.counters['foreign_samples']} sample(s) on {TOPIC_ANGLE} with "
+                    f"session token {frame!r} while {self.source!r} is alive: ignored (a "
+                    "second publisher)"
+                )
             return False
         if self.source is not None and not self.safety.latch:
             self.trip(
@@ -281,15 +291,6 @@ class ControllerNode:
         self.command_codec = self.command_codec.with_frame(frame)
         self.log.info(f"following the actuator side with session token {frame!r}")
         return True
-
-    def note_foreign(self, frame: str, now: float) -> None:
-        """Log ignored samples of a second publisher, at most once a second."""
-        if now >= self.next_foreign_note:
-            self.next_foreign_note = now + 1.0
-            self.log.error(
-                f"{self.counters['foreign_samples']} sample(s) on {TOPIC_ANGLE} with session "
-                f"token {frame!r} while {self.source!r} is alive: ignored (a second publisher)"
-            )
 
     # -- lockstep -------------------------------------------------------------------------
     def lockstep_tick(self, stamp: int, y: float) -> None:

@@ -2,16 +2,34 @@
 
 :class:`TimingStats` keeps the last ``window`` samples of a duration (tick period, per-tick work,
 measurement age) and reports p50/p99/max in microseconds, the way a real-time loop is judged.
+:class:`Throttle` lets a repeated event (refused commands, ignored samples) be logged at most
+once a period.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-__all__ = ["TimingStats", "diagnostic_array"]
+__all__ = ["Throttle", "TimingStats", "diagnostic_array"]
+
+
+class Throttle:
+    """True at most once every ``period`` seconds of the monotonic clock (the first call: True)."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        self.period = period
+        self._next = 0.0
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + self.period
+        return True
 
 
 class TimingStats:

@@ -477,8 +477,7 @@ def act_disarm_rearm(run: FaultRun) -> None:
 
 def check_rearm_restarts_law(run: FaultRun) -> Outcome:
     p = run.plant()
-    meta = load_record(run.out / "controller.npz")[1]
-    restarts = int(meta.get("counters", {}).get("law_restarts_on_arming", 0))
+    restarts = int(_counters(run, "controller").get("law_restarts_on_arming", 0))
     bad = unsafe(p)
     gap = (p["wall_ns"] > run.marks["disarm"]) & (p["wall_ns"] < run.marks["rearmed"])
     if not np.any(p["state"][gap] != ARMED):
