@@ -66,5 +66,9 @@ setup(
         "console_scripts": [
             "ehs = ehs_sim.tools.cli:main",
         ],
+        # driver plugins (ehs_control.driver.interface): name = module:ActuatorDriver class
+        "ehs_control.drivers": [
+            "sim = ehs_sim.drivers.sim:SimDriver",
+        ],
     },
 )

@@ -7,7 +7,7 @@ Prints figures; asserts nothing. Run from an installed environment (``bash scrip
 Target (issue 4): >= 100,000 messages/s written, enough for 10 kHz x all per-tick topics
 (angle, command, controller state, truth: 40,000 messages/s) with margin.
 
-- writer: :class:`ehs_sim.log.bag.BagWriter` on the stack's four per-tick messages (zstd chunks
+- writer: :class:`ehs_control.ros.bag.BagWriter` on the stack's four per-tick messages (zstd chunks
   of 1 MiB), in this process;
 - reader: :func:`ehs_sim.log.reader.read_log` on that file;
 - recorder: ``ros2 run ehs_sim recorder`` as its own process; this process publishes the four
@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ehs_control.ros import wire
+from ehs_control.ros.bag import BagWriter, QosYaml
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
     JOINT_NAME,
@@ -44,7 +45,6 @@ from ehs_control.ros.contract import (
     TOPICS,
     TRUTH_FIELDS,
 )
-from ehs_sim.log.bag import BagWriter, QosYaml
 from ehs_sim.log.reader import read_log
 
 PER_TICK = (TOPIC_ANGLE, TOPIC_COMMAND, TOPIC_CONTROLLER_STATE, TOPIC_TRUTH)

@@ -87,6 +87,9 @@ controller:
       sigma: 2.0                             # C4 RBF node width (0, inf)
       initial_weight: 0.1                    # C4 RBF initial weights (-inf, inf)
       slope_in_dx3d: true                    # include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)
+    catch_up:
+      observer_input: law                    # a late wake-up's missed periods advance the observers with: law = the law's own voltage at the interpolated angles (measured the more robust, README), held = the voltage the pump held one of 'law', 'held'
+    rbf:
       speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)
     nominal:
       beta: 1500000000.0                     # effective bulk modulus (controller's nominal model) [Pa] (0, inf)
@@ -119,6 +122,16 @@ controller:
       measurement_timeout: 0.25              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
       reference_timeout: 0.5                 # controller node: no reference spec (heartbeat) for this long -> fault [s] (0, inf)
       saturation_time: 0.5                   # controller node: command pinned at safety.voltage_limit this long -> fault [s] (0, inf)
+    driver: topic                            # controller node: 'topic' = the actuator side over the topic contract (another process); a driver plugin name (e.g. 'sim') = that driver in this process, one real-time loop any text
+    executive:
+      spin_us: 50.0                          # in-process loop (wall): sleep to this long before each deadline, then spin [us] [0, 100000]
+      publish_every: 10                      # in-process loop: publish the per-tick topics every N ticks (0 = never; the log has all) [0, inf)
+      mcap: ''                               # in-process loop: record every tick to this MCAP file from the ring ('' = no log) any text
+      ring_size: 65536                       # in-process loop: rows the ring between the loop and its publisher/recorder holds [16, 1.67772e+07]
+      switch_interval: 0.0001                # in-process loop: Python's thread switch interval while it runs (how long another thread may hold the GIL before the loop gets it) [s] [1e-06, 0.1]
+      rt_priority: 0                         # in-process loop: SCHED_FIFO priority of the loop thread (0 = normal scheduling) [0, 99]
+      cpu: -1                                # in-process loop: pin the loop thread to this CPU (-1 = no) [-1, inf)
+      lock_memory: false                     # in-process loop: mlockall (no page faults)
 trajectory:
   ros__parameters:
     kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s) one of 'low', 'high', 'sine', 'multisine', 'p2p'
@@ -146,6 +159,9 @@ run:
     metrics:
       transient: 1.0                         # start-up transient left out of the S1 window [s] [0, inf)
       switch_settle: 0.5                     # time after each switch left out of the *_steady maxima [s] [0, inf)
+    miss_rate: 0.0                           # offline engine: expected fraction of control periods the controller misses (the pump holds the last voltage; the law catches up at the next period); at most miss_burst/(miss_burst+1) [0, 1)
+    miss_burst: 1                            # offline engine: consecutive control periods missed per miss event [periods] [1, inf)
+    miss_seed: 0                             # offline engine: seed of the missed-period schedule [0, 9.22337e+18]
 recorder:
   ros__parameters:
     path: ''                                 # recorder node: the MCAP file to write; '' = ehs_<date>-<time>.mcap here any text

@@ -6,6 +6,12 @@
   topic to refuse a second one; with the default lease a crashed, restarted controller would
   leave a ghost publisher for 20 s. `ehs up`, `ehs faults`, `ehs replay` and the tests set this
   file unless FASTRTPS_DEFAULT_PROFILES_FILE is set; on a robot, export it for every node.
+
+  Reliable writers announce what they hold every 50 ms (Fast DDS's default: 3 s), so a reliable
+  reader learns of a sample the transport dropped, and gets it again, within 50 ms. In lockstep
+  the per-tick streams are reliable for the recorder (ehs_control/ros/contract.py, stream_qos),
+  and the plant waits for the recorder's acknowledgement: with the default a single drop held
+  the run for up to 3 s.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="ehs_participant" is_default_profile="true">
@@ -18,4 +24,9 @@
       </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="ehs_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>

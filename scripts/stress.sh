@@ -4,6 +4,7 @@
 #
 #   bash scripts/stress.sh                 # test/ros under the hog, then 20 lockstep runs
 #   RUNS=5 SUITE=all bash scripts/stress.sh -x   # the whole suite; extra args go to pytest
+#   SUITE=none bash scripts/stress.sh      # only the 20 lockstep runs
 #
 # Each lockstep run is `ehs up --mode sim --law ofnbsmc --duration 2`; its run.mcap is read with
 # rosbags (scripts/check_lockstep_log.py) and must hold every tick the plant ran.
@@ -24,7 +25,7 @@ echo "CPU hog on one core: PID $hog"
 t0=$(date +%s)
 if [ "$SUITE" = all ]; then paths=(); else paths=(test/ros); fi
 suite_rc=0
-.venv/bin/pytest "${paths[@]}" "$@" || suite_rc=$?
+if [ "$SUITE" != none ]; then .venv/bin/pytest "${paths[@]}" "$@" || suite_rc=$?; fi
 t1=$(date +%s)
 
 complete=0

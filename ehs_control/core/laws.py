@@ -4,6 +4,10 @@
 angle, run the selected law, clip (optional), then advance the law's observers with the voltage
 actually applied. The ROS controller node calls it through :class:`Controller`; the offline
 engine calls the same compiled function from its closed loop, so the two cannot disagree.
+A period whose output never reached the pump (the loop woke late) runs the law with
+``u_applied`` = the voltage the pump held, which the observers then integrate;
+``controller_catch_up`` runs the missed periods of a late wake-up that way, for the engine's
+miss injection (``run.miss_*``) and, through :class:`Controller`, the ROS node's catch-up.
 
 Laws (``law`` parameter, id = the paper's C number):
 
@@ -46,6 +50,8 @@ __all__ = [
     "LAW_IDS",
     "TRUTH_NAMES",
     "Controller",
+    "catch_up_angle",
+    "controller_catch_up",
     "controller_step",
 ]
 
@@ -73,8 +79,9 @@ assert set(LAW_IDS) == set(LAW_NAMES)
     CP_ZETA,
     CP_SIGMA,
     CP_SLOPE_DX3D,
+    CP_CATCH_UP_HELD,
     CP_SIZE,
-) = range(20)
+) = range(21)
 
 # Controller state vector.
 (
@@ -287,6 +294,7 @@ def controller_step(
     truth: np.ndarray,
     est: np.ndarray,
     rbf_work: np.ndarray,
+    u_applied: float,
 ) -> float:
     """One control period: filter, law, optional clip, observer update. Returns u [V].
 
@@ -295,6 +303,13 @@ def controller_step(
     ``rbf_work`` is a ``RBF_WORK_SHAPE`` scratch array: row 0 the RBF activations phi, row 1
     the weight derivative dxi, both written by the law and reused by the update. The first
     call initialises the filter and the observers' angle to the first measurement (bumpless).
+
+    ``u_applied`` [V]: NaN for a normal period (the computed u is applied: the observers advance
+    with it and it is returned). Any other value makes this a *missed* period, one whose output
+    never reached the pump because the loop woke late: the filter, the law and its read-out run
+    as usual (``est[E_ULAW]`` is the u the law wanted), but ESO-1, ESO-2, the DO and the RBF
+    weights advance with ``u_applied``, the voltage the pump actually held, and ``u_applied``
+    is returned. See :func:`controller_catch_up`.
     """
     law = int(cp[CP_LAW])
     if xs[XS_STARTED] == 0.0:
@@ -323,9 +338,84 @@ def controller_step(
     if law == 4:  # the weights that produced u (read-out is pre-update, like every estimate)
         for j in range(N_NODES):
             est[E_W + j] = xs[XS_W + j]
+    if u_applied == u_applied:  # not NaN: a missed period, the pump held u_applied
+        u = u_applied
     if law >= 2:
         _advance_observers(law, cp, pp, xs, y, u, ref, f2h, slope, est, rbf_work)
     return u
+
+
+@njit(cache=True)
+def catch_up_angle(y_prev: float, y_now: float, j: int, m: int) -> float:
+    """Angle of missed period ``j`` (0-based) of ``m``: y_prev + (j+1)/(m+1) (y_now - y_prev).
+
+    ``y_prev`` is the measurement of the last period that ran, ``y_now`` the one of the period
+    that runs after the ``m`` missed ones; see :func:`controller_catch_up`.
+    """
+    return y_prev + (j + 1.0) / (m + 1.0) * (y_now - y_prev)
+
+
+@njit(cache=True)
+def controller_catch_up(
+    cp: np.ndarray,
+    pp: np.ndarray,
+    centres: np.ndarray,
+    xs: np.ndarray,
+    y_prev: float,
+    y_now: float,
+    refs: np.ndarray,
+    u_held: float,
+    truth: np.ndarray,
+    est: np.ndarray,
+    rbf_work: np.ndarray,
+    est_rows: np.ndarray,
+) -> None:
+    """The missed periods of a late wake-up, run before the normal period at ``y_now``.
+
+    The loop ran last at tick k0 with the measurement ``y_prev`` and wakes at tick k0 + m + 1
+    with ``y_now``; over the m periods in between the pump held ``u_held`` (the last voltage
+    sent). ``refs`` (m, 4) holds the references of those m ticks. Each is run at the angle
+    :func:`catch_up_angle` interpolates linearly between ``y_prev`` and ``y_now``; the caller
+    then runs the normal period with ``y_now``. The fixed-step observers (and the measurement
+    filter, the PID integral) so integrate over the real elapsed time instead of running slow
+    against the plant.
+
+    Which voltage the observers advance with is ``controller.catch_up.observer_input``
+    (``cp[CP_CATCH_UP_HELD]``): ``law`` (default) = the law's own output, as if the period had
+    run (:func:`controller_step` with ``u_applied`` NaN); ``held`` = ``u_held``, the voltage the
+    pump really had (a missed period). ``held`` is the physically literal choice, yet measured
+    the less robust one: replaying six miss patterns recorded from in-process wall-clock runs
+    (0.5-2.6 % of periods missed, bursts up to 17, the reference starting 0.37 s after the
+    loop) in lockstep, C4 diverged in 2 of 6 with ``held`` and in none with ``law`` (RMSE
+    0.0225-0.0257 deg); the offline injection (1 % in bursts of 20) gives the same RMSE with
+    either. The ESO's extended state absorbs the few periods of input mismatch as it absorbs
+    any disturbance, while ``held`` advances the ESO against a law (DO, RBF weights, s) that
+    evolved under its own command.
+
+    Why interpolate rather than hold ``y_prev``: from two samples the straight line between them
+    is the best estimate of the angle path there is (the actuator moves smoothly over a few
+    periods; the error is O((m h)^2 |phi''|)). ESO-1 then sees an innovation y - x1h consistent
+    with the motion it integrates. A held angle tells it the actuator stopped for m periods and
+    then jumped the whole m-period displacement at the next sample; the innovation gains (4 alpha,
+    6 alpha^2, 4 alpha^3, alpha^4) turn that stop-and-jump into a velocity and x3h transient the
+    law then acts on. Interpolation spreads the same displacement evenly over the periods.
+    Measured (``test/sim/test_missed_periods.py``): C4 with 1 % of its periods missed in bursts
+    of 20 tracks as well as without misses with the angle interpolated, and diverges (T = 4 s)
+    or reaches 2.9 deg RMSE (T = 2 s) with the old angle held.
+
+    ``truth`` (C0 only) is used as given for every missed period. If ``est_rows`` has m rows,
+    row j receives the read-out of missed period j (pass a (0, N_ESTIMATES) array otherwise);
+    ``est`` ends with the last one's.
+    """
+    m = refs.shape[0]
+    keep = est_rows.shape[0] == m
+    u_obs = u_held if cp[CP_CATCH_UP_HELD] != 0.0 else math.nan
+    for j in range(m):
+        y = catch_up_angle(y_prev, y_now, j, m)
+        controller_step(cp, pp, centres, xs, y, refs[j], truth, est, rbf_work, u_obs)
+        if keep:
+            for i in range(est.size):
+                est_rows[j, i] = est[i]
 
 
 def filter_coefficient(cutoff_hz: float, period: float) -> float:
@@ -368,6 +458,7 @@ class Controller:
         cp[CP_GAMMA], cp[CP_ZETA] = section["rbf.gamma"], section["rbf.zeta"]
         cp[CP_SIGMA] = section["rbf.sigma"]
         cp[CP_SLOPE_DX3D] = float(bool(section["rbf.slope_in_dx3d"]))
+        cp[CP_CATCH_UP_HELD] = float(section["catch_up.observer_input"] == "held")
         self.period = h
         self.cp = cp
         self.pp = model.physical_vector(section, "nominal.")
@@ -384,6 +475,17 @@ class Controller:
     def needs_truth(self) -> bool:
         """True for C0, which reads the plant's true state (simulation only)."""
         return self.law == "model-bsc"
+
+    def warm_up(self) -> None:
+        """Load every compiled function a loop calls (a normal and a caught-up period), then
+        :meth:`reset`: the first real period must not pay for loading them (measured: the
+        first catch-up of a wall-clock run stalled the loop for 13 ms, and C4, holding its
+        first voltage that long, left the actuator's range)."""
+        truth = np.zeros(N_TRUTH)
+        self.step(0.0, 0.0, np.zeros(4), truth)
+        self.catch_up(0.0, 0.0, np.zeros((2, 4)), 0.0, truth)
+        self.missed_step(0.0, 0.0, np.zeros(4), 0.0, truth)
+        self.reset()
 
     def reset(self) -> None:
         """Forget every estimate; the next step re-initialises from its measurement."""
@@ -413,8 +515,85 @@ class Controller:
             truth,
             self.estimates,
             self._rbf_work,
+            math.nan,
         )
+
+    def missed_step(
+        self,
+        t: float,
+        y_meas: float,
+        ref: np.ndarray,
+        u_applied: float,
+        truth: np.ndarray | None = None,
+    ) -> float:
+        """A period whose output was not applied: the pump held ``u_applied`` [V] instead.
+
+        The law runs at ``y_meas`` and ``ref`` as in :meth:`step` (its read-out is updated), the
+        observers advance with ``u_applied``; returns ``u_applied``. For a late wake-up the
+        angles of the missed periods are :meth:`catch_up_angles` (or use :meth:`catch_up`).
+        """
+        del t
+        return controller_step(
+            self.cp,
+            self.pp,
+            self.centres,
+            self.xs,
+            float(y_meas),
+            np.ascontiguousarray(ref, dtype=np.float64),
+            self._truth_or_none(truth),
+            self.estimates,
+            self._rbf_work,
+            _finite_voltage(u_applied, "u_applied"),
+        )
+
+    @staticmethod
+    def catch_up_angles(y_prev: float, y_now: float, m: int, first: int = 0) -> list[float]:
+        """The angles :func:`controller_catch_up` runs missed periods ``first``..m-1 of ``m`` at
+        (linear from the measurement of the last period that ran to the one after the m missed
+        periods)."""
+        y_prev, y_now = float(y_prev), float(y_now)
+        return [catch_up_angle(y_prev, y_now, j, m) for j in range(first, m)]
+
+    def catch_up(
+        self,
+        y_prev: float,
+        y_now: float,
+        refs: np.ndarray,
+        u_held: float,
+        truth: np.ndarray | None = None,
+    ) -> None:
+        """:func:`controller_catch_up`: ``len(refs)`` missed periods with the pump at ``u_held``
+        and the angle interpolated from ``y_prev`` to ``y_now``; then call :meth:`step` with
+        ``y_now``."""
+        controller_catch_up(
+            self.cp,
+            self.pp,
+            self.centres,
+            self.xs,
+            float(y_prev),
+            float(y_now),
+            np.ascontiguousarray(refs, dtype=np.float64).reshape(-1, 4),
+            _finite_voltage(u_held, "u_held"),
+            self._truth_or_none(truth),
+            self.estimates,
+            self._rbf_work,
+            np.zeros((0, N_ESTIMATES)),
+        )
+
+    def _truth_or_none(self, truth: np.ndarray | None) -> np.ndarray:
+        if truth is None:
+            if self.needs_truth:
+                raise ValueError("model-bsc needs the plant's true state (truth=...)")
+            return self._no_truth
+        return truth
 
     def estimates_dict(self) -> dict[str, float]:
         """The last step's estimates by name (NaN where the law has no such quantity)."""
         return dict(zip(ESTIMATE_NAMES, self.estimates.tolist(), strict=True))
+
+
+def _finite_voltage(u: float, name: str) -> float:
+    u = float(u)
+    if not math.isfinite(u):
+        raise ValueError(f"{name} must be a finite voltage [V], got {u!r}")
+    return u

@@ -496,6 +496,14 @@ _CONTROLLER: list[Param] = [
     Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
     Param("rbf.slope_in_dx3d", True, "include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)"),
     Param(
+        "catch_up.observer_input",
+        "law",
+        "a late wake-up's missed periods advance the observers with: law = the law's own "
+        "voltage at the interpolated angles (measured the more robust, README), held = the "
+        "voltage the pump held",
+        choices=("law", "held"),
+    ),
+    Param(
         "rbf.speed_scale",
         0.0,
         "velocity spread of RBF centres; 0 = the reference's peak speed",
@@ -513,6 +521,61 @@ _CONTROLLER: list[Param] = [
     ),
     _wait_for_recorders("controller node"),
     *CONTROLLER_SAFETY,
+    Param(
+        "driver",
+        "topic",
+        "controller node: 'topic' = the actuator side over the topic contract (another process);"
+        " a driver plugin name (e.g. 'sim') = that driver in this process, one real-time loop",
+    ),
+    Param(
+        "executive.spin_us",
+        50.0,
+        "in-process loop (wall): sleep to this long before each deadline, then spin",
+        "us",
+        0.0,
+        1.0e5,
+    ),
+    Param(
+        "executive.publish_every",
+        10,
+        "in-process loop: publish the per-tick topics every N ticks (0 = never; the log has all)",
+        "",
+        0,
+    ),
+    Param(
+        "executive.mcap",
+        "",
+        "in-process loop: record every tick to this MCAP file from the ring ('' = no log)",
+    ),
+    Param(
+        "executive.ring_size",
+        65536,
+        "in-process loop: rows the ring between the loop and its publisher/recorder holds",
+        "",
+        16,
+        1 << 24,
+    ),
+    Param(
+        "executive.switch_interval",
+        1.0e-4,
+        "in-process loop: Python's thread switch interval while it runs (how long another "
+        "thread may hold the GIL before the loop gets it)",
+        "s",
+        1.0e-6,
+        0.1,
+    ),
+    Param(
+        "executive.rt_priority",
+        0,
+        "in-process loop: SCHED_FIFO priority of the loop thread (0 = normal scheduling)",
+        "",
+        0,
+        99,
+    ),
+    Param(
+        "executive.cpu", -1, "in-process loop: pin the loop thread to this CPU (-1 = no)", "", -1
+    ),
+    Param("executive.lock_memory", False, "in-process loop: mlockall (no page faults)"),
 ]
 
 _TRAJECTORY: list[Param] = [
@@ -585,6 +648,26 @@ _RUN: list[Param] = [
         "s",
         0.0,
     ),
+    Param(
+        "miss_rate",
+        0.0,
+        "offline engine: expected fraction of control periods the controller misses (the pump "
+        "holds the last voltage; the law catches up at the next period); at most "
+        "miss_burst/(miss_burst+1)",
+        "",
+        0.0,
+        1.0,
+        False,
+        True,
+    ),
+    Param(
+        "miss_burst",
+        1,
+        "offline engine: consecutive control periods missed per miss event",
+        "periods",
+        1,
+    ),
+    Param("miss_seed", 0, "offline engine: seed of the missed-period schedule", "", 0, 2**63 - 1),
 ]
 
 _RECORDER: list[Param] = [

@@ -397,3 +397,66 @@ class DriverSafety:
         if self.blocked:
             return "blocked"
         return "armed" if self.armed else "disarmed"
+
+
+#: A late wake-up: at most this many missed periods are caught up by the law (0.2 s at 10 kHz,
+#: about 1-2 us each, compiled); older ones are skipped (counted by the callers).
+MAX_CATCH_UP = 2000
+
+
+def supervised_catch_up(
+    safety: ControllerSafety,
+    controller: Any,
+    reference_at: Callable[[int], np.ndarray],
+    k: int,
+    missed: int,
+    y_now: float,
+    ns_now: int,
+    u_held: float,
+    epoch_ns: int,
+    max_steps: int = MAX_CATCH_UP,
+) -> int:
+    """Run the law over the ``missed`` periods from tick ``k`` on (a late wake-up); returns the
+    number of periods re-run.
+
+    The observers integrate with a fixed step h; skipping periods would let their time run
+    slow against the plant's. The missed periods are run by the compiled
+    :meth:`ehs_control.core.laws.Controller.catch_up` (as in the offline engine): the law
+    runs, but its observers advance with ``u_held``, the voltage the pump held, not the one
+    the law would have sent, at angles interpolated between the last angle the law used (the
+    measurement guard's last valid sample) and the newest sample ``y_now`` (stamped
+    ``ns_now``). The newest sample is checked first (:meth:`MeasurementGuard.valid`: in range
+    and within the rate bound over the whole elapsed time); the angles in between then are too,
+    by construction. Without a previous angle (start, restart) the newest one is held; with an
+    invalid newest sample nothing is run (the period that follows rejects it and holds). Up to
+    ``max_steps`` periods are re-run: the last ones before the period that runs next, so the
+    angle path stays continuous into it. The estimates are then checked for divergence (a
+    fault latches as in :meth:`ControllerSafety.step`). Used by the controller node's
+    wall-clock loop and by the in-process executive.
+    """
+    del epoch_ns  # the stamps of the missed periods are implied by the angles' interpolation
+    if safety.latch or missed <= 0:
+        return 0
+    guard = safety.guard
+    if not (math.isfinite(y_now) and abs(y_now) <= guard.angle_limit):
+        return 0
+    y_prev = guard.last_valid
+    if y_prev is None:
+        y_prev = y_now  # nothing to interpolate from: hold the newest angle
+    elif not guard.valid(y_now, ns_now):
+        return 0
+    n = min(missed, max_steps)
+    first = missed - n  # skipped periods: start the line where they end
+    y_start = y_prev + first / (missed + 1) * (y_now - y_prev)
+    refs = np.array([reference_at(j) for j in range(k + first, k + missed)])
+    controller.catch_up(y_start, y_now, refs, u_held)
+    est = controller.estimates
+    defined = safety.defined if safety.defined is not None else np.flatnonzero(np.isfinite(est))
+    if not math.isfinite(est.take(defined).sum()):
+        safety.trip(
+            "divergence",
+            f"the law diverged while catching up {n} missed periods: an estimate is not finite",
+            k + missed - 1,
+            ns_now,
+        )
+    return n

@@ -1,28 +1,23 @@
-"""The actuator side of the topic contract, with its safety, for any pump driver.
+"""The topic shell of a pump driver: any :class:`~ehs_control.driver.interface.ActuatorDriver`
+on the topic contract, with the actuator side's safety.
 
-A driver node subclasses :class:`ActuatorDriverNode` and implements the hardware calls only:
+:class:`ActuatorDriverNode` hosts a driver object (the hardware calls: ``read``, ``write``,
+``hold``, ``enable``, ``disable``, ``health``; see :mod:`ehs_control.driver.interface`) and gives
+it the contract (``/ehs/angle`` out with this driver's session token as the ``frame_id``;
+``/ehs/pump_voltage`` in, followed only when a command carries the token back and answers a
+sample this driver published; ``/ehs/driver/state``, ``/ehs/driver/armed``, ``/diagnostics``),
+the wall-clock deadline loop at ``period``, arming (``~/arm``, ``~/disarm``: std_srvs/Trigger;
+the node starts disarmed), the e-stop (``/ehs/estop``, std_msgs/Bool, latched: true disarms at
+once from any state and blocks arming until false), the command watchdog
+(``safety.command_timeout``), NaN rejection, voltage and slew limits, the second-publisher
+check on the command topic, run-time validated ``safety.*`` parameters and the full-rate
+record. The decisions are :class:`ehs_control.core.safety.DriverSafety`'s.
 
-- :meth:`~ActuatorDriverNode.read_angle` -- the measured angle [rad] at this tick (None: no
-  sample this tick);
-- :meth:`~ActuatorDriverNode.write_voltage` -- hold the pump at u [V] until the next tick;
-- :meth:`~ActuatorDriverNode.enable` / :meth:`~ActuatorDriverNode.disable` -- power stage on /
-  off (``disable`` must leave the pump at 0 V; it is called on disarm, e-stop and shutdown);
-- :meth:`~ActuatorDriverNode.health` -- extra values for ``/diagnostics``.
-
-It inherits the contract (``/ehs/angle`` out with this driver's session token as the
-``frame_id``; ``/ehs/pump_voltage`` in, followed only when a command carries the token back and
-answers a sample this driver published; ``/ehs/driver/state``,
-``/ehs/driver/armed``, ``/diagnostics``), the wall-clock deadline loop at ``period``, arming
-(``~/arm``, ``~/disarm``: std_srvs/Trigger; the node starts disarmed), the e-stop (``/ehs/estop``,
-std_msgs/Bool, latched: true disarms at once from any state and blocks arming until false), the
-command watchdog (``safety.command_timeout``), NaN rejection, voltage and slew limits, the
-second-publisher check on the command topic, run-time validated ``safety.*`` parameters and the
-full-rate record. The decisions are :class:`ehs_control.core.safety.DriverSafety`'s.
-
-What reaches the pump each tick is ``write_voltage(DriverSafety.output(...))``: 0 V unless
+What reaches the pump each tick is ``driver.write(DriverSafety.output(...))``: 0 V unless
 armed, not e-stopped, not blocked, and a finite command newer than the arming and younger than
 the timeout is in force; then that command through the limits. A simulator can also run in
-lockstep (``lockstep_capable``): time advances one period per answered sample.
+lockstep (``lockstep_capable``): time advances one period per answered sample. A subclass adds
+topics of its own (the simulator's ``/clock`` and truth) through :meth:`publish_extras`.
 """
 
 from __future__ import annotations
@@ -35,6 +30,7 @@ from typing import Any
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.safety import DriverSafety
+from ehs_control.driver.interface import ActuatorDriver
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     DRIVER_STATE_FIELDS,
@@ -69,17 +65,9 @@ RECORD_FIELDS = ("tick", "stamp_ns", "wall_ns", "y_meas", "u_received", "u", "st
 class ActuatorDriverNode:
     """Base of every actuator-side node; see the module docstring."""
 
-    #: A simulator that can advance time per answered sample (``ros.clock_mode = sim``).
-    lockstep_capable = False
-
-    def __init__(
-        self,
-        node: Any,
-        section: str,
-        args: Sequence[str],
-        extra_sections: Sequence[str] = (),
-        record_fields: Sequence[str] = (),
-    ) -> None:
+    def __init__(self, node: Any, driver_cls: type[ActuatorDriver], args: Sequence[str]) -> None:
+        """Declare the driver's parameter sections on ``node``, build the driver, put it on
+        the contract."""
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray
@@ -87,22 +75,30 @@ class ActuatorDriverNode:
 
         self.node = node
         self.log = node.get_logger()
-        self.section = section
-        self.sections = declare_sections(node, section, extra_sections, args, dynamic=("safety.",))
+        self.section = section = driver_cls.section
+        self.sections = declare_sections(
+            node, section, driver_cls.extra_sections, args, dynamic=("safety.",)
+        )
         self.cfg = self.sections[section]
         self.mode = self.cfg.get("ros.clock_mode", "wall")
-        if self.mode == "sim" and not self.lockstep_capable:
+        if self.mode == "sim" and not driver_cls.lockstep_capable:
             raise ConfigError(
-                f"{section}.ros.clock_mode = 'sim': {type(self).__name__} cannot run in lockstep"
+                f"{section}.ros.clock_mode = 'sim': {driver_cls.__name__} cannot run in lockstep"
             )
+        self.driver = driver_cls(self.sections)
+        self.driver.open()
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
         self.safety = DriverSafety(self.cfg, self.period)
         on_change(node, section, self.cfg, self.apply_parameters)
-        self.n_ticks: int | None = None  # None = run until stopped
+        self.n_ticks = self.driver.n_ticks  # None = run until stopped
         qos = stream_qos()
-        self.pub_angle = node.create_publisher(JointState, TOPIC_ANGLE, qos)
-        self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_DRIVER_STATE, qos)
+        #: the per-tick writers (reliable in lockstep, for the recorders: see stream_qos)
+        self.stream_out = stream_qos(lockstep=self.mode == "sim")
+        self.pub_angle = node.create_publisher(JointState, TOPIC_ANGLE, self.stream_out)
+        self.pub_state = node.create_publisher(
+            Float64MultiArray, TOPIC_DRIVER_STATE, self.stream_out
+        )
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
         self.pub_armed = node.create_publisher(Bool, TOPIC_DRIVER_ARMED, latched_qos())
         self.pub_armed.publish(Bool(data=False))
@@ -135,7 +131,7 @@ class ActuatorDriverNode:
         self.state_listened = SubscriberGate(self.pub_state)
         #: per-tick read-outs (driver state, a simulator's truth) every N ticks, 0 = never
         self.state_every = int(self.cfg.get("ros.state_every", 1))
-        self.record = FlightRecord((*RECORD_FIELDS, *record_fields))
+        self.record = FlightRecord((*RECORD_FIELDS, *driver_cls.record_fields))
         if self.cfg.get("ros.record"):  # rows spooled at 1 Hz: a killed node leaves its data
             spool_meta = {"node": section, "mode": self.mode, "period": self.period}
             self.record.spool_to(self.cfg["ros.record"], spool_meta)
@@ -160,31 +156,30 @@ class ActuatorDriverNode:
         self.next_graph_check = 0.0
         self.last_state = self.safety.state
 
-    # -- the hardware calls a driver implements -------------------------------------------
+    # -- the hardware calls, by the driver ---------------------------------------------------
     def read_angle(self, k: int, stamp_ns: int) -> float | None:
         """The measured angle [rad] at tick ``k`` (None: no sample this tick)."""
-        raise NotImplementedError
+        return self.driver.read(k, stamp_ns)
 
     def write_voltage(self, u: float, k: int, stamp_ns: int) -> bool:
         """Hold the pump at ``u`` [V] until the next tick; False = cannot go on (stop)."""
-        raise NotImplementedError
+        if self.driver.write(u, k, stamp_ns):
+            return True
+        if self.driver.stopped_early:
+            self.log.error(self.driver.stopped_early)
+        return False
 
     def enable(self) -> None:
-        """Power stage on (called when armed)."""
+        self.driver.enable()
 
     def disable(self) -> None:
-        """Power stage off, pump at 0 V (disarm, e-stop, shutdown)."""
+        self.driver.disable()
 
     def health(self) -> dict[str, Any]:
-        """Extra diagnostic values (hardware temperatures, bus errors, ...)."""
-        return {}
+        return self.driver.health()
 
     def publish_extras(self, k: int, stamp_ns: int) -> None:
         """Hook before the angle is published (the simulator publishes /clock and its truth)."""
-
-    def record_extras(self, row: Any, k: int) -> None:
-        """Hook to fill the subclass's record columns of tick ``k`` (``row[len(RECORD_FIELDS):]``,
-        before the write)."""
 
     # -- inputs ---------------------------------------------------------------------------
     def on_command(self, data: bytes) -> None:
@@ -324,7 +319,7 @@ class ActuatorDriverNode:
         row = self.record.next_row()
         y_rec = math.nan if y is None else y
         row[:7] = (k, stamp, time.time_ns(), y_rec, self.u_received, u, state)
-        self.record_extras(row, k)
+        self.driver.record_extras(row[len(RECORD_FIELDS) :], k)
         if publish and self.state_every and k % self.state_every == 0 and self.state_listened:
             values = (stamp / 1e9, self.u_received, u, state)
             self.pub_state.publish(self.state_encoder.encode(values))
@@ -517,9 +512,11 @@ class ActuatorDriverNode:
                 self.note_progress(k, stamp)
 
     def catch_up(self, k: int, stamp: int) -> bool:
-        """A missed period in wall mode: a simulator steps it (default: nothing to do)."""
-        del k, stamp
-        return True
+        """A missed period in wall mode: the output in force is applied again (a simulator
+        steps the period with it); no sample is sent, the angle is read for the record."""
+        self.counters["catch_up_steps"] += 1
+        y = self.read_angle(k, stamp)
+        return self.tick(k, stamp, y, check_age=True, publish=False)
 
     # -- reporting ------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -553,6 +550,7 @@ class ActuatorDriverNode:
         self.powered = False
         self.disable()
         self.pub_armed.publish(self._Bool(data=False))
+        self.driver.close()
 
 
 def _noop(_: Any) -> None:

@@ -42,7 +42,7 @@ from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import TickSampler, spec_from_text
-from ehs_control.core.safety import ControllerSafety
+from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
@@ -69,8 +69,6 @@ from ehs_control.ros.record import FlightRecord
 __all__ = ["ControllerNode", "main"]
 
 NODE_NAME = "controller"
-#: Wall-clock mode: at most this many missed periods are re-run by the law (see catch_up).
-MAX_CATCH_UP = 50
 RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:], "faulted")
 
 
@@ -98,8 +96,9 @@ class ControllerNode:
             raise ConfigError("controller.law = 'model-bsc' needs lockstep (ros.clock_mode = sim)")
 
         qos = stream_qos()
-        self.pub_cmd = node.create_publisher(JointState, TOPIC_COMMAND, qos)
-        self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_CONTROLLER_STATE, qos)
+        out = stream_qos(lockstep=self.mode == "sim")  # reliable in lockstep, for the recorders
+        self.pub_cmd = node.create_publisher(JointState, TOPIC_COMMAND, out)
+        self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_CONTROLLER_STATE, out)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
         # the settings in force, latched: a log of the run says which law and gains ran
         self.pub_config = node.create_publisher(String, TOPIC_CONTROLLER_CONFIG, latched_qos())
@@ -147,6 +146,7 @@ class ControllerNode:
             "missed_deadlines": 0,
             "stale_measurement_ticks": 0,
             "catch_up_steps": 0,
+            "skipped_periods": 0,
             "held_for_recorders": 0,
             "faulted_ticks": 0,
             "resets": 0,
@@ -202,8 +202,7 @@ class ControllerNode:
         if self.controller is None:
             controller = Controller(self.cfg, spec.trajectory.peak_speed())
             # Load the compiled law now, not inside the first 100 us period (~0.3 s).
-            controller.step(0.0, 0.0, np.zeros(4), np.zeros(N_TRUTH))
-            controller.reset()
+            controller.warm_up()
             self.controller = controller
         self.spec, self.sampler, self.spec_text = spec, sampler, msg.data
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
@@ -448,28 +447,27 @@ class ControllerNode:
                 self.publish_diagnostics(time.time_ns())
 
     def catch_up(self, k: int, missed: int) -> None:
-        """Run the law over missed periods with the newest angle held, without publishing.
-
-        The observers integrate with a fixed step h; skipping periods would let their time run
-        slow against the plant's. Up to ``MAX_CATCH_UP`` periods (2 us each) are re-run, each
-        through :meth:`ControllerSafety.step` like a sent period (measurement guard,
-        divergence and saturation checks; only the limiter's state is left alone).
-        """
+        """Run the law over the ``missed`` periods from tick ``k`` on, without publishing:
+        :func:`ehs_control.core.safety.supervised_catch_up` (interpolated angles, observers
+        advanced with the last voltage sent, 0 V if none yet; at most ``MAX_CATCH_UP``, the
+        older ones are counted as ``skipped_periods``)."""
         if self.controller is None or self.y_stamp < 0 or self.safety.latch:
             return
-        n = min(missed, MAX_CATCH_UP)
-        ctl, y, h = self.controller, self.y_latest, self.period
-        for j in range(k, k + n):
-            ref = self.sampler.at_tick(j)
-            self.safety.step(
-                j, self.epoch_ns + j * self.period_ns, y,
-                lambda y_ok, t=j * h, ref=ref: ctl.step(t, y_ok, ref), ctl.estimates,
-                send=False, sample_ns=self.y_stamp, pump_follows=self.pump_follows,
-            )  # fmt: skip
-            if self.safety.latch:
-                self.announce_fault()
-                break
-        self.counters["catch_up_steps"] += n
+        u_held = 0.0
+        if self.last_command:
+            try:
+                u_held = self.command_codec.decode(self.last_command)[1]
+            except wire.WireError:
+                u_held = 0.0
+            if not np.isfinite(u_held):
+                u_held = 0.0
+        self.counters["catch_up_steps"] += supervised_catch_up(
+            self.safety, self.controller, self.sampler.at_tick, k, missed, self.y_latest,
+            self.y_stamp, u_held, self.epoch_ns, MAX_CATCH_UP,
+        )  # fmt: skip
+        self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
+        if self.safety.latch:
+            self.announce_fault()
 
     # -- safety ---------------------------------------------------------------------------
     def check_reference(self, k: int, stamp: int) -> None:
@@ -549,6 +547,12 @@ class ControllerNode:
         self.record.flush()
 
     def close(self) -> None:
+        # the final figures, also for a run shorter than the 1 Hz diagnostics period
+        stamp = time.time_ns() if self.mode == "wall" else max(self.last_tick, 0) * self.period_ns
+        try:
+            self.publish_diagnostics(stamp)
+        except Exception as err:  # noqa: BLE001 - the record below matters more
+            self.log.warning(f"final diagnostics not published: {err}")
         path = self.cfg["ros.record"]
         if path:
             meta = {
@@ -571,7 +575,10 @@ def _noop(_: Any) -> None:
 USAGE = usage_text(
     "ros2 run ehs_control ofnbsmc [--ros-args --params-file FILE -p name:=value ...]\n\n"
     "The EHPS controller node: runs controller.law (default ofnbsmc) at 1/period Hz on\n"
-    f"{TOPIC_ANGLE}, publishes {TOPIC_COMMAND}, {TOPIC_CONTROLLER_STATE} and {TOPIC_DIAGNOSTICS}.",
+    f"{TOPIC_ANGLE}, publishes {TOPIC_COMMAND}, {TOPIC_CONTROLLER_STATE} and {TOPIC_DIAGNOSTICS}.\n"
+    "With -p driver:=<plugin> (e.g. sim) the driver runs in this process instead: one real-time\n"
+    "loop read -> law -> write, recorded to executive.mcap (ehs_control.executive); the driver's\n"
+    "parameters are then prefixed by its section (plant.*, run.* for sim).",
     NODE_NAME,
 )
 
@@ -579,7 +586,12 @@ USAGE = usage_text(
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run ehs_control ofnbsmc``."""
     args = list(sys.argv if argv is None else argv)
-    return run_node(NODE_NAME, lambda node: ControllerNode(node, args), USAGE, args)
+    from ehs_control.executive.node import build
+
+    def make(node: Any) -> Any:
+        return build(node, args, NODE_NAME) or ControllerNode(node, args)
+
+    return run_node(NODE_NAME, make, USAGE, args)
 
 
 if __name__ == "__main__":

@@ -106,6 +106,9 @@ DRIVER_STATES = ("disarmed", "armed", "estop", "blocked")
 #: Depth of the per-tick topics: in lockstep one message is in flight per topic; in wall-clock
 #: mode readers keep only the newest sample.
 STREAM_DEPTH = 10
+#: Writer history of the per-tick topics in lockstep (:func:`stream_qos`): more ticks than the
+#: largest ``plant.ros.recorder_window`` (1000) can hold in flight.
+LOCKSTEP_DEPTH = 2000
 
 
 def period_ns(period_s: float) -> int:
@@ -116,30 +119,38 @@ def period_ns(period_s: float) -> int:
     return ns
 
 
-def stream_qos():  # noqa: ANN201 - rclpy types are imported lazily
+def stream_qos(lockstep: bool = False):  # noqa: ANN201 - rclpy types are imported lazily
     """QoS of the per-tick topics: best effort, volatile, keep last ``STREAM_DEPTH``.
 
     Sensor-data style, as a real driver streams at 10 kHz: a late sample is worth nothing, so it
-    is never retransmitted. Lockstep stays lossless without DDS reliability: the plant re-sends
-    an unanswered sample and the controller answers repeats idempotently (counted). Measured
-    here: 4,020 lockstep ticks/s with reliable streams, 4,570 with best effort.
+    is never retransmitted. Every subscriber on the control path asks for this.
+
+    ``lockstep=True``: the profile of the per-tick *writers* in lockstep (``ros.clock_mode =
+    sim``) and of the recorder's readers there: reliable, keep last :data:`LOCKSTEP_DEPTH`.
+    DDS matches a reliable writer with best-effort readers (the controller and the driver still
+    get sensor-data delivery, nothing is repeated to them) and with reliable ones (the
+    recorder: a sample the transport drops is sent again, and samples arrive in order). With
+    the lockstep flow control keeping the plant at most ``plant.ros.recorder_window`` (<= 1000)
+    ticks ahead of the recorder, no writer history overflows, so the log of a lockstep run
+    holds every tick by construction.
     """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=STREAM_DEPTH,
-        reliability=ReliabilityPolicy.BEST_EFFORT,
+        depth=LOCKSTEP_DEPTH if lockstep else STREAM_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if lockstep else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.VOLATILE,
     )
 
 
-def qos_for(kind: str, depth: int | None = None):  # noqa: ANN201
-    """The QoS profile of a :data:`TOPICS` kind; ``depth`` overrides the history depth."""
+def qos_for(kind: str, depth: int | None = None, lockstep: bool = False):  # noqa: ANN201
+    """The QoS profile of a :data:`TOPICS` kind; ``depth`` overrides the history depth,
+    ``lockstep`` selects the lockstep stream profile (see :func:`stream_qos`)."""
     from rclpy.qos import QoSProfile
 
     if kind == "stream":
-        qos = stream_qos()
+        qos = stream_qos(lockstep)
     elif kind == "latched":
         qos = latched_qos()
     else:

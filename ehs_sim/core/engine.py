@@ -4,6 +4,15 @@ Per tick k (t_k = k h): the plant's angle plus noise is measured, the controller
 (``ehs_control.core.laws.controller_step``, the very function the ROS node calls), u_k is held
 over [t_k, t_k + h) while the plant advances (``ehs_sim.core.plant.plant_step``). Everything is
 recorded at full rate. The loop runs in chunks so a progress bar can follow long runs.
+
+Missed control periods (``run.miss_rate``, ``run.miss_burst``, ``run.miss_seed``; off by
+default): events of ``miss_burst`` consecutive periods in which the controller does not run and
+the pump holds the last voltage, as when a real-time loop wakes late. At the first tick after a
+burst the engine does what such a loop does: the core catch-up
+(``ehs_control.core.laws.controller_catch_up``: the missed periods with the held voltage and the
+angle interpolated between the last sample used and the current one), then the normal period.
+Recorded for a missed tick: ``u`` = the held voltage, ``est`` = the read-out of its missed
+period (computed at the catch-up tick; NaN if the run ends or stops before it), ``missed`` = True.
 """
 
 from __future__ import annotations
@@ -24,8 +33,10 @@ from ehs_control.core.laws import (
     N_TRUTH,
     RBF_WORK_SHAPE,
     Controller,
+    controller_catch_up,
     controller_step,
 )
+from ehs_control.core.misses import miss_schedule
 from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
 from ehs_control.core.trajectories import Trajectory, trajectory_from_config
@@ -69,8 +80,14 @@ def run_ticks(
     truth: np.ndarray,
     est: np.ndarray,
     rbf_work: np.ndarray,
+    missed: np.ndarray,
 ) -> int:
-    """Run ticks [k0, k1); returns the first tick not run (< k1 if the plant left its range)."""
+    """Run ticks [k0, k1); returns the first tick not run (< k1 if the plant left its range).
+
+    ``missed`` (bool per tick, or empty for none): ticks at which the controller does not run
+    (never tick 0); see the module docstring.
+    """
+    any_missed = missed.size > 0
     for k in range(k0, k1):
         ct = ct_on if k >= leak_tick else 0.0
         tau = tau_on if k >= load_tick else 0.0
@@ -81,8 +98,29 @@ def run_ticks(
         truth[5] = tau
         if open_loop:
             u = u_open[k]
+        elif any_missed and missed[k]:
+            u = rec_u[k - 1]  # the pump holds the last voltage
         else:
-            u = controller_step(cp, pp_nom, centres, xs, y, refs[k], truth, est, rbf_work)
+            if any_missed and k > 0:
+                m = 0  # the missed periods just before this tick
+                while missed[k - 1 - m]:
+                    m += 1
+                if m > 0:
+                    controller_catch_up(
+                        cp,
+                        pp_nom,
+                        centres,
+                        xs,
+                        rec_y[k - m - 1],
+                        y,
+                        refs[k - m : k],
+                        rec_u[k - 1],
+                        truth,
+                        est,
+                        rbf_work,
+                        rec_est[k - m : k],
+                    )
+            u = controller_step(cp, pp_nom, centres, xs, y, refs[k], truth, est, rbf_work, math.nan)
             for i in range(est.size):
                 rec_est[k, i] = est[i]
         for i in range(4):
@@ -114,6 +152,7 @@ class RunResult:
     config: Config
     stopped_early: str | None = None
     wall_time_s: float = 0.0
+    missed: np.ndarray | None = None  # True where the controller missed the period (engine)
 
     def metrics(self) -> dict[str, Any]:
         """``metrics.json`` content (see :func:`ehs_sim.core.metrics.compute_metrics`)."""
@@ -130,6 +169,8 @@ class RunResult:
             "partial": self.stopped_early is not None,
             "requested_duration_s": float(self.config["run"]["duration"]),
             "wall_time_s": self.wall_time_s,
+            # periods the offline engine's run.miss_* injection made the controller miss
+            "missed_periods": 0 if self.missed is None else int(np.count_nonzero(self.missed)),
         }
         return compute_metrics(
             self.t,
@@ -207,6 +248,10 @@ def simulate(
         )
     controller = Controller(csec, traj.peak_speed())
     u_open = _sample_profile(voltage_profile, t) if open_loop else np.zeros(1)
+    rsec = config["run"]
+    missed = np.zeros(0, dtype=np.bool_)
+    if not open_loop and rsec["miss_rate"] > 0.0:
+        missed = miss_schedule(n, rsec["miss_rate"], rsec["miss_burst"], rsec["miss_seed"])
 
     x = plant.x
     rec_x = np.zeros((n, N_STATES))
@@ -252,6 +297,7 @@ def simulate(
             truth,
             controller.estimates,
             rbf_work,
+            missed,
         )
         if progress is not None:
             progress(reached, n)
@@ -287,6 +333,7 @@ def simulate(
         config=config,
         stopped_early=stopped,
         wall_time_s=time.perf_counter() - start,
+        missed=missed[sl] if missed.size else np.zeros(n_done, dtype=np.bool_),
     )
 
 

@@ -40,6 +40,7 @@ from ehs_control.core.params import (
 from ehs_control.core.reference import spec_from_text, spec_to_text
 from ehs_control.core.trajectories import trajectory_from_config
 from ehs_control.ros import wire
+from ehs_control.ros.bag import BagWriter, QosYaml
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
     DRIVER_STATE_FIELDS,
@@ -47,7 +48,6 @@ from ehs_control.ros.contract import (
     JOINT_NAME,
     PUMP_NAME,
     TOPIC_ANGLE,
-    TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_CONTROLLER_STATE,
@@ -61,9 +61,9 @@ from ehs_control.ros.contract import (
     TRUTH_FIELDS,
     period_ns,
 )
+from ehs_control.ros.tick_log import TickMessages
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
-from ehs_sim.log.bag import BagWriter, QosYaml
 from ehs_sim.log.reader import LogData
 
 __all__ = ["config_from_log", "result_from_log", "write_run_log"]
@@ -85,7 +85,7 @@ def write_run_log(
     Times are simulated time [ns], t = 0 at tick 0 (log time = publish time = the stamp of
     the tick). ``/diagnostics`` is left out: no node ran. ``atomic``: written under a temporary
     name and renamed into place when complete; removed if writing fails or is interrupted
-    (:class:`ehs_sim.log.bag.BagWriter`).
+    (:class:`ehs_control.ros.bag.BagWriter`).
     """
     from ehs_control.ros.messages import reference_preview
 
@@ -113,34 +113,25 @@ def write_run_log(
 
         n = result.t.size
         stamps = (np.arange(n, dtype=np.int64) * h_ns).tolist()
-        t_s = [s / 1e9 for s in stamps]  # the nodes' t field: stamp / 1e9
-        truth = np.column_stack([t_s, result.x, result.ct, result.tau_load]).astype("<f8")
-        state = np.column_stack([t_s, result.ref, result.y_meas, result.u, result.est]).astype(
-            "<f8"
-        )
+        truth = np.column_stack([result.x, result.ct, result.tau_load])
+        state = np.column_stack([result.ref, result.y_meas, result.u, result.est])
         armed = float(DRIVER_STATES.index("armed"))
-        driver = np.column_stack([t_s, result.u, result.u, np.full(n, armed)]).astype("<f8")
-        truth_enc = wire.Float64ArrayEncoder(TRUTH_FIELDS)
-        state_enc = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
-        driver_enc = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
-        angle = wire.JointValueCodec(JOINT_NAME, "position")
-        command = wire.JointValueCodec(PUMP_NAME, "effort")
-        y, u = result.y_meas.tolist(), result.u.tolist()
+        driver = np.column_stack([result.u, result.u, np.full(n, armed)])
+        ticks = TickMessages(w, clock_every)
         for k0 in range(0, n, _BATCH):
             k1 = min(k0 + _BATCH, n)
-            truth_rows = [truth_enc.encode(r) for r in truth[k0:k1]]
-            state_rows = [state_enc.encode(r) for r in state[k0:k1]] if closed_loop else None
-            driver_rows = [driver_enc.encode(r) for r in driver[k0:k1]]
-            for k in range(k0, k1):
-                s = stamps[k]
-                if k % clock_every == 0:
-                    w.write(TOPIC_CLOCK, s, wire.encode_clock(s))
-                w.write(TOPIC_TRUTH, s, truth_rows[k - k0])
-                w.write(TOPIC_ANGLE, s, angle.encode(s, y[k]))
-                w.write(TOPIC_COMMAND, s, command.encode(s, u[k]))
-                w.write(TOPIC_DRIVER_STATE, s, driver_rows[k - k0])
-                if state_rows is not None:
-                    w.write(TOPIC_CONTROLLER_STATE, s, state_rows[k - k0])
+            ticks.write(
+                stamps[k0:k1],
+                result.y_meas[k0:k1],
+                result.u[k0:k1],
+                driver[k0:k1],
+                state[k0:k1] if closed_loop else None,
+                truth[k0:k1],
+                k0=k0,
+                ran=None
+                if result.missed is None or not result.missed.any()
+                else ~result.missed[k0:k1],
+            )
             if progress is not None:
                 progress(k1, n)
         return w.counts()

@@ -2,8 +2,10 @@
 
 Publishes the noisy measured angle (``/ehs/angle``) and, as a simulation-only extra, the true
 state and disturbances (``/ehs/sim/truth``); subscribes to the pump voltage
-(``/ehs/pump_voltage``). The plant is :class:`ehs_sim.core.plant.Plant` and the noise
-:class:`ehs_sim.core.noise.NoiseSource`, the objects the offline engine's loop mirrors.
+(``/ehs/pump_voltage``). It is the topic shell
+(:class:`ehs_control.driver.node.ActuatorDriverNode`) around the ``sim`` driver plugin
+(:class:`ehs_sim.drivers.sim.SimDriver`: plant, noise, fault injection), the driver the
+controller can also host in its own process (``driver:=sim``).
 
 Clock modes (``ros.clock_mode``):
 
@@ -22,7 +24,6 @@ On exit (end of run, SIGINT, SIGTERM) the full-rate record goes to ``ros.record`
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from collections.abc import Sequence
@@ -30,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.params import sections_to_text
-from ehs_control.driver.node import RECORD_FIELDS, ActuatorDriverNode
+from ehs_control.driver.node import ActuatorDriverNode
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     TOPIC_ANGLE,
@@ -40,49 +41,30 @@ from ehs_control.ros.contract import (
     TOPIC_TRUTH,
     TRUTH_FIELDS,
     latched_qos,
-    stream_qos,
 )
 from ehs_control.ros.loop import SubscriberGate, run_node
 from ehs_control.ros.node_params import usage_text
-from ehs_sim.core.noise import NoiseSource
-from ehs_sim.core.plant import Plant
+from ehs_sim.drivers.sim import SimDriver
 
 __all__ = ["PlantNode", "main"]
 
 NODE_NAME = "plant"
-#: ``inject.kind = jump``: the published angle is this far off [rad] (in range, implausible).
-JUMP_RAD = 0.5
-#: Record columns after the driver's (``ehs_control.driver.node.RECORD_FIELDS``).
-EXTRA_FIELDS = ("phi", "w", "p1", "p2", "ct", "tau_load")
 
 
 class PlantNode(ActuatorDriverNode):
-    """The simulated EHPS as a pump driver (:class:`ActuatorDriverNode`), lockstep-capable."""
-
-    lockstep_capable = True
+    """The ``sim`` driver on the topic contract, with the simulation's own topics."""
 
     def __init__(self, node: Any, args: Sequence[str]) -> None:
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64MultiArray, String
 
-        super().__init__(node, NODE_NAME, args, extra_sections=("run",), record_fields=EXTRA_FIELDS)
+        super().__init__(node, SimDriver, args)
         self.run_cfg = self.sections["run"]
         c = self.cfg
-        self.plant = Plant(c)
-        Plant(c).step(0.0)  # load the compiled integrator before the first period
-        duration = float(self.run_cfg["duration"])
-        self.n_ticks = int(round(duration / self.plant.period)) + 1
-        self.noise = NoiseSource(
-            c["noise.enabled"],
-            c["noise.power"],
-            c["noise.sample_time"],
-            c["noise.seed"],
-            self.plant.period,
-            self.n_ticks,
-        )
+        self.plant = self.driver.plant
         self.publish_truth = bool(c["ros.publish_truth"])
         self.clock_every = int(c["ros.clock_every"])
-        self.pub_truth = node.create_publisher(Float64MultiArray, TOPIC_TRUTH, stream_qos())
+        self.pub_truth = node.create_publisher(Float64MultiArray, TOPIC_TRUTH, self.stream_out)
         self.pub_clock = node.create_publisher(Clock, TOPIC_CLOCK, 10)
         # the simulation's settings, latched, so that a log of the run describes it fully
         self.pub_config = node.create_publisher(String, TOPIC_SIM_CONFIG, latched_qos())
@@ -92,37 +74,13 @@ class PlantNode(ActuatorDriverNode):
         self.truth_listened = SubscriberGate(self.pub_truth)
         self.clock_listened = SubscriberGate(self.pub_clock)
         h = self.plant.period
-        self.inject = (c["inject.kind"], _tick_at(c["inject.at"], h), int(c["inject.ticks"]))
-        self.stopped_early: str | None = None
         record = c["ros.record"]
         self.progress_path = Path(record).with_suffix(".progress") if record else None
         self.log.info(
             f"{self.n_ticks} ticks of {h * 1e3:g} ms, clock mode {self.mode}, {self.safety.state}"
         )
 
-    # -- the hardware calls ---------------------------------------------------------------
-    def read_angle(self, k: int, stamp_ns: int) -> float | None:
-        y = float(self.plant.x[0]) + self.noise.at_tick(k)
-        kind, at, ticks = self.inject
-        if kind != "none" and at <= k < at + ticks:
-            if kind == "jump":
-                return y + JUMP_RAD
-            return {"nan": math.nan, "out_of_range": 10.0 * self.plant.angle_limit}.get(kind)
-        return y
-
-    def write_voltage(self, u: float, k: int, stamp_ns: int) -> bool:
-        try:
-            self.plant.step(u)
-        except FloatingPointError as err:
-            self.stopped_early = f"{err}: the loop is unstable"
-            self.log.error(self.stopped_early)
-            return False
-        return True
-
-    def record_extras(self, row: Any, k: int) -> None:
-        ct, tau = self.plant.scenario.at_tick(k)
-        row[len(RECORD_FIELDS) :] = (*self.plant.x.tolist(), ct, tau)
-
+    # -- the simulation's topics ----------------------------------------------------------
     def publish_extras(self, k: int, stamp_ns: int) -> None:
         """/clock (lockstep, every clock_every ticks) and the truth, while listened to."""
         if self.mode == "sim" and k % self.clock_every == 0 and self.clock_listened:
@@ -142,12 +100,6 @@ class PlantNode(ActuatorDriverNode):
         self.clock_listened.refresh()
         return needs
 
-    def catch_up(self, k: int, stamp: int) -> bool:
-        """Wall mode, a missed period: step it with the output in force (no sample sent)."""
-        self.counters["catch_up_steps"] += 1
-        y = float(self.plant.x[0]) + self.noise.at_tick(k)
-        return self.tick(k, stamp, y, check_age=True, publish=False)
-
     # -- reporting ------------------------------------------------------------------------
     def note_progress(self, done: int, stamp: int) -> None:
         """1 Hz: diagnostics, and the progress file ``ehs up`` follows."""
@@ -157,6 +109,7 @@ class PlantNode(ActuatorDriverNode):
 
     def close(self) -> None:
         self.shutdown()
+        stopped = self.driver.stopped_early or None
         path = self.cfg["ros.record"]
         if path:
             meta = {
@@ -164,21 +117,15 @@ class PlantNode(ActuatorDriverNode):
                 "mode": self.mode,
                 "period": self.plant.period,
                 "n_ticks": self.n_ticks,
-                "stopped_early": self.stopped_early,
+                "stopped_early": stopped,
                 "wall_time_s": time.monotonic() - self.started_wall,
                 # ticks after the first over the wall time they took (start-up excluded)
                 "loop_wall_s": time.monotonic() - (self.first_tick_wall or self.started_wall),
                 "counters": self.status(),
-                "complete": self.counters["ticks"] == self.n_ticks
-                or self.stopped_early is not None,
+                "complete": self.counters["ticks"] == self.n_ticks or stopped is not None,
             }
             self.record.save(path, meta)
         self.log.info(f"stopped after {self.counters['ticks']} ticks: {self.counters}")
-
-
-def _tick_at(t: float, h: float) -> float:
-    """The tick at simulated time ``t`` (inf stays inf: never)."""
-    return t if math.isinf(t) else round(t / h)
 
 
 def _noop(_: Any) -> None:

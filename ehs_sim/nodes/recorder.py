@@ -10,15 +10,18 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 - Times: in ``sim`` mode log time is the run's simulated clock when the message was taken (the
   newest stamp seen on ``/clock`` or ``/ehs/angle``) and publish time the message's own stamp
   where it has one; in ``wall`` mode rmw's receive and source timestamps (system time).
-- Per-tick subscriptions are best effort (as the publishers offer) with a deep history
-  (``recorder.queue_depth``); publication sequence numbers show any loss (counted, on
-  ``/diagnostics`` and in the log's ``ehs_recorder`` metadata).
-- Lockstep flow control: in ``sim`` mode the recorder publishes how far
-  it has taken the stamped per-tick streams (``/ehs/recorder/progress``: [id, stamp ns], on
-  every advance, at most every ``PROGRESS_EVERY_S``, and as a heartbeat), and the plant runs
-  at most ``plant.ros.recorder_window`` ticks ahead of it. No DDS queue on the way can fill up
-  however slowly the recorder is scheduled; a sample the best-effort transport drops is still
-  lost (counted). In ``wall`` mode nothing waits for the recorder: what it misses is counted.
+- Per-tick subscriptions have a deep history (``recorder.queue_depth``). In ``wall`` mode
+  they are best effort, as the publishers offer: nothing waits for the recorder, and what it
+  misses is counted from the publication sequence numbers (on ``/diagnostics`` and in the
+  log's ``ehs_recorder`` metadata).
+- Lockstep (``sim`` mode) is complete by construction: the per-tick writers are reliable
+  there (``stream_qos(lockstep=True)``; the control path's readers stay best effort), the
+  recorder's readers are reliable too, so a sample the transport drops is repaired and each
+  topic arrives in order; and the recorder publishes how far it has taken the stamped streams
+  (``/ehs/recorder/progress``: [id, stamp ns], the *oldest* of the newest stamps of angle and
+  command, on every advance, at most every ``PROGRESS_EVERY_S``, and as a heartbeat), while
+  the plant runs at most ``plant.ros.recorder_window`` ticks ahead of it, so no writer history
+  (:data:`~ehs_control.ros.contract.LOCKSTEP_DEPTH`) is overwritten before it was taken.
 - Crash safety: a chunk is closed when it reaches ``recorder.chunk_size`` bytes or is
   ``recorder.flush_period`` s old, and handed to the OS. A SIGKILL loses at most that period
   (plus the queue, milliseconds); the rest reads without the summary. SIGINT/SIGTERM drain the
@@ -37,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.ros.bag import BagWriter, QosYaml
 from ehs_control.ros.contract import (
     TOPIC_ANGLE,
     TOPIC_CLOCK,
@@ -51,7 +55,6 @@ from ehs_control.ros.loop import WaitLoop, run_node
 from ehs_control.ros.messages import message_class
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.wire import header_stamp
-from ehs_sim.log.bag import BagWriter, QosYaml
 
 __all__ = ["RecorderNode", "main"]
 
@@ -111,15 +114,14 @@ class RecorderNode:
         self.loop.install_signal_handlers()
         for topic in self.topics:
             type_name, kind = TOPICS[topic]
-            self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind))
+            self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind, self.mode == "sim"))
             depth = int(cfg["queue_depth"]) if kind == "stream" else 100
-            sub = node.create_subscription(
-                message_class(type_name), topic, _noop, qos_for(kind, depth), raw=True
-            )
+            qos = qos_for(kind, depth, lockstep=self.mode == "sim")
+            sub = node.create_subscription(message_class(type_name), topic, _noop, qos, raw=True)
             self.loop.add(sub, self._handler(topic, type_name), with_info=True)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
-        # lockstep flow control: how far the stamped per-tick streams have been taken [ns]
-        self.taken_ns = -1
+        # lockstep flow control: the newest stamp taken per acknowledged stream [ns]
+        self.newest_ns: dict[str, int] = {}
         self.acks_anything = any(t in _ACKED for t in self.topics)
         self.pub_progress = node.create_publisher(Int64MultiArray, TOPIC_RECORDER_PROGRESS, 10)
         self.progress = Int64MultiArray()  # data = [this recorder's pid, taken_ns]
@@ -151,8 +153,8 @@ class RecorderNode:
                 stamp = header_stamp(data) if stamped else None
                 if drives_clock and stamp is not None and stamp > self.clock_ns:
                     self.clock_ns = stamp
-                if acked and stamp is not None and stamp > self.taken_ns:
-                    self.taken_ns = stamp
+                if acked and stamp is not None and stamp > self.newest_ns.get(topic, -1):
+                    self.newest_ns[topic] = stamp
                 log_time = self.clock_ns
                 queue.append((topic, log_time, data, log_time if stamp is None else stamp))
             else:
@@ -185,10 +187,13 @@ class RecorderNode:
             self.write_error = err
 
     def publish_progress(self, now: float) -> None:
-        """Lockstep: [id, newest stamp taken] on an advance (rate-limited) and as a heartbeat.
+        """Lockstep: [id, stamp taken] on an advance (rate-limited) and as a heartbeat.
 
-        A recorder of none of the stamped streams acknowledges everything (int64 max)."""
-        taken = self.taken_ns if self.acks_anything else 2**63 - 1
+        The stamp taken is the oldest of the newest stamps per stream seen so far (each
+        stream arrives in order, reliably: everything before it has been taken too). A
+        recorder of none of the stamped streams acknowledges everything (int64 max)."""
+        newest = self.newest_ns
+        taken = (min(newest.values()) if newest else -1) if self.acks_anything else 2**63 - 1
         since = now - self._progress_sent
         if since < PROGRESS_EVERY_S or (
             taken == self._progress_ns and since < PROGRESS_HEARTBEAT_S

@@ -502,6 +502,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
             record=not args.no_record,
             state_every=args.state_every,
+            driver=args.driver,
         )
     finally:
         bar.close()
@@ -582,6 +583,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_args(p)
     p.add_argument("--timeout", type=float, help="give up after this many seconds of wall time")
+    p.add_argument(
+        "--driver",
+        default="topic",
+        metavar="NAME",
+        help="topic = the actuator side as its own node over DDS (plant node, default); a driver "
+        "plugin (sim) = that driver inside the controller's process: one real-time loop, every "
+        "tick recorded to run.mcap from its ring (no recorder node)",
+    )
     p.add_argument("--no-record", action="store_true", help="do not run the recorder (no run.mcap)")
     p.add_argument(
         "--state-every",

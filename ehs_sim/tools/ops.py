@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from typing import Any
 
 from ehs_control.core.errors import EhsError
@@ -46,15 +47,23 @@ class Operator:
         self.executor.add_node(self.node)
         self.estop_pub: Any = None
 
-    def trigger(self, service: str, timeout: float = 30.0) -> tuple[bool, str]:
-        """Call a std_srvs/Trigger service; (success, message). EhsError if it never answers."""
+    def trigger(
+        self, service: str, timeout: float = 30.0, alive: Callable[[], str] | None = None
+    ) -> tuple[bool, str]:
+        """Call a std_srvs/Trigger service; (success, message). EhsError if it never answers,
+        or as soon as ``alive()`` names a reason to give up (the server's process exited)."""
         from std_srvs.srv import Trigger
 
         # a client per call: one made for a server that has since restarted waits for ever
         client = self.node.create_client(Trigger, service)
         try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise EhsError(f"service {service} did not appear within {timeout:g} s")
+            deadline = time.monotonic() + timeout
+            while not client.wait_for_service(timeout_sec=min(0.5, timeout)):
+                why = alive() if alive is not None else ""
+                if why:
+                    raise EhsError(f"service {service}: {why}")
+                if time.monotonic() >= deadline:
+                    raise EhsError(f"service {service} did not appear within {timeout:g} s")
             deadline = time.monotonic() + timeout
             while True:
                 # a request sent before the server's reply writer has matched us is lost (DDS
@@ -95,11 +104,13 @@ class Operator:
         self.context.try_shutdown()
 
 
-def call_trigger(service: str, timeout: float = 30.0) -> tuple[bool, str]:
-    """One Trigger call from a fresh :class:`Operator`."""
+def call_trigger(
+    service: str, timeout: float = 30.0, alive: Callable[[], str] | None = None
+) -> tuple[bool, str]:
+    """One Trigger call from a fresh :class:`Operator` (see :meth:`Operator.trigger`)."""
     op = Operator()
     try:
-        return op.trigger(service, timeout)
+        return op.trigger(service, timeout, alive)
     finally:
         op.close()
 

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from ehs_control.core.errors import OutputError
+from ehs_control.ros.bag import partial_path
 from ehs_sim.core.engine import RunResult
-from ehs_sim.log.bag import partial_path
 
 __all__ = [
     "RUN_FILES",
@@ -65,7 +65,7 @@ def writing(what: Path | str) -> Iterator[None]:
 
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
-    """The name to write ``path`` under (:func:`~ehs_sim.log.bag.partial_path`): renamed onto
+    """The name to write ``path`` under (:func:`~ehs_control.ros.bag.partial_path`): renamed onto
     ``path`` when the block completes, removed when it fails (errors as in :func:`writing`)."""
     tmp = partial_path(path)
     with writing(path):

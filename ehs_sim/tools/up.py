@@ -108,17 +108,26 @@ def up(
     plots: bool = True,
     record: bool = True,
     state_every: int | None = None,
+    driver: str = "topic",
 ) -> UpResult:
     """Run the node stack on ``config`` and write its outputs into ``out_dir``.
 
     ``record``: also run the recorder, which writes ``out_dir/run.mcap``. ``state_every``: see
-    :func:`node_settings`.
+    :func:`node_settings`. ``driver``: ``topic`` = the three-process stack (plant node,
+    controller node, trajectory node, recorder); a driver plugin name (``sim``) = the
+    trajectory node and the controller node with that driver in its process
+    (:func:`up_in_process`).
 
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
     """
     from ehs_sim.tools.output import write_run
 
+    if driver != "topic":
+        return up_in_process(
+            config, out_dir, driver, mode=mode, env=env, timeout=timeout, progress=progress,
+            every=every, plots=plots,
+        )  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     for old_log in (out_dir / "logs").glob("*.log"):
@@ -154,7 +163,13 @@ def up(
         # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
         from ehs_sim.tools.ops import call_trigger
 
-        ok, message = call_trigger("/plant/arm", timeout=min(timeout, 120.0))
+        def exited() -> str:  # a node that died at start-up ends the wait for the plant
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise EhsError(_failure(out_dir, name, p.returncode))
+            return ""
+
+        ok, message = call_trigger("/plant/arm", timeout=min(timeout, 120.0), alive=exited)
         if not ok:
             raise EhsError(f"the plant refused to arm: {message}")
         while plant.poll() is None:
@@ -357,3 +372,133 @@ def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[s
     nodes["ticks_per_s"] = (n - 1) / wall if wall > 0 and n > 1 else 0.0
     nodes["real_time_factor"] = nodes["ticks_per_s"] * plant.period
     return result, nodes
+
+
+def up_in_process(
+    config: Config,
+    out_dir: Path,
+    driver: str,
+    *,
+    mode: str = "sim",
+    env: dict[str, str] | None = None,
+    timeout: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    every: int = 10,
+    plots: bool = True,
+) -> UpResult:
+    """``ehs up --driver NAME``: the trajectory node and the controller node hosting the
+    driver plugin ``NAME`` (one real-time loop, :mod:`ehs_control.executive`). The controller
+    writes every tick to ``out_dir/run.mcap`` from its ring; the outputs are computed from that
+    log (:func:`ehs_sim.log.run_log.result_from_log`), the way ``ehs report`` does."""
+    from ehs_sim.log.reader import read_log
+    from ehs_sim.log.run_log import result_from_log
+    from ehs_sim.tools.ops import call_trigger
+    from ehs_sim.tools.output import write_run
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "logs").mkdir(exist_ok=True)
+    for old_log in (out_dir / "logs").glob("*.log"):
+        old_log.unlink()
+    log_path = out_dir / "run.mcap"
+    progress_path = log_path.with_suffix(".progress")
+    for stale in (log_path, progress_path):
+        stale.unlink(missing_ok=True)
+    settings: dict[str, object] = {
+        "controller.driver": driver,
+        "controller.executive.mcap": str(log_path.resolve()),
+        "controller.ros.clock_mode": mode,
+        "trajectory.ros.clock_mode": mode,
+    }
+    if mode == "wall":
+        settings["trajectory.ros.start_ns"] = (time.time_ns() // 10**9 + 3) * 10**9
+    config = config.replace(settings)
+    params = out_dir / "params.yaml"
+    params.write_text(config.to_ros_yaml())
+    env = ament_env(env)
+    env["PYTHONUNBUFFERED"] = "1"
+    duration = float(config["run"]["duration"])
+    if timeout is None:
+        timeout = 60.0 + duration * (1.5 if mode == "wall" else 5.0)
+    procs: dict[str, subprocess.Popen] = {}
+    interrupted = False
+
+    def _forward(signum: int, frame: Any) -> None:
+        nonlocal interrupted
+        del signum, frame
+        interrupted = True
+
+    previous = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    timed_out = False
+    try:
+        for package, exe, name in NODES[1:3]:  # trajectory, controller
+            procs[name] = launch(package, exe, name, params, out_dir, env)
+        ctl = procs["controller"]
+
+        def exited() -> str:
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise EhsError(_failure(out_dir, name, p.returncode))
+            return ""
+
+        deadline = time.monotonic() + min(timeout, 120.0)
+        while True:  # the loop exists once the reference has come: arm it then
+            ok, message = call_trigger("/controller/arm", timeout=min(timeout, 120.0), alive=exited)
+            if ok or "not running yet" not in message or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        if not ok:
+            raise EhsError(f"the in-process driver refused to arm: {message}")
+        while ctl.poll() is None:
+            if interrupted or time.monotonic() - started > timeout:
+                timed_out = not interrupted
+                break
+            if procs["trajectory"].poll() not in (None, 0):
+                raise EhsError(_failure(out_dir, "trajectory", procs["trajectory"].returncode))
+            if progress is not None:
+                _report_progress(progress_path, progress)
+            time.sleep(0.1)
+    finally:
+        order = {"controller": procs.get("controller"), "trajectory": procs.get("trajectory")}
+        stop_nodes({k: v for k, v in order.items() if v is not None})
+        for s, h in previous.items():
+            signal.signal(s, h)
+    if not log_path.exists():
+        raise EhsError(_failure(out_dir, "controller", procs["controller"].returncode))
+    data = read_log(log_path)
+    result, info = result_from_log(data)
+    meta = data.metadata.get("ehs_executive", {})
+    nodes = _executive_counters(meta, info, float(config["plant"]["period"]))
+    t_end = float(result.t[-1]) if result.t.size else 0.0
+    if meta.get("stopped_early"):
+        result.stopped_early = meta["stopped_early"]
+    if timed_out:
+        result.stopped_early = f"timed out after {timeout:.0f} s of wall time at t = {t_end:.4f} s"
+    elif interrupted:
+        result.stopped_early = f"interrupted at t = {t_end:.4f} s"
+    result.wall_time_s = time.monotonic() - started
+    metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
+    return UpResult(result, metrics, nodes)
+
+
+def _executive_counters(meta: dict[str, str], info: dict[str, Any], period: float) -> dict:
+    """``metrics.json["ros"]`` of an in-process run, named as for the topic stack."""
+
+    def num(text: str) -> Any:
+        try:
+            value = float(text)
+        except ValueError:
+            return text
+        return int(value) if value.is_integer() and "." not in text and "e" not in text else value
+
+    ctl = {k: num(v) for k, v in meta.items()}
+    ticks = int(info.get("ticks", 0))
+    rate = float(ctl.get("ticks_per_s", 0.0) or 0.0)
+    return {
+        "driver": ctl.get("driver", ""),
+        "controller": ctl,
+        "plant": {"ticks": ticks},
+        "unmatched_ticks": 0,
+        "ticks_per_s": rate,
+        "real_time_factor": rate * period,
+    }

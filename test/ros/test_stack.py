@@ -148,9 +148,11 @@ def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, r
     cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=3.0"])
     res = up(cfg, tmp_path, mode="wall", plots=False, timeout=120)
     # what the controller published on /diagnostics while it ran
+    # (the controller publishes its final figures at exit too, so a short or overloaded run
+    # has a complete set even if no 1 Hz message came after the first measured tick)
     published = json.loads(listener.communicate(timeout=60)[0])["ehs: controller"]
     for key in DIAGNOSED:
-        assert float(published[key]) >= 0, key
+        assert float(published[key]) >= 0, (key, published[key])
     assert int(published["ticks"]) > 0
     ctl = res.nodes["controller"]
     assert res.result.stopped_early is None  # PID stays stable whatever the jitter

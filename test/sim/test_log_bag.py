@@ -8,8 +8,8 @@ import pytest
 
 pytest.importorskip("mcap")
 from ehs_control.ros import wire  # noqa: E402
+from ehs_control.ros.bag import BagWriter, QosYaml, message_definition  # noqa: E402
 from ehs_control.ros.contract import CONTROLLER_STATE_FIELDS  # noqa: E402
-from ehs_sim.log.bag import BagWriter, QosYaml, message_definition  # noqa: E402
 
 
 def test_definitions_carry_every_dependency_once() -> None:

@@ -87,7 +87,7 @@ def _inject(monkeypatch: pytest.MonkeyPatch, stage: str, kind: str) -> None:
         monkeypatch.setattr(plots, "plot_run", plot_run)
     else:  # run.mcap: fail after some chunks are on disk
         pytest.importorskip("rclpy")
-        from ehs_sim.log.bag import BagWriter
+        from ehs_control.ros.bag import BagWriter
 
         original_write = BagWriter.write
 
@@ -234,7 +234,7 @@ def test_an_unstable_run_is_marked_partial(tmp_path: Path) -> None:
 
 def test_the_atomic_bag_writer_shows_its_file_only_when_complete(tmp_path: Path) -> None:
     pytest.importorskip("rclpy")
-    from ehs_sim.log.bag import BagWriter, QosYaml, partial_path
+    from ehs_control.ros.bag import BagWriter, QosYaml, partial_path
     from ehs_sim.log.reader import read_log
 
     path = tmp_path / "a.mcap"
@@ -255,7 +255,7 @@ def test_the_atomic_bag_writer_shows_its_file_only_when_complete(tmp_path: Path)
 
 def test_the_default_bag_writer_is_unchanged_for_the_recorder(tmp_path: Path) -> None:
     pytest.importorskip("rclpy")
-    from ehs_sim.log.bag import BagWriter, QosYaml
+    from ehs_control.ros.bag import BagWriter, QosYaml
     from ehs_sim.log.reader import read_log
 
     path = tmp_path / "r.mcap"

@@ -105,11 +105,14 @@ class QosYaml:
     depth: int = 10
 
     @classmethod
-    def for_kind(cls, kind: str) -> QosYaml:
+    def for_kind(cls, kind: str, lockstep: bool = False) -> QosYaml:
         """What the stack's publishers offer for a QoS kind of
-        :data:`ehs_control.ros.contract.TOPICS` (``stream``, ``latched``, ``reliable``)."""
-        from ehs_control.ros.contract import STREAM_DEPTH
+        :data:`ehs_control.ros.contract.TOPICS` (``stream``, ``latched``, ``reliable``);
+        ``lockstep``: the per-tick writers of a lockstep run (reliable, see ``stream_qos``)."""
+        from ehs_control.ros.contract import LOCKSTEP_DEPTH, STREAM_DEPTH
 
+        if kind == "stream" and lockstep:
+            return cls("reliable", "volatile", LOCKSTEP_DEPTH)
         if kind == "stream":
             return cls("best_effort", "volatile", STREAM_DEPTH)
         if kind == "latched":

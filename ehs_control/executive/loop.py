@@ -1,0 +1,369 @@
+"""The real-time loop: read -> law -> write every period, a driver object and a law in one thread.
+
+Per tick k (stamp t_k): ``y = driver.read(k)``; the controller's supervision and law
+(:class:`ehs_control.core.safety.ControllerSafety` around :class:`ehs_control.core.laws.Controller`,
+the very objects the controller node and the offline engine use) give the command; the actuator
+side's gate (:class:`ehs_control.core.safety.DriverSafety`: armed, e-stop, limits) gives the
+voltage; ``driver.write(u)``; the tick's row goes into the ring. Nothing in the period calls rcl
+or takes a lock a non-real-time thread can hold; requests from outside (arm, disarm, e-stop,
+reset) are queued and applied at the start of a period.
+
+Clock modes (``ros.clock_mode`` of the controller section):
+
+- ``sim`` (lockstep): no waiting at all; time is ``k h``. The sequence of reads, law steps and
+  writes is the offline engine's, so a run through the ``sim`` driver is bit-identical to
+  ``ehs simulate`` with the same settings. Time holds while disarmed.
+- ``wall``: absolute deadlines on the monotonic clock, stamps on the system clock. The loop
+  sleeps to ``executive.spin_us`` before the deadline and spins the rest. A late wake-up that
+  passed m deadlines: the pump held its voltage over the m missed periods
+  (``driver.hold``), and the law catches up over them before this period's step
+  (:meth:`Executive.period_step`), so its observers integrate over the real elapsed time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.laws import ESTIMATE_NAMES, N_TRUTH, Controller
+from ehs_control.core.reference import TickSampler
+from ehs_control.core.safety import (
+    MAX_CATCH_UP,
+    ControllerSafety,
+    DriverSafety,
+    supervised_catch_up,
+)
+from ehs_control.driver.interface import ActuatorDriver
+from ehs_control.executive.ring import TickRing
+from ehs_control.ros.contract import DRIVER_STATES
+
+__all__ = ["ROW_FIELDS", "Executive"]
+
+#: Columns of a ring row (the stamp is kept beside it, as int64 ns).
+ROW_FIELDS = (
+    "tick", "ran", "sampled", "y_meas", "u_cmd", "u_applied", "state", "faulted",
+    "yd", "yd_dot", "yd_ddot", "yd_dddot", *ESTIMATE_NAMES,
+    "phi", "w", "p1", "p2", "ct", "tau_load",
+)  # fmt: skip
+_I = {name: i for i, name in enumerate(ROW_FIELDS)}
+_REF = slice(_I["yd"], _I["yd"] + 4)
+_EST = slice(_I["y_filt"], _I["y_filt"] + len(ESTIMATE_NAMES))
+_TRUTH = slice(_I["phi"], _I["phi"] + N_TRUTH)
+
+
+class Executive:
+    """A driver and a law in one loop; see the module docstring.
+
+    Parameters
+    ----------
+    driver : ActuatorDriver
+        Opened by the caller.
+    controller_cfg, driver_cfg : mapping
+        Validated ``controller`` section and the driver's section (its ``safety.*``).
+    sampler : TickSampler
+        The reference at each tick.
+    controller : Controller
+        The law (built for the reference).
+    ring : TickRing
+        Receives one ``ROW_FIELDS`` row per tick.
+    """
+
+    def __init__(
+        self,
+        driver: ActuatorDriver,
+        controller_cfg: Mapping[str, Any],
+        driver_cfg: Mapping[str, Any],
+        sampler: TickSampler,
+        controller: Controller,
+        ring: TickRing,
+    ) -> None:
+        self.driver = driver
+        self.mode = str(controller_cfg["ros.clock_mode"])
+        self.period = float(controller_cfg["period"])
+        self.h_ns = round(self.period * 1e9)
+        if abs(float(driver_cfg["period"]) - self.period) > 1e-15:
+            raise ValueError(
+                f"the driver's period ({driver_cfg['period']:g} s) must equal controller.period "
+                f"({self.period:g} s) in one loop"
+            )
+        self.spin_ns = int(float(controller_cfg["executive.spin_us"]) * 1e3)
+        self.csafety = ControllerSafety(controller_cfg, self.period)
+        self.dsafety = DriverSafety(driver_cfg, self.period)
+        self.sampler = sampler
+        self.ctl = controller
+        self.ring = ring
+        self.row = np.full(len(ROW_FIELDS), np.nan)
+        self.truth = np.full(N_TRUTH, np.nan)
+        self.has_truth = False
+        self.requests: deque[tuple[str, Callable[[Any], None] | None]] = deque()
+        self.stop = False
+        self.stopped_early = ""
+        self.k = 0
+        self.epoch_ns = 0  # stamp of tick 0 [ns]
+        #: called with the wall-clock epoch once it is fixed (the reference's time base)
+        self.epoch_hook: Callable[[int], None] | None = None
+        self.u_held = 0.0
+        self.armed_before = False
+        #: figures read by the non-real-time side (plain ints/floats: no lock needed)
+        self.counters = {
+            "ticks": 0,
+            "missed_deadlines": 0,
+            "catch_up_steps": 0,
+            "skipped_periods": 0,
+            "no_sample_ticks": 0,
+            "faulted_ticks": 0,
+            "law_restarts_on_arming": 0,
+            "ring_overflows": 0,
+            "ring_waits": 0,
+        }
+        self.wake_ns = np.zeros(1 << 16, dtype=np.int64)  # wake-up latency after the deadline
+        self.work_ns = np.zeros(1 << 16, dtype=np.int64)  # read -> write of a period
+        self.n_timed = 0
+        self.t_start = 0.0
+        self.t_end = 0.0
+
+    # -- requests from the non-real-time side ----------------------------------------------
+    def request(self, what: str, done: Callable[[Any], None] | None = None) -> None:
+        """Queue ``arm``, ``disarm``, ``estop_on``, ``estop_off`` or ``reset``; ``done(result)``
+        is called from the loop once applied."""
+        self.requests.append((what, done))
+
+    def _apply_requests(self, now_ns: int) -> None:
+        while self.requests:
+            what, done = self.requests.popleft()
+            result: Any = None
+            if what == "arm":
+                result = self.dsafety.arm(now_ns)
+            elif what == "disarm":
+                self.dsafety.disarm("disarmed by ~/disarm")
+                result = (True, "disarmed")
+            elif what in ("estop_on", "estop_off"):
+                self.dsafety.set_estop(what == "estop_on")
+            elif what == "reset":
+                fault = self.csafety.reset()
+                self.ctl.reset()
+                result = fault
+            if done is not None:
+                done(result)
+
+    @property
+    def pump_follows(self) -> bool:
+        d = self.dsafety
+        return d.armed and not d.estop and not d.blocked
+
+    # -- one period -----------------------------------------------------------------------
+    def period_step(self, k: int, stamp: int, now_ns: int, missed: int = 0) -> bool:
+        """Read, law, gate, write, ring row of tick ``k``; False once the run must stop.
+
+        ``missed``: periods the loop slept through just before this one (wall clock; the
+        pump held ``u_held`` over them). With this period's sample in hand, the law first
+        catches up over them (:func:`~ehs_control.core.safety.supervised_catch_up`:
+        interpolated angles, observers advanced with the held voltage, at most
+        ``MAX_CATCH_UP``), so it integrates over the real elapsed time."""
+        follows = self.pump_follows
+        if follows and not self.armed_before and self.counters["ticks"]:
+            # re-armed after running disarmed: the law restarts from this sample (bumpless)
+            self.ctl.reset()
+            self.csafety.restart()
+            self.counters["law_restarts_on_arming"] += 1
+        self.armed_before = follows
+        drv, row = self.driver, self.row
+        y = drv.read(k, stamp)
+        ref = self.sampler.at_tick(k)
+        if self.has_truth:
+            drv.truth(k, self.truth)
+        if y is None:
+            self.counters["no_sample_ticks"] += 1
+            u_cmd = self.u_held  # no sample: the command in force stays
+            row[_I["sampled"]], row[_I["y_meas"]] = 0.0, math.nan
+        else:
+            ctl, truth = self.ctl, self.truth
+            if missed and follows:
+                self.counters["catch_up_steps"] += supervised_catch_up(
+                    self.csafety, ctl, self.sampler.at_tick, k - missed, missed, y, stamp,
+                    self.u_held, self.epoch_ns, MAX_CATCH_UP,
+                )  # fmt: skip
+                self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
+            t = k * self.period
+            u_cmd = self.csafety.step(
+                k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates,
+                pump_follows=follows,
+            )  # fmt: skip
+            row[_I["sampled"]], row[_I["y_meas"]] = 1.0, y
+        faulted = bool(self.csafety.latch)
+        if faulted:
+            self.counters["faulted_ticks"] += 1
+        self.dsafety.command(u_cmd, now_ns)
+        u = self.dsafety.output(now_ns, check_age=False)
+        row[_I["tick"]], row[_I["ran"]] = k, 1.0
+        row[_I["u_cmd"]], row[_I["u_applied"]] = u_cmd, u
+        row[_I["state"]] = DRIVER_STATES.index(self.dsafety.state)
+        row[_I["faulted"]] = faulted
+        row[_REF] = ref
+        row[_EST] = self.ctl.estimates
+        row[_TRUTH] = self.truth
+        ok = drv.write(u, k, stamp)
+        self.u_held = u
+        self.counters["ticks"] += 1
+        if not self.ring.push(stamp, row):
+            self.counters["ring_overflows"] += 1
+        return ok
+
+    def hold_period(self, k: int, stamp: int) -> bool:
+        """A period the loop did not run (it woke late, or an injected miss): the pump held
+        ``u_held`` (``driver.hold``); its row says so (``ran`` = 0: no sample, no command, no
+        controller read-out; the applied voltage and, in simulation, the truth), so the log
+        still has every tick. False once the run must stop."""
+        row = self.row
+        if self.has_truth:
+            self.driver.truth(k, self.truth)
+        row[:] = math.nan
+        row[_I["tick"]], row[_I["ran"]], row[_I["sampled"]] = k, 0.0, 0.0
+        row[_I["u_applied"]] = self.u_held
+        row[_I["state"]] = DRIVER_STATES.index(self.dsafety.state)
+        row[_I["faulted"]] = bool(self.csafety.latch)
+        row[_REF] = self.sampler.at_tick(k)
+        row[_TRUTH] = self.truth
+        self.counters["missed_deadlines"] += 1
+        if not self.ring.push(stamp, row):
+            self.counters["ring_overflows"] += 1
+        if self.driver.hold(k, stamp, self.u_held):
+            return True
+        self.stopped_early = self.driver.stopped_early or "the driver stopped"
+        return False
+
+    # -- loops ----------------------------------------------------------------------------
+    def run(self, n_ticks: int | None, missed: np.ndarray | None = None) -> None:
+        """The loop of the clock mode; ``missed`` (lockstep): ticks to skip as a late loop
+        would (:func:`ehs_control.core.misses.miss_schedule`, the offline engine's injection)."""
+        self.has_truth = self.driver.truth(0, self.truth)
+        if self.mode == "sim":
+            self.run_lockstep(n_ticks, missed)
+        else:
+            self.run_wall(n_ticks)
+
+    def _hold_while_disarmed(self) -> bool:
+        """Lockstep: time holds until armed; False if stopped meanwhile."""
+        while not self.pump_follows:
+            if self.stop:
+                return False
+            time.sleep(0.001)
+            self._apply_requests(time.time_ns())
+        return True
+
+    def run_lockstep(self, n_ticks: int | None, missed: np.ndarray | None = None) -> None:
+        """Simulated time: tick after tick, no waiting (except for a full ring). A tick in
+        ``missed`` is slept through (:meth:`hold_period`), and the next tick that runs catches
+        up, as in wall-clock mode."""
+        h = self.h_ns
+        ring = self.ring
+        self.t_start = time.perf_counter()
+        skip = [] if missed is None else missed.tolist()
+        late = 0
+        k = 0
+        try:
+            while (n_ticks is None or k < n_ticks) and not self.stop:
+                if self.requests:
+                    self._apply_requests(time.time_ns())
+                if not self.pump_follows and not self._hold_while_disarmed():
+                    break
+                while not ring.has_room():  # the recorder is behind: lockstep can wait
+                    self.counters["ring_waits"] += 1
+                    time.sleep(0.0005)
+                    if self.stop:
+                        return
+                if k < len(skip) and skip[k]:
+                    if not self.hold_period(k, k * h):
+                        break
+                    late += 1
+                    k += 1
+                    continue
+                if not self.period_step(k, k * h, time.time_ns(), late):
+                    self.stopped_early = self.driver.stopped_early or "the driver stopped"
+                    break
+                late = 0
+                k += 1
+        finally:
+            self.k = k
+            self.t_end = time.perf_counter()
+
+    def run_wall(self, n_ticks: int | None) -> None:
+        """Absolute deadlines: sleep, then spin the last ``executive.spin_us``."""
+        h, spin = self.h_ns, self.spin_ns
+        mono0 = (time.monotonic_ns() // h + 2) * h
+        self.epoch_ns = time.time_ns() + (mono0 - time.monotonic_ns())
+        self.epoch_ns -= self.epoch_ns % h  # stamps on the period grid of the system clock
+        if self.epoch_hook is not None:
+            self.epoch_hook(self.epoch_ns)
+        self.dsafety.start(self.epoch_ns)
+        wake, work, size = self.wake_ns, self.work_ns, self.wake_ns.size
+        sleep, mono = time.sleep, time.monotonic_ns
+        self.t_start = time.perf_counter()
+        k = 0
+        try:
+            while (n_ticks is None or k < n_ticks) and not self.stop:
+                deadline = mono0 + k * h
+                left = deadline - mono() - spin
+                if left > 0:
+                    sleep(left / 1e9)
+                now = mono()
+                while now < deadline:
+                    now = mono()
+                late = (now - deadline) // h
+                if late > 0:  # deadlines passed while asleep: the pump held u meanwhile
+                    if n_ticks is not None:
+                        late = min(late, n_ticks - 1 - k)
+                    for j in range(k, k + late):
+                        if not self.hold_period(j, self.epoch_ns + j * h):
+                            return
+                    k += late
+                    deadline += late * h
+                stamp = self.epoch_ns + k * h
+                if self.requests:
+                    self._apply_requests(stamp)
+                i = self.n_timed % size
+                wake[i] = now - deadline
+                if not self.period_step(k, stamp, stamp, max(late, 0)):
+                    self.stopped_early = self.driver.stopped_early or "the driver stopped"
+                    k += 1
+                    break
+                work[i] = mono() - now
+                self.n_timed += 1
+                k += 1
+        finally:
+            self.k = k
+            self.t_end = time.perf_counter()
+
+    # -- figures --------------------------------------------------------------------------
+    def timing_us(self) -> dict[str, float | None]:
+        """Wake-up latency and work per period [us]: p50, p99, max over the last 65,536."""
+        n = min(self.n_timed, self.wake_ns.size)
+        out: dict[str, float | None] = {}
+        for name, arr in (("wake", self.wake_ns), ("work", self.work_ns)):
+            data = arr[:n]
+            if n == 0:
+                out.update({f"{name}_p50_us": None, f"{name}_p99_us": None, f"{name}_max_us": None})
+                continue
+            p50, p99 = np.percentile(data, [50, 99])
+            out[f"{name}_p50_us"] = float(p50) / 1e3
+            out[f"{name}_p99_us"] = float(p99) / 1e3
+            out[f"{name}_max_us"] = float(data.max()) / 1e3
+        return out
+
+    def status(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.counters)
+        out.update(self.dsafety.counters)
+        out["state"] = self.dsafety.state
+        out["fault"] = self.csafety.latch.fault.code if self.csafety.latch else ""
+        out["invalid_samples"] = self.csafety.guard.invalid_total
+        elapsed = (self.t_end or time.perf_counter()) - self.t_start if self.t_start else 0.0
+        out["ticks_per_s"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
+        ticks = self.counters["ticks"] + self.counters["missed_deadlines"]
+        out["on_time_fraction"] = self.counters["ticks"] / ticks if ticks else None
+        out.update(self.timing_us())
+        return out

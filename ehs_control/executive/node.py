@@ -1,0 +1,376 @@
+"""The controller node with its driver in-process (``-p driver:=<plugin>``): the node shell.
+
+``ros2 run ehs_control ofnbsmc --ros-args -p driver:=sim`` is a complete 10 kHz loop in one
+process: the driver plugin (:mod:`ehs_control.driver.interface`) and the law run in the
+real-time thread (:class:`ehs_control.executive.loop.Executive`); this shell keeps everything
+else out of it:
+
+- the main thread spins ROS: the reference spec (``/ehs/reference/spec``, latched), the e-stop
+  (``/ehs/estop``), ``~/arm``, ``~/disarm``, ``~/reset`` (std_srvs/Trigger), 1 Hz
+  ``/diagnostics``; requests reach the loop through its queue;
+- a streamer *process* (:mod:`ehs_control.executive.streamer`) takes the loop's rows from
+  the ring in shared memory and (a) writes every tick to ``executive.mcap`` (the topics, types
+  and layout of a topic-stack log: ``ehs report``, ``rerun`` and ``replay`` read it unchanged),
+  (b) publishes the per-tick topics every ``executive.publish_every`` ticks (``/ehs/angle``,
+  ``/ehs/pump_voltage``, ``/ehs/controller/state``, ``/ehs/driver/state``, ``/ehs/sim/truth``).
+  In its own process it cannot hold the loop's GIL.
+
+The log is complete by construction: in lockstep the loop waits for room in the ring; in wall
+mode a full ring drops rows and counts them (``ring_overflows``), it never blocks the loop.
+Real-time settings (``executive.rt_priority``, ``cpu``, ``lock_memory``) are applied when the
+system permits and reported in diagnostics when refused.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import json
+import os
+import secrets
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.core.laws import Controller
+from ehs_control.core.params import sections_to_text
+from ehs_control.core.reference import TickSampler, spec_from_text
+from ehs_control.driver.interface import driver_class
+from ehs_control.executive.loop import ROW_FIELDS, Executive
+from ehs_control.executive.ring import TickRing
+from ehs_control.ros.contract import (
+    TOPIC_CONTROLLER_CONFIG,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_DRIVER_ARMED,
+    TOPIC_ESTOP,
+    TOPIC_REFERENCE_SPEC,
+    TOPIC_SIM_CONFIG,
+    latched_qos,
+)
+from ehs_control.ros.diagnostics import diagnostic_array
+from ehs_control.ros.loop import WaitLoop
+
+__all__ = ["InProcessNode", "apply_realtime"]
+
+
+def apply_realtime(priority: int, cpu: int, lock_memory: bool) -> dict[str, str]:
+    """SCHED_FIFO, CPU affinity and mlockall for the calling thread/process, as permitted;
+    returns what was applied or why not (for diagnostics)."""
+    out: dict[str, str] = {}
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            out["rt_priority"] = f"SCHED_FIFO {priority}"
+        except (OSError, AttributeError) as err:
+            out["rt_priority"] = f"refused: {err}"
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            out["cpu"] = str(cpu)
+        except (OSError, ValueError) as err:
+            out["cpu"] = f"refused: {err}"
+    if lock_memory:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(3) == 0:  # MCL_CURRENT | MCL_FUTURE
+            out["lock_memory"] = "mlockall"
+        else:
+            out["lock_memory"] = f"refused: {os.strerror(ctypes.get_errno())}"
+    return out
+
+
+class InProcessNode:
+    """The controller node hosting a driver plugin; see the module docstring."""
+
+    def __init__(self, node: Any, sections: dict[str, dict[str, Any]], driver_name: str) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import Bool, String
+        from std_srvs.srv import Trigger
+
+        self.node = node
+        self.log = node.get_logger()
+        self.cfg = cfg = sections["controller"]
+        self.sections = sections
+        self.mode = cfg["ros.clock_mode"]
+        self.law_name = cfg["law"]
+        cls = driver_class(driver_name)
+        if self.mode == "sim" and not cls.lockstep_capable:
+            raise ConfigError(f"driver {driver_name!r} cannot run in lockstep (ros.clock_mode)")
+        self.driver_name = driver_name
+        self.driver = cls(sections)
+        self.driver.open()
+        self.token = f"ehs-{secrets.token_hex(6)}"
+        self.ring = TickRing(ROW_FIELDS, int(cfg["executive.ring_size"]), shared=True)
+        self.executive: Executive | None = None
+        self.rt_report: dict[str, str] = {}
+        self.spec = None
+        self.spec_text = ""
+        self.loop = WaitLoop(node)
+        self.loop.install_signal_handlers()
+        self.loop.add(
+            node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos()),
+            self.on_spec,
+        )
+        self.loop.add(
+            node.create_subscription(Bool, TOPIC_ESTOP, _noop, latched_qos()), self.on_estop
+        )
+        self.estop = False
+        for name, what in (("arm", "arm"), ("disarm", "disarm"), ("reset", "reset")):
+            node.create_service(Trigger, f"~/{name}", self._service(what))
+        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.pub_armed = node.create_publisher(Bool, TOPIC_DRIVER_ARMED, latched_qos())
+        self.pub_armed.publish(Bool(data=False))
+        self._Bool = Bool
+        self.armed_said = False
+        self.controller_text = sections_to_text({"controller": cfg})
+        self.pub_config = node.create_publisher(String, TOPIC_CONTROLLER_CONFIG, latched_qos())
+        self.pub_config.publish(String(data=self.controller_text))
+        driver_sections = {cls.section: sections[cls.section]}
+        driver_sections.update({s: sections[s] for s in cls.extra_sections})
+        self.sim_text = sections_to_text(driver_sections)
+        self.simulated = "phi" in cls.record_fields
+        if self.simulated:  # a simulator: its settings describe the run too
+            self.pub_sim = node.create_publisher(String, TOPIC_SIM_CONFIG, latched_qos())
+            self.pub_sim.publish(String(data=self.sim_text))
+        self.stream_proc: Any = None
+        self.stream_conn: Any = None
+        self.stream_result: dict[str, Any] = {}
+        self.rt_done = threading.Event()
+        self.rt_thread: threading.Thread | None = None
+        self.started_wall = time.monotonic()
+        self.log.info(
+            f"law {self.law_name} with driver {driver_name!r} in this process, "
+            f"{1 / float(cfg['period']):.0f} Hz, clock mode {self.mode}; waiting for the reference"
+        )
+
+    # -- inputs (main thread) ---------------------------------------------------------------
+    def on_spec(self, msg: Any) -> None:
+        if msg.data == self.spec_text:
+            return
+        if self.spec is not None:
+            self.log.warning("a new reference spec while running: ignored (restart the node)")
+            return
+        try:
+            self.spec = spec_from_text(msg.data)
+        except EhsError as err:
+            self.log.error(f"rejected reference spec: {err}")
+            return
+        self.spec_text = msg.data
+
+    def on_estop(self, msg: Any) -> None:
+        self.estop = bool(msg.data)
+        if self.executive is not None:
+            self.executive.request("estop_on" if self.estop else "estop_off")
+
+    def _service(self, what: str) -> Any:
+        def handler(request: Any, response: Any) -> Any:
+            del request
+            ex = self.executive
+            if ex is None:
+                response.success, response.message = False, "not running yet (no reference)"
+                return response
+            done = threading.Event()
+            box: list[Any] = []
+            ex.request(what, lambda result: (box.append(result), done.set()))
+            if not done.wait(2.0):
+                response.success, response.message = False, "the loop did not answer in 2 s"
+                return response
+            result = box[0]
+            if what == "reset":
+                response.success = True
+                response.message = "no fault" if result is None else f"cleared {result.code}"
+            else:
+                response.success, response.message = bool(result[0]), str(result[1])
+            self.log.info(f"{what}: {response.message}")
+            return response
+
+        return handler
+
+    # -- the run ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Build the loop for the reference and start its thread."""
+        spec, cfg = self.spec, self.cfg
+        controller = Controller(cfg, spec.trajectory.peak_speed())
+        controller.warm_up()  # load the compiled law now, not in tick 0
+        # the sampler's offset is set once the wall-clock epoch is known (Executive.run_wall)
+        sampler = TickSampler(spec.trajectory, float(cfg["period"]), spec.start_ns / 1e9)
+        self.executive = ex = Executive(
+            self.driver, cfg, self.sections[self.driver.section], sampler, controller, self.ring
+        )
+        ex.epoch_hook = lambda epoch: setattr(sampler, "offset", (spec.start_ns - epoch) / 1e9)
+        if self.estop:
+            ex.request("estop_on")
+        self.start_streamer()
+        self.rt_thread = threading.Thread(target=self._rt_main, name="ehs-rt", daemon=True)
+        self.rt_thread.start()
+
+    def _rt_main(self) -> None:
+        cfg, ex = self.cfg, self.executive
+        self.rt_report = apply_realtime(
+            int(cfg["executive.rt_priority"]), int(cfg["executive.cpu"]),
+            bool(cfg["executive.lock_memory"]),
+        )  # fmt: skip
+        for key, text in self.rt_report.items():
+            (self.log.warning if text.startswith("refused") else self.log.info)(f"{key}: {text}")
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(float(cfg["executive.switch_interval"]))
+        gc_was = gc.isenabled()
+        gc.disable()  # no collector pause inside a period (reference counting still frees)
+        try:
+            ex.run(self.driver.n_ticks)
+        except Exception as err:  # noqa: BLE001 - reported; the driver is powered off below
+            ex.stopped_early = f"loop error: {type(err).__name__}: {err}"
+            self.log.error(ex.stopped_early)
+        finally:
+            if gc_was:
+                gc.enable()
+            sys.setswitchinterval(previous)
+            ex.dsafety.disarm("loop ended")
+            self.driver.disable()
+            self.ring.finish()
+            self.rt_done.set()
+
+    def start_streamer(self) -> None:
+        """The streamer process (:mod:`ehs_control.executive.streamer`) on the shared ring."""
+        import multiprocessing
+
+        from ehs_control.executive.streamer import StreamPlan, stream_main
+
+        cfg = self.cfg
+        plant = self.sections.get("plant", {})
+        plan = StreamPlan(
+            ring_name=self.ring.name,
+            fields=self.ring.fields,
+            capacity=self.ring.capacity,
+            mcap=str(cfg["executive.mcap"]),
+            publish_every=int(cfg["executive.publish_every"]),
+            frame_id=self.token,
+            clock_every=int(plant.get("ros.clock_every", 0)) if self.mode == "sim" else 0,
+            mode=self.mode,
+            source=f"in-process executive ({self.driver_name})",
+            spec_text=self.spec_text,
+            controller_text=self.controller_text,
+            sim_text=self.sim_text if self.simulated else "",
+        )
+        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no rclpy state copied
+        self.stream_conn, child = ctx.Pipe()
+        self.stream_proc = ctx.Process(
+            target=stream_main, args=(plan, child), name="ehs-streamer", daemon=True
+        )
+        self.stream_proc.start()
+        if not self.stream_conn.poll(60.0) or self.stream_conn.recv() != "ready":
+            raise EhsError("the streamer process did not start within 60 s")
+
+    def run(self) -> None:
+        while self.spec is None:
+            if self.loop.stop_requested:
+                return
+            self.loop.spin_once(0.05)
+        self.start()
+        next_diag = time.monotonic() + 1.0
+        while self.rt_thread.is_alive():
+            if self.loop.stop_requested:
+                self.executive.stop = True
+            self.loop.spin_once(0.02)
+            self.say_armed()
+            if time.monotonic() >= next_diag:
+                next_diag += 1.0
+                self.publish_diagnostics()
+                self.write_progress()
+            if not self.stream_proc.is_alive() and not self.executive.stop:
+                self.log.error("the streamer process died: stopping the loop")
+                self.executive.stop = True
+        self.rt_thread.join()
+
+    def write_progress(self) -> None:
+        """``<executive.mcap>.progress``: {done, total} ticks, for ``ehs up``'s progress bar."""
+        path, ex = self.cfg["executive.mcap"], self.executive
+        if path and ex is not None and self.driver.n_ticks:
+            done = ex.counters["ticks"] + ex.counters["missed_deadlines"]
+            Path(path).with_suffix(".progress").write_text(
+                json.dumps({"done": done, "total": self.driver.n_ticks})
+            )
+
+    def say_armed(self) -> None:
+        armed = self.executive.pump_follows
+        if armed != self.armed_said:
+            self.armed_said = armed
+            self.pub_armed.publish(self._Bool(data=armed))
+
+    def status(self) -> dict[str, Any]:
+        ex = self.executive
+        out: dict[str, Any] = {} if ex is None else ex.status()
+        out["driver"] = self.driver_name
+        out["ring_rows"] = len(self.ring) if self.ring.shm is not None else 0
+        out.update(self.driver.health())
+        out.update({f"rt_{k}": v for k, v in self.rt_report.items()})
+        return out
+
+    def publish_diagnostics(self) -> None:
+        values = self.status()
+        fault = values.get("fault")
+        level = 2 if fault else (1 if values.get("ring_overflows") else 0)
+        text = f"FAULT {fault}" if fault else f"{self.law_name} + {self.driver_name} in-process"
+        stamp = time.time_ns()
+        if self.mode == "sim" and self.executive is not None:
+            stamp = self.executive.k * self.executive.h_ns
+        self.pub_diag.publish(
+            diagnostic_array(stamp, "ehs: controller", self.law_name, level, text, values)
+        )
+
+    def close(self) -> None:
+        ex = self.executive
+        if ex is not None:
+            ex.stop = True
+            if self.rt_thread is not None:
+                self.rt_thread.join(timeout=10.0)
+            self.say_armed()
+        try:
+            self.publish_diagnostics()
+        except Exception as err:  # noqa: BLE001 - the log below matters more
+            self.log.warning(f"final diagnostics not published: {err}")
+        if self.stream_proc is not None:
+            final = {k: str(v) for k, v in self.status().items()}
+            final["stopped_early"] = ex.stopped_early if ex is not None else ""
+            final["n_ticks"] = str(self.driver.n_ticks)
+            self.ring.finish()
+            try:
+                self.stream_conn.send(final)
+                if self.stream_conn.poll(120.0):
+                    self.stream_result = self.stream_conn.recv()
+            except (OSError, EOFError) as err:
+                self.stream_result = {"error": f"streamer gone: {err}"}
+            self.stream_proc.join(timeout=10.0)
+        self.ring.close()
+        self.driver.close()
+        error = self.stream_result.get("error")
+        if error:
+            raise EhsError(f"the streamer failed: {error}")
+        self.log.info(f"stopped: {self.status()}")
+
+
+def _noop(_: Any) -> None:
+    """Placeholder callback: the wait loop dispatches messages itself."""
+
+
+def peek_driver(node: Any) -> str:
+    """The ``driver`` parameter as given (``-p driver:=X`` or a parameter file), before the
+    node declares its parameters (the driver decides which sections it declares)."""
+    value = dict(getattr(node, "_parameter_overrides", {})).get("driver")
+    return "topic" if value is None else str(value.value)
+
+
+def build(node: Any, args: Sequence[str], own: str) -> Any:
+    """The controller node for ``driver``: the topic node, or this in-process shell."""
+    from ehs_control.ros.node_params import declare_sections
+
+    name = peek_driver(node)
+    if name == "topic":
+        return None
+    cls = driver_class(name)
+    extra = tuple(dict.fromkeys((cls.section, *cls.extra_sections)))
+    sections = declare_sections(node, own, extra, args, dynamic=("safety.",))
+    return InProcessNode(node, sections, name)

@@ -1,0 +1,195 @@
+"""The executive's streamer: its own process, reading the loop's shared ring.
+
+Every row goes to the MCAP log (``executive.mcap``: the topics, types and layout of a topic-stack
+log, written by :class:`ehs_control.ros.tick_log.TickMessages`); every ``publish_every``-th row
+is published on the contract topics. Being another process, its encoding, compression and DDS
+calls never hold the loop's GIL. It ends once the loop says it is done and the ring is empty,
+then waits for the loop's final figures (written as the log's ``ehs_executive`` metadata).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehs_control.executive.ring import TickRing
+from ehs_control.ros import wire
+from ehs_control.ros.contract import (
+    CONTROLLER_STATE_FIELDS,
+    DRIVER_STATE_FIELDS,
+    JOINT_NAME,
+    PUMP_NAME,
+    TOPIC_ANGLE,
+    TOPIC_COMMAND,
+    TOPIC_CONTROLLER_CONFIG,
+    TOPIC_CONTROLLER_STATE,
+    TOPIC_DRIVER_STATE,
+    TOPIC_REFERENCE_SPEC,
+    TOPIC_SIM_CONFIG,
+    TOPIC_TRUTH,
+    TOPICS,
+    TRUTH_FIELDS,
+)
+
+__all__ = ["StreamPlan", "stream_main"]
+
+#: take at most this many rows per pass
+_BATCH = 4096
+
+
+@dataclass(frozen=True)
+class StreamPlan:
+    """What the streamer process needs (picklable: passed to a spawned process)."""
+
+    ring_name: str
+    fields: tuple[str, ...]
+    capacity: int
+    mcap: str  # '' = no log
+    publish_every: int  # 0 = no topics
+    frame_id: str  # the angle's frame_id (the session token)
+    clock_every: int  # /clock in the log every N ticks (lockstep), 0 = none
+    mode: str
+    source: str
+    spec_text: str
+    controller_text: str
+    sim_text: str  # '' = hardware (no /ehs/sim/config, no truth)
+
+
+def _columns(fields: tuple[str, ...]) -> dict[str, Any]:
+    i = {name: j for j, name in enumerate(fields)}
+    ctl = [i[f] for f in ("yd", "yd_dot", "yd_ddot", "yd_dddot", "y_meas", "u_cmd")]
+    ctl += [i[f] for f in CONTROLLER_STATE_FIELDS[7:]]
+    cols = {
+        "i": i,
+        "ctl": ctl,
+        "drv": [i["u_cmd"], i["u_applied"], i["state"]],
+        "truth": [i[f] for f in TRUTH_FIELDS[1:]],
+    }
+    assert len(cols["ctl"]) == len(CONTROLLER_STATE_FIELDS) - 1
+    assert len(cols["drv"]) == len(DRIVER_STATE_FIELDS) - 1
+    return cols
+
+
+class _Publisher:
+    """The per-tick contract topics on DDS (a node of its own)."""
+
+    def __init__(self, plan: StreamPlan, cols: dict[str, Any]) -> None:
+        import rclpy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        from ehs_control.ros.contract import stream_qos
+
+        rclpy.init(args=None)
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("ehs_streamer", start_parameter_services=False)
+        qos = stream_qos()
+        pub = self.node.create_publisher
+        self.angle = pub(JointState, TOPIC_ANGLE, qos)
+        self.command = pub(JointState, TOPIC_COMMAND, qos)
+        self.state = pub(Float64MultiArray, TOPIC_CONTROLLER_STATE, qos)
+        self.driver = pub(Float64MultiArray, TOPIC_DRIVER_STATE, qos)
+        self.truth = pub(Float64MultiArray, TOPIC_TRUTH, qos) if plan.sim_text else None
+        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position", plan.frame_id)
+        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort", plan.frame_id)
+        self.state_enc = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
+        self.driver_enc = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
+        self.truth_enc = wire.Float64ArrayEncoder(TRUTH_FIELDS)
+        self.every = plan.publish_every
+        self.cols = cols
+
+    def publish(self, stamps: np.ndarray, rows: np.ndarray) -> None:
+        c, i = self.cols, self.cols["i"]
+        ticks = rows[:, i["tick"]].astype(np.int64)
+        ran = rows[:, i["ran"]] > 0  # a missed period: nothing to publish
+        for j in np.flatnonzero((ticks % self.every == 0) & ran).tolist():
+            s, r = int(stamps[j]), rows[j]
+            t = s / 1e9
+            if r[i["sampled"]]:
+                self.angle.publish(self.angle_codec.encode(s, float(r[i["y_meas"]])))
+            self.command.publish(self.command_codec.encode(s, float(r[i["u_cmd"]])))
+            self.state.publish(self.state_enc.encode(np.r_[t, r[c["ctl"]]]))
+            self.driver.publish(self.driver_enc.encode(np.r_[t, r[c["drv"]]]))
+            if self.truth is not None:
+                self.truth.publish(self.truth_enc.encode(np.r_[t, r[c["truth"]]]))
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown()
+
+
+def _yield_to_the_loop() -> None:
+    """Run only when a CPU is idle (SCHED_IDLE; else the lowest nice level): the streamer has
+    the ring to catch up with, the loop has its deadline."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (OSError, AttributeError):
+        try:
+            os.nice(19)
+        except OSError:
+            pass
+
+
+def stream_main(plan: StreamPlan, conn: Connection) -> None:
+    """The streamer process: ring -> log and topics; the final figures from ``conn``."""
+    from ehs_control.ros.bag import BagWriter, QosYaml
+    from ehs_control.ros.tick_log import TickMessages
+
+    _yield_to_the_loop()
+    ring = TickRing.attach(plan.ring_name, plan.fields, plan.capacity)
+    cols = _columns(plan.fields)
+    i = cols["i"]
+    writer = ticks = None
+    if plan.mcap:
+        writer = BagWriter(Path(plan.mcap))
+        writer.add_metadata("ehs_run", {"source": plan.source, "clock": plan.mode})
+        for topic, (type_name, kind) in TOPICS.items():
+            writer.add_topic(topic, type_name, QosYaml.for_kind(kind))
+        stamp = 0 if plan.mode == "sim" else time.time_ns()
+        writer.write(TOPIC_REFERENCE_SPEC, stamp, wire.encode_string(plan.spec_text))
+        writer.write(TOPIC_CONTROLLER_CONFIG, stamp, wire.encode_string(plan.controller_text))
+        if plan.sim_text:
+            writer.write(TOPIC_SIM_CONFIG, stamp, wire.encode_string(plan.sim_text))
+        ticks = TickMessages(writer, plan.clock_every, plan.frame_id)
+    publisher = _Publisher(plan, cols) if plan.publish_every else None
+    conn.send("ready")  # the loop starts once its streamer is up (imports cost ~1 s of CPU)
+    streamed = 0
+    error = ""
+    try:
+        while True:
+            done = ring.done  # read before taking: no row is left behind
+            stamps, rows = ring.take(_BATCH)
+            if len(stamps):
+                if ticks is not None:
+                    ticks.write(
+                        stamps.tolist(), rows[:, i["y_meas"]], rows[:, i["u_cmd"]],
+                        rows[:, cols["drv"]], rows[:, cols["ctl"]],
+                        rows[:, cols["truth"]] if plan.sim_text else None,
+                        k0=int(rows[0, i["tick"]]), sampled=rows[:, i["sampled"]] > 0,
+                        ran=rows[:, i["ran"]] > 0,
+                    )  # fmt: skip
+                if publisher is not None:
+                    publisher.publish(stamps, rows)
+                streamed += len(stamps)
+            elif done:
+                break
+            else:
+                time.sleep(0.002)
+    except BaseException as err:  # noqa: BLE001 - reported to the loop's process
+        error = f"{type(err).__name__}: {err}"
+    final: dict[str, str] = {}
+    if conn.poll(30.0):
+        final = conn.recv()
+    if writer is not None:
+        writer.add_metadata("ehs_executive", final | {"streamed": str(streamed)})
+        writer.close()
+    if publisher is not None:
+        publisher.close()
+    conn.send({"streamed": streamed, "error": error})
+    ring.close()

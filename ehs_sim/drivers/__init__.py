@@ -1,0 +1,1 @@
+"""Driver plugins of the simulation (entry-point group ``ehs_control.drivers``)."""
