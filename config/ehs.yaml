@@ -172,3 +172,4 @@ recorder:
     queue_depth: 10000                       # recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz) [1, inf)
     ros:
       clock_mode: sim                        # recorder node: sim = log times from the run's simulated clock, wall = system time one of 'sim', 'wall'
+    reliable_streams: false                  # recorder node: subscribe the per-tick streams reliable, for the reliable writers of a lockstep run (ehs up sets it): every sample is repaired, none lost; a reliable reader does not match best-effort writers (wall mode, ehs replay)

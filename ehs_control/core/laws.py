@@ -501,10 +501,12 @@ class Controller:
         ``ref`` = [yd, yd', yd'', yd'''] at ``t``; ``truth`` (``TRUTH_NAMES``) is required by C0.
         """
         del t  # the laws are time-invariant given the reference sample
-        if truth is None:
-            if self.needs_truth:
-                raise ValueError("model-bsc needs the plant's true state (truth=...)")
-            truth = self._no_truth
+        return self._period(y_meas, ref, truth, math.nan)
+
+    def _period(
+        self, y_meas: float, ref: np.ndarray, truth: np.ndarray | None, u_applied: float
+    ) -> float:
+        """:func:`controller_step` on this controller's arrays."""
         return controller_step(
             self.cp,
             self.pp,
@@ -512,10 +514,10 @@ class Controller:
             self.xs,
             float(y_meas),
             np.ascontiguousarray(ref, dtype=np.float64),
-            truth,
+            self._truth_or_none(truth),
             self.estimates,
             self._rbf_work,
-            math.nan,
+            u_applied,
         )
 
     def missed_step(
@@ -533,18 +535,7 @@ class Controller:
         angles of the missed periods are :meth:`catch_up_angles` (or use :meth:`catch_up`).
         """
         del t
-        return controller_step(
-            self.cp,
-            self.pp,
-            self.centres,
-            self.xs,
-            float(y_meas),
-            np.ascontiguousarray(ref, dtype=np.float64),
-            self._truth_or_none(truth),
-            self.estimates,
-            self._rbf_work,
-            _finite_voltage(u_applied, "u_applied"),
-        )
+        return self._period(y_meas, ref, truth, _finite_voltage(u_applied, "u_applied"))
 
     @staticmethod
     def catch_up_angles(y_prev: float, y_now: float, m: int, first: int = 0) -> list[float]:

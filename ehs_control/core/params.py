@@ -717,6 +717,13 @@ _RECORDER: list[Param] = [
         "recorder node: sim = log times from the run's simulated clock, wall = system time",
         choices=CLOCK_MODES,
     ),
+    Param(
+        "reliable_streams",
+        False,
+        "recorder node: subscribe the per-tick streams reliable, for the reliable writers of a "
+        "lockstep run (ehs up sets it): every sample is repaired, none lost; a reliable "
+        "reader does not match best-effort writers (wall mode, ehs replay)",
+    ),
 ]
 
 SCHEMA: dict[str, dict[str, Param]] = {

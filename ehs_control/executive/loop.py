@@ -105,6 +105,8 @@ class Executive:
         self.stopped_early = ""
         self.k = 0
         self.epoch_ns = 0  # stamp of tick 0 [ns]
+        #: wall clock: the system time [ns] tick 0 should be at (0 = as soon as possible)
+        self.start_ns = 0
         #: called with the wall-clock epoch once it is fixed (the reference's time base)
         self.epoch_hook: Callable[[int], None] | None = None
         self.u_held = 0.0
@@ -241,11 +243,20 @@ class Executive:
     def run(self, n_ticks: int | None, missed: np.ndarray | None = None) -> None:
         """The loop of the clock mode; ``missed`` (lockstep): ticks to skip as a late loop
         would (:func:`ehs_control.core.misses.miss_schedule`, the offline engine's injection)."""
-        self.has_truth = self.driver.truth(0, self.truth)
-        if self.mode == "sim":
-            self.run_lockstep(n_ticks, missed)
-        else:
-            self.run_wall(n_ticks)
+        try:
+            self.has_truth = self.driver.truth(0, self.truth)
+            if self.mode == "sim":
+                self.run_lockstep(n_ticks, missed)
+            else:
+                self.run_wall(n_ticks)
+        except Exception as err:  # noqa: BLE001 - a driver or law error stops the loop safely
+            self.stopped_early = f"loop error at tick {self.k}: {type(err).__name__}: {err}"
+        finally:
+            self.dsafety.disarm(self.stopped_early or "the run ended")
+            try:
+                self.driver.disable()  # the pump at 0 V whatever happened
+            except Exception as err:  # noqa: BLE001
+                self.stopped_early = self.stopped_early or f"driver.disable failed: {err}"
 
     def _hold_while_disarmed(self) -> bool:
         """Lockstep: time holds until armed; False if stopped meanwhile."""
@@ -293,11 +304,17 @@ class Executive:
             self.t_end = time.perf_counter()
 
     def run_wall(self, n_ticks: int | None) -> None:
-        """Absolute deadlines: sleep, then spin the last ``executive.spin_us``."""
+        """Absolute deadlines: sleep, then spin the last ``executive.spin_us``. Tick 0 is at
+        :attr:`start_ns` (system time) if that is still ahead (the reference's start: both
+        begin together, as the topic stack's plant and trajectory do), else two periods from
+        now on the period grid."""
         h, spin = self.h_ns, self.spin_ns
-        mono0 = (time.monotonic_ns() // h + 2) * h
-        self.epoch_ns = time.time_ns() + (mono0 - time.monotonic_ns())
-        self.epoch_ns -= self.epoch_ns % h  # stamps on the period grid of the system clock
+        now_wall, now_mono = time.time_ns(), time.monotonic_ns()
+        if self.start_ns > now_wall + 2 * h:
+            self.epoch_ns = self.start_ns
+        else:
+            self.epoch_ns = (now_wall // h + 2) * h  # stamps on the system clock's period grid
+        mono0 = now_mono + (self.epoch_ns - now_wall)
         if self.epoch_hook is not None:
             self.epoch_hook(self.epoch_ns)
         self.dsafety.start(self.epoch_ns)

@@ -35,6 +35,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import Controller
 from ehs_control.core.params import sections_to_text
@@ -201,6 +203,7 @@ class InProcessNode:
             self.driver, cfg, self.sections[self.driver.section], sampler, controller, self.ring
         )
         ex.epoch_hook = lambda epoch: setattr(sampler, "offset", (spec.start_ns - epoch) / 1e9)
+        ex.start_ns = spec.start_ns if self.mode == "wall" else 0  # begin with the reference
         if self.estop:
             ex.request("estop_on")
         self.start_streamer()
@@ -220,18 +223,25 @@ class InProcessNode:
         gc_was = gc.isenabled()
         gc.disable()  # no collector pause inside a period (reference counting still frees)
         try:
-            ex.run(self.driver.n_ticks)
-        except Exception as err:  # noqa: BLE001 - reported; the driver is powered off below
-            ex.stopped_early = f"loop error: {type(err).__name__}: {err}"
-            self.log.error(ex.stopped_early)
+            ex.run(self.driver.n_ticks, self.miss_schedule())
+            if ex.stopped_early:
+                self.log.error(f"the loop stopped: {ex.stopped_early}")
         finally:
             if gc_was:
                 gc.enable()
             sys.setswitchinterval(previous)
-            ex.dsafety.disarm("loop ended")
-            self.driver.disable()
             self.ring.finish()
             self.rt_done.set()
+
+    def miss_schedule(self) -> np.ndarray | None:
+        """Lockstep with a simulator: ``run.miss_*``'s injected misses, as the offline engine."""
+        run = self.sections.get("run")
+        if self.mode != "sim" or not run or not run.get("miss_rate") or not self.driver.n_ticks:
+            return None
+        from ehs_control.core.misses import miss_schedule
+
+        n = self.driver.n_ticks
+        return miss_schedule(n, run["miss_rate"], run["miss_burst"], run["miss_seed"])
 
     def start_streamer(self) -> None:
         """The streamer process (:mod:`ehs_control.executive.streamer`) on the shared ring."""

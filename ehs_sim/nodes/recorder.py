@@ -16,8 +16,9 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
   log's ``ehs_recorder`` metadata).
 - Lockstep (``sim`` mode) is complete by construction: the per-tick writers are reliable
   there (``stream_qos(lockstep=True)``; the control path's readers stay best effort), the
-  recorder's readers are reliable too, so a sample the transport drops is repaired and each
-  topic arrives in order; and the recorder publishes how far it has taken the stamped streams
+  recorder's readers are reliable too (``recorder.reliable_streams``, set by ``ehs up``), so a
+  sample the transport drops is repaired and each topic arrives in order; and the recorder
+  publishes how far it has taken the stamped streams
   (``/ehs/recorder/progress``: [id, stamp ns], the *oldest* of the newest stamps of angle and
   command, on every advance, at most every ``PROGRESS_EVERY_S``, and as a heartbeat), while
   the plant runs at most ``plant.ros.recorder_window`` ticks ahead of it, so no writer history
@@ -100,6 +101,7 @@ class RecorderNode:
         if cfg["nice"]:
             os.nice(int(cfg["nice"]))  # this process and the writer thread started below
         self.topics = parse_topics(cfg["topics"])
+        self.reliable = bool(cfg["reliable_streams"])
         self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
         self.flush_period = float(cfg["flush_period"])
         self.writer = BagWriter(self.path, chunk_size=int(cfg["chunk_size"]))
@@ -114,9 +116,9 @@ class RecorderNode:
         self.loop.install_signal_handlers()
         for topic in self.topics:
             type_name, kind = TOPICS[topic]
-            self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind, self.mode == "sim"))
+            self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind, self.reliable))
             depth = int(cfg["queue_depth"]) if kind == "stream" else 100
-            qos = qos_for(kind, depth, lockstep=self.mode == "sim")
+            qos = qos_for(kind, depth, lockstep=self.reliable)
             sub = node.create_subscription(message_class(type_name), topic, _noop, qos, raw=True)
             self.loop.add(sub, self._handler(topic, type_name), with_info=True)
         self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)

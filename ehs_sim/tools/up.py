@@ -128,10 +128,7 @@ def up(
             config, out_dir, driver, mode=mode, env=env, timeout=timeout, progress=progress,
             every=every, plots=plots,
         )  # fmt: skip
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "logs").mkdir(exist_ok=True)
-    for old_log in (out_dir / "logs").glob("*.log"):
-        old_log.unlink()
+    _fresh_logs(out_dir)
     duration = float(config["run"]["duration"])
     settings = node_settings(out_dir, mode, record, state_every)
     config = config.replace(settings)
@@ -145,62 +142,105 @@ def up(
     if timeout is None:
         timeout = 60.0 + duration * (1.5 if mode == "wall" else 20.0)
     procs: dict[str, subprocess.Popen] = {}
-    interrupted = False
-
-    def _forward(signum: int, frame: Any) -> None:
-        nonlocal interrupted
-        del frame
-        interrupted = True
-
-    previous = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
-    try:
-        for package, exe, name in NODES:
-            if name == "recorder" and not record:
-                continue
-            procs[name] = launch(package, exe, name, params, out_dir, env)
-        plant = procs["plant"]
-        # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
-        from ehs_sim.tools.ops import call_trigger
-
-        def exited() -> str:  # a node that died at start-up ends the wait for the plant
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    raise EhsError(_failure(out_dir, name, p.returncode))
-            return ""
-
-        ok, message = call_trigger("/plant/arm", timeout=min(timeout, 120.0), alive=exited)
-        if not ok:
-            raise EhsError(f"the plant refused to arm: {message}")
-        while plant.poll() is None:
-            if interrupted or time.monotonic() - started > timeout:
-                break
-            for name, p in procs.items():
-                if name != "plant" and p.poll() is not None:
-                    raise EhsError(_failure(out_dir, name, p.returncode))
-            if progress is not None:
-                _report_progress(out_dir / "plant.progress", progress)
-            time.sleep(0.1)
-        timed_out = plant.poll() is None and not interrupted
-        stop_nodes(procs)
-        if (
-            plant.returncode not in (0, None, -signal.SIGINT)
-            and not (out_dir / "plant.npz").exists()
-        ):
-            raise EhsError(_failure(out_dir, "plant", plant.returncode))
-    finally:
-        stop_nodes(procs)
-        for s, h in previous.items():
-            signal.signal(s, h)
+    with _Signals() as signals:
+        try:
+            _run_stack(procs, params, out_dir, env, record, timeout, started, signals, progress)
+        finally:
+            stop_nodes(procs)
+    timed_out = signals.timed_out
     result, nodes = collect(config, out_dir, mode)
+    _mark_stopped(result, timed_out, signals.interrupted, timeout)
+    result.wall_time_s = time.monotonic() - started
+    metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
+    return UpResult(result, metrics, nodes)
+
+
+def _run_stack(
+    procs: dict[str, subprocess.Popen],
+    params: Path,
+    out_dir: Path,
+    env: dict[str, str],
+    record: bool,
+    timeout: float,
+    started: float,
+    signals: _Signals,
+    progress: Callable[[int, int], None] | None,
+) -> None:
+    """Start the nodes, arm the plant, follow it until it has run (or timeout / a signal)."""
+    from ehs_sim.tools.ops import call_trigger
+
+    for package, exe, name in NODES:
+        if name == "recorder" and not record:
+            continue
+        procs[name] = launch(package, exe, name, params, out_dir, env)
+    plant = procs["plant"]
+    # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
+    alive = _exited(procs, out_dir)
+    ok, message = call_trigger("/plant/arm", timeout=min(timeout, 120.0), alive=alive)
+    if not ok:
+        raise EhsError(f"the plant refused to arm: {message}")
+    while plant.poll() is None:
+        if signals.interrupted or time.monotonic() - started > timeout:
+            break
+        for name, p in procs.items():
+            if name != "plant" and p.poll() is not None:
+                raise EhsError(_failure(out_dir, name, p.returncode))
+        if progress is not None:
+            _report_progress(out_dir / "plant.progress", progress)
+        time.sleep(0.1)
+    signals.timed_out = plant.poll() is None and not signals.interrupted
+    stop_nodes(procs)
+    if plant.returncode not in (0, None, -signal.SIGINT) and not (out_dir / "plant.npz").exists():
+        raise EhsError(_failure(out_dir, "plant", plant.returncode))
+
+
+class _Signals:
+    """SIGINT/SIGTERM only set :attr:`interrupted` while a bring-up runs (then restored)."""
+
+    def __init__(self) -> None:
+        self.interrupted = False
+        self.timed_out = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Signals:
+        def _forward(signum: int, frame: Any) -> None:
+            del signum, frame
+            self.interrupted = True
+
+        self._previous = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+
+
+def _fresh_logs(out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "logs").mkdir(exist_ok=True)
+    for old_log in (out_dir / "logs").glob("*.log"):
+        old_log.unlink()
+
+
+def _exited(procs: dict[str, subprocess.Popen], out_dir: Path) -> Callable[[], str]:
+    """For :func:`~ehs_sim.tools.ops.call_trigger`: a node that died at start-up ends the wait."""
+
+    def check() -> str:
+        for name, p in procs.items():
+            if p.poll() is not None:
+                raise EhsError(_failure(out_dir, name, p.returncode))
+        return ""
+
+    return check
+
+
+def _mark_stopped(result: RunResult, timed_out: bool, interrupted: bool, timeout: float) -> None:
     t_end = float(result.t[-1]) if result.t.size else 0.0
     if timed_out:
         result.stopped_early = f"timed out after {timeout:.0f} s of wall time at t = {t_end:.4f} s"
     elif interrupted:
         result.stopped_early = f"interrupted at t = {t_end:.4f} s"
-    result.wall_time_s = time.monotonic() - started
-    metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
-    return UpResult(result, metrics, nodes)
 
 
 #: ``ehs up`` in wall mode publishes the optional per-tick read-outs (truth, driver and
@@ -231,8 +271,13 @@ def node_settings(
             "recorder.path": str((out_dir / "run.mcap").resolve()),
             "recorder.ros.clock_mode": mode,
         }
-        if mode == "sim":  # every tick in the log: hold tick 0 until the recorder listens
-            settings |= {"plant.ros.wait_for_recorders": 1, "controller.ros.wait_for_recorders": 1}
+        if mode == "sim":  # every tick in the log: hold tick 0 until the recorder listens,
+            # run at most recorder_window ticks ahead of it, over reliable streams
+            settings |= {
+                "plant.ros.wait_for_recorders": 1,
+                "controller.ros.wait_for_recorders": 1,
+                "recorder.reliable_streams": True,
+            }
     return settings
 
 
@@ -395,10 +440,7 @@ def up_in_process(
     from ehs_sim.tools.ops import call_trigger
     from ehs_sim.tools.output import write_run
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "logs").mkdir(exist_ok=True)
-    for old_log in (out_dir / "logs").glob("*.log"):
-        old_log.unlink()
+    _fresh_logs(out_dir)
     log_path = out_dir / "run.mcap"
     progress_path = log_path.with_suffix(".progress")
     for stale in (log_path, progress_path):
@@ -420,62 +462,43 @@ def up_in_process(
     if timeout is None:
         timeout = 60.0 + duration * (1.5 if mode == "wall" else 5.0)
     procs: dict[str, subprocess.Popen] = {}
-    interrupted = False
-
-    def _forward(signum: int, frame: Any) -> None:
-        nonlocal interrupted
-        del signum, frame
-        interrupted = True
-
-    previous = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
-    timed_out = False
-    try:
-        for package, exe, name in NODES[1:3]:  # trajectory, controller
-            procs[name] = launch(package, exe, name, params, out_dir, env)
-        ctl = procs["controller"]
-
-        def exited() -> str:
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    raise EhsError(_failure(out_dir, name, p.returncode))
-            return ""
-
-        deadline = time.monotonic() + min(timeout, 120.0)
-        while True:  # the loop exists once the reference has come: arm it then
-            ok, message = call_trigger("/controller/arm", timeout=min(timeout, 120.0), alive=exited)
-            if ok or "not running yet" not in message or time.monotonic() > deadline:
-                break
-            time.sleep(0.1)
-        if not ok:
-            raise EhsError(f"the in-process driver refused to arm: {message}")
-        while ctl.poll() is None:
-            if interrupted or time.monotonic() - started > timeout:
-                timed_out = not interrupted
-                break
-            if procs["trajectory"].poll() not in (None, 0):
-                raise EhsError(_failure(out_dir, "trajectory", procs["trajectory"].returncode))
-            if progress is not None:
-                _report_progress(progress_path, progress)
-            time.sleep(0.1)
-    finally:
-        order = {"controller": procs.get("controller"), "trajectory": procs.get("trajectory")}
-        stop_nodes({k: v for k, v in order.items() if v is not None})
-        for s, h in previous.items():
-            signal.signal(s, h)
+    with _Signals() as signals:
+        try:
+            for package, exe, name in NODES[1:3]:  # trajectory, controller
+                procs[name] = launch(package, exe, name, params, out_dir, env)
+            ctl = procs["controller"]
+            alive = _exited(procs, out_dir)
+            wait = min(timeout, 120.0)
+            deadline = time.monotonic() + wait
+            while True:  # the loop exists once the reference has come: arm it then
+                ok, message = call_trigger("/controller/arm", timeout=wait, alive=alive)
+                if ok or "not running yet" not in message or time.monotonic() > deadline:
+                    break
+                time.sleep(0.1)
+            if not ok:
+                raise EhsError(f"the in-process driver refused to arm: {message}")
+            while ctl.poll() is None:
+                if signals.interrupted or time.monotonic() - started > timeout:
+                    signals.timed_out = not signals.interrupted
+                    break
+                if procs["trajectory"].poll() not in (None, 0):
+                    raise EhsError(_failure(out_dir, "trajectory", procs["trajectory"].returncode))
+                if progress is not None:
+                    _report_progress(progress_path, progress)
+                time.sleep(0.1)
+        finally:
+            order = {"controller": procs.get("controller"), "trajectory": procs.get("trajectory")}
+            stop_nodes({k: v for k, v in order.items() if v is not None})
     if not log_path.exists():
         raise EhsError(_failure(out_dir, "controller", procs["controller"].returncode))
     data = read_log(log_path)
     result, info = result_from_log(data)
     meta = data.metadata.get("ehs_executive", {})
     nodes = _executive_counters(meta, info, float(config["plant"]["period"]))
-    t_end = float(result.t[-1]) if result.t.size else 0.0
     if meta.get("stopped_early"):
         result.stopped_early = meta["stopped_early"]
-    if timed_out:
-        result.stopped_early = f"timed out after {timeout:.0f} s of wall time at t = {t_end:.4f} s"
-    elif interrupted:
-        result.stopped_early = f"interrupted at t = {t_end:.4f} s"
+    _mark_stopped(result, signals.timed_out, signals.interrupted, timeout)
     result.wall_time_s = time.monotonic() - started
     metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
     return UpResult(result, metrics, nodes)

@@ -1,0 +1,230 @@
+"""The in-process executive without ROS: the loop, the ring, the driver plugins (issue 12).
+
+References are independent of the executive: the offline engine (``ehs simulate``'s compiled
+loop, its own implementation of the tick order) and the schedule of its missed-period
+injection.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_control.core.errors import ConfigError
+from ehs_control.core.laws import Controller
+from ehs_control.core.misses import miss_schedule
+from ehs_control.core.params import LAW_NAMES, load_config
+from ehs_control.core.reference import TickSampler
+from ehs_control.core.trajectories import trajectory_from_config
+from ehs_control.driver.interface import ActuatorDriver, available_drivers, driver_class
+from ehs_control.executive.loop import ROW_FIELDS, Executive
+from ehs_control.executive.ring import TickRing
+from ehs_sim.core.engine import simulate
+from ehs_sim.drivers.sim import SimDriver
+
+COL = {name: i for i, name in enumerate(ROW_FIELDS)}
+
+
+def _cfg(*overrides: str):
+    base = ["run.duration=0.5", "controller.ros.clock_mode=sim", "plant.safety.arm_on_start=true"]
+    return load_config([], [*base, *overrides])
+
+
+def _executive(cfg, driver: ActuatorDriver | None = None) -> tuple[Executive, TickRing]:
+    driver = driver or SimDriver({s: cfg[s] for s in ("plant", "run")})
+    traj = trajectory_from_config(cfg["trajectory"])
+    ctl = Controller(cfg["controller"], traj.peak_speed())
+    ring = TickRing(ROW_FIELDS, 1 << 16)
+    h = float(cfg["controller"]["period"])
+    ex = Executive(driver, cfg["controller"], cfg["plant"], TickSampler(traj, h, 0.0), ctl, ring)
+    return ex, ring
+
+
+def _run(cfg, missed: np.ndarray | None = None) -> tuple[Executive, np.ndarray]:
+    ex, ring = _executive(cfg)
+    ex.run(ex.driver.n_ticks, missed)
+    return ex, ring.take()[1]
+
+
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_in_process_lockstep_is_the_offline_engine_bit_for_bit(law: str) -> None:
+    cfg = _cfg(f"controller.law={law}")
+    ex, rows = _run(cfg)
+    offline = simulate(cfg)
+    assert not ex.stopped_early and rows.shape[0] == offline.t.size == 5001
+    np.testing.assert_array_equal(rows[:, COL["tick"]], np.arange(5001))
+    np.testing.assert_array_equal(rows[:, COL["y_meas"]], offline.y_meas)
+    np.testing.assert_array_equal(rows[:, COL["u_applied"]], offline.u)
+    np.testing.assert_array_equal(rows[:, COL["phi"] : COL["phi"] + 4], offline.x)
+
+
+@pytest.mark.parametrize("law", ["ofnbsmc", "pid"])
+def test_injected_misses_are_the_engines_and_every_tick_has_a_row(law: str) -> None:
+    cfg = _cfg(f"controller.law={law}", "run.miss_rate=0.05", "run.miss_burst=3")
+    r = cfg["run"]
+    missed = miss_schedule(5001, r["miss_rate"], r["miss_burst"], r["miss_seed"])
+    ex, rows = _run(cfg, missed)
+    offline = simulate(cfg)
+    np.testing.assert_array_equal(offline.missed, missed)
+    assert rows.shape[0] == 5001  # held periods have their row too (ran = 0)
+    np.testing.assert_array_equal(rows[:, COL["ran"]] == 0, missed)
+    np.testing.assert_array_equal(rows[:, COL["u_applied"]], offline.u)
+    np.testing.assert_array_equal(rows[:, COL["phi"]], offline.x[:, 0])
+    assert ex.counters["missed_deadlines"] == missed.sum() > 100
+    assert ex.counters["catch_up_steps"] == missed.sum()
+
+
+def test_a_nan_angle_from_the_driver_faults_and_puts_0_v_on_the_pump() -> None:
+    cfg = _cfg("plant.inject.kind=nan", "plant.inject.at=0.2", "plant.inject.ticks=50")
+    ex, rows = _run(cfg)
+    hold = int(cfg["controller"]["safety.hold_ticks"])  # the guard holds the last valid sample
+    assert ex.status()["fault"] == "measurement"
+    k = int(np.flatnonzero(rows[:, COL["faulted"]])[0])
+    assert 2000 <= k <= 2000 + hold + 1  # the NaN arrives at tick 2000
+    assert np.all(rows[k:, COL["u_applied"]] == 0.0) and np.all(rows[k:, COL["faulted"]] == 1.0)
+    assert np.all(np.isfinite(rows[:, COL["u_applied"]]))  # nothing non-finite reached the pump
+
+
+class _Broken(SimDriver):
+    """The sim driver whose sensor raises at tick 1500; records whether it was powered off."""
+
+    disabled = False
+
+    def read(self, k: int, stamp_ns: int) -> float | None:
+        if k == 1500:
+            raise OSError("sensor bus timeout")
+        return super().read(k, stamp_ns)
+
+    def disable(self) -> None:
+        self.disabled = True
+
+
+def test_a_driver_exception_stops_the_loop_with_the_pump_off() -> None:
+    cfg = _cfg()
+    driver = _Broken({s: cfg[s] for s in ("plant", "run")})
+    ex, ring = _executive(cfg, driver)
+    ex.run(driver.n_ticks)
+    assert "OSError: sensor bus timeout" in ex.stopped_early and "tick 1500" in ex.stopped_early
+    assert driver.disabled and not ex.dsafety.armed
+    assert ring.take()[1].shape[0] == 1500  # every tick before the error is in the ring
+
+
+def test_an_e_stop_while_running_puts_0_v_on_the_pump_at_once() -> None:
+    cfg = _cfg()
+    ex, ring = _executive(cfg)
+    step = ex.period_step
+
+    def e_stop_at_2000(k: int, *args: int) -> bool:
+        if k == 2000:
+            ex.request("estop_on")
+            ex._apply_requests(0)
+        return step(k, *args)
+
+    ex.period_step = e_stop_at_2000
+    ex._hold_while_disarmed = lambda: False  # lockstep would hold time until re-armed
+    ex.run(ex.driver.n_ticks)
+    rows = ring.take()[1]
+    assert rows.shape[0] == 2001  # tick 2000 ran, with 0 V; then time holds (stopped here)
+    assert rows[1999, COL["u_applied"]] != 0.0 and rows[2000, COL["u_applied"]] == 0.0
+    assert ex.dsafety.state == "estop"
+
+
+def test_the_ring_counts_an_overflow_and_never_blocks() -> None:
+    ring = TickRing(("a", "b"), 4)
+    for i in range(6):
+        ring.push(i, np.array([i, -i], dtype=float))
+    assert ring.overflows == 2 and len(ring) == 4
+    stamps, rows = ring.take()
+    np.testing.assert_array_equal(stamps, [0, 1, 2, 3])
+    np.testing.assert_array_equal(rows[:, 1], [0, -1, -2, -3])
+    assert ring.push(9, np.array([9.0, 9.0])) and ring.take(limit=8)[0].tolist() == [9]
+
+
+def test_a_shared_ring_is_read_by_name_from_another_mapping() -> None:
+    ring = TickRing(("a",), 8, shared=True)
+    try:
+        other = TickRing.attach(ring.name, ("a",), 8)
+        ring.push(5, np.array([2.5]))
+        stamps, rows = other.take()
+        assert stamps.tolist() == [5] and rows[0, 0] == 2.5 and len(ring) == 0
+        ring.finish()
+        assert other.done
+        other.close()
+    finally:
+        ring.close()
+
+
+PLUGIN = '''
+from ehs_sim.drivers.sim import SimDriver
+
+
+class QuietDriver(SimDriver):
+    """A third party's driver: the simulator, reading 0 rad."""
+
+    def read(self, k, stamp_ns):
+        return 0.0
+
+
+class NotADriver:
+    pass
+'''
+
+
+def test_a_driver_plugin_registered_by_entry_point_is_found_and_loaded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A distribution (here a bare .dist-info on sys.path) registers two drivers."""
+    (tmp_path / "thirdparty_drivers.py").write_text(textwrap.dedent(PLUGIN))
+    info = tmp_path / "thirdparty_drivers-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: thirdparty-drivers\nVersion: 1.0\n"
+    )
+    (info / "entry_points.txt").write_text(
+        "[ehs_control.drivers]\nquiet = thirdparty_drivers:QuietDriver\n"
+        "broken = thirdparty_drivers:NotADriver\nmissing = thirdparty_drivers:Nope\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert {"sim", "quiet", "broken"} <= set(available_drivers())
+    cls = driver_class("quiet")
+    assert cls.__name__ == "QuietDriver" and issubclass(cls, ActuatorDriver)
+    cfg = _cfg()
+    driver = cls({s: cfg[s] for s in ("plant", "run")})
+    assert driver.read(0, 0) == 0.0
+    with pytest.raises(ConfigError, match="is not an ActuatorDriver"):
+        driver_class("broken")
+    with pytest.raises(ConfigError, match="cannot be loaded"):
+        driver_class("missing")
+    with pytest.raises(ConfigError, match="not an installed driver plugin.*sim"):
+        driver_class("canopen-nonexistent")
+    sys.modules.pop("thirdparty_drivers", None)
+
+
+def test_the_sim_driver_object_keeps_the_interface_contract() -> None:
+    """What every driver object owes its shells, checked on ``sim`` directly (no DDS)."""
+    cls = driver_class("sim")
+    assert cls is SimDriver and cls.section == "plant" and cls.lockstep_capable
+    cfg = _cfg()
+    driver = cls({s: cfg[s] for s in (cls.section, *cls.extra_sections)})
+    driver.open()
+    assert driver.period == cfg["plant"]["period"] and driver.n_ticks == 5001
+    y0 = driver.read(0, 0)
+    assert isinstance(y0, float) and math.isfinite(y0)
+    driver.enable()
+    for k in range(100):  # 0 V held: the actuator stays where it is (friction holds it)
+        assert driver.write(0.0, k, k * 100_000) is True
+    assert abs(driver.read(100, 10_000_000) - y0) < 1e-3
+    assert driver.hold(100, 10_000_000, 0.0) is True
+    truth = np.zeros(6)
+    assert driver.truth(101, truth) and np.all(np.isfinite(truth))
+    extras = np.zeros(len(cls.record_fields))
+    driver.record_extras(extras, 101)
+    assert np.all(np.isfinite(extras))
+    driver.disable()
+    driver.close()
+    assert isinstance(driver.health(), dict)
