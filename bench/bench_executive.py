@@ -61,6 +61,7 @@ def main() -> None:
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}")  # fmt: skip
+    simulate(load_config([], ["run.duration=0.01"]))  # compile / load the cache first
     print(f"baseline, plant only (open loop, 5 V): {plant_only_rate():,.0f} ticks/s")
     t0 = time.perf_counter()
     offline = simulate(cfg()).metrics()

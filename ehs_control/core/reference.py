@@ -77,6 +77,16 @@ class TickSampler:
         self._rows = np.zeros((0, 4))
         self._initial = np.array([float(trajectory.sample(np.zeros(1))[0, 0]), 0.0, 0.0, 0.0])
 
+    def table(self, n: int) -> np.ndarray:
+        """The rows of ticks 0 .. n-1 at once (n x 4), the values :meth:`at_tick` gives: a
+        real-time loop of known length reads them without computing inside a period."""
+        t = np.arange(0, n) * self.period
+        if self.offset != 0.0:
+            t = t - self.offset
+        rows = np.ascontiguousarray(self.trajectory.sample(t))
+        rows[t < 0.0] = self._initial
+        return rows
+
     def at_tick(self, k: int) -> np.ndarray:
         """The reference row for tick ``k`` (a view; do not modify)."""
         i = k - self._k0

@@ -54,6 +54,8 @@ _I = {name: i for i, name in enumerate(ROW_FIELDS)}
 _REF = slice(_I["yd"], _I["yd"] + 4)
 _EST = slice(_I["y_filt"], _I["y_filt"] + len(ESTIMATE_NAMES))
 _TRUTH = slice(_I["phi"], _I["phi"] + N_TRUTH)
+#: Longest run whose reference is tabulated before the loop (160 MB, 500 s at 10 kHz).
+MAX_TABLE_TICKS = 5_000_000
 
 
 class Executive:
@@ -95,6 +97,10 @@ class Executive:
         self.csafety = ControllerSafety(controller_cfg, self.period)
         self.dsafety = DriverSafety(driver_cfg, self.period)
         self.sampler = sampler
+        #: the reference row of tick k: a table computed before the loop when the run's length
+        #: is known (computing a block inside a period cost 2-4 ms, a burst of misses every
+        #: 0.4 s), else the sampler's blocks
+        self.reference_at: Callable[[int], np.ndarray] = sampler.at_tick
         self.ctl = controller
         self.ring = ring
         self.row = np.full(len(ROW_FIELDS), np.nan)
@@ -176,7 +182,7 @@ class Executive:
         self.armed_before = follows
         drv, row = self.driver, self.row
         y = drv.read(k, stamp)
-        ref = self.sampler.at_tick(k)
+        ref = self.reference_at(k)
         if self.has_truth:
             drv.truth(k, self.truth)
         if y is None:
@@ -187,7 +193,7 @@ class Executive:
             ctl, truth = self.ctl, self.truth
             if missed and follows:
                 self.counters["catch_up_steps"] += supervised_catch_up(
-                    self.csafety, ctl, self.sampler.at_tick, k - missed, missed, y, stamp,
+                    self.csafety, ctl, self.reference_at, k - missed, missed, y, stamp,
                     self.u_held, self.epoch_ns, MAX_CATCH_UP,
                 )  # fmt: skip
                 self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
@@ -229,7 +235,7 @@ class Executive:
         row[_I["u_applied"]] = self.u_held
         row[_I["state"]] = DRIVER_STATES.index(self.dsafety.state)
         row[_I["faulted"]] = bool(self.csafety.latch)
-        row[_REF] = self.sampler.at_tick(k)
+        row[_REF] = self.reference_at(k)
         row[_TRUTH] = self.truth
         self.counters["missed_deadlines"] += 1
         if not self.ring.push(stamp, row):
@@ -238,6 +244,11 @@ class Executive:
             return True
         self.stopped_early = self.driver.stopped_early or "the driver stopped"
         return False
+
+    def tabulate_reference(self, n_ticks: int | None) -> None:
+        """Compute the whole reference before the loop (runs up to ``MAX_TABLE_TICKS``)."""
+        if n_ticks is not None and n_ticks <= MAX_TABLE_TICKS:
+            self.reference_at = self.sampler.table(n_ticks).__getitem__
 
     # -- loops ----------------------------------------------------------------------------
     def run(self, n_ticks: int | None, missed: np.ndarray | None = None) -> None:
@@ -273,6 +284,7 @@ class Executive:
         up, as in wall-clock mode."""
         h = self.h_ns
         ring = self.ring
+        self.tabulate_reference(n_ticks)
         self.t_start = time.perf_counter()
         skip = [] if missed is None else missed.tolist()
         late = 0
@@ -317,6 +329,7 @@ class Executive:
         mono0 = now_mono + (self.epoch_ns - now_wall)
         if self.epoch_hook is not None:
             self.epoch_hook(self.epoch_ns)
+        self.tabulate_reference(n_ticks)
         self.dsafety.start(self.epoch_ns)
         wake, work, size = self.wake_ns, self.work_ns, self.wake_ns.size
         sleep, mono = time.sleep, time.monotonic_ns
