@@ -51,6 +51,8 @@ class ActuatorDriver:
     extra_sections: tuple[str, ...] = ()
     #: A simulator that can advance time per period on demand (lockstep).
     lockstep_capable = False
+    #: A simulation (its settings describe the run: logged as ``/ehs/sim/config``, with truth).
+    simulator = False
     #: Columns the driver adds to the actuator side's record (``record_extras``).
     record_fields: tuple[str, ...] = ()
     #: The run length in ticks if the driver ends the run (a simulation), else None.

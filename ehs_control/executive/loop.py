@@ -171,8 +171,8 @@ class Executive:
         ``missed``: periods the loop slept through just before this one (wall clock; the
         pump held ``u_held`` over them). With this period's sample in hand, the law first
         catches up over them (:func:`~ehs_control.core.safety.supervised_catch_up`:
-        interpolated angles, observers advanced with the held voltage, at most
-        ``MAX_CATCH_UP``), so it integrates over the real elapsed time."""
+        interpolated angles, the observers' input as ``controller.catch_up.observer_input``
+        says, at most ``MAX_CATCH_UP``), so it integrates over the real elapsed time."""
         follows = self.pump_follows
         if follows and not self.armed_before and self.counters["ticks"]:
             # re-armed after running disarmed: the law restarts from this sample (bumpless)

@@ -133,7 +133,7 @@ class InProcessNode:
         driver_sections = {cls.section: sections[cls.section]}
         driver_sections.update({s: sections[s] for s in cls.extra_sections})
         self.sim_text = sections_to_text(driver_sections)
-        self.simulated = "phi" in cls.record_fields
+        self.simulated = cls.simulator
         if self.simulated:  # a simulator: its settings describe the run too
             self.pub_sim = node.create_publisher(String, TOPIC_SIM_CONFIG, latched_qos())
             self.pub_sim.publish(String(data=self.sim_text))

@@ -35,6 +35,7 @@ class SimDriver(ActuatorDriver):
     section = "plant"
     extra_sections = ("run",)
     lockstep_capable = True
+    simulator = True
     #: record columns: the true state and the disturbances in force at the tick
     record_fields = ("phi", "w", "p1", "p2", "ct", "tau_load")
 
