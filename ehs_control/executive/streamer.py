@@ -4,7 +4,9 @@ Every row goes to the MCAP log (``executive.mcap``: the topics, types and layout
 log, written by :class:`ehs_control.ros.tick_log.TickMessages`); every ``publish_every``-th row
 is published on the contract topics. Being another process, its encoding, compression and DDS
 calls never hold the loop's GIL. It ends once the loop says it is done and the ring is empty,
-then waits for the loop's final figures (written as the log's ``ehs_executive`` metadata).
+then waits for the loop's final figures (written as the log's ``ehs_executive`` metadata). If
+the loop's process dies (SIGKILL), it finishes the log with what the ring holds, so the run's
+record is kept.
 """
 
 from __future__ import annotations
@@ -159,11 +161,13 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
         ticks = TickMessages(writer, plan.clock_every, plan.frame_id)
     publisher = _Publisher(plan, cols) if plan.publish_every else None
     conn.send("ready")  # the loop starts once its streamer is up (imports cost ~1 s of CPU)
+    parent = os.getppid()
     streamed = 0
     error = ""
     try:
         while True:
-            done = ring.done  # read before taking: no row is left behind
+            # the loop's process gone (SIGKILL): finish the log with what the ring holds
+            done = ring.done or os.getppid() != parent  # read before taking: no row left behind
             stamps, rows = ring.take(_BATCH)
             if len(stamps):
                 if ticks is not None:
@@ -184,12 +188,20 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     except BaseException as err:  # noqa: BLE001 - reported to the loop's process
         error = f"{type(err).__name__}: {err}"
     final: dict[str, str] = {}
-    if conn.poll(30.0):
-        final = conn.recv()
+    try:
+        if os.getppid() == parent and conn.poll(30.0):
+            final = conn.recv()
+    except (OSError, EOFError):
+        final = {}
+    if os.getppid() != parent:
+        final = final | {"stopped_early": "the controller's process died; the log ends there"}
     if writer is not None:
         writer.add_metadata("ehs_executive", final | {"streamed": str(streamed)})
         writer.close()
     if publisher is not None:
         publisher.close()
-    conn.send({"streamed": streamed, "error": error})
+    try:
+        conn.send({"streamed": streamed, "error": error})
+    except OSError:
+        pass  # nobody left to tell
     ring.close()

@@ -90,3 +90,43 @@ def test_the_in_process_node_help_names_the_driver_parameter(ros_env) -> None:
     exe = resolve_executable("ehs_control", "ofnbsmc")
     done = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "driver:=" in done.stdout and "executive.mcap" in done.stdout
+
+
+def test_a_killed_in_process_controller_leaves_its_log(ros_env, tmp_path: Path, reap) -> None:
+    """SIGKILL of the loop's process: the streamer finishes the log with what the ring held."""
+    import os
+    import signal
+    import time
+
+    from ehs_sim.log.reader import read_log
+
+    cfg = load_config([ROOT / "config" / "ehs.yaml"], ["run.duration=600.0"])
+    params = tmp_path / "params.yaml"
+    log = tmp_path / "run.mcap"
+    settings = {"controller.driver": "sim", "controller.executive.mcap": str(log),
+                "controller.ros.clock_mode": "wall", "trajectory.ros.clock_mode": "wall",
+                "plant.safety.arm_on_start": True}  # fmt: skip
+    params.write_text(cfg.replace(settings).to_ros_yaml())
+    procs = []
+    for package, exe in (("ehs_control", "trajectory"), ("ehs_control", "ofnbsmc")):
+        cmd = [str(resolve_executable(package, exe)), "--ros-args", "--params-file", str(params)]
+        p = subprocess.Popen(cmd, env=ros_env, start_new_session=True,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        reap(p)
+        procs.append(p)
+    progress = log.with_suffix(".progress")
+    deadline = time.monotonic() + 90
+    while not progress.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.5)  # a second or more of ticks in the ring and the log
+    os.kill(procs[1].pid, signal.SIGKILL)
+    procs[1].wait()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # the streamer finishes the file on its own
+        if log.exists() and read_log(log).complete:
+            break
+        time.sleep(0.5)
+    data = read_log(log)
+    assert data.complete and not data.problems
+    assert data.count("/ehs/driver/state") > 5000  # at least half a second of ticks
+    assert "died" in data.metadata["ehs_executive"]["stopped_early"]
