@@ -10,10 +10,11 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 - Times: in ``sim`` mode log time is the run's simulated clock when the message was taken (the
   newest stamp seen on ``/clock`` or ``/ehs/angle``) and publish time the message's own stamp
   where it has one; in ``wall`` mode rmw's receive and source timestamps (system time).
-- Per-tick subscriptions have a deep history (``recorder.queue_depth``). In ``wall`` mode
-  they are best effort, as the publishers offer: nothing waits for the recorder, and what it
-  misses is counted from the publication sequence numbers (on ``/diagnostics`` and in the
-  log's ``ehs_recorder`` metadata).
+- Per-tick subscriptions have a deep history (``recorder.queue_depth``). By default they
+  are best effort, as the publishers of wall mode and ``ehs replay`` offer (a reliable reader
+  would not match them): nothing waits for the recorder, and what it misses is counted from
+  the publication sequence numbers (on ``/diagnostics`` and in the log's ``ehs_recorder``
+  metadata).
 - Lockstep (``sim`` mode) is complete by construction: the per-tick writers are reliable
   there (``stream_qos(lockstep=True)``; the control path's readers stay best effort), the
   recorder's readers are reliable too (``recorder.reliable_streams``, set by ``ehs up``), so a
