@@ -30,6 +30,7 @@ from ehs_control.core.errors import EhsError
 from ehs_control.core.params import defaults, load_config
 from ehs_control.ros.contract import DRIVER_STATES
 from ehs_control.ros.record import load_record
+from ehs_sim.tools import faults_in_process as fip
 from ehs_sim.tools.ops import LEAN_NODE, Operator
 from ehs_sim.tools.up import ament_env, launch, node_settings, stop_nodes
 
@@ -941,6 +942,25 @@ CASES: tuple[FaultCase, ...] = (
         "-",
         "rejected with a reason, nothing applied",
         standalone=bad_parameter_at_run_time,
+    ),
+    # the in-process executive (driver:=sim): the loop itself, no DDS in it
+    FaultCase(
+        "in-process: NaN angle from the driver",
+        "wall",
+        f"0 V at the {HOLD + 1}th NaN sample read, latched (measurement)",
+        standalone=fip.check_in_process_nan,
+    ),
+    FaultCase(
+        "in-process: driver exception",
+        "wall",
+        "loop stopped, stage disabled (0 V), the ticks before kept",
+        standalone=fip.check_in_process_driver_error,
+    ),
+    FaultCase(
+        "in-process: e-stop while running",
+        "wall",
+        "0 V in the period the request is applied, and after",
+        standalone=fip.check_in_process_estop,
     ),
 )
 

@@ -1,0 +1,168 @@
+"""Fault cases of the in-process executive (``driver:=sim``) for ``ehs faults``.
+
+Each runs :class:`ehs_control.executive.loop.Executive` with the ``sim`` driver on the wall
+clock in this process (the loop the controller node runs in its real-time thread; the node's
+ROS side only queues requests into it, as done here), injects one fault and reads the reaction
+from the loop's ring rows: the per-tick voltage the pump got.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehs_control.core.laws import Controller
+from ehs_control.core.params import load_config
+from ehs_control.core.reference import TickSampler
+from ehs_control.core.trajectories import trajectory_from_config
+from ehs_control.executive.loop import ROW_FIELDS, Executive
+from ehs_control.executive.ring import TickRing
+from ehs_control.ros.contract import DRIVER_STATES
+from ehs_sim.drivers.sim import SimDriver
+
+__all__ = ["check_in_process_driver_error", "check_in_process_estop", "check_in_process_nan"]
+
+_COL = {name: i for i, name in enumerate(ROW_FIELDS)}
+#: the loop runs this long [s]; the fault comes at FAULT_AT_S
+DURATION_S = 1.0
+FAULT_AT_S = 0.5
+#: a reaction the e-stop case accepts [s]: the conformance suite's bound (a loaded machine's
+#: stalls included); what it measures is printed
+REACTION_BOUND_S = 1.0
+
+
+class _FailingSensor(SimDriver):
+    """The sim driver whose sensor read raises at FAULT_AT_S; records its power-off."""
+
+    fail_at = round(FAULT_AT_S / 1e-4)
+    disabled_after_fail = False
+    failed = False
+
+    def read(self, k: int, stamp_ns: int) -> float | None:
+        if k >= self.fail_at:
+            self.failed = True
+            raise OSError("sensor bus timeout (injected)")
+        return super().read(k, stamp_ns)
+
+    def disable(self) -> None:
+        if self.failed:
+            self.disabled_after_fail = True
+
+
+def _run(
+    settings: tuple[str, ...],
+    driver_cls: type[SimDriver] = SimDriver,
+    during: Callable[[Executive], None] | None = None,
+) -> tuple[Executive, np.ndarray, np.ndarray]:
+    """One wall-clock run of the loop (C1 PID, armed at start); (executive, stamps, rows)."""
+    cfg = load_config(
+        [],
+        [
+            "controller.law=pid",
+            "controller.ros.clock_mode=wall",
+            "plant.safety.arm_on_start=true",
+            f"run.duration={DURATION_S}",
+            *settings,
+        ],
+    )
+    driver = driver_cls({s: cfg[s] for s in ("plant", "run")})
+    traj = trajectory_from_config(cfg["trajectory"])
+    ctl = Controller(cfg["controller"], traj.peak_speed())
+    ctl.warm_up()
+    ring = TickRing(ROW_FIELDS, 1 << 15)
+    h = float(cfg["controller"]["period"])
+    ex = Executive(driver, cfg["controller"], cfg["plant"], TickSampler(traj, h, 0.0), ctl, ring)
+    loop = threading.Thread(target=ex.run, args=(driver.n_ticks,), name="ehs-rt")
+    loop.start()
+    if during is not None:
+        during(ex)
+    loop.join()
+    stamps, rows = ring.take()
+    return ex, stamps, rows
+
+
+def _outcome(reaction: str, passed: bool, detail: str = "", inconclusive: bool = False) -> Any:
+    from ehs_sim.tools.faults import Outcome
+
+    return Outcome(reaction, passed, detail, inconclusive)
+
+
+def check_in_process_nan(out: Path, env: dict[str, str]) -> Any:
+    """NaN angles from the driver for 50 ticks: latched ``measurement`` fault, 0 V after the
+    guard's hold (``safety.hold_ticks`` + 1 periods), never a non-finite voltage."""
+    del out, env
+    at = round(FAULT_AT_S / 1e-4)
+    ex, _, rows = _run(
+        ("plant.inject.kind=nan", f"plant.inject.at={FAULT_AT_S}", "plant.inject.ticks=50")
+    )
+    hold = int(ex.csafety.guard.hold_ticks)
+    ticks, u = rows[:, _COL["tick"]].astype(int), rows[:, _COL["u_applied"]]
+    if not np.all(np.isfinite(u)):
+        return _outcome("non-finite voltage applied", False)
+    read = int(np.sum((rows[:, _COL["sampled"]] == 1.0) & np.isnan(rows[:, _COL["y_meas"]])))
+    if read <= hold and ex.status()["fault"] == "":  # the loop slept through the NaN samples
+        return _outcome(
+            f"{read} of the 50 NaN samples read", False,
+            f"overloaded: the loop ran {ex.counters['ticks']} of {ex.k} periods; nothing "
+            "non-finite reached the pump", inconclusive=True,
+        )  # fmt: skip
+    zero = np.flatnonzero((ticks >= at) & (u == 0.0) & (rows[:, _COL["faulted"]] == 1.0))
+    if ex.status()["fault"] != "measurement" or zero.size == 0:
+        return _outcome("no fault", False, f"fault {ex.status()['fault']!r}")
+    # counted in NaN samples the loop read (a late loop sleeps through some of them)
+    nan_read = np.flatnonzero((rows[:, _COL["sampled"]] == 1.0) & np.isnan(rows[:, _COL["y_meas"]]))
+    nth = int(np.searchsorted(nan_read, zero[0], side="right"))  # NaN samples up to the fault
+    later = rows[zero[0] :, _COL["u_applied"]]
+    passed = nth <= hold + 1 and bool(np.all(later == 0.0))
+    return _outcome(f"0 V at the NaN sample {nth} read, latched", passed)
+
+
+def check_in_process_driver_error(out: Path, env: dict[str, str]) -> Any:
+    """An exception in the driver's read: the loop stops, the stage is disabled (0 V), the
+    ticks before it are kept."""
+    del out, env
+    ex, _, rows = _run((), _FailingSensor)
+    drv = ex.driver
+    kept = rows.shape[0]
+    passed = (
+        "sensor bus timeout" in ex.stopped_early
+        and drv.disabled_after_fail
+        and not ex.dsafety.armed
+        and kept >= drv.fail_at * 0.9
+    )
+    return _outcome(
+        f"loop stopped at tick {ex.k}, stage disabled, {kept} ticks kept", passed, ex.stopped_early
+    )
+
+
+def check_in_process_estop(out: Path, env: dict[str, str]) -> Any:
+    """An e-stop queued while running (as the node's /ehs/estop handler does): 0 V from the
+    next period on, disarmed; measured from the request to the first 0 V period's stamp."""
+    del out, env
+    asked: list[int] = []
+
+    def estop(ex: Executive) -> None:
+        time.sleep(FAULT_AT_S)
+        asked.append(time.time_ns())
+        ex.request("estop_on")
+
+    ex, stamps, rows = _run((), during=estop)
+    if not asked:
+        return _outcome("no e-stop sent", False)
+    u, state = rows[:, _COL["u_applied"]], rows[:, _COL["state"]]
+    in_estop = np.flatnonzero(state == DRIVER_STATES.index("estop"))
+    if in_estop.size == 0 or ex.dsafety.state != "estop":
+        return _outcome("never e-stopped", False, f"state {ex.dsafety.state}")
+    first = int(in_estop[0])
+    # 0 V in the very period the request was applied, and in every one after it
+    held = bool(np.all(u[first:] == 0.0)) and bool(np.all(state[first:] == state[first]))
+    # a late loop's stamps lag the wall clock: its reaction is then at most a period
+    reaction_ms = max(int(stamps[first]) - asked[0], 0) / 1e6
+    passed = held and u[first - 1] != 0.0 and reaction_ms <= 1e3 * REACTION_BOUND_S
+    detail = "" if held else "a period after the e-stop had a voltage"
+    return _outcome(f"0 V {reaction_ms:.2f} ms after the request", passed, detail)
