@@ -130,7 +130,7 @@ controller:
       ring_size: 65536                       # in-process loop: rows the ring between the loop and its publisher/recorder holds [16, 1.67772e+07]
       switch_interval: 0.0001                # in-process loop: Python's thread switch interval while it runs (how long another thread may hold the GIL before the loop gets it) [s] [1e-06, 0.1]
       rt_priority: 0                         # in-process loop: SCHED_FIFO priority of the loop thread (0 = normal scheduling) [0, 99]
-      cpu: -1                                # in-process loop: pin the loop thread to this CPU (-1 = no) [-1, inf)
+      cpu: -1                                # in-process loop: pin the loop thread to this CPU, and its streamer to the others (-1 = no pinning) [-1, inf)
       lock_memory: false                     # in-process loop: mlockall (no page faults)
 trajectory:
   ros__parameters:

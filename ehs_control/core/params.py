@@ -573,7 +573,12 @@ _CONTROLLER: list[Param] = [
         99,
     ),
     Param(
-        "executive.cpu", -1, "in-process loop: pin the loop thread to this CPU (-1 = no)", "", -1
+        "executive.cpu",
+        -1,
+        "in-process loop: pin the loop thread to this CPU, and its streamer to the others "
+        "(-1 = no pinning)",
+        "",
+        -1,
     ),
     Param("executive.lock_memory", False, "in-process loop: mlockall (no page faults)"),
 ]

@@ -264,6 +264,7 @@ class InProcessNode:
             spec_text=self.spec_text,
             controller_text=self.controller_text,
             sim_text=self.sim_text if self.simulated else "",
+            avoid_cpu=int(cfg["executive.cpu"]),
         )
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no rclpy state copied
         self.stream_conn, child = ctx.Pipe()

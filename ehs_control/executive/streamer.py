@@ -61,6 +61,7 @@ class StreamPlan:
     spec_text: str
     controller_text: str
     sim_text: str  # '' = hardware (no /ehs/sim/config, no truth)
+    avoid_cpu: int = -1  # the loop's CPU (executive.cpu): the streamer runs on the others
 
 
 def _columns(fields: tuple[str, ...]) -> dict[str, Any]:
@@ -126,9 +127,16 @@ class _Publisher:
         self.rclpy.shutdown()
 
 
-def _yield_to_the_loop() -> None:
-    """Run only when a CPU is idle (SCHED_IDLE; else the lowest nice level): the streamer has
-    the ring to catch up with, the loop has its deadline."""
+def _yield_to_the_loop(avoid_cpu: int = -1) -> None:
+    """Run only when a CPU is idle (SCHED_IDLE; else the lowest nice level), and off the loop's
+    CPU when it is pinned: the streamer has the ring to catch up with, the loop its deadline."""
+    if avoid_cpu >= 0:
+        try:
+            others = os.sched_getaffinity(0) - {avoid_cpu}
+            if others:
+                os.sched_setaffinity(0, others)
+        except (OSError, AttributeError):
+            pass
     try:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     except (OSError, AttributeError):
@@ -143,7 +151,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     from ehs_control.ros.bag import BagWriter, QosYaml
     from ehs_control.ros.tick_log import TickMessages
 
-    _yield_to_the_loop()
+    _yield_to_the_loop(plan.avoid_cpu)
     ring = TickRing.attach(plan.ring_name, plan.fields, plan.capacity)
     cols = _columns(plan.fields)
     i = cols["i"]
