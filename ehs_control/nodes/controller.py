@@ -423,7 +423,9 @@ class ControllerNode:
             last_start = now
             self.loop.drain()
             if self.controller is not None and self.y_stamp >= 0:
-                age = now - self.y_stamp
+                # the age when used: after the drain, which may have taken samples stamped
+                # later than the wake-up (measured from the wake-up it came out negative)
+                age = time.time_ns() - self.y_stamp
                 if age > self.cfg["safety.measurement_timeout"] * 1e9:
                     self.counters["stale_measurement_ticks"] += 1
                     # a driver that said it is disarmed (or shutting down) owes no samples
