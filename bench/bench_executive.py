@@ -85,6 +85,8 @@ def main() -> None:
         ("in-process", "normal", cfg(), "sim"),
         ("in-process", f"SCHED_FIFO {args.rt_priority}",
          cfg(f"controller.executive.rt_priority={args.rt_priority}"), "sim"),
+        ("in-process", f"pinned: loop on CPU {os.cpu_count() - 1}, streamer off it",
+         cfg(f"controller.executive.cpu={os.cpu_count() - 1}"), "sim"),
         ("three processes", "normal", cfg(), "topic"),
     ]  # fmt: skip
     for shell, sched, c, driver in rows:
