@@ -413,7 +413,6 @@ def supervised_catch_up(
     y_now: float,
     ns_now: int,
     u_held: float,
-    epoch_ns: int,
     max_steps: int = MAX_CATCH_UP,
 ) -> int:
     """Run the law over the ``missed`` periods from tick ``k`` on (a late wake-up); returns the
@@ -434,7 +433,6 @@ def supervised_catch_up(
     fault latches as in :meth:`ControllerSafety.step`). Used by the controller node's
     wall-clock loop and by the in-process executive.
     """
-    del epoch_ns  # the stamps of the missed periods are implied by the angles' interpolation
     if safety.latch or missed <= 0:
         return 0
     guard = safety.guard

@@ -194,7 +194,7 @@ class Executive:
             if missed and follows:
                 self.counters["catch_up_steps"] += supervised_catch_up(
                     self.csafety, ctl, self.reference_at, k - missed, missed, y, stamp,
-                    self.u_held, self.epoch_ns, MAX_CATCH_UP,
+                    self.u_held, MAX_CATCH_UP,
                 )  # fmt: skip
                 self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
             t = k * self.period

@@ -142,7 +142,6 @@ class InProcessNode:
         self.stream_result: dict[str, Any] = {}
         self.rt_done = threading.Event()
         self.rt_thread: threading.Thread | None = None
-        self.started_wall = time.monotonic()
         self.log.info(
             f"law {self.law_name} with driver {driver_name!r} in this process, "
             f"{1 / float(cfg['period']):.0f} Hz, clock mode {self.mode}; waiting for the reference"

@@ -465,7 +465,7 @@ class ControllerNode:
                 u_held = 0.0
         self.counters["catch_up_steps"] += supervised_catch_up(
             self.safety, self.controller, self.sampler.at_tick, k, missed, self.y_latest,
-            self.y_stamp, u_held, self.epoch_ns, MAX_CATCH_UP,
+            self.y_stamp, u_held, MAX_CATCH_UP,
         )  # fmt: skip
         self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
         if self.safety.latch:
