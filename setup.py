@@ -25,6 +25,8 @@ for pkg in ROS_PACKAGES:
         (f"share/{pkg}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
         # `ros2 run <pkg> <exe>` looks for <prefix>/lib/<pkg>/<exe> (executable bit kept)
         (f"lib/{pkg}", sorted(glob(f"executables/{pkg}/*"))),
+        # `ros2 launch ehs_control ehs.launch.py` (and ehs_sim) finds them here
+        (f"share/{pkg}/launch", sorted(glob("launch/*.launch.*"))),
     ]
 
 setup(

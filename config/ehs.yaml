@@ -87,10 +87,9 @@ controller:
       sigma: 2.0                             # C4 RBF node width (0, inf)
       initial_weight: 0.1                    # C4 RBF initial weights (-inf, inf)
       slope_in_dx3d: true                    # include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)
+      speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)
     catch_up:
       observer_input: law                    # a late wake-up's missed periods advance the observers with: law = the law's own voltage at the interpolated angles (measured the more robust, README), held = the voltage the pump held one of 'law', 'held'
-    rbf:
-      speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)
     nominal:
       beta: 1500000000.0                     # effective bulk modulus (controller's nominal model) [Pa] (0, inf)
       pump_displacement: 1.544e-08           # pump displacement Dp (controller's nominal model) [m^3/rad] (0, inf)

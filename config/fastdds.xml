@@ -12,10 +12,24 @@
   the per-tick streams are reliable for the recorder (ehs_control/ros/contract.py, stream_qos),
   and the plant waits for the recorder's acknowledgement: with the default a single drop held
   the run for up to 3 s.
+
+  Every endpoint listens on UDP over loopback only (defaultUnicastLocatorList), never on Fast
+  DDS's shared-memory transport. A process killed while matched over shared memory leaves its
+  port behind, and the next write that meets it waits in Fast DDS's port health check (1 s per
+  attempt, up to two attempts) inside rmw's publish, which holds Python's GIL: the plant's
+  10 kHz loop froze 2-3 s after a controller SIGKILL (1 to 2 kills in 40 in a bare two-process
+  reproduction here, none of 40 with this list; README, Fault injection). UDP has no state
+  shared with the peer process: a dead reader's datagrams are dropped by the kernel.
+  ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST still adds the shared-memory transport, but with this
+  list no endpoint of a participant using this file announces a shared-memory locator. On a
+  robot whose nodes run on several hosts, put the host's own address in place of 127.0.0.1.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="ehs_participant" is_default_profile="true">
     <rtps>
+      <defaultUnicastLocatorList>
+        <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+      </defaultUnicastLocatorList>
       <builtin>
         <discovery_config>
           <leaseDuration><sec>2</sec></leaseDuration>

@@ -69,7 +69,26 @@ def _wait_for_recorders(role: str) -> Param:
 
 
 class _Loader(yaml.SafeLoader):
-    """YAML 1.1 safe loader that also reads ``1e-10`` (no dot) as a float, as YAML 1.2 does."""
+    """YAML 1.1 safe loader that also reads ``1e-10`` (no dot) as a float, as YAML 1.2 does, and
+    refuses a key given twice in one mapping (PyYAML keeps the last, rcl merges the blocks and
+    ruamel raises: three readers, three answers)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:  # noqa: FBT001, FBT002
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = seen.setdefault(key, key_node.start_mark.line + 1)
+            except TypeError:  # an unhashable key: PyYAML's own error follows
+                continue
+            if first != key_node.start_mark.line + 1:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"key {key!r} given twice in one mapping (first on line {first})",
+                    key_node.start_mark,
+                )
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -102,7 +121,8 @@ class Param:
     ``low``/``high`` are inclusive bounds unless ``low_open``/``high_open``; ``choices`` restricts
     strings. The type is that of ``default`` (float, int, bool, str, or a list of floats). Numbers
     must be finite; ``allow_inf`` admits ``+inf`` where it means "off" or "never" (a limit, a
-    switch time), and needs ``high = None``.
+    switch time), and needs ``high = None``. ``read_only``: only the start value matters, so a
+    node refuses to change it at run time even where its group is writable.
     """
 
     name: str
@@ -205,6 +225,7 @@ DRIVER_SAFETY: list[Param] = [
         False,
         "actuator side: start armed (simulation convenience; a real pump starts disarmed and "
         "is armed by the ~/arm service)",
+        read_only=True,
     ),
 ]
 
@@ -863,29 +884,51 @@ class Config:
         """Copy of all values, flat per section."""
         return {s: dict(v) for s, v in self._values.items()}
 
-    def to_ros_yaml(self, comments: bool = True) -> str:
-        """The values as a ROS 2 parameter file, each key commented with unit, range and meaning."""
+    def to_ros_yaml(self, comments: bool = True, namespace: str = "/") -> str:
+        """The values as a ROS 2 parameter file, each key commented with unit, range and meaning.
+
+        ``namespace``: the nodes' namespace (``/ehs1``); rcl gives a namespaced node only the
+        entries keyed by its full name (``/ehs1/plant``), so the sections are keyed so."""
         lines: list[str] = []
+        prefix = "" if namespace.strip("/") == "" else "/" + namespace.strip("/") + "/"
         for section, values in self._values.items():
-            lines += [f"{section}:", "  ros__parameters:"]
-            opened: list[str] = []
-            for name, value in values.items():
+            lines += [f"{prefix}{section}:", "  ros__parameters:"]
+            # one block per group, in the order a group first appears: keys of one group that
+            # are not adjacent in the schema would otherwise open the same block twice
+            tree: dict[str, Any] = {}
+            for name in values:
                 *parents, leaf = name.split(".")
-                common = 0
-                while common < min(len(opened), len(parents)) and opened[common] == parents[common]:
-                    common += 1
-                opened = opened[:common]
-                for part in parents[common:]:
-                    lines.append("    " + "  " * len(opened) + f"{part}:")
-                    opened.append(part)
-                text = f"    {'  ' * len(opened)}{leaf}: {_yaml_scalar(value)}"
-                spec = SCHEMA.get(section, {}).get(name)
-                if comments and spec is not None:
-                    unit = f" [{spec.unit}]" if spec.unit else ""
-                    rng = "" if spec.kind == "bool" else f" {spec.range_text()}"
-                    text = f"{text:<44} # {spec.description}{unit}{rng}"
-                lines.append(text)
+                node = tree
+                for part in parents:
+                    node = node.setdefault(part, {})
+                node[leaf] = name
+
+            _emit_block(lines, tree, values, section, comments)
         return "\n".join(lines) + "\n"
+
+
+def _emit_block(
+    lines: list[str],
+    tree: dict[str, Any],
+    values: dict[str, Any],
+    section: str,
+    comments: bool,
+    depth: int = 0,
+) -> None:
+    """Append the YAML lines of ``tree`` (group -> subtree, leaf -> its flat name)."""
+    pad = "    " + "  " * depth
+    for key, child in tree.items():
+        if isinstance(child, dict):
+            lines.append(f"{pad}{key}:")
+            _emit_block(lines, child, values, section, comments, depth + 1)
+            continue
+        text = f"{pad}{key}: {_yaml_scalar(values[child])}"
+        spec = SCHEMA.get(section, {}).get(child)
+        if comments and spec is not None:
+            unit = f" [{spec.unit}]" if spec.unit else ""
+            rng = "" if spec.kind == "bool" else f" {spec.range_text()}"
+            text = f"{text:<44} # {spec.description}{unit}{rng}"
+        lines.append(text)
 
 
 _READ_AS_OTHER = re.compile(
@@ -972,11 +1015,18 @@ def parse_override(text: str) -> tuple[str, Any]:
     return dotted, value
 
 
+def section_of_node_key(key: Any) -> str:
+    """The schema section a node key of a ROS 2 parameter file names: ``plant``, ``/plant``,
+    ``/ehs1/plant`` and ``/**/plant`` -> ``plant``; ``/**`` (or ``/ehs1/**``) -> ``**``."""
+    return str(key).rstrip("/").rsplit("/", 1)[-1]
+
+
 def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Read one ROS 2 parameter file into ``{section: {dotted name: raw value}}``.
 
-    Node names may carry a leading ``/``; the ``/**`` wildcard applies to every section that
-    declares the key. Unknown sections and keys are errors naming the file and the key.
+    Node names may carry a leading ``/`` and a namespace (``/ehs1/plant``, ``/**/plant``: a
+    file for a namespaced stack reads the same); the ``/**`` wildcard applies to every section
+    that declares the key. Unknown sections and keys are errors naming the file and the key.
     """
     path = Path(path)
     try:
@@ -993,7 +1043,7 @@ def read_param_file(path: str | Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"{path}: top level must map node names to {{ros__parameters: ...}}")
     out: dict[str, dict[str, Any]] = {}
     for node, body in doc.items():
-        name = str(node).lstrip("/")
+        name = section_of_node_key(node)
         if name != "**" and name not in SCHEMA:
             raise ConfigError(f"{path}: unknown section {node!r} (known: {', '.join(SCHEMA)})")
         flat = _node_parameters(path, node, body)

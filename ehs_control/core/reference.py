@@ -19,7 +19,7 @@ from ehs_control.core.errors import TrajectoryError
 from ehs_control.core.params import SCHEMA, validate_value, yaml_load
 from ehs_control.core.trajectories import Trajectory, trajectory_from_config
 
-__all__ = ["ReferenceSpec", "TickSampler", "spec_from_text", "spec_to_text"]
+__all__ = ["ReferenceSpec", "SourceLock", "TickSampler", "spec_from_text", "spec_to_text"]
 
 BLOCK_TICKS = 4096
 
@@ -27,7 +27,7 @@ BLOCK_TICKS = 4096
 class ReferenceSpec:
     """A validated ``trajectory`` section and the run-clock time [ns] where its t = 0 lies."""
 
-    def __init__(self, section: Mapping[str, Any], start_ns: int) -> None:
+    def __init__(self, section: Mapping[str, Any], start_ns: int, source: str = "") -> None:
         values = {}
         for name in SCHEMA["trajectory"]:
             if name.startswith("ros."):
@@ -37,13 +37,19 @@ class ReferenceSpec:
             values[name] = validate_value("trajectory", name, section[name])
         self.section = values
         self.start_ns = int(start_ns)
+        #: the publishing node's session token ("" in a spec written by hand): a controller
+        #: follows the references of one source until it is reset (one publisher per stream)
+        self.source = str(source)
         self.trajectory: Trajectory = trajectory_from_config(values)
 
 
-def spec_to_text(section: Mapping[str, Any], start_ns: int) -> str:
+def spec_to_text(section: Mapping[str, Any], start_ns: int, source: str = "") -> str:
     """YAML text of a reference spec (the ``std_msgs/String`` payload)."""
     body = {k: v for k, v in section.items() if not k.startswith("ros.")}
-    return yaml.safe_dump({"start_ns": int(start_ns), "trajectory": body}, sort_keys=True)
+    doc: dict[str, Any] = {"start_ns": int(start_ns), "trajectory": body}
+    if source:
+        doc["source"] = source
+    return yaml.safe_dump(doc, sort_keys=True)
 
 
 def spec_from_text(text: str) -> ReferenceSpec:
@@ -57,7 +63,31 @@ def spec_from_text(text: str) -> ReferenceSpec:
     start = doc.get("start_ns", 0)
     if isinstance(start, bool) or not isinstance(start, int):
         raise TrajectoryError(f"reference spec start_ns must be an integer, got {start!r}")
-    return ReferenceSpec(doc["trajectory"], start)
+    source = doc.get("source", "")
+    if not isinstance(source, str):
+        raise TrajectoryError(f"reference spec source must be a string, got {source!r}")
+    return ReferenceSpec(doc["trajectory"], start, source)
+
+
+class SourceLock:
+    """One publisher per stream, for the reference: the first source seen is followed, any
+    other is refused (counted) until :meth:`release` (the controller's ``~/reset``)."""
+
+    def __init__(self) -> None:
+        self.source: str | None = None
+        self.refused = 0
+
+    def accept(self, source: str) -> bool:
+        """Whether a spec from ``source`` is followed (locks on the first one)."""
+        if self.source is None:
+            self.source = source
+        if source == self.source:
+            return True
+        self.refused += 1
+        return False
+
+    def release(self) -> None:
+        self.source = None
 
 
 class TickSampler:

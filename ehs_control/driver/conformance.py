@@ -61,6 +61,7 @@ from ehs_control.ros.contract import (
     TOPIC_DRIVER_STATE,
     TOPIC_ESTOP,
     latched_qos,
+    node_topic,
     stream_qos,
 )
 
@@ -158,8 +159,10 @@ class DriverProbe:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f"conformance_probe_{os.getpid()}", context=self.context)
         self.driver_name = node_name
-        self.pub_cmd = self.node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
-        self.pub_estop = self.node.create_publisher(Bool, TOPIC_ESTOP, latched_qos())
+        self.pub_cmd = self.node.create_publisher(
+            JointState, node_topic(TOPIC_COMMAND), stream_qos()
+        )
+        self.pub_estop = self.node.create_publisher(Bool, node_topic(TOPIC_ESTOP), latched_qos())
         self.angles: list[tuple[int, float]] = []
         self.angle_taken_ns: list[int] = []  # system clock when each sample was taken
         self.states: list[tuple[float, ...]] = []
@@ -167,9 +170,15 @@ class DriverProbe:
         self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
         self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
         qos = stream_qos()
-        self.node.create_subscription(JointState, TOPIC_ANGLE, self._on_angle, qos, raw=True)
         self.node.create_subscription(
-            Float64MultiArray, TOPIC_DRIVER_STATE, self._on_state, stream_qos(), raw=True
+            JointState, node_topic(TOPIC_ANGLE), self._on_angle, qos, raw=True
+        )
+        self.node.create_subscription(
+            Float64MultiArray,
+            node_topic(TOPIC_DRIVER_STATE),
+            self._on_state,
+            stream_qos(),
+            raw=True,
         )
         self.clients = {
             name: self.node.create_client(Trigger, f"/{node_name}/{name}")
@@ -494,7 +503,7 @@ def test_second_command_publisher_locks_the_driver_out(driver) -> None:  # noqa:
     assert probe.call("arm")[0]
     assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
     t0 = _now()
-    intruder = probe.node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
+    intruder = probe.node.create_publisher(JointState, node_topic(TOPIC_COMMAND), stream_qos())
     blocked = DRIVER_STATES.index("blocked")
     hit = probe.wait_for(lambda s: s[2] == 0.0 and s[3] == blocked, t0, WAIT_S)
     assert hit is not None, "a second publisher went unnoticed"

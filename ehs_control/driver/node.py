@@ -44,7 +44,9 @@ from ehs_control.ros.contract import (
     TOPIC_DRIVER_STATE,
     TOPIC_ESTOP,
     TOPIC_RECORDER_PROGRESS,
+    estop_qos,
     latched_qos,
+    node_topic,
     period_ns,
     stream_qos,
 )
@@ -95,26 +97,32 @@ class ActuatorDriverNode:
         qos = stream_qos()
         #: the per-tick writers (reliable in lockstep, for the recorders: see stream_qos)
         self.stream_out = stream_qos(lockstep=self.mode == "sim")
-        self.pub_angle = node.create_publisher(JointState, TOPIC_ANGLE, self.stream_out)
+        self.pub_angle = node.create_publisher(JointState, node_topic(TOPIC_ANGLE), self.stream_out)
         self.pub_state = node.create_publisher(
-            Float64MultiArray, TOPIC_DRIVER_STATE, self.stream_out
+            Float64MultiArray, node_topic(TOPIC_DRIVER_STATE), self.stream_out
         )
-        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
-        self.pub_armed = node.create_publisher(Bool, TOPIC_DRIVER_ARMED, latched_qos())
+        self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
+        self.pub_armed = node.create_publisher(Bool, node_topic(TOPIC_DRIVER_ARMED), latched_qos())
         self.pub_armed.publish(Bool(data=False))
         self._Bool = Bool
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
-        self.sub_cmd = node.create_subscription(JointState, TOPIC_COMMAND, _noop, qos, raw=True)
-        self.loop.add(self.sub_cmd, self.on_command)
-        self.loop.add(
-            node.create_subscription(Bool, TOPIC_ESTOP, _noop, latched_qos()), self.on_estop
+        self.sub_cmd = node.create_subscription(
+            JointState, node_topic(TOPIC_COMMAND), _noop, qos, raw=True
         )
+        self.loop.add(self.sub_cmd, self.on_command)
+        for qos_estop in estop_qos():
+            self.loop.add(
+                node.create_subscription(Bool, node_topic(TOPIC_ESTOP), _noop, qos_estop),
+                self.on_estop,
+            )
         #: lockstep flow control: recorder id -> the newest stamp it acknowledged [ns]
         self.recorder_acks: dict[int, int] = {}
         self.flow_control_given_up = False
         if self.mode == "sim" and int(self.cfg.get("ros.wait_for_recorders", 0)):
-            sub = node.create_subscription(Int64MultiArray, TOPIC_RECORDER_PROGRESS, _noop, 10)
+            sub = node.create_subscription(
+                Int64MultiArray, node_topic(TOPIC_RECORDER_PROGRESS), _noop, 10
+            )
             self.loop.add(sub, self.on_recorder_progress)
         node.create_service(Trigger, "~/arm", self.on_arm)
         node.create_service(Trigger, "~/disarm", self.on_disarm)
@@ -524,8 +532,8 @@ class ActuatorDriverNode:
         values.update(self.safety.counters)
         values["state"] = self.safety.state
         values["disarm_reason"] = self.safety.disarm_reason
-        elapsed = max(time.monotonic() - self.started_wall, 1e-9)
-        values["rate_hz"] = self.counters["ticks"] / elapsed
+        elapsed = time.monotonic() - (self.first_tick_wall or time.monotonic())
+        values["rate_hz"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
         values.update({f"period_{k}_us": v for k, v in self.jitter.summary_us().items()})
         values.update(self.health())
         return values

@@ -117,6 +117,8 @@ class Executive:
         self.epoch_hook: Callable[[int], None] | None = None
         self.u_held = 0.0
         self.armed_before = False
+        #: whether the driver's power stage is on (``enable``/``disable`` on every change)
+        self.powered = False
         #: figures read by the non-real-time side (plain ints/floats: no lock needed)
         self.counters = {
             "ticks": 0,
@@ -208,6 +210,12 @@ class Executive:
             self.counters["faulted_ticks"] += 1
         self.dsafety.command(u_cmd, now_ns)
         u = self.dsafety.output(now_ns, check_age=False)
+        if self.pump_follows != self.powered:  # armed, disarmed, e-stop, watchdog: the stage
+            self.powered = self.pump_follows  # follows, as the topic shell's sync_power does
+            if self.powered:
+                drv.enable()
+            else:
+                drv.disable()
         row[_I["tick"]], row[_I["ran"]] = k, 1.0
         row[_I["u_cmd"]], row[_I["u_applied"]] = u_cmd, u
         row[_I["state"]] = DRIVER_STATES.index(self.dsafety.state)

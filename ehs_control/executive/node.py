@@ -40,7 +40,7 @@ import numpy as np
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import Controller
 from ehs_control.core.params import sections_to_text
-from ehs_control.core.reference import TickSampler, spec_from_text
+from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
 from ehs_control.driver.interface import driver_class
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
@@ -51,9 +51,11 @@ from ehs_control.ros.contract import (
     TOPIC_ESTOP,
     TOPIC_REFERENCE_SPEC,
     TOPIC_SIM_CONFIG,
+    estop_qos,
     latched_qos,
+    node_topic,
 )
-from ehs_control.ros.diagnostics import diagnostic_array
+from ehs_control.ros.diagnostics import Throttle, diagnostic_array
 from ehs_control.ros.loop import WaitLoop
 
 __all__ = ["InProcessNode", "apply_realtime"]
@@ -110,32 +112,42 @@ class InProcessNode:
         self.rt_report: dict[str, str] = {}
         self.spec = None
         self.spec_text = ""
+        self.reference_lock = SourceLock()
+        self.spec_note = Throttle()
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.loop.add(
-            node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos()),
+            node.create_subscription(
+                String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
+            ),
             self.on_spec,
         )
-        self.loop.add(
-            node.create_subscription(Bool, TOPIC_ESTOP, _noop, latched_qos()), self.on_estop
-        )
+        for qos_estop in estop_qos():
+            self.loop.add(
+                node.create_subscription(Bool, node_topic(TOPIC_ESTOP), _noop, qos_estop),
+                self.on_estop,
+            )
         self.estop = False
         for name, what in (("arm", "arm"), ("disarm", "disarm"), ("reset", "reset")):
             node.create_service(Trigger, f"~/{name}", self._service(what))
-        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
-        self.pub_armed = node.create_publisher(Bool, TOPIC_DRIVER_ARMED, latched_qos())
+        self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
+        self.pub_armed = node.create_publisher(Bool, node_topic(TOPIC_DRIVER_ARMED), latched_qos())
         self.pub_armed.publish(Bool(data=False))
         self._Bool = Bool
         self.armed_said = False
         self.controller_text = sections_to_text({"controller": cfg})
-        self.pub_config = node.create_publisher(String, TOPIC_CONTROLLER_CONFIG, latched_qos())
+        self.pub_config = node.create_publisher(
+            String, node_topic(TOPIC_CONTROLLER_CONFIG), latched_qos()
+        )
         self.pub_config.publish(String(data=self.controller_text))
         driver_sections = {cls.section: sections[cls.section]}
         driver_sections.update({s: sections[s] for s in cls.extra_sections})
         self.sim_text = sections_to_text(driver_sections)
         self.simulated = cls.simulator
         if self.simulated:  # a simulator: its settings describe the run too
-            self.pub_sim = node.create_publisher(String, TOPIC_SIM_CONFIG, latched_qos())
+            self.pub_sim = node.create_publisher(
+                String, node_topic(TOPIC_SIM_CONFIG), latched_qos()
+            )
             self.pub_sim.publish(String(data=self.sim_text))
         self.stream_proc: Any = None
         self.stream_conn: Any = None
@@ -151,15 +163,21 @@ class InProcessNode:
     def on_spec(self, msg: Any) -> None:
         if msg.data == self.spec_text:
             return
-        if self.spec is not None:
-            self.log.warning("a new reference spec while running: ignored (restart the node)")
-            return
         try:
-            self.spec = spec_from_text(msg.data)
+            spec = spec_from_text(msg.data)
         except EhsError as err:
             self.log.error(f"rejected reference spec: {err}")
             return
-        self.spec_text = msg.data
+        if not self.reference_lock.accept(spec.source) or self.spec is not None:
+            if self.spec_note():
+                why = (
+                    f"from a second publisher (source {spec.source or '(none)'})"
+                    if spec.source != self.reference_lock.source
+                    else "while running (restart the node to follow another)"
+                )
+                self.log.warning(f"ignored a reference spec {why}")
+            return
+        self.spec, self.spec_text = spec, msg.data
 
     def on_estop(self, msg: Any) -> None:
         self.estop = bool(msg.data)
@@ -264,6 +282,7 @@ class InProcessNode:
             controller_text=self.controller_text,
             sim_text=self.sim_text if self.simulated else "",
             avoid_cpu=int(cfg["executive.cpu"]),
+            namespace=self.node.get_namespace(),
         )
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no rclpy state copied
         self.stream_conn, child = ctx.Pipe()

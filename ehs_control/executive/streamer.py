@@ -62,6 +62,7 @@ class StreamPlan:
     controller_text: str
     sim_text: str  # '' = hardware (no /ehs/sim/config, no truth)
     avoid_cpu: int = -1  # the loop's CPU (executive.cpu): the streamer runs on the others
+    namespace: str = "/"  # the controller node's: topics and log channels live there
 
 
 def _columns(fields: tuple[str, ...]) -> dict[str, Any]:
@@ -87,18 +88,23 @@ class _Publisher:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        from ehs_control.ros.contract import stream_qos
+        from ehs_control.ros.contract import node_topic, stream_qos
 
         rclpy.init(args=None)
         self.rclpy = rclpy
-        self.node = rclpy.create_node("ehs_streamer", start_parameter_services=False)
+        self.node = rclpy.create_node(
+            "ehs_streamer", namespace=plan.namespace, start_parameter_services=False
+        )
         qos = stream_qos()
-        pub = self.node.create_publisher
-        self.angle = pub(JointState, TOPIC_ANGLE, qos)
-        self.command = pub(JointState, TOPIC_COMMAND, qos)
-        self.state = pub(Float64MultiArray, TOPIC_CONTROLLER_STATE, qos)
-        self.driver = pub(Float64MultiArray, TOPIC_DRIVER_STATE, qos)
-        self.truth = pub(Float64MultiArray, TOPIC_TRUTH, qos) if plan.sim_text else None
+
+        def pub(kind: Any, topic: str) -> Any:
+            return self.node.create_publisher(kind, node_topic(topic), qos)
+
+        self.angle = pub(JointState, TOPIC_ANGLE)
+        self.command = pub(JointState, TOPIC_COMMAND)
+        self.state = pub(Float64MultiArray, TOPIC_CONTROLLER_STATE)
+        self.driver = pub(Float64MultiArray, TOPIC_DRIVER_STATE)
+        self.truth = pub(Float64MultiArray, TOPIC_TRUTH) if plan.sim_text else None
         self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position", plan.frame_id)
         self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort", plan.frame_id)
         self.state_enc = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
@@ -157,7 +163,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     i = cols["i"]
     writer = ticks = None
     if plan.mcap:
-        writer = BagWriter(Path(plan.mcap))
+        writer = BagWriter(Path(plan.mcap), namespace=plan.namespace)
         writer.add_metadata("ehs_run", {"source": plan.source, "clock": plan.mode})
         for topic, (type_name, kind) in TOPICS.items():
             writer.add_topic(topic, type_name, QosYaml.for_kind(kind))

@@ -41,7 +41,7 @@ import numpy as np
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
-from ehs_control.core.reference import TickSampler, spec_from_text
+from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
 from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
@@ -58,6 +58,7 @@ from ehs_control.ros.contract import (
     TOPIC_TRUTH,
     TRUTH_FIELDS,
     latched_qos,
+    node_topic,
     period_ns,
     stream_qos,
 )
@@ -97,28 +98,36 @@ class ControllerNode:
 
         qos = stream_qos()
         out = stream_qos(lockstep=self.mode == "sim")  # reliable in lockstep, for the recorders
-        self.pub_cmd = node.create_publisher(JointState, TOPIC_COMMAND, out)
-        self.pub_state = node.create_publisher(Float64MultiArray, TOPIC_CONTROLLER_STATE, out)
-        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.pub_cmd = node.create_publisher(JointState, node_topic(TOPIC_COMMAND), out)
+        self.pub_state = node.create_publisher(
+            Float64MultiArray, node_topic(TOPIC_CONTROLLER_STATE), out
+        )
+        self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
         # the settings in force, latched: a log of the run says which law and gains ran
-        self.pub_config = node.create_publisher(String, TOPIC_CONTROLLER_CONFIG, latched_qos())
+        self.pub_config = node.create_publisher(
+            String, node_topic(TOPIC_CONTROLLER_CONFIG), latched_qos()
+        )
         self.pub_config.publish(String(data=sections_to_text({NODE_NAME: self.cfg})))
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.loop.add(
-            node.create_subscription(JointState, TOPIC_ANGLE, _noop, qos, raw=True),
+            node.create_subscription(JointState, node_topic(TOPIC_ANGLE), _noop, qos, raw=True),
             self.on_angle,
         )
-        self.sub_spec = node.create_subscription(String, TOPIC_REFERENCE_SPEC, _noop, latched_qos())
+        self.sub_spec = node.create_subscription(
+            String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
+        )
         self.loop.add(self.sub_spec, self.on_spec)
         self.ticks_at_disarm: int | None = None  # law ticks when the driver said "disarmed"
         self.loop.add(
-            node.create_subscription(Bool, TOPIC_DRIVER_ARMED, _noop, latched_qos()),
+            node.create_subscription(Bool, node_topic(TOPIC_DRIVER_ARMED), _noop, latched_qos()),
             self.on_driver_armed,
         )
         if self.needs_truth:
             self.loop.add(
-                node.create_subscription(Float64MultiArray, TOPIC_TRUTH, _noop, qos, raw=True),
+                node.create_subscription(
+                    Float64MultiArray, node_topic(TOPIC_TRUTH), _noop, qos, raw=True
+                ),
                 self.on_truth,
             )
         self.state_encoder = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
@@ -137,6 +146,7 @@ class ControllerNode:
             self.record.spool_to(self.cfg["ros.record"], spool_meta)
         self.counters = {
             "ticks": 0,
+            "foreign_references": 0,
             "duplicates_answered": 0,
             "stale_samples": 0,
             "tick_gaps": 0,
@@ -177,10 +187,13 @@ class ControllerNode:
         self.source: str | None = None
         self.source_seen = 0.0  # monotonic time of its newest sample
         self.foreign_note = Throttle()
+        self.reference_lock = SourceLock()
+        self.foreign_reference_note = Throttle()
         self.work = TimingStats()
         self.jitter = TimingStats()
         self.age = TimingStats()
-        self.started_wall = time.monotonic()
+        #: monotonic time of the first tick: rates count from it, not from the node's start
+        self.first_tick_wall: float | None = None
         self.epoch_ns = 0  # wall mode: system time of tick 0 (set when the loop starts)
         self.log.info(
             f"law {self.law_name}, {1 / self.period:.0f} Hz, clock mode {self.mode}; "
@@ -189,14 +202,24 @@ class ControllerNode:
 
     # -- inputs ---------------------------------------------------------------------------
     def on_spec(self, msg: Any) -> None:
-        self.spec_seen = time.monotonic()
         if msg.data == self.spec_text:
+            self.spec_seen = time.monotonic()
             return  # the trajectory node's heartbeat
         try:
             spec = spec_from_text(msg.data)
         except EhsError as err:
             self.log.error(f"rejected reference spec: {err}")
             return
+        if not self.reference_lock.accept(spec.source):
+            self.counters["foreign_references"] = self.reference_lock.refused
+            if self.foreign_reference_note():
+                self.log.error(
+                    f"refused {self.reference_lock.refused} reference spec(s) from a second "
+                    f"publisher (source {spec.source or '(none)'}; following "
+                    f"{self.reference_lock.source or '(none)'}); ~/reset follows the next one"
+                )
+            return  # not a heartbeat either: a second publisher cannot keep a dead one alive
+        self.spec_seen = time.monotonic()
         epoch = 0 if self.mode == "sim" else self.epoch_ns
         sampler = TickSampler(spec.trajectory, self.period, (spec.start_ns - epoch) / 1e9)
         if self.controller is None:
@@ -360,6 +383,8 @@ class ControllerNode:
         self.pub_cmd.publish(cmd)
         self.last_command, self.last_tick = cmd, k
         self.counters["ticks"] += 1
+        if self.first_tick_wall is None:
+            self.first_tick_wall = time.monotonic()
         row = self.record.next_row()
         row[0], row[1] = k, stamp
         row[2:6] = ref
@@ -506,6 +531,8 @@ class ControllerNode:
             self.controller.reset()
         self.last_tick, self.last_command = -1, b""
         self.source = None  # follow the next sample's actuator side
+        self.reference_lock.release()  # and the next reference's publisher
+        self.spec_text = ""
         self.counters["resets"] += 1
         response.success = True
         response.message = "no fault" if fault is None else f"cleared {fault.code}: {fault.message}"
@@ -523,7 +550,7 @@ class ControllerNode:
         out: dict[str, Any] = dict(self.counters)
         out["invalid_samples"] = self.safety.guard.invalid_total
         out["fault"] = self.safety.latch.fault.code if self.safety.latch else ""
-        elapsed = time.monotonic() - self.started_wall
+        elapsed = time.monotonic() - (self.first_tick_wall or time.monotonic())
         out["rate_hz"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
         for name, stats in (("period", self.jitter), ("work", self.work), ("age", self.age)):
             for key, value in stats.summary_us().items():

@@ -14,6 +14,7 @@ seconds after it is published.
 
 from __future__ import annotations
 
+import secrets
 import sys
 import time
 from collections.abc import Sequence
@@ -24,6 +25,7 @@ from ehs_control.ros.contract import (
     TOPIC_REFERENCE_PREVIEW,
     TOPIC_REFERENCE_SPEC,
     latched_qos,
+    node_topic,
 )
 from ehs_control.ros.loop import WaitLoop, run_node
 from ehs_control.ros.messages import reference_preview
@@ -51,11 +53,13 @@ class TrajectoryNode:
             start_ns = self.cfg["ros.start_ns"] or time.time_ns() + round(
                 self.cfg["ros.start_delay"] * 1e9
             )
-        text = spec_to_text(self.cfg, start_ns)
+        text = spec_to_text(self.cfg, start_ns, source=f"trajectory-{secrets.token_hex(6)}")
         self.spec = spec_from_text(text)  # validates (and builds) exactly what is sent
         qos = latched_qos()
-        self.pub_spec = node.create_publisher(String, TOPIC_REFERENCE_SPEC, qos)
-        self.pub_preview = node.create_publisher(JointTrajectory, TOPIC_REFERENCE_PREVIEW, qos)
+        self.pub_spec = node.create_publisher(String, node_topic(TOPIC_REFERENCE_SPEC), qos)
+        self.pub_preview = node.create_publisher(
+            JointTrajectory, node_topic(TOPIC_REFERENCE_PREVIEW), qos
+        )
         self.spec_msg = String(data=text)
         self.pub_spec.publish(self.spec_msg)
         self.pub_preview.publish(

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from ehs_control.core.errors import EhsError
+from ehs_control.ros.contract import TOPICS, namespaced
 
 __all__ = ["BagWriter", "QosYaml", "message_definition", "partial_path"]
 
@@ -141,11 +142,18 @@ class BagWriter:
     """
 
     def __init__(
-        self, path: str | Path, chunk_size: int = 1 << 20, *, atomic: bool = False
+        self,
+        path: str | Path,
+        chunk_size: int = 1 << 20,
+        *,
+        atomic: bool = False,
+        namespace: str = "/",
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
+        #: the stack's namespace: a contract topic's channel is its name there (``/ehs1/ehs/angle``)
+        self.namespace = namespace
         self.atomic = atomic
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._target = partial_path(self.path) if atomic else self.path
@@ -160,6 +168,11 @@ class BagWriter:
         self._t0: int | None = None
         self._t1 = 0
 
+    def channel_name(self, topic: str) -> str:
+        """The channel (topic) name ``topic`` is written under: a contract topic in the stack's
+        namespace, any other name as it is."""
+        return namespaced(topic, self.namespace) if topic in TOPICS else topic
+
     def add_topic(self, topic: str, type_name: str, qos: QosYaml) -> None:
         """Register ``topic`` of ``pkg/msg/Type`` before writing to it."""
         if type_name not in self._schemas:
@@ -167,7 +180,7 @@ class BagWriter:
                 name=type_name, encoding="ros2msg", data=message_definition(type_name).encode()
             )
         self._channels[topic] = self._writer.register_channel(
-            topic=topic,
+            topic=self.channel_name(topic),
             message_encoding="cdr",
             schema_id=self._schemas[type_name],
             metadata={"offered_qos_profiles": qos.text()},
@@ -255,7 +268,7 @@ class BagWriter:
             "topics_with_message_count": [
                 {
                     "topic_metadata": {
-                        "name": topic,
+                        "name": self.channel_name(topic),
                         "type": type_name,
                         "serialization_format": "cdr",
                         "offered_qos_profiles": qos,

@@ -27,6 +27,11 @@ topic                     type                             content
 /ehs/recorder/progress    std_msgs/msg/Int64MultiArray     [recorder id, newest per-tick stamp
                                                            taken, ns]: lockstep flow control
 ========================  ===============================  ========================================
+
+The names above are those of a stack in the root namespace (what logs show). Nodes use them
+relative to their namespace (:func:`node_topic`), so ``--ros-args -r __ns:=/ehs1`` moves the
+whole contract to ``/ehs1/ehs/angle``, ``/ehs1/clock`` and so on, and two stacks run side by
+side on one domain; only ``/diagnostics`` stays global, as ROS's diagnostic aggregator expects.
 """
 
 from __future__ import annotations
@@ -78,6 +83,54 @@ TOPICS: dict[str, tuple[str, str]] = {
     TOPIC_DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
     TOPIC_CLOCK: ("rosgraph_msgs/msg/Clock", "reliable"),
 }
+
+#: Topics that keep their absolute name in any namespace.
+GLOBAL_TOPICS = frozenset({TOPIC_DIAGNOSTICS})
+
+
+def node_topic(topic: str) -> str:
+    """The name a node gives ``topic`` of the contract: relative (it resolves in the node's
+    namespace), except :data:`GLOBAL_TOPICS`."""
+    return topic if topic in GLOBAL_TOPICS else topic.lstrip("/")
+
+
+def namespaced(topic: str, namespace: str = "/") -> str:
+    """The absolute name of contract ``topic`` in ``namespace`` (``/ehs1``): what a node in
+    that namespace publishes on, and the channel name a log of that stack uses."""
+    if topic in GLOBAL_TOPICS:
+        return topic
+    ns = "/" + namespace.strip("/")
+    return (ns.rstrip("/") + "/" + topic.lstrip("/")) if ns != "/" else "/" + topic.lstrip("/")
+
+
+def canonical(name: str) -> tuple[str, str]:
+    """``(contract topic, namespace)`` of an absolute topic name: ``/ehs1/ehs/angle`` ->
+    ``("/ehs/angle", "/ehs1")``; a name outside the contract comes back as it is, with ``/``."""
+    for topic in TOPICS:
+        if name == topic:
+            return topic, "/"
+        if topic not in GLOBAL_TOPICS and name.endswith(topic):
+            namespace = name[: -len(topic)]
+            if namespace.startswith("/"):
+                return topic, namespace
+    return name, "/"
+
+
+def namespace_of(value: str) -> str:
+    """A namespace as given on a command line (``ehs1``, ``/ehs1/``) -> ``/ehs1`` (``/``: none);
+    ``ConfigError`` unless it is a valid ROS name."""
+    ns = "/" + value.strip().strip("/")
+    parts = [p for p in ns.split("/") if p]
+    for part in parts:
+        if not (part[0].isalpha() or part[0] == "_") or not all(
+            c.isalnum() or c == "_" for c in part
+        ):
+            raise ConfigError(
+                f"namespace {value!r}: each part must start with a letter or '_' and hold only "
+                "letters, digits and '_'"
+            )
+    return ns if parts else "/"
+
 
 JOINT_NAME = "ehs_joint"
 PUMP_NAME = "ehs_pump"
@@ -170,3 +223,20 @@ def latched_qos():  # noqa: ANN201
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )
+
+
+def estop_qos():  # noqa: ANN201
+    """The e-stop's two readers: transient local (a latched e-stop from a transient-local
+    publisher reaches a node that starts later) and volatile (``ros2 topic pub /ehs/estop
+    std_msgs/msg/Bool "{data: true}"`` offers volatile durability, which a transient-local reader
+    does not match: an operator's first e-stop must work with the tool's defaults). Both
+    reliable; a transient-local publisher reaches both, which is harmless (idempotent)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    volatile = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=10,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+    return (latched_qos(), volatile)

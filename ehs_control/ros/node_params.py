@@ -17,7 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import ConfigError
-from ehs_control.core.params import SCHEMA, Param, validate_value, yaml_load
+from ehs_control.core.params import (
+    SCHEMA,
+    Param,
+    section_of_node_key,
+    validate_value,
+    yaml_load,
+)
 
 __all__ = ["declare_sections", "on_change", "params_files_in", "usage_text"]
 
@@ -49,7 +55,8 @@ def _section_from_files(section: str, files: Sequence[Path]) -> dict[str, Any]:
         except OSError as err:
             raise ConfigError(f"cannot read parameter file {path}: {err.strerror}") from err
         for node, body in doc.items() if isinstance(doc, dict) else ():
-            if str(node).lstrip("/") not in (section, "**") or not isinstance(body, dict):
+            owner = section_of_node_key(node)
+            if owner not in (section, "**") or not isinstance(body, dict):
                 continue
             stack = [("", body.get("ros__parameters") or {})]
             while stack:
@@ -57,21 +64,64 @@ def _section_from_files(section: str, files: Sequence[Path]) -> dict[str, Any]:
                 for key, value in tree.items():
                     if isinstance(value, dict):
                         stack.append((f"{prefix}{key}.", value))
-                    elif str(node).lstrip("/") == section or f"{prefix}{key}" in SCHEMA[section]:
+                    elif owner == section or f"{prefix}{key}" in SCHEMA[section]:
                         values[f"{prefix}{key}"] = value
     return values
 
 
+#: rcl_interfaces' integer ranges are 64-bit; an unbounded side is the type's end.
+_INT64_RANGE = (-(2**63), 2**63 - 1)
+
+
 def _descriptor(spec: Param, read_only: bool) -> Any:
-    from rcl_interfaces.msg import ParameterDescriptor
+    """rclpy's descriptor of ``spec``: typed (a parameter keeps its type), ranged where the
+    schema has a range (so ``ros2 param describe`` and rqt show it), read-only unless writable.
+
+    rcl_interfaces ranges are closed: an open end of the schema's range (``(0, inf)``) is given
+    as its closed hull and the schema's own check, which runs on every change, refuses the end.
+    """
+    from rcl_interfaces.msg import (
+        FloatingPointRange,
+        IntegerRange,
+        ParameterDescriptor,
+        ParameterType,
+    )
 
     unit = f" [{spec.unit}]" if spec.unit else ""
-    return ParameterDescriptor(
+    types = {
+        "bool": ParameterType.PARAMETER_BOOL,
+        "int": ParameterType.PARAMETER_INTEGER,
+        "float": ParameterType.PARAMETER_DOUBLE,
+        "str": ParameterType.PARAMETER_STRING,
+        "float_list": ParameterType.PARAMETER_DOUBLE_ARRAY,
+    }
+    out = ParameterDescriptor(
+        name=spec.name,
+        type=types[spec.kind],
         description=f"{spec.description}{unit}",
         additional_constraints="" if spec.kind == "bool" else spec.range_text(),
         read_only=read_only,
-        dynamic_typing=True,
+        dynamic_typing=False,
     )
+    if spec.kind == "float":
+        low = -math.inf if spec.low is None else float(spec.low)
+        high = math.inf if spec.high is None else float(spec.high)
+        out.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    elif spec.kind == "int":
+        low = _INT64_RANGE[0] if spec.low is None else math.ceil(spec.low)
+        high = _INT64_RANGE[1] if spec.high is None else math.floor(spec.high)
+        out.integer_range = [IntegerRange(from_value=low, to_value=high, step=0)]
+    return out
+
+
+def _as_declared(section: str, name: str, spec: Param, value: Any) -> Any:
+    """``value`` validated by the schema and given the declared type, as a command line means
+    it: ``-p voltage_limit:=12`` is the number 12.0, ``-p inject.kind:=nan`` the word ``nan``."""
+    if spec.kind == "str" and isinstance(value, float) and math.isnan(value):
+        value = "nan"  # rcl reads the word as a double
+    if spec.kind == "float_list" and isinstance(value, (list, tuple)):
+        value = [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+    return validate_value(section, name, value)
 
 
 def declare_sections(
@@ -86,9 +136,13 @@ def declare_sections(
 
     Raises :class:`ConfigError` naming the first unknown, mistyped or out-of-range key. Every
     parameter is read-only while the node runs (changing one means restarting the node), except
-    those of ``own`` whose names start with a prefix in ``dynamic`` (see :func:`on_change`).
+    those of ``own`` whose names start with a prefix in ``dynamic`` and that the schema does not
+    mark ``read_only`` (see :func:`on_change`). Parameters are typed: a run-time change to
+    another type is refused, as rclpy does for any typed parameter.
     """
-    overrides = dict(getattr(node, "_parameter_overrides", {}))
+    from rclpy.parameter import Parameter
+
+    overrides = getattr(node, "_parameter_overrides", {})
     known = set(SCHEMA[own]) | {f"{s}.{n}" for s in extra for n in SCHEMA[s]}
     for key in overrides:
         if key not in known and not key.startswith(_RCLPY_OWN):
@@ -100,12 +154,13 @@ def declare_sections(
         for name, spec in SCHEMA[section].items():
             ros_name = prefix + name
             default = from_files.get(section, {}).get(name, spec.default)
-            writable = section == own and name.startswith(tuple(dynamic)) if dynamic else False
-            param = node.declare_parameter(ros_name, default, _descriptor(spec, not writable))
-            value = param.value
-            if isinstance(value, float) and math.isnan(value) and spec.kind == "str":
-                value = "nan"  # `-p inject.kind:=nan`: rcl reads the word as a double
-            out[section][name] = validate_value(section, name, value)
+            value = _as_declared(section, name, spec, default)
+            if ros_name in overrides:  # checked here, so the schema's message names the key
+                value = _as_declared(section, name, spec, overrides[ros_name].value)
+                overrides[ros_name] = Parameter(ros_name, value=value)
+            writable = section == own and name.startswith(tuple(dynamic)) and not spec.read_only
+            param = node.declare_parameter(ros_name, value, _descriptor(spec, not writable))
+            out[section][name] = _as_declared(section, name, spec, param.value)
     return out
 
 

@@ -44,6 +44,7 @@ class SimDriver(ActuatorDriver):
         c = self.cfg
         self.plant = Plant(c)
         Plant(c).step(0.0)  # load the compiled integrator before the first period
+        self.powered = False  # armed (enable) or not: what a run that went unstable was doing
         self.n_ticks = int(round(float(sections["run"]["duration"]) / self.plant.period)) + 1
         self.noise = NoiseSource(
             c["noise.enabled"],
@@ -70,9 +71,20 @@ class SimDriver(ActuatorDriver):
         try:
             self.plant.step(u)
         except FloatingPointError as err:
-            self.stopped_early = f"{err}: the loop is unstable"
+            self.stopped_early = (
+                f"{err}: the loop is unstable"
+                if self.powered
+                else f"{err}: the actuator left its range while not armed (0 V; the load and "
+                "the leakage moved it: arm it sooner, or start without a load)"
+            )
             return False
         return True
+
+    def enable(self) -> None:
+        self.powered = True
+
+    def disable(self) -> None:
+        self.powered = False
 
     def hold(self, k: int, stamp_ns: int, u: float) -> bool:
         """A missed period: the pump kept ``u``; the plant advances with it."""

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import EhsError
+from ehs_control.ros.contract import canonical
 
 __all__ = [
     "Damage",
@@ -117,6 +118,9 @@ class LogData:
     problems: list[str] = field(default_factory=list)
     #: the unreadable regions, in file order (each is also in ``problems``)
     damage: list[Damage] = field(default_factory=list)
+    #: the namespace of the stack that wrote it; its contract topics are keyed by their names
+    #: in the root namespace (``/ehs1/ehs/angle`` is read as ``/ehs/angle``)
+    namespace: str = "/"
 
     def count(self, topic: str) -> int:
         return len(self.messages.get(topic, ()))
@@ -242,10 +246,13 @@ class _Scan:
 
     def _channel(self, record: Any) -> None:
         data = self.data
-        self.channels[record.id] = record.topic
-        data.channel_metadata[record.topic] = dict(record.metadata)
-        data.types[record.topic] = self.schemas.get(record.schema_id, "")
-        data.messages.setdefault(record.topic, [])
+        topic, namespace = canonical(record.topic)  # a namespaced stack's log reads the same
+        if namespace != "/":
+            data.namespace = namespace
+        self.channels[record.id] = topic
+        data.channel_metadata[topic] = dict(record.metadata)
+        data.types[topic] = self.schemas.get(record.schema_id, "")
+        data.messages.setdefault(topic, [])
 
     def _definition(self, opcode: int, body: bytes) -> None:
         """A Schema or Channel record."""

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import EhsError
-from ehs_control.ros.contract import TOPIC_CLOCK
+from ehs_control.ros.contract import TOPIC_CLOCK, TOPICS, canonical, namespaced
 from ehs_sim.log.reader import LogData, iter_log, qos_of
 
 __all__ = ["ReplayStats", "replay"]
@@ -66,14 +66,31 @@ def _summary(path: str | Path, wanted: set[str] | None) -> tuple[list[tuple[str,
     data = LogData(Path(path))
     out = []
     for ch in summary.channels.values():
-        if wanted is not None and ch.topic not in wanted:
+        topic = canonical(ch.topic)[0]  # as the reader keys it
+        if wanted is not None and topic not in wanted:
             continue
         schema = summary.schemas.get(ch.schema_id)
-        data.channel_metadata[ch.topic] = dict(ch.metadata)
-        out.append((ch.topic, schema.name if schema else "", _qos(data, ch.topic)))
+        data.channel_metadata[topic] = dict(ch.metadata)
+        out.append((topic, schema.name if schema else "", _qos(data, topic)))
     st = summary.statistics
     span = (st.message_end_time - st.message_start_time) / 1e9 if st else 0.0
     return out, span
+
+
+def _recorded_namespace(path: str | Path) -> str:
+    """The namespace of the stack a log was recorded from (``/`` if none or unreadable)."""
+    from mcap.reader import make_reader
+
+    try:
+        with Path(path).open("rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # noqa: BLE001 - no summary: the root namespace
+        return "/"
+    for ch in summary.channels.values() if summary is not None else ():
+        namespace = canonical(ch.topic)[1]
+        if namespace != "/":
+            return namespace
+    return "/"
 
 
 def replay(
@@ -85,8 +102,13 @@ def replay(
     delay: float = 0.5,
     progress: Callable[[float, float], None] | None = None,
     should_stop: Callable[[], bool] = lambda: False,
+    namespace: str | None = None,
 ) -> ReplayStats:
     """Publish the log's messages (only ``topics`` if given; ``/clock`` always when present).
+
+    The stack's topics go out in ``namespace`` (None: the one they were recorded in), so a
+    log of ``/ehs1`` replays as ``/ehs1/ehs/angle`` or, with ``namespace="/"``, as
+    ``/ehs/angle``. ``topics`` are named as in the root namespace.
 
     ``rate`` scales the timing (2 = twice as fast); ``loop`` repeats until ``should_stop()``.
     Publishers are created from the file's summary first and given ``delay`` seconds to be
@@ -101,7 +123,7 @@ def replay(
 
     if not rate > 0:
         raise EhsError(f"--rate must be > 0, got {rate}")
-    wanted = None if topics is None else {*topics, TOPIC_CLOCK}
+    wanted = None if topics is None else {*(canonical(t)[0] for t in topics), TOPIC_CLOCK}
     low_timer_slack()
     stats = ReplayStats()
     rclpy.init(args=None)
@@ -110,9 +132,14 @@ def replay(
     started = time.monotonic()
     try:
         channels, span = _summary(path, wanted)
+        ns = namespace if namespace is not None else _recorded_namespace(path)
+
+        def name(topic: str) -> str:
+            return namespaced(topic, ns) if topic in TOPICS else topic
+
         for topic, type_name, qos in channels:
             try:
-                pubs[topic] = node.create_publisher(message_class(type_name), topic, qos)
+                pubs[topic] = node.create_publisher(message_class(type_name), name(topic), qos)
             except (ValueError, ImportError, AttributeError):
                 pass  # reported when its first message comes
         if pubs and delay > 0:  # let subscribers discover the publishers before the first message
@@ -133,7 +160,7 @@ def replay(
                         pubs[msg.topic] = pub = False
                     else:
                         pubs[msg.topic] = pub = node.create_publisher(
-                            cls, msg.topic, _qos(data, msg.topic)
+                            cls, name(msg.topic), _qos(data, msg.topic)
                         )
                 if pub is False:
                     continue

@@ -41,6 +41,7 @@ from ehs_control.ros.contract import (
     TOPIC_TRUTH,
     TRUTH_FIELDS,
     latched_qos,
+    node_topic,
 )
 from ehs_control.ros.loop import SubscriberGate, run_node
 from ehs_control.ros.node_params import usage_text
@@ -64,10 +65,12 @@ class PlantNode(ActuatorDriverNode):
         self.plant = self.driver.plant
         self.publish_truth = bool(c["ros.publish_truth"])
         self.clock_every = int(c["ros.clock_every"])
-        self.pub_truth = node.create_publisher(Float64MultiArray, TOPIC_TRUTH, self.stream_out)
-        self.pub_clock = node.create_publisher(Clock, TOPIC_CLOCK, 10)
+        self.pub_truth = node.create_publisher(
+            Float64MultiArray, node_topic(TOPIC_TRUTH), self.stream_out
+        )
+        self.pub_clock = node.create_publisher(Clock, node_topic(TOPIC_CLOCK), 10)
         # the simulation's settings, latched, so that a log of the run describes it fully
-        self.pub_config = node.create_publisher(String, TOPIC_SIM_CONFIG, latched_qos())
+        self.pub_config = node.create_publisher(String, node_topic(TOPIC_SIM_CONFIG), latched_qos())
         text = sections_to_text({NODE_NAME: c, "run": self.run_cfg})
         self.pub_config.publish(String(data=text))
         self.truth_encoder = wire.Float64ArrayEncoder(TRUTH_FIELDS)

@@ -48,8 +48,11 @@ from ehs_control.ros.contract import (
     TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_DIAGNOSTICS,
+    TOPIC_ESTOP,
     TOPIC_RECORDER_PROGRESS,
     TOPICS,
+    estop_qos,
+    node_topic,
     qos_for,
 )
 from ehs_control.ros.diagnostics import diagnostic_array
@@ -105,7 +108,9 @@ class RecorderNode:
         self.reliable = bool(cfg["reliable_streams"])
         self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
         self.flush_period = float(cfg["flush_period"])
-        self.writer = BagWriter(self.path, chunk_size=int(cfg["chunk_size"]))
+        self.writer = BagWriter(
+            self.path, chunk_size=int(cfg["chunk_size"]), namespace=node.get_namespace()
+        )
         self.writer.add_metadata("ehs_run", {"source": "recorder", "clock": self.mode})
         self.queue: deque[tuple[str, int, bytes, int]] = deque()
         self.received = dict.fromkeys(self.topics, 0)
@@ -120,13 +125,19 @@ class RecorderNode:
             self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind, self.reliable))
             depth = int(cfg["queue_depth"]) if kind == "stream" else 100
             qos = qos_for(kind, depth, lockstep=self.reliable)
-            sub = node.create_subscription(message_class(type_name), topic, _noop, qos, raw=True)
+            if topic == TOPIC_ESTOP:  # the volatile reader matches every e-stop publisher
+                qos = estop_qos()[1]
+            sub = node.create_subscription(
+                message_class(type_name), node_topic(topic), _noop, qos, raw=True
+            )
             self.loop.add(sub, self._handler(topic, type_name), with_info=True)
-        self.pub_diag = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
         # lockstep flow control: the newest stamp taken per acknowledged stream [ns]
         self.newest_ns: dict[str, int] = {}
         self.acks_anything = any(t in _ACKED for t in self.topics)
-        self.pub_progress = node.create_publisher(Int64MultiArray, TOPIC_RECORDER_PROGRESS, 10)
+        self.pub_progress = node.create_publisher(
+            Int64MultiArray, node_topic(TOPIC_RECORDER_PROGRESS), 10
+        )
         self.progress = Int64MultiArray()  # data = [this recorder's pid, taken_ns]
         self._progress_sent, self._progress_ns = 0.0, -2
         self.stop_writing = threading.Event()

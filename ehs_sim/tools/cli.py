@@ -20,6 +20,7 @@ import numpy as np
 
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.params import LAW_NAMES, TRAJECTORY_KINDS, Config, load_config
+from ehs_control.ros.contract import TOPIC_ESTOP, namespace_of, namespaced
 
 __all__ = ["main"]
 
@@ -398,6 +399,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             delay=args.delay,
             progress=lambda done, total: bar(done, max(total, done)),
             should_stop=lambda: stop["now"],
+            namespace=args.namespace,
         )
     finally:
         bar.close()
@@ -416,7 +418,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_trigger(args: argparse.Namespace) -> int:
     from ehs_sim.tools.ops import call_trigger
 
-    ok, message = call_trigger(f"/{args.node.strip('/')}/{args.command}", timeout=args.timeout)
+    service = f"{args.node.strip('/')}/{args.command}"
+    ok, message = call_trigger(service, timeout=args.timeout, namespace=args.namespace)
     print(f"{args.command} {args.node}: {'ok' if ok else 'REFUSED'}: {message}")
     return 0 if ok else 1
 
@@ -424,9 +427,10 @@ def cmd_trigger(args: argparse.Namespace) -> int:
 def cmd_estop(args: argparse.Namespace) -> int:
     from ehs_sim.tools.ops import publish_estop
 
-    n, _ = publish_estop(not args.release, timeout=args.timeout)
+    n, _ = publish_estop(not args.release, timeout=args.timeout, namespace=args.namespace)
     what = "released" if args.release else "ENGAGED"
-    print(f"e-stop {what} on /ehs/estop ({n} subscriber(s) acknowledged)")
+    topic = namespaced(TOPIC_ESTOP, args.namespace)
+    print(f"e-stop {what} on {topic} ({n} subscriber(s) acknowledged)")
     return 0 if n else 1
 
 
@@ -503,6 +507,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             record=not args.no_record,
             state_every=args.state_every,
             driver=args.driver,
+            namespace=args.namespace,
         )
     finally:
         bar.close()
@@ -542,6 +547,17 @@ def cmd_config(args: argparse.Namespace) -> int:
     cfg = _config(args)
     sys.stdout.write(cfg.to_ros_yaml())
     return 0
+
+
+def _namespace(text: str) -> str:
+    try:
+        return namespace_of(text)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _add_namespace_arg(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--namespace", type=_namespace, default="/", metavar="NS", help=what)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -591,6 +607,8 @@ def build_parser() -> argparse.ArgumentParser:
         "plugin (sim) = that driver inside the controller's process: one real-time loop, every "
         "tick recorded to run.mcap from its ring (no recorder node)",
     )
+    _add_namespace_arg(p, "run every node in this namespace (-r __ns:=/NS): topics, services "
+                       "and the log's channel names move there")  # fmt: skip
     p.add_argument("--no-record", action="store_true", help="do not run the recorder (no run.mcap)")
     p.add_argument(
         "--state-every",
@@ -648,6 +666,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="wait this long after creating the publishers, for discovery (default 0.5)",
     )
+    p.add_argument(
+        "--namespace",
+        type=_namespace,
+        default=None,
+        metavar="NS",
+        help="publish the stack's topics in this namespace (default: the one they were "
+        "recorded in; / = the root)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=cmd_replay)
 
@@ -659,6 +685,7 @@ def build_parser() -> argparse.ArgumentParser:
         text = f"Call the std_srvs/Trigger service /NODE/{name}; exit 1 if it refuses."
         p = sub.add_parser(name, help=what, description=text)
         p.add_argument("--node", default=node, help=f"node name (default {node})")
+        _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
         p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait (default 10)")
         p.set_defaults(func=cmd_trigger, command=name)
 
@@ -669,6 +696,7 @@ def build_parser() -> argparse.ArgumentParser:
         "0 V and disarms at once, and refuses to arm until released. Exit 1 if nobody listened.",
     )
     p.add_argument("--release", action="store_true", help="release instead (then re-arm)")
+    _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_estop)
 

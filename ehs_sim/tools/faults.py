@@ -28,7 +28,7 @@ import numpy as np
 
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import defaults, load_config
-from ehs_control.ros.contract import DRIVER_STATES
+from ehs_control.ros.contract import DRIVER_STATES, node_topic
 from ehs_control.ros.record import load_record
 from ehs_sim.tools import faults_in_process as fip
 from ehs_sim.tools.ops import LEAN_NODE, Operator
@@ -53,6 +53,9 @@ class Outcome:
     #: machine), so a missed timing or liveness expectation says nothing about the stack;
     #: never set when anything unsafe reached the pump
     inconclusive: bool = False
+    #: the failure is what the case measures (a stalled loop), which also makes the plant
+    #: catch up: never turned inconclusive by the overload rule
+    decisive: bool = False
 
 
 #: Wall-clock cases: a run in which the plant caught up more than this share of its ticks
@@ -63,7 +66,7 @@ OVERLOADED_SHARE = 0.5
 def _overloaded(run: FaultRun, outcome: Outcome) -> Outcome:
     """Mark a failed wall-clock outcome inconclusive when the plant could not keep its period
     and nothing unsafe reached the pump (the safety checks still fail a case on any machine)."""
-    if outcome.passed or run.case.mode != "wall":
+    if outcome.passed or outcome.decisive or run.case.mode != "wall":
         return outcome
     try:
         p, meta = load_record(run.out / "plant.npz")
@@ -407,7 +410,7 @@ def act_second_publisher(run: FaultRun) -> None:
     node = rclpy.create_node("intruder", context=context, **LEAN_NODE)
     try:
         run.mark("intruder")
-        pub = node.create_publisher(JointState, TOPIC_COMMAND, stream_qos())
+        pub = node.create_publisher(JointState, node_topic(TOPIC_COMMAND), stream_qos())
         run.wait_log("plant", "-> blocked", 10.0)
         ok, message = run.arm(timeout=10)
         run.notes.append(
@@ -566,6 +569,41 @@ def act_command_impostor(run: FaultRun) -> None:
     _impostor(run, "/ehs/pump_voltage", lambda: codec.encode(time.time_ns(), 500.0), 2000.0, 1000)
 
 
+def act_reference_impostor(run: FaultRun) -> None:
+    """A second trajectory node with another reference (smaller amplitude, later start), left
+    running: the outside report saw the controller switch references 20 times a second."""
+    _after_start(run)
+    run.mark("impostor")
+    start = time.time_ns() + 300_000_000
+    run.start(
+        "trajectory_b",
+        "ehs_control",
+        "trajectory",
+        ("-p", "sine.amplitude:=0.05", "-p", f"ros.start_ns:={start}"),
+        log_name="trajectory_b",
+    )
+    run.wait_log("trajectory_b", "starts at", 30.0)
+    time.sleep(1.5)
+
+
+def check_reference_kept(run: FaultRun) -> Outcome:
+    """The controller follows the reference it started with: the second one is refused from
+    its first spec, counted, and its heartbeats do not switch anything."""
+    p, c = run.plant(), run.controller()
+    refused = int(_counters(run, "controller").get("foreign_references", 0))
+    log = (run.out / "logs" / "controller.log").read_text()
+    switches = log.count("]: reference: ") - 1
+    bad = unsafe(p)
+    if refused == 0:
+        bad.append("the second reference was not refused")
+    if switches:
+        bad.append(f"the controller switched references {switches} time(s)")
+    if np.any(c["faulted"] != 0):
+        bad.append("the controller faulted")
+    detail = "; ".join(bad) or f"{refused} specs of the second publisher refused, no switch"
+    return Outcome(f"{refused} refused, kept", not bad, detail)
+
+
 def _counters(run: FaultRun, node: str) -> dict[str, Any]:
     return load_record(run.out / f"{node}.npz")[1].get("counters", {})
 
@@ -622,6 +660,7 @@ def check_controller_killed_wall(run: FaultRun) -> Outcome:
     run.notes.append(f"largest driver loop gap after the kill {_ms(worst)}")
     out = _verdict(reaction, CMD_TIMEOUT + 0.1, p, extra)
     out.detail += f"; largest loop gap after the kill {_ms(worst)}"
+    out.decisive = worst > LOOP_STALL_BOUND_S
     return out
 
 
@@ -911,6 +950,15 @@ CASES: tuple[FaultCase, ...] = (
         check=check_command_refused,
     ),
     FaultCase(
+        "second /ehs/reference/spec publisher (another trajectory node)",
+        "wall",
+        "refused from its first spec (another source token), counted; no switch, no fault",
+        ("controller.law=pid",),
+        duration=4.0,
+        action=act_reference_impostor,
+        check=check_reference_kept,
+    ),
+    FaultCase(
         "controller killed (SIGKILL)",
         "wall",
         f"0 V after safety.command_timeout ({_ms(CMD_TIMEOUT)}); the driver's loop never "
@@ -919,8 +967,6 @@ CASES: tuple[FaultCase, ...] = (
         duration=4.0,
         action=act_kill_controller_wall,
         check=check_controller_killed_wall,
-        known_issue="the driver's loop froze 3,003 ms after a controller SIGKILL in 1 of 11 "
-        "runs here under a CPU hog (cause open: README, Fault injection)",
     ),
     FaultCase(
         "recording on, 5 s",

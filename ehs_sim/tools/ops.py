@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ehs_control.core.errors import EhsError
-from ehs_control.ros.contract import TOPIC_ESTOP, latched_qos
+from ehs_control.ros.contract import TOPIC_ESTOP, latched_qos, node_topic
 
 __all__ = ["LEAN_NODE", "Operator", "call_trigger", "publish_estop"]
 
@@ -32,7 +32,7 @@ class Operator:
     during a run creates one Operator before the run and reuses it. Close it when done.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, namespace: str = "/") -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
@@ -42,7 +42,10 @@ class Operator:
         os.environ.update(ament_env())  # loopback, the stack's DDS profile (before rclpy.init)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(f"ehs_ops_{os.getpid()}", context=self.context, **LEAN_NODE)
+        #: relative service and topic names (``plant/arm``) resolve in this namespace
+        self.node = rclpy.create_node(
+            f"ehs_ops_{os.getpid()}", namespace=namespace, context=self.context, **LEAN_NODE
+        )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.estop_pub: Any = None
@@ -87,7 +90,9 @@ class Operator:
         from std_msgs.msg import Bool
 
         if self.estop_pub is None:
-            self.estop_pub = self.node.create_publisher(Bool, TOPIC_ESTOP, latched_qos())
+            self.estop_pub = self.node.create_publisher(
+                Bool, node_topic(TOPIC_ESTOP), latched_qos()
+            )
             deadline = time.monotonic() + min(timeout, 2.0)
             while self.estop_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
                 time.sleep(0.05)  # discovery
@@ -105,19 +110,23 @@ class Operator:
 
 
 def call_trigger(
-    service: str, timeout: float = 30.0, alive: Callable[[], str] | None = None
+    service: str,
+    timeout: float = 30.0,
+    alive: Callable[[], str] | None = None,
+    namespace: str = "/",
 ) -> tuple[bool, str]:
-    """One Trigger call from a fresh :class:`Operator` (see :meth:`Operator.trigger`)."""
-    op = Operator()
+    """One Trigger call from a fresh :class:`Operator` in ``namespace`` (see
+    :meth:`Operator.trigger`; a relative ``service`` resolves there)."""
+    op = Operator(namespace)
     try:
         return op.trigger(service, timeout, alive)
     finally:
         op.close()
 
 
-def publish_estop(engaged: bool, timeout: float = 10.0) -> tuple[int, int]:
-    """One e-stop publication from a fresh :class:`Operator`."""
-    op = Operator()
+def publish_estop(engaged: bool, timeout: float = 10.0, namespace: str = "/") -> tuple[int, int]:
+    """One e-stop publication from a fresh :class:`Operator` in ``namespace``."""
+    op = Operator(namespace)
     try:
         return op.estop(engaged, timeout)
     finally:

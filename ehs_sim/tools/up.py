@@ -109,6 +109,7 @@ def up(
     record: bool = True,
     state_every: int | None = None,
     driver: str = "topic",
+    namespace: str = "/",
 ) -> UpResult:
     """Run the node stack on ``config`` and write its outputs into ``out_dir``.
 
@@ -118,6 +119,10 @@ def up(
     trajectory node and the controller node with that driver in its process
     (:func:`up_in_process`).
 
+    ``namespace``: every node runs in it (``-r __ns:=``), so the whole topic contract, the
+    services and the log's channel names move there; two stacks in two namespaces share a
+    domain without a collision.
+
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
     """
@@ -126,14 +131,14 @@ def up(
     if driver != "topic":
         return up_in_process(
             config, out_dir, driver, mode=mode, env=env, timeout=timeout, progress=progress,
-            every=every, plots=plots,
+            every=every, plots=plots, namespace=namespace,
         )  # fmt: skip
     _fresh_logs(out_dir)
     duration = float(config["run"]["duration"])
     settings = node_settings(out_dir, mode, record, state_every)
     config = config.replace(settings)
     params = out_dir / "params.yaml"
-    params.write_text(config.to_ros_yaml())
+    params.write_text(config.to_ros_yaml(namespace=namespace))
     for stale in ("plant.npz", "controller.npz", "plant.progress", "run.mcap"):
         (out_dir / stale).unlink(missing_ok=True)
     env = ament_env(env)
@@ -145,7 +150,10 @@ def up(
     started = time.monotonic()
     with _Signals() as signals:
         try:
-            _run_stack(procs, params, out_dir, env, record, timeout, started, signals, progress)
+            _run_stack(
+                procs, params, out_dir, env, record, timeout, started, signals, progress,
+                namespace,
+            )  # fmt: skip
         finally:
             stop_nodes(procs)
     timed_out = signals.timed_out
@@ -166,18 +174,22 @@ def _run_stack(
     started: float,
     signals: _Signals,
     progress: Callable[[int, int], None] | None,
+    namespace: str = "/",
 ) -> None:
     """Start the nodes, arm the plant, follow it until it has run (or timeout / a signal)."""
     from ehs_sim.tools.ops import call_trigger
 
+    extra = namespace_args(namespace)
     for package, exe, name in NODES:
         if name == "recorder" and not record:
             continue
-        procs[name] = launch(package, exe, name, params, out_dir, env)
+        procs[name] = launch(package, exe, name, params, out_dir, env, extra)
     plant = procs["plant"]
     # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
     alive = _exited(procs, out_dir)
-    ok, message = call_trigger("/plant/arm", timeout=min(timeout, 120.0), alive=alive)
+    ok, message = call_trigger(
+        "plant/arm", timeout=min(timeout, 120.0), alive=alive, namespace=namespace
+    )
     if not ok:
         raise EhsError(f"the plant refused to arm: {message}")
     while plant.poll() is None:
@@ -279,6 +291,11 @@ def node_settings(
                 "recorder.reliable_streams": True,
             }
     return settings
+
+
+def namespace_args(namespace: str) -> tuple[str, ...]:
+    """The node arguments that put a node into ``namespace`` (none for the root)."""
+    return () if namespace in ("", "/") else ("-r", f"__ns:={namespace}")
 
 
 def launch(
@@ -430,6 +447,7 @@ def up_in_process(
     progress: Callable[[int, int], None] | None = None,
     every: int = 10,
     plots: bool = True,
+    namespace: str = "/",
 ) -> UpResult:
     """``ehs up --driver NAME``: the trajectory node and the controller node hosting the
     driver plugin ``NAME`` (one real-time loop, :mod:`ehs_control.executive`). The controller
@@ -455,7 +473,7 @@ def up_in_process(
         settings["trajectory.ros.start_ns"] = (time.time_ns() // 10**9 + 3) * 10**9
     config = config.replace(settings)
     params = out_dir / "params.yaml"
-    params.write_text(config.to_ros_yaml())
+    params.write_text(config.to_ros_yaml(namespace=namespace))
     env = ament_env(env)
     env["PYTHONUNBUFFERED"] = "1"
     duration = float(config["run"]["duration"])
@@ -466,13 +484,17 @@ def up_in_process(
     with _Signals() as signals:
         try:
             for package, exe, name in NODES[1:3]:  # trajectory, controller
-                procs[name] = launch(package, exe, name, params, out_dir, env)
+                procs[name] = launch(
+                    package, exe, name, params, out_dir, env, namespace_args(namespace)
+                )
             ctl = procs["controller"]
             alive = _exited(procs, out_dir)
             wait = min(timeout, 120.0)
             deadline = time.monotonic() + wait
             while True:  # the loop exists once the reference has come: arm it then
-                ok, message = call_trigger("/controller/arm", timeout=wait, alive=alive)
+                ok, message = call_trigger(
+                    "controller/arm", timeout=wait, alive=alive, namespace=namespace
+                )
                 if ok or "not running yet" not in message or time.monotonic() > deadline:
                     break
                 time.sleep(0.1)

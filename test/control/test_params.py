@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import pytest
+import yaml
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import SCHEMA, defaults, load_config, parse_override
@@ -74,6 +75,36 @@ def test_invalid_file_names_file_and_key(tmp_path: Path) -> None:
         load_config([path])
 
 
+def test_a_key_given_twice_is_refused_with_its_lines(tmp_path: Path) -> None:
+    path = tmp_path / "twice.yaml"
+    path.write_text(
+        "plant:\n  ros__parameters:\n    ros:\n      clock_every: 10\n"
+        "    period: 1.0e-4\n    ros:\n      clock_every: 7\n"
+    )
+    with pytest.raises(ConfigError, match=r"twice\.yaml: .*line 6.*'ros' given twice.*line 3"):
+        load_config([path])
+
+
+def _mappings(node: yaml.Node):  # noqa: ANN202 - a generator of yaml nodes
+    if isinstance(node, yaml.MappingNode):
+        yield node
+        for key, value in node.value:
+            yield from _mappings(key)
+            yield from _mappings(value)
+    elif isinstance(node, yaml.SequenceNode):
+        for item in node.value:
+            yield from _mappings(item)
+
+
+def test_generated_files_have_each_key_once() -> None:
+    """Read with PyYAML's composer (not the project's loader): rcl merges repeated blocks and
+    PyYAML keeps the last, so a repeated key would make a node and ``ehs`` disagree."""
+    text = defaults().to_ros_yaml()
+    for mapping in _mappings(yaml.compose(text)):
+        keys = [key.value for key, _ in mapping.value]
+        assert len(keys) == len(set(keys)), sorted(k for k in keys if keys.count(k) > 1)
+
+
 def test_wildcard_section_applies_to_every_owner(tmp_path: Path) -> None:
     path = tmp_path / "w.yaml"
     path.write_text("/**:\n  ros__parameters:\n    period: 2.0e-4\n")
@@ -87,3 +118,15 @@ def test_every_parameter_has_a_description_and_a_valid_default() -> None:
             assert spec.description, f"{section}.{name}"
     defaults()  # validated on construction through load_config
     load_config([], [])
+
+
+def test_a_namespaced_parameter_file_reads_the_same(tmp_path: Path) -> None:
+    """rcl gives a node in /ehs1 only entries keyed /ehs1/<node> (or /**/<node>); the
+    project's reader maps them back to the sections."""
+    cfg = load_config([], ["controller.law=pid", "plant.noise.power=2e-13"])
+    path = tmp_path / "ns.yaml"
+    path.write_text(cfg.to_ros_yaml(namespace="ehs1"))
+    assert "/ehs1/plant:\n" in path.read_text() and "\nplant:" not in path.read_text()
+    assert load_config([path]).as_dict() == cfg.as_dict()
+    path.write_text("/**/controller:\n  ros__parameters:\n    law: eso-bsmc\n")
+    assert load_config([path])["controller"]["law"] == "eso-bsmc"

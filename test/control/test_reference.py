@@ -7,7 +7,7 @@ import pytest
 
 from ehs_control.core.errors import ConfigError, TrajectoryError
 from ehs_control.core.params import defaults
-from ehs_control.core.reference import TickSampler, spec_from_text, spec_to_text
+from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text, spec_to_text
 from ehs_control.core.trajectories import trajectory_from_config
 
 
@@ -46,3 +46,16 @@ def test_spec_round_trip_and_rejections() -> None:
     bad = spec_to_text(dict(section, **{"p2p.move_time": -1.0}), 0)
     with pytest.raises(ConfigError, match="p2p.move_time"):
         spec_from_text(bad)
+
+
+def test_a_spec_names_its_source_and_a_lock_follows_one() -> None:
+    section = dict(defaults()["trajectory"])
+    spec = spec_from_text(spec_to_text(section, 5, source="trajectory-a"))
+    assert (spec.source, spec.start_ns) == ("trajectory-a", 5)
+    assert spec_from_text(spec_to_text(section, 5)).source == ""  # written by hand
+    lock = SourceLock()
+    assert lock.accept("trajectory-a") and lock.accept("trajectory-a")
+    assert not lock.accept("trajectory-b") and not lock.accept("")
+    assert lock.refused == 2
+    lock.release()
+    assert lock.accept("trajectory-b") and not lock.accept("trajectory-a")

@@ -1,0 +1,136 @@
+"""The EHS stack with ``ros2 launch``: trajectory, controller and (with ``driver:=topic``) the
+plant node and the recorder, from the installed ``config/ehs.yaml``.
+
+    ros2 launch ehs_control ehs.launch.py law:=pid mode:=wall namespace:=ehs1
+    ros2 launch ehs_control ehs.launch.py driver:=sim record:=out/run.mcap
+
+Arguments (``ros2 launch ehs_control ehs.launch.py --show-args``): ``law``, ``mode``
+(``sim`` lockstep | ``wall``), ``trajectory`` (low | high | multisine | p2p), ``duration`` [s],
+``driver`` (``topic`` = the plant as its own node over DDS; a driver plugin such as ``sim`` =
+inside the controller's process), ``record`` (an MCAP path, '' = none), ``namespace``,
+``params_file``, ``arm`` (the actuator side starts armed; false = arm it yourself with
+``ros2 service call /plant/arm std_srvs/srv/Trigger``). When the plant has run ``duration``
+it exits and the launch shuts the rest down.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from launch import LaunchContext, LaunchDescription
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    OpaqueFunction,
+    RegisterEventHandler,
+    SetEnvironmentVariable,
+)
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+ARGUMENTS = {
+    "law": ("ofnbsmc", "control law: ofnbsmc, pid, eso-bsmc, dual-eso-bsmc, model-bsc"),
+    "mode": ("sim", "sim = lockstep on simulated time (deterministic); wall = real time"),
+    "trajectory": ("low", "reference: low, high, multisine, p2p"),
+    "duration": ("5.0", "run length [s]"),
+    "driver": ("topic", "topic = plant node over DDS; a driver plugin (sim) = in-process"),
+    "record": ("", "MCAP path to record to ('' = no recording)"),
+    "namespace": ("", "namespace of every node: topics and services move with it"),
+    "params_file": ("", "parameter file (default: the installed config/ehs.yaml)"),
+    "arm": ("true", "the actuator side starts armed (false: call ~/arm yourself)"),
+}
+
+
+def _nodes(context: LaunchContext) -> list:
+    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    share = FindPackageShare("ehs_control").perform(context)
+    params = arg["params_file"] or os.path.join(share, "config", "ehs.yaml")
+    mode, driver, record = arg["mode"], arg["driver"], arg["record"]
+    duration = float(arg["duration"])
+    arm = arg["arm"].lower() in ("true", "1", "yes")
+    common = {"ros.clock_mode": mode}
+    trajectory = {**common, "kind": arg["trajectory"]}
+    controller = {**common, "law": arg["law"]}
+    plant = {**common, "run.duration": duration, "safety.arm_on_start": arm}
+    if mode == "wall":  # plant and reference start together, on a whole second 4 s ahead
+        start = (time.time_ns() // 10**9 + 4) * 10**9
+        trajectory["ros.start_ns"] = plant["ros.start_ns"] = start
+    ns = arg["namespace"]
+    out = []
+    if driver == "topic":
+        if record:
+            out.append(
+                Node(
+                    package="ehs_sim",
+                    executable="recorder",
+                    name="recorder",
+                    namespace=ns,
+                    parameters=[params, {"path": record, "ros.clock_mode": mode}],
+                    output="screen",
+                )
+            )
+        main = Node(
+            package="ehs_sim",
+            executable="plant",
+            name="plant",
+            namespace=ns,
+            parameters=[params, plant],
+            output="screen",
+        )
+        out.append(main)
+    else:
+        controller.update({"driver": driver, "run.duration": duration})
+        if record:
+            controller["executive.mcap"] = record
+    ctl = Node(
+        package="ehs_control",
+        executable="ofnbsmc",
+        name="controller",
+        namespace=ns,
+        parameters=[params, controller],
+        output="screen",
+    )
+    if driver != "topic":
+        main = ctl
+    out += [
+        Node(
+            package="ehs_control",
+            executable="trajectory",
+            name="trajectory",
+            namespace=ns,
+            parameters=[params, trajectory],
+            output="screen",
+        ),
+        ctl,
+        RegisterEventHandler(
+            OnProcessExit(target_action=main, on_exit=[EmitEvent(event=Shutdown())])
+        ),
+    ]
+    return out
+
+
+def generate_launch_description() -> LaunchDescription:
+    profile = FindPackageShare("ehs_control")
+    return LaunchDescription(
+        [
+            *(
+                DeclareLaunchArgument(name, default_value=default, description=text)
+                for name, (default, text) in ARGUMENTS.items()
+            ),
+            # loopback unless the caller says otherwise; the stack's Fast DDS profile
+            SetEnvironmentVariable(
+                "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
+            ),
+            SetEnvironmentVariable(
+                "FASTRTPS_DEFAULT_PROFILES_FILE",
+                os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")
+                or [profile, "/config/fastdds.xml"],
+            ),
+            OpaqueFunction(function=_nodes),
+        ]
+    )

@@ -1,0 +1,95 @@
+"""The stack driven the way ROS users drive it: the real ``ros2`` command line and ``ros2
+launch`` (issue 14). Skipped, with the reason, where neither ``../shared/ros2-tools`` (installed
+by ``scripts/setup.sh``) nor a ROS install gives this environment a ``ros2`` command."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+ROS2 = shutil.which("ros2", path=str(Path(sys.prefix) / "bin")) or shutil.which("ros2")
+pytestmark = pytest.mark.skipif(
+    ROS2 is None,
+    reason="no ros2 command line here (scripts/setup.sh installs it from ../shared/ros2-tools "
+    "when present; a full ROS install has it)",
+)
+
+
+def _ros2(env: dict[str, str], *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [ROS2, *args], env=env, capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def _wait_for(path: Path, text: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    body = ""
+    while time.monotonic() < deadline:
+        body = path.read_text() if path.exists() else ""
+        if text in body:
+            return body
+        time.sleep(0.2)
+    raise AssertionError(f"{text!r} not in {path} after {timeout} s; it ends:\n{body[-3000:]}")
+
+
+def test_executables_are_listed(ros_env) -> None:
+    done = _ros2(ros_env, "pkg", "executables", "ehs_sim")
+    assert "ehs_sim plant" in done.stdout and "ehs_sim recorder" in done.stdout, done.stderr
+    done = _ros2(ros_env, "pkg", "executables", "ehs_control")
+    assert "ehs_control ofnbsmc" in done.stdout and "ehs_control trajectory" in done.stdout
+
+
+@pytest.mark.parametrize("launch_file", ["ehs.launch.py", "ehs.launch.xml"])
+def test_launch_param_service_and_estop_with_default_qos(
+    ros_env, tmp_path: Path, reap, launch_file: str
+) -> None:
+    env = {**ros_env, "PYTHONUNBUFFERED": "1"}
+    log = tmp_path / "launch.log"
+    with log.open("w") as out:
+        launch = subprocess.Popen(
+            [ROS2, "launch", "ehs_control", launch_file, "law:=pid", "duration:=30",
+             "arm:=false", f"record:={tmp_path / 'run.mcap'}"],
+            env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+        )  # fmt: skip
+    reap(launch)
+    try:
+        _wait_for(log, "reference: ", 90)  # the controller has its reference
+        _wait_for(log, "recording", 30)
+        # parameters as rclpy's tools see them: typed, ranged, read-only where start-only
+        done = _ros2(env, "param", "describe", "/controller", "safety.voltage_limit",
+                     "--no-daemon")  # fmt: skip
+        assert "Type: double" in done.stdout and "Min value: 0.0" in done.stdout, done
+        done = _ros2(env, "param", "set", "/controller", "safety.voltage_limit", "12",
+                     "--no-daemon")  # fmt: skip
+        assert "Set parameter successful" not in done.stdout, done  # an integer: refused
+        done = _ros2(env, "param", "set", "/controller", "safety.voltage_limit", "500.0",
+                     "--no-daemon")  # fmt: skip
+        assert "Set parameter successful" in done.stdout, done
+        done = _ros2(env, "param", "set", "/plant", "safety.arm_on_start", "true", "--no-daemon")
+        assert "Set parameter successful" not in done.stdout, done  # start-only
+        done = _ros2(env, "service", "call", "/plant/arm", "std_srvs/srv/Trigger")
+        assert "success=True" in done.stdout, done
+        _wait_for(log, "disarmed -> armed", 30)
+        # the operator's first e-stop, with the tool's default QoS (volatile durability)
+        done = _ros2(env, "topic", "pub", "--once", "-w", "1", "/ehs/estop", "std_msgs/msg/Bool",
+                     "{data: true}")  # fmt: skip
+        assert done.returncode == 0, done
+        _wait_for(log, "e-stop ENGAGED", 30)
+    finally:
+        if launch.poll() is None:
+            os.killpg(launch.pid, signal.SIGINT)
+        try:
+            launch.wait(timeout=30)
+        finally:
+            _ros2(env, "daemon", "stop", timeout=30)
+    body = log.read_text()
+    assert "armed -> estop" in body or "-> estop" in body, body[-3000:]
