@@ -57,6 +57,7 @@ setup(
             "ruff==0.17.7",
             "mcap-ros2-support>=0.5",
             "rosbags>=0.10",
+            "pymcap-cli>=0.34",  # a second MCAP checker (its doctor)
         ],
     },
     zip_safe=False,

@@ -133,7 +133,7 @@ controller:
       lock_memory: false                     # in-process loop: mlockall (no page faults)
 trajectory:
   ros__parameters:
-    kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s) one of 'low', 'high', 'sine', 'multisine', 'p2p'
+    kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s); waypoints = trajectory.file one of 'low', 'high', 'sine', 'multisine', 'p2p', 'waypoints'
     sine:
       amplitude: 0.5235987755982988          # sine amplitude A0 [rad] [0, 1.2]
       period: 4.0                            # sine period T (kind = sine) [s] (0, inf)
@@ -146,6 +146,7 @@ trajectory:
       waypoints: [0.0, 0.4, -0.3, 0.2, 0.0]  # point-to-point waypoints, visited in order [rad] [-1.2, 1.2]
       move_time: 1.5                         # duration of each septic (C3-continuous) move [s] (0, inf)
       dwell: 0.5                             # rest at each waypoint [s] [0, inf)
+    file: ''                                 # kind = waypoints: a CSV with a header row and columns t [s], position [rad], optional velocity [rad/s] and acceleration [rad/s^2], joined by quintic segments any text
     ros:
       clock_mode: sim                        # trajectory node: sim or wall one of 'sim', 'wall'
       start_delay: 1.0                       # trajectory node (wall): the reference starts this long after it is published [s] [0, inf)

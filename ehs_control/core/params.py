@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 LAW_NAMES = ("ofnbsmc", "pid", "eso-bsmc", "dual-eso-bsmc", "model-bsc")
-TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p")
+TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p", "waypoints")
 F2H_MODES = ("omit", "explicit", "semi_implicit")
 CLOCK_MODES = ("sim", "wall")
 
@@ -608,7 +608,7 @@ _TRAJECTORY: list[Param] = [
     Param(
         "kind",
         "low",
-        "reference: low/high = the paper's sines (T = 4 s / 2 s)",
+        "reference: low/high = the paper's sines (T = 4 s / 2 s); waypoints = trajectory.file",
         choices=TRAJECTORY_KINDS,
     ),
     Param("sine.amplitude", math.radians(30.0), "sine amplitude A0", "rad", 0.0, 1.2),
@@ -629,6 +629,12 @@ _TRAJECTORY: list[Param] = [
         "p2p.move_time", 1.5, "duration of each septic (C3-continuous) move", "s", 0.0, None, True
     ),
     Param("p2p.dwell", 0.5, "rest at each waypoint", "s", 0.0),
+    Param(
+        "file",
+        "",
+        "kind = waypoints: a CSV with a header row and columns t [s], position [rad], optional "
+        "velocity [rad/s] and acceleration [rad/s^2], joined by quintic segments",
+    ),
     Param("ros.clock_mode", "sim", "trajectory node: sim or wall", choices=CLOCK_MODES),
     Param(
         "ros.start_delay",

@@ -9,13 +9,21 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ehs_control.core.errors import TrajectoryError
 
-__all__ = ["MultiSine", "PointToPoint", "Sine", "Trajectory", "trajectory_from_config"]
+__all__ = [
+    "MultiSine",
+    "PointToPoint",
+    "Sine",
+    "Trajectory",
+    "Waypoints",
+    "trajectory_from_config",
+]
 
 PAPER_PERIODS = {"low": 4.0, "high": 2.0}
 
@@ -152,6 +160,190 @@ class PointToPoint(Trajectory):
         }
 
 
+#: Quintic Hermite basis on tau in [0, 1]: p(tau) = sum_j H_j(tau) b_j for the boundary values
+#: b = (p0, h v0, h^2 a0, p1, h v1, h^2 a1) of a segment of length h.
+_HERMITE5 = np.array(
+    [
+        [1, 0, 0, -10, 15, -6],
+        [0, 1, 0, -6, 8, -3],
+        [0, 0, 0.5, -1.5, 1.5, -0.5],
+        [0, 0, 0, 10, -15, 6],
+        [0, 0, 0, -4, 7, -3],
+        [0, 0, 0, 0.5, -1, 0.5],
+    ]
+)  # row j = coefficients of H_j in powers tau^0 .. tau^5
+
+
+class Waypoints(Trajectory):
+    """Through timed points: a quintic Hermite segment between each pair of points, matching
+    position, velocity and acceleration at both ends, so y_d is C2 and y_d''' exists inside
+    every segment (it may jump at a point). Before the first time and after the last, the first
+    and the last point hold at rest.
+
+    ``velocities`` / ``accelerations`` not given: 0 at the first and the last point, central
+    differences in between (of the positions, then of those velocities). The last point must be
+    at rest (velocity and acceleration 0): a trajectory that ends holds it.
+    """
+
+    def __init__(
+        self,
+        times: Sequence[float],
+        positions: Sequence[float],
+        velocities: Sequence[float] | None = None,
+        accelerations: Sequence[float] | None = None,
+    ) -> None:
+        t = np.asarray(times, dtype=float)
+        p = np.asarray(positions, dtype=float)
+        if t.ndim != 1 or t.size < 2 or p.shape != t.shape:
+            raise TrajectoryError(
+                f"waypoints need at least two points, times and positions alike "
+                f"(got {t.size} times, {p.size} positions)"
+            )
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+            raise TrajectoryError("waypoints must be finite numbers")
+        if t[0] < 0 or np.any(np.diff(t) <= 0):
+            bad = int(np.argmax(np.diff(t) <= 0)) + 1 if t[0] >= 0 else 0
+            raise TrajectoryError(
+                f"waypoint times must start at >= 0 and increase strictly (point {bad}: "
+                f"t = {t[bad]:g} s)"
+            )
+        v = _central(t, p) if velocities is None else np.asarray(velocities, dtype=float)
+        a = _central(t, v) if accelerations is None else np.asarray(accelerations, dtype=float)
+        for name, x in (("velocities", v), ("accelerations", a)):
+            if x.shape != t.shape or not np.all(np.isfinite(x)):
+                raise TrajectoryError(f"waypoint {name}: one finite number per point")
+        if abs(v[-1]) > 1e-9 or abs(a[-1]) > 1e-9:  # rad/s, rad/s^2: 0 up to rounding
+            raise TrajectoryError(
+                "the last waypoint must be at rest (velocity and acceleration 0): the "
+                f"reference holds it (got {v[-1]:g} rad/s, {a[-1]:g} rad/s^2)"
+            )
+        self.times, self.positions, self.velocities, self.accelerations = t, p, v, a
+        h = np.diff(t)
+        b = np.stack([p[:-1], h * v[:-1], h**2 * a[:-1], p[1:], h * v[1:], h**2 * a[1:]], axis=1)
+        self._h = h
+        self._coef = b @ _HERMITE5  # (segments, 6): powers tau^0 .. tau^5 of each segment
+
+    @classmethod
+    def continuing(
+        cls,
+        state: Sequence[float],
+        times: Sequence[float],
+        positions: Sequence[float],
+        velocities: Sequence[float] | None = None,
+        accelerations: Sequence[float] | None = None,
+    ) -> Waypoints:
+        """Points reached from ``state`` = (y_d, y_d', y_d'') at t = 0, the reference in force
+        when this one takes over (as a joint_trajectory_controller starts a new trajectory from
+        where it is): a first point later than 0 gets ``state`` put before it, so the switch is
+        C2; missing velocities/accelerations are estimated over the whole set."""
+        t = [float(x) for x in times]
+        if t and t[0] <= 0.0:
+            return cls(t, positions, velocities, accelerations)
+        t = [0.0, *t]
+        p = [float(state[0]), *positions]
+        v = None if velocities is None else [float(state[1]), *velocities]
+        a = None if accelerations is None else [float(state[2]), *accelerations]
+        if v is None:
+            v = _central(np.asarray(t), np.asarray(p))
+            v[0] = float(state[1])
+        if a is None:
+            a = _central(np.asarray(t), np.asarray(v))
+            a[0] = float(state[2])
+        return cls(t, p, v, a)
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> Waypoints:
+        """Columns ``t`` [s], ``position`` [rad], optional ``velocity`` [rad/s] and
+        ``acceleration`` [rad/s^2], with a header row; ``TrajectoryError`` names the line."""
+        import csv
+
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise TrajectoryError(f"cannot read the waypoint file {path}: {err}") from err
+        rows = list(csv.reader(line for line in text.splitlines() if line.strip()))
+        if not rows:
+            raise TrajectoryError(f"{path}: empty (expected a header t,position[,velocity...])")
+        header = [h.strip().lower() for h in rows[0]]
+        known = ("t", "position", "velocity", "acceleration")
+        if "t" not in header or "position" not in header or set(header) - set(known):
+            raise TrajectoryError(
+                f"{path}: line 1: the header must name t and position, and may name velocity "
+                f"and acceleration (got {', '.join(header)})"
+            )
+        columns: dict[str, list[float]] = {h: [] for h in header}
+        for line, row in enumerate(rows[1:], start=2):
+            if len(row) != len(header):
+                raise TrajectoryError(f"{path}: line {line}: {len(row)} fields, header has "
+                                      f"{len(header)}")  # fmt: skip
+            for name, cell in zip(header, row, strict=True):
+                try:
+                    columns[name].append(float(cell))
+                except ValueError:
+                    raise TrajectoryError(
+                        f"{path}: line {line}: {name} {cell.strip()!r} is not a number"
+                    ) from None
+        try:
+            return cls(
+                columns["t"],
+                columns["position"],
+                columns.get("velocity"),
+                columns.get("acceleration"),
+            )
+        except TrajectoryError as err:
+            raise TrajectoryError(f"{path}: {err}") from None
+
+    def sample(self, t: np.ndarray | float) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.zeros((t.size, 4))
+        first, last = t < self.times[0], t >= self.times[-1]
+        out[first, 0], out[last, 0] = self.positions[0], self.positions[-1]
+        inside = ~(first | last)
+        if np.any(inside):
+            ti = t[inside]
+            i = np.clip(np.searchsorted(self.times, ti, side="right") - 1, 0, self._h.size - 1)
+            h = self._h[i]
+            tau = (ti - self.times[i]) / h
+            c = self._coef[i]
+            powers = tau[:, None] ** np.arange(6)
+            out[inside, 0] = np.sum(c * powers, axis=1)
+            for k in (1, 2, 3):  # d^k/dt^k = (d^k/dtau^k) / h^k
+                d = np.array([_falling(j, k) for j in range(6)])
+                shifted = np.zeros_like(powers)
+                shifted[:, k:] = powers[:, : 6 - k]
+                out[inside, k] = np.sum(c * d * shifted, axis=1) / h**k
+        return out
+
+    def peak_speed(self) -> float:
+        grid = np.concatenate(
+            [np.linspace(a, b, 65) for a, b in zip(self.times[:-1], self.times[1:], strict=True)]
+        )
+        return float(np.max(np.abs(self.sample(grid)[:, 1])))
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "waypoints",
+            "points": int(self.times.size),
+            "duration": float(self.times[-1]),
+        }
+
+
+def _central(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """dx/dt by central differences inside, 0 at both ends."""
+    out = np.zeros_like(x)
+    out[1:-1] = (x[2:] - x[:-2]) / (t[2:] - t[:-2])
+    return out
+
+
+def _falling(j: int, k: int) -> float:
+    """j (j-1) ... (j-k+1): the factor of tau^(j-k) in d^k/dtau^k of tau^j."""
+    out = 1.0
+    for m in range(k):
+        out *= j - m
+    return out
+
+
 def trajectory_from_config(section: Mapping[str, Any]) -> Trajectory:
     """Build the trajectory a ``trajectory`` parameter section describes."""
     kind = section["kind"]
@@ -169,4 +361,11 @@ def trajectory_from_config(section: Mapping[str, Any]) -> Trajectory:
         return PointToPoint(
             section["p2p.waypoints"], section["p2p.move_time"], section["p2p.dwell"]
         )
+    if kind == "waypoints":
+        if not section.get("file"):
+            raise TrajectoryError(
+                "trajectory.kind = waypoints needs trajectory.file (a CSV: t, position[, "
+                "velocity, acceleration])"
+            )
+        return Waypoints.from_csv(section["file"])
     raise TrajectoryError(f"unknown trajectory kind {kind!r}")

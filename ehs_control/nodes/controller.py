@@ -38,11 +38,12 @@ from typing import Any
 
 import numpy as np
 
-from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.core.errors import ConfigError, EhsError, TrajectoryError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
 from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
+from ehs_control.core.trajectories import Waypoints
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
@@ -64,6 +65,7 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
+from ehs_control.ros.messages import joint_trajectory_points
 from ehs_control.ros.node_params import declare_sections, on_change, usage_text
 from ehs_control.ros.record import FlightRecord
 
@@ -80,6 +82,7 @@ class ControllerNode:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, Float64MultiArray, String
+        from trajectory_msgs.msg import JointTrajectory
 
         self.node = node
         self.log = node.get_logger()
@@ -118,6 +121,15 @@ class ControllerNode:
             String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
         )
         self.loop.add(self.sub_spec, self.on_spec)
+        # ~/joint_trajectory: any reference, as ros2_control's joint_trajectory_controller
+        # takes one; it replaces the reference in force from its start (see on_joint_trajectory)
+        self.loop.add(
+            node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10),
+            self.on_joint_trajectory,
+        )
+        self.pending_reference: tuple[int, dict[str, Any]] | None = None
+        #: the reference speed the law was built for (C4's RBF centres) [rad/s]
+        self.design_speed = 0.0
         self.ticks_at_disarm: int | None = None  # law ticks when the driver said "disarmed"
         self.loop.add(
             node.create_subscription(Bool, node_topic(TOPIC_DRIVER_ARMED), _noop, latched_qos()),
@@ -147,6 +159,8 @@ class ControllerNode:
         self.counters = {
             "ticks": 0,
             "foreign_references": 0,
+            "refused_trajectories": 0,
+            "trajectories_followed": 0,
             "duplicates_answered": 0,
             "stale_samples": 0,
             "tick_gaps": 0,
@@ -223,12 +237,77 @@ class ControllerNode:
         epoch = 0 if self.mode == "sim" else self.epoch_ns
         sampler = TickSampler(spec.trajectory, self.period, (spec.start_ns - epoch) / 1e9)
         if self.controller is None:
-            controller = Controller(self.cfg, spec.trajectory.peak_speed())
+            self.design_speed = spec.trajectory.peak_speed()
+            controller = Controller(self.cfg, self.design_speed)
             # Load the compiled law now, not inside the first 100 us period (~0.3 s).
             controller.warm_up()
             self.controller = controller
         self.spec, self.sampler, self.spec_text = spec, sampler, msg.data
+        self.pending_reference = None  # a new spec replaces a joint trajectory not yet begun
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
+
+    def on_joint_trajectory(self, msg: Any) -> None:
+        """A ``trajectory_msgs/JointTrajectory`` for ``ehs_joint``: checked now, followed from
+        its header stamp (run clock; 0 = the next period) until a newer one or a new spec.
+
+        From the start, the points are reached from the reference in force (its y_d, y_d',
+        y_d'' are put before a first point later than 0: a C2 switch) through quintic
+        segments (:class:`~ehs_control.core.trajectories.Waypoints`), the last point is held.
+        Refused with the reason, the current reference kept: a malformed message, times that
+        do not increase, an end not at rest, a position beyond ``safety.angle_limit``, a peak
+        speed above twice the one the law was built for (C4's RBF centres), or no reference
+        yet (the law is built from the trajectory node's spec)."""
+        try:
+            points = joint_trajectory_points(msg)
+            if self.controller is None:
+                raise TrajectoryError("no reference spec yet: the law is built from the first")
+            self._checked_waypoints(points, (0.0, 0.0, 0.0))  # the shape, before the start
+        except TrajectoryError as err:
+            self.counters["refused_trajectories"] += 1
+            self.log.error(f"refused a joint trajectory: {err}; the current reference stays")
+            return
+        start = points["start_ns"]
+        self.pending_reference = (start, points)
+        when = f"t = {start} ns" if start else "the next period"
+        self.log.info(f"joint trajectory of {len(points['times'])} points accepted, from {when}")
+
+    def _checked_waypoints(self, points: dict[str, Any], state: Sequence[float]) -> Waypoints:
+        traj = Waypoints.continuing(
+            state,
+            points["times"],
+            points["positions"],
+            points["velocities"],
+            points["accelerations"],
+        )
+        limit = float(self.cfg["safety.angle_limit"])
+        grid = np.linspace(0.0, float(traj.times[-1]), 2001)
+        peak_angle = float(np.max(np.abs(traj.sample(grid)[:, 0])))
+        if peak_angle > limit:
+            raise TrajectoryError(
+                f"it reaches {peak_angle:.4g} rad, beyond safety.angle_limit ({limit:g} rad)"
+            )
+        speed, allowed = traj.peak_speed(), 2.0 * max(self.design_speed, 1e-3)
+        if speed > allowed:
+            raise TrajectoryError(
+                f"peak speed {speed:.4g} rad/s: more than twice the {self.design_speed:.4g} "
+                "rad/s the law was built for (restart the controller on a spec this fast)"
+            )
+        return traj
+
+    def switch_reference(self, k: int) -> None:
+        """Tick ``k`` is the pending joint trajectory's start: follow it from here."""
+        _, points = self.pending_reference
+        self.pending_reference = None
+        state = self.sampler.at_tick(k)
+        try:
+            traj = self._checked_waypoints(points, state[:3])
+        except TrajectoryError as err:  # reachable from here only: joined to the state in force
+            self.counters["refused_trajectories"] += 1
+            self.log.error(f"refused a joint trajectory at its start: {err}")
+            return
+        self.sampler = TickSampler(traj, self.period, k * self.period)  # its t = 0 at tick k
+        self.counters["trajectories_followed"] += 1
+        self.log.info(f"following the joint trajectory from tick {k}: {traj.describe()}")
 
     @property
     def pump_follows(self) -> bool:
@@ -368,6 +447,9 @@ class ControllerNode:
 
         The command is stamped ``answers``, the stamp of the sample it answers (the actuator
         side accepts only answers to samples it published). Returns u [V]."""
+        pending = self.pending_reference
+        if pending is not None and stamp >= pending[0]:
+            self.switch_reference(k)
         ref = self.sampler.at_tick(k)
         truth = self.truth if self.needs_truth else None
         ctl, t = self.controller, k * self.period

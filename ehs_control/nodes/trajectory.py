@@ -18,6 +18,7 @@ import secrets
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from ehs_control.core.reference import spec_from_text, spec_to_text
@@ -53,7 +54,10 @@ class TrajectoryNode:
             start_ns = self.cfg["ros.start_ns"] or time.time_ns() + round(
                 self.cfg["ros.start_delay"] * 1e9
             )
-        text = spec_to_text(self.cfg, start_ns, source=f"trajectory-{secrets.token_hex(6)}")
+        section = dict(self.cfg)
+        if section["kind"] == "waypoints" and section["file"]:  # the controller reads it too
+            section["file"] = str(Path(section["file"]).resolve())
+        text = spec_to_text(section, start_ns, source=f"trajectory-{secrets.token_hex(6)}")
         self.spec = spec_from_text(text)  # validates (and builds) exactly what is sent
         qos = latched_qos()
         self.pub_spec = node.create_publisher(String, node_topic(TOPIC_REFERENCE_SPEC), qos)

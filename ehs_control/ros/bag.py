@@ -149,7 +149,7 @@ class BagWriter:
         atomic: bool = False,
         namespace: str = "/",
     ) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, IndexType, Writer
 
         self.path = Path(path)
         #: the stack's namespace: a contract topic's channel is its name there (``/ehs1/ehs/angle``)
@@ -158,7 +158,16 @@ class BagWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._target = partial_path(self.path) if atomic else self.path
         self._file: BinaryIO = self._target.open("wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # No attachment index: these files have no attachments, and mcap 1.6's writer would
+        # still write a Summary Offset for the empty group. The spec has one "for each record
+        # type found in the Summary section"; pymcap-cli's doctor reports the stray one as
+        # SUMMARY_OFFSET_WITHOUT_GROUP (an error) though every reader copes with it.
+        self._writer = Writer(
+            self._file,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+        )
         self._writer.start(profile="ros2", library="ehs_stack")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

@@ -10,11 +10,17 @@ from typing import Any
 
 import numpy as np
 
+from ehs_control.core.errors import TrajectoryError
 from ehs_control.core.trajectories import Trajectory
 from ehs_control.ros.contract import JOINT_NAME
 from ehs_control.ros.wire import encode_joint_trajectory
 
-__all__ = ["PREVIEW_SECONDS", "message_class", "reference_preview"]
+__all__ = [
+    "PREVIEW_SECONDS",
+    "joint_trajectory_points",
+    "message_class",
+    "reference_preview",
+]
 
 #: Length of the reference preview [s].
 PREVIEW_SECONDS = 60.0
@@ -43,3 +49,31 @@ def reference_preview(
     return encode_joint_trajectory(
         start_ns, [JOINT_NAME], times, rows[:, 0:1], rows[:, 1:2], rows[:, 2:3]
     )
+
+
+def joint_trajectory_points(msg: Any, joint: str = JOINT_NAME) -> dict[str, Any]:
+    """The points of a ``trajectory_msgs/JointTrajectory`` for the one joint ``joint``:
+    ``start_ns`` (header stamp, run clock; 0 = at once), ``times`` [s from the start],
+    ``positions``, and ``velocities`` / ``accelerations`` (None when the points carry none).
+    ``TrajectoryError`` names what is malformed."""
+    names = list(msg.joint_names)
+    if names != [joint]:
+        raise TrajectoryError(f"joint_names must be [{joint!r}], got {names}")
+    if not msg.points:
+        raise TrajectoryError("the trajectory has no point")
+    out: dict[str, Any] = {
+        "start_ns": int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec),
+        "times": [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points],
+    }
+    for field in ("positions", "velocities", "accelerations"):
+        sizes = {len(getattr(p, field)) for p in msg.points}
+        if sizes == {0} and field != "positions":
+            out[field] = None
+            continue
+        if sizes != {1}:
+            raise TrajectoryError(
+                f"every point needs one value in {field} (one joint)"
+                + ("" if field == "positions" else ", or none in every point")
+            )
+        out[field] = [float(getattr(p, field)[0]) for p in msg.points]
+    return out

@@ -115,6 +115,10 @@ class RecorderNode:
         self.queue: deque[tuple[str, int, bytes, int]] = deque()
         self.received = dict.fromkeys(self.topics, 0)
         self.lost = dict.fromkeys(self.topics, 0)
+        #: per sequenced topic, how many messages its publisher had sent before the first one
+        #: this recorder took (a recorder that joined late; or, right after discovery, samples
+        #: sent before the reader had matched the writer): not counted as lost
+        self.before_first: dict[str, int] = {}
         self._last_seq: dict[str, int] = {}
         self.clock_ns = 0
         self.max_queue = 0
@@ -152,6 +156,7 @@ class RecorderNode:
         acked = topic in _ACKED
         sequenced = TOPICS[topic][1] == "stream" or topic == TOPIC_CLOCK  # one publisher each
         queue, received, lost, last = self.queue, self.received, self.lost, self._last_seq
+        before = self.before_first
         sim = self.mode == "sim"
 
         def on_message(data: bytes, info: dict[str, Any]) -> None:
@@ -160,7 +165,9 @@ class RecorderNode:
                 seq = info.get("publication_sequence_number")
                 if seq is not None:
                     prev = last.get(topic)
-                    if prev is not None and seq > prev + 1:
+                    if prev is None:  # messages of this publisher before the first one taken
+                        before[topic] = seq - 1
+                    elif seq > prev + 1:
                         lost[topic] += seq - prev - 1
                     last[topic] = seq
             if sim:
@@ -265,6 +272,7 @@ class RecorderNode:
                 "received": str(stats["received"]),
                 "lost": str(stats["lost"]),
                 **{f"lost {t}": str(n) for t, n in self.lost.items() if n},
+                **{f"before first {t}": str(n) for t, n in self.before_first.items() if n},
             },
         )
         self.writer.close()

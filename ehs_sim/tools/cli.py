@@ -434,6 +434,35 @@ def cmd_estop(args: argparse.Namespace) -> int:
     return 0 if n else 1
 
 
+def cmd_send_trajectory(args: argparse.Namespace) -> int:
+    import time
+
+    from ehs_control.core.trajectories import Waypoints
+    from ehs_sim.tools.ops import Operator
+
+    traj = Waypoints.from_csv(args.file)  # checked here first: the message is well formed
+    if args.at is not None:
+        start_ns = round(args.at * 1e9)
+    elif args.start_in is not None:
+        start_ns = time.time_ns() + round(args.start_in * 1e9)
+    else:
+        start_ns = 0
+    points = {
+        "times": traj.times.tolist(),
+        "positions": traj.positions.tolist(),
+        "velocities": traj.velocities.tolist(),
+        "accelerations": traj.accelerations.tolist(),
+    }
+    op = Operator(args.namespace)
+    try:
+        n = op.send_trajectory(points, start_ns, node=args.node.strip("/"), timeout=args.timeout)
+    finally:
+        op.close()
+    topic = f"{args.namespace.rstrip('/')}/{args.node.strip('/')}/joint_trajectory"
+    print(f"sent {traj.times.size} points to {topic} ({n} subscriber(s) acknowledged)")
+    return 0 if n else 1
+
+
 def cmd_faults(args: argparse.Namespace) -> int:
     from ehs_sim.tools.faults import CASES, run_suite, table
 
@@ -699,6 +728,28 @@ def build_parser() -> argparse.ArgumentParser:
     _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_estop)
+
+    p = sub.add_parser(
+        "send-trajectory",
+        help="send a CSV of waypoints to a running controller as a JointTrajectory",
+        description="Read FILE.csv (header t,position[,velocity,acceleration]; t in s from the "
+        "start), check it, and publish it as trajectory_msgs/JointTrajectory on "
+        "/controller/joint_trajectory. The controller follows it from its start, reached from "
+        "the reference in force, and holds the last point; it refuses (and logs why) a "
+        "trajectory beyond its limits. Exit 1 if nobody listened.",
+    )
+    p.add_argument("file", metavar="FILE.csv")
+    when = p.add_mutually_exclusive_group()
+    when.add_argument(
+        "--start-in", type=float, metavar="S", help="start S seconds from now (wall clock)"
+    )
+    when.add_argument(
+        "--at", type=float, metavar="T", help="start at run-clock time T [s] (lockstep)"
+    )
+    p.add_argument("--node", default="controller", help="controller node name")
+    _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
+    p.set_defaults(func=cmd_send_trajectory)
 
     p = sub.add_parser(
         "faults",

@@ -101,6 +101,40 @@ class Operator:
         self.estop_pub.wait_for_all_acked(timeout=_duration(timeout))
         return self.estop_pub.get_subscription_count(), published
 
+    def send_trajectory(
+        self, points: dict[str, Any], start_ns: int, node: str = "controller", timeout: float = 10.0
+    ) -> int:
+        """Publish a ``trajectory_msgs/JointTrajectory`` (``times`` [s], ``positions`` and
+        optional ``velocities`` / ``accelerations``) to ``<node>/joint_trajectory``, stamped
+        ``start_ns`` (run clock; 0 = the next period); returns the subscribers that got it."""
+        from builtin_interfaces.msg import Duration, Time
+        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+        from ehs_control.ros.contract import JOINT_NAME
+
+        pub = self.node.create_publisher(JointTrajectory, f"{node}/joint_trajectory", 10)
+        try:
+            deadline = time.monotonic() + timeout
+            while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)  # discovery
+            msg = JointTrajectory(joint_names=[JOINT_NAME])
+            msg.header.stamp = Time(sec=start_ns // 10**9, nanosec=start_ns % 10**9)
+            for i, t in enumerate(points["times"]):
+                ns = round(t * 1e9)
+                pt = JointTrajectoryPoint(
+                    positions=[points["positions"][i]],
+                    time_from_start=Duration(sec=ns // 10**9, nanosec=ns % 10**9),
+                )
+                for field in ("velocities", "accelerations"):
+                    if points.get(field) is not None:
+                        setattr(pt, field, [points[field][i]])
+                msg.points.append(pt)
+            pub.publish(msg)
+            pub.wait_for_all_acked(timeout=_duration(timeout))
+            return pub.get_subscription_count()
+        finally:
+            self.node.destroy_publisher(pub)
+
     def close(self) -> None:
         # the executor first: left to the garbage collector after the context's shutdown, its
         # __del__ prints "Exception ignored ... InvalidHandle" at exit

@@ -7,7 +7,13 @@ import pytest
 
 from ehs_control.core.errors import TrajectoryError
 from ehs_control.core.params import defaults
-from ehs_control.core.trajectories import MultiSine, PointToPoint, Sine, trajectory_from_config
+from ehs_control.core.trajectories import (
+    MultiSine,
+    PointToPoint,
+    Sine,
+    Waypoints,
+    trajectory_from_config,
+)
 
 TRAJECTORIES = [
     Sine(math.radians(30), 4.0),
@@ -49,3 +55,97 @@ def test_paper_presets() -> None:
 def test_bad_multisine_is_rejected() -> None:
     with pytest.raises(TrajectoryError, match="same non-zero length"):
         MultiSine([0.1, 0.2], [1.0])
+
+
+def _quintic_at_rest_at(end: float) -> np.poly1d:
+    """A quintic with p'(end) = p''(end) = 0: (t - end)^3 (a + b t + c t^2) + d."""
+    return np.poly1d([1.0, -end]) ** 3 * np.poly1d([0.004, -0.01, 0.02]) + np.poly1d([0.1])
+
+
+def test_waypoints_reproduce_a_quintic_exactly() -> None:
+    """Given a quintic's own position, velocity and acceleration at the points, the quintic
+    Hermite segments are that quintic: every derivative up to the third, between the points
+    too (an independent reference: numpy's polynomial derivatives)."""
+    poly = _quintic_at_rest_at(3.0)
+    knots = np.array([0.0, 0.7, 1.5, 2.2, 3.0])
+    traj = Waypoints(knots, poly(knots), np.polyder(poly, 1)(knots), np.polyder(poly, 2)(knots))
+    t = np.linspace(0.0, 3.0, 997)[:-1]  # from 3.0 on the hold: the jerk drops to 0 there
+    got = traj.sample(t)
+    for k in range(4):
+        np.testing.assert_allclose(got[:, k], np.polyder(poly, k)(t), rtol=0, atol=1e-12)
+    after = traj.sample(np.array([3.5, 10.0]))  # a trajectory that ends holds its last point
+    np.testing.assert_allclose(after, [[poly(3.0), 0, 0, 0]] * 2, atol=1e-15)
+    assert traj.peak_speed() == pytest.approx(np.max(np.abs(np.polyder(poly, 1)(t))), rel=1e-3)
+
+
+def test_waypoints_without_derivatives_are_c2_through_the_points() -> None:
+    knots = np.array([0.0, 1.0, 1.8, 3.0, 4.0])
+    traj = Waypoints(knots, [0.0, 0.4, -0.2, 0.3, 0.3])
+    eps = 1e-9
+    for tk in knots[1:-1]:
+        left, right = traj.sample(np.array([tk - eps, tk + eps]))
+        np.testing.assert_allclose(left[:3], right[:3], atol=1e-6)  # p, p', p'' continuous
+    np.testing.assert_allclose(traj.sample(knots)[:, 0], [0.0, 0.4, -0.2, 0.3, 0.3], atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("times", "positions", "velocities", "message"),
+    [
+        ([0.0, 1.0, 1.0], [0, 0.1, 0.2], None, "increase strictly"),
+        ([0.0, 1.0], [0, float("nan")], None, "finite"),
+        ([0.0, 1.0], [0, 0.1], [0.0, 0.5], "at rest"),
+        ([0.0], [0.1], None, "at least two points"),
+    ],
+)
+def test_bad_waypoints_are_refused_with_the_reason(times, positions, velocities, message) -> None:
+    with pytest.raises(TrajectoryError, match=message):
+        Waypoints(times, positions, velocities)
+
+
+def test_waypoints_from_csv_and_its_errors(tmp_path) -> None:
+    good = tmp_path / "w.csv"
+    good.write_text("t,position\n0,0\n1.5,0.4\n3,0.0\n")
+    section = defaults().replace({"trajectory.kind": "waypoints", "trajectory.file": str(good)})
+    traj = trajectory_from_config(section["trajectory"])
+    assert traj.sample(np.array([1.5]))[0, 0] == pytest.approx(0.4)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,position\n0,0\n1.5,0.4,9\n")
+    with pytest.raises(TrajectoryError, match=r"bad\.csv: line 3: 3 fields"):
+        Waypoints.from_csv(bad)
+    bad.write_text("time,pos\n0,0\n")
+    with pytest.raises(TrajectoryError, match="line 1: the header must name t and position"):
+        Waypoints.from_csv(bad)
+
+
+def test_a_joint_trajectory_message_is_read_or_refused_with_the_reason() -> None:
+    from types import SimpleNamespace as NS
+
+    from ehs_control.ros.messages import joint_trajectory_points
+
+    def point(t: float, *values: list[float]) -> NS:
+        pos, vel, acc = (list(v) for v in values)
+        sec, ns = divmod(round(t * 1e9), 10**9)
+        return NS(positions=pos, velocities=vel, accelerations=acc,
+                  time_from_start=NS(sec=sec, nanosec=ns))  # fmt: skip
+
+    def msg(names: list[str], points: list[NS]) -> NS:
+        return NS(joint_names=names, points=points, header=NS(stamp=NS(sec=2, nanosec=5)))
+
+    good = joint_trajectory_points(msg(["ehs_joint"], [point(0.5, [0.1], [], []),
+                                                       point(1.25, [0.0], [], [])]))  # fmt: skip
+    assert good["start_ns"] == 2_000_000_005 and good["times"] == [0.5, 1.25]
+    assert good["positions"] == [0.1, 0.0] and good["velocities"] is None
+    with pytest.raises(TrajectoryError, match="joint_names must be"):
+        joint_trajectory_points(msg(["a", "b"], [point(0.5, [0.1, 0.2], [], [])]))
+    with pytest.raises(TrajectoryError, match="velocities"):
+        joint_trajectory_points(msg(["ehs_joint"], [point(0.5, [0.1], [1.0], []),
+                                                    point(1.0, [0.0], [], [])]))  # fmt: skip
+    with pytest.raises(TrajectoryError, match="no point"):
+        joint_trajectory_points(msg(["ehs_joint"], []))
+
+
+def test_continuing_from_the_state_in_force_is_c2() -> None:
+    state = (0.2, 0.5, -1.0)
+    traj = Waypoints.continuing(state, [1.0, 2.0], [0.4, 0.1])
+    np.testing.assert_allclose(traj.sample(np.array([0.0]))[0, :3], state, atol=1e-15)
+    assert traj.sample(np.array([2.0]))[0, 0] == pytest.approx(0.1)

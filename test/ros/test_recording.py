@@ -129,9 +129,12 @@ def test_replay_is_recorded_back_unchanged(ros_env, tmp_path: Path, reap) -> Non
         # missed (a loaded machine) is one it counted, from the publisher's sequence numbers
         rest = iter(sent)
         assert all(any(g == x for x in rest) for g in got), (topic, "reordered or altered")
-        assert len(sent) - len(got) == int(lost.get(f"lost {topic}", 0)), topic
+        # (before the first it took: sent while the recorder's reader was matching the writer)
+        missed = int(lost.get(f"lost {topic}", 0)) + int(lost.get(f"before first {topic}", 0))
+        assert len(sent) - len(got) == missed, topic
     # sim-time log: /clock went out with the rest, and the copy's log times follow it
-    assert b.count("/clock") + int(lost.get("lost /clock", 0)) == a.count("/clock")
+    clock_missed = int(lost.get("lost /clock", 0)) + int(lost.get("before first /clock", 0))
+    assert b.count("/clock") + clock_missed == a.count("/clock")
     last = b.messages["/ehs/angle"][-1]
     assert last.log_time == wire.header_stamp(last.data)
     spec = [wire.decode_string(m.data) for m in b.messages["/ehs/reference/spec"]]

@@ -80,3 +80,26 @@ def test_mcap_ros2_decodes_and_finds_the_rosbag2_record(tmp_path: Path) -> None:
     assert summary.statistics.message_count == 1050
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+
+
+def test_a_second_checker_finds_no_error(tmp_path: Path) -> None:
+    """pymcap-cli's doctor (an MCAP implementation of its own) passes the files: it flagged
+    SUMMARY_OFFSET_WITHOUT_GROUP on every file while the writer kept an empty attachment
+    index group in the summary offsets."""
+    import shutil
+    import subprocess
+    import sys
+
+    doctor = shutil.which("pymcap-cli", path=str(Path(sys.prefix) / "bin"))
+    if doctor is None:
+        pytest.skip("pymcap-cli is not installed (the test extra installs it)")
+    from ehs_control.core.params import load_config
+    from ehs_sim.core.engine import simulate
+    from ehs_sim.log.run_log import write_run_log
+
+    path = tmp_path / "run.mcap"
+    write_run_log(simulate(load_config([], ["run.duration=0.05"])), path)
+    cmd = [doctor, "doctor", str(path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert "0 errors" in done.stdout or "passed" in done.stdout, done.stdout[-2000:]
