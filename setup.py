@@ -11,18 +11,20 @@ from setuptools import find_packages, setup
 PACKAGE = "ehs_stack"
 ROS_PACKAGES = ("ehs_control", "ehs_sim")
 
+CONFIG = sorted(glob("config/*.yaml") + glob("config/*.xml") + glob("config/*.json"))
+
 data_files = [
     (
         "share/ament_index/resource_index/packages",
         [f"resource/{p}" for p in (PACKAGE, *ROS_PACKAGES)],
     ),
     (f"share/{PACKAGE}", ["package.xml"]),
-    (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
+    (f"share/{PACKAGE}/config", CONFIG),
 ]
 for pkg in ROS_PACKAGES:
     data_files += [
         (f"share/{pkg}", ["package.xml"]),
-        (f"share/{pkg}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
+        (f"share/{pkg}/config", CONFIG),
         # `ros2 run <pkg> <exe>` looks for <prefix>/lib/<pkg>/<exe> (executable bit kept)
         (f"lib/{pkg}", sorted(glob(f"executables/{pkg}/*"))),
         # `ros2 launch ehs_control ehs.launch.py` (and ehs_sim) finds them here
@@ -48,7 +50,11 @@ setup(
     extras_require={
         # ROS 2 Jazzy from PyPI wheels; on a full ROS install, rclpy comes from the distro
         # instead and this extra is not needed.
-        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        "ros": [
+            "ros-jazzy-rclpy[fastrtps]",
+            "ros-jazzy-common-interfaces",
+            "foxglove-sdk>=0.30",  # ehs view: the live WebSocket server of the Foxglove app
+        ],
         # independent MCAP readers the tests check our files against
         "test": [
             "pytest>=7",
@@ -58,6 +64,7 @@ setup(
             "mcap-ros2-support>=0.5",
             "rosbags>=0.10",
             "pymcap-cli>=0.34",  # a second MCAP checker (its doctor)
+            "websockets>=12",  # a Foxglove WebSocket client for the ehs view test
         ],
     },
     zip_safe=False,

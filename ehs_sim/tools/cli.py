@@ -463,6 +463,42 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
     return 0 if n else 1
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    import signal
+
+    from ehs_sim.tools.up import ament_env
+    from ehs_sim.tools.view import serve
+
+    os.environ.update(ament_env())
+    stop = {"now": False}
+
+    def _stop(signum: int, frame: object) -> None:
+        del signum, frame
+        stop["now"] = True
+
+    previous = signal.signal(signal.SIGINT, _stop)
+
+    def ready(port: int) -> None:
+        if not args.quiet:
+            print(
+                f"serving the stack in {args.namespace} to Foxglove on ws://{args.host}:{port} "
+                "(Open connection > Foxglove WebSocket; layout: config/foxglove_layout.json); "
+                "Ctrl-C stops",
+                flush=True,
+            )
+
+    try:
+        sent = serve(
+            args.namespace, args.host, args.port, args.rate, lambda: stop["now"], args.duration,
+            ready,
+        )  # fmt: skip
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if not args.quiet:
+        print(f"sent {sum(sent.values())} messages: {sent}")
+    return 0
+
+
 def cmd_faults(args: argparse.Namespace) -> int:
     from ehs_sim.tools.faults import CASES, run_suite, table
 
@@ -537,6 +573,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             state_every=args.state_every,
             driver=args.driver,
             namespace=args.namespace,
+            view_port=args.view,
         )
     finally:
         bar.close()
@@ -638,6 +675,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_namespace_arg(p, "run every node in this namespace (-r __ns:=/NS): topics, services "
                        "and the log's channel names move there")  # fmt: skip
+    p.add_argument(
+        "--view",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="also serve the run live to the Foxglove app (ehs view) on PORT (default 8765)",
+    )
     p.add_argument("--no-record", action="store_true", help="do not run the recorder (no run.mcap)")
     p.add_argument(
         "--state-every",
@@ -750,6 +795,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_send_trajectory)
+
+    p = sub.add_parser(
+        "view",
+        help="serve a running stack live to the Foxglove app (WebSocket)",
+        description="Subscribe to the stack's topics and serve them over Foxglove's WebSocket "
+        "protocol (foxglove-sdk): raw CDR with the ros2msg schemas, the per-tick topics "
+        "decimated to --rate per topic, plus /ehs/view/tracking (e1 in deg). In the app: Open "
+        "connection > Foxglove WebSocket > ws://127.0.0.1:8765, then import "
+        "config/foxglove_layout.json. The same layout plays back run.mcap.",
+    )
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    p.add_argument(
+        "--rate", type=float, default=50.0, help="per-tick topics per second (default 50)"
+    )
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
+    p.add_argument("--quiet", action="store_true", help="no messages")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser(
         "faults",

@@ -110,6 +110,7 @@ def up(
     state_every: int | None = None,
     driver: str = "topic",
     namespace: str = "/",
+    view_port: int | None = None,
 ) -> UpResult:
     """Run the node stack on ``config`` and write its outputs into ``out_dir``.
 
@@ -123,11 +124,25 @@ def up(
     services and the log's channel names move there; two stacks in two namespaces share a
     domain without a collision.
 
+    ``view_port``: also serve the run live to the Foxglove app on this port (``ehs view``).
+
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
     """
     from ehs_sim.tools.output import write_run
 
+    if view_port is not None:
+        _fresh_logs(out_dir)
+        (out_dir / "logs" / "view.log").unlink(missing_ok=True)
+        viewer = start_viewer(view_port, namespace, out_dir, ament_env(env))
+        try:
+            return up(
+                config, out_dir, mode=mode, env=env, timeout=timeout, progress=progress,
+                every=every, plots=plots, record=record, state_every=state_every,
+                driver=driver, namespace=namespace,
+            )  # fmt: skip
+        finally:
+            stop_nodes({"view": viewer})
     if driver != "topic":
         return up_in_process(
             config, out_dir, driver, mode=mode, env=env, timeout=timeout, progress=progress,
@@ -232,7 +247,8 @@ def _fresh_logs(out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     for old_log in (out_dir / "logs").glob("*.log"):
-        old_log.unlink()
+        if old_log.name != "view.log":  # the viewer of this run (ehs up --view) is already up
+            old_log.unlink()
 
 
 def _exited(procs: dict[str, subprocess.Popen], out_dir: Path) -> Callable[[], str]:
@@ -291,6 +307,16 @@ def node_settings(
                 "recorder.reliable_streams": True,
             }
     return settings
+
+
+def start_viewer(port: int, namespace: str, out_dir: Path, env: dict[str, str]) -> subprocess.Popen:
+    """``ehs view`` as a process of the run (output to ``out_dir/logs/view.log``)."""
+    code = "import sys; del sys.path[0]; from ehs_sim.tools.cli import main; sys.exit(main())"
+    cmd = [sys.executable, "-c", code, "view", "--port", str(port), "--namespace", namespace]
+    with (out_dir / "logs" / "view.log").open("a") as log:
+        return subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+        )
 
 
 def namespace_args(namespace: str) -> tuple[str, ...]:
