@@ -51,7 +51,10 @@ def compute_metrics(
     Returns
     -------
     dict
-        ``rmse_deg`` (true-angle RMSE over the whole run), ``max_abs_u_v`` and, per window,
+        ``rmse_deg`` (true-angle RMSE over the whole run), ``l2_e1_deg`` and ``l2_e2_deg_s``
+        (the integral norms sqrt(integral of e^2 dt) over the whole run, in deg s^0.5 and
+        deg/s s^0.5: each sample stands for one period, so l2 = sqrt(N h) RMSE; very likely
+        the paper's first column, see the README), ``max_abs_u_v`` and, per window,
         ``max_abs_e1_deg``, ``max_abs_e2_deg_s``, ``rmse_deg``, ``max_abs_u_v`` and the
         ``max_abs_e1_deg_steady`` / ``max_abs_e2_deg_s_steady`` variants. Windows that hold no
         sample report ``None``.
@@ -63,6 +66,8 @@ def compute_metrics(
     out.update(
         {
             "rmse_deg": float(np.sqrt(np.mean(e1**2))) if e1.size else None,
+            "l2_e1_deg": _l2(e1, t),
+            "l2_e2_deg_s": _l2(e2, t),
             "max_abs_e1_deg": float(np.max(np.abs(e1))) if e1.size else None,
             "max_abs_u_v": float(np.max(np.abs(u))) if u.size else None,
             "samples": int(t.size),
@@ -87,6 +92,15 @@ def compute_metrics(
             "max_abs_e2_deg_s_steady": _max_abs(e2, steady),
         }
     return _clean(out)
+
+
+def _l2(e: np.ndarray, t: np.ndarray) -> float | None:
+    """sqrt(integral of e^2 dt), each sample held for one sample interval (rectangle rule;
+    the interval is the median spacing of ``t``, the control period on a run's grid)."""
+    if e.size < 2:
+        return None
+    h = float(np.median(np.diff(t)))
+    return float(np.sqrt(np.sum(e**2) * h))
 
 
 def _clean(obj: Any) -> Any:

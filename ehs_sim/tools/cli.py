@@ -551,6 +551,33 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 4 if failed and args.strict else 0
 
 
+def cmd_study(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.study import grid, run_study
+
+    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
+    cfg = _config(args, extra)
+    _check_run_size(cfg)
+    laws = args.law or list(LAW_NAMES)
+    total = len(grid(args.study, cfg)) * len(laws) * 2
+    bar = _Progress(f"study {args.study}", "run", 1.0, not args.quiet)
+    try:
+        rows = run_study(
+            args.study, cfg, Path(args.out), laws=laws, jobs=args.jobs,
+            plots=not args.no_plots, progress=bar,
+        )  # fmt: skip
+    finally:
+        bar.close()
+    if not args.quiet:
+        for r in rows:
+            verdict = "stable" if r["stable"] else "UNSTABLE"
+            print(
+                f"{r['cell']:>14} {r['trajectory']:>4} {r['law']:>14}: RMSE "
+                f"{_f(r['rmse_deg'])} deg, max |u| {_f(r['max_abs_u_v'])} V, {verdict}"
+            )
+        print(f"{len(rows)} of {total} runs -> {args.out}/study.json, study.csv, study.png")
+    return 0
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from ehs_sim.tools.output import RUN_FILES, prepare_out_dir
     from ehs_sim.tools.up import up
@@ -857,6 +884,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     _add_config_args(p)
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser(
+        "study",
+        help="every law over measurement noise or plant mismatch, both trajectories",
+        description="noise: noise power 1e-16 ... 1e-11 rad^2 s and noise off; mismatch: the "
+        "plant's beta -30 %%, J +50 %%, leakage x2, friction x2, each alone and all together "
+        "(the controller keeps its nominal model). One 20 s run per cell, law and trajectory, "
+        "in parallel; writes study.json, study.csv and study.png into --out.",
+    )
+    p.add_argument("study", choices=("noise", "mismatch"))
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--law", nargs="+", choices=LAW_NAMES, help="laws (default: all five)")
+    p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--no-plots", action="store_true", help="skip study.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser(
         "config",

@@ -158,6 +158,20 @@ def _checks(
                     "detail": " < ".join(f"{_fmt(r)}" for r in rm),
                 }
             )
+            cells = [
+                (law, _ratio(results[(noise, tj, law)].get("l2_e1_deg"),
+                             paper[(tj, law)]["paper_first_column"]))
+                for law in PAPER_LAWS
+            ]  # fmt: skip
+            out.append(
+                {
+                    "noise": noise,
+                    "check": f"first column = L2 e1 within 0.5-2x of the paper, every cell ({tj})",
+                    "passed": all(r is not None and 0.5 <= r <= 2.0 for _, r in cells),
+                    "detail": "ours/paper: "
+                    + ", ".join(f"{C_NAME[law]} {_fmt(r, 3)}" for law, r in cells),
+                }
+            )
             ratios = []
             ok = True
             for sc in ("S1", "S2", "S3"):
@@ -218,9 +232,10 @@ def _report(
                 "",
                 "Each cell: ours / paper.",
                 "",
-                "| law | RMSE [deg] | max e1 S1 | max e1 S2 | max e1 S3 | max e2 S1 | "
+                "| law | RMSE [deg] | L2 e1 [deg s^0.5] (paper's first column, ratio) | "
+                "max e1 S1 | max e1 S2 | max e1 S3 | max e2 S1 | "
                 "max e2 S2 | max e2 S3 | max e2 S2/S3 (steady) | max abs u [V] |",
-                "|---|---|---|---|---|---|---|---|---|---|",
+                "|---|---|---|---|---|---|---|---|---|---|---|",
             ]
             for law in ALL_LAWS:
                 m = results[(noise, tj, law)]
@@ -230,9 +245,14 @@ def _report(
                 def cell(ours: float | None, theirs: float | None) -> str:
                     return _fmt(ours) if theirs is None else f"{_fmt(ours)} / {_fmt(theirs)}"
 
+                first = pr and pr["paper_first_column"]
+                l2 = cell(m.get("l2_e1_deg"), first)
+                if first:
+                    l2 += f" ({_fmt(_ratio(m.get('l2_e1_deg'), first), 3)})"
                 row = [
                     f"{C_NAME[law]} {law}" + ("" if m["stable"] else " (UNSTABLE)"),
-                    cell(m["rmse_deg"], pr and pr["paper_first_column"]),
+                    _fmt(m["rmse_deg"]),
+                    l2,
                 ]
                 for q in ("max_abs_e1_deg", "max_abs_e2_deg_s"):
                     for s in ("S1", "S2", "S3"):
@@ -280,12 +300,24 @@ def _discussion(
     out = []
     c1 = results[(noise, "low", "pid")]["rmse_deg"]
     c4 = results[(noise, "low", "ofnbsmc")]["rmse_deg"]
+    l2 = {
+        (tj, law): _ratio(results[(noise, tj, law)].get("l2_e1_deg"),
+                          paper[(tj, law)]["paper_first_column"])
+        for tj in TRAJECTORIES
+        for law in PAPER_LAWS
+    }  # fmt: skip
+    known = [r for r in l2.values() if r is not None]
     out.append(
         "- **First column.** The paper labels it RMSE, but it cannot be a plain RMSE of the "
         "angle error: an RMSE never exceeds the largest error, and C1's 17.4 deg (low) and "
-        "48.3 deg (high) exceed its own max e1 of 12.1 and 15.2 deg. Ours is the plain RMSE "
-        f"(C1 {_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency), so compare the ratios between "
-        "laws, as the spec advises."
+        "48.3 deg (high) exceed its own max e1 of 12.1 and 15.2 deg. Our plain RMSE (C1 "
+        f"{_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency) is several times below it in every "
+        "cell. The integral norm sqrt(integral of e1^2 dt) over the 20 s run (`l2_e1_deg`, "
+        "sqrt(20 s) x RMSE) lands at "
+        + (f"{min(known):.2f}-{max(known):.2f}x" if known else "n/a")
+        + " of the paper's cells (the L2 column above, ratio in brackets): very likely the "
+        "paper's metric. Cells well below 1 (ours smaller) are the laws whose errors here are "
+        "smaller than the paper's throughout (see the max e1 columns), not a different metric."
     )
     e2_s2 = results[(noise, "low", "ofnbsmc")]["scenarios"]["S2"]
     out.append(

@@ -38,3 +38,17 @@ def test_empty_window_and_non_finite_values_give_strict_json() -> None:
     )
     assert m["scenarios"]["S1"]["max_abs_e1_deg"] is None
     assert m["rmse_deg"] is None and m["finite"] is False
+
+
+def test_integral_norm_by_hand() -> None:
+    """sqrt(integral of e1^2 dt) of a step error: 1 deg for the first 2 s and 3 deg for the
+    next 3 s (samples every 0.5 s, each held for its interval): sqrt(1 * 2 + 9 * 3) deg s^0.5."""
+    t = np.arange(0.0, 5.0, 0.5)  # 10 samples, 0 .. 4.5 s
+    e1_deg = np.where(t < 2.0, 1.0, 3.0)
+    phi = np.radians(e1_deg)
+    ref = np.zeros((t.size, 2))
+    w = np.radians(np.full(t.size, 2.0))  # e2 = 2 deg/s throughout
+    m = compute_metrics(t, phi, w, ref, np.zeros(t.size), {"S1": (0.0, 5.0)})
+    assert m["l2_e1_deg"] == pytest.approx(math.sqrt(1.0 * 2.0 + 9.0 * 3.0))
+    assert m["l2_e2_deg_s"] == pytest.approx(math.sqrt(4.0 * 5.0))
+    assert m["l2_e1_deg"] == pytest.approx(math.sqrt(5.0) * m["rmse_deg"])

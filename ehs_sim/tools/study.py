@@ -1,0 +1,141 @@
+"""``ehs study noise|mismatch``: every law over a grid of measurement noise, or of plant
+mismatch, on both of the paper's trajectories, in parallel (issue 13).
+
+- ``noise``: the measured angle's noise power from 1e-16 to 1e-11 rad^2 s (Simulink's band-
+  limited white noise, ``plant.noise.power``; 1e-13 is a 16-bit-class encoder), and noise off.
+- ``mismatch``: the plant's truth away from the controller's nominal model, each alone and all
+  together: beta -30 %, J +50 %, leakage x2, viscous and Coulomb friction x2.
+
+Each cell is one 20 s offline run (``ehs simulate``'s engine) with the paper's gains; the
+outputs are ``study.json`` (every cell's settings and metrics), ``study.csv`` (one row per
+cell, pandas opens it) and ``study.png`` (RMSE per cell, unstable cells marked).
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ehs_control.core.errors import EhsError
+from ehs_control.core.params import LAW_NAMES, Config
+from ehs_sim.core.engine import simulate
+from ehs_sim.tools.output import write_json
+
+__all__ = ["NOISE_POWERS", "STUDIES", "grid", "run_study"]
+
+#: Noise powers of the noise study [rad^2 s]
+NOISE_POWERS = (1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11)
+#: The mismatch study: name -> {plant key: factor on its default}
+MISMATCHES: dict[str, dict[str, float]] = {
+    "nominal": {},
+    "beta -30%": {"beta": 0.7},
+    "J +50%": {"inertia": 1.5},
+    "leakage x2": {"leak_coefficient": 2.0},
+    "friction x2": {"viscous_friction": 2.0, "coulomb_friction": 2.0},
+}
+MISMATCHES["all together"] = {k: v for m in list(MISMATCHES.values()) for k, v in m.items()}
+STUDIES = ("noise", "mismatch")
+TRAJECTORIES = ("low", "high")
+
+
+def grid(study: str, base: Config) -> list[tuple[str, dict[str, Any]]]:
+    """The cells' (label, overrides) of ``study`` (without law and trajectory)."""
+    if study == "noise":
+        return [("noise off", {"plant.noise.enabled": False})] + [
+            (f"noise {p:.0e}", {"plant.noise.enabled": True, "plant.noise.power": p})
+            for p in NOISE_POWERS
+        ]
+    if study == "mismatch":
+        plant = base["plant"]
+        return [
+            (name, {f"plant.{k}": plant[k] * f for k, f in factors.items()})
+            for name, factors in MISMATCHES.items()
+        ]
+    raise EhsError(f"unknown study {study!r} (known: {', '.join(STUDIES)})")
+
+
+def _cell(task: tuple[Config, str, str, str, dict[str, Any]]) -> dict[str, Any]:
+    base, label, law, traj, overrides = task
+    cfg = base.replace({"controller.law": law, "trajectory.kind": traj, **overrides})
+    result = simulate(cfg)
+    m = result.metrics()
+    return {
+        "cell": label,
+        "law": law,
+        "trajectory": traj,
+        "settings": overrides,
+        "stable": result.stopped_early is None,
+        "stopped_early": result.stopped_early,
+        "rmse_deg": m["rmse_deg"],
+        "l2_e1_deg": m["l2_e1_deg"],
+        "max_abs_e1_deg": m["max_abs_e1_deg"],
+        "max_abs_u_v": m["max_abs_u_v"],
+    }
+
+
+def run_study(
+    study: str,
+    base: Config,
+    out_dir: Path,
+    *,
+    laws: Sequence[str] = LAW_NAMES,
+    jobs: int | None = None,
+    plots: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every (cell, law, trajectory) of ``study``; write study.json/.csv/.png."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cells = grid(study, base)
+    tasks = [
+        (base, label, law, tj, ov) for label, ov in cells for law in laws for tj in TRAJECTORIES
+    ]
+    simulate(base.replace({"run.duration": 0.01, "controller.law": "ofnbsmc"}))  # compile once
+    jobs = jobs or min(len(tasks), os.cpu_count() or 1)
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    rows: list[dict[str, Any]] = []
+    with ctx.Pool(jobs) as pool:
+        for i, row in enumerate(pool.imap(_cell, tasks), 1):
+            rows.append(row)
+            if progress is not None:
+                progress(i, len(tasks))
+    write_json(out_dir / "study.json", {"study": study, "cells": rows})
+    fields = ["cell", "law", "trajectory", "stable", "rmse_deg", "l2_e1_deg", "max_abs_e1_deg",
+              "max_abs_u_v", "stopped_early"]  # fmt: skip
+    with (out_dir / "study.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    if plots:
+        _plot(study, rows, [label for label, _ in cells], laws, out_dir / "study.png")
+    return rows
+
+
+def _plot(
+    study: str, rows: list[dict[str, Any]], cells: list[str], laws: Sequence[str], path: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TRAJECTORIES), figsize=(12, 4.5), sharey=True)
+    for ax, tj in zip(axes, TRAJECTORIES, strict=True):
+        for law in laws:
+            pts = [r for r in rows if r["law"] == law and r["trajectory"] == tj]
+            x = [cells.index(r["cell"]) for r in pts]
+            y = [r["rmse_deg"] if r["stable"] and r["rmse_deg"] else float("nan") for r in pts]
+            (line,) = ax.semilogy(x, y, "o-", label=law)
+            bad = [xi for xi, r in zip(x, pts, strict=True) if not r["stable"]]
+            ax.plot(bad, [ax.get_ylim()[1]] * len(bad), "x", color=line.get_color(), ms=10)
+        ax.set_xticks(range(len(cells)), cells, rotation=35, ha="right")
+        ax.set_title(f"{study}, {tj} trajectory (x = unstable)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("RMSE of e1 [deg]")
+    axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,38 @@
+"""``ehs study`` on a reduced grid: every cell ran with its settings, and a cell's numbers are
+those of the same run made directly."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from ehs_control.core.params import load_config
+from ehs_sim.core.engine import simulate
+from ehs_sim.tools.study import MISMATCHES, grid, run_study
+
+
+def test_mismatch_study_on_a_reduced_grid(tmp_path: Path) -> None:
+    base = load_config([], ["run.duration=0.3"])
+    rows = run_study("mismatch", base, tmp_path, laws=["pid"], jobs=1, plots=True)
+    assert len(rows) == len(MISMATCHES) * 2  # cells x trajectories
+    with (tmp_path / "study.csv").open() as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == len(rows) and (tmp_path / "study.png").stat().st_size > 0
+    doc = json.loads((tmp_path / "study.json").read_text())
+    beta = next(r for r in doc["cells"] if r["cell"] == "beta -30%" and r["trajectory"] == "low")
+    assert beta["settings"] == {"plant.beta": pytest.approx(0.7 * base["plant"]["beta"])}
+    direct = simulate(base.replace({"controller.law": "pid", "trajectory.kind": "low",
+                                    "plant.beta": 0.7 * base["plant"]["beta"]}))  # fmt: skip
+    assert beta["rmse_deg"] == pytest.approx(direct.metrics()["rmse_deg"], rel=1e-12)
+    together = dict(grid("mismatch", base))["all together"]
+    assert set(together) == {"plant.beta", "plant.inertia", "plant.leak_coefficient",
+                             "plant.viscous_friction", "plant.coulomb_friction"}  # fmt: skip
+
+
+def test_noise_study_grid() -> None:
+    cells = dict(grid("noise", load_config([])))
+    assert cells["noise off"] == {"plant.noise.enabled": False}
+    assert cells["noise 1e-13"]["plant.noise.power"] == 1e-13
