@@ -86,7 +86,7 @@ controller:
       zeta: 0.1                              # C4 RBF leakage (sigma-modification) zeta [1/s] [0, inf)
       sigma: 2.0                             # C4 RBF node width (0, inf)
       initial_weight: 0.1                    # C4 RBF initial weights (-inf, inf)
-      slope_in_dx3d: true                    # include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)
+      slope_in_dx3d: false                   # include (d f2h/d x2h) dx2 in C4's analytic dx3d (the spec's full derivative; off by default: it diverges at noise 1e-13, README)
       speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)
     catch_up:
       observer_input: law                    # a late wake-up's missed periods advance the observers with: law = the law's own voltage at the interpolated angles (measured the more robust, README), held = the voltage the pump held one of 'law', 'held'

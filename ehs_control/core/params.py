@@ -515,7 +515,12 @@ _CONTROLLER: list[Param] = [
     Param("rbf.zeta", 0.1, "C4 RBF leakage (sigma-modification) zeta", "1/s", 0.0),
     Param("rbf.sigma", 2.0, "C4 RBF node width", "", 0.0, None, True),
     Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
-    Param("rbf.slope_in_dx3d", True, "include (d f2h/d x2h) dx2 in C4's analytic dx3d (README)"),
+    Param(
+        "rbf.slope_in_dx3d",
+        False,
+        "include (d f2h/d x2h) dx2 in C4's analytic dx3d (the spec's full derivative; off by "
+        "default: it diverges at noise 1e-13, README)",
+    ),
     Param(
         "catch_up.observer_input",
         "law",

@@ -316,9 +316,28 @@ def _discussion(
         "sqrt(20 s) x RMSE) lands at "
         + (f"{min(known):.2f}-{max(known):.2f}x" if known else "n/a")
         + " of the paper's cells (the L2 column above, ratio in brackets): very likely the "
-        "paper's metric. Cells well below 1 (ours smaller) are the laws whose errors here are "
-        "smaller than the paper's throughout (see the max e1 columns), not a different metric."
+        "paper's metric. The cells outside 0.8-1.25x, next to the same law's largest max e1 "
+        "ratio of the three windows (ours/paper):"
     )
+    for (tj, law), r in l2.items():
+        if r is None or 0.8 <= r <= 1.25:
+            continue
+        m, pm = results[(noise, tj, law)]["scenarios"], paper[(tj, law)]["scenarios"]
+        peaks = [
+            _ratio(m[sc]["max_abs_e1_deg"], pm[sc]["max_abs_e1_deg"]) for sc in ("S1", "S2", "S3")
+        ]
+        known_peaks = [(x, sc) for x, sc in zip(peaks, ("S1", "S2", "S3"), strict=True) if x]
+        peak, where = max(known_peaks, default=(None, ""))
+        if peak is not None and peak > 1.0 and r < 1.0:
+            why = f"smaller on average, larger at its peak (in {where}): errors more "
+            why += "concentrated in time than the paper's"
+        elif peak is not None and peak < 1.0 and r < 1.0:
+            why = "smaller throughout: both the average and the peaks are below the paper's"
+        else:
+            why = "larger on average than the paper's"
+        out.append(
+            f"  - {C_NAME[law]} {tj}: L2 {_fmt(r, 3)}x, max e1 up to {_fmt(peak, 3)}x: {why}."
+        )
     e2_s2 = results[(noise, "low", "ofnbsmc")]["scenarios"]["S2"]
     out.append(
         "- **Velocity error maxima.** Our max e2 in S2/S3 is dominated by the first "
@@ -353,13 +372,17 @@ def _discussion(
         "price is visible in Fig. 6: C4's x3h stays near zero like C2's and C3's, where the "
         "paper shows it partly following the true x3."
     )
+    slope = results[(noise, "low", "ofnbsmc")]
     out.append(
-        "- **Noise.** The paper gives no noise power. At our default (std 3.2e-6 rad, a 19-bit "
-        "encoder class) every law is stable; at 1e-13 rad^2 s (std 3.2e-5 rad, 16-bit class) C4 "
-        "as specified diverges: ESO velocity noise excites the steep tanh features, and the "
-        "term (d f2h/d x2h) dx2 of the analytic dx3d turns it into voltage spikes of thousands of "
-        "volts. `controller.rbf.slope_in_dx3d=false` drops that term; C4 then stays stable "
-        "at 1e-13 and its tracking at the default noise is unchanged to within a few percent, "
-        "with much smaller voltage peaks. For hardware we recommend it."
+        "- **Noise, and the slope term of dx3d.** The paper gives no noise power. At our default "
+        "(std 3.2e-6 rad, a 19-bit encoder class) every law is stable. The spec's full analytic "
+        "dx3d has a term (d f2h/d x2h) dx2; with it (`controller.rbf.slope_in_dx3d=true`), at "
+        "1e-13 rad^2 s (std 3.2e-5 rad, 16-bit class) C4 diverges at low frequency (`ehs study "
+        "noise`): ESO velocity noise excites the steep tanh features and the term turns it into "
+        "voltage spikes. Without it (the default since it was measured: C4 RMSE 0.0587 vs "
+        "0.0594 deg at low and 0.146 vs 0.155 deg at high frequency with noise off, stable at "
+        "1e-13 with 0.118 / 0.191 deg) C4 tracks as well and survives a 16-bit encoder; at "
+        "1e-12 it stays in range but its voltage peaks reach 1e5 V (unlimited, as in the "
+        f"paper's runs). This run: C4 low RMSE {_fmt(slope['rmse_deg'])} deg."
     )
     return out
