@@ -9,7 +9,7 @@ trajectory node, and the samples are the very numbers the offline engine uses.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -17,9 +17,16 @@ import yaml
 
 from ehs_control.core.errors import TrajectoryError
 from ehs_control.core.params import SCHEMA, validate_value, yaml_load
-from ehs_control.core.trajectories import Trajectory, trajectory_from_config
+from ehs_control.core.trajectories import Trajectory, Waypoints, trajectory_from_config
 
-__all__ = ["ReferenceSpec", "SourceLock", "TickSampler", "spec_from_text", "spec_to_text"]
+__all__ = [
+    "ReferenceSpec",
+    "SourceLock",
+    "TickSampler",
+    "checked_waypoints",
+    "spec_from_text",
+    "spec_to_text",
+]
 
 BLOCK_TICKS = 4096
 
@@ -130,3 +137,36 @@ class TickSampler:
             self._rows = rows
             i = 0
         return self._rows[i]
+
+
+def checked_waypoints(
+    points: Mapping[str, Any],
+    state: Sequence[float],
+    angle_limit: float,
+    design_speed: float,
+) -> Waypoints:
+    """The reference a controller switches to for a joint trajectory's ``points`` (``times``
+    [s from its start], ``positions``, optional ``velocities`` / ``accelerations``), reached
+    from ``state`` = (y_d, y_d', y_d'') in force at the start
+    (:meth:`~ehs_control.core.trajectories.Waypoints.continuing`).
+
+    ``TrajectoryError`` with the reason: what :class:`Waypoints` refuses, a position beyond
+    ``angle_limit`` [rad], or a peak speed above twice ``design_speed`` [rad/s], the speed the
+    law was built for (C4's RBF centres)."""
+    traj = Waypoints.continuing(
+        state, points["times"], points["positions"], points.get("velocities"),
+        points.get("accelerations"),
+    )  # fmt: skip
+    grid = np.linspace(0.0, float(traj.times[-1]), 2001)
+    peak_angle = float(np.max(np.abs(traj.sample(grid)[:, 0])))
+    if peak_angle > angle_limit:
+        raise TrajectoryError(
+            f"it reaches {peak_angle:.4g} rad, beyond safety.angle_limit ({angle_limit:g} rad)"
+        )
+    speed, allowed = traj.peak_speed(), 2.0 * max(design_speed, 1e-3)
+    if speed > allowed:
+        raise TrajectoryError(
+            f"peak speed {speed:.4g} rad/s: more than twice the {design_speed:.4g} rad/s the "
+            "law was built for (restart the controller on a spec this fast)"
+        )
+    return traj

@@ -101,12 +101,14 @@ class Executive:
         #: is known (computing a block inside a period cost 2-4 ms, a burst of misses every
         #: 0.4 s), else the sampler's blocks
         self.reference_at: Callable[[int], np.ndarray] = sampler.at_tick
+        #: the table behind ``reference_at`` (None: the sampler's blocks)
+        self.reference_table: np.ndarray | None = None
         self.ctl = controller
         self.ring = ring
         self.row = np.full(len(ROW_FIELDS), np.nan)
         self.truth = np.full(N_TRUTH, np.nan)
         self.has_truth = False
-        self.requests: deque[tuple[str, Callable[[Any], None] | None]] = deque()
+        self.requests: deque[tuple[Any, Callable[[Any], None] | None]] = deque()
         self.stop = False
         self.stopped_early = ""
         self.k = 0
@@ -130,6 +132,8 @@ class Executive:
             "law_restarts_on_arming": 0,
             "ring_overflows": 0,
             "ring_waits": 0,
+            "trajectories_followed": 0,
+            "refused_trajectories": 0,  # counted by the node, which checks them
         }
         self.wake_ns = np.zeros(1 << 16, dtype=np.int64)  # wake-up latency after the deadline
         self.work_ns = np.zeros(1 << 16, dtype=np.int64)  # read -> write of a period
@@ -138,9 +142,11 @@ class Executive:
         self.t_end = 0.0
 
     # -- requests from the non-real-time side ----------------------------------------------
-    def request(self, what: str, done: Callable[[Any], None] | None = None) -> None:
-        """Queue ``arm``, ``disarm``, ``estop_on``, ``estop_off`` or ``reset``; ``done(result)``
-        is called from the loop once applied."""
+    def request(self, what: Any, done: Callable[[Any], None] | None = None) -> None:
+        """Queue ``arm``, ``disarm``, ``estop_on``, ``estop_off``, ``reset`` or
+        ``("reference", first_tick, table)`` (a whole new reference table that takes over at
+        ``first_tick``, refused once that tick has passed); ``done(result)`` is called from
+        the loop once applied."""
         self.requests.append((what, done))
 
     def _apply_requests(self, now_ns: int) -> None:
@@ -158,6 +164,14 @@ class Executive:
                 fault = self.csafety.reset()
                 self.ctl.reset()
                 result = fault
+            elif isinstance(what, tuple) and what[0] == "reference":
+                _, first, table = what  # a joint trajectory from tick ``first`` on
+                if first > self.k:
+                    self.reference_table, self.reference_at = table, table.__getitem__
+                    self.counters["trajectories_followed"] += 1
+                    result = (True, f"from tick {first}")
+                else:
+                    result = (False, f"tick {first} has passed (now {self.k})")
             if done is not None:
                 done(result)
 
@@ -256,7 +270,8 @@ class Executive:
     def tabulate_reference(self, n_ticks: int | None) -> None:
         """Compute the whole reference before the loop (runs up to ``MAX_TABLE_TICKS``)."""
         if n_ticks is not None and n_ticks <= MAX_TABLE_TICKS:
-            self.reference_at = self.sampler.table(n_ticks).__getitem__
+            self.reference_table = self.sampler.table(n_ticks)
+            self.reference_at = self.reference_table.__getitem__
 
     # -- loops ----------------------------------------------------------------------------
     def run(self, n_ticks: int | None, missed: np.ndarray | None = None) -> None:

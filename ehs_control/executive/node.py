@@ -37,10 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.core.errors import ConfigError, EhsError, TrajectoryError
 from ehs_control.core.laws import Controller
 from ehs_control.core.params import sections_to_text
-from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
+from ehs_control.core.reference import (
+    SourceLock,
+    TickSampler,
+    checked_waypoints,
+    spec_from_text,
+)
 from ehs_control.driver.interface import driver_class
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
@@ -57,6 +62,7 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, diagnostic_array
 from ehs_control.ros.loop import WaitLoop
+from ehs_control.ros.messages import joint_trajectory_points
 
 __all__ = ["InProcessNode", "apply_realtime"]
 
@@ -86,6 +92,11 @@ def apply_realtime(priority: int, cpu: int, lock_memory: bool) -> dict[str, str]
     return out
 
 
+#: A joint trajectory stamped 0 (or in the past) starts this many ticks after the loop's tick
+#: when it arrives: time to compute its table and hand it over (20 ms at 10 kHz)
+JOINT_TRAJECTORY_LEAD = 200
+
+
 class InProcessNode:
     """The controller node hosting a driver plugin; see the module docstring."""
 
@@ -93,6 +104,7 @@ class InProcessNode:
         from diagnostic_msgs.msg import DiagnosticArray
         from std_msgs.msg import Bool, String
         from std_srvs.srv import Trigger
+        from trajectory_msgs.msg import JointTrajectory
 
         self.node = node
         self.log = node.get_logger()
@@ -122,6 +134,11 @@ class InProcessNode:
             ),
             self.on_spec,
         )
+        self.loop.add(
+            node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10),
+            self.on_joint_trajectory,
+        )
+        self.design_speed = 0.0
         for qos_estop in estop_qos():
             self.loop.add(
                 node.create_subscription(Bool, node_topic(TOPIC_ESTOP), _noop, qos_estop),
@@ -179,6 +196,49 @@ class InProcessNode:
             return
         self.spec, self.spec_text = spec, msg.data
 
+    def on_joint_trajectory(self, msg: Any) -> None:
+        """A ``trajectory_msgs/JointTrajectory`` (as the topic controller takes one, with the
+        same checks, :func:`~ehs_control.core.reference.checked_waypoints`): the whole new
+        reference table is computed here, off the loop, from the tick the trajectory starts
+        at (its stamp; 0 = ``JOINT_TRAJECTORY_LEAD`` ticks from now) on, and handed to the
+        loop, which swaps it in if that tick is still ahead."""
+        ex = self.executive
+        try:
+            points = joint_trajectory_points(msg)
+            if ex is None or ex.reference_table is None:
+                raise TrajectoryError(
+                    "the loop has no reference table (not running yet, or a run longer than "
+                    "the table holds)"
+                )
+            table = ex.reference_table
+            h_ns = round(float(self.cfg["period"]) * 1e9)
+            start = points["start_ns"]
+            first = -(-(start - ex.epoch_ns) // h_ns) if start else 0
+            first = max(first, ex.k + JOINT_TRAJECTORY_LEAD)
+            if first >= table.shape[0]:
+                raise TrajectoryError(f"it starts at tick {first}, after the run's end")
+            state = table[first, :3]
+            limit = float(self.cfg["safety.angle_limit"])
+            traj = checked_waypoints(points, state, limit, self.design_speed)
+            period = float(self.cfg["period"])
+            new = table.copy()
+            new[first:] = TickSampler(traj, period, first * period).table(table.shape[0])[first:]
+        except TrajectoryError as err:
+            if ex is not None:
+                ex.counters["refused_trajectories"] += 1
+            self.log.error(f"refused a joint trajectory: {err}; the current reference stays")
+            return
+
+        def done(result: Any) -> None:
+            ok, text = result
+            if ok:
+                self.log.info(f"following the joint trajectory {text}: {traj.describe()}")
+            else:
+                ex.counters["refused_trajectories"] += 1
+                self.log.error(f"refused a joint trajectory: {text}")
+
+        ex.request(("reference", first, new), done)
+
     def on_estop(self, msg: Any) -> None:
         self.estop = bool(msg.data)
         if self.executive is not None:
@@ -212,7 +272,8 @@ class InProcessNode:
     def start(self) -> None:
         """Build the loop for the reference and start its thread."""
         spec, cfg = self.spec, self.cfg
-        controller = Controller(cfg, spec.trajectory.peak_speed())
+        self.design_speed = spec.trajectory.peak_speed()
+        controller = Controller(cfg, self.design_speed)
         controller.warm_up()  # load the compiled law now, not in tick 0
         # the sampler's offset is set once the wall-clock epoch is known (Executive.run_wall)
         sampler = TickSampler(spec.trajectory, float(cfg["period"]), spec.start_ns / 1e9)

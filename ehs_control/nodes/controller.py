@@ -41,7 +41,12 @@ import numpy as np
 from ehs_control.core.errors import ConfigError, EhsError, TrajectoryError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
-from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
+from ehs_control.core.reference import (
+    SourceLock,
+    TickSampler,
+    checked_waypoints,
+    spec_from_text,
+)
 from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
 from ehs_control.core.trajectories import Waypoints
 from ehs_control.ros import wire
@@ -272,27 +277,8 @@ class ControllerNode:
         self.log.info(f"joint trajectory of {len(points['times'])} points accepted, from {when}")
 
     def _checked_waypoints(self, points: dict[str, Any], state: Sequence[float]) -> Waypoints:
-        traj = Waypoints.continuing(
-            state,
-            points["times"],
-            points["positions"],
-            points["velocities"],
-            points["accelerations"],
-        )
         limit = float(self.cfg["safety.angle_limit"])
-        grid = np.linspace(0.0, float(traj.times[-1]), 2001)
-        peak_angle = float(np.max(np.abs(traj.sample(grid)[:, 0])))
-        if peak_angle > limit:
-            raise TrajectoryError(
-                f"it reaches {peak_angle:.4g} rad, beyond safety.angle_limit ({limit:g} rad)"
-            )
-        speed, allowed = traj.peak_speed(), 2.0 * max(self.design_speed, 1e-3)
-        if speed > allowed:
-            raise TrajectoryError(
-                f"peak speed {speed:.4g} rad/s: more than twice the {self.design_speed:.4g} "
-                "rad/s the law was built for (restart the controller on a spec this fast)"
-            )
-        return traj
+        return checked_waypoints(points, state, limit, self.design_speed)
 
     def switch_reference(self, k: int) -> None:
         """Tick ``k`` is the pending joint trajectory's start: follow it from here."""

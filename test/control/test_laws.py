@@ -31,7 +31,9 @@ TRAJ = MultiSine([0.3, 0.05], [2.0, 0.7], [0.2, 1.0])
 @pytest.mark.parametrize("law", ["eso-bsmc", "dual-eso-bsmc", "ofnbsmc"])
 def test_analytic_dx3d_matches_a_finite_difference_along_the_observer_model(law: str) -> None:
     """Integrate the innovation-free observer model (spec section 4) and differentiate x3d."""
-    ctl = Controller(defaults()["controller"] | {"law": law}, TRAJ.peak_speed())
+    # the spec's full derivative, slope term included (off by default: README, "Noise")
+    section = defaults()["controller"] | {"law": law, "rbf.slope_in_dx3d": True}
+    ctl = Controller(section, TRAJ.peak_speed())
     lam, om = ctl.cp[laws.CP_LAM], ctl.cp[laws.CP_OMEGA_DO]
     gamma, zeta = ctl.cp[laws.CP_GAMMA], ctl.cp[laws.CP_ZETA]
     xe1 = -12.0  # constant lumped disturbance estimate (DO for C4, z3 for C3)

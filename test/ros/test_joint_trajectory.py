@@ -64,24 +64,53 @@ def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path,
     counters = meta["counters"]
     assert counters["trajectories_followed"] == 1, counters
     assert counters["refused_trajectories"] == 1, counters
-    # from the last switch on, the reference is the core's waypoints from the state in force
-    h = 1e-4
     k = c["tick"].astype(np.int64)
     yd = np.c_[c["yd"], c["yd_dot"], c["yd_ddot"], c["yd_dddot"]]
-    jumps = np.flatnonzero(np.abs(np.diff(yd[:, 3])) > 0)  # a reference switch shows in y_d'''
-    assert jumps.size
-    traj = Waypoints.from_csv(csv)
-    held = np.flatnonzero(np.isclose(yd[:, 0], 0.0, atol=1e-12) & (yd[:, 1] == 0.0))
-    assert held.size and held[-1] == k.size - 1  # it ends holding the last point, 0 rad
-    switch = None
-    for j in range(k.size):  # the switch tick: where the recorded reference starts our moves
-        state = yd[j, :3]
-        cand = Waypoints.continuing(state, traj.times, traj.positions, traj.velocities,
+    _assert_follows(k, yd, Waypoints.from_csv(csv))
+
+
+def _assert_follows(k: np.ndarray, yd: np.ndarray, traj: Waypoints, h: float = 1e-4) -> None:
+    """From some tick on, the recorded reference rows ``yd`` (y_d and its three derivatives at
+    ticks ``k``) are the core's waypoints reached from the recorded state at that tick, to
+    1e-9, to the end, where the last point is held."""
+    assert abs(yd[-1, 0] - traj.positions[-1]) < 1e-12 and yd[-1, 1] == 0.0
+    for j in range(k.size):
+        cand = Waypoints.continuing(yd[j, :3], traj.times, traj.positions, traj.velocities,
                                     traj.accelerations)  # fmt: skip
         later = slice(j, min(j + 50, k.size))
         if np.allclose(cand.sample((k[later] - k[j]) * h), yd[later], atol=1e-9):
-            switch = (j, cand)
-            break
-    assert switch is not None, "the sent trajectory never shows in the controller's record"
-    j, cand = switch
-    np.testing.assert_allclose(cand.sample((k[j:] - k[j]) * h), yd[j:], atol=1e-9)
+            np.testing.assert_allclose(cand.sample((k[j:] - k[j]) * h), yd[j:], atol=1e-9)
+            return
+    raise AssertionError("the sent trajectory never shows in the record")
+
+
+def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
+    """The same with the driver in the controller's process (``--driver sim``): the node
+    computes the new reference table off the loop and the loop swaps it in."""
+    from ehs_control.ros import wire
+    from ehs_sim.log.reader import read_log
+
+    csv = tmp_path / "moves.csv"
+    csv.write_text("t,position\n1.0,0.3\n2.5,-0.2\n4.0,0.0\n")
+    stack = subprocess.Popen(
+        [str(EHS), "up", "--driver", "sim", "--mode", "wall", "--law", "pid", "--duration",
+         "8", "--no-plots", "--quiet", "--out", str(tmp_path / "run")],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    reap(stack)
+    log = tmp_path / "run" / "logs" / "controller.log"
+    _wait_for(log, "arm: ", 60)  # the loop runs
+    time.sleep(1.0)
+    done = subprocess.run(
+        [str(EHS), "send-trajectory", str(csv), "--start-in", "1.0"],
+        env=ros_env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    out, _ = stack.communicate(timeout=120)
+    assert stack.returncode == 0, out
+    assert "following the joint trajectory from tick" in log.read_text()
+    data = read_log(tmp_path / "run" / "run.mcap")
+    rows = np.array([wire.decode_float64_array(m.data)[1][:5]
+                     for m in data.messages["/ehs/controller/state"]])  # fmt: skip
+    k = np.round(rows[:, 0] / 1e-4).astype(np.int64)
+    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv))

@@ -80,7 +80,9 @@ def test_launch_param_service_and_estop_with_default_qos(
         assert "success=True" in done.stdout, done
         _wait_for(log, "disarmed -> armed", 30)
         # the operator's first e-stop, with the tool's default QoS (volatile durability)
-        done = _ros2(env, "topic", "pub", "--once", "-w", "1", "/ehs/estop", "std_msgs/msg/Bool",
+        # --once publishes when -w readers matched: the plant's and the recorder's volatile
+        # ones (with -w 1 the recorder alone once got it, and a volatile reader has no history)
+        done = _ros2(env, "topic", "pub", "--once", "-w", "2", "/ehs/estop", "std_msgs/msg/Bool",
                      "{data: true}")  # fmt: skip
         assert done.returncode == 0, done
         _wait_for(log, "e-stop ENGAGED", 30)

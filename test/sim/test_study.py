@@ -36,3 +36,17 @@ def test_noise_study_grid() -> None:
     cells = dict(grid("noise", load_config([])))
     assert cells["noise off"] == {"plant.noise.enabled": False}
     assert cells["noise 1e-13"]["plant.noise.power"] == 1e-13
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("trajectory", ["low", "high"])
+def test_every_law_is_stable_at_a_16_bit_encoder_noise(trajectory: str) -> None:
+    """Noise power 1e-13 rad^2 s (std 3.2e-5 rad): every law's default finishes 20 s in range
+    (C4 with the spec's full dx3d did not: it diverged at 11.7 s on the low trajectory)."""
+    from ehs_control.core.params import LAW_NAMES
+
+    base = load_config([], ["plant.noise.power=1e-13", f"trajectory.kind={trajectory}"])
+    for law in LAW_NAMES:
+        result = simulate(base.replace({"controller.law": law}))
+        assert result.stopped_early is None, (law, result.stopped_early)
+        assert result.metrics()["rmse_deg"] < 8.0, law  # C1's own level; C4: 0.12-0.19 deg
