@@ -363,14 +363,17 @@ def _discussion(
         "not fully specified, so a factor of 2 is what we expect from a faithful re-implementation."
     )
     out.append(
-        "- **f2h in ESO-1.** With the RBF estimate f2h inside the discrete ESO (eq. 8), the "
-        "tanh(1000 x2h) feature makes d f2h/d x2h reach ~5e4 1/s once the weights learn the "
-        "Coulomb step; forward Euler at 1e-4 s is then unstable at high frequency and C4 "
-        "diverges (`controller.eso.f2h_mode=explicit`; the linearly implicit variant "
-        "`semi_implicit` does not cure it). We leave f2h out of ESO-1 (`omit`, the default): "
-        "x3h then absorbs the friction, and the law still compensates it through x3d. The "
-        "price is visible in Fig. 6: C4's x3h stays near zero like C2's and C3's, where the "
-        "paper shows it partly following the true x3."
+        "- **f2h in ESO-1** (`controller.eso.f2h_mode`). `omit` (the default) leaves the RBF "
+        "estimate out of the discrete ESO; `explicit` puts it in as eq. 8 has it, "
+        "`semi_implicit` with a linearly implicit x2h row. Measured in one session with the "
+        "default C4 (no slope term in dx3d), 20 s, noise off / on: all three stay stable on "
+        "both trajectories, and `omit` tracks best (RMSE 0.059 / 0.059 deg low, 0.146 / 0.147 "
+        "deg high; `explicit` 0.121 / 0.121 and 0.638 / 0.641; `semi_implicit` 0.121 / 0.121 "
+        "and 2.45 / 2.30). With the slope term, `explicit` diverged (17.6 s at T = 4 s with "
+        "noise). In `omit` the disturbance observer and the network do not separate friction "
+        "and load (an independent review measured corr(f2h + xe1h, f2 + delta2) = 0.03: the DO "
+        "cancels the network's output and x3h absorbs f2 + delta2), so the estimate figures "
+        "show the lumped estimate, not the paper's decoupling."
     )
     slope = results[(noise, "low", "ofnbsmc")]
     out.append(
