@@ -60,57 +60,38 @@ def _nodes(context: LaunchContext) -> list:
         start = (time.time_ns() // 10**9 + 4) * 10**9
         trajectory["ros.start_ns"] = plant["ros.start_ns"] = start
     ns = arg["namespace"]
+
+    def node(package: str, executable: str, name: str, overrides: dict) -> Node:
+        return Node(
+            package=package,
+            executable=executable,
+            name=name,
+            namespace=ns,
+            parameters=[params, overrides],
+            output="screen",
+        )
+
     out = []
     if driver == "topic":
         if record:
-            out.append(
-                Node(
-                    package="ehs_sim",
-                    executable="recorder",
-                    name="recorder",
-                    namespace=ns,
-                    parameters=[params, {"path": record, "ros.clock_mode": mode}],
-                    output="screen",
-                )
-            )
-        main = Node(
-            package="ehs_sim",
-            executable="plant",
-            name="plant",
-            namespace=ns,
-            parameters=[params, plant],
-            output="screen",
-        )
+            out.append(node("ehs_sim", "recorder", "recorder", {"path": record, **common}))
+        main = node("ehs_sim", "plant", "plant", plant)
         out.append(main)
     else:
         controller.update({"driver": driver, "run.duration": duration})
         if record:
             controller["executive.mcap"] = record
-    ctl = Node(
-        package="ehs_control",
-        executable="ofnbsmc",
-        name="controller",
-        namespace=ns,
-        parameters=[params, controller],
-        output="screen",
-    )
+    ctl = node("ehs_control", "ofnbsmc", "controller", controller)
     if driver != "topic":
-        main = ctl
-    out += [
-        Node(
-            package="ehs_control",
-            executable="trajectory",
-            name="trajectory",
-            namespace=ns,
-            parameters=[params, trajectory],
-            output="screen",
-        ),
+        main = ctl  # the loop's process: when it has run, the launch ends
+    return [
+        *out,
+        node("ehs_control", "trajectory", "trajectory", trajectory),
         ctl,
         RegisterEventHandler(
             OnProcessExit(target_action=main, on_exit=[EmitEvent(event=Shutdown())])
         ),
     ]
-    return out
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -30,36 +30,60 @@ def _wait_for(path: Path, text: str, timeout: float) -> None:
     raise AssertionError(f"{text!r} not in {path} after {timeout} s")
 
 
-def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
+MOVES = "t,position\n1.0,0.3\n2.5,-0.2\n4.0,0.0\n"
+
+
+def _run_and_send(
+    env: dict[str, str],
+    tmp_path: Path,
+    reap,  # noqa: ANN001 - the conftest fixture
+    up_args: list[str],
+    running: str,
+    before_send=None,  # noqa: ANN001 - called with the controller's log path
+) -> tuple[Path, Path]:
+    """A wall-clock ``ehs up`` (pid, 8 s) that is sent ``MOVES`` with ``ehs send-trajectory``
+    1 s ahead once ``running`` is in the controller's log; returns (csv, controller log)."""
     csv = tmp_path / "moves.csv"
-    csv.write_text("t,position\n1.0,0.3\n2.5,-0.2\n4.0,0.0\n")
+    csv.write_text(MOVES)
     stack = subprocess.Popen(
-        [str(EHS), "up", "--mode", "wall", "--law", "pid", "--duration", "8", "--no-record",
+        [str(EHS), "up", *up_args, "--mode", "wall", "--law", "pid", "--duration", "8",
          "--no-plots", "--quiet", "--out", str(tmp_path / "run")],
-        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     reap(stack)
     log = tmp_path / "run" / "logs" / "controller.log"
-    _wait_for(log, "following the actuator side", 60)  # the loop runs
+    _wait_for(log, running, 60)
+    if before_send is not None:
+        before_send(log)
+    done = subprocess.run(
+        [str(EHS), "send-trajectory", str(csv), "--start-in", "1.0"],
+        env=env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    out, _ = stack.communicate(timeout=120)
+    assert stack.returncode == 0, out
+    return csv, log
+
+
+def _send_one_too_fast(log: Path) -> None:
+    """Too fast for the law (built for the paper's low sine, 0.82 rad/s): refused."""
     from ehs_sim.tools.ops import Operator
 
     op = Operator()
-    try:  # too fast for the law (built for the paper's low sine, 0.82 rad/s): refused
+    try:
         fast = {"times": [0.1, 0.2], "positions": [0.5, 0.5], "velocities": None,
                 "accelerations": None}  # fmt: skip
         assert op.send_trajectory(fast, 0) == 1
     finally:
         op.close()
     _wait_for(log, "refused a joint trajectory", 10)
-    done = subprocess.run(
-        [str(EHS), "send-trajectory", str(csv), "--start-in", "1.0"],
-        env=ros_env, capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
-    out, _ = stack.communicate(timeout=120)
-    assert stack.returncode == 0, out
-    body = log.read_text()
-    assert "peak speed" in body  # the fast one, refused with the reason
+
+
+def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
+    csv, log = _run_and_send(
+        ros_env, tmp_path, reap, ["--no-record"], "following the actuator side", _send_one_too_fast
+    )
+    assert "peak speed" in log.read_text()  # the fast one, refused with the reason
     c, meta = load_record(tmp_path / "run" / "controller.npz")
     counters = meta["counters"]
     assert counters["trajectories_followed"] == 1, counters
@@ -90,24 +114,9 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
     from ehs_control.ros import wire
     from ehs_sim.log.reader import read_log
 
-    csv = tmp_path / "moves.csv"
-    csv.write_text("t,position\n1.0,0.3\n2.5,-0.2\n4.0,0.0\n")
-    stack = subprocess.Popen(
-        [str(EHS), "up", "--driver", "sim", "--mode", "wall", "--law", "pid", "--duration",
-         "8", "--no-plots", "--quiet", "--out", str(tmp_path / "run")],
-        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    reap(stack)
-    log = tmp_path / "run" / "logs" / "controller.log"
-    _wait_for(log, "arm: ", 60)  # the loop runs
-    time.sleep(1.0)
-    done = subprocess.run(
-        [str(EHS), "send-trajectory", str(csv), "--start-in", "1.0"],
-        env=ros_env, capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
-    out, _ = stack.communicate(timeout=120)
-    assert stack.returncode == 0, out
+    csv, log = _run_and_send(
+        ros_env, tmp_path, reap, ["--driver", "sim"], "arm: ", lambda _: time.sleep(1.0)
+    )
     assert "following the joint trajectory from tick" in log.read_text()
     data = read_log(tmp_path / "run" / "run.mcap")
     rows = np.array([wire.decode_float64_array(m.data)[1][:5]
