@@ -48,8 +48,10 @@ def plant_only_rate() -> float:
     Timing figures of other benches are printed next to it, so that runs on different machines
     (2-3x apart for the same kind) can be compared."""
     cfg = load_config([], ["run.duration=2.0", "plant.noise.enabled=false"])
+    profile = (np.array([0.0]), np.array([5.0]))
+    simulate(cfg.replace({"run.duration": 0.01}), voltage_profile=profile)  # load the kernels
     t0 = time.perf_counter()
-    run = simulate(cfg, voltage_profile=(np.array([0.0]), np.array([5.0])))
+    run = simulate(cfg, voltage_profile=profile)
     return run.t.size / (time.perf_counter() - t0)
 
 

@@ -26,6 +26,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_core import plant_only_rate  # noqa: E402
+
 #: the stack's profile without its locator list: what Fast DDS does by default
 NO_LOCATORS = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -115,7 +118,10 @@ def main() -> int:
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = profile
         me = [sys.executable, __file__, "--gap-ms", str(args.gap_ms)]
         seconds = 3.0 + args.kills * 4.2 + 5.0
-        w = subprocess.Popen([*me, "--role", "writer", "--seconds", str(seconds)], env=env)
+        w = subprocess.Popen(
+            [*me, "--role", "writer", "--seconds", str(seconds)],
+            env=env, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
         time.sleep(3.0)
         for i in range(args.kills):
             r = subprocess.Popen([*me, "--role", "reader"], env=env)
@@ -124,8 +130,13 @@ def main() -> int:
             r.wait()
             print(f"kill {i + 1}/{args.kills} at {time.time():.3f}", flush=True)
             time.sleep(1.2)
-        w.wait()
-    print(f"profile: {args.profile}; ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}")
+        out, _ = w.communicate()
+    gaps = [line for line in out.splitlines() if line.startswith("gap")]
+    print(out, end="")
+    print(
+        f"profile: {args.profile}; {args.kills} kills; {len(gaps)} writer loop gaps above "
+        f"{args.gap_ms:g} ms; baseline, plant only: {plant_only_rate():,.0f} ticks/s"
+    )
     fastdds = Path(sys.prefix) / "bin" / "fastdds"  # the killed readers' segments
     if fastdds.exists():
         subprocess.run([str(fastdds), "shm", "clean"], capture_output=True, check=False)
