@@ -16,6 +16,7 @@ it exits and the launch shuts the rest down.
 from __future__ import annotations
 
 import os
+import tempfile
 import time
 
 from launch import LaunchContext, LaunchDescription
@@ -60,6 +61,12 @@ def _nodes(context: LaunchContext) -> list:
         start = (time.time_ns() // 10**9 + 4) * 10**9
         trajectory["ros.start_ns"] = plant["ros.start_ns"] = start
     ns = arg["namespace"]
+    if ns.strip("/"):  # rcl gives a node in /ns only the entries keyed /ns/<node> (or /**)
+        from ehs_control.core.params import load_config
+
+        with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+            f.write(load_config([params]).to_ros_yaml(namespace=ns))
+        params = f.name
 
     def node(package: str, executable: str, name: str, overrides: dict) -> Node:
         return Node(

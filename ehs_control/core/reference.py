@@ -139,6 +139,11 @@ class TickSampler:
         return self._rows[i]
 
 
+#: A joint trajectory whose first point is at its start must begin where the reference is,
+#: to within this [rad] (a step in y_d is a step the law is asked to follow in one period).
+START_JUMP_RAD = 1e-3
+
+
 def checked_waypoints(
     points: Mapping[str, Any],
     state: Sequence[float],
@@ -153,11 +158,18 @@ def checked_waypoints(
     ``TrajectoryError`` with the reason: what :class:`Waypoints` refuses, a position beyond
     ``angle_limit`` [rad], or a peak speed above twice ``design_speed`` [rad/s], the speed the
     law was built for (C4's RBF centres)."""
+    times, positions = list(points["times"]), list(points["positions"])
+    if times and times[0] <= 0.0 and abs(positions[0] - state[0]) > START_JUMP_RAD:
+        raise TrajectoryError(
+            f"its first point, at its start, is {positions[0] - state[0]:+.4g} rad from the "
+            f"reference in force (a step; at most {START_JUMP_RAD:g} rad): give it a later time"
+        )
     traj = Waypoints.continuing(
-        state, points["times"], points["positions"], points.get("velocities"),
-        points.get("accelerations"),
-    )  # fmt: skip
-    grid = np.linspace(0.0, float(traj.times[-1]), 2001)
+        state, times, positions, points.get("velocities"), points.get("accelerations")
+    )
+    grid = np.concatenate(
+        [np.linspace(a, b, 65) for a, b in zip(traj.times[:-1], traj.times[1:], strict=True)]
+    )  # every segment sampled alike (an overshoot between two points is seen)
     peak_angle = float(np.max(np.abs(traj.sample(grid)[:, 0])))
     if peak_angle > angle_limit:
         raise TrajectoryError(

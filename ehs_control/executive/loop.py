@@ -166,7 +166,7 @@ class Executive:
                 result = fault
             elif isinstance(what, tuple) and what[0] == "reference":
                 _, first, table = what  # a joint trajectory from tick ``first`` on
-                if first > self.k:
+                if first >= self.k:  # not yet run: tick ``k`` runs after this
                     self.reference_table, self.reference_at = table, table.__getitem__
                     self.counters["trajectories_followed"] += 1
                     result = (True, f"from tick {first}")
@@ -314,6 +314,7 @@ class Executive:
         k = 0
         try:
             while (n_ticks is None or k < n_ticks) and not self.stop:
+                self.k = k  # the tick about to run (read by the node's thread)
                 if self.requests:
                     self._apply_requests(time.time_ns())
                 if not self.pump_follows and not self._hold_while_disarmed():
@@ -377,6 +378,7 @@ class Executive:
                     k += late
                     deadline += late * h
                 stamp = self.epoch_ns + k * h
+                self.k = k  # the tick about to run (read by the node's thread)
                 if self.requests:
                     self._apply_requests(stamp)
                 i = self.n_timed % size

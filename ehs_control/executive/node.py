@@ -211,18 +211,22 @@ class InProcessNode:
                     "the table holds)"
                 )
             table = ex.reference_table
-            h_ns = round(float(self.cfg["period"]) * 1e9)
-            start = points["start_ns"]
-            first = -(-(start - ex.epoch_ns) // h_ns) if start else 0
-            first = max(first, ex.k + JOINT_TRAJECTORY_LEAD)
-            if first >= table.shape[0]:
-                raise TrajectoryError(f"it starts at tick {first}, after the run's end")
-            state = table[first, :3]
-            limit = float(self.cfg["safety.angle_limit"])
-            traj = checked_waypoints(points, state, limit, self.design_speed)
             period = float(self.cfg["period"])
-            new = table.copy()
-            new[first:] = TickSampler(traj, period, first * period).table(table.shape[0])[first:]
+            h_ns = round(period * 1e9)
+            start = points["start_ns"]
+            wanted = -(-(start - ex.epoch_ns) // h_ns) if start else 0
+            limit = float(self.cfg["safety.angle_limit"])
+            lead = JOINT_TRAJECTORY_LEAD
+            while True:  # the new table must be ready before the loop reaches its first tick
+                first = max(wanted, ex.k + lead)
+                if first >= table.shape[0]:
+                    raise TrajectoryError(f"it starts at tick {first}, after the run's end")
+                traj = checked_waypoints(points, table[first, :3], limit, self.design_speed)
+                new = table.copy()
+                new[first:] = traj.sample((np.arange(first, table.shape[0]) - first) * period)
+                if ex.k + JOINT_TRAJECTORY_LEAD // 2 < first:
+                    break
+                lead *= 4  # built too slowly for this run's length: again, further ahead
         except TrajectoryError as err:
             if ex is not None:
                 ex.counters["refused_trajectories"] += 1

@@ -266,7 +266,8 @@ class ControllerNode:
             points = joint_trajectory_points(msg)
             if self.controller is None:
                 raise TrajectoryError("no reference spec yet: the law is built from the first")
-            self._checked_waypoints(points, (0.0, 0.0, 0.0))  # the shape, before the start
+            now = self.sampler.at_tick(max(self.last_tick, 0))[:3]  # checked again at the start
+            self._checked_waypoints(points, now)
         except TrajectoryError as err:
             self.counters["refused_trajectories"] += 1
             self.log.error(f"refused a joint trajectory: {err}; the current reference stays")

@@ -130,3 +130,11 @@ def test_a_namespaced_parameter_file_reads_the_same(tmp_path: Path) -> None:
     assert load_config([path]).as_dict() == cfg.as_dict()
     path.write_text("/**/controller:\n  ros__parameters:\n    law: eso-bsmc\n")
     assert load_config([path])["controller"]["law"] == "eso-bsmc"
+
+
+def test_merge_keys_stay_allowed_and_flow_duplicates_are_refused() -> None:
+    from ehs_control.core.params import yaml_load
+
+    assert yaml_load("b: &b {x: 1, y: 2}\nd:\n  <<: *b\n  y: 3\n")["d"] == {"x": 1, "y": 3}
+    with pytest.raises(yaml.YAMLError, match="given twice"):
+        yaml_load("{a: 1, a: 2}")

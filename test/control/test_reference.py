@@ -59,3 +59,17 @@ def test_a_spec_names_its_source_and_a_lock_follows_one() -> None:
     assert lock.refused == 2
     lock.release()
     assert lock.accept("trajectory-b") and not lock.accept("trajectory-a")
+
+
+def test_a_joint_trajectory_is_checked_from_the_reference_in_force() -> None:
+    from ehs_control.core.reference import checked_waypoints
+
+    held = {"times": [0.5, 1.5], "positions": [0.5, 0.5]}  # stay where the reference holds
+    traj = checked_waypoints(held, (0.5, 0.0, 0.0), 1.2, 0.8)
+    assert traj.peak_speed() == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(TrajectoryError, match="peak speed"):  # from rest at 0: too fast
+        checked_waypoints(held, (0.0, 0.0, 0.0), 1.2, 0.1)
+    with pytest.raises(TrajectoryError, match="a step"):  # at its start, away from y_d
+        checked_waypoints({"times": [0.0, 1.0], "positions": [0.3, 0.0]}, (0.0, 0, 0), 1.2, 0.8)
+    with pytest.raises(TrajectoryError, match="safety.angle_limit"):
+        checked_waypoints({"times": [1.0, 2.0], "positions": [1.19, 0.0]}, (0.0, 0, 0), 1.0, 5.0)

@@ -228,3 +228,33 @@ def test_the_sim_driver_object_keeps_the_interface_contract() -> None:
     driver.disable()
     driver.close()
     assert isinstance(driver.health(), dict)
+
+
+def test_a_new_reference_table_takes_over_at_its_tick_and_not_after() -> None:
+    """``("reference", first, table)``: applied while tick ``first`` is ahead (the loop's tick
+    is current in ``ex.k`` while it runs), refused once it has passed."""
+    cfg = _cfg()
+    ex, ring = _executive(cfg)
+    step = ex.period_step
+    replies: list = []
+    seen_k: list[int] = []
+
+    def requests_at(k: int, *args: int) -> bool:
+        seen_k.append(ex.k)
+        if k == 1000:
+            table = ex.reference_table.copy()
+            table[1500:, 0] += 0.01  # a visible change of y_d from tick 1500 on
+            ex.request(("reference", 1500, table), replies.append)
+            ex.request(("reference", 900, table), replies.append)  # already passed
+        return step(k, *args)
+
+    ex.period_step = requests_at
+    ex.run(ex.driver.n_ticks)
+    rows = ring.take()[1]
+    assert seen_k[:1200] == list(range(1200))  # ex.k is the running tick
+    assert replies[0][0] and not replies[1][0], replies
+    traj = trajectory_from_config(cfg["trajectory"])
+    yd = traj.sample(np.arange(rows.shape[0]) * 1e-4)[:, 0]
+    np.testing.assert_array_equal(rows[:1500, COL["yd"]], yd[:1500])
+    np.testing.assert_allclose(rows[1500:, COL["yd"]], yd[1500:] + 0.01, atol=1e-15)
+    assert ex.counters["trajectories_followed"] == 1
