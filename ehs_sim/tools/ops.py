@@ -130,7 +130,11 @@ class Operator:
                         setattr(pt, field, [points[field][i]])
                 msg.points.append(pt)
             pub.publish(msg)
-            pub.wait_for_all_acked(timeout=_duration(timeout))
+            if not pub.wait_for_all_acked(timeout=_duration(timeout)):
+                raise EhsError(
+                    f"{node}/joint_trajectory: not acknowledged within {timeout:g} s (the "
+                    "controller may not have it)"
+                )
             return pub.get_subscription_count()
         finally:
             self.node.destroy_publisher(pub)

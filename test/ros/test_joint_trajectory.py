@@ -41,12 +41,14 @@ def _run_and_send(
     running: str,
     before_send=None,  # noqa: ANN001 - called with the controller's log path
 ) -> tuple[Path, Path]:
-    """A wall-clock ``ehs up`` (pid, 8 s) that is sent ``MOVES`` with ``ehs send-trajectory``
-    1 s ahead once ``running`` is in the controller's log; returns (csv, controller log)."""
+    """A wall-clock ``ehs up`` (pid, 14 s) that is sent ``MOVES`` (4 s long) with ``ehs
+    send-trajectory`` 1 s ahead once ``running`` is in the controller's log; returns (csv,
+    controller log). The margin is for a loaded machine: under a CPU hog a tool node's start
+    and discovery took several seconds."""
     csv = tmp_path / "moves.csv"
     csv.write_text(MOVES)
     stack = subprocess.Popen(
-        [str(EHS), "up", *up_args, "--mode", "wall", "--law", "pid", "--duration", "8",
+        [str(EHS), "up", *up_args, "--mode", "wall", "--law", "pid", "--duration", "14",
          "--no-plots", "--quiet", "--out", str(tmp_path / "run")],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
@@ -56,8 +58,8 @@ def _run_and_send(
     if before_send is not None:
         before_send(log)
     done = subprocess.run(
-        [str(EHS), "send-trajectory", str(csv), "--start-in", "1.0"],
-        env=env, capture_output=True, text=True, timeout=60,
+        [str(EHS), "send-trajectory", str(csv), "--start-in", "1.0", "--timeout", "30"],
+        env=env, capture_output=True, text=True, timeout=90,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     out, _ = stack.communicate(timeout=120)
@@ -73,10 +75,10 @@ def _send_one_too_fast(log: Path) -> None:
     try:
         fast = {"times": [0.1, 0.2], "positions": [0.5, 0.5], "velocities": None,
                 "accelerations": None}  # fmt: skip
-        assert op.send_trajectory(fast, 0) == 1
+        assert op.send_trajectory(fast, 0, timeout=30.0) == 1
     finally:
         op.close()
-    _wait_for(log, "refused a joint trajectory", 10)
+    _wait_for(log, "refused a joint trajectory", 30)
 
 
 def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
@@ -115,8 +117,12 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
     from ehs_sim.log.reader import read_log
 
     csv, log = _run_and_send(
-        ros_env, tmp_path, reap, ["--driver", "sim"], "arm: ", lambda _: time.sleep(1.0)
-    )
+        ros_env, tmp_path, reap,
+        # a ring that holds the whole run: a streamer starved by a loaded machine (a CPU hog)
+        # let one overflow (76,582 of 80,001 ticks logged), which is not what this tests
+        ["--driver", "sim", "--set", "controller.executive.ring_size=262144"],
+        "arm: ", lambda _: time.sleep(1.0),
+    )  # fmt: skip
     assert "following the joint trajectory from tick" in log.read_text()
     data = read_log(tmp_path / "run" / "run.mcap")
     rows = np.array([wire.decode_float64_array(m.data)[1][:5]

@@ -127,11 +127,15 @@ def test_replay_is_recorded_back_unchanged(ros_env, tmp_path: Path, reap) -> Non
         assert len(sent) == n
         # best effort in real time: order kept and bytes unchanged; a message the recorder
         # missed (a loaded machine) is one it counted, from the publisher's sequence numbers
-        rest = iter(sent)
-        assert all(any(g == x for x in rest) for g in got), (topic, "reordered or altered")
-        # (before the first it took: sent while the recorder's reader was matching the writer)
+        rest = iter(enumerate(sent))
+        at = [next(i for i, x in rest if x == g) for g in got]  # StopIteration: reordered
+        assert len(at) == len(got), (topic, "reordered or altered")
+        # every message missing up to the last one taken is counted, from the publisher's
+        # sequence numbers: lost in between, or sent before the first one taken (while the
+        # recorder's reader was matching the writer). After the last one taken, sequence
+        # numbers cannot show a loss (seen once under a CPU hog, over UDP: the last 1,059)
         missed = int(lost.get(f"lost {topic}", 0)) + int(lost.get(f"before first {topic}", 0))
-        assert len(sent) - len(got) == missed, topic
+        assert (at[-1] + 1) - len(got) == missed, topic
     # sim-time log: /clock went out with the rest, and the copy's log times follow it
     clock_missed = int(lost.get("lost /clock", 0)) + int(lost.get("before first /clock", 0))
     assert b.count("/clock") + clock_missed == a.count("/clock")
