@@ -41,11 +41,13 @@ def _wait_for(path: Path, text: str, timeout: float) -> str:
     raise AssertionError(f"{text!r} not in {path} after {timeout} s; it ends:\n{body[-3000:]}")
 
 
-def test_executables_are_listed(ros_env) -> None:
+def test_executables_are_listed_and_run(ros_env) -> None:
     done = _ros2(ros_env, "pkg", "executables", "ehs_sim")
     assert "ehs_sim plant" in done.stdout and "ehs_sim recorder" in done.stdout, done.stderr
     done = _ros2(ros_env, "pkg", "executables", "ehs_control")
     assert "ehs_control ofnbsmc" in done.stdout and "ehs_control trajectory" in done.stdout
+    done = _ros2(ros_env, "run", "ehs_sim", "plant", "--help")  # found and run as ros2 runs it
+    assert done.returncode == 0 and "Parameters (--ros-args" in done.stdout, done.stderr
 
 
 @pytest.mark.parametrize("launch_file", ["ehs.launch.py", "ehs.launch.xml"])
