@@ -68,12 +68,14 @@ def _run_and_send(
 
 
 def _send_one_too_fast(log: Path) -> None:
-    """Too fast for the law (built for the paper's low sine, 0.82 rad/s): refused."""
+    """Too fast for the law (built for the paper's low sine, 0.82 rad/s) from wherever the
+    reference is (1 rad in 0.1 s; a move to one point was once slow enough from the sine's
+    crest, and followed): refused."""
     from ehs_sim.tools.ops import Operator
 
     op = Operator()
     try:
-        fast = {"times": [0.1, 0.2], "positions": [0.5, 0.5], "velocities": None,
+        fast = {"times": [0.1, 0.2, 0.3], "positions": [0.5, -0.5, 0.0], "velocities": None,
                 "accelerations": None}  # fmt: skip
         assert op.send_trajectory(fast, 0, timeout=30.0) == 1
     finally:
