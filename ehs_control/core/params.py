@@ -677,6 +677,151 @@ _TRAJECTORY: list[Param] = [
     ),
 ]
 
+#: The ``canopen402`` driver (a CiA 402 drive over CANopen; ``ehs_control.driver.canopen402``)
+#: and the simulated drive behind it (``ehs drive-sim``): the bus, the drive's scales, the
+#: cycle, the heartbeats and the plausibility checks.
+_CANOPEN: list[Param] = [
+    Param(
+        "period",
+        1.0e-4,
+        "canopen402 node shell: the loop period (in the controller's process its period rules)",
+        "s",
+        0.0,
+        0.1,
+        True,
+    ),
+    Param(
+        "cycle",
+        1.0e-3,
+        "bus cycle: SYNC + RPDO + TPDO every this long (a multiple of the loop period; classic "
+        "CAN at 1 Mbit/s holds about 2-3 kHz, see README); the newest sample is held between",
+        "s",
+        0.0,
+        1.0,
+        True,
+    ),
+    Param(
+        "bus.interface",
+        "virtual",
+        "python-can interface: virtual (in-process, with the simulated drive), socketcan, "
+        "pcan, kvaser, ixxat, remote (python-can-remote: ehs drive-sim's server), ...",
+    ),
+    Param("bus.channel", "ehs", "python-can channel (can0, PCAN_USBBUS1, ws://127.0.0.1:54701/)"),
+    Param("bus.bitrate", 1000000, "CAN bit rate (ignored by virtual and remote)", "bit/s", 10000),
+    Param(
+        "bus.simulate",
+        True,
+        "bus.interface = virtual: start the simulated drive (ehs_sim) on the bus in this "
+        "process; false = a drive is already on the bus",
+    ),
+    Param("node_id", 5, "the drive's CANopen node id", "", 1, 127),
+    Param("master_id", 127, "the driver's own node id (heartbeat COB-ID 0x700 + id)", "", 1, 127),
+    Param("eds", "", "the drive's EDS file; '' = the simulated drive's (config/ehs_drive.eds)"),
+    Param(
+        "mode",
+        "cyclic_sync_velocity",
+        "mode of operation (0x6060): cyclic_sync_velocity (9: target applied on SYNC) or "
+        "profile_velocity (3)",
+        choices=("cyclic_sync_velocity", "profile_velocity"),
+    ),
+    Param(
+        "velocity_per_volt",
+        1000.0,
+        "target velocity (0x60FF) units per commanded volt: the pump's speed per volt in the "
+        "drive's velocity unit",
+        "1/V",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "counts_per_rad",
+        1.0e7,
+        "position actual value (0x6064) counts per radian of the actuator angle",
+        "1/rad",
+        0.0,
+        None,
+        True,
+    ),
+    Param("angle_offset", 0.0, "angle = counts / counts_per_rad + angle_offset", "rad"),
+    Param(
+        "heartbeat.producer_time",
+        0.1,
+        "the drive's heartbeat period, written to 0x1017 at start",
+        "s",
+        0.001,
+        65.0,
+    ),
+    Param(
+        "heartbeat.consumer_time",
+        0.35,
+        "no heartbeat from the drive for this long -> driver fault (0 = not watched)",
+        "s",
+        0.0,
+    ),
+    Param(
+        "heartbeat.master_time",
+        0.1,
+        "the driver's own heartbeat period; the drive is told (0x1016) to stop after 3.5 of "
+        "them missed (0 = none)",
+        "s",
+        0.0,
+        65.0,
+    ),
+    Param(
+        "pdo_timeout",
+        0.05,
+        "no TPDO from the drive for this long while cycling -> driver fault (bus-off, lost "
+        "drive); wall clock",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "lockstep_timeout",
+        2.0,
+        "lockstep: wait this long for the TPDO that answers a SYNC, then driver fault",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "frozen.timeout",
+        0.5,
+        "the position bit-identical this long while |u| >= frozen.voltage -> driver fault "
+        "(a frozen encoder); 0 = not checked",
+        "s",
+        0.0,
+    ),
+    Param("frozen.voltage", 100.0, "see frozen.timeout", "V", 0.0),
+    Param("boot_timeout", 5.0, "at start: wait this long for the drive's SDO server", "s", 0.0),
+    Param(
+        "ros.clock_mode",
+        "wall",
+        "canopen402 node shell: wall only (lockstep runs with the driver in the controller's "
+        "process)",
+        choices=("wall",),
+    ),
+    Param("ros.record", "", "canopen402 node shell: write its full-rate record here (.npz)"),
+    Param(
+        "ros.start_ns",
+        0,
+        "canopen402 node shell: system time [ns] of tick 0; 0 = the next period",
+        "ns",
+        0,
+    ),
+    Param(
+        "ros.state_every",
+        1,
+        "canopen402 node shell: publish /ehs/driver/state every N ticks (0 = never)",
+        "",
+        0,
+    ),
+    *DRIVER_SAFETY,
+]
+
 _RUN: list[Param] = [
     Param("duration", 20.0, "length of a run", "s", 0.0, None, True),
     Param("metrics.transient", 1.0, "start-up transient left out of the S1 window", "s", 0.0),
@@ -771,6 +916,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "trajectory": {p.name: p for p in _TRAJECTORY},
     "run": {p.name: p for p in _RUN},
     "recorder": {p.name: p for p in _RECORDER},
+    "canopen": {p.name: p for p in _CANOPEN},
 }
 
 

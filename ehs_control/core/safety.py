@@ -303,9 +303,9 @@ class DriverSafety:
     """The actuator side's gate between the command it receives and the voltage it applies.
 
     Applied voltage is 0 V unless armed, not e-stopped, not blocked (a second command
-    publisher), and a fresh, finite command is in force; then it is the command through the
-    limiter. A non-finite command or a command timeout disarms (re-arming is required).
-    Times are integer ns of the caller's clock.
+    publisher), the driver reports no fault, and a fresh, finite command is in force; then it
+    is the command through the limiter. A non-finite command or a command timeout disarms
+    (re-arming is required). Times are integer ns of the caller's clock.
     """
 
     def __init__(self, section: Mapping[str, Any], period: float) -> None:
@@ -315,6 +315,8 @@ class DriverSafety:
         self.armed = False
         self.estop = False
         self.blocked: str | None = None
+        #: the driver's fault (``ActuatorDriver.fault``), None = healthy
+        self.fault: str | None = None
         self.disarm_reason = "starting disarmed"
         self.u = 0.0
         self.command_ns: int | None = None
@@ -337,6 +339,8 @@ class DriverSafety:
             return False, "e-stop is engaged: release it first"
         if self.blocked:
             return False, f"refusing to arm: {self.blocked}"
+        if self.fault:
+            return False, f"refusing to arm: driver fault: {self.fault} (reset it: ~/reset)"
         self.armed, self.armed_ns, self.command_ns = True, now_ns, None
         self.watch_ns = now_ns
         self.limiter.reset()
@@ -365,6 +369,19 @@ class DriverSafety:
             self.disarm(why)
         self.blocked = why
 
+    def set_fault(self, why: str | None) -> None:
+        """The driver's fault, polled every tick (None or '' = none; re-arming is needed
+        after one)."""
+        why = why or None
+        if why and why != self.fault:
+            self.disarm(f"driver fault: {why}")
+        self.fault = why
+
+    @property
+    def follows(self) -> bool:
+        """Armed, and nothing stops the pump from following commands."""
+        return self.armed and not (self.estop or self.blocked or self.fault)
+
     def command(self, u: float, now_ns: int) -> None:
         """A command arrived at ``now_ns``."""
         if not math.isfinite(u):
@@ -375,7 +392,7 @@ class DriverSafety:
 
     def output(self, now_ns: int, check_age: bool = True) -> float:
         """The voltage to apply now [V]."""
-        if not self.armed or self.estop or self.blocked:
+        if not self.follows:
             return 0.0
         if self.command_ns is None or self.command_ns < self.armed_ns:
             if check_age and now_ns - self.watch_ns > self.timeout_ns:
@@ -394,6 +411,8 @@ class DriverSafety:
     def state(self) -> str:
         if self.estop:
             return "estop"
+        if self.fault:
+            return "fault"
         if self.blocked:
             return "blocked"
         return "armed" if self.armed else "disarmed"

@@ -51,6 +51,9 @@ class ActuatorDriver:
     extra_sections: tuple[str, ...] = ()
     #: A simulator that can advance time per period on demand (lockstep).
     lockstep_capable = False
+    #: Set by the shell before :meth:`open`: the run is in lockstep (time advances per
+    #: answered period, not with the wall clock).
+    lockstep = False
     #: A simulation (its settings describe the run: logged as ``/ehs/sim/config``, with truth).
     simulator = False
     #: Columns the driver adds to the actuator side's record (``record_extras``).
@@ -59,6 +62,11 @@ class ActuatorDriver:
     n_ticks: int | None = None
     #: Why the driver stopped the run ('' = it did not).
     stopped_early = ""
+    #: A fault the hardware reports ('' = none): the shells then hold the pump at 0 V, refuse
+    #: to arm (driver state ``fault``) and, in the controller's process, latch the
+    #: controller's fault ``driver_fault``, until :meth:`reset_fault` clears it. Read every
+    #: tick; set it from :meth:`read` or :meth:`write`.
+    fault = ""
 
     def __init__(self, sections: Mapping[str, Mapping[str, Any]]) -> None:
         """``sections``: validated parameter sections, at least :attr:`section` and
@@ -93,6 +101,17 @@ class ActuatorDriver:
 
     def disable(self) -> None:
         """Power stage off, pump at 0 V (disarm, e-stop, shutdown)."""
+
+    def estop(self, engaged: bool) -> None:
+        """The e-stop was engaged or released (a drive with a quick stop uses it; the shells
+        call :meth:`disable` as well)."""
+        del engaged
+
+    def reset_fault(self) -> str:
+        """Clear :attr:`fault` (a drive: send its fault reset); returns what was done. A fault
+        whose cause persists comes back at the next tick."""
+        fault, self.fault = self.fault, ""
+        return f"cleared: {fault}" if fault else "no driver fault"
 
     def health(self) -> dict[str, Any]:
         """Extra diagnostic values (temperatures, bus errors, ...)."""

@@ -88,6 +88,7 @@ class ActuatorDriverNode:
                 f"{section}.ros.clock_mode = 'sim': {driver_cls.__name__} cannot run in lockstep"
             )
         self.driver = driver_cls(self.sections)
+        self.driver.lockstep = self.mode == "sim"
         self.driver.open()
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
@@ -126,6 +127,7 @@ class ActuatorDriverNode:
             self.loop.add(sub, self.on_recorder_progress)
         node.create_service(Trigger, "~/arm", self.on_arm)
         node.create_service(Trigger, "~/disarm", self.on_disarm)
+        node.create_service(Trigger, "~/reset", self.on_reset)
         #: this driver's session token, sent as the angle's frame_id; a command is followed only
         #: if it carries it back and answers a sample this driver published (one publisher
         #: per stream, from the first message: see the contract)
@@ -166,8 +168,14 @@ class ActuatorDriverNode:
 
     # -- the hardware calls, by the driver ---------------------------------------------------
     def read_angle(self, k: int, stamp_ns: int) -> float | None:
-        """The measured angle [rad] at tick ``k`` (None: no sample this tick)."""
-        return self.driver.read(k, stamp_ns)
+        """The measured angle [rad] at tick ``k`` (None: no sample this tick); a fault the
+        driver reports holds the pump at 0 V until reset (state ``fault``)."""
+        y = self.driver.read(k, stamp_ns)
+        if self.driver.fault != (self.safety.fault or ""):
+            if self.driver.fault:
+                self.log.error(f"driver fault: {self.driver.fault}")
+            self.safety.set_fault(self.driver.fault)
+        return y
 
     def write_voltage(self, u: float, k: int, stamp_ns: int) -> bool:
         """Hold the pump at ``u`` [V] until the next tick; False = cannot go on (stop)."""
@@ -248,7 +256,15 @@ class ActuatorDriverNode:
         if engaged != self.safety.estop:
             self.log.warning(f"e-stop {'ENGAGED: 0 V' if engaged else 'released (disarmed)'}")
         self.safety.set_estop(engaged)
+        self.driver.estop(engaged)
         self.sync_power()
+
+    def on_reset(self, request: Any, response: Any) -> Any:
+        """``~/reset``: clear the driver's fault (a drive's fault reset); re-arm afterwards."""
+        del request
+        response.success, response.message = True, self.driver.reset_fault()
+        self.log.info(f"reset: {response.message}")
+        return response
 
     def on_arm(self, request: Any, response: Any) -> Any:
         del request
@@ -277,7 +293,7 @@ class ActuatorDriverNode:
 
     def sync_power(self) -> None:
         """Call enable()/disable() when the armed state changed; log the change."""
-        armed = self.safety.armed and not self.safety.estop and not self.safety.blocked
+        armed = self.safety.follows
         if armed != self.powered:
             self.powered = armed
             self.enable() if armed else self.disable()
@@ -355,7 +371,7 @@ class ActuatorDriverNode:
     def hold_while_disarmed(self) -> bool:
         """Lockstep: serve services and the e-stop until armed; False if stopped meanwhile."""
         note = time.monotonic() + 5.0
-        while not (self.safety.armed and not self.safety.estop and not self.safety.blocked):
+        while not self.safety.follows:
             if self.loop.stop_requested:
                 return False
             self.loop.spin_once(0.02)
@@ -550,6 +566,22 @@ class ActuatorDriverNode:
             diagnostic_array(stamp, name, type(self).__name__, level, text, values)
         )
         self.record.flush()
+
+    def close(self) -> None:
+        """Power off, release the hardware, keep the full-rate record (``ros.record``)."""
+        self.shutdown()
+        path = self.cfg.get("ros.record")
+        if path:
+            meta = {
+                "node": self.node.get_name(),
+                "section": self.section,
+                "mode": self.mode,
+                "period": self.period,
+                "counters": self.status(),
+                "stopped_early": self.driver.stopped_early or None,
+            }
+            self.record.save(path, meta)
+        self.log.info(f"stopped after {self.counters['ticks']} ticks")
 
     def shutdown(self) -> None:
         """Disarm and power off (the pump at 0 V) before the node goes away; say so on

@@ -160,10 +160,11 @@ class Executive:
                 result = (True, "disarmed")
             elif what in ("estop_on", "estop_off"):
                 self.dsafety.set_estop(what == "estop_on")
+                self.driver.estop(what == "estop_on")
             elif what == "reset":
                 fault = self.csafety.reset()
                 self.ctl.reset()
-                result = fault
+                result = (fault, self.driver.reset_fault() if self.driver.fault else "")
             elif isinstance(what, tuple) and what[0] == "reference":
                 _, first, table = what  # a joint trajectory from tick ``first`` on
                 if first >= self.k:  # not yet run: tick ``k`` runs after this
@@ -177,8 +178,7 @@ class Executive:
 
     @property
     def pump_follows(self) -> bool:
-        d = self.dsafety
-        return d.armed and not d.estop and not d.blocked
+        return self.dsafety.follows
 
     # -- one period -----------------------------------------------------------------------
     def period_step(self, k: int, stamp: int, now_ns: int, missed: int = 0) -> bool:
@@ -198,6 +198,11 @@ class Executive:
         self.armed_before = follows
         drv, row = self.driver, self.row
         y = drv.read(k, stamp)
+        if drv.fault != (self.dsafety.fault or ""):  # a drive fault: 0 V, no arming, latched
+            self.dsafety.set_fault(drv.fault)
+            if drv.fault:
+                self.csafety.trip("driver_fault", drv.fault, k, stamp)
+            follows = self.pump_follows
         ref = self.reference_at(k)
         if self.has_truth:
             drv.truth(k, self.truth)

@@ -117,6 +117,12 @@ class InProcessNode:
             raise ConfigError(f"driver {driver_name!r} cannot run in lockstep (ros.clock_mode)")
         self.driver_name = driver_name
         self.driver = cls(sections)
+        if abs(self.driver.period - float(cfg["period"])) > 1e-12:
+            raise ConfigError(
+                f"{cls.section}.period = {self.driver.period:g} s must equal controller.period"
+                f" = {float(cfg['period']):g} s with the driver in the controller's process"
+            )
+        self.driver.lockstep = self.mode == "sim"
         self.driver.open()
         self.token = f"ehs-{secrets.token_hex(6)}"
         self.ring = TickRing(ROW_FIELDS, int(cfg["executive.ring_size"]), shared=True)
@@ -264,7 +270,10 @@ class InProcessNode:
             result = box[0]
             if what == "reset":
                 response.success = True
-                response.message = "no fault" if result is None else f"cleared {result.code}"
+                fault, driver_note = result
+                response.message = "no fault" if fault is None else f"cleared {fault.code}"
+                if driver_note:
+                    response.message += f"; driver: {driver_note}"
             else:
                 response.success, response.message = bool(result[0]), str(result[1])
             self.log.info(f"{what}: {response.message}")

@@ -153,7 +153,7 @@ TRUTH_FIELDS = ("t", *TRUTH_NAMES)
 #: before the first), the voltage applied [V], and the state code (DRIVER_STATES index).
 DRIVER_STATE_FIELDS = ("t", "u_received", "u_applied", "state")
 #: Actuator-side states: the pump moves only when ``armed``.
-DRIVER_STATES = ("disarmed", "armed", "estop", "blocked")
+DRIVER_STATES = ("disarmed", "armed", "estop", "blocked", "fault")
 
 
 #: Depth of the per-tick topics: in lockstep one message is in flight per topic; in wall-clock

@@ -12,6 +12,7 @@ import argparse
 import math
 import os
 import sys
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -578,6 +579,35 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_drive_sim(args: argparse.Namespace) -> int:
+    import signal
+
+    from ehs_sim.tools.drive_sim import DriveServer
+
+    cfg = _config(args)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    server = DriveServer(cfg, args.port).start()
+    node_id = cfg["canopen"]["node_id"]
+    print(
+        f"ehs drive-sim: simulated CiA 402 drive, node {node_id}, on {server.url}\n"
+        f"  driver side: -p canopen.bus.interface:=remote -p canopen.bus.channel:={server.url}",
+        flush=True,
+    )
+
+    def note(figures: dict) -> None:
+        if not args.quiet:
+            print("  " + ", ".join(f"{k} {v}" for k, v in figures.items()), flush=True)
+
+    inject = None if args.inject is None else (args.inject, args.inject_at)
+    try:
+        server.serve(args.duration, inject, stop.is_set, note)
+    finally:
+        server.stop()
+    return 0
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from ehs_sim.tools.output import RUN_FILES, prepare_out_dir
     from ehs_sim.tools.up import up
@@ -902,6 +932,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     _add_config_args(p)
     p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser(
+        "drive-sim",
+        help="the simulated CiA 402 pump drive on a CAN bus served to other processes",
+        description="Run the simulated CANopen CiA 402 drive (the plant behind its object "
+        "dictionary) on a virtual CAN bus served by python-can-remote on 127.0.0.1, for the "
+        "canopen402 driver in another process (canopen.bus.interface:=remote, "
+        "canopen.bus.channel:=ws://127.0.0.1:PORT/). Ctrl-C stops it.",
+    )
+    p.add_argument("--port", type=int, default=54701, help="TCP port (default 54701; 0 = any)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: never)")
+    p.add_argument(
+        "--inject",
+        choices=("over_current", "lost_heartbeat", "frozen_position", "bus_off"),
+        help="inject this drive fault ...",
+    )
+    p.add_argument(
+        "--inject-at", type=float, default=5.0, metavar="S",
+        help="... this many seconds after the first SYNC (default 5)",
+    )  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no once-a-second status lines")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_drive_sim)
 
     p = sub.add_parser(
         "config",

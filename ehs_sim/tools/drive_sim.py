@@ -1,0 +1,109 @@
+"""``ehs drive-sim``: the simulated CiA 402 pump drive as a process of its own.
+
+The drive (:class:`ehs_sim.drivers.cia402_drive.SimulatedCia402Drive`) sits on a python-can
+``virtual`` bus in this process, and python-can-remote's :class:`~can_remote.RemoteServer`
+serves that bus over a WebSocket on 127.0.0.1 (never another interface), so the
+``canopen402`` driver in another process reaches it with ``canopen.bus.interface:=remote
+canopen.bus.channel:=ws://127.0.0.1:PORT/``. Each client gets its own end of the bus and sees
+every frame of the others, as on a wire. ``ehs up --driver canopen402`` starts this itself.
+
+Faults can be injected on a schedule (``--inject KIND --inject-at S``: seconds after the
+first SYNC), for the driver's supervision to catch.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from ehs_control.core.errors import ConfigError
+from ehs_control.core.params import Config
+from ehs_sim.drivers.cia402_drive import DRIVE_FAULTS, SimulatedCia402Drive
+
+__all__ = ["DEFAULT_PORT", "DriveServer", "free_port"]
+
+#: python-can-remote's default port.
+DEFAULT_PORT = 54701
+#: The bus channel the server and the drive share in this process.
+CHANNEL = "ehs-drive-sim"
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class DriveServer:
+    """The simulated drive on a virtual bus, served on ``ws://127.0.0.1:port/``."""
+
+    def __init__(self, config: Config, port: int = DEFAULT_PORT) -> None:
+        from can_remote import RemoteServer
+
+        sections = config.as_dict()
+        sections["canopen"] = sections["canopen"] | {
+            "bus.interface": "virtual",
+            "bus.channel": CHANNEL,
+        }
+        self.drive = SimulatedCia402Drive(sections)
+        try:
+            self.server = RemoteServer("127.0.0.1", port, interface="virtual", channel=CHANNEL)
+        except OSError as err:
+            self.drive.stop()
+            raise ConfigError(f"--port {port}: cannot listen on 127.0.0.1: {err}") from err
+        self.port = int(self.server.server_address[1])
+        self.url = f"ws://127.0.0.1:{self.port}/"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    def start(self) -> DriveServer:
+        self.drive.start()
+        self.thread.start()
+        return self
+
+    def stop(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+        self.drive.stop()
+
+    def serve(
+        self,
+        duration: float | None,
+        inject: tuple[str, float] | None = None,
+        stop: Callable[[], bool] = lambda: False,
+        note: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        """Run until ``duration`` [s] of wall time has passed (None = until ``stop()``),
+        injecting ``(kind, at)`` ``at`` seconds after the first SYNC; ``note`` gets the
+        drive's figures once a second."""
+        if inject is not None and inject[0] not in DRIVE_FAULTS:
+            raise ConfigError(f"--inject {inject[0]!r}: one of {', '.join(DRIVE_FAULTS)}")
+        t0 = time.monotonic()
+        first_sync: float | None = None
+        next_note = t0 + 1.0
+        while not stop() and (duration is None or time.monotonic() - t0 < duration):
+            time.sleep(0.01)
+            now = time.monotonic()
+            if first_sync is None and self.drive.syncs:
+                first_sync = now
+            if inject is not None and first_sync is not None and now - first_sync >= inject[1]:
+                self.drive.inject(inject[0])
+                inject = None
+            if note is not None and now >= next_note:
+                next_note += 1.0
+                note(self.figures())
+
+    def figures(self) -> dict[str, Any]:
+        d = self.drive
+        return {
+            "state": d.state,
+            "syncs": d.syncs,
+            "sim_time_s": round(d.sim.plant.time, 4),
+            "angle_rad": float(d.sim.plant.x[0]),
+            "u_V": d.u,
+            "error_code": f"0x{d.error_code:04X}",
+            "clients": len(self.server.clients),
+        }
