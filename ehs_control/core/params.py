@@ -692,9 +692,10 @@ _CANOPEN: list[Param] = [
     ),
     Param(
         "cycle",
-        1.0e-3,
-        "bus cycle: SYNC + RPDO + TPDO every this long (a multiple of the loop period; classic "
-        "CAN at 1 Mbit/s holds about 2-3 kHz, see README); the newest sample is held between",
+        2.0e-4,
+        "bus cycle: SYNC + RPDO + TPDO every this long, a multiple of the loop period; the "
+        "newest sample is held between. 0.2 ms (5 kHz) is the slowest C4 with the paper's "
+        "gains holds; classic CAN at 1 Mbit/s needs 1 ms or more (see README)",
         "s",
         0.0,
         1.0,
@@ -711,8 +712,9 @@ _CANOPEN: list[Param] = [
     Param(
         "bus.simulate",
         True,
-        "bus.interface = virtual: start the simulated drive (ehs_sim) on the bus in this "
-        "process; false = a drive is already on the bus",
+        "the drive is the simulated one (bus.interface virtual: started in this process; "
+        "remote: ehs drive-sim's), and a run lasts run.duration; false = a drive of its own "
+        "on the bus (ignored on a hardware interface)",
     ),
     Param("node_id", 5, "the drive's CANopen node id", "", 1, 127),
     Param("master_id", 127, "the driver's own node id (heartbeat COB-ID 0x700 + id)", "", 1, 127),

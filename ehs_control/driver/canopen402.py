@@ -137,7 +137,10 @@ class Canopen402Driver(ActuatorDriver):
         self.counts_per_rad = float(c["counts_per_rad"])
         self.velocity_per_volt = float(c["velocity_per_volt"])
         self.angle_offset = float(c["angle_offset"])
-        self.simulated = c["bus.interface"] == "virtual" and bool(c["bus.simulate"])
+        #: the drive is the simulated one: started here (virtual) or ``ehs drive-sim`` (remote)
+        self.simulated = c["bus.interface"] in ("virtual", "remote") and bool(c["bus.simulate"])
+        #: a simulated drive's settings (plant, run) describe the run, as the sim driver's
+        self.simulator = self.simulated
         if self.simulated:  # a simulated run ends as the sim driver's does
             self.n_ticks = int(round(float(sections["run"]["duration"]) / self.period)) + 1
         self.network: Any = None
@@ -159,9 +162,9 @@ class Canopen402Driver(ActuatorDriver):
         self.tpdo_raw = b""
         self.tpdo_count = 0
         self.tpdo_seen = 0
-        self.tpdo_ns = 0
         self.heartbeat_ns = 0
-        self.awaiting = False
+        self.awaiting = False  # a SYNC is out and its TPDO not read yet
+        self.unanswered_ns = 0
         self.u_sent = 0.0
         self.frozen_since: int | None = None
         self.frozen_counts = 0
@@ -182,7 +185,7 @@ class Canopen402Driver(ActuatorDriver):
 
         c = self.cfg
         self.network = open_network(c)
-        if self.simulated:
+        if self.simulated and c["bus.interface"] == "virtual":
             self.drive_sim = _simulator("canopen402")(self.sections).start()
         eds = c["eds"] or str(default_eds())
         try:
@@ -250,7 +253,7 @@ class Canopen402Driver(ActuatorDriver):
         if self.state == cia402.FAULT:
             self._set_fault(self._drive_fault_text())
         now = time.monotonic_ns()
-        self.heartbeat_ns = self.tpdo_ns = now
+        self.heartbeat_ns = now
         if master_ms:
             self.heartbeat_task = self.network.send_periodic(
                 0x700 + int(c["master_id"]), [0x05], master_ms / 1000.0
@@ -290,7 +293,6 @@ class Canopen402Driver(ActuatorDriver):
         with self.tpdo_lock:
             self.tpdo_raw = bytes(pdo.data)
             self.tpdo_count += 1
-            self.tpdo_ns = time.monotonic_ns()
         self.tpdo_event.set()
 
     def _on_heartbeat(self, state: int) -> None:
@@ -319,6 +321,7 @@ class Canopen402Driver(ActuatorDriver):
             if count == self.tpdo_seen and self.awaiting and not self.lockstep:
                 self.counters["tpdo_late"] += 1  # the last SYNC is unanswered: a held sample
             if count != self.tpdo_seen:
+                self.awaiting = False
                 self.counters["tpdo_received"] += count - self.tpdo_seen
                 self.tpdo_seen = count
                 fields = dict(zip(TPDO_MAP, self.tpdo_struct.unpack(raw), strict=True))
@@ -353,6 +356,8 @@ class Canopen402Driver(ActuatorDriver):
             self._set_fault(f"bus error: {err}")
             return
         self.counters["bus_cycles"] += 1
+        if not self.awaiting:  # the oldest SYNC not answered yet (the TPDO watchdog's start)
+            self.unanswered_ns = time.monotonic_ns()
         self.awaiting = True
 
     def enable(self) -> None:
@@ -371,7 +376,7 @@ class Canopen402Driver(ActuatorDriver):
         note = f"cleared: {self.fault}" if self.fault else "no driver fault"
         self.fault = ""
         self.frozen_since = None
-        self.heartbeat_ns = self.tpdo_ns = time.monotonic_ns()  # watch afresh
+        self.heartbeat_ns = self.unanswered_ns = time.monotonic_ns()  # watch afresh
         if self.state in (cia402.FAULT, cia402.FAULT_REACTION):
             self.reset_pending = True
             self.reset_grace = RESET_GRACE_CYCLES
@@ -409,11 +414,15 @@ class Canopen402Driver(ActuatorDriver):
         if consumer and now - self.heartbeat_ns > consumer * 1e9:
             age = (now - self.heartbeat_ns) / 1e6
             self._set_fault(f"no heartbeat from drive {self.node.id} for {age:.0f} ms")
-        if not self.lockstep and self.awaiting and now - self.tpdo_ns > c["pdo_timeout"] * 1e9:
-            age = (now - self.tpdo_ns) / 1e6
+        if (
+            not self.lockstep
+            and self.awaiting
+            and now - self.unanswered_ns > c["pdo_timeout"] * 1e9
+        ):
+            age = (now - self.unanswered_ns) / 1e6
             self._set_fault(
-                f"no TPDO from drive {self.node.id} for {age:.0f} ms (bus-off, a cable, the "
-                "drive lost)"
+                f"no TPDO from drive {self.node.id} for {age:.0f} ms after a SYNC (bus-off, a "
+                "cable, the drive lost)"
             )
         timeout = float(c["frozen.timeout"])
         driven = self.state == cia402.ENABLED and abs(self.u_sent) >= c["frozen.voltage"]

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ehs_control.core.errors import ConfigError, EhsError, TrajectoryError
-from ehs_control.core.laws import Controller
+from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import (
     SourceLock,
@@ -166,7 +166,7 @@ class InProcessNode:
         driver_sections = {cls.section: sections[cls.section]}
         driver_sections.update({s: sections[s] for s in cls.extra_sections})
         self.sim_text = sections_to_text(driver_sections)
-        self.simulated = cls.simulator
+        self.simulated = self.driver.simulator
         if self.simulated:  # a simulator: its settings describe the run too
             self.pub_sim = node.create_publisher(
                 String, node_topic(TOPIC_SIM_CONFIG), latched_qos()
@@ -355,6 +355,7 @@ class InProcessNode:
             spec_text=self.spec_text,
             controller_text=self.controller_text,
             sim_text=self.sim_text if self.simulated else "",
+            truth=self.driver.truth(0, np.full(N_TRUTH, np.nan)),
             avoid_cpu=int(cfg["executive.cpu"]),
             namespace=self.node.get_namespace(),
         )

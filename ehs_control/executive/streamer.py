@@ -61,6 +61,7 @@ class StreamPlan:
     spec_text: str
     controller_text: str
     sim_text: str  # '' = hardware (no /ehs/sim/config, no truth)
+    truth: bool = True  # the simulator gives the true state (a simulated CANopen drive: no)
     avoid_cpu: int = -1  # the loop's CPU (executive.cpu): the streamer runs on the others
     namespace: str = "/"  # the controller node's: topics and log channels live there
 
@@ -104,7 +105,7 @@ class _Publisher:
         self.command = pub(JointState, TOPIC_COMMAND)
         self.state = pub(Float64MultiArray, TOPIC_CONTROLLER_STATE)
         self.driver = pub(Float64MultiArray, TOPIC_DRIVER_STATE)
-        self.truth = pub(Float64MultiArray, TOPIC_TRUTH) if plan.sim_text else None
+        self.truth = pub(Float64MultiArray, TOPIC_TRUTH) if plan.sim_text and plan.truth else None
         self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position", plan.frame_id)
         self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort", plan.frame_id)
         self.state_enc = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
@@ -188,7 +189,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
                     ticks.write(
                         stamps.tolist(), rows[:, i["y_meas"]], rows[:, i["u_cmd"]],
                         rows[:, cols["drv"]], rows[:, cols["ctl"]],
-                        rows[:, cols["truth"]] if plan.sim_text else None,
+                        rows[:, cols["truth"]] if plan.sim_text and plan.truth else None,
                         k0=int(rows[0, i["tick"]]), sampled=rows[:, i["sampled"]] > 0,
                         ran=rows[:, i["ran"]] > 0,
                     )  # fmt: skip

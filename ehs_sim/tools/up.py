@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -497,6 +498,10 @@ def up_in_process(
     }
     if mode == "wall":
         settings["trajectory.ros.start_ns"] = (time.time_ns() // 10**9 + 3) * 10**9
+    drive_port = _simulated_drive_port(config, driver)
+    if drive_port:  # the simulated CiA 402 drive in a process of its own (ehs drive-sim)
+        settings["canopen.bus.interface"] = "remote"
+        settings["canopen.bus.channel"] = f"ws://127.0.0.1:{drive_port}/"
     config = config.replace(settings)
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml(namespace=namespace))
@@ -509,6 +514,8 @@ def up_in_process(
     started = time.monotonic()
     with _Signals() as signals:
         try:
+            if drive_port:
+                procs["drive-sim"] = _start_drive_sim(drive_port, params, out_dir, env)
             for package, exe, name in NODES[1:3]:  # trajectory, controller
                 procs[name] = launch(
                     package, exe, name, params, out_dir, env, namespace_args(namespace)
@@ -538,6 +545,8 @@ def up_in_process(
         finally:
             order = {"controller": procs.get("controller"), "trajectory": procs.get("trajectory")}
             stop_nodes({k: v for k, v in order.items() if v is not None})
+            if "drive-sim" in procs:  # after the driver has let go of the drive
+                stop_nodes({"drive-sim": procs["drive-sim"]})
     if not log_path.exists():
         raise EhsError(_failure(out_dir, "controller", procs["controller"].returncode))
     data = read_log(log_path)
@@ -550,6 +559,39 @@ def up_in_process(
     result.wall_time_s = time.monotonic() - started
     metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
     return UpResult(result, metrics, nodes)
+
+
+def _simulated_drive_port(config: Config, driver: str) -> int:
+    """``--driver canopen402`` with the simulated drive and no bus of its own: a free port for
+    ``ehs drive-sim`` (0 = none to start)."""
+    if driver != "canopen402":
+        return 0
+    c = config["canopen"]
+    if c["bus.interface"] != "virtual" or not c["bus.simulate"]:
+        return 0
+    from ehs_sim.tools.drive_sim import free_port
+
+    return free_port()
+
+
+def _start_drive_sim(port: int, params: Path, out_dir: Path, env: dict[str, str]) -> Any:
+    """``ehs drive-sim --port PORT`` with the run's parameters; returns once it listens."""
+    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", str(port)]
+    cmd += ["--params", str(params), "--quiet"]
+    with (out_dir / "logs" / "drive-sim.log").open("a") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise EhsError(_failure(out_dir, "drive-sim", proc.returncode))
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return proc
+        except OSError:
+            time.sleep(0.1)
+    proc.kill()
+    raise EhsError(f"ehs drive-sim did not listen on 127.0.0.1:{port} within 30 s")
 
 
 def _executive_counters(meta: dict[str, str], info: dict[str, Any], period: float) -> dict:
