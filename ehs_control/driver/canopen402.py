@@ -58,6 +58,8 @@ TPDO_MAP = (0x6041, 0x6064, 0x603F)
 #: struct codes of the CANopen integer types (canopen.objectdictionary data type numbers).
 _STRUCT = {0x2: "b", 0x3: "h", 0x4: "i", 0x5: "B", 0x6: "H", 0x7: "I"}
 _INT32 = (-(2**31), 2**31 - 1)
+#: How long the bus thread waits for a frame before it looks again (bounds a close) [s].
+NOTIFIER_CYCLE_S = 0.1
 #: Bus cycles after a fault reset before a drive still in fault is a fault again (the reset's
 #: SYNC, the drive's answer, and one cycle of margin).
 RESET_GRACE_CYCLES = 3
@@ -81,6 +83,7 @@ def open_network(cfg: Mapping[str, Any]) -> Any:
     if interface not in ("virtual", "remote"):
         kwargs["bitrate"] = int(cfg["bus.bitrate"])
     network = canopen.Network()
+    network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
     try:
         network.connect(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as err:
@@ -184,14 +187,14 @@ class Canopen402Driver(ActuatorDriver):
         import canopen
 
         c = self.cfg
-        self.network = open_network(c)
-        if self.simulated and c["bus.interface"] == "virtual":
-            self.drive_sim = _simulator("canopen402")(self.sections).start()
         eds = c["eds"] or str(default_eds())
         try:
             self.node = canopen.RemoteNode(int(c["node_id"]), eds)
         except (OSError, ValueError, KeyError) as err:
             raise ConfigError(f"canopen.eds = {eds!r}: cannot read the EDS: {err}") from err
+        self.network = open_network(c)
+        if self.simulated and c["bus.interface"] == "virtual":
+            self.drive_sim = _simulator("canopen402")(self.sections).start()
         self.network.add_node(self.node)
         try:
             self._configure(canopen)

@@ -96,6 +96,7 @@ class SimulatedCia402Drive:
         self.master_timeout_s = 0.0
         self.master_id = 0
         self.transitions: list[int] = []  # every transition, numbered as in CiA 402
+        self.scheduled: tuple[str, float] | None = None  # (fault, simulated time [s])
         self.u = 0.0
         self.position_counts = self._counts(self.sim.read(0, 0))
         self.node.add_read_callback(self._on_read)
@@ -140,6 +141,13 @@ class SimulatedCia402Drive:
                 period_ms = int(self.node.sdo["Producer heartbeat time"].raw)
                 if period_ms:
                     self.node.nmt.start_heartbeat(period_ms)
+
+    def inject_at(self, kind: str, t: float) -> None:
+        """Inject ``kind`` once the drive's simulated time reaches ``t`` [s] (checked per SYNC:
+        deterministic in lockstep)."""
+        if kind not in DRIVE_FAULTS:
+            raise ConfigError(f"unknown drive fault {kind!r} (known: {', '.join(DRIVE_FAULTS)})")
+        self.scheduled = (kind, t)
 
     @property
     def off_bus(self) -> bool:
@@ -188,6 +196,9 @@ class SimulatedCia402Drive:
                     self.sim.plant.reset()
                     break
                 self.tick += 1
+            if self.scheduled is not None and self.sim.plant.time >= self.scheduled[1] - 1e-12:
+                kind, self.scheduled = self.scheduled[0], None
+                self.inject(kind)
             y = self.sim.read(self.tick, 0)
             counts = self._counts(y) if y is not None and math.isfinite(y) else 0
             self.position_counts = counts if self.frozen_counts is None else self.frozen_counts

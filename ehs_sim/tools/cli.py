@@ -950,7 +950,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--inject-at", type=float, default=5.0, metavar="S",
-        help="... this many seconds after the first SYNC (default 5)",
+        help="... when the drive's simulated time reaches S seconds (default 5)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no once-a-second status lines")
     _add_config_args(p)

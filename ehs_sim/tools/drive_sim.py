@@ -7,8 +7,8 @@ serves that bus over a WebSocket on 127.0.0.1 (never another interface), so the
 canopen.bus.channel:=ws://127.0.0.1:PORT/``. Each client gets its own end of the bus and sees
 every frame of the others, as on a wire. ``ehs up --driver canopen402`` starts this itself.
 
-Faults can be injected on a schedule (``--inject KIND --inject-at S``: seconds after the
-first SYNC), for the driver's supervision to catch.
+Faults can be injected on a schedule (``--inject KIND --inject-at S``: when the drive's
+simulated time reaches S seconds), for the driver's supervision to catch.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import Config
-from ehs_sim.drivers.cia402_drive import DRIVE_FAULTS, SimulatedCia402Drive
+from ehs_sim.drivers.cia402_drive import SimulatedCia402Drive
 
 __all__ = ["DEFAULT_PORT", "DriveServer", "free_port"]
 
@@ -77,22 +77,15 @@ class DriveServer:
         note: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         """Run until ``duration`` [s] of wall time has passed (None = until ``stop()``),
-        injecting ``(kind, at)`` ``at`` seconds after the first SYNC; ``note`` gets the
-        drive's figures once a second."""
-        if inject is not None and inject[0] not in DRIVE_FAULTS:
-            raise ConfigError(f"--inject {inject[0]!r}: one of {', '.join(DRIVE_FAULTS)}")
+        injecting ``(kind, at)`` when the drive's simulated time reaches ``at`` [s]; ``note``
+        gets the drive's figures once a second."""
+        if inject is not None:
+            self.drive.inject_at(*inject)
         t0 = time.monotonic()
-        first_sync: float | None = None
         next_note = t0 + 1.0
         while not stop() and (duration is None or time.monotonic() - t0 < duration):
             time.sleep(0.01)
-            now = time.monotonic()
-            if first_sync is None and self.drive.syncs:
-                first_sync = now
-            if inject is not None and first_sync is not None and now - first_sync >= inject[1]:
-                self.drive.inject(inject[0])
-                inject = None
-            if note is not None and now >= next_note:
+            if note is not None and time.monotonic() >= next_note:
                 next_note += 1.0
                 note(self.figures())
 

@@ -1,0 +1,320 @@
+"""The canopen402 driver against the simulated CiA 402 drive on python-can's virtual bus.
+
+No hardware and no ROS: the driver object and the drive (``ehs_sim.drivers.cia402_drive``) in
+this process, as ``-p driver:=canopen402`` runs them. References: the CiA 402 transition
+numbers the drive logs, the object dictionary as the drive holds it after the driver's SDO
+configuration, the plant's true angle, and the offline engine (``ehs simulate``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("canopen")
+
+from ehs_control.core.errors import ConfigError  # noqa: E402
+from ehs_control.core.laws import Controller  # noqa: E402
+from ehs_control.core.params import load_config  # noqa: E402
+from ehs_control.core.reference import TickSampler  # noqa: E402
+from ehs_control.core.trajectories import trajectory_from_config  # noqa: E402
+from ehs_control.driver import cia402  # noqa: E402
+from ehs_control.driver.canopen402 import Canopen402Driver  # noqa: E402
+from ehs_control.driver.interface import available_drivers  # noqa: E402
+from ehs_control.executive.loop import ROW_FIELDS, Executive  # noqa: E402
+from ehs_control.executive.ring import TickRing  # noqa: E402
+from ehs_control.ros.contract import DRIVER_STATES  # noqa: E402
+from ehs_sim.core.engine import simulate  # noqa: E402
+
+COL = {name: i for i, name in enumerate(ROW_FIELDS)}
+H_NS = 100_000
+_CHANNELS = itertools.count()
+
+
+def _config(*overrides: str):
+    channel = f"test-{next(_CHANNELS)}-{time.monotonic_ns()}"  # a bus of this test's own
+    base = [f"canopen.bus.channel={channel}", "run.duration=2.0", "plant.noise.enabled=false"]
+    return load_config([], [*base, *overrides])
+
+
+@pytest.fixture
+def open_driver():
+    """``open_driver(*overrides, lockstep=True)``: an opened driver with its simulated drive."""
+    opened: list[Canopen402Driver] = []
+
+    def _open(*overrides: str, lockstep: bool = True) -> Canopen402Driver:
+        drv = Canopen402Driver(_config(*overrides).as_dict())
+        drv.lockstep = lockstep
+        drv.open()
+        opened.append(drv)
+        return drv
+
+    yield _open
+    for drv in opened:
+        drv.close()
+
+
+def _cycles(drv: Canopen402Driver, n: int, u: float = 0.0, k0: int | None = None) -> int:
+    """Run ``n`` bus cycles (read, write on each of their ticks); returns the next tick."""
+    k = drv.read_cycle * drv.cycle_ticks + drv.cycle_ticks if k0 is None else k0
+    for _ in range(n * drv.cycle_ticks):
+        drv.read(k, k * H_NS)
+        drv.write(u, k, k * H_NS)
+        k += 1
+    drv.read(k, k * H_NS)  # the last cycle's answer
+    return k
+
+
+def _wall_cycles(drv: Canopen402Driver, seconds: float, u: float = 0.0) -> None:
+    """Cycle on the wall clock (one cycle per ``canopen.cycle``) for ``seconds``."""
+    k = drv.read_cycle * drv.cycle_ticks + drv.cycle_ticks
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        drv.read(k, k * H_NS)
+        drv.write(u, k, k * H_NS)
+        k += drv.cycle_ticks
+        time.sleep(drv.cycle_ticks * 1e-4)
+
+
+def _until(condition, seconds: float = 2.0) -> None:
+    end = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < end, "timed out"
+        time.sleep(0.005)
+
+
+def test_the_plugin_is_installed() -> None:
+    assert "canopen402" in available_drivers()
+
+
+def test_start_configures_the_drive_by_sdo_and_waits_switched_on(open_driver) -> None:
+    drv = open_driver("canopen.cycle=0.001", "canopen.mode=profile_velocity")
+    drive = drv.drive_sim
+    store = drive.node.data_store
+    u32 = lambda i, s=0: int.from_bytes(store[i][s], "little")  # noqa: E731
+    assert u32(0x1006) == 1000  # the cycle [us]
+    assert int.from_bytes(store[0x1017][0], "little") == 100  # heartbeat [ms]
+    assert u32(0x1016, 1) == (127 << 16) | 350  # watch master 127, 3.5 x 100 ms
+    assert drive.mode == 3  # profile velocity
+    assert [u32(0x1600, i) for i in (1, 2)] == [0x60400010, 0x60FF0020]
+    assert [u32(0x1A00, i) for i in (1, 2, 3)] == [0x60410010, 0x60640020, 0x603F0010]
+    assert u32(0x1400, 1) == 0x205 and u32(0x1800, 1) == 0x185  # enabled, node 5
+    _until(lambda: drive.node.nmt.state == "OPERATIONAL")  # the NMT start is on its way
+    assert drv.state == drive.state == cia402.SWITCHED_ON
+    assert drive.transitions == [2, 3]
+    assert drv.cycle_ticks == 10
+
+
+def test_arming_disarming_and_the_e_stop_follow_cia402(open_driver) -> None:
+    drv = open_driver()
+    drive = drv.drive_sim
+    drv.enable()
+    _cycles(drv, 2, 12.345)
+    assert drive.state == cia402.ENABLED and drive.transitions[-1] == 4
+    assert drive.u == pytest.approx(12.345, abs=1e-3)  # target velocity in mV units
+    drv.disable()  # disarm: disable operation
+    _cycles(drv, 2, 12.345)
+    assert drive.state == cia402.SWITCHED_ON and drive.transitions[-1] == 5 and drive.u == 0.0
+    drv.enable()
+    _cycles(drv, 2, -3.0)
+    assert drive.u == pytest.approx(-3.0, abs=1e-3)
+    drv.estop(True)  # quick stop, then disable voltage
+    drv.disable()  # the shells disarm too: it must not undo the quick stop
+    _cycles(drv, 3, 50.0)
+    assert drive.transitions[-2:] == [11, 12] and drive.state == cia402.DISABLED
+    assert drive.u == 0.0
+    drv.enable()  # still e-stopped: stays off
+    _cycles(drv, 3, 50.0)
+    assert drive.state == cia402.DISABLED
+    drv.estop(False)
+    drv.enable()
+    _cycles(drv, 4, 5.0)
+    assert drive.transitions[-3:] == [2, 3, 4] and drive.u == pytest.approx(5.0, abs=1e-3)
+
+
+def test_the_angle_arrives_through_the_encoder_scale_and_offset(open_driver) -> None:
+    drv = open_driver("canopen.counts_per_rad=1000.0", "canopen.angle_offset=0.25")
+    drv.enable()
+    for _ in range(5):
+        _cycles(drv, 20, 30.0)
+        phi = drv.drive_sim.sim.plant.x[0]  # the angle the drive sampled at its last SYNC
+        y = drv.read(drv.read_cycle * drv.cycle_ticks, 0)
+        assert y == pytest.approx(round((phi - 0.25) * 1000.0) / 1000.0 + 0.25, abs=1e-12)
+        assert abs(y - phi) <= 0.5e-3 + 1e-12
+
+
+def _executive(cfg, drv: Canopen402Driver):
+    traj = trajectory_from_config(cfg["trajectory"])
+    ctl = Controller(cfg["controller"], traj.peak_speed())
+    ring = TickRing(ROW_FIELDS, 1 << 18)
+    h = float(cfg["controller"]["period"])
+    return Executive(drv, cfg["controller"], cfg["canopen"], TickSampler(traj, h, 0.0), ctl, ring)
+
+
+def _run_executive(
+    cfg, lockstep: bool = True, drive_setup=None, stop_when=lambda ex: False
+) -> tuple[Executive, np.ndarray]:
+    drv = Canopen402Driver(cfg.as_dict())
+    drv.lockstep = lockstep
+    drv.open()
+    try:
+        if drive_setup is not None:
+            drive_setup(drv.drive_sim)
+        ex = _executive(cfg, drv)
+        chunks = []
+        thread = threading.Thread(target=ex.run, args=(drv.n_ticks,))
+        thread.start()
+        while thread.is_alive():
+            thread.join(0.2)
+            chunks.append(ex.ring.take()[1])
+            ex.stop = ex.stop or stop_when(ex)
+        chunks.append(ex.ring.take()[1])
+    finally:
+        drv.close()
+    return ex, np.concatenate(chunks)
+
+
+def test_lockstep_with_one_cycle_per_period_is_the_offline_engine() -> None:
+    """A cycle of one control period: the drive samples, holds and steps as ``ehs simulate``;
+    what is left is the encoder's quantisation (1e-7 rad per count)."""
+    cfg = _config(
+        "run.duration=0.5", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
+        "canopen.cycle=0.0001", "plant.noise.enabled=true",
+    )  # fmt: skip
+    ex, rows = _run_executive(cfg)
+    offline = simulate(cfg)
+    assert not ex.stopped_early and rows.shape[0] == offline.t.size == 5001
+    assert np.max(np.abs(rows[:, COL["y_meas"]] - offline.y_meas)) < 2e-7
+    e_bus = rows[1000:, COL["y_meas"]] - rows[1000:, COL["yd"]]
+    e_sim = offline.y_meas[1000:] - offline.ref[1000:, 0]
+    assert np.sqrt(np.mean(e_bus**2)) == pytest.approx(np.sqrt(np.mean(e_sim**2)), rel=0.02)
+
+
+def test_a_drive_fault_latches_the_controllers_fault_and_holds_zero_volts() -> None:
+    cfg = _config(
+        "run.duration=0.3", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
+    )  # fmt: skip
+    ex, rows = _run_executive(
+        cfg,
+        drive_setup=lambda d: d.inject_at("over_current", 0.1),
+        stop_when=lambda ex: ex.dsafety.fault,  # lockstep holds time until re-armed
+    )
+    assert ex.csafety.latch.fault.code == "driver_fault"
+    assert "0x2310" in ex.csafety.latch.fault.message
+    assert ex.driver.fault and ex.dsafety.state == "fault"
+    t = rows[:, COL["tick"]] * 1e-4
+    assert np.any(rows[t < 0.1, COL["u_applied"]] != 0.0)
+    last = rows[-1]  # lockstep holds time from the fault on, until re-armed
+    assert last[COL["u_applied"]] == 0.0 and last[COL["faulted"]] == 1.0
+    assert last[COL["state"]] == DRIVER_STATES.index("fault")
+    assert 0.1 <= t[-1] <= 0.1 + 3 * 2e-4  # caught within the cycle that reported it
+    ok, why = ex.dsafety.arm(0)
+    assert not ok and "0x2310" in why
+
+
+def test_fault_reset_clears_a_gone_fault_and_not_a_persisting_one(open_driver) -> None:
+    drv = open_driver()
+    drv.enable()
+    _cycles(drv, 2, 10.0)
+    drv.drive_sim.inject("over_current")
+    _cycles(drv, 2, 10.0)
+    assert "0x2310" in drv.fault and "Current" in drv.fault
+    assert drv.drive_sim.u == 0.0
+    assert drv.reset_fault().endswith("fault reset sent to the drive")
+    _cycles(drv, 6, 10.0)
+    assert "0x2310" in drv.fault  # still over-current: the drive stays in fault
+    drv.drive_sim.inject("none")
+    drv.reset_fault()
+    _cycles(drv, 6, 10.0)
+    assert drv.fault == "" and 15 in drv.drive_sim.transitions
+    drv.disable()
+    drv.enable()
+    _cycles(drv, 4, 10.0)
+    assert drv.drive_sim.state == cia402.ENABLED and drv.drive_sim.u == pytest.approx(10.0)
+
+
+def test_a_lost_heartbeat_is_a_driver_fault(open_driver) -> None:
+    drv = open_driver("canopen.heartbeat.producer_time=0.02", "canopen.heartbeat.consumer_time=0.1")
+    _wall_cycles(drv, 0.3)
+    assert drv.fault == ""  # heartbeats coming
+    drv.drive_sim.inject("lost_heartbeat")
+    _wall_cycles(drv, 0.5)
+    assert drv.fault.startswith("no heartbeat from drive 5")
+
+
+def test_bus_off_is_a_driver_fault_on_the_wall_clock_and_in_lockstep(open_driver) -> None:
+    drv = open_driver("canopen.pdo_timeout=0.05", lockstep=False)
+    _wall_cycles(drv, 0.2)
+    assert drv.fault == ""
+    drv.drive_sim.inject("bus_off")
+    _wall_cycles(drv, 0.3)
+    assert "no TPDO from drive 5" in drv.fault
+    drv = open_driver("canopen.lockstep_timeout=0.2")
+    _cycles(drv, 3)
+    drv.drive_sim.inject("bus_off")
+    _cycles(drv, 2)
+    assert drv.fault.startswith("no TPDO answered SYNC")
+
+
+def test_a_frozen_position_while_driving_is_a_driver_fault(open_driver) -> None:
+    drv = open_driver("canopen.frozen.timeout=0.05", "canopen.frozen.voltage=5.0")
+    drv.enable()
+    _cycles(drv, 500, 10.0)  # 0.1 s driven: moving, no fault
+    assert drv.fault == ""
+    drv.drive_sim.inject("frozen_position")
+    _cycles(drv, 500, 10.0)
+    assert drv.fault.startswith("position frozen")
+    drv = open_driver("canopen.frozen.timeout=0.05", "canopen.frozen.voltage=5.0")
+    drv.enable()
+    drv.drive_sim.inject("frozen_position")
+    _cycles(drv, 500, 1.0)  # below frozen.voltage: a resting actuator is no fault
+    assert drv.fault == ""
+
+
+def test_the_drive_stops_when_the_masters_heartbeat_stops(open_driver) -> None:
+    drv = open_driver("canopen.heartbeat.master_time=0.02")  # the drive watches 70 ms
+    drv.enable()
+    _wall_cycles(drv, 0.2, 10.0)
+    assert drv.drive_sim.state == cia402.ENABLED
+    drv.heartbeat_task.stop()  # the master process "dies"
+    _wall_cycles(drv, 0.4, 10.0)
+    assert drv.drive_sim.state == cia402.FAULT and drv.drive_sim.error_code == 0x8130
+    assert "0x8130" in drv.fault and drv.drive_sim.u == 0.0
+
+
+def test_no_drive_on_the_bus_and_bad_settings_are_named() -> None:
+    cfg = _config("canopen.bus.simulate=false", "canopen.boot_timeout=0.3")
+    drv = Canopen402Driver(cfg.as_dict())
+    with pytest.raises(ConfigError, match="drive 5 does not answer .* canopen.boot_timeout"):
+        drv.open()
+    with pytest.raises(ConfigError, match="canopen.cycle = 0.00015 s must be a whole multiple"):
+        Canopen402Driver(_config("canopen.cycle=0.00015").as_dict())
+    with pytest.raises(ConfigError, match="canopen.eds"):
+        Canopen402Driver(_config("canopen.eds=/nonexistent.eds").as_dict()).open()
+    with pytest.raises(ConfigError, match="canopen.bus.interface = 'nosuchbus'"):
+        Canopen402Driver(_config("canopen.bus.interface=nosuchbus").as_dict()).open()
+
+
+@pytest.mark.slow
+def test_c4_closed_loop_through_the_bus_for_20_s() -> None:
+    """The paper's low trajectory, 20 s, C4 at 10 kHz through a 5 kHz bus cycle (lockstep), the
+    sample held between cycles: stable and as accurate as the same run on the sim driver."""
+    cfg = _config(
+        "run.duration=20.0", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
+        "canopen.cycle=0.0002", "plant.noise.enabled=true",
+    )  # fmt: skip
+    ex, rows = _run_executive(cfg)
+    offline = simulate(cfg)
+    assert not ex.stopped_early and not ex.driver.fault and rows.shape[0] == 200001
+    window = slice(10000, None)
+    e_bus = rows[window, COL["y_meas"]] - rows[window, COL["yd"]]
+    e_sim = offline.y_meas[window] - offline.ref[window, 0]
+    rmse_bus, rmse_sim = (math.degrees(float(np.sqrt(np.mean(e**2)))) for e in (e_bus, e_sim))
+    print(f"C4, low, 20 s: RMSE {rmse_bus:.4f} deg through the bus, {rmse_sim:.4f} deg sim driver")
+    assert rmse_bus < 1.5 * rmse_sim
+    assert np.max(np.abs(rows[:, COL["u_applied"]])) < 1000.0
