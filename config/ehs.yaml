@@ -55,6 +55,7 @@ plant:
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
     inject:
       kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'jump', 'silence'
+      drive_fault: none                      # the simulated CiA 402 drive (canopen402 driver): this drive fault from inject.at on one of 'none', 'over_current', 'lost_heartbeat', 'frozen_position', 'bus_off'
       at: .inf                               # plant node, fault injection: from this simulated time [s] [0, inf)
       ticks: 1                               # plant node, fault injection: for this many ticks [1, inf)
 controller:
@@ -173,3 +174,39 @@ recorder:
     ros:
       clock_mode: sim                        # recorder node: sim = log times from the run's simulated clock, wall = system time one of 'sim', 'wall'
     reliable_streams: false                  # recorder node: subscribe the per-tick streams reliable, for the reliable writers of a lockstep run (ehs up sets it): every sample is repaired, none lost; a reliable reader does not match best-effort writers (wall mode, ehs replay)
+canopen:
+  ros__parameters:
+    period: 0.0001                           # canopen402 node shell: the loop period (in the controller's process its period rules) [s] (0, 0.1]
+    cycle: 0.0002                            # bus cycle: SYNC + RPDO + TPDO every this long, a multiple of the loop period; the newest sample is held between. 0.2 ms (5 kHz) is the slowest C4 with the paper's gains holds; classic CAN at 1 Mbit/s needs 1 ms or more (see README) [s] (0, 1]
+    bus:
+      interface: virtual                     # python-can interface: virtual (in-process, with the simulated drive), socketcan, pcan, kvaser, ixxat, remote (python-can-remote: ehs drive-sim's server), ... any text
+      channel: ehs                           # python-can channel (can0, PCAN_USBBUS1, ws://127.0.0.1:54701/) any text
+      bitrate: 1000000                       # CAN bit rate (ignored by virtual and remote) [bit/s] [10000, inf)
+      simulate: true                         # the drive is the simulated one (bus.interface virtual: started in this process; remote: ehs drive-sim's), and a run lasts run.duration; false = a drive of its own on the bus (ignored on a hardware interface)
+    node_id: 5                               # the drive's CANopen node id [1, 127]
+    master_id: 127                           # the driver's own node id (heartbeat COB-ID 0x700 + id) [1, 127]
+    eds: ''                                  # the drive's EDS file; '' = the simulated drive's (config/ehs_drive.eds) any text
+    mode: cyclic_sync_velocity               # mode of operation (0x6060): cyclic_sync_velocity (9: target applied on SYNC) or profile_velocity (3) one of 'cyclic_sync_velocity', 'profile_velocity'
+    velocity_per_volt: 1000.0                # target velocity (0x60FF) units per commanded volt: the pump's speed per volt in the drive's velocity unit [1/V] (0, inf)
+    counts_per_rad: 10000000.0               # position actual value (0x6064) counts per radian of the actuator angle [1/rad] (0, inf)
+    angle_offset: 0.0                        # angle = counts / counts_per_rad + angle_offset [rad] (-inf, inf)
+    heartbeat:
+      producer_time: 0.1                     # the drive's heartbeat period, written to 0x1017 at start [s] [0.001, 65]
+      consumer_time: 0.35                    # no heartbeat from the drive for this long -> driver fault (0 = not watched) [s] [0, inf)
+      master_time: 0.1                       # the driver's own heartbeat period; the drive is told (0x1016) to stop after 3.5 of them missed (0 = none) [s] [0, 65]
+    pdo_timeout: 0.05                        # no TPDO from the drive for this long while cycling -> driver fault (bus-off, lost drive); wall clock [s] (0, inf)
+    lockstep_timeout: 2.0                    # lockstep: wait this long for the TPDO that answers a SYNC, then driver fault [s] (0, inf)
+    frozen:
+      timeout: 0.5                           # the position bit-identical this long while |u| >= frozen.voltage -> driver fault (a frozen encoder); 0 = not checked [s] [0, inf)
+      voltage: 100.0                         # see frozen.timeout [V] [0, inf)
+    boot_timeout: 5.0                        # at start: wait this long for the drive's SDO server [s] [0, inf)
+    ros:
+      clock_mode: wall                       # canopen402 node shell: wall only (lockstep runs with the driver in the controller's process) one of 'wall'
+      record: ''                             # canopen402 node shell: write its full-rate record here (.npz) any text
+      start_ns: 0                            # canopen402 node shell: system time [ns] of tick 0; 0 = the next period [ns] [0, inf)
+      state_every: 1                         # canopen402 node shell: publish /ehs/driver/state every N ticks (0 = never) [0, inf)
+    safety:
+      voltage_limit: 1000.0                  # actuator side: |u| above this is clamped (the paper's laws reach 817 V at most; .inf = off, as in the paper) [V] (0, inf)
+      slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
+      command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
+      arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)

@@ -478,6 +478,12 @@ _PLANT: list[Param] = [
         choices=("none", "nan", "out_of_range", "jump", "silence"),
     ),
     Param(
+        "inject.drive_fault",
+        "none",
+        "the simulated CiA 402 drive (canopen402 driver): this drive fault from inject.at on",
+        choices=("none", "over_current", "lost_heartbeat", "frozen_position", "bus_off"),
+    ),
+    Param(
         "inject.at",
         math.inf,
         "plant node, fault injection: from this simulated time",

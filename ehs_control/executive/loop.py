@@ -202,6 +202,8 @@ class Executive:
             self.dsafety.set_fault(drv.fault)
             if drv.fault:
                 self.csafety.trip("driver_fault", drv.fault, k, stamp)
+                if self.mode == "sim":  # lockstep: a simulation with a faulted drive ends
+                    self.stopped_early = f"driver fault: {drv.fault}"
             follows = self.pump_follows
         ref = self.reference_at(k)
         if self.has_truth:
@@ -247,7 +249,7 @@ class Executive:
         self.counters["ticks"] += 1
         if not self.ring.push(stamp, row):
             self.counters["ring_overflows"] += 1
-        return ok
+        return ok and not self.stopped_early
 
     def hold_period(self, k: int, stamp: int) -> bool:
         """A period the loop did not run (it woke late, or an injected miss): the pump held
@@ -269,7 +271,7 @@ class Executive:
             self.counters["ring_overflows"] += 1
         if self.driver.hold(k, stamp, self.u_held):
             return True
-        self.stopped_early = self.driver.stopped_early or "the driver stopped"
+        self.stopped_early = self.stopped_early or self.driver.stopped_early or "the driver stopped"
         return False
 
     def tabulate_reference(self, n_ticks: int | None) -> None:
@@ -336,7 +338,9 @@ class Executive:
                     k += 1
                     continue
                 if not self.period_step(k, k * h, time.time_ns(), late):
-                    self.stopped_early = self.driver.stopped_early or "the driver stopped"
+                    self.stopped_early = (
+                        self.stopped_early or self.driver.stopped_early or "the driver stopped"
+                    )
                     break
                 late = 0
                 k += 1
@@ -389,7 +393,9 @@ class Executive:
                 i = self.n_timed % size
                 wake[i] = now - deadline
                 if not self.period_step(k, stamp, stamp, max(late, 0)):
-                    self.stopped_early = self.driver.stopped_early or "the driver stopped"
+                    self.stopped_early = (
+                        self.stopped_early or self.driver.stopped_early or "the driver stopped"
+                    )
                     k += 1
                     break
                 work[i] = mono() - now

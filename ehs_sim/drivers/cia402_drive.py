@@ -18,11 +18,12 @@ What it does, as a CiA 402 velocity-mode drive would:
   enabled), then sample the angle into the position actual value (counts, the driver's
   scale) and send the TPDO. So the sample answering SYNC n is the angle at the start of cycle
   n + 1, and with a cycle of one control period a lockstep run equals ``ehs simulate``.
-- **Faults**: :meth:`inject` ``over_current`` (fault 0x2310 + EMCY), ``lost_heartbeat`` (the
-  heartbeat stops, the drive runs on), ``frozen_position`` (the position stops changing),
-  ``bus_off`` (the drive leaves the bus: nothing sent, nothing heard), ``none`` to clear; a
-  plant that leaves its range is fault 0xFF01. A fault stops the pump (0 V) until the master's
-  fault reset.
+- **Faults** (:meth:`inject` now; :meth:`inject_at`, or ``plant.inject.drive_fault`` at
+  ``plant.inject.at``, on simulated time): ``over_current`` (fault 0x2310 + EMCY),
+  ``lost_heartbeat`` (the heartbeat stops, the drive runs on), ``frozen_position`` (the
+  position stops changing), ``bus_off`` (the drive leaves the bus: nothing sent, nothing
+  heard), ``none`` to clear; a plant that leaves its range is fault 0xFF01. A fault stops the
+  pump (0 V) until the master's fault reset.
 
 Time advances with the SYNCs: one cycle per SYNC, however late it comes, as the pump of a
 drive whose velocity loop runs on SYNC does. Parameters: the ``canopen`` section (node id,
@@ -97,6 +98,9 @@ class SimulatedCia402Drive:
         self.master_id = 0
         self.transitions: list[int] = []  # every transition, numbered as in CiA 402
         self.scheduled: tuple[str, float] | None = None  # (fault, simulated time [s])
+        plant = sections["plant"]
+        if plant["inject.drive_fault"] != "none" and math.isfinite(plant["inject.at"]):
+            self.inject_at(plant["inject.drive_fault"], float(plant["inject.at"]))
         self.u = 0.0
         self.position_counts = self._counts(self.sim.read(0, 0))
         self.node.add_read_callback(self._on_read)

@@ -200,16 +200,15 @@ def test_a_drive_fault_latches_the_controllers_fault_and_holds_zero_volts() -> N
         "run.duration=0.3", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
     )  # fmt: skip
     ex, rows = _run_executive(
-        cfg,
-        drive_setup=lambda d: d.inject_at("over_current", 0.1),
-        stop_when=lambda ex: ex.dsafety.fault,  # lockstep holds time until re-armed
+        cfg.replace(["plant.inject.drive_fault=over_current", "plant.inject.at=0.1"])
     )
+    assert ex.stopped_early.startswith("driver fault: drive 5 in fault: error 0x2310")
     assert ex.csafety.latch.fault.code == "driver_fault"
     assert "0x2310" in ex.csafety.latch.fault.message
     assert ex.driver.fault and ex.dsafety.state == "fault"
     t = rows[:, COL["tick"]] * 1e-4
     assert np.any(rows[t < 0.1, COL["u_applied"]] != 0.0)
-    last = rows[-1]  # lockstep holds time from the fault on, until re-armed
+    last = rows[-1]  # lockstep: a simulation with a faulted drive ends
     assert last[COL["u_applied"]] == 0.0 and last[COL["faulted"]] == 1.0
     assert last[COL["state"]] == DRIVER_STATES.index("fault")
     assert 0.1 <= t[-1] <= 0.1 + 3 * 2e-4  # caught within the cycle that reported it

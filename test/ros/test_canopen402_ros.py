@@ -1,0 +1,78 @@
+"""The canopen402 driver under ROS: its topic shell passes the driver conformance suite, and
+``ehs up --driver canopen402`` runs the whole chain (simulated drive in ``ehs drive-sim``, the
+bus over python-can-remote, the driver and the controller in one process, the log)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("canopen")
+
+from ehs_control.core.params import load_config  # noqa: E402
+from ehs_control.driver.conformance import *  # noqa: E402, F403 - the suite's tests and fixtures
+from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.tools.up import up  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+PUMP_DRIVER = Path(sys.prefix) / "lib" / "ehs_control" / "pump_driver"
+
+
+@pytest.fixture
+def driver_command() -> list[str]:
+    """The conformance suite's driver: canopen402 with its simulated drive in the process."""
+    args = ["-p", "driver:=canopen402", "-p", "run.duration:=600.0", "-p", "cycle:=0.001"]
+    return [str(PUMP_DRIVER), "--ros-args", *args]
+
+
+@pytest.fixture
+def driver_node() -> str:
+    return "canopen"
+
+
+def test_ehs_up_through_the_bus_is_the_offline_engine_at_one_cycle_per_period(
+    ros_env, tmp_path: Path
+) -> None:
+    """Lockstep, a cycle of one control period: ``ehs simulate``'s run, to the encoder's
+    resolution (1e-7 rad per count), although every sample and command crossed a CAN bus
+    between two processes."""
+    overrides = ["controller.law=ofnbsmc", "run.duration=1.0", "canopen.cycle=0.0001"]
+    cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
+    res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False, timeout=300)
+    assert res.result.stopped_early is None, res.result.stopped_early
+    assert res.nodes["driver"] == "canopen402"
+    offline = simulate(cfg)
+    assert res.result.y_meas.size == offline.y_meas.size == 10001
+    assert np.max(np.abs(res.result.y_meas - offline.y_meas)) < 2e-7
+    assert (tmp_path / "logs" / "drive-sim.log").exists()
+    ctl = res.nodes["controller"]
+    assert ctl["bus_cycles"] == 10001 and ctl["driver_faults"] == 0
+
+
+def test_a_drive_fault_ends_a_lockstep_run_with_its_code(ros_env, tmp_path: Path) -> None:
+    overrides = ["run.duration=1.0", "plant.inject.drive_fault=over_current", "plant.inject.at=0.3"]
+    cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
+    res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False, timeout=300)
+    assert "driver fault" in res.result.stopped_early and "0x2310" in res.result.stopped_early
+    assert 0.3 <= res.result.t[-1] < 0.31
+
+
+def test_the_pump_driver_node_names_its_plugins_and_parameters(ros_env) -> None:
+    done = subprocess.run([str(PUMP_DRIVER)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "canopen402" in done.stderr
+    assert "Traceback" not in done.stderr
+    done = subprocess.run(
+        [str(PUMP_DRIVER), "--help", "--ros-args", "-p", "driver:=canopen402"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0 and "velocity_per_volt" in done.stdout
+    done = subprocess.run(
+        [str(PUMP_DRIVER), "--ros-args", "-p", "driver:=canopen402", "-p", "node_id:=300"],
+        capture_output=True, text=True, timeout=60, env=ros_env,
+    )  # fmt: skip
+    assert done.returncode == 2 and "node_id" in done.stderr and "Traceback" not in done.stderr
