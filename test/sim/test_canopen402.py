@@ -317,3 +317,15 @@ def test_c4_closed_loop_through_the_bus_for_20_s() -> None:
     print(f"C4, low, 20 s: RMSE {rmse_bus:.4f} deg through the bus, {rmse_sim:.4f} deg sim driver")
     assert rmse_bus < 1.5 * rmse_sim
     assert np.max(np.abs(rows[:, COL["u_applied"]])) < 1000.0
+
+
+def test_the_worked_real_drive_parameter_file_is_valid() -> None:
+    """README's example for a real drive: valid, and consistent (periods, cycle, no simulation)."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "config" / "canopen_drive.yaml"
+    cfg = load_config([path])
+    assert cfg["controller"]["driver"] == "canopen402"
+    assert cfg["canopen"]["period"] == cfg["controller"]["period"] == cfg["canopen"]["cycle"]
+    drv = Canopen402Driver(cfg.as_dict())  # not opened: there is no can0 here
+    assert drv.cycle_ticks == 1 and not drv.simulated and drv.n_ticks is None
