@@ -21,6 +21,9 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- the canopen402 driver: python-can (rosdep python3-can) and canopen (pip) -->
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-canopen-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
