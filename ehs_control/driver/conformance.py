@@ -182,7 +182,7 @@ class DriverProbe:
         )
         self.clients = {
             name: self.node.create_client(Trigger, f"/{node_name}/{name}")
-            for name in ("arm", "disarm")
+            for name in ("arm", "disarm", "reset")
         }
         self._Trigger = Trigger
         self._Bool = Bool

@@ -557,7 +557,7 @@ class ActuatorDriverNode:
     def note_progress(self, done: int, stamp: int) -> None:
         """1 Hz: diagnostics (subclasses add more)."""
         state = self.safety.state
-        level = 0 if state == "armed" else (2 if state in ("estop", "blocked") else 1)
+        level = 0 if state == "armed" else (2 if state in ("estop", "blocked", "fault") else 1)
         reason = self.safety.disarm_reason
         text = state if not reason else f"{state}: {reason}"
         name = f"ehs: {self.section}"

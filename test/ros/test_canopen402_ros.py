@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -76,3 +77,26 @@ def test_the_pump_driver_node_names_its_plugins_and_parameters(ros_env) -> None:
         capture_output=True, text=True, timeout=60, env=ros_env,
     )  # fmt: skip
     assert done.returncode == 2 and "node_id" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_drive_fault_in_the_topic_shell_holds_zero_volts_in_state_fault(driver) -> None:
+    """Over-current in the drive at 1 s (its simulated time: one cycle per SYNC, about the wall
+    clock): the shell's state goes to ``fault``, 0 V, arming is refused with the drive's code;
+    ~/reset answers, and while the cause persists the fault stays."""
+    from ehs_control.driver.conformance import WAIT_S, U, _now
+    from ehs_control.ros.contract import DRIVER_STATES
+
+    _, probe = driver(**{"plant.inject.drive_fault": "over_current", "plant.inject.at": 1.0})
+    probe.send(U)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
+    fault = DRIVER_STATES.index("fault")
+    seen = probe.wait_for(lambda s: s[3] == fault, _now(), WAIT_S)
+    assert seen is not None and seen[2] == 0.0
+    ok, message = probe.call("arm")
+    assert not ok and "0x2310" in message
+    ok, message = probe.call("reset")
+    assert ok and "fault reset sent to the drive" in message
+    time.sleep(0.5)
+    assert probe.wait_for(lambda s: s[3] == fault, _now(), WAIT_S)  # the over-current persists
+    assert not probe.call("arm")[0]
