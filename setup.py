@@ -53,6 +53,9 @@ setup(
         "canopen>=2.3",
         "python-can>=4.3",
         "python-can-remote>=0.3",
+        # ehs montecarlo / sweep: runs.parquet
+        "pandas>=2",
+        "pyarrow>=14",
     ],
     extras_require={
         # ROS 2 Jazzy from PyPI wheels; on a full ROS install, rclpy comes from the distro
@@ -73,6 +76,8 @@ setup(
             "pymcap-cli>=0.34",  # a second MCAP checker (its doctor)
             "websockets>=12",  # a Foxglove WebSocket client for the ehs view test
         ],
+        # ehs montecarlo / sweep --scheduler tcp://HOST:8786: a Dask distributed cluster
+        "cluster": ["distributed>=2024.1"],
     },
     zip_safe=False,
     maintainer="EHS stack maintainers",

@@ -579,6 +579,71 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _batch_report(kind: str, args: argparse.Namespace, summary: dict) -> None:
+    if args.quiet:
+        return
+    for law, s in summary["laws"].items():
+        q = s["rmse_deg"]
+        spread = f"RMSE p5/p50/p95 {_f(q.get('p5'))} / {_f(q.get('p50'))} / {_f(q.get('p95'))} deg"
+        print(f"{law:>14}: {s['stable']} of {s['runs']} stable; {spread}")
+    order = summary.get("paper_order")
+    if order and order["draws"]:
+        print(f"C4 < C3 < C2 < C1 held in {order['held']} of {order['draws']} draws")
+    print(f"{kind} -> {args.out}/runs.parquet, summary.json, plots")
+
+
+def _study_laws(args: argparse.Namespace) -> list[str]:
+    return args.law or ["pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc"]
+
+
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.montecarlo import default_draws_path, load_draws, run_montecarlo
+
+    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
+    cfg = _config(args, extra)
+    _check_run_size(cfg)
+    draws = load_draws(Path(args.draws) if args.draws else default_draws_path())
+    only = None
+    if args.only:
+        try:
+            only = [int(x) for x in args.only.split(",")]
+        except ValueError:
+            raise EhsError(f"--only {args.only!r}: run ids, comma-separated") from None
+    laws = _study_laws(args)
+    n = len(only) if only is not None else args.runs
+    bar = _Progress("montecarlo", "run", 1.0, not args.quiet)
+    try:
+        _, summary = run_montecarlo(
+            cfg, Path(args.out), draws=draws, runs=args.runs, seed=args.seed, laws=laws,
+            jobs=args.jobs, scheduler=args.scheduler, only=only, plots=not args.no_plots,
+            progress=bar,
+        )  # fmt: skip
+    finally:
+        bar.close()
+    _batch_report(f"{n} runs x {len(laws)} laws", args, summary)
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.montecarlo import parse_sweep, run_sweep
+
+    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
+    cfg = _config(args, extra)
+    _check_run_size(cfg)
+    grids = [parse_sweep(p) for p in args.param]
+    laws = _study_laws(args)
+    bar = _Progress("sweep", "cell", 1.0, not args.quiet)
+    try:
+        _, summary = run_sweep(
+            cfg, Path(args.out), grids=grids, laws=laws, jobs=args.jobs,
+            scheduler=args.scheduler, plots=not args.no_plots, progress=bar,
+        )  # fmt: skip
+    finally:
+        bar.close()
+    _batch_report(f"sweep of {' x '.join(k for k, _ in grids)}", args, summary)
+    return 0
+
+
 def cmd_drive_sim(args: argparse.Namespace) -> int:
     import signal
 
@@ -932,6 +997,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     _add_config_args(p)
     p.set_defaults(func=cmd_study)
+
+    for name in ("montecarlo", "sweep"):
+        if name == "montecarlo":
+            p = sub.add_parser(
+                name,
+                help="N runs with plant parameters drawn at random (robustness)",
+                description="Run each law on --runs draws of the plant (config/montecarlo.yaml, "
+                "or --draws FILE: uniform / normal / log_uniform per key, absolute or relative), "
+                "seeded per run: run ID of seed S is the same run whatever --runs says. Writes "
+                "runs.parquet, summary.json (stability rate, RMSE quantiles, worst ids, the "
+                "paper's ordering C4 < C3 < C2 < C1 per draw), rmse_hist.png, "
+                "rmse_vs_params.png. Killed, it resumes: the same command skips finished runs.",
+            )
+            p.add_argument("--runs", type=int, default=100, help="number of draws (default 100)")
+            p.add_argument("--seed", type=int, default=0, help="the study's seed (default 0)")
+            p.add_argument("--draws", metavar="FILE", help="the distributions (YAML)")
+            p.add_argument("--only", metavar="IDS", help="just these run ids (comma-separated)")
+        else:
+            p = sub.add_parser(
+                name,
+                help="a grid over one or two parameters (gains or plant), with a heat map",
+                description="Run each law on the grid of one or two --param KEY=LO:HI:N[:log] "
+                "(or KEY=v1,v2,...). Writes runs.parquet, summary.json and sweep.png (lines for "
+                "one parameter, heat maps for two); resumes like montecarlo.",
+            )
+            p.add_argument("--param", action="append", required=True, metavar="KEY=GRID",
+                           help="a grid: controller.bsmc.k=100:500:5, plant.noise.power="
+                           "1e-15:1e-11:5:log, controller.law values are --law")  # fmt: skip
+        p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+        p.add_argument(
+            "--law", nargs="+", choices=LAW_NAMES,
+            help="laws (default: the paper's four, pid eso-bsmc dual-eso-bsmc ofnbsmc)",
+        )  # fmt: skip
+        p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
+        p.add_argument("--jobs", type=int, help="worker processes here (default: cores)")
+        p.add_argument(
+            "--scheduler", metavar="tcp://HOST:8786",
+            help="run on this Dask distributed cluster instead (ehs_stack installed on its "
+            "workers); results stream back as runs finish",
+        )  # fmt: skip
+        p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+        p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+        _add_config_args(p)
+        p.set_defaults(func=cmd_montecarlo if name == "montecarlo" else cmd_sweep)
 
     p = sub.add_parser(
         "drive-sim",

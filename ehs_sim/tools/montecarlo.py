@@ -1,0 +1,372 @@
+"""``ehs montecarlo`` and ``ehs sweep``: many runs of one or several laws, with parameters
+drawn at random or laid on a grid (issue 15).
+
+**Draws** come from a YAML file (``config/montecarlo.yaml`` by default)::
+
+    draws:
+      plant.beta:         {uniform: [0.7, 1.3], relative: true}   # x the default
+      plant.noise.power:  {log_uniform: [1.0e-15, 1.0e-12]}
+      plant.load_torque:  {normal: [20.0, 3.0]}                    # mean, standard deviation
+
+``uniform: [low, high]``, ``normal: [mean, std]``, ``log_uniform: [low, high]``; with
+``relative: true`` the draw multiplies the parameter's value in the base configuration. Every
+key is a schema key, and every drawn value is checked against its range (a draw outside it is
+clipped to it and counted). Run ``i`` of a study with seed ``s`` draws from
+``numpy.random.default_rng([s, i])``, its noise seed included: the same (seed, id) is the same
+run whatever ``--runs`` says, so ``--only ID`` runs it again alone, and a larger ``--runs``
+extends a study.
+
+**Sweeps** lay one or two parameters on a grid: ``--param plant.inertia=0.1:0.4:7`` (linspace),
+``...=1e-15:1e-11:5:log`` (log-spaced) or ``...=0.1,0.2,0.4`` (values).
+
+Outputs in ``--out``: ``runs.parquet`` (one row per run and law: ``param:<key>`` columns, the
+seeds, every metric, ``stable``, ``t_end_s`` = where an unstable run stopped), ``summary.json``
+(per law: stability rate, RMSE quantiles, the worst runs by id; Monte Carlo with C1-C4: how
+often C4 < C3 < C2 < C1 held per draw, the paper's ordering), and plots.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ehs_control.core.errors import ConfigError
+from ehs_control.core.params import SCHEMA, Config, validate_value, yaml_load
+from ehs_sim.tools.batch import Task, run_batch, write_parquet
+from ehs_sim.tools.output import write_json
+
+__all__ = [
+    "DEFAULT_DRAWS",
+    "Draw",
+    "load_draws",
+    "montecarlo_tasks",
+    "parse_sweep",
+    "run_montecarlo",
+    "run_sweep",
+    "summarize",
+    "sweep_tasks",
+]
+
+DEFAULT_DRAWS = Path(__file__).resolve().parents[2] / "config" / "montecarlo.yaml"
+#: The paper's ordering of its laws, best first (C4 < C3 < C2 < C1 in RMSE).
+PAPER_ORDER = ("ofnbsmc", "dual-eso-bsmc", "eso-bsmc", "pid")
+KINDS = ("uniform", "normal", "log_uniform")
+
+
+def default_draws_path() -> Path:
+    """``config/montecarlo.yaml``, as installed or in a checkout."""
+    import sys
+
+    installed = Path(sys.prefix) / "share" / "ehs_stack" / "config" / "montecarlo.yaml"
+    return installed if installed.is_file() else DEFAULT_DRAWS
+
+
+class Draw:
+    """One parameter's distribution."""
+
+    def __init__(self, key: str, spec: Mapping[str, Any]) -> None:
+        section, _, name = key.partition(".")
+        if section not in SCHEMA or name not in SCHEMA[section]:
+            raise ConfigError(f"draws: unknown parameter {key!r}")
+        if SCHEMA[section][name].kind not in ("float", "int"):
+            raise ConfigError(f"draws: {key} is not a number")
+        kinds = [k for k in KINDS if k in spec]
+        unknown = set(spec) - {*KINDS, "relative"}
+        if len(kinds) != 1 or unknown:
+            raise ConfigError(
+                f"draws: {key} needs exactly one of {', '.join(KINDS)} (and relative)"
+            )
+        self.key, self.kind = key, kinds[0]
+        args = spec[self.kind]
+        if not (isinstance(args, list) and len(args) == 2 and all(_is_num(a) for a in args)):
+            raise ConfigError(f"draws: {key}.{self.kind} must be a list of two numbers")
+        self.a, self.b = float(args[0]), float(args[1])
+        if self.kind != "normal" and not self.a <= self.b:
+            raise ConfigError(f"draws: {key}.{self.kind}: low > high")
+        if self.kind == "log_uniform" and self.a <= 0:
+            raise ConfigError(f"draws: {key}.log_uniform needs positive bounds")
+        if self.kind == "normal" and self.b < 0:
+            raise ConfigError(f"draws: {key}.normal: negative standard deviation")
+        self.relative = bool(spec.get("relative", False))
+        self.integer = SCHEMA[section][name].kind == "int"
+
+    def sample(self, rng: np.random.Generator, base: float) -> float:
+        if self.kind == "uniform":
+            x = rng.uniform(self.a, self.b)
+        elif self.kind == "normal":
+            x = rng.normal(self.a, self.b)
+        else:
+            x = math.exp(rng.uniform(math.log(self.a), math.log(self.b)))
+        x = x * base if self.relative else x
+        return int(round(x)) if self.integer else float(x)
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def load_draws(path: Path) -> list[Draw]:
+    """The ``draws:`` of a YAML file; the first bad entry is named."""
+    try:
+        doc = yaml_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"{path}: {err}") from err
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("draws"), Mapping):
+        raise ConfigError(f"{path}: needs a 'draws:' mapping of parameter -> distribution")
+    return [Draw(str(k), v if isinstance(v, Mapping) else {}) for k, v in doc["draws"].items()]
+
+
+def _clip(key: str, value: float) -> tuple[Any, bool]:
+    """``value`` inside ``key``'s schema range (True if it had to move)."""
+    section, _, name = key.partition(".")
+    spec = SCHEMA[section][name]
+    x = value
+    if spec.low is not None:
+        x = max(x, spec.low if not spec.low_open else np.nextafter(spec.low, math.inf))
+    if spec.high is not None:
+        x = min(x, spec.high if not spec.high_open else np.nextafter(spec.high, -math.inf))
+    x = type(value)(x)
+    validate_value(section, name, x)
+    return x, x != value
+
+
+def montecarlo_tasks(
+    base: Config, draws: Sequence[Draw], runs: int, seed: int, laws: Sequence[str],
+    only: Sequence[int] | None = None,
+) -> list[Task]:  # fmt: skip
+    """Runs ``0 .. runs-1`` (or just ``only``): each draw from ``default_rng([seed, id])``."""
+    tasks = []
+    for run_id in only if only is not None else range(runs):
+        rng = np.random.default_rng([seed, run_id])
+        values: dict[str, Any] = {}
+        clipped = 0
+        for d in draws:
+            value, moved = _clip(d.key, d.sample(rng, float(base.get(d.key))))
+            values[d.key], clipped = value, clipped + moved
+        noise_seed = int(rng.integers(0, 2**62))
+        values.setdefault("plant.noise.seed", noise_seed)
+        extra = {"seed": seed, "noise_seed": values["plant.noise.seed"], "clipped": clipped}
+        tasks.append(Task(run_id, values, tuple(laws), extra))
+    return tasks
+
+
+def parse_sweep(text: str) -> tuple[str, list[Any]]:
+    """``KEY=LO:HI:N[:log]`` or ``KEY=v1,v2,...`` -> (key, values), values range-checked."""
+    key, sep, spec = text.partition("=")
+    section, _, name = key.partition(".")
+    if not sep or section not in SCHEMA or name not in SCHEMA[section]:
+        raise ConfigError(f"--param {text!r}: KEY=LO:HI:N[:log] or KEY=v1,v2 with a schema key")
+    try:
+        if ":" in spec:
+            parts = spec.split(":")
+            lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+            log = len(parts) == 4 and parts[3] == "log"
+            if n < 1 or len(parts) > 4 or (len(parts) == 4 and not log) or (log and lo <= 0):
+                raise ValueError
+            grid = np.geomspace(lo, hi, n) if log else np.linspace(lo, hi, n)
+            values: list[Any] = [float(v) for v in grid]
+        else:
+            values = [float(v) for v in spec.split(",")]
+    except (ValueError, IndexError):
+        raise ConfigError(f"--param {text!r}: KEY=LO:HI:N[:log] or KEY=v1,v2,...") from None
+    if SCHEMA[section][name].kind == "int":
+        values = [int(round(v)) for v in values]
+    return key, [validate_value(section, name, v) for v in values]
+
+
+def sweep_tasks(grids: Sequence[tuple[str, list[Any]]], laws: Sequence[str]) -> list[Task]:
+    """The product of one or two grids; run ids in row-major order."""
+    keys = [k for k, _ in grids]
+    combos = itertools.product(*(v for _, v in grids))
+    return [
+        Task(i, dict(zip(keys, combo, strict=True)), tuple(laws), {"cell": i})
+        for i, combo in enumerate(combos)
+    ]
+
+
+def summarize(rows: Sequence[dict[str, Any]], laws: Sequence[str], worst: int = 5) -> dict:
+    """Per law: runs, stability rate, RMSE quantiles over the stable runs, the worst ids; with
+    the paper's four laws, the share of draws where C4 < C3 < C2 < C1 held."""
+    out: dict[str, Any] = {"laws": {}}
+    for law in laws:
+        mine = [r for r in rows if r["law"] == law]
+        stable = [r for r in mine if r["stable"] and math.isfinite(r["rmse_deg"])]
+        rmse = np.array([r["rmse_deg"] for r in stable])
+        q = (
+            {f"p{p}": float(np.percentile(rmse, p)) for p in (5, 25, 50, 75, 95)}
+            if rmse.size
+            else {}
+        )
+        ranked = sorted(mine, key=lambda r: (r["stable"], -_finite(r["rmse_deg"])))
+        out["laws"][law] = {
+            "runs": len(mine),
+            "stable": len(stable),
+            "stability_rate": len(stable) / len(mine) if mine else None,
+            "rmse_deg": q | ({"max": float(rmse.max())} if rmse.size else {}),
+            "worst": [
+                {
+                    "run_id": r["run_id"],
+                    "stable": r["stable"],
+                    "rmse_deg": r["rmse_deg"],
+                    "t_end_s": r["t_end_s"],
+                }
+                for r in ranked[:worst]
+            ],  # fmt: skip
+        }
+    if set(PAPER_ORDER) <= set(laws):
+        by_run: dict[int, dict[str, float]] = {}
+        for r in rows:
+            rmse = r["rmse_deg"] if r["stable"] else math.inf
+            by_run.setdefault(r["run_id"], {})[r["law"]] = rmse
+        held = [
+            all(v[a] < v[b] for a, b in itertools.pairwise(PAPER_ORDER))
+            for v in by_run.values()
+            if set(PAPER_ORDER) <= set(v)
+        ]
+        out["paper_order"] = {
+            "claim": "RMSE C4 < C3 < C2 < C1 (ofnbsmc < dual-eso-bsmc < eso-bsmc < pid)",
+            "draws": len(held),
+            "held": int(sum(held)),
+            "share": sum(held) / len(held) if held else None,
+        }
+    return out
+
+
+def _finite(x: float) -> float:
+    return x if math.isfinite(x) else math.inf
+
+
+def run_montecarlo(
+    base: Config, out_dir: Path, *, draws: Sequence[Draw], runs: int, seed: int,
+    laws: Sequence[str], jobs: int | None = None, scheduler: str | None = None,
+    only: Sequence[int] | None = None, plots: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
+    """The Monte Carlo study; writes runs.parquet, summary.json and plots into ``out_dir``."""
+    tasks = montecarlo_tasks(base, draws, runs, seed, laws, only)
+    rows = run_batch(base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress)
+    summary = summarize(rows, laws)
+    summary |= {"study": "montecarlo", "runs": len(tasks), "seed": seed,
+                "draws": {d.key: {d.kind: [d.a, d.b], "relative": d.relative} for d in draws},
+                "duration_s": float(base["run"]["duration"])}  # fmt: skip
+    write_parquet(rows, out_dir / "runs.parquet")
+    write_json(out_dir / "summary.json", summary)
+    if plots:
+        _plot_montecarlo(rows, laws, [d.key for d in draws], out_dir)
+    return rows, summary
+
+
+def run_sweep(
+    base: Config, out_dir: Path, *, grids: Sequence[tuple[str, list[Any]]], laws: Sequence[str],
+    jobs: int | None = None, scheduler: str | None = None, plots: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
+    """The sweep; writes runs.parquet, summary.json and a line plot or heat map."""
+    if not 1 <= len(grids) <= 2:
+        raise ConfigError("ehs sweep: one or two --param grids")
+    tasks = sweep_tasks(grids, laws)
+    rows = run_batch(base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress)
+    summary = summarize(rows, laws)
+    summary |= {"study": "sweep", "grid": {k: v for k, v in grids},
+                "duration_s": float(base["run"]["duration"])}  # fmt: skip
+    write_parquet(rows, out_dir / "runs.parquet")
+    write_json(out_dir / "summary.json", summary)
+    if plots:
+        _plot_sweep(rows, laws, grids, out_dir / "sweep.png")
+    return rows, summary
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_montecarlo(rows: list[dict], laws: Sequence[str], keys: list[str], out: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    finite = [r["rmse_deg"] for r in rows if r["stable"] and r["rmse_deg"] > 0]
+    bins = np.geomspace(min(finite), max(finite), 40) if finite else 10
+    for law in laws:
+        x = [r["rmse_deg"] for r in rows if r["law"] == law and r["stable"] and r["rmse_deg"] > 0]
+        n_bad = sum(1 for r in rows if r["law"] == law and not r["stable"])
+        ax.hist(x, bins=bins, histtype="step", lw=1.5, label=f"{law} ({n_bad} unstable)")
+    ax.set_xscale("log")
+    ax.set_xlabel("RMSE of e1 [deg]")
+    ax.set_ylabel("runs")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "rmse_hist.png", dpi=110)
+    plt.close(fig)
+    if not keys:
+        return
+    cols = min(3, len(keys))
+    nrows = math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.4 * nrows), squeeze=False)
+    for ax, key in zip(axes.flat, keys, strict=False):
+        for law in laws:
+            pts = [r for r in rows if r["law"] == law]
+            ok = [(r[f"param:{key}"], r["rmse_deg"]) for r in pts if r["stable"]]
+            bad = [r[f"param:{key}"] for r in pts if not r["stable"]]
+            (h,) = ax.plot(*zip(*ok, strict=True), ".", ms=3, label=law) if ok else ax.plot([], [])
+            if bad:
+                top = max((v for _, v in ok), default=1.0)
+                ax.plot(bad, [top * 2] * len(bad), "x", color=h.get_color())
+        ax.set_yscale("log")
+        ax.set_xlabel(key, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(keys) :]:
+        ax.axis("off")
+    axes[0][0].set_ylabel("RMSE [deg] (x = unstable)")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "rmse_vs_params.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_sweep(rows: list[dict], laws: Sequence[str], grids, path: Path) -> None:
+    plt = _plt()
+    if len(grids) == 1:
+        key, values = grids[0]
+        fig, ax = plt.subplots(figsize=(7, 4.2))
+        for law in laws:
+            pts = sorted((r for r in rows if r["law"] == law), key=lambda r: r["run_id"])
+            y = [r["rmse_deg"] if r["stable"] else math.nan for r in pts]
+            ax.plot(values, y, "o-", label=law)
+        ax.set_xlabel(key)
+        ax.set_ylabel("RMSE of e1 [deg] (gaps: unstable)")
+        ax.set_yscale("log")
+        if min(values) > 0 and max(values) / min(values) > 50:
+            ax.set_xscale("log")
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+    else:
+        (kx, vx), (ky, vy) = grids
+        fig, axes = plt.subplots(1, len(laws), figsize=(4.6 * len(laws), 4), squeeze=False)
+        for ax, law in zip(axes[0], laws, strict=True):
+            z = np.full((len(vx), len(vy)), np.nan)
+            for r in rows:
+                if r["law"] == law and r["stable"]:
+                    i, j = divmod(r["run_id"], len(vy))
+                    z[i, j] = r["rmse_deg"]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                im = ax.imshow(np.log10(z).T, origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(len(vx)), [f"{v:.3g}" for v in vx], rotation=45, fontsize=7)
+            ax.set_yticks(range(len(vy)), [f"{v:.3g}" for v in vy], fontsize=7)
+            ax.set_xlabel(kx, fontsize=8)
+            ax.set_ylabel(ky, fontsize=8)
+            ax.set_title(f"{law}: log10 RMSE [deg] (blank: unstable)", fontsize=9)
+            fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,206 @@
+"""``ehs montecarlo`` and ``ehs sweep``: draws, reproducibility, resume after a kill, the Dask
+path, the summary. Small studies: short runs, few draws. References: ``ehs simulate``'s engine
+run directly with a row's parameters, hand-made rows for the summary, the distributions'
+bounds."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pd = pytest.importorskip("pandas")
+
+from ehs_control.core.errors import ConfigError  # noqa: E402
+from ehs_control.core.params import load_config  # noqa: E402
+from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.tools.montecarlo import (  # noqa: E402
+    Draw,
+    default_draws_path,
+    load_draws,
+    montecarlo_tasks,
+    parse_sweep,
+    run_montecarlo,
+    run_sweep,
+    summarize,
+)
+
+LAWS = ["pid", "ofnbsmc"]
+
+
+def _base(duration: float = 0.3):
+    return load_config([], [f"run.duration={duration}"])
+
+
+def _frame(out: Path) -> pd.DataFrame:
+    df = pd.read_parquet(out / "runs.parquet")
+    return df.drop(columns=["wall_time_s"]).sort_values(["run_id", "law"]).reset_index(drop=True)
+
+
+def test_the_default_draws_are_the_issues_set_and_inside_their_bounds() -> None:
+    draws = {d.key: d for d in load_draws(default_draws_path())}
+    assert draws["plant.beta"].relative and (draws["plant.beta"].a, draws["plant.beta"].b) == (
+        0.7,
+        1.3,
+    )
+    assert (draws["plant.inertia"].a, draws["plant.inertia"].b) == (0.5, 1.5)
+    assert (draws["plant.leak_coefficient"].a, draws["plant.leak_coefficient"].b) == (0.0, 3.0)
+    base = _base()
+    tasks = montecarlo_tasks(base, list(draws.values()), 200, 7, LAWS)
+    beta = np.array([t.overrides["plant.beta"] for t in tasks]) / base["plant"]["beta"]
+    assert 0.7 <= beta.min() < 0.75 and 1.25 < beta.max() <= 1.3
+    power = np.array([t.overrides["plant.noise.power"] for t in tasks])
+    assert 1e-15 <= power.min() and power.max() <= 1e-12
+    assert abs(np.median(np.log10(power)) + 13.5) < 0.3  # log-uniform: the median decade
+    load = np.array([t.overrides["plant.load_torque"] for t in tasks])
+    assert 10.0 <= load.min() and load.max() <= 30.0
+    assert len({t.overrides["plant.noise.seed"] for t in tasks}) == 200
+
+
+def test_a_runs_draw_depends_on_its_seed_and_id_only() -> None:
+    draws = load_draws(default_draws_path())
+    base = _base()
+    a = montecarlo_tasks(base, draws, 10, 3, LAWS)
+    b = montecarlo_tasks(base, draws, 50, 3, LAWS)[:10]
+    c = montecarlo_tasks(base, draws, 10, 3, LAWS, only=[4])
+    assert [t.overrides for t in a] == [t.overrides for t in b]
+    assert c[0].overrides == a[4].overrides and c[0].run_id == 4
+    assert montecarlo_tasks(base, draws, 1, 4, LAWS)[0].overrides != a[0].overrides
+
+
+@pytest.mark.parametrize(
+    ("spec", "match"),
+    [
+        ({"plant.nope": {"uniform": [0, 1]}}, "unknown parameter 'plant.nope'"),
+        ({"controller.law": {"uniform": [0, 1]}}, "not a number"),
+        ({"plant.beta": {"uniform": [2, 1]}}, "low > high"),
+        ({"plant.beta": {"gauss": [0, 1]}}, "exactly one of"),
+        ({"plant.beta": {"log_uniform": [0, 1]}}, "positive bounds"),
+        ({"plant.beta": {"normal": [1]}}, "two numbers"),
+    ],
+)
+def test_a_bad_draws_file_is_refused_with_the_key_named(tmp_path: Path, spec, match) -> None:
+    path = tmp_path / "draws.yaml"
+    path.write_text(json.dumps({"draws": spec}))
+    with pytest.raises(ConfigError, match=match):
+        load_draws(path)
+
+
+def test_a_draw_outside_the_schema_range_is_clipped_and_counted() -> None:
+    draws = [Draw("plant.inertia", {"normal": [0.0, 1.0]})]  # inertia must be > 0
+    tasks = montecarlo_tasks(_base(), draws, 50, 0, ["pid"])
+    assert all(t.overrides["plant.inertia"] > 0 for t in tasks)
+    assert 10 < sum(t.extra["clipped"] for t in tasks) < 40
+
+
+def test_montecarlo_rows_are_the_engines_runs_and_reproducible(tmp_path: Path) -> None:
+    base = _base()
+    draws = load_draws(default_draws_path())
+    rows, summary = run_montecarlo(
+        base, tmp_path / "a", draws=draws, runs=4, seed=11, laws=LAWS, jobs=2, plots=True
+    )
+    assert len(rows) == 8 and summary["laws"]["pid"]["runs"] == 4
+    for name in ("runs.parquet", "summary.json", "rmse_hist.png", "rmse_vs_params.png"):
+        assert (tmp_path / "a" / name).exists(), name
+    row = next(r for r in rows if r["run_id"] == 2 and r["law"] == "ofnbsmc")
+    params = {k.removeprefix("param:"): v for k, v in row.items() if k.startswith("param:")}
+    direct = simulate(base.replace({**params, "controller.law": "ofnbsmc"})).metrics()
+    assert row["rmse_deg"] == direct["rmse_deg"] and row["max_abs_u_v"] == direct["max_abs_u_v"]
+    run_montecarlo(base, tmp_path / "b", draws=draws, runs=4, seed=11, laws=LAWS, jobs=1,
+                   plots=False)  # fmt: skip
+    pd.testing.assert_frame_equal(_frame(tmp_path / "a"), _frame(tmp_path / "b"))
+    run_montecarlo(base, tmp_path / "c", draws=draws, runs=4, seed=11, laws=LAWS, only=[2],
+                   plots=False)  # fmt: skip
+    alone = _frame(tmp_path / "c")
+    pd.testing.assert_frame_equal(
+        alone, _frame(tmp_path / "a").query("run_id == 2").reset_index(drop=True)
+    )
+
+
+def test_a_killed_study_resumes_where_it_stopped(tmp_path: Path) -> None:
+    out = tmp_path / "mc"
+    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "montecarlo", "--runs", "12", "--seed", "5",
+           "--duration", "0.5", "--law", "pid", "--jobs", "1", "--out", str(out), "--quiet",
+           "--no-plots"]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    log = out / "runs.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (
+        not log.exists() or len(log.read_text().splitlines()) < 3
+    ):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = len(log.read_text().splitlines())
+    assert 3 <= first < 12 and not (out / "runs.parquet").exists()
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    df = pd.read_parquet(out / "runs.parquet")
+    assert sorted(df["run_id"]) == list(range(12))  # each once: the finished ones not again
+    assert len(log.read_text().splitlines()) == 12
+    subprocess.run([*cmd[:-4], "--out", str(tmp_path / "fresh"), "--quiet", "--no-plots"],
+                   check=True, timeout=300)  # fmt: skip
+    pd.testing.assert_frame_equal(_frame(out), _frame(tmp_path / "fresh"))
+
+
+def test_the_dask_cluster_gives_the_rows_of_the_local_pool(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    base = _base(0.2)
+    draws = load_draws(default_draws_path())
+    run_montecarlo(base, tmp_path / "local", draws=draws, runs=4, seed=2, laws=LAWS, jobs=2,
+                   plots=False)  # fmt: skip
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+        host="127.0.0.1",
+    ) as cluster:  # fmt: skip
+        run_montecarlo(base, tmp_path / "dask", draws=draws, runs=4, seed=2, laws=LAWS,
+                       scheduler=cluster.scheduler_address, plots=False)  # fmt: skip
+    pd.testing.assert_frame_equal(_frame(tmp_path / "local"), _frame(tmp_path / "dask"))
+
+
+def test_sweep_grids_and_heat_map(tmp_path: Path) -> None:
+    key, values = parse_sweep("controller.bsmc.k=100:400:3")
+    assert key == "controller.bsmc.k" and values == [100.0, 250.0, 400.0]
+    assert parse_sweep("plant.noise.power=1e-15:1e-11:5:log")[1] == pytest.approx(
+        [1e-15, 1e-14, 1e-13, 1e-12, 1e-11]
+    )
+    assert parse_sweep("controller.pid.kp=500,1000")[1] == [500.0, 1000.0]
+    for bad in ("controller.bsmc.k", "nope.k=1:2:3", "controller.bsmc.k=1:2", "plant.beta=-1,2"):
+        with pytest.raises(ConfigError):
+            parse_sweep(bad)
+    grids = [("controller.pid.kp", [500.0, 2000.0]), ("controller.pid.kd", [0.0, 0.02])]
+    rows, summary = run_sweep(_base(), tmp_path, grids=grids, laws=["pid"], jobs=2)
+    assert (tmp_path / "sweep.png").exists() and len(rows) == 4
+    cells = {(r["param:controller.pid.kp"], r["param:controller.pid.kd"]) for r in rows}
+    assert cells == {(500.0, 0.0), (500.0, 0.02), (2000.0, 0.0), (2000.0, 0.02)}
+    assert summary["grid"]["controller.pid.kp"] == [500.0, 2000.0]
+
+
+def test_summary_quantiles_worst_cases_and_the_papers_order() -> None:
+    laws = ["pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc"]
+
+    def row(run, law, rmse, stable=True):
+        return {"run_id": run, "law": law, "rmse_deg": rmse, "stable": stable, "t_end_s": 1.0}
+
+    rows = [row(0, "pid", 4.0), row(0, "eso-bsmc", 3.0), row(0, "dual-eso-bsmc", 2.0),
+            row(0, "ofnbsmc", 1.0),  # the paper's order holds
+            row(1, "pid", 4.0), row(1, "eso-bsmc", 1.0), row(1, "dual-eso-bsmc", 2.0),
+            row(1, "ofnbsmc", 0.5),  # C2 beats C3: it does not
+            row(2, "pid", 4.0), row(2, "eso-bsmc", 3.0), row(2, "dual-eso-bsmc", 2.0),
+            row(2, "ofnbsmc", math.nan, stable=False)]  # fmt: skip
+    s = summarize(rows, laws)
+    assert s["paper_order"] == {
+        "claim": s["paper_order"]["claim"], "draws": 3, "held": 1, "share": pytest.approx(1 / 3)
+    }  # fmt: skip
+    c4 = s["laws"]["ofnbsmc"]
+    assert c4["runs"] == 3 and c4["stable"] == 2 and c4["stability_rate"] == pytest.approx(2 / 3)
+    assert c4["worst"][0]["run_id"] == 2 and not c4["worst"][0]["stable"]
+    assert c4["rmse_deg"]["p50"] == pytest.approx(0.75) and c4["rmse_deg"]["max"] == 1.0
