@@ -78,6 +78,8 @@ setup(
         ],
         # ehs montecarlo / sweep --scheduler tcp://HOST:8786: a Dask distributed cluster
         "cluster": ["distributed>=2024.1"],
+        # ehs tune --method optuna
+        "tune": ["optuna>=3.6"],
     },
     zip_safe=False,
     maintainer="EHS stack maintainers",

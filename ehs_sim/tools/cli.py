@@ -644,6 +644,29 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.tune import tune
+
+    cfg = _config(args, [f"run.duration={args.duration}"])
+    _check_run_size(cfg)
+    note = (lambda _: None) if args.quiet else (lambda text: print(f"  {text}", flush=True))
+    report = tune(
+        cfg, Path(args.out), law=args.law, methods=args.method, trials=args.trials,
+        draws=args.draws, held_out=args.held_out, seed=args.seed, quantile=args.quantile,
+        chatter_hz=args.chatter_hz, jobs=args.jobs, note=note,
+    )  # fmt: skip
+    if not args.quiet:
+        held = report["held_out"]
+        for name in ("paper", *args.method):
+            r = held[name]
+            gains = report["paper_gains"] if name == "paper" else report[name]["gains"]
+            text = ", ".join(f"{k} {v:.4g}" for k, v in gains.items())
+            print(f"{name:>8}: held-out RMSE q{args.quantile:g} {_f(r.get('rmse'))} deg, chatter "
+                  f"{_f(r.get('chatter'))}, stable {r.get('stable')} ({text})")  # fmt: skip
+        print(f"{report['runs']} runs, {report['pruned']} candidates pruned -> {args.out}/")
+    return 0
+
+
 def cmd_drive_sim(args: argparse.Namespace) -> int:
     import signal
 
@@ -1041,6 +1064,33 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
         _add_config_args(p)
         p.set_defaults(func=cmd_montecarlo if name == "montecarlo" else cmd_sweep)
+
+    p = sub.add_parser(
+        "tune",
+        help="tune the gains of C2-C4: Remark 2's procedure and Optuna, side by side",
+        description="Judge candidates on the nominal plant plus --draws Monte Carlo draws "
+        "(robust RMSE = the --quantile over them; chatter = the command's power share above "
+        "--chatter-hz), prune those that break Remark 2's checkable conditions, run the "
+        "paper's staged procedure (K and eta, alpha, omega/zeta/gamma, back off) and a "
+        "multi-objective Optuna TPE search; compare tuned and paper gains on --held-out draws. "
+        "Writes tune.json, pareto.png and tuned_<method>.yaml (ehs simulate --params).",
+    )
+    p.add_argument("--law", required=True, choices=("eso-bsmc", "dual-eso-bsmc", "ofnbsmc"))
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--method", nargs="+", choices=("remark2", "optuna"),
+                   default=["remark2", "optuna"], help="which (default both)")  # fmt: skip
+    p.add_argument("--trials", type=int, default=40, help="Optuna trials (default 40)")
+    p.add_argument("--draws", type=int, default=3, help="draws in the evaluation set (default 3)")
+    p.add_argument("--held-out", type=int, default=10, help="held-out draws (default 10)")
+    p.add_argument("--duration", type=float, default=14.0,
+                   help="seconds per run (default 14: leakage and load on)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of draws and sampler (default 0)")
+    p.add_argument("--quantile", type=float, default=0.75, help="robust RMSE quantile (0.75)")
+    p.add_argument("--chatter-hz", type=float, default=500.0, help="chatter cut-off (500 Hz)")
+    p.add_argument("--jobs", type=int, help="worker processes (default: cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines or summary")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser(
         "drive-sim",
