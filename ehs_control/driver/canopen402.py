@@ -193,10 +193,10 @@ class Canopen402Driver(ActuatorDriver):
         except (OSError, ValueError, KeyError) as err:
             raise ConfigError(f"canopen.eds = {eds!r}: cannot read the EDS: {err}") from err
         self.network = open_network(c)
-        if self.simulated and c["bus.interface"] == "virtual":
-            self.drive_sim = _simulator("canopen402")(self.sections).start()
-        self.network.add_node(self.node)
         try:
+            if self.simulated and c["bus.interface"] == "virtual":
+                self.drive_sim = _simulator("canopen402")(self.sections).start()
+            self.network.add_node(self.node)
             self._configure(canopen)
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as err:
             self.close()
