@@ -22,12 +22,17 @@ from ehs_sim.tools.up import up  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 PUMP_DRIVER = Path(sys.prefix) / "lib" / "ehs_control" / "pump_driver"
+#: heartbeats with room for a loaded machine (two Python processes and their bus threads)
+MARGINS = ["canopen.heartbeat.consumer_time=2.0", "canopen.heartbeat.master_time=0.3"]
 
 
 @pytest.fixture
 def driver_command() -> list[str]:
     """The conformance suite's driver: canopen402 with its simulated drive in the process."""
     args = ["-p", "driver:=canopen402", "-p", "run.duration:=600.0", "-p", "cycle:=0.001"]
+    # the bus watchdogs with room for a loaded machine (the simulated drive is a thread here)
+    args += ["-p", "pdo_timeout:=1.0", "-p", "heartbeat.consumer_time:=2.0"]
+    args += ["-p", "heartbeat.master_time:=0.3"]
     return [str(PUMP_DRIVER), "--ros-args", *args]
 
 
@@ -42,7 +47,7 @@ def test_ehs_up_through_the_bus_is_the_offline_engine_at_one_cycle_per_period(
     """Lockstep, a cycle of one control period: ``ehs simulate``'s run, to the encoder's
     resolution (1e-7 rad per count), although every sample and command crossed a CAN bus
     between two processes."""
-    overrides = ["controller.law=ofnbsmc", "run.duration=1.0", "canopen.cycle=0.0001"]
+    overrides = ["controller.law=ofnbsmc", "run.duration=1.0", "canopen.cycle=0.0001", *MARGINS]
     cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
     res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False, timeout=300)
     assert res.result.stopped_early is None, res.result.stopped_early
@@ -57,6 +62,7 @@ def test_ehs_up_through_the_bus_is_the_offline_engine_at_one_cycle_per_period(
 
 def test_a_drive_fault_ends_a_lockstep_run_with_its_code(ros_env, tmp_path: Path) -> None:
     overrides = ["run.duration=1.0", "plant.inject.drive_fault=over_current", "plant.inject.at=0.3"]
+    overrides += MARGINS
     cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
     res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False, timeout=300)
     assert "driver fault" in res.result.stopped_early and "0x2310" in res.result.stopped_early

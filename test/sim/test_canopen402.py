@@ -238,20 +238,21 @@ def test_fault_reset_clears_a_gone_fault_and_not_a_persisting_one(open_driver) -
 
 
 def test_a_lost_heartbeat_is_a_driver_fault(open_driver) -> None:
-    drv = open_driver("canopen.heartbeat.producer_time=0.02", "canopen.heartbeat.consumer_time=0.1")
-    _wall_cycles(drv, 0.3)
+    # margins for a loaded machine: a heartbeat thread can wait for the GIL for a while
+    drv = open_driver("canopen.heartbeat.producer_time=0.05", "canopen.heartbeat.consumer_time=0.5")
+    _wall_cycles(drv, 1.0)
     assert drv.fault == ""  # heartbeats coming
     drv.drive_sim.inject("lost_heartbeat")
-    _wall_cycles(drv, 0.5)
+    _wall_cycles(drv, 1.5)
     assert drv.fault.startswith("no heartbeat from drive 5")
 
 
 def test_bus_off_is_a_driver_fault_on_the_wall_clock_and_in_lockstep(open_driver) -> None:
-    drv = open_driver("canopen.pdo_timeout=0.05", lockstep=False)
-    _wall_cycles(drv, 0.2)
+    drv = open_driver("canopen.pdo_timeout=0.3", lockstep=False)
+    _wall_cycles(drv, 0.6)
     assert drv.fault == ""
     drv.drive_sim.inject("bus_off")
-    _wall_cycles(drv, 0.3)
+    _wall_cycles(drv, 1.0)
     assert "no TPDO from drive 5" in drv.fault
     drv = open_driver("canopen.lockstep_timeout=0.2")
     _cycles(drv, 3)
@@ -276,12 +277,12 @@ def test_a_frozen_position_while_driving_is_a_driver_fault(open_driver) -> None:
 
 
 def test_the_drive_stops_when_the_masters_heartbeat_stops(open_driver) -> None:
-    drv = open_driver("canopen.heartbeat.master_time=0.02")  # the drive watches 70 ms
+    drv = open_driver("canopen.heartbeat.master_time=0.1")  # the drive watches 350 ms
     drv.enable()
-    _wall_cycles(drv, 0.2, 10.0)
+    _wall_cycles(drv, 0.6, 10.0)
     assert drv.drive_sim.state == cia402.ENABLED
     drv.heartbeat_task.stop()  # the master process "dies"
-    _wall_cycles(drv, 0.4, 10.0)
+    _wall_cycles(drv, 1.2, 10.0)
     assert drv.drive_sim.state == cia402.FAULT and drv.drive_sim.error_code == 0x8130
     assert "0x8130" in drv.fault and drv.drive_sim.u == 0.0
 
