@@ -5,7 +5,9 @@ parameter overrides; each law runs it (``ehs simulate``'s engine, :func:`run_tas
 rows (the overrides and every metric, stable or not) come back as runs finish. Where they go:
 
 - ``runs.jsonl`` gets each finished task's rows at once (a study killed midway keeps what
-  finished; started again with the same settings it skips the ids already there);
+  finished; started again with the same settings it skips the tasks already there: a task is
+  known by a hash of the base configuration, its overrides and its laws, so a changed setting
+  runs again instead of reusing a stale row);
 - ``runs.parquet`` (one row per run and law) is written from it at the end.
 
 Execution is a :class:`concurrent.futures.Executor`: a process pool here (``jobs``), or a Dask
@@ -15,6 +17,7 @@ project installed on the workers), the same code path either way.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import multiprocessing as mp
@@ -30,7 +33,10 @@ from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
 
-__all__ = ["METRIC_COLUMNS", "Task", "executor", "read_rows", "run_batch", "run_task"]
+__all__ = [
+    "METRIC_COLUMNS", "Task", "executor", "read_rows", "run_batch", "run_task", "task_key",
+    "write_parquet",
+]  # fmt: skip
 
 #: The metrics each row carries (``metrics.json``'s names; per-scenario ones flattened).
 METRIC_COLUMNS = (
@@ -49,14 +55,21 @@ class Task:
     extra: dict[str, Any] = field(default_factory=dict)  # columns of the row (seeds, cells)
 
 
+def task_key(base: Config, task: Task) -> str:
+    """What identifies a task's result: the base settings, its overrides and laws."""
+    text = json.dumps([base.as_dict(), task.overrides, task.laws], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def run_task(base: Config, task: Task) -> list[dict[str, Any]]:
     """Run ``task`` with each of its laws; one row per law (module-level: workers import it)."""
+    key = task_key(base, task)
     rows = []
     for law in task.laws:
         cfg = base.replace({**task.overrides, "controller.law": law})
         result = simulate(cfg)
         m = result.metrics()
-        row: dict[str, Any] = {"run_id": task.run_id, "law": law, **task.extra}
+        row: dict[str, Any] = {"run_id": task.run_id, "law": law, "task_key": key, **task.extra}
         row.update({f"param:{k}": v for k, v in task.overrides.items()})
         row["stable"] = result.stopped_early is None
         row["t_end_s"] = float(result.t[-1]) if result.t.size else 0.0
@@ -123,9 +136,11 @@ def run_batch(
     sorted by run id and law."""
     out_dir.mkdir(parents=True, exist_ok=True)
     log = out_dir / "runs.jsonl"
-    rows = read_rows(log)
-    done = {r["run_id"] for r in rows}
-    todo = [t for t in tasks if t.run_id not in done]
+    keys = {t.run_id: task_key(base, t) for t in tasks}
+    wanted = set(keys.values())
+    rows = [r for r in read_rows(log) if r.get("task_key") in wanted]  # stale ones: not ours
+    done = {r["task_key"] for r in rows}
+    todo = [t for t in tasks if keys[t.run_id] not in done]
     if progress is not None:
         progress(len(tasks) - len(todo), len(tasks))
     if todo:
@@ -139,8 +154,7 @@ def run_batch(
                 rows.extend(new)
                 if progress is not None:
                     progress(n, len(tasks))
-    wanted = {t.run_id for t in tasks}
-    return sorted((r for r in rows if r["run_id"] in wanted), key=lambda r: (r["run_id"], r["law"]))
+    return sorted(rows, key=lambda r: (r["run_id"], r["law"]))
 
 
 def write_parquet(rows: Sequence[dict[str, Any]], path: Path) -> None:

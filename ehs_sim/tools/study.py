@@ -14,15 +14,14 @@ cell, pandas opens it) and ``study.png`` (RMSE per cell, unstable cells marked).
 from __future__ import annotations
 
 import csv
-import multiprocessing as mp
-import os
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import LAW_NAMES, Config
-from ehs_sim.core.engine import simulate
+from ehs_sim.tools.batch import Task, run_batch
 from ehs_sim.tools.output import write_json
 
 __all__ = ["NOISE_POWERS", "STUDIES", "grid", "run_study"]
@@ -58,25 +57,6 @@ def grid(study: str, base: Config) -> list[tuple[str, dict[str, Any]]]:
     raise EhsError(f"unknown study {study!r} (known: {', '.join(STUDIES)})")
 
 
-def _cell(task: tuple[Config, str, str, str, dict[str, Any]]) -> dict[str, Any]:
-    base, label, law, traj, overrides = task
-    cfg = base.replace({"controller.law": law, "trajectory.kind": traj, **overrides})
-    result = simulate(cfg)
-    m = result.metrics()
-    return {
-        "cell": label,
-        "law": law,
-        "trajectory": traj,
-        "settings": overrides,
-        "stable": result.stopped_early is None,
-        "stopped_early": result.stopped_early,
-        "rmse_deg": m["rmse_deg"],
-        "l2_e1_deg": m["l2_e1_deg"],
-        "max_abs_e1_deg": m["max_abs_e1_deg"],
-        "max_abs_u_v": m["max_abs_u_v"],
-    }
-
-
 def run_study(
     study: str,
     base: Config,
@@ -87,21 +67,26 @@ def run_study(
     plots: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every (cell, law, trajectory) of ``study``; write study.json/.csv/.png."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Run every (cell, law, trajectory) of ``study`` on the batch runner
+    (:mod:`ehs_sim.tools.batch`: resumable, ``runs.jsonl``); write study.json/.csv/.png."""
     cells = grid(study, base)
+    pairs = [(label, ov, tj) for label, ov in cells for tj in TRAJECTORIES]
     tasks = [
-        (base, label, law, tj, ov) for label, ov in cells for law in laws for tj in TRAJECTORIES
+        Task(i, {**ov, "trajectory.kind": tj}, tuple(laws), {"cell": label, "trajectory": tj})
+        for i, (label, ov, tj) in enumerate(pairs)
     ]
-    simulate(base.replace({"run.duration": 0.01, "controller.law": "ofnbsmc"}))  # compile once
-    jobs = jobs or min(len(tasks), os.cpu_count() or 1)
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    rows: list[dict[str, Any]] = []
-    with ctx.Pool(jobs) as pool:
-        for i, row in enumerate(pool.imap(_cell, tasks), 1):
-            rows.append(row)
-            if progress is not None:
-                progress(i, len(tasks))
+    runs = run_batch(base, tasks, out_dir, jobs=jobs, progress=progress)
+    settings = {t.run_id: {k: v for k, v in t.overrides.items() if k != "trajectory.kind"}
+                for t in tasks}  # fmt: skip
+    order = {law: i for i, law in enumerate(laws)}
+    rows = [
+        {"cell": r["cell"], "law": r["law"], "trajectory": r["trajectory"],
+         "settings": settings[r["run_id"]], "stable": r["stable"],
+         "stopped_early": r["stopped_early"] or None, "rmse_deg": _value(r["rmse_deg"]),
+         "l2_e1_deg": _value(r["l2_e1_deg"]), "max_abs_e1_deg": _value(r["max_abs_e1_deg"]),
+         "max_abs_u_v": _value(r["max_abs_u_v"])}
+        for r in sorted(runs, key=lambda r: (r["run_id"], order[r["law"]]))
+    ]  # fmt: skip
     write_json(out_dir / "study.json", {"study": study, "cells": rows})
     fields = ["cell", "law", "trajectory", "stable", "rmse_deg", "l2_e1_deg", "max_abs_e1_deg",
               "max_abs_u_v", "stopped_early"]  # fmt: skip
@@ -112,6 +97,11 @@ def run_study(
     if plots:
         _plot(study, rows, [label for label, _ in cells], laws, out_dir / "study.png")
     return rows
+
+
+def _value(x: float) -> float | None:
+    """A metric for study.json: NaN (no value) as null."""
+    return None if isinstance(x, float) and math.isnan(x) else x
 
 
 def _plot(

@@ -204,3 +204,14 @@ def test_summary_quantiles_worst_cases_and_the_papers_order() -> None:
     assert c4["runs"] == 3 and c4["stable"] == 2 and c4["stability_rate"] == pytest.approx(2 / 3)
     assert c4["worst"][0]["run_id"] == 2 and not c4["worst"][0]["stable"]
     assert c4["rmse_deg"]["p50"] == pytest.approx(0.75) and c4["rmse_deg"]["max"] == 1.0
+
+
+def test_a_changed_setting_runs_again_instead_of_reusing_old_rows(tmp_path: Path) -> None:
+    draws = load_draws(default_draws_path())
+    rows, _ = run_montecarlo(_base(0.3), tmp_path, draws=draws, runs=2, seed=1, laws=["pid"],
+                             jobs=1, plots=False)  # fmt: skip
+    assert [r["t_end_s"] for r in rows] == pytest.approx([0.3, 0.3])
+    rows, _ = run_montecarlo(_base(0.4), tmp_path, draws=draws, runs=2, seed=1, laws=["pid"],
+                             jobs=1, plots=False)  # fmt: skip
+    assert [r["t_end_s"] for r in rows] == pytest.approx([0.4, 0.4])
+    assert len(pd.read_parquet(tmp_path / "runs.parquet")) == 2
