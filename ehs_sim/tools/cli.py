@@ -555,9 +555,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_study(args: argparse.Namespace) -> int:
     from ehs_sim.tools.study import grid, run_study
 
-    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
-    cfg = _config(args, extra)
-    _check_run_size(cfg)
+    cfg = _study_config(args)
     laws = args.law or list(LAW_NAMES)
     total = len(grid(args.study, cfg)) * len(laws) * 2
     bar = _Progress(f"study {args.study}", "run", 1.0, not args.quiet)
@@ -592,6 +590,14 @@ def _batch_report(kind: str, args: argparse.Namespace, summary: dict) -> None:
     print(f"{kind} -> {args.out}/runs.parquet, summary.json, plots")
 
 
+def _study_config(args: argparse.Namespace) -> Config:
+    """The parameters of a study (``--duration`` over run.duration), its size checked."""
+    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
+    cfg = _config(args, extra)
+    _check_run_size(cfg)
+    return cfg
+
+
 def _study_laws(args: argparse.Namespace) -> list[str]:
     return args.law or ["pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc"]
 
@@ -599,9 +605,7 @@ def _study_laws(args: argparse.Namespace) -> list[str]:
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     from ehs_sim.tools.montecarlo import default_draws_path, load_draws, run_montecarlo
 
-    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
-    cfg = _config(args, extra)
-    _check_run_size(cfg)
+    cfg = _study_config(args)
     draws = load_draws(Path(args.draws) if args.draws else default_draws_path())
     only = None
     if args.only:
@@ -627,9 +631,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from ehs_sim.tools.montecarlo import parse_sweep, run_sweep
 
-    extra = [] if args.duration is None else [f"run.duration={args.duration}"]
-    cfg = _config(args, extra)
-    _check_run_size(cfg)
+    cfg = _study_config(args)
     grids = [parse_sweep(p) for p in args.param]
     laws = _study_laws(args)
     bar = _Progress("sweep", "cell", 1.0, not args.quiet)
