@@ -24,6 +24,8 @@
   <!-- the canopen402 driver: python-can (rosdep python3-can) and canopen (pip) -->
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-canopen-pip</exec_depend>
+  <!-- ehs montecarlo / sweep write parquet (pandas; pyarrow from pip) -->
+  <exec_depend>python3-pandas</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
