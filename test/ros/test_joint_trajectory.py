@@ -107,7 +107,17 @@ def _assert_follows(k: np.ndarray, yd: np.ndarray, traj: Waypoints, h: float = 1
                                     traj.accelerations)  # fmt: skip
         later = slice(j, min(j + 50, k.size))
         if np.allclose(cand.sample((k[later] - k[j]) * h), yd[later], atol=1e-9):
-            np.testing.assert_allclose(cand.sample((k[j:] - k[j]) * h), yd[j:], atol=1e-9)
+            t = (k[j:] - k[j]) * h
+            want = cand.sample(t)
+            np.testing.assert_allclose(want[:, :3], yd[j:, :3], atol=1e-9)
+            # the jerk jumps at a knot (the segments meet in position, velocity and
+            # acceleration only): a tick on a knot, to the rounding of its time, may take
+            # either side's value
+            sides = (want[:, 3], cand.sample(t - 1e-9)[:, 3], cand.sample(t + 1e-9)[:, 3])
+            off = np.min([np.abs(yd[j:, 3] - side) for side in sides], axis=0)
+            assert np.max(off) < 1e-6, (
+                f"jerk off by {np.max(off):g} at tick {k[j + np.argmax(off)]}"
+            )
             return
     raise AssertionError("the sent trajectory never shows in the record")
 
