@@ -330,3 +330,15 @@ def test_the_worked_real_drive_parameter_file_is_valid() -> None:
     assert cfg["canopen"]["period"] == cfg["controller"]["period"] == cfg["canopen"]["cycle"]
     drv = Canopen402Driver(cfg.as_dict())  # not opened: there is no can0 here
     assert drv.cycle_ticks == 1 and not drv.simulated and drv.n_ticks is None
+
+
+def test_ehs_drive_sim_serves_on_loopback_and_stops_on_its_own() -> None:
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", "0", "--quiet"]
+    done = subprocess.run([*cmd, "--duration", "1"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "ws://127.0.0.1:" in done.stdout and "canopen.bus.interface:=remote" in done.stdout
+    bad = subprocess.run([*cmd, "--inject", "meltdown"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "meltdown" in bad.stderr
