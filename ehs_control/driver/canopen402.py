@@ -239,7 +239,7 @@ class Canopen402Driver(ActuatorDriver):
         sdo[0x6060].raw = mode
         self.rpdo_cob, self.rpdo_struct = self._map(node.rpdo[1], RPDO_MAP)
         tpdo = node.tpdo[1]
-        self.tpdo_cob, self.tpdo_struct = self._map(tpdo, TPDO_MAP)
+        _, self.tpdo_struct = self._map(tpdo, TPDO_MAP)  # received through canopen's map
         tpdo.add_callback(self._on_tpdo)
         node.nmt.add_heartbeat_callback(self._on_heartbeat)
         node.emcy.add_callback(self._on_emcy)

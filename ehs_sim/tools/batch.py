@@ -33,16 +33,7 @@ from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
 
-__all__ = [
-    "METRIC_COLUMNS", "Task", "executor", "read_rows", "run_batch", "run_task", "task_key",
-    "write_parquet",
-]  # fmt: skip
-
-#: The metrics each row carries (``metrics.json``'s names; per-scenario ones flattened).
-METRIC_COLUMNS = (
-    "stable", "t_end_s", "rmse_deg", "l2_e1_deg", "l2_e2_deg_s", "max_abs_e1_deg", "max_abs_u_v",
-    "S1_rmse_deg", "S2_rmse_deg", "S3_rmse_deg", "wall_time_s",
-)  # fmt: skip
+__all__ = ["Task", "executor", "read_rows", "run_batch", "run_task", "task_key", "write_parquet"]
 
 
 @dataclass(frozen=True)
@@ -84,7 +75,7 @@ def run_task(base: Config, task: Task) -> list[dict[str, Any]]:
 
 
 def _num(value: Any) -> float:
-    return float(value) if isinstance(value, (int, float)) and value is not None else math.nan
+    return float(value) if isinstance(value, (int, float)) else math.nan
 
 
 @contextmanager

@@ -2,7 +2,7 @@
 
 Both judge a candidate on the same **evaluation set**: the nominal plant plus ``draws`` plant
 draws of ``config/montecarlo.yaml`` (seeded), each a ``duration`` run of the low trajectory. The
-figures of a candidate (:func:`evaluate`):
+figures of a candidate (:class:`Evaluator`):
 
 - ``rmse``: the robust tracking error, the ``quantile`` of the set's RMSE [deg] (an unstable run
   counts as :data:`UNSTABLE_RMSE`);
@@ -51,7 +51,7 @@ from ehs_sim.tools.output import write_json
 __all__ = [
     "GAINS",
     "UNSTABLE_RMSE",
-    "evaluate",
+    "Evaluator",
     "remark2_violations",
     "tune",
     "tune_optuna",
@@ -143,12 +143,6 @@ class Evaluator:
             "chatter": results[0]["chatter"],
             "fluctuation": results[0]["fluctuation"],
         }
-
-
-def evaluate(base: Config, law: str, gains: dict[str, float], **kw: Any) -> dict:
-    """One candidate on the evaluation set (see :class:`Evaluator`; for tests and scripts)."""
-    with executor(kw.pop("jobs", None), None) as pool:
-        return Evaluator(base, law, pool=pool, **kw)(gains)
 
 
 def _ok(r: dict, chatter_max: float) -> bool:
