@@ -5,6 +5,8 @@ Prints figures; asserts nothing (a shared machine cannot promise a speed). Run:
     python bench/bench_core.py [--duration 5] [--steps 200000]
 
 Targets (issue 2): C4 controller step median <= 10 us; `ehs reproduce` <= 20 s wall.
+"fixed substeps" is the closed loop without the plant's error control
+(``plant.integrator.error_tol=0``); "control cost" the time error control adds (issue 13: <= 15 %).
 """
 
 from __future__ import annotations
@@ -46,8 +48,11 @@ def plant_only_rate() -> float:
     """The machine's baseline: open-loop plant ticks/s (5 V, 2 s, no noise), compiled path.
 
     Timing figures of other benches are printed next to it, so that runs on different machines
-    (2-3x apart for the same kind) can be compared."""
-    cfg = load_config([], ["run.duration=2.0", "plant.noise.enabled=false"])
+    (2-3x apart for the same kind) can be compared. Fixed substeps (no error control), so the
+    figure means what it meant before error control existed."""
+    cfg = load_config(
+        [], ["run.duration=2.0", "plant.noise.enabled=false", "plant.integrator.error_tol=0"]
+    )
     profile = (np.array([0.0]), np.array([5.0]))
     simulate(cfg.replace({"run.duration": 0.01}), voltage_profile=profile)  # load the kernels
     t0 = time.perf_counter()
@@ -73,17 +78,21 @@ def main() -> None:
         return
     print(
         f"{'law':15s} {'loop ticks/s':>13s} {'RTF@10kHz':>10s} {'step p50 us':>12s} "
-        f"{'step p99 us':>12s} {'step max us':>12s}"
+        f"{'step p99 us':>12s} {'step max us':>12s} {'fixed substeps':>15s} {'control cost':>13s}"
     )
     for law in LAW_NAMES:
         cfg = load_config([], [f"controller.law={law}", f"run.duration={args.duration}"])
         t0 = time.perf_counter()
         run = simulate(cfg)
         rate = run.t.size / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        fixed = simulate(cfg.replace({"plant.integrator.error_tol": 0.0}))
+        fixed_rate = fixed.t.size / (time.perf_counter() - t0)
         st = step_times(law, args.steps)
         print(
             f"{law:15s} {rate:13,.0f} {rate / 1e4:10.1f} {np.median(st):12.2f} "
-            f"{np.percentile(st, 99):12.2f} {st.max():12.1f}"
+            f"{np.percentile(st, 99):12.2f} {st.max():12.1f} {fixed_rate:15,.0f} "
+            f"{fixed_rate / rate - 1.0:+13.1%}"
         )
     print(f"plant only (open loop, 5 V): {plant_only_rate():,.0f} ticks/s")
 

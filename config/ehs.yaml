@@ -21,6 +21,8 @@ plant:
     period: 0.0001                           # plant step = control period (zero-order hold on u) [s] (0, 0.1]
     integrator:
       substeps: 2                            # SDIRK3 substeps per control period [1, 1000]
+      error_tol: 3.0e-09                     # local error per period, as the angle it becomes (README): above it the period is redone with more substeps; 0 = fixed substeps [rad] [0, inf)
+      max_substeps: 256                      # most substeps error control may give one period [1, 100000]
       newton_tol: 1.0e-10                    # Newton tolerance, relative to each state's scale (0, 0.001]
     scenario:
       leak_start: 6.0                        # time leakage switches on (S2); beyond the run = never [s] [0, inf)

@@ -376,6 +376,22 @@ _PLANT: list[Param] = [
     ),
     Param("integrator.substeps", 2, "SDIRK3 substeps per control period", "", 1, 1000),
     Param(
+        "integrator.error_tol",
+        3.0e-9,
+        "local error per period, as the angle it becomes (README): above it the period is "
+        "redone with more substeps; 0 = fixed substeps",
+        "rad",
+        0.0,
+    ),
+    Param(
+        "integrator.max_substeps",
+        256,
+        "most substeps error control may give one period",
+        "",
+        1,
+        100000,
+    ),
+    Param(
         "integrator.newton_tol",
         1.0e-10,
         "Newton tolerance, relative to each state's scale",

@@ -58,6 +58,8 @@ def run_ticks(
     h: float,
     substeps: int,
     tol: float,
+    err_tol: float,
+    max_substeps: int,
     leak_tick: int,
     load_tick: int,
     ct_on: float,
@@ -127,7 +129,7 @@ def run_ticks(
             rec_x[k, i] = x[i]
         rec_y[k] = y
         rec_u[k] = u
-        plant_step(x, u, ct, tau, pp, h, substeps, tol, work, jac)
+        plant_step(x, u, ct, tau, pp, h, substeps, tol, err_tol, max_substeps, work, jac)
         if not (math.isfinite(x[0]) and math.isfinite(x[1]) and abs(x[0]) < angle_limit):
             return k + 1
     return k1
@@ -275,6 +277,8 @@ def simulate(
             h,
             plant.substeps,
             plant.tol,
+            plant.err_tol,
+            plant.max_substeps,
             sc.leak_tick,
             sc.load_tick,
             sc.leak,

@@ -5,8 +5,10 @@ Newton solve (analytic 4x4 Jacobian, partial-pivot elimination) at every stage, 
 steps per control period and the input held (zero-order hold). L-stability is what makes it
 right at velocity reversals: the Coulomb term tanh(kc w) has a time constant of J/(b2 kc) = 2 us
 there, which an explicit 1e-4 s step cannot follow, while an implicit stage damps it exactly as
-the true dynamics do. ``test/ehs_sim/test_plant.py`` checks it against scipy's Radau at
-rtol = 1e-12.
+the true dynamics do. Error control: an embedded second-order estimate of each step's local
+error, weighted into the angle error it becomes (:func:`_step_error`), decides whether a period
+needs more substeps (``integrator.error_tol``). ``test/sim/test_plant.py`` checks the angle
+against scipy's Radau at rtol = 1e-10 on held-out voltage profiles.
 """
 
 from __future__ import annotations
@@ -20,9 +22,14 @@ import numpy as np
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
 from ehs_control.core.model import (
+    PP_A,
+    PP_BETA,
     PP_CT,
+    PP_J,
     PP_KC,
     PP_TAU,
+    PP_V01,
+    PP_V02,
     active_torque,
     jacobian,
     physical_vector,
@@ -37,6 +44,11 @@ _T2 = (1.0 + _G) / 2.0
 _B1 = -(6.0 * _G * _G - 16.0 * _G + 1.0) / 4.0
 _B2 = (6.0 * _G * _G - 20.0 * _G + 5.0) / 4.0
 SDIRK_A = np.array([[_G, 0.0, 0.0], [_T2 - _G, _G, 0.0], [_B1, _B2, _G]])
+# Embedded second-order weights on the first two stages (sum b^ = 1, sum b^ c = 1/2 with
+# c = [G, T2, 1]); the step's error estimate is dt sum (b - b^) k, b = SDIRK_A's last row.
+_BH2 = (1.0 - 2.0 * _G) / (1.0 - _G)
+_BH1 = 1.0 - _BH2
+_E1, _E2, _E3 = _B1 - _BH1, _B2 - _BH2, _G
 
 # Newton convergence: |dY_i| < tol * (|Y_i| + floor_i).
 _FLOOR = np.array([1.0, 1.0, 1.0e6, 1.0e6])
@@ -125,12 +137,14 @@ def _sdirk_steps(
     tol: float,
     work: np.ndarray,
     jac: np.ndarray,
-) -> tuple[bool, float]:
-    """``n`` SDIRK3 steps of ``dt``; returns (Newton converged, min |kc w| seen at stage values)."""
+) -> tuple[bool, float, float]:
+    """``n`` SDIRK3 steps of ``dt``; returns (Newton converged, min |kc w| seen at stage
+    values, the summed local error estimate [rad], see :func:`_step_error`)."""
     dtg = dt * _G
     base, r, y = work[0], work[1], work[2]
     k1, k2, k3 = work[3], work[4], work[5]
     ok = True
+    err = 0.0
     stiff = abs(pp[PP_KC] * x[1])
     for _ in range(n):
         for i in range(N_STATES):
@@ -148,9 +162,60 @@ def _sdirk_steps(
         if (y[1] > 0.0) != (x[1] > 0.0):
             stiff = 0.0
         stiff = min(stiff, abs(pp[PP_KC] * y[1]))
+        err += _step_error(y, u, ct, pp, dt, work, jac)
         for i in range(N_STATES):
             x[i] = y[i]
-    return ok, stiff
+    return ok, stiff, err
+
+
+@njit(cache=True)
+def _step_error(
+    y: np.ndarray, u: float, ct: float, pp: np.ndarray, dt: float, work: np.ndarray, jac: np.ndarray
+) -> float:
+    """Local error estimate of the step just taken (stages in ``work[3:6]``, result ``y``) [rad].
+
+    d = dt sum_i (b_i - b^_i) k_i against the embedded second-order solution, filtered as
+    (I - gamma dt J)^-1 d (Hairer & Wanner, IV.8: without the filter a stiff component's estimate
+    is far too large), then weighted into the angle it becomes within the plant's hydraulic time
+    constant tau_h = 1/omega_h: max(|d_phi|, tau_h |d_w|, tau_h^2 A/J |d_P1|, tau_h^2 A/J |d_P2|).
+    """
+    d, wts = work[7], work[8]
+    k1, k2, k3 = work[3], work[4], work[5]
+    for i in range(N_STATES):
+        d[i] = dt * (_E1 * k1[i] + _E2 * k2[i] + _E3 * k3[i])
+    hydraulic_weights(y, pp, wts)
+    raw = 0.0
+    for i in range(N_STATES):
+        raw = max(raw, abs(d[i]) * wts[i])
+    if raw == 0.0:
+        return 0.0
+    jacobian(y, u, ct, pp, jac)
+    dtg = dt * _G
+    for i in range(N_STATES):
+        for j in range(N_STATES):
+            jac[i, j] = -dtg * jac[i, j]
+        jac[i, i] += 1.0
+    _solve4(jac, d)
+    out = 0.0
+    for i in range(N_STATES):
+        out = max(out, abs(d[i]) * wts[i])
+    return out
+
+
+@njit(cache=True)
+def hydraulic_weights(x: np.ndarray, pp: np.ndarray, out: np.ndarray) -> None:
+    """Weights that turn a state error into the angle error it causes within tau_h [rad per unit]:
+    [1, tau_h, tau_h^2 A/J, tau_h^2 A/J], tau_h = 1/omega_h, omega_h^2 = beta A^2 (1/V1 + 1/V2)/J
+    (the actuator's hydraulic natural frequency at the current angle)."""
+    a = pp[PP_A]
+    v1 = pp[PP_V01] + a * x[0]
+    v2 = pp[PP_V02] - a * x[0]
+    wh2 = pp[PP_BETA] * a * a * (1.0 / v1 + 1.0 / v2) / pp[PP_J]
+    tau2 = 1.0 / wh2
+    out[0] = 1.0
+    out[1] = math.sqrt(tau2)
+    out[2] = tau2 * a / pp[PP_J]
+    out[3] = out[2]
 
 
 @njit(cache=True)
@@ -163,28 +228,41 @@ def plant_step(
     h: float,
     substeps: int,
     tol: float,
+    err_tol: float,
+    max_substeps: int,
     work: np.ndarray,
     jac: np.ndarray,
-) -> bool:
+) -> int:
     """Advance the state ``x`` in place over one period ``h`` [s] with u [V] held.
 
     ``ct`` [m^3/(s Pa)] and ``tau`` [N m] are the leakage and load in force during the period.
     ``substeps`` SDIRK3 steps cover the period; if the velocity comes near zero during it
     (|kc w| < ``STIFF_ZONE``, where the Coulomb term is stiff and SDIRK's stage order of 1
-    limits accuracy), the period is redone with ``REFINE`` times as many steps. ``work`` is a
-    (WORK_ROWS, 4) scratch array, ``jac`` a (4, 4) one. Returns False if a Newton solve did not
-    converge (the step is still taken).
+    limits accuracy), the period is redone with ``REFINE`` times as many steps. Error control
+    (``err_tol`` [rad] > 0): while the period's summed local error estimate
+    (:func:`_step_error`) exceeds ``err_tol``, the period is redone with as many substeps as the
+    estimate asks for (the sum over a period falls as n^-2; x1.2 margin, at least doubled), up
+    to ``max_substeps``.
+    ``work`` is a (WORK_ROWS, 4) scratch array, ``jac`` a (4, 4) one. Returns the substeps the
+    period took, negated if a Newton solve did not converge (the step is still taken).
     """
     saved = work[6]
     for i in range(N_STATES):
         saved[i] = x[i]
-    ok, stiff = _sdirk_steps(x, u, ct, tau, pp, h / substeps, substeps, tol, work, jac)
+    n = substeps
+    ok, stiff, err = _sdirk_steps(x, u, ct, tau, pp, h / n, n, tol, work, jac)
     if stiff < STIFF_ZONE:
         for i in range(N_STATES):
             x[i] = saved[i]
         n = substeps * REFINE
-        ok, stiff = _sdirk_steps(x, u, ct, tau, pp, h / n, n, tol, work, jac)
-    return ok
+        ok, stiff, err = _sdirk_steps(x, u, ct, tau, pp, h / n, n, tol, work, jac)
+    while err_tol > 0.0 and err > err_tol and n < max_substeps:
+        grow = 1.2 * math.sqrt(err / err_tol)
+        n = min(max_substeps, max(2 * n, int(math.ceil(n * grow))))
+        for i in range(N_STATES):
+            x[i] = saved[i]
+        ok, stiff, err = _sdirk_steps(x, u, ct, tau, pp, h / n, n, tol, work, jac)
+    return n if ok else -n
 
 
 class Scenario:
@@ -243,6 +321,8 @@ class Plant:
         self.period = float(section["period"])
         self.substeps = int(section["integrator.substeps"])
         self.tol = float(section["integrator.newton_tol"])
+        self.err_tol = float(section["integrator.error_tol"])
+        self.max_substeps = int(section["integrator.max_substeps"])
         self.angle_limit = float(section["limits.angle"])
         self.scenario = Scenario(
             section["scenario.leak_start"],
@@ -307,6 +387,8 @@ class Plant:
             self.period,
             self.substeps,
             self.tol,
+            self.err_tol,
+            self.max_substeps,
             self._work,
             self._jac,
         )

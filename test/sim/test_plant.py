@@ -35,7 +35,7 @@ def _config(*extra: str):
     )
 
 
-def _radau(cfg, tp, up, t_eval):
+def _radau(cfg, tp, up, t_eval, leak=LEAK, load=LOAD):
     """Reference: Radau at rtol 1e-10 over every interval on which u, Ct and tau are constant.
 
     The right-hand side is written out here from the spec, independently of ehs_control.model.
@@ -61,13 +61,13 @@ def _radau(cfg, tp, up, t_eval):
             -beta / (v02 - a * phi) * q,
         ]
 
-    bounds = np.unique(np.round(np.concatenate([tp, [LEAK, LOAD, t_eval[-1]]]), 10))
+    bounds = np.unique(np.round(np.concatenate([tp, [leak, load, t_eval[-1]]]), 10))
     x = np.zeros(4)
     out = np.empty(t_eval.size)
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         u = up[np.searchsorted(tp, lo + 1e-12, side="right") - 1]
-        ct = p["leak_coefficient"] if lo >= LEAK - 1e-12 else 0.0
-        tl = p["load_torque"] if lo >= LOAD - 1e-12 else 0.0
+        ct = p["leak_coefficient"] if lo >= leak - 1e-12 else 0.0
+        tl = p["load_torque"] if lo >= load - 1e-12 else 0.0
         sel = (t_eval >= lo - 1e-12) & (t_eval < hi - 1e-12)
         sol = solve_ivp(
             f,
@@ -97,6 +97,24 @@ def test_open_loop_angle_matches_radau_through_reversals_leakage_and_load() -> N
     assert err < 1e-7, f"max angle difference {err:.3g} rad"
 
 
+def test_error_control_keeps_a_staircase_with_reversals_far_below_1e_7_rad() -> None:
+    """Held-out: a 770 Hz staircase of random levels (+-25 V, 1 s, leakage and load switched
+    on): a reversal or a sticking phase in most steps. With error control (the default) the
+    angle stays within 1e-8 rad of Radau; with the fixed 2 substeps alone it is 6.5e-8 off."""
+    tp = np.arange(0.0, 1.0, 0.0013)
+    up = np.random.default_rng(2).uniform(-25.0, 25.0, tp.size)
+    extra = ("run.duration=1.0", "plant.scenario.leak_start=0.3", "plant.scenario.load_start=0.6")
+    cfg = _config(*extra)
+    run = simulate(cfg, voltage_profile=(tp, up))
+    fixed = simulate(_config(*extra, "plant.integrator.error_tol=0"), voltage_profile=(tp, up))
+    assert np.count_nonzero(np.diff(np.sign(run.x[:, 1])) != 0) >= 100
+    ref = _radau(cfg, tp, up, run.t, leak=0.3, load=0.6)
+    err = np.max(np.abs(run.x[:, 0] - ref))
+    assert err < 1e-8, f"max angle difference {err:.3g} rad"
+    err_fixed = np.max(np.abs(fixed.x[:, 0] - ref))
+    assert err_fixed > 2e-8, f"without error control only {err_fixed:.3g} rad: no teeth"
+
+
 def test_coarse_explicit_like_steps_would_fail_the_same_check() -> None:
     """The check has teeth: a single substep without the stiff-zone refinement is far off."""
     import ehs_sim.core.plant as plant_mod
@@ -112,7 +130,7 @@ def test_coarse_explicit_like_steps_would_fail_the_same_check() -> None:
         coarse.append(x[0])
         u = up[np.searchsorted(tp, k * 1e-4 + 1e-12, side="right") - 1]
         ct, tau = p.scenario.at_tick(k)
-        plant_mod._sdirk_steps(x, u, ct, tau, p.pp, 1e-4, 1, 1e-10, work, jac)
+        plant_mod._sdirk_steps(x, u, ct, tau, p.pp, 1e-4, 1, 1e-10, work, jac)  # no control
     assert np.max(np.abs(np.array(coarse) - refined)) > 1e-6
 
 
