@@ -41,7 +41,12 @@ from ehs_control.core import model
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
 from ehs_control.core.model import PP_G, PP_J, PP_L, PP_M
-from ehs_control.core.observers import disturbance_observer_step, eso1_step, eso2_step
+from ehs_control.core.observers import (
+    disturbance_observer_step,
+    eso1_step,
+    eso1_zoh_step,
+    eso2_step,
+)
 from ehs_control.core.params import F2H_MODES, LAW_NAMES
 from ehs_control.core.rbf import N_NODES, rbf_centres, rbf_eval
 
@@ -80,8 +85,15 @@ assert set(LAW_IDS) == set(LAW_NAMES)
     CP_SIGMA,
     CP_SLOPE_DX3D,
     CP_CATCH_UP_HELD,
+    CP_W_BOUND,
+    CP_GAMMA_OBS,
+    CP_RBF_IN_A,
     CP_SIZE,
-) = range(21)
+) = range(24)
+
+# ``cp[CP_F2H_MODE]``: index into params.F2H_MODES.
+F2H_OMIT, F2H_EXPLICIT, F2H_SEMI_IMPLICIT, F2H_ZOH, F2H_SHIFTED = range(5)
+assert F2H_MODES[F2H_ZOH] == "zoh" and F2H_MODES[F2H_SHIFTED] == "shifted"
 
 # Controller state vector.
 (
@@ -97,8 +109,9 @@ assert set(LAW_IDS) == set(LAW_NAMES)
     XS_V,
     XS_PID_I,
     XS_PID_E,
+    XS_X2F,
     XS_W,
-) = range(13)
+) = range(14)
 XS_SIZE = XS_W + N_NODES
 
 # Read-out of every internal estimate, in this order (weights last).
@@ -199,7 +212,17 @@ def _observer_bsmc(
     est: np.ndarray,
     rbf_work: np.ndarray,
 ) -> tuple[float, float, float]:
-    """C2-C4 control voltage from the current estimates; returns (u, f2h, d f2h/d x2h)."""
+    """C2-C4 control voltage from the current estimates; returns (u, f2h, d f2h/d x2h).
+
+    C4's network reads x2h, or its low-pass x2f when ``rbf.input_cutoff_hz`` > 0 (then the
+    returned slope is d f2h/d x2f). In ``eso.f2h_mode = shifted`` ESO-1 runs without f2h, so its
+    x3h estimates x3 + f2 + d2; the law and the DO read x3h - f2h in its place, and because
+    d(x3h - f2h)/dt carries -d f2h, the df2h of dx3d cancels and is left out of u.
+
+    Weight derivative (paper eq. 32, plus the optional observer-residual term and projection):
+    dxi_j = gamma s phi_j + gamma_obs 6 alpha^2 (y - x1h) phi_j - zeta xi_j, set to 0 where
+    |xi_j| has reached ``rbf.weight_bound`` and dxi_j points outwards.
+    """
     k, eta, lam = cp[CP_K], cp[CP_ETA], cp[CP_LAM]
     x1h, x2h, x3h, xe2h = xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H]
     weights = xs[XS_W : XS_W + N_NODES]
@@ -209,9 +232,14 @@ def _observer_bsmc(
     f2h = 0.0
     slope = 0.0
     xe1h = 0.0
+    shifted = law == 4 and int(cp[CP_F2H_MODE]) == F2H_SHIFTED
+    filtered = law == 4 and cp[CP_RBF_IN_A] < 1.0
     if law == 4:
-        f2h, slope = rbf_eval(x2h, centres, cp[CP_SIGMA], weights, rbf_work[0])
+        x_in = xs[XS_X2F] if filtered else x2h
+        f2h, slope = rbf_eval(x_in, centres, cp[CP_SIGMA], weights, rbf_work[0])
         xe1h = xs[XS_V] + cp[CP_OMEGA_DO] * s
+        if shifted:
+            x3h = x3h - f2h
     elif law == 3:
         xe1h = xs[XS_Z3]
     x3d = ref[2] - f2h - xe1h - lam * eps2 - k * s
@@ -221,13 +249,24 @@ def _observer_bsmc(
     ds = deps2 + lam * eps2
     df2h = 0.0
     if law == 4:
-        gamma, zeta = cp[CP_GAMMA], cp[CP_ZETA]
+        gamma, zeta, bound = cp[CP_GAMMA], cp[CP_ZETA], cp[CP_W_BOUND]
+        drive = gamma * s + cp[CP_GAMMA_OBS] * 6.0 * cp[CP_ALPHA] ** 2 * (y - x1h)
         phi, dxi = rbf_work[0], rbf_work[1]
         for j in range(N_NODES):
-            dxi[j] = gamma * s * phi[j] - zeta * weights[j]  # adaptive law, paper eq. 32
-            df2h += dxi[j] * phi[j]
+            d = drive * phi[j] - zeta * weights[j]
+            if bound > 0.0 and (
+                (weights[j] >= bound and d > 0.0) or (weights[j] <= -bound and d < 0.0)
+            ):
+                d = 0.0  # projection onto the box |xi_j| <= bound
+            dxi[j] = d
+            df2h += d * phi[j]
         if cp[CP_SLOPE_DX3D] != 0.0:
-            df2h += slope * dx2
+            if filtered:  # dx2f = (x2h - x2f) / tau_f, with a = h / tau_f to first order
+                df2h += slope * cp[CP_RBF_IN_A] / cp[CP_H] * (x2h - xs[XS_X2F])
+            else:
+                df2h += slope * dx2
+        if shifted:
+            df2h = 0.0
     dx3d = ref[3] - df2h - lam * deps2 - k * ds
     u = (dx3d - xe2h - eta * eps3 - s) / model.g3(y, pp)
     est[E_X1H], est[E_X2H], est[E_X3H] = x1h, x2h, x3h
@@ -251,13 +290,23 @@ def _advance_observers(
     est: np.ndarray,
     rbf_work: np.ndarray,
 ) -> None:
-    """One forward-Euler step of ESO-1, and of ESO-2 (C3) or the DO and RBF weights (C4)."""
+    """One step of ESO-1, and of ESO-2 (C3) or the DO, RBF input filter and weights (C4).
+
+    ESO-1 takes a forward-Euler step (:func:`eso1_step`), or the exact zero-order-hold one
+    (:func:`eso1_zoh_step`) in ``eso.f2h_mode = zoh``; everything else is forward Euler. f2h
+    enters ESO-1 in modes explicit, semi_implicit and zoh; its slope (the implicit treatment) in
+    semi_implicit and zoh, through the input filter as slope * a (d x2f / d x2h over a period).
+    """
     h = cp[CP_H]
     mode = int(cp[CP_F2H_MODE])
-    f2h_eso = f2h if (law == 4 and mode > 0) else 0.0
-    slope_eso = slope if (law == 4 and mode == 2) else 0.0
+    in_eso = law == 4 and mode in (F2H_EXPLICIT, F2H_SEMI_IMPLICIT, F2H_ZOH)
+    f2h_eso = f2h if in_eso else 0.0
+    slope_eso = 0.0
+    if law == 4 and mode in (F2H_SEMI_IMPLICIT, F2H_ZOH):
+        slope_eso = slope * cp[CP_RBF_IN_A]
     x3h_now = xs[XS_X3H]
-    xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(
+    x2h_now = xs[XS_X2H]
+    args = (
         xs[XS_X1H],
         xs[XS_X2H],
         x3h_now,
@@ -270,17 +319,27 @@ def _advance_observers(
         cp[CP_ALPHA],
         h,
     )
+    if law == 4 and mode == F2H_ZOH:
+        xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_zoh_step(*args)
+    else:
+        xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(*args)
     if law == 3:
         xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_step(
             xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, x3h_now, cp[CP_OMEGA2], h
         )
     elif law == 4:
         s = est[E_S]
+        x3h_do = x3h_now - f2h if mode == F2H_SHIFTED else x3h_now
         xs[XS_V] = disturbance_observer_step(
-            xs[XS_V], s, x3h_now, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h
+            xs[XS_V], s, x3h_do, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h
         )
+        xs[XS_X2F] += cp[CP_RBF_IN_A] * (x2h_now - xs[XS_X2F])
+        bound = cp[CP_W_BOUND]
         for j in range(N_NODES):  # dxi from the law's own step (the same s and weights)
-            xs[XS_W + j] += h * rbf_work[1, j]
+            w = xs[XS_W + j] + h * rbf_work[1, j]
+            if bound > 0.0:
+                w = min(max(w, -bound), bound)
+            xs[XS_W + j] = w
 
 
 @njit(cache=True)
@@ -317,6 +376,7 @@ def controller_step(
         xs[XS_YF] = y_meas
         xs[XS_X1H] = y_meas
         xs[XS_Z1] = y_meas
+        xs[XS_X2F] = 0.0  # like x2h
         xs[XS_PID_E] = ref[0] - y_meas
     else:
         xs[XS_YF] += cp[CP_FILTER_A] * (y_meas - xs[XS_YF])
@@ -459,6 +519,9 @@ class Controller:
         cp[CP_SIGMA] = section["rbf.sigma"]
         cp[CP_SLOPE_DX3D] = float(bool(section["rbf.slope_in_dx3d"]))
         cp[CP_CATCH_UP_HELD] = float(section["catch_up.observer_input"] == "held")
+        cp[CP_W_BOUND] = section["rbf.weight_bound"]
+        cp[CP_GAMMA_OBS] = section["rbf.gamma_obs"]
+        cp[CP_RBF_IN_A] = filter_coefficient(section["rbf.input_cutoff_hz"], h)
         self.period = h
         self.cp = cp
         self.pp = model.physical_vector(section, "nominal.")

@@ -41,7 +41,7 @@ __all__ = [
 
 LAW_NAMES = ("ofnbsmc", "pid", "eso-bsmc", "dual-eso-bsmc", "model-bsc")
 TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p", "waypoints")
-F2H_MODES = ("omit", "explicit", "semi_implicit")
+F2H_MODES = ("omit", "explicit", "semi_implicit", "zoh", "shifted")
 CLOCK_MODES = ("sim", "wall")
 
 
@@ -514,7 +514,11 @@ _CONTROLLER: list[Param] = [
     Param(
         "eso.f2h_mode",
         "omit",
-        "how C4's RBF friction estimate enters ESO-1 (README)",
+        "how C4's RBF friction estimate enters ESO-1 (README, ESO_STUDY.md): omit = not at all; "
+        "explicit = in the x2h row (eq. 8), forward Euler; semi_implicit = that row linearly "
+        "implicit in d f2h/d x2h; zoh = exact zero-order-hold step of the whole ESO with the "
+        "network linearised (implicit); shifted = ESO without it, the law and DO reading "
+        "x3h - f2h",
         choices=F2H_MODES,
     ),
     Param("eso2.omega", 800.0, "C3 ESO-2 bandwidth: poles (s + omega)^3", "rad/s", 0.0, None, True),
@@ -523,6 +527,28 @@ _CONTROLLER: list[Param] = [
     Param("rbf.zeta", 0.1, "C4 RBF leakage (sigma-modification) zeta", "1/s", 0.0),
     Param("rbf.sigma", 2.0, "C4 RBF node width", "", 0.0, None, True),
     Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
+    Param(
+        "rbf.weight_bound",
+        0.0,
+        "C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded",
+        "rad/s^2",
+        0.0,
+    ),
+    Param(
+        "rbf.gamma_obs",
+        0.0,
+        "C4 RBF observer-residual adaptation: dxi += gamma_obs 6 alpha^2 (y - x1h) phi, the x2h "
+        "row's innovation (needs f2h in ESO-1); 0 = the paper's eq. 32 only",
+        "1/s",
+        0.0,
+    ),
+    Param(
+        "rbf.input_cutoff_hz",
+        0.0,
+        "C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself",
+        "Hz",
+        0.0,
+    ),
     Param(
         "rbf.slope_in_dx3d",
         False,
