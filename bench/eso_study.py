@@ -38,6 +38,23 @@ CANDIDATES: dict[str, list[str]] = {
     "omit": ["controller.eso.f2h_mode=omit"],
     "explicit": ["controller.eso.f2h_mode=explicit"],
     "semi_implicit": ["controller.eso.f2h_mode=semi_implicit"],
+    "zoh": ["controller.eso.f2h_mode=zoh"],
+    "shifted": ["controller.eso.f2h_mode=shifted"],
+    "explicit+box20": ["controller.eso.f2h_mode=explicit", "controller.rbf.weight_bound=20"],
+    "zoh+box20": ["controller.eso.f2h_mode=zoh", "controller.rbf.weight_bound=20"],
+    "zoh+box100": ["controller.eso.f2h_mode=zoh", "controller.rbf.weight_bound=100"],
+    "zoh+lp50": ["controller.eso.f2h_mode=zoh", "controller.rbf.input_cutoff_hz=50"],
+    "zoh+obs100": ["controller.eso.f2h_mode=zoh", "controller.rbf.gamma_obs=100"],
+    "zoh+obs1000": ["controller.eso.f2h_mode=zoh", "controller.rbf.gamma_obs=1000"],
+    "zoh+obs10+box100": [
+        "controller.eso.f2h_mode=zoh",
+        "controller.rbf.gamma_obs=10",
+        "controller.rbf.weight_bound=100",
+    ],
+    "explicit+box100": ["controller.eso.f2h_mode=explicit", "controller.rbf.weight_bound=100"],
+    "omit+box30": ["controller.eso.f2h_mode=omit", "controller.rbf.weight_bound=30"],
+    "omit+box50": ["controller.eso.f2h_mode=omit", "controller.rbf.weight_bound=50"],
+    "shifted+box20": ["controller.eso.f2h_mode=shifted", "controller.rbf.weight_bound=20"],
 }
 TRAJECTORIES = ("low", "high")
 NOISE_POWERS = (1e-15, 1e-13)
@@ -77,6 +94,10 @@ def measure(name: str, traj: str, noise: float, duration: float) -> dict[str, ob
     ok = np.isfinite(f2h)
     f2, d2, f2h, xe1h, x3h, weights = f2[ok], d2[ok], f2h[ok], xe1h[ok], x3h[ok], weights[ok]
     x3 = r.x3[m][ok]
+    mode = str(cfg["controller"]["eso.f2h_mode"])
+    # the observer's total-acceleration estimate: x3h (omit), else x3h + f2h (eq. 8; shifted's
+    # read-out x3h is already the ESO's x3h - f2h)
+    acc_h = x3h if mode == "omit" else x3h + f2h
     return {
         "candidate": name,
         "traj": traj,
@@ -89,22 +110,28 @@ def measure(name: str, traj: str, noise: float, duration: float) -> dict[str, ob
         "e_d2": _rms(xe1h - d2),
         "c_sum": _corr(f2h + xe1h, f2 + d2),
         "e_x3": _rms(x3h - x3),
+        "e_acc": _rms(acc_h - (x3 + f2 + d2)),
+        "duration": duration,
         "max_w": float(np.max(np.abs(weights))) if weights.size else math.nan,
-        "max_u": float(np.max(np.abs(r.u[m]))),
+        "max_u": float(np.max(np.abs(r.u[m]))) if np.any(m) else math.nan,
+        "t_end": float(r.t[-1]),
     }
 
 
 HEADER = (
-    "| candidate | traj | noise | stable | RMSE deg | corr(f2h,f2) | rms(f2h-f2) | corr(xe1h,d2) "
-    "| rms(xe1h-d2) | corr(sum) | rms(x3h-x3) | max abs xi | max abs u V |"
+    "| candidate | s | traj | noise | stable | RMSE deg | corr(f2h,f2) | rms(f2h-f2) "
+    "| corr(xe1h,d2) | rms(xe1h-d2) | corr(sum) | rms(x3h-x3) | rms(acc_h-acc) | max abs xi "
+    "| max abs u V |"
 )
 
 
 def row(d: dict[str, object]) -> str:
+    stable = "yes" if d["stable"] else f"NO (t={d['t_end']:.2f} s)"
     return (
-        f"| {d['candidate']} | {d['traj']} | {d['noise']:.0e} | {'yes' if d['stable'] else 'NO'} "
+        f"| {d['candidate']} | {d['duration']:g} | {d['traj']} | {d['noise']:.0e} | {stable} "
         f"| {d['rmse']:.4f} | {d['c_f2']:.3f} | {d['e_f2']:.1f} | {d['c_d2']:.3f} "
-        f"| {d['e_d2']:.1f} | {d['c_sum']:.3f} | {d['e_x3']:.1f} | {d['max_w']:.3g} "
+        f"| {d['e_d2']:.1f} | {d['c_sum']:.3f} | {d['e_x3']:.1f} | {d['e_acc']:.2f} "
+        f"| {d['max_w']:.3g} "
         f"| {d['max_u']:.0f} |"
     )
 

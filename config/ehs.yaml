@@ -77,7 +77,7 @@ controller:
       lambda: 2.0                            # sliding-surface slope lambda (C0, C2-C4) [1/s] (0, inf)
     eso:
       alpha: 800.0                           # ESO-1 bandwidth alpha: poles (s + alpha)^4 [rad/s] (0, inf)
-      f2h_mode: omit                         # how C4's RBF friction estimate enters ESO-1 (README) one of 'omit', 'explicit', 'semi_implicit'
+      f2h_mode: omit                         # how C4's RBF estimate enters ESO-1: omit, explicit (eq. 8), semi_implicit (x2h row implicit), zoh (exact ZOH step, network implicit), shifted (law reads x3h - f2h); ESO_STUDY.md one of 'omit', 'explicit', 'semi_implicit', 'zoh', 'shifted'
     eso2:
       omega: 800.0                           # C3 ESO-2 bandwidth: poles (s + omega)^3 [rad/s] (0, inf)
     do:
@@ -87,6 +87,9 @@ controller:
       zeta: 0.1                              # C4 RBF leakage (sigma-modification) zeta [1/s] [0, inf)
       sigma: 2.0                             # C4 RBF node width (0, inf)
       initial_weight: 0.1                    # C4 RBF initial weights (-inf, inf)
+      weight_bound: 0.0                      # C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded [rad/s^2] [0, inf)
+      gamma_obs: 0.0                         # C4 RBF observer-residual adaptation: dxi += gamma_obs 6 alpha^2 (y - x1h) phi, the x2h row's innovation (needs f2h in ESO-1); 0 = the paper's eq. 32 only [1/s] [0, inf)
+      input_cutoff_hz: 0.0                   # C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself [Hz] [0, inf)
       slope_in_dx3d: false                   # include (d f2h/d x2h) dx2 in C4's analytic dx3d (the spec's full derivative; off by default: it diverges at noise 1e-13, README)
       speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)
     catch_up:

@@ -514,11 +514,9 @@ _CONTROLLER: list[Param] = [
     Param(
         "eso.f2h_mode",
         "omit",
-        "how C4's RBF friction estimate enters ESO-1 (README, ESO_STUDY.md): omit = not at all; "
-        "explicit = in the x2h row (eq. 8), forward Euler; semi_implicit = that row linearly "
-        "implicit in d f2h/d x2h; zoh = exact zero-order-hold step of the whole ESO with the "
-        "network linearised (implicit); shifted = ESO without it, the law and DO reading "
-        "x3h - f2h",
+        "how C4's RBF estimate enters ESO-1: omit, explicit (eq. 8), semi_implicit (x2h row "
+        "implicit), zoh (exact ZOH step, network implicit), shifted (law reads x3h - f2h); "
+        "ESO_STUDY.md",
         choices=F2H_MODES,
     ),
     Param("eso2.omega", 800.0, "C3 ESO-2 bandwidth: poles (s + omega)^3", "rad/s", 0.0, None, True),

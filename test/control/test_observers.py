@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from ehs_control.core.observers import disturbance_observer_step, eso1_step, eso2_step
+from ehs_control.core.observers import (
+    disturbance_observer_step,
+    eso1_step,
+    eso1_zoh_step,
+    eso2_step,
+)
 
 H = 1e-4
 
@@ -28,6 +33,47 @@ def test_eso1_discrete_characteristic_polynomial_is_euler_of_s_plus_alpha_to_the
     # Forward Euler maps s -> (z - 1)/h, so (s + alpha)^4 becomes (z - (1 - alpha h))^4.
     expected = np.poly(np.full(4, 1.0 - alpha * H))
     np.testing.assert_allclose(np.poly(a_d), expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("alpha", [200.0, 800.0, 3000.0])
+def test_eso1_zoh_poles_are_the_exact_map_of_s_plus_alpha_to_the_4(alpha: float) -> None:
+    a_d = _linear_map(
+        lambda a, b, c, d: eso1_zoh_step(a, b, c, d, 0.0, 0.0, 1836.0, 0.0, 0.0, alpha, H), 4
+    )
+    expected = np.poly(np.full(4, np.exp(-alpha * H)))
+    np.testing.assert_allclose(np.poly(a_d), expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("slope", [0.0, -3.0e4, -1.0e6, 5.0e4])
+def test_eso1_zoh_step_solves_the_held_input_observer_exactly(slope: float) -> None:
+    """x' = expm of the augmented [[M, b], [0, 0]] h applied to [x, 1] (scipy as reference);
+    a positive slope is clipped to 0 (only the damping part is treated implicitly)."""
+    from scipy.linalg import expm
+
+    alpha, y, u, g3, f2h = 800.0, 0.02, 1.5, 1836.0, -40.0
+    x = np.array([0.01, 0.3, -20.0, 1.0e4])
+    sig = min(slope, 0.0)
+    m = np.array(
+        [
+            [-4 * alpha, 1, 0, 0],
+            [-6 * alpha**2, sig, 1, 0],
+            [-4 * alpha**3, 0, 0, 1],
+            [-(alpha**4), 0, 0, 0],
+        ]
+    )
+    b = np.array(
+        [
+            4 * alpha * y,
+            6 * alpha**2 * y + f2h - sig * x[1],
+            4 * alpha**3 * y + g3 * u,
+            alpha**4 * y,
+        ]
+    )
+    aug = np.zeros((5, 5))
+    aug[:4, :4], aug[:4, 4] = m, b
+    want = (expm(aug * H) @ np.append(x, 1.0))[:4]
+    got = np.array(eso1_zoh_step(*x, y, u, g3, f2h, slope, alpha, H))
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 @pytest.mark.parametrize("omega", [100.0, 800.0])
