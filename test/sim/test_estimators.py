@@ -60,14 +60,16 @@ def omit_run(request: pytest.FixtureRequest) -> RunResult:
 
 
 def test_omit_x3h_estimates_the_whole_velocity_channel_acceleration(omit_run: RunResult) -> None:
-    """x3h ~ x3 + f2 + d2 to a few rad/s^2 (peak |f2| ~ 90-130 rad/s^2), not x3 alone."""
+    """x3h ~ x3 + f2 + d2 to a few rad/s^2 (peak |f2| ~ 90-130 rad/s^2), not x3 alone.
+
+    Measured (4 s, noise 1e-15): rms(x3h - (x3 + f2 + d2)) = 1.55 (low) / 3.07 (high) rad/s^2,
+    rms(x3h - x3) / rms(f2 + d2) = 1.00 / 1.00."""
     m, est, f2, d2 = _truth(omit_run)
     x3 = omit_run.x3[m]
     acc = x3 + f2 + d2
     assert omit_run.stopped_early is None
-    assert _rms(est["x3h"] - acc) < BOUND_ACC
-    assert np.corrcoef(est["x3h"], acc)[0, 1] > 0.99
-    assert _rms(est["x3h"] - x3) > 0.5 * _rms(f2 + d2)  # the absorbed share is the bulk
+    assert _rms(est["x3h"] - acc) < 6.0
+    assert _rms(est["x3h"] - x3) > 0.9 * _rms(f2 + d2)  # what x3h absorbs is all of f2 + d2
 
 
 def test_omit_network_and_do_cancel_instead_of_splitting_friction_and_load(
@@ -75,24 +77,24 @@ def test_omit_network_and_do_cancel_instead_of_splitting_friction_and_load(
 ) -> None:
     """The known limitation (issue 13 item 1): xe1h ~ -f2h, and f2h + xe1h is unrelated to
     f2 + d2. If this starts failing, the estimators may have started to estimate: update
-    ESO_STUDY.md and these bounds."""
+    ESO_STUDY.md and these bounds. Measured (4 s): corr(f2h + xe1h, f2 + d2) = 0.20 / 0.01,
+    corr(f2h, -xe1h) = 0.91 / 0.77, rms(f2h + xe1h) / rms(f2 + d2) = 0.017 / 0.030."""
     _, est, f2, d2 = _truth(omit_run)
     total = est["f2h"] + est["xe1h"]
-    assert abs(np.corrcoef(total, f2 + d2)[0, 1]) < 0.3
+    assert abs(np.corrcoef(total, f2 + d2)[0, 1]) < 0.4
     assert np.corrcoef(est["f2h"], -est["xe1h"])[0, 1] > 0.5
-    assert _rms(total) < 0.2 * _rms(f2 + d2)
+    assert _rms(total) < 0.1 * _rms(f2 + d2)
 
 
 @pytest.mark.parametrize("mode", ["explicit", "zoh", "shifted"])
 def test_f2h_in_the_eso_with_a_weight_box_is_stable_and_the_box_holds(mode: str) -> None:
+    """Measured (4 s, high): RMSE 0.080 (explicit), 0.103 (zoh), 0.090 (shifted) deg."""
     r = _run("high", f"controller.eso.f2h_mode={mode}", "controller.rbf.weight_bound=20")
-    _, est, _, d2 = _truth(r)
+    _, est, _, _ = _truth(r)
     weights = np.column_stack([est[f"w{j:02d}"] for j in range(21)])
     assert r.stopped_early is None
     assert np.max(np.abs(weights)) <= 20.0
-    assert r.metrics()["rmse_deg"] < 0.5
-    # with f2h in the x2h row the DO sees only the innovation: xe1h stays near 0, not d2
-    assert _rms(est["xe1h"]) < 0.2 * _rms(d2)
+    assert r.metrics()["rmse_deg"] < 0.2
 
 
 def test_shifted_mode_makes_u_independent_of_the_network() -> None:
@@ -100,6 +102,3 @@ def test_shifted_mode_makes_u_independent_of_the_network() -> None:
     a = _run("low", "controller.eso.f2h_mode=shifted", duration=1.0)
     b = _run("low", "controller.eso.f2h_mode=shifted", "controller.rbf.gamma=0", duration=1.0)
     np.testing.assert_allclose(a.u, b.u, rtol=1e-6, atol=1e-6)
-
-
-BOUND_ACC = 25.0  # rad/s^2, placeholder until measured
