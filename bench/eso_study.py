@@ -54,6 +54,21 @@ CANDIDATES: dict[str, list[str]] = {
     "explicit+box100": ["controller.eso.f2h_mode=explicit", "controller.rbf.weight_bound=100"],
     "omit+box30": ["controller.eso.f2h_mode=omit", "controller.rbf.weight_bound=30"],
     "omit+box50": ["controller.eso.f2h_mode=omit", "controller.rbf.weight_bound=50"],
+    "omit+norm": ["controller.eso.f2h_mode=omit", "controller.rbf.normalised_input=true"],
+    "omit+gain0.1": ["controller.eso.f2h_mode=omit", "controller.rbf.tanh_gain_scale=0.1"],
+    "omit+norm+box30": [
+        "controller.eso.f2h_mode=omit",
+        "controller.rbf.normalised_input=true",
+        "controller.rbf.weight_bound=30",
+    ],
+    "explicit+norm": ["controller.eso.f2h_mode=explicit", "controller.rbf.normalised_input=true"],
+    "explicit+gain0.1": ["controller.eso.f2h_mode=explicit", "controller.rbf.tanh_gain_scale=0.1"],
+    "zoh+norm+gain0.1+box20": [
+        "controller.eso.f2h_mode=zoh",
+        "controller.rbf.normalised_input=true",
+        "controller.rbf.tanh_gain_scale=0.1",
+        "controller.rbf.weight_bound=20",
+    ],
     "shifted+box20": ["controller.eso.f2h_mode=shifted", "controller.rbf.weight_bound=20"],
 }
 TRAJECTORIES = ("low", "high")

@@ -89,6 +89,8 @@ controller:
       initial_weight: 0.1                    # C4 RBF initial weights (-inf, inf)
       weight_bound: 0.0                      # C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded [rad/s^2] [0, inf)
       gamma_obs: 0.0                         # C4 RBF observer-residual adaptation: dxi += gamma_obs 6 alpha^2 (y - x1h) phi, the x2h row's innovation (needs f2h in ESO-1); 0 = the paper's eq. 32 only [1/s] [0, inf)
+      normalised_input: false                # C4 RBF feature 0 = x2h / S against centres j/10 (S = rbf.speed_scale or the peak speed) instead of x2h against S j/10 (the paper's)
+      tanh_gain_scale: 1.0                   # C4 RBF: multiplies the tanh gains 1, 10, 100, 1000 of features 1-4 (1 = the paper's) (0, inf)
       input_cutoff_hz: 0.0                   # C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself [Hz] [0, inf)
       slope_in_dx3d: false                   # include (d f2h/d x2h) dx2 in C4's analytic dx3d (the spec's full derivative; off by default: it diverges at noise 1e-13, README)
       speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)

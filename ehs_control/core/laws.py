@@ -88,8 +88,10 @@ assert set(LAW_IDS) == set(LAW_NAMES)
     CP_W_BOUND,
     CP_GAMMA_OBS,
     CP_RBF_IN_A,
+    CP_RBF_IN_SCALE,
+    CP_RBF_GAIN_SCALE,
     CP_SIZE,
-) = range(24)
+) = range(26)
 
 # ``cp[CP_F2H_MODE]``: index into params.F2H_MODES.
 F2H_OMIT, F2H_EXPLICIT, F2H_SEMI_IMPLICIT, F2H_ZOH, F2H_SHIFTED = range(5)
@@ -236,7 +238,15 @@ def _observer_bsmc(
     filtered = law == 4 and cp[CP_RBF_IN_A] < 1.0
     if law == 4:
         x_in = xs[XS_X2F] if filtered else x2h
-        f2h, slope = rbf_eval(x_in, centres, cp[CP_SIGMA], weights, rbf_work[0])
+        f2h, slope = rbf_eval(
+            x_in,
+            centres,
+            cp[CP_SIGMA],
+            weights,
+            rbf_work[0],
+            cp[CP_RBF_IN_SCALE],
+            cp[CP_RBF_GAIN_SCALE],
+        )
         xe1h = xs[XS_V] + cp[CP_OMEGA_DO] * s
         if shifted:
             x3h = x3h - f2h
@@ -526,7 +536,13 @@ class Controller:
         self.cp = cp
         self.pp = model.physical_vector(section, "nominal.")
         scale = float(section["rbf.speed_scale"]) or float(reference_peak_speed)
-        self.centres = rbf_centres(scale)
+        cp[CP_RBF_IN_SCALE] = 1.0
+        cp[CP_RBF_GAIN_SCALE] = section["rbf.tanh_gain_scale"]
+        if section["rbf.normalised_input"] and scale > 0.0:
+            cp[CP_RBF_IN_SCALE] = 1.0 / scale  # feature 0 = x2h / S against centres j/10
+            self.centres = rbf_centres(1.0)
+        else:
+            self.centres = rbf_centres(scale)
         self.initial_weight = float(section["rbf.initial_weight"])
         self.xs = np.zeros(XS_SIZE)
         self.estimates = np.zeros(N_ESTIMATES)

@@ -541,6 +541,21 @@ _CONTROLLER: list[Param] = [
         0.0,
     ),
     Param(
+        "rbf.normalised_input",
+        False,
+        "C4 RBF feature 0 = x2h / S against centres j/10 (S = rbf.speed_scale or the peak "
+        "speed) instead of x2h against S j/10 (the paper's)",
+    ),
+    Param(
+        "rbf.tanh_gain_scale",
+        1.0,
+        "C4 RBF: multiplies the tanh gains 1, 10, 100, 1000 of features 1-4 (1 = the paper's)",
+        "",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
         "rbf.input_cutoff_hz",
         0.0,
         "C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself",

@@ -5,6 +5,10 @@ features), 21 Gaussian nodes with centres ``c_j = [S j/10, j/10, j/10, j/10, j/1
 j = -10..10, S the velocity spread (the reference's peak speed), width sigma:
 
     phi_j = exp(-||xb - c_j||^2 / sigma^2),   f2h = xi^T phi(xb).
+
+Two conditioning options (``controller.rbf.normalised_input``, ``rbf.tanh_gain_scale``; the
+paper's form by default): feature 0 may be ``x2h / S`` against centres ``j/10`` (``input_scale``
+= 1/S, centres from ``rbf_centres(1)``), and the tanh gains may be scaled, ``tanh(k g x2h)``.
 """
 
 from __future__ import annotations
@@ -28,30 +32,41 @@ def rbf_centres(speed_scale: float) -> np.ndarray:
     return centres
 
 
-def rbf_features(x2h: np.ndarray | float) -> np.ndarray:
+def rbf_features(
+    x2h: np.ndarray | float, input_scale: float = 1.0, gain_scale: float = 1.0
+) -> np.ndarray:
     """Input vectors xb for each velocity (vectorised reference of the kernel's features)."""
     x = np.atleast_1d(np.asarray(x2h, dtype=float))
-    return np.column_stack([x, *(np.tanh(g * x) for g in FEATURE_GAINS)])
+    return np.column_stack([input_scale * x, *(np.tanh(gain_scale * g * x) for g in FEATURE_GAINS)])
 
 
 @njit(cache=True)
 def rbf_eval(
-    x2h: float, centres: np.ndarray, sigma: float, weights: np.ndarray, phi: np.ndarray
+    x2h: float,
+    centres: np.ndarray,
+    sigma: float,
+    weights: np.ndarray,
+    phi: np.ndarray,
+    input_scale: float = 1.0,
+    gain_scale: float = 1.0,
 ) -> tuple[float, float]:
     """Evaluate the network at ``x2h``; fills ``phi`` and returns ``(f2h, d f2h / d x2h)``.
 
-    The slope uses d phi_j/d x2h = -2 phi_j / sigma^2 * sum_i (xb_i - c_ji) d xb_i/d x2h with
+    Features xb = [input_scale x2h, tanh(k x2h), tanh(10 k x2h), tanh(100 k x2h),
+    tanh(1000 k x2h)], k = ``gain_scale`` (1 and 1: the paper's). The slope uses
+    d phi_j/d x2h = -2 phi_j / sigma^2 * sum_i (xb_i - c_ji) d xb_i/d x2h with
     d tanh(g x)/dx = g (1 - tanh^2(g x)).
     """
-    xb0 = x2h
-    xb1 = np.tanh(x2h)
-    xb2 = np.tanh(10.0 * x2h)
-    xb3 = np.tanh(100.0 * x2h)
-    xb4 = np.tanh(1000.0 * x2h)
-    d1 = 1.0 - xb1 * xb1
-    d2 = 10.0 * (1.0 - xb2 * xb2)
-    d3 = 100.0 * (1.0 - xb3 * xb3)
-    d4 = 1000.0 * (1.0 - xb4 * xb4)
+    k = gain_scale
+    xb0 = input_scale * x2h
+    xb1 = np.tanh(k * x2h)
+    xb2 = np.tanh(10.0 * k * x2h)
+    xb3 = np.tanh(100.0 * k * x2h)
+    xb4 = np.tanh(1000.0 * k * x2h)
+    d1 = k * (1.0 - xb1 * xb1)
+    d2 = 10.0 * k * (1.0 - xb2 * xb2)
+    d3 = 100.0 * k * (1.0 - xb3 * xb3)
+    d4 = 1000.0 * k * (1.0 - xb4 * xb4)
     inv_s2 = 1.0 / (sigma * sigma)
     f = 0.0
     slope = 0.0
@@ -64,5 +79,10 @@ def rbf_eval(
         p = np.exp(-(r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3 + r4 * r4) * inv_s2)
         phi[j] = p
         f += weights[j] * p
-        slope += weights[j] * p * (-2.0 * inv_s2) * (r0 + r1 * d1 + r2 * d2 + r3 * d3 + r4 * d4)
+        slope += (
+            weights[j]
+            * p
+            * (-2.0 * inv_s2)
+            * (r0 * input_scale + r1 * d1 + r2 * d2 + r3 * d3 + r4 * d4)
+        )
     return f, slope

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from ehs_control.core import model
 from ehs_control.core.params import defaults
@@ -35,15 +36,20 @@ def test_network_fits_the_paper_friction_curve_offline() -> None:
     assert np.max(np.abs(fit - target)[outside]) < 0.08 * peak
 
 
-def test_slope_matches_a_central_difference() -> None:
-    centres = rbf_centres(PEAK)
+@pytest.mark.parametrize(
+    ("normalised", "gain_scale"), [(False, 1.0), (True, 1.0), (False, 0.1), (True, 0.1)]
+)
+def test_slope_matches_a_central_difference(normalised: bool, gain_scale: float) -> None:
+    """Also with the conditioning options (feature 0 = x2h / S, scaled tanh gains)."""
+    centres = rbf_centres(1.0 if normalised else PEAK)
+    scale = 1.0 / PEAK if normalised else 1.0
     weights = np.random.default_rng(0).normal(0, 3, N_NODES)
     phi = np.zeros(N_NODES)
     for x in (-0.7, -0.01, -1e-4, 0.0, 3e-4, 0.2, 0.9):
-        _, slope = rbf_eval(x, centres, 2.0, weights, phi)
+        _, slope = rbf_eval(x, centres, 2.0, weights, phi, scale, gain_scale)
         d = 1e-8
-        fp, _ = rbf_eval(x + d, centres, 2.0, weights, phi)
-        fm, _ = rbf_eval(x - d, centres, 2.0, weights, phi)
+        fp, _ = rbf_eval(x + d, centres, 2.0, weights, phi, scale, gain_scale)
+        fm, _ = rbf_eval(x - d, centres, 2.0, weights, phi, scale, gain_scale)
         assert slope == np.float64(slope)
         np.testing.assert_allclose(slope, (fp - fm) / (2 * d), rtol=1e-5, atol=1e-6)
 
