@@ -86,13 +86,16 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a * a))) if a.size else math.nan
 
 
-def measure(name: str, traj: str, noise: float, duration: float) -> dict[str, object]:
+def measure(
+    name: str, traj: str, noise: float, duration: float, seed: int = 0
+) -> dict[str, object]:
     """One C4 run of candidate ``name``; the table row's statistics."""
     overrides = [
         "controller.law=ofnbsmc",
         f"trajectory.kind={traj}",
         f"run.duration={duration}",
         f"plant.noise.power={noise}",
+        f"plant.noise.seed={seed}",
         *CANDIDATES[name],
     ]
     cfg = load_config([], overrides)
@@ -151,6 +154,26 @@ def row(d: dict[str, object]) -> str:
     )
 
 
+def c3_check(traj: str, duration: float = 20.0) -> str:
+    """C3 (dual ESO): does ESO-2's z3 (read out as xe1h) estimate f2 + d2? One table line."""
+    cfg = load_config(
+        [], ["controller.law=dual-eso-bsmc", f"trajectory.kind={traj}", f"run.duration={duration}"]
+    )
+    r = simulate(cfg)
+    pp = Plant(cfg["plant"]).pp
+    m = r.t >= T_START
+    phi, w = r.x[m, 0], r.x[m, 1]
+    f2 = -(pp[PP_B1] * w + pp[PP_B2] * np.tanh(pp[PP_KC] * w)) / pp[PP_J]
+    d2 = -(r.tau_load[m] + 0.5 * pp[PP_M] * pp[PP_G] * pp[PP_L] * np.sin(phi)) / pp[PP_J]
+    z3 = r.est[m, ESTIMATE_NAMES.index("xe1h")]
+    x3h = r.est[m, ESTIMATE_NAMES.index("x3h")]
+    return (
+        f"| C3 | {traj} | {r.metrics()['rmse_deg']:.4f} | {_corr(z3, f2 + d2):.3f} "
+        f"| {_rms(z3 - f2 - d2):.1f} | {_rms(z3):.1f} | {_rms(f2 + d2):.1f} "
+        f"| {_rms(x3h - (r.x3[m] + f2 + d2)):.2f} |"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("candidates", nargs="*", default=list(CANDIDATES))
@@ -158,8 +181,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="parallel simulations (at most 2 here)")
     ap.add_argument("--traj", nargs="*", default=list(TRAJECTORIES))
     ap.add_argument("--noise", nargs="*", type=float, default=list(NOISE_POWERS))
+    ap.add_argument("--seed", type=int, default=0, help="plant.noise.seed")
+    ap.add_argument("--c3", action="store_true", help="instead: C3's z3 against f2 + d2")
     a = ap.parse_args(argv)
-    runs = [(c, t, n, a.duration) for c in a.candidates for t in a.traj for n in a.noise]
+    if a.c3:
+        print(
+            "| law | traj | RMSE deg | corr(z3,f2+d2) | rms(z3-f2-d2) | rms(z3) | rms(f2+d2) "
+            "| rms(x3h-acc) |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        with ProcessPoolExecutor(max_workers=min(a.jobs, 2)) as pool:
+            for line in pool.map(c3_check, a.traj, [a.duration] * len(a.traj)):
+                print(line, flush=True)
+        return 0
+    runs = [(c, t, n, a.duration, a.seed) for c in a.candidates for t in a.traj for n in a.noise]
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
     with ProcessPoolExecutor(max_workers=min(a.jobs, 2)) as pool:
