@@ -16,12 +16,16 @@ import contextlib
 import os
 import re
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
+
 from ehs_control.core.errors import EhsError
 from ehs_control.ros.contract import TOPICS, namespaced
+from ehs_control.ros.mcap_writer import McapWriter
 
 __all__ = ["BagWriter", "QosYaml", "message_definition", "partial_path"]
 
@@ -149,8 +153,6 @@ class BagWriter:
         atomic: bool = False,
         namespace: str = "/",
     ) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
         self.path = Path(path)
         #: the stack's namespace: a contract topic's channel is its name there (``/ehs1/ehs/angle``)
         self.namespace = namespace
@@ -158,16 +160,11 @@ class BagWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._target = partial_path(self.path) if atomic else self.path
         self._file: BinaryIO = self._target.open("wb")
-        # No attachment index: these files have no attachments, and mcap 1.6's writer would
-        # still write a Summary Offset for the empty group. The spec has one "for each record
-        # type found in the Summary section"; pymcap-cli's doctor reports the stray one as
-        # SUMMARY_OFFSET_WITHOUT_GROUP (an error) though every reader copes with it.
-        self._writer = Writer(
-            self._file,
-            chunk_size=chunk_size,
-            compression=CompressionType.ZSTD,
-            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
-        )
+        # mcap.writer.Writer's layout (zstd chunks; chunk, message and metadata indexes, no
+        # attachment index: these files have none, and mcap 1.6's writer would still write a
+        # Summary Offset for the empty group, which pymcap-cli's doctor reports as an error),
+        # written by McapWriter, which also takes whole columns of messages at once.
+        self._writer = McapWriter(self._file, chunk_size=chunk_size)
         self._writer.start(profile="ros2", library="ehs_stack")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -210,6 +207,23 @@ class BagWriter:
         self._counts[topic] += 1
         self._t0 = log_time_ns if self._t0 is None else min(self._t0, log_time_ns)
         self._t1 = max(self._t1, log_time_ns)
+
+    def write_columns(self, columns: Sequence[tuple[str, np.ndarray, np.ndarray]]) -> None:
+        """Many serialized messages at once, as columns ``(topic, log times [ns] (k,),
+        payloads (k, L) uint8)``: written in order of time, a column's messages before later
+        columns' at the same time (publish time = log time); one compiled pass, no Python call
+        per message (:meth:`McapWriter.add_columns`)."""
+        cols = [(self._channels[topic], t, p) for topic, t, p in columns]
+        n = self._writer.add_columns(cols, self._sequence)
+        if n == 0:
+            return
+        self._sequence += n
+        for topic, t, _ in columns:
+            if len(t):
+                self._counts[topic] += len(t)
+                lo, hi = int(np.min(t)), int(np.max(t))
+                self._t0 = lo if self._t0 is None else min(self._t0, lo)
+                self._t1 = max(self._t1, hi)
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
         """A named MCAP metadata record (string to string)."""

@@ -71,28 +71,21 @@ class TickMessages:
         n = len(stamps)
         if n == 0:
             return
-        t = np.asarray(stamps, dtype=np.float64)[:, None] / 1e9
-        w, every = self.w, self.clock_every
-        truth_rows = None if truth is None else _encode(self.truth_enc, t, truth)
-        state_rows = None if controller is None else _encode(self.state_enc, t, controller)
-        driver_rows = _encode(self.driver_enc, t, driver)
-        y_l, u_l = y.tolist(), u_cmd.tolist()
-        ran_l = [True] * n if ran is None else ran.tolist()
-        has = ran_l if sampled is None else (sampled & (True if ran is None else ran)).tolist()
-        for i, s in enumerate(stamps):
-            if every and (k0 + i) % every == 0:
-                w.write(TOPIC_CLOCK, s, wire.encode_clock(s))
-            if truth_rows is not None:
-                w.write(TOPIC_TRUTH, s, truth_rows[i])
-            if has[i]:
-                w.write(TOPIC_ANGLE, s, self.angle.encode(s, y_l[i]))
-            if ran_l[i]:
-                w.write(TOPIC_COMMAND, s, self.command.encode(s, u_l[i]))
-            w.write(TOPIC_DRIVER_STATE, s, driver_rows[i])
-            if state_rows is not None and ran_l[i]:
-                w.write(TOPIC_CONTROLLER_STATE, s, state_rows[i])
-
-
-def _encode(encoder: wire.Float64ArrayEncoder, t: np.ndarray, rows: np.ndarray) -> list[bytes]:
-    """One message per row of [t | rows]."""
-    return [encoder.encode(r) for r in np.hstack((t, rows)).astype("<f8")]
+        st = np.asarray(stamps, dtype=np.int64)
+        t = st.astype(np.float64)[:, None] / 1e9
+        ran_m = np.ones(n, bool) if ran is None else np.asarray(ran, bool)
+        has = ran_m if sampled is None else (np.asarray(sampled, bool) & ran_m)
+        cols: list[tuple[str, np.ndarray, np.ndarray]] = []  # in the order a tick publishes
+        if self.clock_every:
+            at = (k0 + np.arange(n)) % self.clock_every == 0
+            cols.append((TOPIC_CLOCK, st[at], wire.encode_clocks(st[at])))
+        if truth is not None:
+            cols.append((TOPIC_TRUTH, st, self.truth_enc.encode_rows(np.hstack((t, truth)))))
+        cols.append((TOPIC_ANGLE, st[has], self.angle.encode_many(st[has], np.asarray(y)[has])))
+        u = np.asarray(u_cmd)[ran_m]
+        cols.append((TOPIC_COMMAND, st[ran_m], self.command.encode_many(st[ran_m], u)))
+        cols.append((TOPIC_DRIVER_STATE, st, self.driver_enc.encode_rows(np.hstack((t, driver)))))
+        if controller is not None:
+            rows = np.hstack((t[ran_m], np.asarray(controller)[ran_m]))
+            cols.append((TOPIC_CONTROLLER_STATE, st[ran_m], self.state_enc.encode_rows(rows)))
+        self.w.write_columns(cols)

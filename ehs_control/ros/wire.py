@@ -32,6 +32,7 @@ __all__ = [
     "decode_joint_state",
     "decode_string",
     "encode_clock",
+    "encode_clocks",
     "encode_joint_state",
     "encode_joint_trajectory",
     "encode_string",
@@ -218,6 +219,17 @@ class JointValueCodec:
         self._template = bytearray(template)
         self._len = len(template)
 
+    def encode_many(self, stamps_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """:meth:`encode` of many messages at once: a (k, L) ``uint8`` array, row i the bytes of
+        the message at ``stamps_ns[i]`` holding ``values[i]``."""
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        rows = np.tile(np.frombuffer(bytes(self._template), np.uint8), (stamps.size, 1))
+        _put_stamps(rows, 4, stamps)
+        rows[:, self._off : self._off + 8] = (
+            np.asarray(values, dtype="<f8").reshape(-1, 1).view(np.uint8)
+        )
+        return rows
+
     def with_frame(self, frame_id: str) -> JointValueCodec:
         """The same codec encoding ``frame_id``."""
         return JointValueCodec(self.name, self.field, frame_id)
@@ -283,6 +295,14 @@ class Float64ArrayEncoder:
         self._head = bytes(buf)
         self._n = n
 
+    def encode_rows(self, rows: np.ndarray) -> np.ndarray:
+        """:meth:`encode` of each row of a (k, fields) array at once: a (k, L) ``uint8`` array."""
+        data = np.ascontiguousarray(rows, dtype="<f8")
+        if data.ndim != 2 or data.shape[1] != self._n:
+            raise ValueError(f"expected rows of {self._n} values, got shape {data.shape}")
+        head = np.frombuffer(self._head, np.uint8)
+        return np.hstack((np.tile(head, (data.shape[0], 1)), data.view(np.uint8)))
+
     def encode(self, values: np.ndarray | Sequence[float]) -> bytes:
         """Bytes of the message holding ``values`` (length must match the fields)."""
         data = np.asarray(values, dtype="<f8")
@@ -329,6 +349,22 @@ def header_stamp(data: bytes) -> int | None:
 def encode_clock(stamp_ns: int) -> bytes:
     """Serialized ``rosgraph_msgs/msg/Clock``."""
     return _ENCAPSULATION + _STAMP.pack(*split_ns(stamp_ns))
+
+
+def encode_clocks(stamps_ns: np.ndarray) -> np.ndarray:
+    """:func:`encode_clock` of many stamps at once: a (k, 12) ``uint8`` array."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    rows = np.zeros((stamps.size, len(_ENCAPSULATION) + _STAMP.size), np.uint8)
+    rows[:, :4] = np.frombuffer(_ENCAPSULATION, np.uint8)
+    _put_stamps(rows, 4, stamps)
+    return rows
+
+
+def _put_stamps(rows: np.ndarray, at: int, stamps_ns: np.ndarray) -> None:
+    """builtin_interfaces/Time (int32 sec, uint32 nanosec) of each stamp into rows[:, at:at+8]."""
+    sec, nsec = np.divmod(stamps_ns, 1_000_000_000)
+    rows[:, at : at + 4] = sec.astype("<i4").reshape(-1, 1).view(np.uint8)
+    rows[:, at + 4 : at + 8] = nsec.astype("<u4").reshape(-1, 1).view(np.uint8)
 
 
 def decode_clock(data: bytes) -> int:

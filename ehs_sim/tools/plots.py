@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from ehs_control.core import model  # noqa: E402
 
-__all__ = ["plot_reproduction", "plot_rerun", "plot_run"]
+__all__ = ["envelope", "plot_reproduction", "plot_rerun", "plot_run"]
 
 Columns = Mapping[str, np.ndarray]
 LAW_LABELS = {
@@ -42,21 +42,46 @@ def _switches(ax: Any, switches: Sequence[float]) -> None:
         ax.axvline(ts, color="0.6", lw=0.8, ls="--", zorder=0)
 
 
-def plot_run(result: Any, out_dir: Path, every: int = 5) -> list[Path]:
-    """``tracking.png`` (angle, errors, voltage) and ``estimates.png`` for one run."""
-    c = {k: v[::every] for k, v in result.columns().items()}
+def envelope(t: np.ndarray, y: np.ndarray, buckets: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """A line's min/max envelope over ``buckets`` equal slices: 2 points per slice (its min and
+    max, in time order), so a plot a few thousand pixels wide shows every peak and spike of a
+    full-rate trace (taking every n-th sample would alias noise and miss the peaks)."""
+    n = t.size
+    if n <= 2 * buckets:
+        return t, y
+    per = n // buckets
+    m = per * buckets
+    ys = y[:m].reshape(buckets, per)
+    with np.errstate(invalid="ignore"):
+        lo = np.nanargmin(np.where(np.isnan(ys), np.inf, ys), axis=1)
+        hi = np.nanargmax(np.where(np.isnan(ys), -np.inf, ys), axis=1)
+    first, second = np.minimum(lo, hi), np.maximum(lo, hi)
+    rows = np.arange(buckets)
+    idx = np.column_stack((rows * per + first, rows * per + second)).reshape(-1)
+    idx = np.concatenate((idx, np.arange(m, n)))
+    return t[idx], y[idx]
+
+
+def _line(ax: Any, t: np.ndarray, y: np.ndarray, *args: Any, **kw: Any) -> None:
+    ax.plot(*envelope(t, np.asarray(y, dtype=float)), *args, **kw)
+
+
+def plot_run(result: Any, out_dir: Path) -> list[Path]:
+    """``tracking.png`` (angle, errors, voltage) and ``estimates.png`` for one run, every trace at
+    full rate through :func:`envelope`."""
+    c = result.columns()
     switches = [result.windows["S2"][0], result.windows["S3"][0]]
     t = c["t"]
     fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
-    axs[0].plot(t, np.degrees(c["yd"]), "k--", lw=1, label="reference $y_d$")
-    axs[0].plot(t, np.degrees(c["phi"]), lw=1, label=r"angle $\varphi$")
+    _line(axs[0], t, np.degrees(c["yd"]), "k--", lw=1, label="reference $y_d$")
+    _line(axs[0], t, np.degrees(c["phi"]), lw=1, label=r"angle $\varphi$")
     axs[0].set_ylabel("angle [deg]")
     axs[0].legend(loc="upper right")
-    axs[1].plot(t, np.degrees(c["phi"] - c["yd"]), lw=0.8)
+    _line(axs[1], t, np.degrees(c["phi"] - c["yd"]), lw=0.8)
     axs[1].set_ylabel(r"$e_1$ [deg]")
-    axs[2].plot(t, np.degrees(c["w"] - c["yd_dot"]), lw=0.8)
+    _line(axs[2], t, np.degrees(c["w"] - c["yd_dot"]), lw=0.8)
     axs[2].set_ylabel(r"$e_2$ [deg/s]")
-    axs[3].plot(t, c["u"], lw=0.8)
+    _line(axs[3], t, c["u"], lw=0.8)
     axs[3].set_ylabel("u [V]")
     axs[3].set_xlabel("time [s]")
     for ax in axs:
@@ -70,32 +95,42 @@ def plot_run(result: Any, out_dir: Path, every: int = 5) -> list[Path]:
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
     if "x2h" in c and np.any(np.isfinite(c["x2h"])):
-        f2_true = model.f2(
-            np.ascontiguousarray(c["w"]), model.physical_vector(result.config["plant"])
-        )
-        fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
-        axs[0].plot(t, c["w"], lw=1, label="true w")
-        axs[0].plot(t, c["x2h"], lw=0.8, label=r"$\hat x_2$")
-        axs[0].set_ylabel("velocity [rad/s]")
-        axs[1].plot(t, c["x3"], lw=1, label="true $x_3$")
-        axs[1].plot(t, c["x3h"], lw=0.8, label=r"$\hat x_3$")
-        axs[1].set_ylabel(r"$x_3$ [rad/s$^2$]")
-        axs[2].plot(t, c["xe2h"], lw=0.8, label=r"$\hat x_{e2}$")
-        axs[2].set_ylabel(r"$\hat x_{e2}$ [rad/s$^3$]")
-        axs[3].plot(t, f2_true, lw=1, label="true $f_2$")
-        axs[3].plot(t, c["f2h"], lw=0.8, label=r"$\hat f_2$")
-        axs[3].plot(t, c["xe1h"], lw=0.8, label=r"$\hat x_{e1}$")
-        axs[3].set_ylabel(r"[rad/s$^2$]")
-        axs[3].set_xlabel("time [s]")
-        for ax in axs:
-            _switches(ax, switches)
-            ax.grid(alpha=0.3)
-            ax.legend(loc="upper right")
-        fig.tight_layout()
-        paths.append(out_dir / "estimates.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        paths.append(_plot_estimates(result, c, switches, out_dir / "estimates.png"))
     return paths
+
+
+def _plot_estimates(result: Any, c: Columns, switches: Sequence[float], path: Path) -> Path:
+    """Each estimate against the truth it estimates. ESO-1 sees only y, u and g3, so it can
+    estimate the velocity channel's total acceleration x3 + f2 + d2 but not split it
+    (``ESO_STUDY.md``): x3h is drawn against that total (and x3), and for C4 the network's and
+    the DO's sum f2h + xe1h against f2 + d2."""
+    pp = model.physical_vector(result.config["plant"])
+    f2 = model.f2(np.ascontiguousarray(c["w"]), pp)
+    d2 = model.d2(np.ascontiguousarray(c["phi"]), np.ascontiguousarray(c["tau_load"]), pp)
+    t = c["t"]
+    fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    _line(axs[0], t, c["w"], lw=1, label="true w")
+    _line(axs[0], t, c["x2h"], lw=0.8, label=r"$\hat x_2$")
+    axs[0].set_ylabel("velocity [rad/s]")
+    _line(axs[1], t, c["x3"] + f2 + d2, "k", lw=1, alpha=0.6, label="true $x_3 + f_2 + d_2$")
+    _line(axs[1], t, c["x3"], lw=0.8, alpha=0.6, label="true $x_3$")
+    _line(axs[1], t, c["x3h"], lw=0.8, label=r"$\hat x_3$")
+    axs[1].set_ylabel(r"[rad/s$^2$]")
+    _line(axs[2], t, c["xe2h"], lw=0.8, label=r"$\hat x_{e2}$")
+    axs[2].set_ylabel(r"$\hat x_{e2}$ [rad/s$^3$]")
+    _line(axs[3], t, f2 + d2, "k", lw=1, alpha=0.6, label="true $f_2 + d_2$")
+    _line(axs[3], t, c["f2h"] + c["xe1h"], lw=0.8, label=r"$\hat f_2 + \hat x_{e1}$")
+    _line(axs[3], t, c["f2h"], lw=0.6, alpha=0.7, label=r"$\hat f_2$")
+    axs[3].set_ylabel(r"[rad/s$^2$]")
+    axs[3].set_xlabel("time [s]")
+    for ax in axs:
+        _switches(ax, switches)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _overlay(

@@ -103,3 +103,64 @@ def test_a_second_checker_finds_no_error(tmp_path: Path) -> None:
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert "0 errors" in done.stdout or "passed" in done.stdout, done.stdout[-2000:]
+
+
+def test_tick_messages_in_bulk_equal_one_write_per_message(tmp_path: Path) -> None:
+    """The per-tick messages encoded and written as columns (TickMessages) give the same file,
+    byte for byte, as encoding each message alone and writing it with BagWriter.write in the
+    order a tick publishes (clock, truth, angle, command, driver state, controller state),
+    including ticks without a sample and ticks the controller missed."""
+    import numpy as np
+
+    from ehs_control.ros.contract import (
+        DRIVER_STATE_FIELDS,
+        JOINT_NAME,
+        PUMP_NAME,
+        TOPICS,
+        TRUTH_FIELDS,
+    )  # fmt: skip
+    from ehs_control.ros.tick_log import TickMessages
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    stamps = (np.arange(n, dtype=np.int64) * 100_000 + 1_999_950_000).tolist()  # crosses 2 s
+    y, u = rng.normal(size=n), rng.normal(size=n) * 100
+    driver = rng.normal(size=(n, len(DRIVER_STATE_FIELDS) - 1))
+    ctrl = rng.normal(size=(n, len(CONTROLLER_STATE_FIELDS) - 1))
+    truth = rng.normal(size=(n, len(TRUTH_FIELDS) - 1))
+    sampled, ran = rng.random(n) > 0.1, rng.random(n) > 0.2
+
+    def writer(path: Path) -> BagWriter:
+        w = BagWriter(path, chunk_size=20_000)
+        for topic, (type_name, kind) in TOPICS.items():
+            w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+        return w
+
+    a = tmp_path / "a" / "run.mcap"
+    with writer(a) as w:
+        ticks = TickMessages(w, clock_every=7, frame_id="tok")
+        for k0 in (0, 1100, 2500):  # batches, as the engine's
+            k1 = {0: 1100, 1100: 2500, 2500: n}[k0]
+            sl = slice(k0, k1)
+            ticks.write(stamps[sl], y[sl], u[sl], driver[sl], ctrl[sl], truth[sl], k0=k0,
+                        sampled=sampled[sl], ran=ran[sl])  # fmt: skip
+    b = tmp_path / "b" / "run.mcap"
+    enc = {f: wire.Float64ArrayEncoder(f) for f in
+           (TRUTH_FIELDS, DRIVER_STATE_FIELDS, CONTROLLER_STATE_FIELDS)}  # fmt: skip
+    angle = wire.JointValueCodec(JOINT_NAME, "position", "tok")
+    command = wire.JointValueCodec(PUMP_NAME, "effort")
+    with writer(b) as w:
+        for k, s in enumerate(stamps):
+            t = s / 1e9
+            if k % 7 == 0:
+                w.write("/clock", s, wire.encode_clock(s))
+            w.write("/ehs/sim/truth", s, enc[TRUTH_FIELDS].encode([t, *truth[k]]))
+            if sampled[k] and ran[k]:
+                w.write("/ehs/angle", s, angle.encode(s, float(y[k])))
+            if ran[k]:
+                w.write("/ehs/pump_voltage", s, command.encode(s, float(u[k])))
+            w.write("/ehs/driver/state", s, enc[DRIVER_STATE_FIELDS].encode([t, *driver[k]]))
+            if ran[k]:
+                w.write("/ehs/controller/state", s,
+                        enc[CONTROLLER_STATE_FIELDS].encode([t, *ctrl[k]]))  # fmt: skip
+    assert a.read_bytes() == b.read_bytes()
