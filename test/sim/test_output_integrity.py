@@ -85,18 +85,20 @@ def _inject(monkeypatch: pytest.MonkeyPatch, stage: str, kind: str) -> None:
             raise _fault(kind)
 
         monkeypatch.setattr(plots, "plot_run", plot_run)
-    else:  # run.mcap: fail after some chunks are on disk
+    else:  # run.mcap: fail after a chunk is on disk
         pytest.importorskip("rclpy")
-        from ehs_control.ros.bag import BagWriter
+        from ehs_control.ros.mcap_writer import McapWriter
 
-        original_write = BagWriter.write
+        original_finish = McapWriter.finish_chunk
+        chunks = []
 
-        def write(self, *args, **kwargs) -> None:  # noqa: ANN001, ANN002, ANN003
-            if self._sequence == 8000:
+        def finish_chunk(self) -> None:  # noqa: ANN001
+            if chunks:
                 raise _fault(kind)
-            original_write(self, *args, **kwargs)
+            chunks.append(self._stream.tell())
+            original_finish(self)
 
-        monkeypatch.setattr(BagWriter, "write", write)
+        monkeypatch.setattr(McapWriter, "finish_chunk", finish_chunk)
 
 
 @pytest.mark.parametrize("kind", ["enospc", "sigint"])
