@@ -163,8 +163,9 @@ class BagWriter:
         # mcap.writer.Writer's layout (zstd chunks; chunk, message and metadata indexes, no
         # attachment index: these files have none, and mcap 1.6's writer would still write a
         # Summary Offset for the empty group, which pymcap-cli's doctor reports as an error),
-        # written by McapWriter, which also takes whole columns of messages at once.
-        self._writer = McapWriter(self._file, chunk_size=chunk_size)
+        # written by McapWriter, which also takes whole columns of messages at once; zstd level
+        # 1 (mcap's is 3): as small here, twice as fast.
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, level=1)
         self._writer.start(profile="ros2", library="ehs_stack")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

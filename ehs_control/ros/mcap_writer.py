@@ -106,9 +106,10 @@ class _Chunk:
 
 
 class McapWriter:
-    """Writes an MCAP file to ``stream`` (ros2 profile use: see :class:`BagWriter`)."""
+    """Writes an MCAP file to ``stream`` (ros2 profile use: see :class:`BagWriter`); at
+    ``level`` 3 the bytes are mcap's own writer's."""
 
-    def __init__(self, stream: BinaryIO, chunk_size: int = 1 << 20) -> None:
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1 << 20, level: int = 3) -> None:
         self._stream = stream
         self._chunk_size = int(chunk_size)
         self._chunk = _Chunk()
@@ -121,7 +122,9 @@ class McapWriter:
         self._start_time = 0
         self._end_time = 0
         self._metadata_count = 0
-        self._compressor = zstandard.ZstdCompressor()
+        #: zstd level: 3 is mcap's (``zstandard.compress``'s default), 1 is twice as fast and as
+        #: small on this stack's messages (measured: 209 MB of a 20 s run to 79.5 MB either way)
+        self._compressor = zstandard.ZstdCompressor(level=level)
 
     # -- records that are not messages --------------------------------------------------------
 
