@@ -1,11 +1,12 @@
 """The simulated EHPS: the physical model of spec section 1 integrated exactly enough to be truth.
 
-Integrator: Alexander's three-stage, stiffly accurate, L-stable SDIRK of order 3, with a full
-Newton solve (analytic 4x4 Jacobian, partial-pivot elimination) at every stage, ``substeps``
-steps per control period and the input held (zero-order hold). L-stability is what makes it
-right at velocity reversals: the Coulomb term tanh(kc w) has a time constant of J/(b2 kc) = 2 us
-there, which an explicit 1e-4 s step cannot follow, while an implicit stage damps it exactly as
-the true dynamics do. Error control: an embedded second-order estimate of each step's local
+Integrator: Alexander's three-stage, stiffly accurate, L-stable SDIRK of order 3, with a
+simplified Newton solve at every stage (the analytic 4x4 Jacobian at the step's start,
+I - gamma dt J factorised once and shared by the three stages, rebuilt if an iteration
+stalls), ``substeps`` steps per control period and the input held (zero-order hold).
+L-stability is what makes it right at velocity reversals: the Coulomb term tanh(kc w) has a time
+constant of J/(b2 kc) = 2 us there, which an explicit 1e-4 s step cannot follow, while an
+implicit stage damps it exactly as the true dynamics do. Error control: an embedded second-order estimate of each step's local
 error, weighted into the angle error it becomes (:func:`_step_error`), decides whether a period
 needs more substeps (``integrator.error_tol``). ``test/sim/test_plant.py`` checks the angle
 against scipy's Radau at rtol = 1e-10 on held-out voltage profiles.
@@ -52,40 +53,68 @@ _E1, _E2, _E3 = _B1 - _BH1, _B2 - _BH2, _G
 
 # Newton convergence: |dY_i| < tol * (|Y_i| + floor_i).
 _FLOOR = np.array([1.0, 1.0, 1.0e6, 1.0e6])
-_MAX_NEWTON = 12
+_MAX_NEWTON = 16
+_REFRESH = 4  # simplified-Newton iterations before the matrix is rebuilt
 N_STATES = 4
 WORK_ROWS = 10  # rows of the (WORK_ROWS, 4) workspace
 STIFF_ZONE = 20.0  # |kc w| below which the Coulomb term is stiff (tanh not saturated)
-REFINE = 16  # substep multiplier inside the stiff zone
+ZONE_SUBSTEPS = 32  # substeps per period inside the stiff zone (at least)
 
 
 @njit(cache=True)
-def _solve4(m: np.ndarray, b: np.ndarray) -> None:
-    """Solve m x = b in place (b becomes x) by Gaussian elimination with partial pivoting."""
-    n = 4
-    for c in range(n):
+def _lu4(m: np.ndarray, piv: np.ndarray) -> None:
+    """LU factorisation of the 4x4 ``m`` in place with partial pivoting (unit lower triangle
+    below the diagonal); ``piv[c]`` = the row exchanged with row c (stored as float)."""
+    for c in range(N_STATES):
         p = c
         big = abs(m[c, c])
-        for r in range(c + 1, n):
+        for r in range(c + 1, N_STATES):
             if abs(m[r, c]) > big:
                 big = abs(m[r, c])
                 p = r
+        piv[c] = p
         if p != c:
-            for k in range(n):
+            for k in range(N_STATES):
                 m[c, k], m[p, k] = m[p, k], m[c, k]
-            b[c], b[p] = b[p], b[c]
         inv = 1.0 / m[c, c]
-        for r in range(c + 1, n):
+        for r in range(c + 1, N_STATES):
             f = m[r, c] * inv
+            m[r, c] = f
             if f != 0.0:
-                for k in range(c, n):
+                for k in range(c + 1, N_STATES):
                     m[r, k] -= f * m[c, k]
-                b[r] -= f * b[c]
-    for c in range(n - 1, -1, -1):
+
+
+@njit(cache=True)
+def _lu_solve4(m: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
+    """Solve (the matrix factorised by :func:`_lu4`) x = b in place."""
+    for c in range(N_STATES):
+        p = int(piv[c])
+        if p != c:
+            b[c], b[p] = b[p], b[c]
+    for c in range(N_STATES):
         acc = b[c]
-        for k in range(c + 1, n):
+        for k in range(c):
+            acc -= m[c, k] * b[k]
+        b[c] = acc
+    for c in range(N_STATES - 1, -1, -1):
+        acc = b[c]
+        for k in range(c + 1, N_STATES):
             acc -= m[c, k] * b[k]
         b[c] = acc / m[c, c]
+
+
+@njit(cache=True)
+def _newton_matrix(
+    x: np.ndarray, u: float, ct: float, pp: np.ndarray, dtg: float, jac: np.ndarray, piv: np.ndarray
+) -> None:
+    """I - gamma dt J(x), factorised into ``jac``/``piv`` (every stage of a step shares it)."""
+    jacobian(x, u, ct, pp, jac)
+    for i in range(N_STATES):
+        for j in range(N_STATES):
+            jac[i, j] = -dtg * jac[i, j]
+        jac[i, i] += 1.0
+    _lu4(jac, piv)
 
 
 @njit(cache=True)
@@ -101,18 +130,21 @@ def _stage(
     k: np.ndarray,
     r: np.ndarray,
     jac: np.ndarray,
+    piv: np.ndarray,
 ) -> bool:
-    """Solve Y = base + dtg f(Y) by Newton from the guess in ``y``; leaves f(Y) in ``k``."""
-    for _ in range(_MAX_NEWTON):
+    """Solve Y = base + dtg f(Y) from the guess in ``y``; leaves f(Y) in ``k``.
+
+    Simplified Newton: the step's factorised matrix (:func:`_newton_matrix`) for every
+    iteration; if that has not converged after ``_REFRESH`` iterations, the matrix is rebuilt
+    at the current iterate (full Newton from there, the rebuilt matrix serving the step's
+    later stages)."""
+    for it in range(_MAX_NEWTON):
+        if it == _REFRESH:
+            _newton_matrix(y, u, ct, pp, dtg, jac, piv)
         rhs(y, u, ct, tau, pp, k)
         for i in range(N_STATES):
             r[i] = base[i] + dtg * k[i] - y[i]
-        jacobian(y, u, ct, pp, jac)
-        for i in range(N_STATES):
-            for j in range(N_STATES):
-                jac[i, j] = -dtg * jac[i, j]
-            jac[i, i] += 1.0
-        _solve4(jac, r)
+        _lu_solve4(jac, piv, r)
         done = True
         for i in range(N_STATES):
             y[i] += r[i]
@@ -146,19 +178,21 @@ def _sdirk_steps(
     ok = True
     err = 0.0
     stiff = abs(pp[PP_KC] * x[1])
+    piv = work[9]
     for _ in range(n):
         for i in range(N_STATES):
             base[i] = x[i]
             y[i] = x[i]
-        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k1, r, jac)
+        _newton_matrix(x, u, ct, pp, dtg, jac, piv)
+        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k1, r, jac, piv)
         stiff = min(stiff, abs(pp[PP_KC] * y[1]))
         for i in range(N_STATES):
             base[i] = x[i] + dt * SDIRK_A[1, 0] * k1[i]
-        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k2, r, jac)
+        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k2, r, jac, piv)
         stiff = min(stiff, abs(pp[PP_KC] * y[1]))
         for i in range(N_STATES):
             base[i] = x[i] + dt * (SDIRK_A[2, 0] * k1[i] + SDIRK_A[2, 1] * k2[i])
-        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k3, r, jac)
+        ok &= _stage(base, dtg, u, ct, tau, pp, tol, y, k3, r, jac, piv)
         if (y[1] > 0.0) != (x[1] > 0.0):
             stiff = 0.0
         stiff = min(stiff, abs(pp[PP_KC] * y[1]))
@@ -189,13 +223,7 @@ def _step_error(
         raw = max(raw, abs(d[i]) * wts[i])
     if raw == 0.0:
         return 0.0
-    jacobian(y, u, ct, pp, jac)
-    dtg = dt * _G
-    for i in range(N_STATES):
-        for j in range(N_STATES):
-            jac[i, j] = -dtg * jac[i, j]
-        jac[i, i] += 1.0
-    _solve4(jac, d)
+    _lu_solve4(jac, work[9], d)  # the step's own (I - gamma dt J), factorised
     out = 0.0
     for i in range(N_STATES):
         out = max(out, abs(d[i]) * wts[i])
@@ -238,7 +266,7 @@ def plant_step(
     ``ct`` [m^3/(s Pa)] and ``tau`` [N m] are the leakage and load in force during the period.
     ``substeps`` SDIRK3 steps cover the period; if the velocity comes near zero during it
     (|kc w| < ``STIFF_ZONE``, where the Coulomb term is stiff and SDIRK's stage order of 1
-    limits accuracy), the period is redone with ``REFINE`` times as many steps. Error control
+    limits accuracy), the period is redone with ``ZONE_SUBSTEPS`` steps. Error control
     (``err_tol`` [rad] > 0): while the period's summed local error estimate
     (:func:`_step_error`) exceeds ``err_tol``, the period is redone with as many substeps as the
     estimate asks for (the sum over a period falls as n^-2; x1.2 margin, at least doubled), up
@@ -254,7 +282,7 @@ def plant_step(
     if stiff < STIFF_ZONE:
         for i in range(N_STATES):
             x[i] = saved[i]
-        n = substeps * REFINE
+        n = max(substeps, ZONE_SUBSTEPS)
         ok, stiff, err = _sdirk_steps(x, u, ct, tau, pp, h / n, n, tol, work, jac)
     while err_tol > 0.0 and err > err_tol and n < max_substeps:
         grow = 1.2 * math.sqrt(err / err_tol)
