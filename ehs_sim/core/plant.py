@@ -6,10 +6,11 @@ I - gamma dt J factorised once and shared by the three stages, rebuilt if an ite
 stalls), ``substeps`` steps per control period and the input held (zero-order hold).
 L-stability is what makes it right at velocity reversals: the Coulomb term tanh(kc w) has a time
 constant of J/(b2 kc) = 2 us there, which an explicit 1e-4 s step cannot follow, while an
-implicit stage damps it exactly as the true dynamics do. Error control: an embedded second-order estimate of each step's local
-error, weighted into the angle error it becomes (:func:`_step_error`), decides whether a period
-needs more substeps (``integrator.error_tol``). ``test/sim/test_plant.py`` checks the angle
-against scipy's Radau at rtol = 1e-10 on held-out voltage profiles.
+implicit stage damps it exactly as the true dynamics do. Error control: an embedded
+second-order estimate of each step's local error, weighted into the angle error it becomes
+(:func:`_step_error`), decides whether a period needs more substeps (``integrator.error_tol``).
+``test/sim/test_plant.py`` checks the angle against scipy's Radau at rtol = 1e-10 on held-out
+voltage profiles.
 """
 
 from __future__ import annotations
