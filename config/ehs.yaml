@@ -39,6 +39,7 @@ plant:
       power: 1.0e-15                         # noise power (Simulink convention, variance = power/sample_time) [rad^2 s] [0, inf)
       sample_time: 0.0001                    # noise sample (hold) time [s] (0, inf)
       seed: 0                                # seed of the noise generator [0, 9.22337e+18]
+      quantisation_bits: 0                   # absolute encoder of this many bits over one turn: the measured angle (noise included) rounded to the nearest multiple of 2 pi / 2^bits rad (16 bits: 9.587e-5 rad); 0 = off [bits] [0, 52]
     ros:
       clock_mode: sim                        # plant node: sim = lockstep on simulated time, wall = real time one of 'sim', 'wall'
       record: ''                             # plant node: write the node's full-rate record here (.npz) any text

@@ -439,6 +439,15 @@ _PLANT: list[Param] = [
     ),
     Param("noise.sample_time", 1.0e-4, "noise sample (hold) time", "s", 0.0, None, True),
     Param("noise.seed", 0, "seed of the noise generator", "", 0, 2**63 - 1),
+    Param(
+        "noise.quantisation_bits",
+        0,
+        "absolute encoder of this many bits over one turn: the measured angle (noise included) "
+        "rounded to the nearest multiple of 2 pi / 2^bits rad (16 bits: 9.587e-5 rad); 0 = off",
+        "bits",
+        0,
+        52,
+    ),
     *_ros("plant node"),
     Param("ros.publish_truth", True, "plant node: publish the true state on /ehs/sim/truth"),
     Param(

@@ -1,6 +1,7 @@
 """The offline closed-loop engine: plant + controller at the control rate, compiled end to end.
 
-Per tick k (t_k = k h): the plant's angle plus noise is measured, the controller computes u_k
+Per tick k (t_k = k h): the plant's angle plus noise is measured (then quantised if
+``plant.noise.quantisation_bits``: ``ehs_sim.core.noise.quantise``), the controller computes u_k
 (``ehs_control.core.laws.controller_step``, the very function the ROS node calls), u_k is held
 over [t_k, t_k + h) while the plant advances (``ehs_sim.core.plant.plant_step``). Everything is
 recorded at full rate. The loop runs in chunks so a progress bar can follow long runs.
@@ -41,7 +42,7 @@ from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
 from ehs_control.core.trajectories import Trajectory, trajectory_from_config
 from ehs_sim.core.metrics import compute_metrics
-from ehs_sim.core.noise import NoiseSource
+from ehs_sim.core.noise import NoiseSource, quantise
 from ehs_sim.core.plant import N_STATES, WORK_ROWS, Plant, plant_step
 
 __all__ = ["RunResult", "simulate"]
@@ -71,6 +72,7 @@ def run_ticks(
     xs: np.ndarray,
     refs: np.ndarray,
     noise: np.ndarray,
+    quant_bits: int,
     u_open: np.ndarray,
     open_loop: bool,
     rec_x: np.ndarray,
@@ -93,7 +95,7 @@ def run_ticks(
     for k in range(k0, k1):
         ct = ct_on if k >= leak_tick else 0.0
         tau = tau_on if k >= load_tick else 0.0
-        y = x[0] + noise[k]
+        y = quantise(x[0] + noise[k], quant_bits)
         for i in range(4):
             truth[i] = x[i]
         truth[4] = ct
@@ -290,6 +292,7 @@ def simulate(
             controller.xs,
             refs,
             noise,
+            int(psec["noise.quantisation_bits"]),
             u_open,
             open_loop,
             rec_x,

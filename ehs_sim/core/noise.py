@@ -6,6 +6,11 @@ The paper gives no noise power (spec section 1). The default 1e-15 rad^2 s at 1e
 standard deviation of 3.2e-6 rad (0.00018 deg), about the quantisation noise of a 19-bit absolute
 encoder (2 pi / 2^19 / sqrt 12 = 3.5e-6 rad). At 1e-13 (a 16-bit encoder) the paper's C4 with
 the full analytic dx3d diverges: see the README's noise study.
+
+:func:`quantise` models an absolute encoder of B bits over one turn
+(``plant.noise.quantisation_bits``): the measured angle, noise included, rounded to the nearest
+multiple of 2 pi / 2^B. One compiled function, used by the offline engine's loop and by the
+``sim`` driver, so both paths agree.
 """
 
 from __future__ import annotations
@@ -14,7 +19,25 @@ import math
 
 import numpy as np
 
-__all__ = ["NoiseSource", "band_limited_white_noise"]
+from ehs_control.core.jit import njit
+
+__all__ = ["NoiseSource", "band_limited_white_noise", "quantisation_step", "quantise"]
+
+
+@njit(cache=True)
+def quantisation_step(bits: int) -> float:
+    """Resolution [rad] of an absolute encoder of ``bits`` bits over one turn: 2 pi / 2^bits."""
+    return 2.0 * math.pi / 2.0**bits
+
+
+@njit(cache=True)
+def quantise(y: float, bits: int) -> float:
+    """``y`` [rad] rounded to the nearest multiple of 2 pi / 2^bits (ties upwards); ``bits`` <= 0:
+    ``y`` unchanged. Applied to the angle after the noise is added."""
+    if bits <= 0:
+        return y
+    step = quantisation_step(bits)
+    return step * math.floor(y / step + 0.5)
 
 
 def band_limited_white_noise(

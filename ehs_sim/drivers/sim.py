@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ehs_control.driver.interface import ActuatorDriver
-from ehs_sim.core.noise import NoiseSource
+from ehs_sim.core.noise import NoiseSource, quantise
 from ehs_sim.core.plant import Plant
 
 __all__ = ["JUMP_RAD", "SimDriver"]
@@ -54,12 +54,13 @@ class SimDriver(ActuatorDriver):
             self.plant.period,
             self.n_ticks,
         )
+        self.quantisation_bits = int(c["noise.quantisation_bits"])
         at = float(c["inject.at"])  # [s]; inf = never
         first = at if math.isinf(at) else round(at / self.plant.period)
         self.inject = (c["inject.kind"], first, int(c["inject.ticks"]))
 
     def read(self, k: int, stamp_ns: int) -> float | None:
-        y = float(self.plant.x[0]) + self.noise.at_tick(k)
+        y = quantise(float(self.plant.x[0]) + self.noise.at_tick(k), self.quantisation_bits)
         kind, at, ticks = self.inject
         if kind != "none" and at <= k < at + ticks:
             if kind == "jump":

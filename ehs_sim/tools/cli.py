@@ -1008,7 +1008,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "study",
         help="every law over measurement noise or plant mismatch, both trajectories",
-        description="noise: noise power 1e-16 ... 1e-11 rad^2 s and noise off; mismatch: the "
+        description="noise: noise power 1e-16 ... 1e-11 rad^2 s, noise off, and an absolute "
+        "encoder's quantisation alone (12, 14, 16, 18, 20 bits, noise off); mismatch: the "
         "plant's beta -30 %%, J +50 %%, leakage x2, friction x2, each alone and all together "
         "(the controller keeps its nominal model). One 20 s run per cell, law and trajectory, "
         "in parallel; writes study.json, study.csv and study.png into --out.",

@@ -2,7 +2,8 @@
 mismatch, on both of the paper's trajectories, in parallel (issue 13).
 
 - ``noise``: the measured angle's noise power from 1e-16 to 1e-11 rad^2 s (Simulink's band-
-  limited white noise, ``plant.noise.power``; 1e-13 is a 16-bit-class encoder), and noise off.
+  limited white noise, ``plant.noise.power``; 1e-13 is a 16-bit-class encoder), noise off, and
+  an absolute encoder's quantisation alone (``plant.noise.quantisation_bits`` 12-20, noise off).
 - ``mismatch``: the plant's truth away from the controller's nominal model, each alone and all
   together: beta -30 %, J +50 %, leakage x2, viscous and Coulomb friction x2.
 
@@ -24,10 +25,12 @@ from ehs_control.core.params import LAW_NAMES, Config
 from ehs_sim.tools.batch import Task, run_batch
 from ehs_sim.tools.output import write_json
 
-__all__ = ["NOISE_POWERS", "STUDIES", "grid", "run_study"]
+__all__ = ["NOISE_POWERS", "QUANTISATION_BITS", "STUDIES", "grid", "run_study"]
 
 #: Noise powers of the noise study [rad^2 s]
 NOISE_POWERS = (1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11)
+#: Encoder resolutions of the noise study's quantisation cells [bits over one turn]
+QUANTISATION_BITS = (12, 14, 16, 18, 20)
 #: The mismatch study: name -> {plant key: factor on its default}
 MISMATCHES: dict[str, dict[str, float]] = {
     "nominal": {},
@@ -44,10 +47,15 @@ TRAJECTORIES = ("low", "high")
 def grid(study: str, base: Config) -> list[tuple[str, dict[str, Any]]]:
     """The cells' (label, overrides) of ``study`` (without law and trajectory)."""
     if study == "noise":
-        return [("noise off", {"plant.noise.enabled": False})] + [
+        powers = [
             (f"noise {p:.0e}", {"plant.noise.enabled": True, "plant.noise.power": p})
             for p in NOISE_POWERS
         ]
+        encoders = [
+            (f"{b}-bit encoder", {"plant.noise.enabled": False, "plant.noise.quantisation_bits": b})
+            for b in QUANTISATION_BITS
+        ]
+        return [("noise off", {"plant.noise.enabled": False}), *powers, *encoders]
     if study == "mismatch":
         plant = base["plant"]
         return [

@@ -36,6 +36,29 @@ def test_noise_study_grid() -> None:
     cells = dict(grid("noise", load_config([])))
     assert cells["noise off"] == {"plant.noise.enabled": False}
     assert cells["noise 1e-13"]["plant.noise.power"] == 1e-13
+    for bits in (12, 14, 16, 18, 20):  # the encoder cells: quantisation alone, noise off
+        assert cells[f"{bits}-bit encoder"] == {
+            "plant.noise.enabled": False,
+            "plant.noise.quantisation_bits": bits,
+        }
+    assert len(cells) == 1 + 6 + 5
+
+
+def test_noise_study_on_a_reduced_grid_runs_the_encoder_cells(tmp_path: Path) -> None:
+    """A short noise study of one law: the quantisation cells run with their settings, and a
+    cell's numbers are those of the same run made directly."""
+    base = load_config([], ["run.duration=0.2"])
+    rows = run_study("noise", base, tmp_path, laws=["pid"], jobs=1, plots=True)
+    assert len(rows) == 12 * 2 and (tmp_path / "study.png").stat().st_size > 0
+    cell = next(r for r in rows if r["cell"] == "12-bit encoder" and r["trajectory"] == "high")
+    assert cell["settings"]["plant.noise.quantisation_bits"] == 12
+    direct = simulate(base.replace({"controller.law": "pid", "trajectory.kind": "high",
+                                    "plant.noise.enabled": False,
+                                    "plant.noise.quantisation_bits": 12}))  # fmt: skip
+    assert cell["rmse_deg"] == pytest.approx(direct.metrics()["rmse_deg"], rel=1e-12)
+    assert cell["max_abs_u_v"] == pytest.approx(direct.metrics()["max_abs_u_v"], rel=1e-12)
+    off = next(r for r in rows if r["cell"] == "noise off" and r["trajectory"] == "high")
+    assert cell["rmse_deg"] != off["rmse_deg"]  # 12 bits (1.5e-3 rad) does change the run
 
 
 @pytest.mark.slow
