@@ -90,7 +90,7 @@ controller:
       zeta: 0.1                              # C4 RBF leakage (sigma-modification) zeta [1/s] [0, inf)
       sigma: 2.0                             # C4 RBF node width (0, inf)
       initial_weight: 0.1                    # C4 RBF initial weights (-inf, inf)
-      weight_bound: 0.0                      # C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded [rad/s^2] [0, inf)
+      weight_bound: 30.0                     # C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded (the paper's); 30 keeps C4 stable with a sane voltage at noise 1e-13-1e-12 over 120 s and moves C4's RMSE at 1e-15 by < 0.3 % (README, Noise) [rad/s^2] [0, inf)
       gamma_obs: 0.0                         # C4 RBF observer-residual adaptation: dxi += gamma_obs 6 alpha^2 (y - x1h) phi, the x2h row's innovation (needs f2h in ESO-1); 0 = the paper's eq. 32 only [1/s] [0, inf)
       normalised_input: false                # C4 RBF feature 0 = x2h / S against centres j/10 (S = rbf.speed_scale or the peak speed) instead of x2h against S j/10 (the paper's)
       tanh_gain_scale: 1.0                   # C4 RBF: multiplies the tanh gains 1, 10, 100, 1000 of features 1-4 (1 = the paper's) (0, inf)

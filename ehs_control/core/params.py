@@ -552,8 +552,10 @@ _CONTROLLER: list[Param] = [
     Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
     Param(
         "rbf.weight_bound",
-        0.0,
-        "C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded",
+        30.0,
+        "C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded "
+        "(the paper's); 30 keeps C4 stable with a sane voltage at noise 1e-13-1e-12 over 120 s "
+        "and moves C4's RMSE at 1e-15 by < 0.3 % (README, Noise)",
         "rad/s^2",
         0.0,
     ),

@@ -378,15 +378,19 @@ def _discussion(
     )
     slope = results[(noise, "low", "ofnbsmc")]
     out.append(
-        "- **Noise, and the slope term of dx3d.** The paper gives no noise power. At our default "
-        "(std 3.2e-6 rad, a 19-bit encoder class) every law is stable. The spec's full analytic "
-        "dx3d has a term (d f2h/d x2h) dx2; with it (`controller.rbf.slope_in_dx3d=true`), at "
-        "1e-13 rad^2 s (std 3.2e-5 rad, 16-bit class) C4 diverges at low frequency (`ehs study "
-        "noise`): ESO velocity noise excites the steep tanh features and the term turns it into "
-        "voltage spikes. Without it (the default since it was measured: C4 RMSE 0.0587 vs "
-        "0.0594 deg at low and 0.146 vs 0.155 deg at high frequency with noise off, stable at "
-        "1e-13 with 0.118 / 0.191 deg) C4 tracks as well and survives a 16-bit encoder; at "
-        "1e-12 it stays in range but its voltage peaks reach 1e5 V (unlimited, as in the "
-        f"paper's runs). This run: C4 low RMSE {_fmt(slope['rmse_deg'])} deg."
+        "- **Noise, the slope term of dx3d and the weight box.** The paper gives no noise "
+        "power. At our default (std 3.2e-6 rad, a 19-bit encoder class) every law is stable. "
+        "The spec's full analytic dx3d has a term (d f2h/d x2h) dx2; with it "
+        "(`controller.rbf.slope_in_dx3d=true`), at 1e-13 rad^2 s (std 3.2e-5 rad, 16-bit "
+        "class) C4 diverges at low frequency: ESO velocity noise excites the steep tanh "
+        "features and the term turns it into voltage spikes; without it (the default) C4 "
+        "tracks as well (0.0587 vs 0.0594 deg low, 0.146 vs 0.155 deg high, noise off). The "
+        "paper's unbounded RBF weights then still drift at higher noise (1e-12, 20 s: 3.6 deg "
+        "and 1.1e5 V at low; 1e-13 over 120 s: 4.5 deg, 1.3e5 V), so the weights are boxed at "
+        "|xi| <= 30 by default (`controller.rbf.weight_bound`): C4 stays stable with |u| <= 593 V "
+        "at 1e-13 and 1e-12 on both trajectories (1e-12, 20 s: 0.19 / 0.26 deg) and this "
+        "reproduction moves by < 0.3 % (0.1471 -> 0.1474 deg at high); "
+        "`--set controller.rbf.weight_bound=0` restores the paper's form. "
+        f"This run: C4 low RMSE {_fmt(slope['rmse_deg'])} deg."
     )
     return out

@@ -31,8 +31,13 @@ TRAJ = MultiSine([0.3, 0.05], [2.0, 0.7], [0.2, 1.0])
 @pytest.mark.parametrize("law", ["eso-bsmc", "dual-eso-bsmc", "ofnbsmc"])
 def test_analytic_dx3d_matches_a_finite_difference_along_the_observer_model(law: str) -> None:
     """Integrate the innovation-free observer model (spec section 4) and differentiate x3d."""
-    # the spec's full derivative, slope term included (off by default: README, "Noise")
-    section = defaults()["controller"] | {"law": law, "rbf.slope_in_dx3d": True}
+    # the spec's full derivative, slope term included (off by default: README, "Noise"), without
+    # the default weight box (its projection makes dxi, hence dx3d, switch where a weight hits it)
+    section = defaults()["controller"] | {
+        "law": law,
+        "rbf.slope_in_dx3d": True,
+        "rbf.weight_bound": 0.0,
+    }
     ctl = Controller(section, TRAJ.peak_speed())
     lam, om = ctl.cp[laws.CP_LAM], ctl.cp[laws.CP_OMEGA_DO]
     gamma, zeta = ctl.cp[laws.CP_GAMMA], ctl.cp[laws.CP_ZETA]

@@ -44,8 +44,13 @@ U_HELD = 37.0  # [V], the voltage the pump held (far from what the law computes 
 
 
 def _section(law: str, policy: str = "held") -> dict:
-    """The controller section; ``policy`` = ``catch_up.observer_input``."""
-    return defaults()["controller"] | {"law": law, "catch_up.observer_input": policy}
+    """The controller section; ``policy`` = ``catch_up.observer_input``; without the default
+    weight box (the hand computations below are eq. 32 unprojected; the box: test_estimators)."""
+    return defaults()["controller"] | {
+        "law": law,
+        "catch_up.observer_input": policy,
+        "rbf.weight_bound": 0.0,
+    }
 
 
 def _warm(law: str, ticks: int = 300, policy: str = "held") -> Controller:
