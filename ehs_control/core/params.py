@@ -439,6 +439,15 @@ _PLANT: list[Param] = [
     ),
     Param("noise.sample_time", 1.0e-4, "noise sample (hold) time", "s", 0.0, None, True),
     Param("noise.seed", 0, "seed of the noise generator", "", 0, 2**63 - 1),
+    Param(
+        "noise.quantisation_bits",
+        0,
+        "absolute encoder of this many bits over one turn: the measured angle (noise included) "
+        "rounded to the nearest multiple of 2 pi / 2^bits rad (16 bits: 9.587e-5 rad); 0 = off",
+        "bits",
+        0,
+        52,
+    ),
     *_ros("plant node"),
     Param("ros.publish_truth", True, "plant node: publish the true state on /ehs/sim/truth"),
     Param(
@@ -543,8 +552,10 @@ _CONTROLLER: list[Param] = [
     Param("rbf.initial_weight", 0.1, "C4 RBF initial weights", ""),
     Param(
         "rbf.weight_bound",
-        0.0,
-        "C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded",
+        30.0,
+        "C4 RBF weights projected onto the box |xi_j| <= this (xi in rad/s^2); 0 = unbounded "
+        "(the paper's); 30 keeps C4 stable with a sane voltage at noise 1e-13-1e-12 over 120 s "
+        "and moves C4's RMSE at 1e-15 by < 0.3 % (README, Noise)",
         "rad/s^2",
         0.0,
     ),
