@@ -12,14 +12,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["METRIC_WINDOWS", "compute_metrics"]
+__all__ = ["METRIC_WINDOWS", "MetricsAccumulator", "compute_metrics"]
 
 METRIC_WINDOWS = ("S1", "S2", "S3")
-
-
-def _max_abs(x: np.ndarray, mask: np.ndarray) -> float | None:
-    sel = x[mask]
-    return float(np.max(np.abs(sel))) if sel.size else None
 
 
 def compute_metrics(
@@ -59,48 +54,118 @@ def compute_metrics(
         ``max_abs_e1_deg_steady`` / ``max_abs_e2_deg_s_steady`` variants. Windows that hold no
         sample report ``None``.
     """
-    e1 = np.degrees(phi - ref[:, 0])
-    e2 = np.degrees(w - ref[:, 1])
-    finite = bool(np.all(np.isfinite(e1)) and np.all(np.isfinite(u)))
-    out: dict[str, Any] = dict(extra or {})
-    out.update(
-        {
-            "rmse_deg": float(np.sqrt(np.mean(e1**2))) if e1.size else None,
-            "l2_e1_deg": _l2(e1, t),
-            "l2_e2_deg_s": _l2(e2, t),
-            "max_abs_e1_deg": float(np.max(np.abs(e1))) if e1.size else None,
-            "max_abs_u_v": float(np.max(np.abs(u))) if u.size else None,
-            "samples": int(t.size),
-            "finite": finite,
-            "scenarios": {},
-        }
-    )
-    names = list(windows)
-    for i, name in enumerate(names):
-        t0, t1 = windows[name]
-        last = i == len(names) - 1
-        mask = (t >= t0 - 1e-12) & ((t <= t1 + 1e-12) if last else (t < t1 - 1e-12))
-        sel = e1[mask]
-        steady = mask & (t >= t0 + (settle if i > 0 else 0.0) - 1e-12)
-        out["scenarios"][name] = {
-            "window_s": [t0, t1],
-            "max_abs_e1_deg": _max_abs(e1, mask),
-            "max_abs_e2_deg_s": _max_abs(e2, mask),
-            "rmse_deg": float(np.sqrt(np.mean(sel**2))) if sel.size else None,
-            "max_abs_u_v": _max_abs(u, mask),
-            "max_abs_e1_deg_steady": _max_abs(e1, steady),
-            "max_abs_e2_deg_s_steady": _max_abs(e2, steady),
-        }
-    return _clean(out)
+    acc = MetricsAccumulator(windows, settle)
+    acc.add(t, phi, w, ref, u)
+    return acc.result(extra)
 
 
-def _l2(e: np.ndarray, t: np.ndarray) -> float | None:
-    """sqrt(integral of e^2 dt), each sample held for one sample interval (rectangle rule;
-    the interval is the median spacing of ``t``, the control period on a run's grid)."""
-    if e.size < 2:
-        return None
-    h = float(np.median(np.diff(t)))
-    return float(np.sqrt(np.sum(e**2) * h))
+#: samples per reduction block: sums are taken per block of this many samples (by position in
+#: the run) and the block sums added in order, so the metrics do not depend on how a run was
+#: handed over in pieces (:class:`MetricsAccumulator`)
+BLOCK = 1 << 16
+
+
+class MetricsAccumulator:
+    """The metrics of :func:`compute_metrics`, over a run handed over in pieces of any size.
+
+    ``add`` takes consecutive samples (t [s], true phi [rad] and w [rad/s], reference rows
+    [yd, yd', ...], applied u [V]); :meth:`result` gives the dict :func:`compute_metrics`
+    documents. The integral norms take the sample interval h as the median spacing of the first
+    block's t (the control period on a run's grid). Memory: one block, whatever the run's length.
+    """
+
+    def __init__(self, windows: Mapping[str, tuple[float, float]], settle: float = 0.0) -> None:
+        self.windows = dict(windows)
+        self.settle = float(settle)
+        self._carry: list[np.ndarray] | None = None  # t, e1, e2, u not yet reduced
+        self._n = 0
+        self._finite = True
+        self._h: float | None = None
+        self._sum_e1 = self._sum_e2 = 0.0
+        self._max_e1 = self._max_u = -math.inf
+        self._win = {
+            name: {"n": 0, "sum_e1": 0.0, "e1": -math.inf, "e2": -math.inf, "u": -math.inf,
+                   "e1_steady": -math.inf, "e2_steady": -math.inf}
+            for name in self.windows
+        }  # fmt: skip
+
+    def add(
+        self, t: np.ndarray, phi: np.ndarray, w: np.ndarray, ref: np.ndarray, u: np.ndarray
+    ) -> None:
+        """Consecutive samples of the run."""
+        ref = np.asarray(ref)
+        e1 = np.degrees(np.asarray(phi) - ref[:, 0])
+        e2 = np.degrees(np.asarray(w) - ref[:, 1])
+        parts = [np.asarray(t, float), e1, e2, np.asarray(u, float)]
+        if self._carry is not None:
+            parts = [np.concatenate((c, p)) for c, p in zip(self._carry, parts, strict=True)]
+        full = (parts[0].size // BLOCK) * BLOCK
+        for lo in range(0, full, BLOCK):
+            self._reduce(*(p[lo : lo + BLOCK] for p in parts))
+        self._carry = [p[full:] for p in parts]
+
+    def _reduce(self, t: np.ndarray, e1: np.ndarray, e2: np.ndarray, u: np.ndarray) -> None:
+        if t.size == 0:
+            return
+        if self._h is None and t.size >= 2:
+            self._h = float(np.median(np.diff(t)))
+        self._n += t.size
+        self._finite &= bool(np.all(np.isfinite(e1)) and np.all(np.isfinite(u)))
+        self._sum_e1 += float(np.sum(e1**2))
+        self._sum_e2 += float(np.sum(e2**2))
+        self._max_e1 = max(self._max_e1, float(np.max(np.abs(e1))))
+        self._max_u = max(self._max_u, float(np.max(np.abs(u))))
+        names = list(self.windows)
+        for i, name in enumerate(names):
+            t0, t1 = self.windows[name]
+            last = i == len(names) - 1
+            mask = (t >= t0 - 1e-12) & ((t <= t1 + 1e-12) if last else (t < t1 - 1e-12))
+            if not mask.any():
+                continue
+            steady = mask & (t >= t0 + (self.settle if i > 0 else 0.0) - 1e-12)
+            acc = self._win[name]
+            acc["n"] += int(np.count_nonzero(mask))
+            acc["sum_e1"] += float(np.sum(e1[mask] ** 2))
+            for key, x, m in (("e1", e1, mask), ("e2", e2, mask), ("u", u, mask),
+                              ("e1_steady", e1, steady), ("e2_steady", e2, steady)):  # fmt: skip
+                if m.any():
+                    acc[key] = max(acc[key], float(np.max(np.abs(x[m]))))
+
+    def result(self, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The metrics of everything added (what is not reduced yet is reduced first)."""
+        if self._carry is not None:
+            self._reduce(*self._carry)
+            self._carry = None
+        n, h = self._n, self._h
+
+        def peak(v: float) -> float | None:
+            return None if v == -math.inf else v
+
+        out: dict[str, Any] = dict(extra or {})
+        out.update(
+            {
+                "rmse_deg": math.sqrt(self._sum_e1 / n) if n else None,
+                "l2_e1_deg": math.sqrt(self._sum_e1 * h) if n >= 2 and h else None,
+                "l2_e2_deg_s": math.sqrt(self._sum_e2 * h) if n >= 2 and h else None,
+                "max_abs_e1_deg": peak(self._max_e1),
+                "max_abs_u_v": peak(self._max_u),
+                "samples": n,
+                "finite": self._finite,
+                "scenarios": {},
+            }
+        )
+        for name, (t0, t1) in self.windows.items():
+            acc = self._win[name]
+            out["scenarios"][name] = {
+                "window_s": [t0, t1],
+                "max_abs_e1_deg": peak(acc["e1"]),
+                "max_abs_e2_deg_s": peak(acc["e2"]),
+                "rmse_deg": math.sqrt(acc["sum_e1"] / acc["n"]) if acc["n"] else None,
+                "max_abs_u_v": peak(acc["u"]),
+                "max_abs_e1_deg_steady": peak(acc["e1_steady"]),
+                "max_abs_e2_deg_s_steady": peak(acc["e2_steady"]),
+            }
+        return _clean(out)
 
 
 def _clean(obj: Any) -> Any:

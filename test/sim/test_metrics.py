@@ -52,3 +52,31 @@ def test_integral_norm_by_hand() -> None:
     assert m["l2_e1_deg"] == pytest.approx(math.sqrt(1.0 * 2.0 + 9.0 * 3.0))
     assert m["l2_e2_deg_s"] == pytest.approx(math.sqrt(4.0 * 5.0))
     assert m["l2_e1_deg"] == pytest.approx(math.sqrt(5.0) * m["rmse_deg"])
+
+
+def test_metrics_do_not_depend_on_how_the_run_is_handed_over() -> None:
+    """MetricsAccumulator over pieces of any size gives exactly compute_metrics' dict (sums per
+    fixed block of samples), and that dict matches plain numpy to rounding."""
+    import numpy as np
+
+    from ehs_sim.core.metrics import BLOCK, MetricsAccumulator, compute_metrics
+
+    rng = np.random.default_rng(3)
+    n = 3 * BLOCK + 1234
+    t = np.arange(n) * 1e-4
+    phi, w = rng.normal(size=n) * 1e-3, rng.normal(size=n)
+    ref = np.column_stack((rng.normal(size=n) * 1e-3, rng.normal(size=n)))
+    u = rng.normal(size=n) * 50
+    win = {"S1": (0.5, 6.0), "S2": (6.0, 12.0), "S3": (12.0, t[-1])}
+    whole = compute_metrics(t, phi, w, ref, u, win, settle=0.2)
+    for piece in (997, 5000, BLOCK, BLOCK + 1, n):
+        acc = MetricsAccumulator(win, 0.2)
+        for lo in range(0, n, piece):
+            sl = slice(lo, lo + piece)
+            acc.add(t[sl], phi[sl], w[sl], ref[sl], u[sl])
+        assert acc.result() == whole, piece
+    e1 = np.degrees(phi - ref[:, 0])
+    assert abs(whole["rmse_deg"] - np.sqrt(np.mean(e1**2))) < 1e-12 * whole["rmse_deg"]
+    assert abs(whole["l2_e1_deg"] - np.sqrt(np.sum(e1**2) * 1e-4)) < 1e-9 * whole["l2_e1_deg"]
+    s2 = (t >= 6.0 - 1e-12) & (t < 12.0 - 1e-12)
+    assert whole["scenarios"]["S2"]["max_abs_u_v"] == np.max(np.abs(u[s2]))
