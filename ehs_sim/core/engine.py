@@ -41,8 +41,8 @@ from ehs_control.core.misses import miss_schedule
 from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
 from ehs_control.core.trajectories import Trajectory, trajectory_from_config
-from ehs_sim.core.metrics import compute_metrics
-from ehs_sim.core.noise import NoiseSource, quantise
+from ehs_sim.core.metrics import MetricsAccumulator, compute_metrics
+from ehs_sim.core.noise import NoiseStream, quantise
 from ehs_sim.core.plant import N_STATES, WORK_ROWS, Plant, plant_step
 
 __all__ = ["RunResult", "simulate"]
@@ -85,8 +85,13 @@ def run_ticks(
     est: np.ndarray,
     rbf_work: np.ndarray,
     missed: np.ndarray,
+    base: int,
 ) -> int:
     """Run ticks [k0, k1); returns the first tick not run (< k1 if the plant left its range).
+
+    The per-tick arrays (``refs``, ``noise``, ``u_open`` and the ``rec_*`` records) hold ticks
+    from ``base`` on (row ``k - base`` is tick k): the whole run (``base`` = 0), or a window that
+    the caller slides along the run. ``missed`` covers the whole run.
 
     ``missed`` (bool per tick, or empty for none): ticks at which the controller does not run
     (never tick 0); see the module docstring.
@@ -95,15 +100,15 @@ def run_ticks(
     for k in range(k0, k1):
         ct = ct_on if k >= leak_tick else 0.0
         tau = tau_on if k >= load_tick else 0.0
-        y = quantise(x[0] + noise[k], quant_bits)
+        y = quantise(x[0] + noise[k - base], quant_bits)
         for i in range(4):
             truth[i] = x[i]
         truth[4] = ct
         truth[5] = tau
         if open_loop:
-            u = u_open[k]
+            u = u_open[k - base]
         elif any_missed and missed[k]:
-            u = rec_u[k - 1]  # the pump holds the last voltage
+            u = rec_u[k - 1 - base]  # the pump holds the last voltage
         else:
             if any_missed and k > 0:
                 m = 0  # the missed periods just before this tick
@@ -115,22 +120,23 @@ def run_ticks(
                         pp_nom,
                         centres,
                         xs,
-                        rec_y[k - m - 1],
+                        rec_y[k - m - 1 - base],
                         y,
-                        refs[k - m : k],
-                        rec_u[k - 1],
+                        refs[k - m - base : k - base],
+                        rec_u[k - 1 - base],
                         truth,
                         est,
                         rbf_work,
-                        rec_est[k - m : k],
+                        rec_est[k - m - base : k - base],
                     )
-            u = controller_step(cp, pp_nom, centres, xs, y, refs[k], truth, est, rbf_work, math.nan)
+            r = refs[k - base]
+            u = controller_step(cp, pp_nom, centres, xs, y, r, truth, est, rbf_work, math.nan)
             for i in range(est.size):
-                rec_est[k, i] = est[i]
+                rec_est[k - base, i] = est[i]
         for i in range(4):
-            rec_x[k, i] = x[i]
-        rec_y[k] = y
-        rec_u[k] = u
+            rec_x[k - base, i] = x[i]
+        rec_y[k - base] = y
+        rec_u[k - base] = u
         plant_step(x, u, ct, tau, pp, h, substeps, tol, err_tol, max_substeps, work, jac)
         if not (math.isfinite(x[0]) and math.isfinite(x[1]) and abs(x[0]) < angle_limit):
             return k + 1
@@ -157,14 +163,27 @@ class RunResult:
     stopped_early: str | None = None
     wall_time_s: float = 0.0
     missed: np.ndarray | None = None  # True where the controller missed the period (engine)
+    k0: int = 0  # the tick of row 0 (a chunk handed to a sink)
+    #: the engine's metrics of the whole run, accumulated chunk by chunk (None: from the arrays)
+    accumulated: MetricsAccumulator | None = None
+    ticks: int | None = None  # ticks the run took (None: the arrays' length)
+    missed_total: int | None = None  # missed periods of the whole run (None: from ``missed``)
 
     def metrics(self) -> dict[str, Any]:
-        """``metrics.json`` content (see :func:`ehs_sim.core.metrics.compute_metrics`)."""
+        """``metrics.json`` content (see :func:`ehs_sim.core.metrics.compute_metrics`): of the
+        whole run, also when the result keeps no record (``simulate(keep=False)``)."""
+        ticks = self.t.size if self.ticks is None else self.ticks
+        h = float(self.config["plant"]["period"])
+        missed = (
+            self.missed_total
+            if self.missed_total is not None
+            else (0 if self.missed is None else int(np.count_nonzero(self.missed)))
+        )
         extra = {
             "law": self.law,
             "trajectory": self.trajectory["kind"],
             "trajectory_params": self.trajectory,
-            "duration_s": float(self.t[-1]) if self.t.size else 0.0,
+            "duration_s": float(self.t[-1]) if self.t.size else max(ticks - 1, 0) * h,
             "noise": bool(self.config["plant"]["noise.enabled"]),
             "seed": int(self.config["plant"]["noise.seed"]),
             "stable": self.stopped_early is None,
@@ -174,8 +193,10 @@ class RunResult:
             "requested_duration_s": float(self.config["run"]["duration"]),
             "wall_time_s": self.wall_time_s,
             # periods the offline engine's run.miss_* injection made the controller miss
-            "missed_periods": 0 if self.missed is None else int(np.count_nonzero(self.missed)),
+            "missed_periods": missed,
         }
+        if self.accumulated is not None:
+            return self.accumulated.result(extra)
         return compute_metrics(
             self.t,
             self.x[:, 0],
@@ -212,6 +233,8 @@ def simulate(
     voltage_profile: tuple[np.ndarray, np.ndarray] | None = None,
     trajectory: Trajectory | None = None,
     progress: Callable[[int, int], None] | None = None,
+    sink: Callable[[RunResult], None] | None = None,
+    keep: bool = True,
 ) -> RunResult:
     """Run one closed-loop (or open-loop) simulation described by ``config``.
 
@@ -226,23 +249,24 @@ def simulate(
         Overrides the one the ``trajectory`` section describes.
     progress : callable(done_ticks, total_ticks), optional
         Called after every chunk.
+    sink : callable(RunResult), optional
+        Called after every chunk with a :class:`RunResult` of that chunk's ticks (views, valid
+        during the call; ``k0`` = the chunk's first tick): stream writers follow the run.
+    keep : bool
+        Keep the full-rate record in the result (default). False: the engine holds one chunk
+        (and the few ticks before it that a catch-up reads), the result's arrays are empty and
+        its metrics are the ones accumulated along the run: memory no longer grows with the run.
     """
     plant = Plant(config["plant"])
     h = plant.period
     duration = float(config["run"]["duration"])
     n = int(round(duration / h)) + 1
-    t = np.arange(n) * h
     traj = trajectory or trajectory_from_config(config["trajectory"])
-    refs = np.ascontiguousarray(traj.sample(t))
     psec = config["plant"]
-    noise = NoiseSource(
-        psec["noise.enabled"],
-        psec["noise.power"],
-        psec["noise.sample_time"],
-        psec["noise.seed"],
-        h,
-        n,
-    ).values
+    noisy = psec["noise.enabled"] and psec["noise.power"] > 0
+    noise_stream = NoiseStream(
+        h, psec["noise.power"], psec["noise.sample_time"], psec["noise.seed"]
+    )
     csec = config["controller"]
     open_loop = voltage_profile is not None
     if not open_loop and abs(float(csec["period"]) - h) > 1e-15:
@@ -250,27 +274,77 @@ def simulate(
             f"controller.period ({csec['period']:g} s) must equal plant.period "
             f"({h:g} s) in the offline engine"
         )
+    if open_loop:
+        _sample_profile(voltage_profile, np.zeros(1))  # reject a bad table before running
     controller = Controller(csec, traj.peak_speed())
-    u_open = _sample_profile(voltage_profile, t) if open_loop else np.zeros(1)
     rsec = config["run"]
     missed = np.zeros(0, dtype=np.bool_)
     if not open_loop and rsec["miss_rate"] > 0.0:
         missed = miss_schedule(n, rsec["miss_rate"], rsec["miss_burst"], rsec["miss_seed"])
+    # ticks before a chunk that the first tick after a missed burst reads (catch-up)
+    margin = 1 + (_longest_run(missed) if missed.size else 0)
+    size = n if keep else min(n, CHUNK_TICKS + margin)
 
     x = plant.x
-    rec_x = np.zeros((n, N_STATES))
-    rec_y = np.zeros(n)
-    rec_u = np.zeros(n)
-    rec_est = np.full((n, N_ESTIMATES), np.nan)
+    rec_x = np.zeros((size, N_STATES))
+    rec_y = np.zeros(size)
+    rec_u = np.zeros(size)
+    rec_est = np.full((size, N_ESTIMATES), np.nan)
+    refs = np.zeros((size, 4))
+    noise = np.zeros(size)
+    u_open = np.zeros(size)
     work = np.zeros((WORK_ROWS, N_STATES))
     jac = np.zeros((N_STATES, N_STATES))
     truth = np.zeros(N_TRUTH)
     rbf_work = np.zeros(RBF_WORK_SHAPE)
     sc = plant.scenario
+    windows = sc.windows(duration, float(rsec["metrics.transient"]))
+    acc = MetricsAccumulator(windows, float(rsec["metrics.switch_settle"]))
+    law = "open-loop" if open_loop else controller.law
+    described = traj.describe() | {"kind": config["trajectory"]["kind"]}
+
+    def chunk_result(lo: int, hi: int, base: int) -> RunResult:
+        """The record of ticks [lo, hi), from arrays whose row 0 is tick ``base``."""
+        sl = slice(lo - base, hi - base)
+        ticks = np.arange(lo, hi)
+        ct, tau = sc.at_ticks(ticks)
+        return RunResult(
+            law=law,
+            trajectory=described,
+            t=ticks * h,
+            x=rec_x[sl],
+            y_meas=rec_y[sl],
+            ref=refs[sl],
+            u=rec_u[sl],
+            est=rec_est[sl],
+            ct=ct,
+            tau_load=tau,
+            x3=active_torque(rec_x[sl, 2], rec_x[sl, 3], plant.pp),
+            windows=windows,
+            config=config,
+            missed=missed[lo:hi] if missed.size else np.zeros(hi - lo, dtype=np.bool_),
+            k0=lo,
+        )
+
     start = time.perf_counter()
+    base = 0
     k = 0
+    emitted = 0  # ticks handed to the sink
+    n_done = n
     while k < n:
         k_end = min(k + CHUNK_TICKS, n)
+        if not keep and k_end - base > size:  # slide the window: keep `margin` ticks before k
+            keep_from = k - margin  # (the catch-up's and the sink's lag both fit in it)
+            for arr in (rec_x, rec_y, rec_u, rec_est, refs, noise, u_open):
+                arr[: k - keep_from] = arr[keep_from - base : k - base]
+            rec_est[k - keep_from :] = np.nan
+            base = keep_from
+        sl = slice(k - base, k_end - base)
+        t_chunk = np.arange(k, k_end) * h
+        refs[sl] = traj.sample(t_chunk)
+        noise[sl] = noise_stream.take(k, k_end) if noisy else 0.0
+        if open_loop:
+            u_open[sl] = _sample_profile(voltage_profile, t_chunk)
         reached = run_ticks(
             k,
             k_end,
@@ -305,43 +379,45 @@ def simulate(
             controller.estimates,
             rbf_work,
             missed,
+            base,
         )
+        part = chunk_result(k, reached, base)
+        acc.add(part.t, part.x[:, 0], part.x[:, 1], part.ref, part.u)
+        if sink is not None:
+            # a missed tick's read-out is filled in at its burst's catch-up tick, up to
+            # `margin - 1` ticks later: hand over only the ticks whose read-out is final
+            last = reached < k_end or reached == n
+            upto = reached if last else max(emitted, reached - (margin - 1))
+            if upto > emitted:
+                sink(chunk_result(emitted, upto, base))
+                emitted = upto
         if progress is not None:
             progress(reached, n)
         if reached < k_end:
             n_done = reached
             break
         k = k_end
-    else:
-        n_done = n
     stopped = None
     if n_done < n:
         stopped = (
-            f"plant left its range at t = {t[n_done - 1]:.4f} s "
+            f"plant left its range at t = {(n_done - 1) * h:.4f} s "
             f"(|phi| >= {plant.angle_limit:g} rad or non-finite): the loop is unstable"
         )
-    sl = slice(0, n_done)
-    ct, tau = sc.at_ticks(np.arange(n_done))
-    x3 = active_torque(rec_x[sl, 2], rec_x[sl, 3], plant.pp)
-    law = "open-loop" if open_loop else controller.law
-    return RunResult(
-        law=law,
-        trajectory=traj.describe() | {"kind": config["trajectory"]["kind"]},
-        t=t[sl],
-        x=rec_x[sl],
-        y_meas=rec_y[sl],
-        ref=refs[sl],
-        u=rec_u[sl],
-        est=rec_est[sl],
-        ct=ct,
-        tau_load=tau,
-        x3=x3,
-        windows=sc.windows(duration, float(config["run"]["metrics.transient"])),
-        config=config,
-        stopped_early=stopped,
-        wall_time_s=time.perf_counter() - start,
-        missed=missed[sl] if missed.size else np.zeros(n_done, dtype=np.bool_),
-    )
+    result = chunk_result(0, n_done, 0) if keep else chunk_result(n_done, n_done, n_done)
+    result.stopped_early = stopped
+    result.wall_time_s = time.perf_counter() - start
+    result.accumulated = acc
+    result.ticks = n_done
+    result.missed_total = int(np.count_nonzero(missed[:n_done])) if missed.size else 0
+    return result
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    """The longest stretch of consecutive True in ``mask``."""
+    if not mask.any():
+        return 0
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return int(np.max(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)))
 
 
 def _sample_profile(profile: tuple[np.ndarray, np.ndarray], t: np.ndarray) -> np.ndarray:

@@ -102,7 +102,7 @@ class MetricsAccumulator:
         full = (parts[0].size // BLOCK) * BLOCK
         for lo in range(0, full, BLOCK):
             self._reduce(*(p[lo : lo + BLOCK] for p in parts))
-        self._carry = [p[full:] for p in parts]
+        self._carry = [p[full:].copy() for p in parts]  # the caller may reuse its arrays
 
     def _reduce(self, t: np.ndarray, e1: np.ndarray, e2: np.ndarray, u: np.ndarray) -> None:
         if t.size == 0:

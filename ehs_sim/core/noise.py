@@ -21,7 +21,13 @@ import numpy as np
 
 from ehs_control.core.jit import njit
 
-__all__ = ["NoiseSource", "band_limited_white_noise", "quantisation_step", "quantise"]
+__all__ = [
+    "NoiseSource",
+    "NoiseStream",
+    "band_limited_white_noise",
+    "quantisation_step",
+    "quantise",
+]
 
 
 @njit(cache=True)
@@ -44,14 +50,34 @@ def band_limited_white_noise(
     n_ticks: int, period: float, power: float, sample_time: float, seed: int
 ) -> np.ndarray:
     """Noise value [rad] for each of ``n_ticks`` control ticks of length ``period`` [s]."""
-    if n_ticks <= 0:
-        return np.zeros(0)
-    t_last = (n_ticks - 1) * period
-    n_samples = int(math.floor(t_last / sample_time + 1e-9)) + 1
-    rng = np.random.Generator(np.random.PCG64(seed))
-    samples = rng.normal(0.0, math.sqrt(power / sample_time), n_samples)
-    idx = np.floor(np.arange(n_ticks) * period / sample_time + 1e-9).astype(np.int64)
-    return samples[idx]
+    return NoiseStream(period, power, sample_time, seed).take(0, n_ticks)
+
+
+class NoiseStream:
+    """The same noise as :func:`band_limited_white_noise`, tick range by tick range in order
+    (a long run need not hold all of it): the Gaussian samples are drawn as far as needed."""
+
+    def __init__(self, period: float, power: float, sample_time: float, seed: int) -> None:
+        self.period, self.sample_time = float(period), float(sample_time)
+        self.std = math.sqrt(power / sample_time)
+        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self._first = 0  # sample index of _samples[0]
+        self._samples = np.zeros(0)
+
+    def take(self, k0: int, k1: int) -> np.ndarray:
+        """Noise [rad] of ticks k0 <= k < k1 (k0 no earlier than the previous call's k0)."""
+        if k1 <= k0:
+            return np.zeros(0)
+        idx = np.floor(np.arange(k0, k1) * self.period / self.sample_time + 1e-9).astype(np.int64)
+        have = self._first + self._samples.size
+        if idx[-1] >= have:
+            more = self.rng.normal(0.0, self.std, int(idx[-1]) + 1 - have)
+            self._samples = np.concatenate((self._samples, more))
+        keep = int(idx[0]) - self._first  # drop what no later call can ask for
+        if keep > 0:
+            self._samples = self._samples[keep:]
+            self._first += keep
+        return self._samples[idx - self._first]
 
 
 class NoiseSource:

@@ -66,7 +66,7 @@ from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
 from ehs_sim.log.reader import LogData
 
-__all__ = ["config_from_log", "result_from_log", "write_run_log"]
+__all__ = ["RunLogWriter", "config_from_log", "result_from_log", "write_run_log"]
 
 #: Ticks encoded per batch by :func:`write_run_log` (progress granularity).
 _BATCH = 20000
@@ -85,56 +85,103 @@ def write_run_log(
     Times are simulated time [ns], t = 0 at tick 0 (log time = publish time = the stamp of
     the tick). ``/diagnostics`` is left out: no node ran. ``atomic``: written under a temporary
     name and renamed into place when complete; removed if writing fails or is interrupted
-    (:class:`ehs_control.ros.bag.BagWriter`).
+    (:class:`ehs_control.ros.bag.BagWriter`). One :class:`RunLogWriter` fed ``result`` in
+    batches.
     """
-    from ehs_control.ros.messages import reference_preview
-
-    cfg = result.config
-    h_ns = period_ns(float(cfg["plant"]["period"]))
-    clock_every = int(cfg["plant"]["ros.clock_every"])
-    closed_loop = result.law != "open-loop"
-    traj = trajectory_from_config(cfg["trajectory"])
-    with BagWriter(path, chunk_size=chunk_size, atomic=atomic) as w:
-        for topic, (type_name, kind) in TOPICS.items():
-            if topic != TOPIC_DIAGNOSTICS:
-                w.add_topic(topic, type_name, QosYaml.for_kind(kind))
-        w.add_metadata(
-            "ehs_run",
-            {"source": "ehs simulate", "law": result.law, "clock": "sim"},
-        )
-        w.write(TOPIC_REFERENCE_SPEC, 0, wire.encode_string(spec_to_text(cfg["trajectory"], 0)))
-        rate = float(cfg["trajectory"]["ros.preview_rate"])
-        w.write(TOPIC_REFERENCE_PREVIEW, 0, reference_preview(traj, 0, rate))
-        sim = {"plant": cfg["plant"], "run": cfg["run"]}
-        w.write(TOPIC_SIM_CONFIG, 0, wire.encode_string(sections_to_text(sim)))
-        if closed_loop:
-            text = sections_to_text({"controller": cfg["controller"]})
-            w.write(TOPIC_CONTROLLER_CONFIG, 0, wire.encode_string(text))
-
+    with RunLogWriter(path, result.config, result.law, chunk_size=chunk_size, atomic=atomic) as w:
         n = result.t.size
-        stamps = (np.arange(n, dtype=np.int64) * h_ns).tolist()
-        truth = np.column_stack([result.x, result.ct, result.tau_load])
-        state = np.column_stack([result.ref, result.y_meas, result.u, result.est])
-        armed = float(DRIVER_STATES.index("armed"))
-        driver = np.column_stack([result.u, result.u, np.full(n, armed)])
-        ticks = TickMessages(w, clock_every)
         for k0 in range(0, n, _BATCH):
-            k1 = min(k0 + _BATCH, n)
-            ticks.write(
-                stamps[k0:k1],
-                result.y_meas[k0:k1],
-                result.u[k0:k1],
-                driver[k0:k1],
-                state[k0:k1] if closed_loop else None,
-                truth[k0:k1],
-                k0=k0,
-                ran=None
-                if result.missed is None or not result.missed.any()
-                else ~result.missed[k0:k1],
-            )
+            w.add(_rows(result, k0, min(k0 + _BATCH, n)))
             if progress is not None:
-                progress(k1, n)
-        return w.counts()
+                progress(min(k0 + _BATCH, n), n)
+    return w.counts
+
+
+def _rows(result: RunResult, lo: int, hi: int) -> RunResult:
+    """Rows [lo, hi) of ``result`` as a result of their own (``k0`` = its tick)."""
+    from dataclasses import replace
+
+    sl = slice(lo, hi)
+    return replace(
+        result,
+        t=result.t[sl], x=result.x[sl], y_meas=result.y_meas[sl], ref=result.ref[sl],
+        u=result.u[sl], est=result.est[sl], ct=result.ct[sl], tau_load=result.tau_load[sl],
+        x3=result.x3[sl], missed=None if result.missed is None else result.missed[sl],
+        k0=result.k0 + lo, accumulated=None,
+    )  # fmt: skip
+
+
+class RunLogWriter:
+    """``run.mcap`` of a run, written as the run goes: the latched settings first, then the
+    per-tick messages of each piece of the run handed to :meth:`add` (the engine's ``sink``)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        cfg: Config,
+        law: str,
+        *,
+        chunk_size: int = 1 << 20,
+        atomic: bool = False,
+    ) -> None:
+        from ehs_control.ros.messages import reference_preview
+
+        self.h_ns = period_ns(float(cfg["plant"]["period"]))
+        self.closed_loop = law != "open-loop"
+        self.counts: dict[str, int] = {}
+        traj = trajectory_from_config(cfg["trajectory"])
+        self.w = w = BagWriter(path, chunk_size=chunk_size, atomic=atomic)
+        try:
+            for topic, (type_name, kind) in TOPICS.items():
+                if topic != TOPIC_DIAGNOSTICS:
+                    w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+            w.add_metadata("ehs_run", {"source": "ehs simulate", "law": law, "clock": "sim"})
+            spec = wire.encode_string(spec_to_text(cfg["trajectory"], 0))
+            w.write(TOPIC_REFERENCE_SPEC, 0, spec)
+            rate = float(cfg["trajectory"]["ros.preview_rate"])
+            w.write(TOPIC_REFERENCE_PREVIEW, 0, reference_preview(traj, 0, rate))
+            sim = {"plant": cfg["plant"], "run": cfg["run"]}
+            w.write(TOPIC_SIM_CONFIG, 0, wire.encode_string(sections_to_text(sim)))
+            if self.closed_loop:
+                text = sections_to_text({"controller": cfg["controller"]})
+                w.write(TOPIC_CONTROLLER_CONFIG, 0, wire.encode_string(text))
+        except BaseException:
+            w.abort()
+            raise
+        self.ticks = TickMessages(w, int(cfg["plant"]["ros.clock_every"]))
+        self._armed = float(DRIVER_STATES.index("armed"))
+
+    def add(self, part: RunResult) -> None:
+        """The per-tick messages of ``part`` (its first row is tick ``part.k0``)."""
+        n = part.t.size
+        if n == 0:
+            return
+        stamps = (np.arange(part.k0, part.k0 + n, dtype=np.int64) * self.h_ns).tolist()
+        truth = np.column_stack([part.x, part.ct, part.tau_load])
+        state = np.column_stack([part.ref, part.y_meas, part.u, part.est])
+        driver = np.column_stack([part.u, part.u, np.full(n, self._armed)])
+        ran = None if part.missed is None or not part.missed.any() else ~part.missed
+        self.ticks.write(stamps, part.y_meas, part.u, driver,
+                         state if self.closed_loop else None, truth, k0=part.k0,
+                         ran=ran)  # fmt: skip
+
+    def close(self) -> None:
+        """Finish the file (the summary; ``atomic``: rename it into place)."""
+        self.counts = self.w.counts()
+        self.w.close()
+
+    def abort(self) -> None:
+        """Stop without finishing (``atomic``: the partial file is removed)."""
+        self.w.abort()
+
+    def __enter__(self) -> RunLogWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: Any) -> None:
+        if exc_type is not None:
+            self.abort()
+        else:
+            self.close()
 
 
 def _latest_text(data: LogData, topic: str) -> str | None:

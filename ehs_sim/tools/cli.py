@@ -55,8 +55,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--duration",
         type=float,
-        help="run length [s] (default: run.duration; at most what fits in memory, about "
-        "1.2 kB per tick)",
+        help="run length [s] (default: run.duration; written as it runs: memory does not grow "
+        "with it)",
     )
     p.add_argument("--seed", type=int, help="noise seed (default: plant.noise.seed)")
     p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
@@ -109,21 +109,6 @@ class _Progress:
             self.bar.close()
 
 
-#: Share of a run's memory that is not the engine's full-rate record: the CSV table and the
-#: run.mcap message tables are copies of it. Measured: ``ehs simulate --every 1`` with run.mcap
-#: peaks at 1.16 kB per tick over the 408 B the engine records; 3x bounds that.
-_WRITER_COPIES = 3
-
-
-def _record_floats() -> int:
-    """float64 values the engine keeps per tick: t, reference (4), noise, state, measurement,
-    command, estimates, Ct, load torque, x3, open-loop voltage."""
-    from ehs_control.core.laws import N_ESTIMATES
-    from ehs_sim.core.plant import N_STATES
-
-    return 1 + 4 + 1 + N_STATES + 1 + 1 + N_ESTIMATES + 3 + 1
-
-
 def _available_memory() -> int | None:
     """Bytes of memory available now (Linux ``MemAvailable``), else free physical pages."""
     try:
@@ -140,34 +125,35 @@ def _available_memory() -> int | None:
 
 
 def _check_run_size(cfg: Config) -> None:
-    """ConfigError unless the run's full-rate record fits in the memory available.
+    """ConfigError unless what ``ehs simulate`` holds for the run fits in the memory available.
 
-    A run of ``run.duration / plant.period + 1`` ticks keeps :func:`_record_floats` float64 per
-    tick, and the writers copy it (:data:`_WRITER_COPIES`); the noise adds one float64 per
-    ``plant.noise.sample_time``.
+    The engine streams the run to the writers chunk by chunk (``simulate(keep=False)``), so
+    what grows with the run is only the missed-period schedule (``run.miss_rate`` > 0: one byte
+    per tick); the noise generator holds one chunk's samples (``plant.noise.sample_time``).
     """
+    from ehs_sim.core.engine import CHUNK_TICKS
+
     plant = cfg["plant"]
     duration, period = float(cfg["run"]["duration"]), float(plant["period"])
-    per_tick = 8 * _record_floats() * _WRITER_COPIES
+    per_tick = 1 if cfg["run"]["miss_rate"] > 0 else 0
     ticks = duration / period + 1.0
     noisy = plant["noise.enabled"] and plant["noise.power"] > 0
-    samples = duration / float(plant["noise.sample_time"]) + 1.0 if noisy else 0.0
+    samples = CHUNK_TICKS * period / float(plant["noise.sample_time"]) + 1.0 if noisy else 0.0
     available = _available_memory()
-    if available is None or ticks * per_tick + 8 * samples <= available:
+    if available is None or ticks * per_tick + 8 * samples <= available / 2:
         return
-    fit = available // per_tick
-    noise = (
-        f" and {samples:.3g} noise samples (plant.noise.sample_time = "
-        f"{plant['noise.sample_time']:g} s)"
-        if samples > ticks
-        else ""
-    )
+    if 8 * samples > available / 2:
+        raise ConfigError(
+            f"plant.noise.sample_time = {plant['noise.sample_time']:g} s at plant.period = "
+            f"{period:g} s draws {samples:.3g} noise samples per chunk of {CHUNK_TICKS} ticks: "
+            f"more than the {available / 2**30:.1f} GiB available here hold"
+        )
+    fit = available / 2 // per_tick
     raise ConfigError(
-        f"run.duration = {duration:g} s at plant.period = {period:g} s is {ticks:.3g} ticks"
-        f"{noise}: a run keeps about {per_tick} bytes per tick in memory (the engine's "
-        f"full-rate record and the writers' copies of it), so at most {fit:.3g} ticks "
-        f"({fit * period:.4g} s at this period) fit in the {available / 2**30:.1f} GiB "
-        "available here"
+        f"run.duration = {duration:g} s at plant.period = {period:g} s is {ticks:.3g} ticks: "
+        f"with run.miss_rate > 0 a run keeps {per_tick} byte per tick in memory (the "
+        f"missed-period schedule), so at most {fit:.3g} ticks ({fit * period:.4g} s at this "
+        f"period) fit in half the {available / 2**30:.1f} GiB available here"
     )
 
 
@@ -229,8 +215,9 @@ def _number(text: str) -> float | None:
         return None
 
 
-def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool):  # noqa: ANN202
-    """The engine's run with a progress bar; Ctrl-C and a numerical failure become one line."""
+def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool, sink: Any = None):  # noqa: ANN202
+    """The engine's run with a progress bar (``sink``: the writers, fed chunk by chunk, the
+    engine keeping no record); Ctrl-C and a numerical failure become one line."""
     from ehs_sim.core.engine import simulate
 
     duration = cfg["run"]["duration"]
@@ -241,8 +228,12 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool):  # noqa: ANN20
         not quiet,
     )
     try:
-        return simulate(cfg, voltage_profile=profile, progress=bar)
-    except KeyboardInterrupt:
+        if sink is None:
+            return simulate(cfg, voltage_profile=profile, progress=bar)
+        return simulate(cfg, voltage_profile=profile, progress=bar, sink=sink, keep=False)
+    except KeyboardInterrupt as err:
+        if err.args:  # a writer fed along the run already said what it was writing
+            raise
         reached = bar.done * bar.scale
         raise KeyboardInterrupt(
             f"during the simulation, after t = {reached:.4f} s of {duration:g} s: "
@@ -258,15 +249,23 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool):  # noqa: ANN20
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.output import RUN_FILES, prepare_out_dir, write_run
+    from ehs_sim.tools.output import RUN_FILES, RunOutputs, finish_run, prepare_out_dir
 
     cfg = _config(args, _run_overrides(args))
     _check_run_size(cfg)
     profile = _read_profile(args.voltage_profile, cfg["plant"]) if args.voltage_profile else None
     out = prepare_out_dir(Path(args.out), RUN_FILES)
-    result = _simulate(cfg, profile, out, args.quiet)
-    files = {} if args.no_mcap else {"run.mcap": lambda p: _write_mcap(result, p, args.quiet)}
-    metrics = write_run(result, out, every=args.every, plots=not args.no_plots, files=files)
+    n_ticks = int(round(cfg["run"]["duration"] / cfg["plant"]["period"])) + 1
+    mcap = None if args.no_mcap else _mcap_writer(cfg)
+    outs = RunOutputs(out, n_ticks, every=args.every, plots=not args.no_plots, mcap=mcap)
+    runs = []
+
+    def run():  # noqa: ANN202
+        runs.append(_simulate(cfg, profile, out, args.quiet, sink=outs.add))
+        return runs[-1]
+
+    metrics = finish_run(outs, None, run)
+    result = runs[-1]
     if not args.quiet:
         sc = metrics["scenarios"]
         e1 = " / ".join(_f(sc[s]["max_abs_e1_deg"]) for s in sc)
@@ -281,9 +280,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_mcap(result, path: Path, quiet: bool) -> None:  # noqa: ANN001
-    """``run.mcap``: the run as the ROS nodes would have exchanged it (needs the ROS messages);
-    written under a temporary name and renamed when complete."""
+def _mcap_writer(cfg: Config):  # noqa: ANN202
+    """A factory of ``run.mcap``'s writer (the run as the ROS nodes would have exchanged it,
+    written along the run under a temporary name, renamed when complete), or None with a
+    warning when the ROS 2 messages are not installed."""
     import importlib.util
 
     if importlib.util.find_spec("rclpy") is None:
@@ -291,14 +291,13 @@ def _write_mcap(result, path: Path, quiet: bool) -> None:  # noqa: ANN001
             "warning: no run.mcap: the ROS 2 messages are not installed (the 'ros' extra)",
             file=sys.stderr,
         )
-        return
-    from ehs_sim.log.run_log import write_run_log
+        return None
+    from ehs_sim.log.run_log import RunLogWriter
 
-    bar = _Progress("writing run.mcap", "tick", 1.0, not quiet)
-    try:
-        write_run_log(result, path, progress=bar, atomic=True)
-    finally:
-        bar.close()
+    def open_log(path: Path, part: Any) -> RunLogWriter:
+        return RunLogWriter(path, cfg, part.law, atomic=True)
+
+    return open_log
 
 
 def _read_log_or_fail(path: str, quiet: bool):  # noqa: ANN202

@@ -14,7 +14,7 @@ import contextlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,8 @@ from ehs_sim.core.engine import RunResult
 
 __all__ = [
     "RUN_FILES",
+    "RunOutputs",
+    "finish_run",
     "atomic_path",
     "prepare_out_dir",
     "write_csv",
@@ -127,15 +129,104 @@ def prepare_out_dir(out_dir: Path, stale: Iterable[str] = ()) -> Path:
     return out_dir
 
 
-def _write_plots(result: RunResult, out_dir: Path) -> None:
-    """The PNG plots, drawn into a scratch directory and moved into place when all are done."""
-    from ehs_sim.tools.plots import plot_run  # matplotlib only when plotting
+class RunOutputs:
+    """Everything a run writes into ``out_dir``, fed as the run goes (:meth:`add`: the engine's
+    ``sink``, or a whole result at once), finished by :meth:`finish`: ``timeseries.csv`` and
+    ``run.mcap`` are written along the run under their partial names, the plots keep only their
+    envelopes (:class:`ehs_sim.tools.plots.RunPlots`), the metrics come from the result; so
+    memory does not grow with the run. ``finish`` writes ``params.yaml``, renames the CSV, draws
+    the plots, closes ``run.mcap`` and writes ``metrics.json`` last. A failure or an interruption
+    anywhere (:meth:`abort`) removes every partial file: as :func:`write_run` documents.
 
+    ``mcap``: a function of (path, the first piece) opening a writer with ``add``, ``close``
+    and ``abort`` (:class:`ehs_sim.log.run_log.RunLogWriter`), or None for no ``run.mcap``.
+    """
+
+    def __init__(
+        self,
+        out_dir: Path,
+        n_ticks: int,
+        *,
+        every: int = 10,
+        plots: bool = True,
+        mcap: Callable[[Path, RunResult], Any] | None = None,
+    ) -> None:
+        self.out_dir, self.n_ticks, self.every, self.plots = out_dir, n_ticks, every, plots
+        self._csv_path = out_dir / "timeseries.csv"
+        self._csv: Any = None
+        self._plots: Any = None
+        self._mcap: Any = None
+        self._mcap_factory = mcap
+        self.rows = 0
+
+    def add(self, part: RunResult) -> None:
+        """Consecutive ticks of the run (row 0 is tick ``part.k0``)."""
+        cols = part.columns()
+        with writing(self._csv_path):
+            if self._csv is None:
+                self._csv = partial_path(self._csv_path).open("w")
+                self._csv.write(",".join(cols) + "\n")
+            take = (part.k0 + np.arange(part.t.size)) % self.every == 0
+            data = np.column_stack([np.asarray(v, dtype=float)[take] for v in cols.values()])
+            np.savetxt(self._csv, data, delimiter=",", fmt="%.9g")
+            self.rows += int(data.shape[0])
+        if self.plots:
+            from ehs_sim.tools.plots import RunPlots  # matplotlib only when plotting
+
+            if self._plots is None:
+                self._plots = RunPlots(part, self.n_ticks)
+            self._plots.add(part)
+        if self._mcap_factory is not None:
+            path = self.out_dir / "run.mcap"
+            with writing(path):
+                if self._mcap is None:
+                    self._mcap = self._mcap_factory(path, part)
+                self._mcap.add(part)
+
+    def finish(self, result: RunResult, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Write what is left and ``metrics.json`` (last); returns the metrics."""
+        out_dir = self.out_dir
+        metrics = result.metrics()
+        metrics["timeseries_every"] = self.every
+        metrics.update(extra or {})
+        try:
+            write_text(out_dir / "params.yaml", result.config.to_ros_yaml())
+            with writing(self._csv_path):
+                if self._csv is None:  # a run of no tick
+                    self._csv = partial_path(self._csv_path).open("w")
+                self._csv.close()
+                os.replace(partial_path(self._csv_path), self._csv_path)
+            if self._plots is not None:
+                _write_plots(self._plots, out_dir)
+            if self._mcap is not None:
+                with writing(out_dir / "run.mcap"):
+                    self._mcap.close()
+                    self._mcap = None
+            write_json(out_dir / "metrics.json", metrics)
+        except BaseException:
+            self.abort()
+            raise
+        return metrics
+
+    def abort(self) -> None:
+        """Remove every partial file."""
+        if self._csv is not None:
+            with contextlib.suppress(OSError):
+                self._csv.close()
+            partial_path(self._csv_path).unlink(missing_ok=True)
+        if self._mcap is not None:
+            with contextlib.suppress(OSError):
+                self._mcap.abort()
+            self._mcap = None
+
+
+def _write_plots(plots: Any, out_dir: Path) -> None:
+    """The PNG plots, drawn into a scratch directory and moved into place when all are done."""
     scratch = out_dir / _PLOTS_DIR
     with writing(f"the plots in {out_dir}"):
         try:
             scratch.mkdir(exist_ok=True)
-            for path in plot_run(result, scratch):
+            for path in plots.draw(scratch):
                 os.replace(path, out_dir / path.name)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -148,35 +239,43 @@ def write_run(
     every: int = 10,
     plots: bool = True,
     extra: dict[str, Any] | None = None,
-    files: Mapping[str, Callable[[Path], None]] | None = None,
 ) -> dict[str, Any]:
     """Write everything about ``result`` into ``out_dir``; returns the metrics.
 
-    In order: ``params.yaml``, ``timeseries.csv``, the plots, ``files`` (name -> a function that
-    writes that path atomically, e.g. ``run.mcap``) and ``metrics.json`` last. ``extra`` entries
-    are added to ``metrics.json`` (``ehs up`` adds the nodes' counters). ``partial`` in it is true
-    when the record ends before ``run.duration`` (``requested_duration_s``); ``stopped_early``
-    says why and at what simulated time.
+    ``params.yaml``, ``timeseries.csv`` (every ``every``-th tick), the plots and
+    ``metrics.json`` last (:class:`RunOutputs` fed the whole result). ``extra`` entries are added
+    to ``metrics.json`` (``ehs up`` adds the nodes' counters). ``partial`` in it is true when the
+    record ends before ``run.duration`` (``requested_duration_s``); ``stopped_early`` says why
+    and at what simulated time.
 
     A file that cannot be written (:class:`OutputError`) or an interruption (``KeyboardInterrupt``)
     leaves no partial file and no ``metrics.json``, and the error says so.
     """
     prepare_out_dir(out_dir)
-    metrics = result.metrics()
-    metrics["timeseries_every"] = every
-    metrics.update(extra or {})
-    incomplete = f"no metrics.json: {out_dir} does not hold a complete run"
+    outs = RunOutputs(out_dir, result.t.size, every=every, plots=plots)
+    return finish_run(outs, result, lambda: outs.add(result), extra)
+
+
+def finish_run(
+    outs: RunOutputs,
+    result: RunResult | None,
+    feed: Callable[[], RunResult | None],
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``feed()`` (which hands the run to ``outs``, and may return the result), then
+    ``outs.finish``; any failure or interruption removes the partial files and says that the
+    directory holds no complete run."""
+    incomplete = f"no metrics.json: {outs.out_dir} does not hold a complete run"
     try:
-        write_text(out_dir / "params.yaml", result.config.to_ros_yaml())
-        write_csv(out_dir / "timeseries.csv", result.columns(), every)
-        if plots:
-            _write_plots(result, out_dir)
-        for name, write in (files or {}).items():
-            with writing(out_dir / name):
-                write(out_dir / name)
-        write_json(out_dir / "metrics.json", metrics)
+        try:
+            got = feed()
+        except BaseException:
+            outs.abort()
+            raise
+        return outs.finish(got if result is None else result, extra)
     except OutputError as err:
         raise OutputError(f"{err}; {incomplete}") from err
     except KeyboardInterrupt as err:
-        raise KeyboardInterrupt(f"{err or f'while writing into {out_dir}'}; {incomplete}") from None
-    return metrics
+        raise KeyboardInterrupt(
+            f"{err or f'while writing into {outs.out_dir}'}; {incomplete}"
+        ) from None

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from ehs_control.core import model  # noqa: E402
 
-__all__ = ["envelope", "plot_reproduction", "plot_rerun", "plot_run"]
+__all__ = ["RunPlots", "envelope", "plot_reproduction", "plot_rerun", "plot_run"]
 
 Columns = Mapping[str, np.ndarray]
 LAW_LABELS = {
@@ -42,19 +42,20 @@ def _switches(ax: Any, switches: Sequence[float]) -> None:
         ax.axvline(ts, color="0.6", lw=0.8, ls="--", zorder=0)
 
 
-def envelope(t: np.ndarray, y: np.ndarray, buckets: int = 2000) -> tuple[np.ndarray, np.ndarray]:
-    """A line's min/max envelope over ``buckets`` equal slices: 2 points per slice (its min and
-    max, in time order), so a plot a few thousand pixels wide shows every peak and spike of a
-    full-rate trace (taking every n-th sample would alias noise and miss the peaks)."""
+def envelope(t: np.ndarray, y: np.ndarray, per: int) -> tuple[np.ndarray, np.ndarray]:
+    """A line's min/max envelope over slices of ``per`` samples: 2 points per slice (its min and
+    max, in time order; the samples past the last full slice as they are), so a plot a few
+    thousand pixels wide shows every peak and spike of a full-rate trace (every n-th sample
+    would alias the noise and miss the peaks)."""
     n = t.size
-    if n <= 2 * buckets:
+    buckets = n // per if per > 1 else 0
+    if buckets == 0:
         return t, y
-    per = n // buckets
     m = per * buckets
     ys = y[:m].reshape(buckets, per)
     with np.errstate(invalid="ignore"):
-        lo = np.nanargmin(np.where(np.isnan(ys), np.inf, ys), axis=1)
-        hi = np.nanargmax(np.where(np.isnan(ys), -np.inf, ys), axis=1)
+        lo = np.argmin(np.where(np.isnan(ys), np.inf, ys), axis=1)
+        hi = np.argmax(np.where(np.isnan(ys), -np.inf, ys), axis=1)
     first, second = np.minimum(lo, hi), np.maximum(lo, hi)
     rows = np.arange(buckets)
     idx = np.column_stack((rows * per + first, rows * per + second)).reshape(-1)
@@ -62,75 +63,114 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = 2000) -> tuple[np.ndar
     return t[idx], y[idx]
 
 
-def _line(ax: Any, t: np.ndarray, y: np.ndarray, *args: Any, **kw: Any) -> None:
-    ax.plot(*envelope(t, np.asarray(y, dtype=float)), *args, **kw)
+def _series(c: Columns, pp: np.ndarray) -> dict[str, np.ndarray]:
+    """The plotted traces of a run's columns. ESO-1 sees only y, u and g3, so it can estimate
+    the velocity channel's total acceleration x3 + f2 + d2 but not split it (``ESO_STUDY.md``):
+    x3h is drawn against that total (and x3), and C4's f2h + xe1h against f2 + d2."""
+    out = {
+        "yd_deg": np.degrees(c["yd"]),
+        "phi_deg": np.degrees(c["phi"]),
+        "e1_deg": np.degrees(c["phi"] - c["yd"]),
+        "e2_deg_s": np.degrees(c["w"] - c["yd_dot"]),
+        "u": c["u"],
+    }
+    if "x2h" in c:
+        f2 = model.f2(np.ascontiguousarray(c["w"]), pp)
+        d2 = model.d2(np.ascontiguousarray(c["phi"]), np.ascontiguousarray(c["tau_load"]), pp)
+        out |= {"w": c["w"], "x2h": c["x2h"], "acc": c["x3"] + f2 + d2, "x3": c["x3"],
+                "x3h": c["x3h"], "xe2h": c["xe2h"], "f2d2": f2 + d2,
+                "f2h_xe1h": c["f2h"] + c["xe1h"], "f2h": c["f2h"]}  # fmt: skip
+    return out
+
+
+class RunPlots:
+    """``tracking.png`` (angle, errors, voltage) and ``estimates.png`` of a run handed over in
+    pieces (:meth:`add`, the engine's ``sink``), every trace at full rate through
+    :func:`envelope` (about ``buckets`` slices over the run): memory does not grow with it."""
+
+    def __init__(self, result: Any, n_ticks: int, buckets: int = 2000) -> None:
+        """``result``: any piece of the run (its settings, law and windows); ``n_ticks``: the
+        run's length."""
+        self.law, self.kind = result.law, result.trajectory["kind"]
+        self.switches = [result.windows["S2"][0], result.windows["S3"][0]]
+        self.pp = model.physical_vector(result.config["plant"])
+        self.per = max(1, n_ticks // buckets)
+        self._env: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._carry: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def add(self, part: Any) -> None:
+        """The traces of ``part`` (consecutive ticks of the run)."""
+        c = part.columns()
+        for name, y in _series(c, self.pp).items():
+            t0, y0 = self._carry.get(name, (np.zeros(0), np.zeros(0)))
+            t, yy = np.concatenate((t0, c["t"])), np.concatenate((y0, np.asarray(y, float)))
+            m = (t.size // self.per) * self.per
+            self._env.setdefault(name, []).append(envelope(t[:m], yy[:m], self.per))
+            self._carry[name] = (t[m:].copy(), yy[m:].copy())
+
+    def _trace(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        parts = [*self._env.get(name, []), self._carry.get(name, (np.zeros(0), np.zeros(0)))]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def draw(self, out_dir: Path) -> list[Path]:
+        """Write the figures into ``out_dir``; returns their paths."""
+        tr = self._trace
+        fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+        axs[0].plot(*tr("yd_deg"), "k--", lw=1, label="reference $y_d$")
+        axs[0].plot(*tr("phi_deg"), lw=1, label=r"angle $\varphi$")
+        axs[0].set_ylabel("angle [deg]")
+        axs[0].legend(loc="upper right")
+        axs[1].plot(*tr("e1_deg"), lw=0.8)
+        axs[1].set_ylabel(r"$e_1$ [deg]")
+        axs[2].plot(*tr("e2_deg_s"), lw=0.8)
+        axs[2].set_ylabel(r"$e_2$ [deg/s]")
+        axs[3].plot(*tr("u"), lw=0.8)
+        axs[3].set_ylabel("u [V]")
+        axs[3].set_xlabel("time [s]")
+        for ax in axs:
+            _switches(ax, self.switches)
+            ax.grid(alpha=0.3)
+        axs[0].set_title(f"{LAW_LABELS.get(self.law, self.law)}, trajectory {self.kind}")
+        fig.tight_layout()
+        paths = [out_dir / "tracking.png"]
+        fig.savefig(paths[0], dpi=110)
+        plt.close(fig)
+        if "x2h" in self._env and np.any(np.isfinite(tr("x2h")[1])):
+            paths.append(self._draw_estimates(out_dir / "estimates.png"))
+        return paths
+
+    def _draw_estimates(self, path: Path) -> Path:
+        tr = self._trace
+        fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+        axs[0].plot(*tr("w"), lw=1, label="true w")
+        axs[0].plot(*tr("x2h"), lw=0.8, label=r"$\hat x_2$")
+        axs[0].set_ylabel("velocity [rad/s]")
+        axs[1].plot(*tr("acc"), "k", lw=1, alpha=0.6, label="true $x_3 + f_2 + d_2$")
+        axs[1].plot(*tr("x3"), lw=0.8, alpha=0.6, label="true $x_3$")
+        axs[1].plot(*tr("x3h"), lw=0.8, label=r"$\hat x_3$")
+        axs[1].set_ylabel(r"[rad/s$^2$]")
+        axs[2].plot(*tr("xe2h"), lw=0.8, label=r"$\hat x_{e2}$")
+        axs[2].set_ylabel(r"$\hat x_{e2}$ [rad/s$^3$]")
+        axs[3].plot(*tr("f2d2"), "k", lw=1, alpha=0.6, label="true $f_2 + d_2$")
+        axs[3].plot(*tr("f2h_xe1h"), lw=0.8, label=r"$\hat f_2 + \hat x_{e1}$")
+        axs[3].plot(*tr("f2h"), lw=0.6, alpha=0.7, label=r"$\hat f_2$")
+        axs[3].set_ylabel(r"[rad/s$^2$]")
+        axs[3].set_xlabel("time [s]")
+        for ax in axs:
+            _switches(ax, self.switches)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
 
 
 def plot_run(result: Any, out_dir: Path) -> list[Path]:
-    """``tracking.png`` (angle, errors, voltage) and ``estimates.png`` for one run, every trace at
-    full rate through :func:`envelope`."""
-    c = result.columns()
-    switches = [result.windows["S2"][0], result.windows["S3"][0]]
-    t = c["t"]
-    fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
-    _line(axs[0], t, np.degrees(c["yd"]), "k--", lw=1, label="reference $y_d$")
-    _line(axs[0], t, np.degrees(c["phi"]), lw=1, label=r"angle $\varphi$")
-    axs[0].set_ylabel("angle [deg]")
-    axs[0].legend(loc="upper right")
-    _line(axs[1], t, np.degrees(c["phi"] - c["yd"]), lw=0.8)
-    axs[1].set_ylabel(r"$e_1$ [deg]")
-    _line(axs[2], t, np.degrees(c["w"] - c["yd_dot"]), lw=0.8)
-    axs[2].set_ylabel(r"$e_2$ [deg/s]")
-    _line(axs[3], t, c["u"], lw=0.8)
-    axs[3].set_ylabel("u [V]")
-    axs[3].set_xlabel("time [s]")
-    for ax in axs:
-        _switches(ax, switches)
-        ax.grid(alpha=0.3)
-    axs[0].set_title(
-        f"{LAW_LABELS.get(result.law, result.law)}, trajectory {result.trajectory['kind']}"
-    )
-    fig.tight_layout()
-    paths = [out_dir / "tracking.png"]
-    fig.savefig(paths[0], dpi=110)
-    plt.close(fig)
-    if "x2h" in c and np.any(np.isfinite(c["x2h"])):
-        paths.append(_plot_estimates(result, c, switches, out_dir / "estimates.png"))
-    return paths
-
-
-def _plot_estimates(result: Any, c: Columns, switches: Sequence[float], path: Path) -> Path:
-    """Each estimate against the truth it estimates. ESO-1 sees only y, u and g3, so it can
-    estimate the velocity channel's total acceleration x3 + f2 + d2 but not split it
-    (``ESO_STUDY.md``): x3h is drawn against that total (and x3), and for C4 the network's and
-    the DO's sum f2h + xe1h against f2 + d2."""
-    pp = model.physical_vector(result.config["plant"])
-    f2 = model.f2(np.ascontiguousarray(c["w"]), pp)
-    d2 = model.d2(np.ascontiguousarray(c["phi"]), np.ascontiguousarray(c["tau_load"]), pp)
-    t = c["t"]
-    fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
-    _line(axs[0], t, c["w"], lw=1, label="true w")
-    _line(axs[0], t, c["x2h"], lw=0.8, label=r"$\hat x_2$")
-    axs[0].set_ylabel("velocity [rad/s]")
-    _line(axs[1], t, c["x3"] + f2 + d2, "k", lw=1, alpha=0.6, label="true $x_3 + f_2 + d_2$")
-    _line(axs[1], t, c["x3"], lw=0.8, alpha=0.6, label="true $x_3$")
-    _line(axs[1], t, c["x3h"], lw=0.8, label=r"$\hat x_3$")
-    axs[1].set_ylabel(r"[rad/s$^2$]")
-    _line(axs[2], t, c["xe2h"], lw=0.8, label=r"$\hat x_{e2}$")
-    axs[2].set_ylabel(r"$\hat x_{e2}$ [rad/s$^3$]")
-    _line(axs[3], t, f2 + d2, "k", lw=1, alpha=0.6, label="true $f_2 + d_2$")
-    _line(axs[3], t, c["f2h"] + c["xe1h"], lw=0.8, label=r"$\hat f_2 + \hat x_{e1}$")
-    _line(axs[3], t, c["f2h"], lw=0.6, alpha=0.7, label=r"$\hat f_2$")
-    axs[3].set_ylabel(r"[rad/s$^2$]")
-    axs[3].set_xlabel("time [s]")
-    for ax in axs:
-        _switches(ax, switches)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    """``tracking.png`` and ``estimates.png`` of a whole run (:class:`RunPlots` fed it at once)."""
+    plots = RunPlots(result, result.t.size)
+    plots.add(result)
+    return plots.draw(out_dir)
 
 
 def _overlay(

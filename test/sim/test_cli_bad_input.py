@@ -58,8 +58,9 @@ def test_an_integer_beyond_64_bits_is_refused(capsys) -> None:
 
 def test_a_run_longer_than_memory_holds_is_refused_with_the_limit(tmp_path: Path, capsys) -> None:
     out = tmp_path / "x"
-    argv = ["simulate", "--quiet", "--duration", "1e12", "--out", str(out)]
-    line = _fails_naming(capsys, argv, "run.duration", "plant.period", "bytes per tick")
+    argv = ["simulate", "--quiet", "--duration", "1e12", "--set", "run.miss_rate=0.01",
+            "--out", str(out)]  # fmt: skip
+    line = _fails_naming(capsys, argv, "run.duration", "plant.period", "byte per tick")
     assert "at most" in line and "GiB available" in line
     assert not out.exists()
     # the noise generator's samples count too
@@ -151,7 +152,7 @@ def test_out_on_a_read_only_filesystem_is_refused(tmpfs, capsys) -> None:  # noq
     [
         ["--set", "controller.pid.kp=1e400"],
         ["--set", "run.duration=.inf"],
-        ["--duration", "1e12"],
+        ["--duration", "1e12", "--set", "run.miss_rate=0.01"],
         ["--params", "/dev/urandom-is-not-a-file/p.yaml"],
     ],
 )

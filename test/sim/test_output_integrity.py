@@ -80,11 +80,11 @@ def _inject(monkeypatch: pytest.MonkeyPatch, stage: str, kind: str) -> None:
     elif stage == "tracking.png":
         import ehs_sim.tools.plots as plots
 
-        def plot_run(result, out_dir: Path, every: int = 5) -> list[Path]:  # noqa: ANN001
+        def draw(self, out_dir: Path) -> list[Path]:  # noqa: ANN001
             (out_dir / "tracking.png").write_bytes(b"\x89PNG half")
             raise _fault(kind)
 
-        monkeypatch.setattr(plots, "plot_run", plot_run)
+        monkeypatch.setattr(plots.RunPlots, "draw", draw)
     else:  # run.mcap: fail after a chunk is on disk
         pytest.importorskip("rclpy")
         from ehs_control.ros.mcap_writer import McapWriter
@@ -167,15 +167,15 @@ def _ehs_until(out: Path, ready: Path, *args: str) -> subprocess.CompletedProces
     return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
 
 
-def test_sigint_while_run_mcap_is_written_leaves_no_run_mcap_or_metrics(tmp_path: Path) -> None:
+def test_sigint_while_run_mcap_is_written_leaves_nothing(tmp_path: Path) -> None:
+    """run.mcap (and timeseries.csv) are written along the run: a SIGINT while they are being
+    written leaves no partial file, no metrics.json, and one line saying so."""
     pytest.importorskip("rclpy")
     out = tmp_path / "run"
     done = _ehs_until(out, out / "run.mcap.partial", "--duration", "20", "--no-plots")
     assert done.returncode == 130, done.stderr
-    _one_error_line(done.stderr, "interrupted while writing", str(out / "run.mcap"))
-    names = sorted(p.name for p in out.iterdir())
-    assert names == ["params.yaml", "timeseries.csv"], names  # both complete
-    assert len(pd.read_csv(out / "timeseries.csv")) == 200001 // 10 + 1
+    _one_error_line(done.stderr, "interrupted", "nothing written", "no metrics.json")
+    assert list(out.iterdir()) == []
 
 
 def test_sigint_during_the_simulation_leaves_an_empty_directory(tmp_path: Path) -> None:
