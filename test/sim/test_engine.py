@@ -99,3 +99,28 @@ def test_scenario_windows_a_short_run_never_reaches_are_empty() -> None:
     assert m["scenarios"]["S1"]["max_abs_e1_deg"] > 0
     assert m["scenarios"]["S2"]["max_abs_e1_deg"] is None
     assert m["scenarios"]["S3"]["max_abs_e1_deg"] is None
+
+
+@pytest.mark.parametrize("extra", [[], ["run.miss_rate=0.01", "run.miss_burst=20"]])
+def test_a_streamed_run_hands_over_exactly_the_kept_record(extra) -> None:
+    """simulate(keep=False, sink=...) holds one chunk: what its sink receives, chunk after
+    chunk, is the full-rate record of keep=True bit for bit (missed periods' read-outs too,
+    which a catch-up fills in later), and its metrics are the same."""
+    cfg = load_config(
+        [], ["controller.law=ofnbsmc", "run.duration=1.3", "plant.noise.power=1e-14", *extra]
+    )
+    full = simulate(cfg)
+    parts = []
+
+    def keep_copy(r) -> None:  # noqa: ANN001  (the chunk is a view, valid during the call)
+        parts.append((r.k0, {k: v.copy() for k, v in r.columns().items()}))
+
+    lean = simulate(cfg, keep=False, sink=keep_copy)
+    assert lean.t.size == 0 and len(parts) >= 3
+    assert [k0 for k0, _ in parts][1] > 0
+    got = {k: np.concatenate([c[k] for _, c in parts]) for k in parts[0][1]}
+    for name, col in full.columns().items():
+        assert np.array_equal(col, got[name], equal_nan=True), name
+    m_full, m_lean = full.metrics(), lean.metrics()
+    m_full.pop("wall_time_s"), m_lean.pop("wall_time_s")
+    assert m_full == m_lean
