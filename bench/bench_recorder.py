@@ -9,6 +9,10 @@ Target (issue 4): >= 100,000 messages/s written, enough for 10 kHz x all per-tic
 
 - writer: :class:`ehs_control.ros.bag.BagWriter` on the stack's four per-tick messages (zstd chunks
   of 1 MiB), in this process;
+- columns: the same messages encoded and written in bulk
+  (:class:`ehs_control.ros.tick_log.TickMessages`: what ``ehs simulate`` and the in-process
+  executive's streamer do, no Python call per message), with every message of the contract's
+  six per-tick topics;
 - reader: :func:`ehs_sim.log.reader.read_log` on that file;
 - recorder: ``ros2 run ehs_sim recorder`` as its own process; this process publishes the four
   per-tick topics raw at the given total rate (0 = as fast as it can) for ``--seconds``; the
@@ -93,6 +97,36 @@ def bench_writer(tmp: Path, n_ticks: int) -> Path:
     return path
 
 
+def bench_columns(tmp: Path, n_ticks: int) -> None:
+
+    from ehs_control.ros.contract import DRIVER_STATE_FIELDS
+    from ehs_control.ros.tick_log import TickMessages
+
+    rng = np.random.default_rng(0)
+    path = tmp / "columns.mcap"
+    start = time.perf_counter()
+    with BagWriter(path) as w:
+        for topic, (type_name, kind) in TOPICS.items():
+            w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+        ticks = TickMessages(w, clock_every=1)
+        for k0 in range(0, n_ticks, 20_000):
+            n = min(20_000, n_ticks - k0)
+            ticks.write(
+                (np.arange(k0, k0 + n, dtype=np.int64) * 100_000).tolist(),
+                rng.standard_normal(n), rng.standard_normal(n),
+                rng.standard_normal((n, len(DRIVER_STATE_FIELDS) - 1)),
+                rng.standard_normal((n, len(CONTROLLER_STATE_FIELDS) - 1)),
+                rng.standard_normal((n, len(TRUTH_FIELDS) - 1)), k0=k0,
+            )  # fmt: skip
+        count = sum(w.counts().values())
+    dt = time.perf_counter() - start
+    size = path.stat().st_size
+    print(
+        f"columns | {count / dt:,.0f} msg/s | {count:,} messages of 6 per-tick topics, "
+        f"file {size / 1e6:.1f} MB"
+    )
+
+
 def bench_recorder(tmp: Path, rate: float, seconds: float) -> None:
     import rclpy
 
@@ -165,6 +199,7 @@ def main() -> None:
           f"Python {sys.version.split()[0]}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         bench_writer(Path(tmp), args.ticks)
+        bench_columns(Path(tmp), args.ticks)
         for rate in args.rates:
             bench_recorder(Path(tmp), rate, args.seconds)
 

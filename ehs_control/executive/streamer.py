@@ -155,6 +155,7 @@ def _yield_to_the_loop(avoid_cpu: int = -1) -> None:
 
 def stream_main(plan: StreamPlan, conn: Connection) -> None:
     """The streamer process: ring -> log and topics; the final figures from ``conn``."""
+    from ehs_control.ros import mcap_writer
     from ehs_control.ros.bag import BagWriter, QosYaml
     from ehs_control.ros.tick_log import TickMessages
 
@@ -174,6 +175,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
         if plan.sim_text:
             writer.write(TOPIC_SIM_CONFIG, stamp, wire.encode_string(plan.sim_text))
         ticks = TickMessages(writer, plan.clock_every, plan.frame_id)
+        mcap_writer.warm_up()  # a first compile at idle priority would lag the log by seconds
     publisher = _Publisher(plan, cols) if plan.publish_every else None
     conn.send("ready")  # the loop starts once its streamer is up (imports cost ~1 s of CPU)
     parent = os.getppid()

@@ -43,7 +43,7 @@ from mcap.records import (
 
 from ehs_control.core.jit import njit
 
-__all__ = ["McapWriter"]
+__all__ = ["McapWriter", "warm_up"]
 
 MAGIC = b"\x89MCAP0\r\n"
 #: bytes of a message record before its payload: opcode u8, length u64, channel u16,
@@ -88,6 +88,14 @@ def _pack_messages(
         p = q + n
 
 
+def warm_up() -> None:
+    """Load (or compile, the first time) the packing kernel now: a process that will write
+    columns under a deadline, or at idle priority (the executive's streamer), pays it before."""
+    one = np.zeros(1, np.int64)
+    _pack_messages(np.zeros(MESSAGE_HEAD + 1, np.uint8), 0, one, one, one, one,
+                   np.zeros(1, np.uint8), one, np.ones(1, np.int64))  # fmt: skip
+
+
 class _Chunk:
     """The chunk in progress: its records (uncompressed) and per-channel index entries."""
 
@@ -129,9 +137,11 @@ class McapWriter:
     # -- records that are not messages --------------------------------------------------------
 
     def start(self, profile: str = "", library: str = "") -> None:
-        """Magic and header."""
+        """Magic and header, handed to the OS at once: from here on the file is a readable
+        (if unfinished) MCAP for anyone watching it."""
         self._stream.write(MAGIC)
         self._write_records(Header(profile, library))
+        self._stream.flush()
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """A schema (in the chunk in progress, as mcap's writer does); returns its id."""
