@@ -272,10 +272,11 @@ def plot_reproduction(
                     obs,
                     "x3h",
                     r"$\hat x_3$ [rad/s$^2$]",
-                    f"Fig. 6: active torque estimate vs C0's $x_3$, {tag}",
+                    f"Fig. 6: $\\hat x_3$ vs what it can estimate, $x_3 + f_2 + d_2$ "
+                    f"(the split is unobservable from y, u), {tag}",
                     out_dir / f"fig6_x3_{traj}.png",
                     switches,
-                    truth=("x3h", c0, "ideal (C0)"),
+                    truth=("acc_total", c0, "true $x_3 + f_2 + d_2$ (C0's run)"),
                 )
             )
             paths.append(
@@ -291,6 +292,18 @@ def plot_reproduction(
                 )
             )
             if "ofnbsmc" in tr:
+                paths.append(
+                    _overlay(
+                        tr,
+                        ["ofnbsmc"],
+                        "f2h_xe1h",
+                        r"$\hat f_2 + \hat x_{e1}$ [rad/s$^2$]",
+                        f"Fig. 7-8: C4's network + DO vs the true $f_2 + d_2$ they share, {tag}",
+                        out_dir / f"fig8_f2_xe1_{traj}.png",
+                        switches,
+                        truth=("f2d2", c0, "true $f_2 + d_2$ (C0's run)"),
+                    )
+                )
                 paths.append(
                     _overlay(
                         tr,
