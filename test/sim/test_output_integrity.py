@@ -174,7 +174,8 @@ def test_sigint_while_run_mcap_is_written_leaves_nothing(tmp_path: Path) -> None
     out = tmp_path / "run"
     done = _ehs_until(out, out / "run.mcap.partial", "--duration", "20", "--no-plots")
     assert done.returncode == 130, done.stderr
-    _one_error_line(done.stderr, "interrupted", "nothing written", "no metrics.json")
+    # it lands in the engine ("during the simulation") or in a writer ("while writing ...")
+    _one_error_line(done.stderr, "interrupted", "no metrics.json")
     assert list(out.iterdir()) == []
 
 
