@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -207,6 +207,17 @@ class RunResult:
             extra,
             settle=float(self.config["run"]["metrics.switch_settle"]),
         )
+
+    def rows(self, lo: int, hi: int) -> RunResult:
+        """Rows [lo, hi) as a result of their own (views; ``k0`` = the first one's tick)."""
+        sl = slice(lo, hi)
+        return replace(
+            self,
+            t=self.t[sl], x=self.x[sl], y_meas=self.y_meas[sl], ref=self.ref[sl], u=self.u[sl],
+            est=self.est[sl], ct=self.ct[sl], tau_load=self.tau_load[sl], x3=self.x3[sl],
+            missed=None if self.missed is None else self.missed[sl], k0=self.k0 + lo,
+            accumulated=None, ticks=None, missed_total=None,
+        )  # fmt: skip
 
     def columns(self) -> dict[str, np.ndarray]:
         """Named columns (SI units) for a table: t, truth, measurement, reference, u, estimates."""

@@ -91,24 +91,10 @@ def write_run_log(
     with RunLogWriter(path, result.config, result.law, chunk_size=chunk_size, atomic=atomic) as w:
         n = result.t.size
         for k0 in range(0, n, _BATCH):
-            w.add(_rows(result, k0, min(k0 + _BATCH, n)))
+            w.add(result.rows(k0, min(k0 + _BATCH, n)))
             if progress is not None:
                 progress(min(k0 + _BATCH, n), n)
     return w.counts
-
-
-def _rows(result: RunResult, lo: int, hi: int) -> RunResult:
-    """Rows [lo, hi) of ``result`` as a result of their own (``k0`` = its tick)."""
-    from dataclasses import replace
-
-    sl = slice(lo, hi)
-    return replace(
-        result,
-        t=result.t[sl], x=result.x[sl], y_meas=result.y_meas[sl], ref=result.ref[sl],
-        u=result.u[sl], est=result.est[sl], ct=result.ct[sl], tau_load=result.tau_load[sl],
-        x3=result.x3[sl], missed=None if result.missed is None else result.missed[sl],
-        k0=result.k0 + lo, accumulated=None,
-    )  # fmt: skip
 
 
 class RunLogWriter:

@@ -105,7 +105,9 @@ class RunPlots:
             t0, y0 = self._carry.get(name, (np.zeros(0), np.zeros(0)))
             t, yy = np.concatenate((t0, c["t"])), np.concatenate((y0, np.asarray(y, float)))
             m = (t.size // self.per) * self.per
-            self._env.setdefault(name, []).append(envelope(t[:m], yy[:m], self.per))
+            env = self._env.setdefault(name, [])
+            if m:  # whole slices only (fancy-indexed: copies, not views of this piece's arrays)
+                env.append(envelope(t[:m], yy[:m], self.per))
             self._carry[name] = (t[m:].copy(), yy[m:].copy())
 
     def _trace(self, name: str) -> tuple[np.ndarray, np.ndarray]:
