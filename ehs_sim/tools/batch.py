@@ -58,12 +58,12 @@ def run_task(base: Config, task: Task) -> list[dict[str, Any]]:
     rows = []
     for law in task.laws:
         cfg = base.replace({**task.overrides, "controller.law": law})
-        result = simulate(cfg)
+        result = simulate(cfg, keep=False)  # metrics only: no full-rate record to allocate
         m = result.metrics()
         row: dict[str, Any] = {"run_id": task.run_id, "law": law, "task_key": key, **task.extra}
         row.update({f"param:{k}": v for k, v in task.overrides.items()})
         row["stable"] = result.stopped_early is None
-        row["t_end_s"] = float(result.t[-1]) if result.t.size else 0.0
+        row["t_end_s"] = float(m["duration_s"])
         for key in ("rmse_deg", "l2_e1_deg", "l2_e2_deg_s", "max_abs_e1_deg", "max_abs_u_v"):
             row[key] = _num(m.get(key))
         for name in ("S1", "S2", "S3"):
