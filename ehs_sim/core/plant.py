@@ -137,10 +137,9 @@ def _stage(
 
     Simplified Newton: the step's factorised matrix (:func:`_newton_matrix`) for every
     iteration; if that has not converged after ``_REFRESH`` iterations, the matrix is rebuilt
-    at the current iterate (full Newton from there, the rebuilt matrix serving the step's
-    later stages)."""
+    at every iterate from there (full Newton; the last one serves the step's later stages)."""
     for it in range(_MAX_NEWTON):
-        if it == _REFRESH:
+        if it >= _REFRESH:  # stalled: full Newton from here on
             _newton_matrix(y, u, ct, pp, dtg, jac, piv)
         rhs(y, u, ct, tau, pp, k)
         for i in range(N_STATES):
