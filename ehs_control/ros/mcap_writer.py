@@ -21,7 +21,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Sequence
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
@@ -105,8 +105,11 @@ class _Chunk:
         self.messages = 0
         self.start_time = 0
         self.end_time = 0
-        # channel id -> list of (log times, offsets) arrays, in first-appearance order
-        self.index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        # channel id -> (log times, offsets) entries in order, channels in first-appearance
+        # order; an entry is a pair of arrays (columns) or of lists (single messages, the
+        # run in ``single`` that add_message appends to)
+        self.index: dict[int, list[tuple[Any, Any]]] = {}
+        self.single: dict[int, tuple[list[int], list[int]]] = {}
 
     def add(self, data: bytes | np.ndarray) -> None:
         self.parts.append(data)
@@ -185,7 +188,13 @@ class McapWriter:
         offset = ch.count
         ch.add(_MSG_HEAD.pack(0x05, MESSAGE_HEAD - 9 + len(data), channel_id, sequence,
                               log_time, publish_time) + data)  # fmt: skip
-        self._note(channel_id, np.array([log_time], np.uint64), np.array([offset], np.uint64))
+        single = self._chunk.single.get(channel_id)
+        if single is None:
+            single = self._chunk.single[channel_id] = ([], [])
+            self._chunk.index.setdefault(channel_id, []).append(single)  # its place in order
+        single[0].append(log_time)
+        single[1].append(offset)
+        self._counts[channel_id] = self._counts.get(channel_id, 0) + 1
         self._times(log_time, log_time, 1)
         self._maybe_finish_chunk()
 
@@ -247,6 +256,7 @@ class McapWriter:
         return n
 
     def _note(self, channel_id: int, times: np.ndarray, offsets: np.ndarray) -> None:
+        self._chunk.single.pop(channel_id, None)  # later single messages start a new run
         self._chunk.index.setdefault(channel_id, []).append((times, offsets))
         self._counts[channel_id] = self._counts.get(channel_id, 0) + times.size
 
@@ -289,8 +299,8 @@ class McapWriter:
         parts = []
         pos = index_start
         for cid, entries in ch.index.items():
-            times = np.concatenate([t for t, _ in entries])
-            offs = np.concatenate([o for _, o in entries])
+            times = np.concatenate([np.asarray(t, np.uint64) for t, _ in entries])
+            offs = np.concatenate([np.asarray(o, np.uint64) for _, o in entries])
             pairs = np.column_stack((times, offs)).astype("<u8").tobytes()
             head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(pairs), cid, len(pairs))
             offsets[cid] = pos
