@@ -392,8 +392,8 @@ def simulate(
             missed,
             base,
         )
-        part = chunk_result(k, reached, base)
-        acc.add(part.t, part.x[:, 0], part.x[:, 1], part.ref, part.u)
+        sl = slice(k - base, reached - base)
+        acc.add(np.arange(k, reached) * h, rec_x[sl, 0], rec_x[sl, 1], refs[sl], rec_u[sl])
         if sink is not None:
             # a missed tick's read-out is filled in at its burst's catch-up tick, up to
             # `margin - 1` ticks later: hand over only the ticks whose read-out is final

@@ -196,7 +196,7 @@ def _sdirk_steps(
         if (y[1] > 0.0) != (x[1] > 0.0):
             stiff = 0.0
         stiff = min(stiff, abs(pp[PP_KC] * y[1]))
-        err += _step_error(y, u, ct, pp, dt, work, jac)
+        err += _step_error(y, pp, dt, work, jac)
         for i in range(N_STATES):
             x[i] = y[i]
     return ok, stiff, err
@@ -204,14 +204,15 @@ def _sdirk_steps(
 
 @njit(cache=True)
 def _step_error(
-    y: np.ndarray, u: float, ct: float, pp: np.ndarray, dt: float, work: np.ndarray, jac: np.ndarray
+    y: np.ndarray, pp: np.ndarray, dt: float, work: np.ndarray, jac: np.ndarray
 ) -> float:
     """Local error estimate of the step just taken (stages in ``work[3:6]``, result ``y``) [rad].
 
     d = dt sum_i (b_i - b^_i) k_i against the embedded second-order solution, filtered as
-    (I - gamma dt J)^-1 d (Hairer & Wanner, IV.8: without the filter a stiff component's estimate
-    is far too large), then weighted into the angle it becomes within the plant's hydraulic time
-    constant tau_h = 1/omega_h: max(|d_phi|, tau_h |d_w|, tau_h^2 A/J |d_P1|, tau_h^2 A/J |d_P2|).
+    (I - gamma dt J)^-1 d with the step's own factorised matrix in ``jac`` (Hairer & Wanner,
+    IV.8: without the filter a stiff component's estimate is far too large), then weighted into
+    the angle it becomes within the plant's hydraulic time constant tau_h = 1/omega_h:
+    max(|d_phi|, tau_h |d_w|, tau_h^2 A/J |d_P1|, tau_h^2 A/J |d_P2|).
     """
     d, wts = work[7], work[8]
     k1, k2, k3 = work[3], work[4], work[5]
