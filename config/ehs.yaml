@@ -133,6 +133,7 @@ controller:
     driver: topic                            # controller node: 'topic' = the actuator side over the topic contract (another process); a driver plugin name (e.g. 'sim') = that driver in this process, one real-time loop any text
     executive:
       spin_us: 50.0                          # in-process loop (wall): sleep to this long before each deadline, then spin [us] [0, 100000]
+      block_ticks: 1000                      # in-process loop (lockstep): run steady stretches as compiled blocks of this many ticks when the driver can (sim), each tick checked by the safety layers and the block cut where one would act (same result; 0 or 1 = every tick through Python) [0, inf)
       publish_every: 10                      # in-process loop: publish the per-tick topics every N ticks (0 = never; the log has all) [0, inf)
       mcap: ''                               # in-process loop: record every tick to this MCAP file from the ring ('' = no log) any text
       ring_size: 65536                       # in-process loop: rows the ring between the loop and its publisher/recorder holds [16, 1.67772e+07]

@@ -546,7 +546,7 @@ class Controller:
         self.initial_weight = float(section["rbf.initial_weight"])
         self.xs = np.zeros(XS_SIZE)
         self.estimates = np.zeros(N_ESTIMATES)
-        self._rbf_work = np.zeros(RBF_WORK_SHAPE)
+        self.rbf_work = np.zeros(RBF_WORK_SHAPE)  # the RBF step's scratch (no state)
         self._no_truth = np.full(N_TRUTH, np.nan)
         self.reset()
 
@@ -595,7 +595,7 @@ class Controller:
             np.ascontiguousarray(ref, dtype=np.float64),
             self._truth_or_none(truth),
             self.estimates,
-            self._rbf_work,
+            self.rbf_work,
             u_applied,
         )
 
@@ -646,7 +646,7 @@ class Controller:
             _finite_voltage(u_held, "u_held"),
             self._truth_or_none(truth),
             self.estimates,
-            self._rbf_work,
+            self.rbf_work,
             np.zeros((0, N_ESTIMATES)),
         )
 

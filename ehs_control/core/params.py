@@ -636,6 +636,15 @@ _CONTROLLER: list[Param] = [
         1.0e5,
     ),
     Param(
+        "executive.block_ticks",
+        1000,
+        "in-process loop (lockstep): run steady stretches as compiled blocks of this many "
+        "ticks when the driver can (sim), each tick checked by the safety layers and the "
+        "block cut where one would act (same result; 0 or 1 = every tick through Python)",
+        "",
+        0,
+    ),
+    Param(
         "executive.publish_every",
         10,
         "in-process loop: publish the per-tick topics every N ticks (0 = never; the log has all)",

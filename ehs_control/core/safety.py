@@ -70,6 +70,19 @@ class CommandLimiter:
         self.last = u
         return u
 
+    def passes(self, u: np.ndarray) -> int:
+        """Block form of :meth:`__call__`: how many leading commands of ``u`` it would pass
+        through unchanged (finite, within the voltage limit, within the slew limit of the one
+        before), without changing any state; :meth:`passed` then commits them."""
+        v = self.voltage_limit
+        d = np.diff(u, prepend=self.last)
+        ok = np.isfinite(u) & (u >= -v) & (u <= v) & (d <= self.max_step) & (d >= -self.max_step)
+        return _leading(ok)
+
+    def passed(self, u_last: float) -> None:
+        """Commit a block that :meth:`passes` accepted: its last command is the output."""
+        self.last = float(u_last)
+
     @property
     def active(self) -> bool:
         """Whether any limit is finite."""
@@ -108,6 +121,27 @@ class MeasurementGuard:
         if not (math.isfinite(y) and abs(y) <= self.angle_limit):
             return False
         return self.last_valid is None or abs(y - self.last_valid) <= self.max_step(t_ns)
+
+    def passes(self, y: np.ndarray, t_ns: np.ndarray) -> int:
+        """Block form of :meth:`check`: how many leading samples (stamped ``t_ns``, int64 ns)
+        it would accept as they are, each against the one before (the first against the last
+        valid sample), without changing any state; :meth:`accepted` then commits them."""
+        ok = np.isfinite(y) & (np.abs(y) <= self.angle_limit)
+        if self.last_valid is None:
+            prev_y, prev_t, first = y[:-1], t_ns[:-1], 1  # the first sample has no rate bound
+        else:
+            prev_y = np.concatenate(([self.last_valid], y[:-1]))
+            prev_t = np.concatenate(([self.last_valid_ns], t_ns[:-1]))
+            first = 0
+        if not math.isinf(self.max_rate) and y.size > first:
+            dt = np.maximum(t_ns[first:] - prev_t, 0).astype(np.float64)
+            bound = self.max_rate * dt / 1e9 + self.margin  # :meth:`max_step`, element-wise
+            ok[first:] &= np.abs(y[first:] - prev_y) <= bound
+        return _leading(ok)
+
+    def accepted(self, y_last: float, t_last_ns: int) -> None:
+        """Commit a block that :meth:`passes` accepted."""
+        self.last_valid, self.last_valid_ns, self.invalid_run = float(y_last), int(t_last_ns), 0
 
     def check(self, y: float, t_ns: int) -> float | None:
         """The value to use for the sample stamped ``t_ns`` [ns], or None when no valid value
@@ -180,6 +214,11 @@ class SaturationWatch:
 
     def reset(self) -> None:
         self.run = 0
+
+    def passes(self, u: np.ndarray) -> int:
+        """Block form: how many leading commands stay below the limit (each one resets the
+        run, so none can trip)."""
+        return u.size if math.isinf(self.limit) else _leading(np.abs(u) < self.limit)
 
     def __call__(self, u: float) -> bool:
         if math.isfinite(self.limit) and abs(u) >= self.limit:
@@ -298,6 +337,39 @@ class ControllerSafety:
             return 0.0
         return self.limiter(u) if send else u
 
+    def passes(self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, estimates: np.ndarray) -> int:
+        """Block form of :meth:`step` for a law that already ran (a simulator's compiled
+        lockstep block, :meth:`ehs_control.driver.interface.ActuatorDriver.run_block`): how
+        many leading ticks :meth:`step` would have passed through untouched, with the pump
+        following, every sample valid as it is, the law's ``u`` sent unchanged, nothing
+        tripped. ``estimates``: the read-out after each tick (rows). Stricter than the
+        per-tick checks where that is simpler (every estimate finite and below 1e300 at every
+        tick, so any sum of them is finite); a tick beyond the count then runs through
+        :meth:`step` itself. Changes no state; :meth:`passed` commits."""
+        if self.latch or self.defined is None or not u.size:
+            return 0
+        est = estimates[:, self.defined]
+        sane = np.isfinite(u) & np.all(np.abs(est) < 1e300, axis=1)  # (NaN compares False)
+        return min(
+            _leading(sane),
+            self.guard.passes(y, t_ns),
+            self.saturation.passes(u),
+            self.limiter.passes(u),
+        )
+
+    def passed(self, n: int, y_last: float, t_last_ns: int, u_last: float) -> None:
+        """Commit ``n`` ticks that :meth:`passes` accepted (their last sample and command)."""
+        self.ticks += n
+        self.guard.accepted(y_last, t_last_ns)
+        self.saturation.reset()
+        self.limiter.passed(u_last)
+
+
+def _leading(ok: np.ndarray) -> int:
+    """How many leading entries of the boolean array ``ok`` are True."""
+    bad = np.flatnonzero(~ok)
+    return int(bad[0]) if bad.size else int(ok.size)
+
 
 class DriverSafety:
     """The actuator side's gate between the command it receives and the voltage it applies.
@@ -402,6 +474,17 @@ class DriverSafety:
             self.timed_out(f"no command for {(now_ns - self.command_ns) / 1e6:.1f} ms")
             return 0.0
         return self.limiter(self.u)
+
+    def passes(self, u: np.ndarray) -> int:
+        """Block form of :meth:`command` then :meth:`output` (age unchecked, as in lockstep):
+        how many leading commands would reach the pump unchanged. Changes no state;
+        :meth:`passed` commits."""
+        return self.limiter.passes(u) if self.follows else 0
+
+    def passed(self, u_last: float, now_ns: int) -> None:
+        """Commit a block that :meth:`passes` accepted: its last command is in force."""
+        self.u, self.command_ns = float(u_last), now_ns
+        self.limiter.passed(u_last)
 
     def timed_out(self, why: str) -> None:
         self.counters["timeouts"] += 1

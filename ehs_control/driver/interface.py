@@ -23,6 +23,7 @@ by ``name`` (:func:`load_driver`). ``ehs_sim`` registers ``sim``, the simulated 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -30,7 +31,14 @@ import numpy as np
 
 from ehs_control.core.errors import ConfigError
 
-__all__ = ["DRIVER_GROUP", "ActuatorDriver", "available_drivers", "driver_class", "load_driver"]
+__all__ = [
+    "DRIVER_GROUP",
+    "ActuatorDriver",
+    "BlockRecord",
+    "available_drivers",
+    "driver_class",
+    "load_driver",
+]
 
 #: The entry-point group of driver plugins.
 DRIVER_GROUP = "ehs_control.drivers"
@@ -127,6 +135,45 @@ class ActuatorDriver:
     def record_extras(self, row: np.ndarray, k: int) -> None:
         """Fill the :attr:`record_fields` columns of tick ``k`` (``row`` holds just them)."""
         del row, k
+
+    # -- optional, for simulators that run lockstep blocks compiled -------------------------
+    #: :meth:`run_block`, :meth:`save_state` and :meth:`restore_state` are implemented.
+    block_capable = False
+
+    def run_block(self, controller: Any, refs: np.ndarray, k0: int, rec: BlockRecord) -> int:
+        """Lockstep: run ticks ``k0 .. k0 + len(refs) - 1`` closed loop, in compiled code,
+        with ``controller`` (an :class:`ehs_control.core.laws.Controller`, stepped at each
+        tick's reading and reference row, its voltage written unchanged), as the executive's
+        per-tick path would if no safety layer acted. Fills ``rec``'s first rows; returns how
+        many ticks ran regularly (the plant in range after each, no injected fault due; fewer
+        than asked: the driver's and the controller's state may be past them, so the caller
+        restores it with :meth:`restore_state` before going on). The caller checks the
+        rows with the safety layers' block forms and keeps only what they pass."""
+        raise NotImplementedError
+
+    def save_state(self) -> Any:
+        """A copy of everything :meth:`run_block` changes in the driver."""
+        raise NotImplementedError
+
+    def restore_state(self, state: Any) -> None:
+        """Back to a :meth:`save_state` copy."""
+        raise NotImplementedError
+
+
+@dataclass
+class BlockRecord:
+    """Rows of a :meth:`ActuatorDriver.run_block`: per tick the angle read [rad], the voltage
+    written [V], the controller's read-out after its step and the truth at the tick
+    (``ehs_control.core.laws.TRUTH_NAMES``)."""
+
+    y: np.ndarray
+    u: np.ndarray
+    est: np.ndarray
+    truth: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, n_estimates: int, n_truth: int) -> BlockRecord:
+        return cls(np.zeros(n), np.zeros(n), np.zeros((n, n_estimates)), np.zeros((n, n_truth)))
 
 
 def _entry_points() -> dict[str, Any]:

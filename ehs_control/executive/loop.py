@@ -12,7 +12,13 @@ Clock modes (``ros.clock_mode`` of the controller section):
 
 - ``sim`` (lockstep): no waiting at all; time is ``k h``. The sequence of reads, law steps and
   writes is the offline engine's, so a run through the ``sim`` driver is bit-identical to
-  ``ehs simulate`` with the same settings. Time holds while disarmed.
+  ``ehs simulate`` with the same settings. Time holds while disarmed. With a driver that runs
+  blocks of ticks compiled (``block_capable``, as ``sim`` does) and ``executive.block_ticks``
+  > 1, steady stretches run as such blocks (:meth:`Executive.run_block`): the driver runs the
+  law and the plant in its compiled loop, the safety layers' block forms check every tick of
+  it, and only the ticks they would have passed untouched are kept (the driver and the law are
+  rolled back to the first tick where any layer would act, which then runs through
+  :meth:`Executive.period_step`). Same rows, same result, several times faster.
 - ``wall``: absolute deadlines on the monotonic clock, stamps on the system clock. The loop
   sleeps to ``executive.spin_us`` before the deadline and spins the rest. A late wake-up that
   passed m deadlines: the pump held its voltage over the m missed periods
@@ -30,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ehs_control.core.laws import ESTIMATE_NAMES, N_TRUTH, Controller
+from ehs_control.core.laws import ESTIMATE_NAMES, N_ESTIMATES, N_TRUTH, Controller
 from ehs_control.core.reference import TickSampler
 from ehs_control.core.safety import (
     MAX_CATCH_UP,
@@ -38,7 +44,7 @@ from ehs_control.core.safety import (
     DriverSafety,
     supervised_catch_up,
 )
-from ehs_control.driver.interface import ActuatorDriver
+from ehs_control.driver.interface import ActuatorDriver, BlockRecord
 from ehs_control.executive.ring import TickRing
 from ehs_control.ros.contract import DRIVER_STATES
 
@@ -56,6 +62,9 @@ _EST = slice(_I["y_filt"], _I["y_filt"] + len(ESTIMATE_NAMES))
 _TRUTH = slice(_I["phi"], _I["phi"] + N_TRUTH)
 #: Longest run whose reference is tabulated before the loop (160 MB, 500 s at 10 kHz).
 MAX_TABLE_TICKS = 5_000_000
+#: Lockstep blocks: after a block cut short, this many ticks (doubling while blocks keep
+#: being cut short, up to ``_COOLDOWN_MAX``) run through the per-tick path before the next.
+_COOLDOWN_MIN, _COOLDOWN_MAX = 64, 8192
 
 
 class Executive:
@@ -134,7 +143,16 @@ class Executive:
             "ring_waits": 0,
             "trajectories_followed": 0,
             "refused_trajectories": 0,  # counted by the node, which checks them
+            "block_ticks": 0,  # lockstep ticks run in compiled blocks (run_block)
+            "blocks_cut_short": 0,  # blocks a safety layer or the driver stopped early
         }
+        blocks = int(controller_cfg["executive.block_ticks"])
+        #: lockstep: ticks per compiled block (0: every tick through period_step)
+        self.block_ticks = blocks if blocks > 1 and driver.block_capable else 0
+        self._block_rec = BlockRecord.empty(self.block_ticks, N_ESTIMATES, N_TRUTH)
+        self._block_rows = np.full((self.block_ticks, len(ROW_FIELDS)), np.nan)
+        self._block_k = np.arange(self.block_ticks, dtype=np.int64)
+        self._cooldown, self._cooldown_next = 0, _COOLDOWN_MIN
         self.wake_ns = np.zeros(1 << 16, dtype=np.int64)  # wake-up latency after the deadline
         self.work_ns = np.zeros(1 << 16, dtype=np.int64)  # read -> write of a period
         self.n_timed = 0
@@ -251,6 +269,75 @@ class Executive:
             self.counters["ring_overflows"] += 1
         return ok and not self.stopped_early
 
+    def block_length(self, k: int, limit: int) -> int:
+        """Lockstep: how many ticks from ``k`` (at most ``limit``) may run as one compiled
+        block: 0 unless the loop is in a steady state (armed and following since an earlier
+        tick, powered, no fault, no request waiting, the reference tabulated), and never more
+        than the ring has room for."""
+        if (
+            not self.block_ticks
+            or self._cooldown > 0
+            or self.requests
+            or not (self.powered and self.armed_before and self.pump_follows and self.has_truth)
+            or self.csafety.latch
+            or self.driver.fault
+            or self.reference_table is None
+        ):
+            return 0
+        room = self.ring.capacity - len(self.ring)
+        n = min(self.block_ticks, limit, room, len(self.reference_table) - k)
+        return n if n > 1 else 0
+
+    def run_block(self, k: int, n: int) -> int:
+        """Ticks ``k .. k + n - 1`` as one compiled block of the driver
+        (:meth:`~ehs_control.driver.interface.ActuatorDriver.run_block`); returns how many were
+        kept. The controller's and the driver's safety layers check the block's readings, law
+        outputs and estimates with their block forms (``passes``); the block is kept up to the
+        first tick where any of them would have acted (or the driver reports an irregular
+        tick). Beyond that the driver and the law are restored and re-run up to it, so what is
+        kept is what :meth:`period_step` gives tick by tick; the next tick is left to it."""
+        drv, ctl, rec = self.driver, self.ctl, self._block_rec
+        assert self.reference_table is not None
+        refs = self.reference_table[k : k + n]
+        saved = drv.save_state(), ctl.xs.copy(), ctl.estimates.copy()
+        good = drv.run_block(ctl, refs, k, rec)
+        stamps = (k + self._block_k[:good]) * self.h_ns
+        y, u = rec.y[:good], rec.u[:good]
+        ok = min(good, self.csafety.passes(y, stamps, u, rec.est[:good]), self.dsafety.passes(u))
+        if ok < n:  # cut short: back to tick k, then the kept ticks again
+            self.counters["blocks_cut_short"] += 1
+            self._cooldown, self._cooldown_next = (
+                self._cooldown_next,
+                min(2 * self._cooldown_next, _COOLDOWN_MAX),
+            )
+            drv.restore_state(saved[0])
+            ctl.xs[:], ctl.estimates[:] = saved[1], saved[2]
+            if ok and drv.run_block(ctl, refs[:ok], k, rec) != ok:
+                raise RuntimeError(f"driver {type(drv).__name__}: a re-run block differs")
+        else:
+            self._cooldown_next = _COOLDOWN_MIN
+        if not ok:
+            return 0
+        last = ok - 1
+        self.csafety.passed(ok, float(y[last]), int(stamps[last]), float(u[last]))
+        self.dsafety.passed(float(u[last]), time.time_ns())
+        rows = self._block_rows[:ok]
+        rows[:, _I["tick"]] = k + self._block_k[:ok]
+        rows[:, _I["ran"]] = rows[:, _I["sampled"]] = 1.0
+        rows[:, _I["y_meas"]] = y[:ok]
+        rows[:, _I["u_cmd"]] = rows[:, _I["u_applied"]] = u[:ok]
+        rows[:, _I["state"]] = DRIVER_STATES.index(self.dsafety.state)
+        rows[:, _I["faulted"]] = 0.0
+        rows[:, _REF] = refs[:ok]
+        rows[:, _EST] = rec.est[:ok]
+        rows[:, _TRUTH] = rec.truth[:ok]
+        if not self.ring.push_block(stamps[:ok], rows):
+            self.counters["ring_overflows"] += ok
+        self.u_held = float(u[last])
+        self.counters["ticks"] += ok
+        self.counters["block_ticks"] += ok
+        return ok
+
     def hold_period(self, k: int, stamp: int) -> bool:
         """A period the loop did not run (it woke late, or an injected miss): the pump held
         ``u_held`` (``driver.hold``); its row says so (``ran`` = 0: no sample, no command, no
@@ -317,6 +404,9 @@ class Executive:
         self.tabulate_reference(n_ticks)
         self.t_start = time.perf_counter()
         skip = [] if missed is None else missed.tolist()
+        # the next tick to miss from each tick on (a block ends before it)
+        misses = np.flatnonzero(missed) if missed is not None else np.zeros(0, dtype=np.int64)
+        end = n_ticks if n_ticks is not None else MAX_TABLE_TICKS
         late = 0
         k = 0
         try:
@@ -331,6 +421,17 @@ class Executive:
                     time.sleep(0.0005)
                     if self.stop:
                         return
+                if self.block_ticks and not late:
+                    i = int(np.searchsorted(misses, k))
+                    upto = int(misses[i]) if i < misses.size else end
+                    n = self.block_length(k, upto - k)
+                    if n:
+                        k += self.run_block(k, n)
+                        if k >= end:
+                            break
+                        self.k = k
+                        continue
+                    self._cooldown = max(self._cooldown - 1, 0)
                 if k < len(skip) and skip[k]:
                     if not self.hold_period(k, k * h):
                         break

@@ -206,8 +206,8 @@ class InProcessNode:
         """A ``trajectory_msgs/JointTrajectory`` (as the topic controller takes one, with the
         same checks, :func:`~ehs_control.core.reference.checked_waypoints`): the whole new
         reference table is computed here, off the loop, from the tick the trajectory starts
-        at (its stamp; 0 = ``JOINT_TRAJECTORY_LEAD`` ticks from now) on, and handed to the
-        loop, which swaps it in if that tick is still ahead."""
+        at (its stamp; 0 = ``JOINT_TRAJECTORY_LEAD`` ticks, plus a lockstep block, from now) on,
+        and handed to the loop, which swaps it in if that tick is still ahead."""
         ex = self.executive
         try:
             points = joint_trajectory_points(msg)
@@ -224,13 +224,13 @@ class InProcessNode:
             limit = float(self.cfg["safety.angle_limit"])
             lead = JOINT_TRAJECTORY_LEAD
             while True:  # the new table must be ready before the loop reaches its first tick
-                first = max(wanted, ex.k + lead)
+                first = max(wanted, ex.k + ex.block_ticks + lead)  # (a block runs unseen)
                 if first >= table.shape[0]:
                     raise TrajectoryError(f"it starts at tick {first}, after the run's end")
                 traj = checked_waypoints(points, table[first, :3], limit, self.design_speed)
                 new = table.copy()
                 new[first:] = traj.sample((np.arange(first, table.shape[0]) - first) * period)
-                if ex.k + JOINT_TRAJECTORY_LEAD // 2 < first:
+                if ex.k + ex.block_ticks + JOINT_TRAJECTORY_LEAD // 2 < first:
                     break
                 lead *= 4  # built too slowly for this run's length: again, further ahead
         except TrajectoryError as err:

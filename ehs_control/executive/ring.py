@@ -100,6 +100,20 @@ class TickRing:
         ctl[_HEAD] = head + 1  # publish the row only once it is complete
         return True
 
+    def push_block(self, stamps_ns: np.ndarray, rows: np.ndarray) -> bool:
+        """Append several rows at once (copied); False (all counted) if they do not fit."""
+        ctl = self.ctl
+        head, n, cap = int(ctl[_HEAD]), len(stamps_ns), self.capacity
+        if head + n - ctl[_TAIL] > cap:
+            ctl[_OVERFLOWS] += n
+            return False
+        i = head % cap
+        first = min(n, cap - i)  # up to the end of the arrays, then from their start
+        self.data[i : i + first], self.stamps[i : i + first] = rows[:first], stamps_ns[:first]
+        self.data[: n - first], self.stamps[: n - first] = rows[first:], stamps_ns[first:]
+        ctl[_HEAD] = head + n  # publish the rows only once they are complete
+        return True
+
     def take(self, limit: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(stamps, rows) pushed since the last take, oldest first (copies), at most ``limit``."""
         ctl = self.ctl

@@ -2,7 +2,10 @@
 
 Every row goes to the MCAP log (``executive.mcap``: the topics, types and layout of a topic-stack
 log, written by :class:`ehs_control.ros.tick_log.TickMessages`); every ``publish_every``-th row
-is published on the contract topics. Being another process, its encoding, compression and DDS
+is published on the contract topics, except while the streamer is behind the loop (the ring
+more than an eighth full, as when lockstep outruns what DDS takes): the topics are a live view
+and are thinned then (rows counted as ``publish_skipped_rows`` in the log's metadata), the log
+is complete. Being another process, its encoding, compression and DDS
 calls never hold the loop's GIL. It ends once the loop says it is done and the ring is empty,
 then waits for the loop's final figures (written as the log's ``ehs_executive`` metadata). If
 the loop's process dies (SIGKILL), it finishes the log with what the ring holds, so the run's
@@ -43,6 +46,9 @@ __all__ = ["StreamPlan", "stream_main"]
 
 #: take at most this many rows per pass
 _BATCH = 4096
+#: a batch is not published while the ring holds more than 1/_BEHIND of its capacity: the
+#: streamer is behind (lockstep runs faster than DDS takes messages) and the log comes first
+_BEHIND = 8
 
 
 @dataclass(frozen=True)
@@ -179,7 +185,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     publisher = _Publisher(plan, cols) if plan.publish_every else None
     conn.send("ready")  # the loop starts once its streamer is up (imports cost ~1 s of CPU)
     parent = os.getppid()
-    streamed = 0
+    streamed = skipped = 0
     error = ""
     try:
         while True:
@@ -196,7 +202,10 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
                         ran=rows[:, i["ran"]] > 0,
                     )  # fmt: skip
                 if publisher is not None:
-                    publisher.publish(stamps, rows)
+                    if len(ring) < ring.capacity // _BEHIND:
+                        publisher.publish(stamps, rows)
+                    else:  # behind the loop (lockstep outruns DDS): the log comes first
+                        skipped += len(stamps)
                 streamed += len(stamps)
             elif done:
                 break
@@ -213,12 +222,13 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     if os.getppid() != parent:
         final = final | {"stopped_early": "the controller's process died; the log ends there"}
     if writer is not None:
-        writer.add_metadata("ehs_executive", final | {"streamed": str(streamed)})
+        figures = {"streamed": str(streamed), "publish_skipped_rows": str(skipped)}
+        writer.add_metadata("ehs_executive", final | figures)
         writer.close()
     if publisher is not None:
         publisher.close()
     try:
-        conn.send({"streamed": streamed, "error": error})
+        conn.send({"streamed": streamed, "publish_skipped_rows": skipped, "error": error})
     except OSError:
         pass  # nobody left to tell
     ring.close()

@@ -19,11 +19,27 @@ from typing import Any
 
 import numpy as np
 
-from ehs_control.driver.interface import ActuatorDriver
+from ehs_control.core.laws import N_TRUTH
+from ehs_control.driver.interface import ActuatorDriver, BlockRecord
+from ehs_sim.core.engine import run_ticks
 from ehs_sim.core.noise import NoiseSource, quantise
-from ehs_sim.core.plant import Plant
+from ehs_sim.core.plant import N_STATES, Plant
 
 __all__ = ["JUMP_RAD", "SimDriver"]
+
+_NONE = np.zeros(0)
+_NO_MISSES = np.zeros(0, dtype=np.bool_)
+
+
+def _load_block_loop(plant: Plant) -> None:
+    """Call the compiled loop for zero ticks with :meth:`SimDriver.run_block`'s argument types."""
+    v, m = np.zeros(1), np.zeros((1, 1))
+    run_ticks(
+        0, 0, plant.x.copy(), plant.pp, plant.period, 1, 1.0, 0.0, 1, 0, 0, 0.0, 0.0, 1.0,
+        v, v, m, v, np.zeros((0, 4)), _NONE, 0, _NONE, False, np.zeros((0, N_STATES)), _NONE,
+        _NONE, m, plant._work, plant._jac, v, v, m, _NO_MISSES, 0,
+    )  # fmt: skip
+
 
 #: ``inject.kind = jump``: the measured angle is this far off [rad] (in range, implausible).
 JUMP_RAD = 0.5
@@ -44,6 +60,7 @@ class SimDriver(ActuatorDriver):
         c = self.cfg
         self.plant = Plant(c)
         Plant(c).step(0.0)  # load the compiled integrator before the first period
+        _load_block_loop(self.plant)  # and the block loop (a first load in a run stalls it)
         self.powered = False  # armed (enable) or not: what a run that went unstable was doing
         self.n_ticks = int(round(float(sections["run"]["duration"]) / self.plant.period)) + 1
         self.noise = NoiseSource(
@@ -58,6 +75,8 @@ class SimDriver(ActuatorDriver):
         at = float(c["inject.at"])  # [s]; inf = never
         first = at if math.isinf(at) else round(at / self.plant.period)
         self.inject = (c["inject.kind"], first, int(c["inject.ticks"]))
+        self._rec_x = np.zeros((0, N_STATES))  # run_block's states, grown to its record
+        self._truth = np.zeros(N_TRUTH)  # run_block's scratch
 
     def read(self, k: int, stamp_ns: int) -> float | None:
         y = quantise(float(self.plant.x[0]) + self.noise.at_tick(k), self.quantisation_bits)
@@ -102,3 +121,57 @@ class SimDriver(ActuatorDriver):
 
     def health(self) -> dict[str, Any]:
         return {"sim_time_s": self.plant.time}
+
+    # -- compiled lockstep blocks -------------------------------------------------------------
+    @property
+    def block_capable(self) -> bool:  # type: ignore[override]
+        """True unless a subclass changed what a tick reads or writes (its ticks then run
+        through its own :meth:`read` and :meth:`write`)."""
+        cls = type(self)
+        return all(
+            getattr(cls, name) is getattr(SimDriver, name)
+            for name in ("read", "write", "truth", "run_block")
+        )
+
+    def run_block(self, controller: Any, refs: np.ndarray, k0: int, rec: BlockRecord) -> int:
+        """The offline engine's compiled loop (:func:`ehs_sim.core.engine.run_ticks`) over
+        ticks ``k0 ..``: each tick's reading, law step and plant period are those of
+        :meth:`read`, ``controller.step`` and :meth:`write`. Stops short of an injected
+        measurement fault (those ticks run through :meth:`read`)."""
+        plant = self.plant
+        n = len(refs)
+        kind, at, ticks = self.inject
+        if kind != "none" and k0 < at + ticks:
+            n = int(min(n, max(at - k0, 0)))  # (at = inf: never)
+        if n <= 0 or plant.tick != k0:
+            return 0
+        if self._rec_x.shape[0] < n:
+            self._rec_x = np.zeros((rec.y.size, N_STATES))
+        noise = self.noise.values[k0 : k0 + n]
+        if noise.size < n:  # past the prepared horizon: no noise (``NoiseSource.at_tick``)
+            noise = np.concatenate((noise, np.zeros(n - noise.size)))
+        sc = plant.scenario
+        reached = run_ticks(
+            k0, k0 + n, plant.x, plant.pp, plant.period, plant.substeps, plant.tol,
+            plant.err_tol, plant.max_substeps, sc.leak_tick, sc.load_tick, sc.leak, sc.load,
+            plant.angle_limit, controller.cp, controller.pp, controller.centres, controller.xs,
+            np.ascontiguousarray(refs), np.ascontiguousarray(noise), self.quantisation_bits,
+            _NONE, False, self._rec_x, rec.y, rec.u, rec.est, plant._work, plant._jac,
+            self._truth, controller.estimates, controller.rbf_work, _NO_MISSES, k0,
+        )  # fmt: skip
+        ran = reached - k0
+        plant.tick += ran
+        x = self._rec_x[:ran]
+        rec.truth[:ran, :N_STATES] = x
+        rec.truth[:ran, N_STATES], rec.truth[:ran, N_STATES + 1] = sc.at_ticks(k0 + np.arange(ran))
+        # regular: every state after a tick finite and in range (Plant.step's test)
+        after = np.vstack((x[1:], plant.x[None, :]))
+        ok = np.isfinite(after.sum(axis=1)) & (np.abs(after[:, 0]) < plant.angle_limit)
+        bad = np.flatnonzero(~ok)
+        return int(bad[0]) if bad.size else ran
+
+    def save_state(self) -> tuple[np.ndarray, int]:
+        return self.plant.x.copy(), self.plant.tick
+
+    def restore_state(self, state: tuple[np.ndarray, int]) -> None:
+        self.plant.x[:], self.plant.tick = state[0], state[1]

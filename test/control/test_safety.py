@@ -149,3 +149,94 @@ def test_driver_nan_estop_and_second_publisher() -> None:
     d.set_blocked(None)
     assert d.state == "disarmed" and d.arm(10)[0]
     assert _driver(arm_on_start=True).armed
+
+
+# -- block forms (compiled lockstep blocks): each against its own per-tick form ---------------
+def _scalar_controller_run(s: ControllerSafety, y, t, u, est) -> int:
+    """Ticks the per-tick :meth:`ControllerSafety.step` passes untouched (reference count)."""
+    work = np.zeros(est.shape[1])
+    for i in range(len(u)):
+        seen: list[float] = []
+        work[:] = est[i]
+
+        def law(y_ok: float, i: int = i, seen: list[float] = seen) -> float:
+            seen.append(y_ok)
+            return float(u[i])
+
+        out = s.step(i, int(t[i]), float(y[i]), law, work)
+        if s.latch or seen != [y[i]] or out != u[i]:
+            return i
+    return len(u)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_block_forms_pass_exactly_what_the_per_tick_forms_pass_untouched(seed: int) -> None:
+    """Random command and sample sequences with rare violations of every kind (jump, NaN,
+    out of range, over the voltage limit, a slew, a non-finite estimate): the block form's
+    count is the first tick the per-tick path would touch (or earlier only for an estimate,
+    where the block form is stricter by design), and committing leaves the per-tick state."""
+    rng = np.random.default_rng(seed)
+    n = 300
+    y = np.cumsum(rng.normal(0.0, 1e-4, n))
+    u = np.cumsum(rng.normal(0.0, 2.0, n))
+    est = rng.normal(size=(n, 3))
+    est[:, 1] = np.nan  # an estimate this law does not have
+    kinds = ["none", "jump", "nan_y", "range", "volts", "slew", "nan_u", "est"]
+    kind = kinds[seed % len(kinds)]
+    at = int(rng.integers(1, n))
+    if kind == "jump":
+        y[at:] += 0.05
+    elif kind == "nan_y":
+        y[at] = np.nan
+    elif kind == "range":
+        y[at] = 2.0
+    elif kind == "volts":
+        u[at] = 400.0
+    elif kind == "slew":
+        u[at:] += 150.0
+    elif kind == "nan_u":
+        u[at] = np.inf
+    elif kind == "est":
+        est[at, 2] = np.inf
+    t = np.arange(n, dtype=np.int64) * 100_000 + 100_000
+    block = _controller_safety(voltage_limit=300.0, slew_limit=1e6, max_rate=50.0)
+    tick = _controller_safety(voltage_limit=300.0, slew_limit=1e6, max_rate=50.0)
+    for s in (block, tick):  # a first tick through the per-tick path (as the executive does)
+        assert s.step(0, 0, 0.0, lambda y_ok: 0.0, np.array([0.0, np.nan, 0.0])) == 0.0
+    expected = _scalar_controller_run(tick, y, t, u, est)
+    got = block.passes(y, t, u, est)
+    if kind == "est":
+        assert got == at <= expected  # stricter: stops at the non-finite estimate itself
+    else:
+        assert got == expected
+        assert (got < n) == (kind != "none")
+    if got:  # commit, then the per-tick state of a fresh run of the same ticks
+        ref = _controller_safety(voltage_limit=300.0, slew_limit=1e6, max_rate=50.0)
+        ref.step(0, 0, 0.0, lambda y_ok: 0.0, np.array([0.0, np.nan, 0.0]))
+        assert _scalar_controller_run(ref, y[:got], t[:got], u[:got], est[:got]) == got
+        block.passed(got, y[got - 1], t[got - 1], u[got - 1])
+        assert block.guard.last_valid == ref.guard.last_valid
+        assert block.guard.last_valid_ns == ref.guard.last_valid_ns
+        assert block.limiter.last == ref.limiter.last and block.ticks == ref.ticks
+        assert block.saturation.run == ref.saturation.run == 0
+
+
+def test_the_driver_block_form_passes_only_while_it_follows_and_limits_nothing() -> None:
+    d = _driver(voltage_limit=24.0, slew_limit=1e5)  # 10 V per period
+    slewed = np.array([1.0, 5.0, 16.0, 20.0, 23.0, 30.0, 0.0])  # 5 -> 16: over 10 V
+    limited = np.array([1.0, 5.0, 12.0, 20.0, 23.0, 30.0, 0.0])  # 30 V: over the limit
+    assert d.passes(slewed) == 0  # disarmed: nothing reaches the pump unchanged
+    d.arm(0)
+    for u, expected in ((slewed, 2), (limited, 5)):
+        ref = _driver(voltage_limit=24.0, slew_limit=1e5)
+        ref.arm(0)
+        outs = []
+        for k, v in enumerate(u):
+            ref.command(float(v), k)
+            outs.append(ref.output(k, check_age=False))
+        assert d.passes(u) == expected
+        assert outs[:expected] == u[:expected].tolist() and outs[expected] != u[expected]
+    d.passed(u[4], 4)
+    assert d.limiter.last == 23.0 and d.u == 23.0 and d.command_ns == 4
+    d.set_estop(True)
+    assert d.passes(u) == 0

@@ -115,7 +115,7 @@ def test_a_driver_exception_stops_the_loop_with_the_pump_off() -> None:
 
 
 def test_an_e_stop_while_running_puts_0_v_on_the_pump_at_once() -> None:
-    cfg = _cfg()
+    cfg = _cfg("controller.executive.block_ticks=0")  # tick by tick: a request at tick 2000
     ex, ring = _executive(cfg)
     step = ex.period_step
 
@@ -233,7 +233,7 @@ def test_the_sim_driver_object_keeps_the_interface_contract() -> None:
 def test_a_new_reference_table_takes_over_at_its_tick_and_not_after() -> None:
     """``("reference", first, table)``: applied while tick ``first`` is ahead (the loop's tick
     is current in ``ex.k`` while it runs), refused once it has passed."""
-    cfg = _cfg()
+    cfg = _cfg("controller.executive.block_ticks=0")  # tick by tick: a request at tick 1000
     ex, ring = _executive(cfg)
     step = ex.period_step
     replies: list = []
@@ -258,3 +258,61 @@ def test_a_new_reference_table_takes_over_at_its_tick_and_not_after() -> None:
     np.testing.assert_array_equal(rows[:1500, COL["yd"]], yd[:1500])
     np.testing.assert_allclose(rows[1500:, COL["yd"]], yd[1500:] + 0.01, atol=1e-15)
     assert ex.counters["trajectories_followed"] == 1
+
+
+def _ring_rows(cfg, missed: np.ndarray | None = None) -> tuple[Executive, np.ndarray]:
+    ex, ring = _executive(cfg)
+    ex.run(ex.driver.n_ticks, missed)
+    return ex, ring.take()[1]
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        ("controller.law=ofnbsmc", "plant.noise.enabled=true", "plant.noise.power=1e-13"),
+        # the controller's slew limit and the driver's voltage limit act now and then
+        ("controller.law=ofnbsmc", "controller.safety.slew_limit=2e5"),
+        ("controller.law=pid", "plant.safety.voltage_limit=30"),
+        # a command pinned at the limit trips the saturation fault
+        (
+            "controller.law=pid",
+            "controller.safety.voltage_limit=20",
+            "controller.safety.saturation_time=0.01",
+        ),
+        (
+            "controller.law=ofnbsmc",
+            "plant.inject.kind=jump",
+            "plant.inject.at=0.2",
+            "plant.inject.ticks=5",
+        ),
+        ("controller.law=dual-eso-bsmc", "run.miss_rate=0.02", "run.miss_burst=4"),
+    ],
+    ids=["noise", "slew", "driver-limit", "saturation", "jump", "misses"],
+)
+def test_compiled_blocks_give_the_rows_of_the_tick_by_tick_loop(case: tuple[str, ...]) -> None:
+    """Lockstep blocks against ``executive.block_ticks=0``: the same rows bit for bit and the
+    same counters, also where a safety layer acts (the block is cut there)."""
+    cfg = _cfg(*case)
+    r = cfg["run"]
+    missed = None
+    if r["miss_rate"] > 0:
+        missed = miss_schedule(5001, r["miss_rate"], r["miss_burst"], r["miss_seed"])
+    ex_b, rows_b = _ring_rows(cfg.replace({"controller.executive.block_ticks": 700}), missed)
+    ex_t, rows_t = _ring_rows(cfg.replace({"controller.executive.block_ticks": 0}), missed)
+    np.testing.assert_array_equal(rows_b, rows_t)  # (NaN where NaN)
+    assert ex_b.stopped_early == ex_t.stopped_early
+    assert ex_b.status()["fault"] == ex_t.status()["fault"]
+    assert ex_t.counters["block_ticks"] == 0 and ex_b.counters["block_ticks"] > 0
+    for name in ("ticks", "missed_deadlines", "catch_up_steps", "faulted_ticks"):
+        assert ex_b.counters[name] == ex_t.counters[name], name
+    assert ex_b.csafety.guard.invalid_total == ex_t.csafety.guard.invalid_total
+    if case[-1].startswith(("controller.safety.slew", "plant.safety.voltage", "plant.inject")):
+        assert ex_b.counters["blocks_cut_short"] > 0  # the cut itself was exercised
+
+
+def test_a_driver_that_changes_a_tick_runs_tick_by_tick() -> None:
+    """A subclass of the sim driver with its own ``read`` (``_Broken``) is not run in blocks:
+    its read is what the loop must call."""
+    cfg = _cfg()
+    assert SimDriver({s: cfg[s] for s in ("plant", "run")}).block_capable
+    assert not _Broken({s: cfg[s] for s in ("plant", "run")}).block_capable
