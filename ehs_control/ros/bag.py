@@ -29,6 +29,9 @@ from ehs_control.ros.mcap_writer import McapWriter
 
 __all__ = ["BagWriter", "QosYaml", "message_definition", "partial_path"]
 
+#: zstd level of the logs' chunks (see BagWriter)
+LOG_ZSTD_LEVEL = -3
+
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
     "uint32", "int64", "uint64", "string", "wstring",
@@ -164,8 +167,9 @@ class BagWriter:
         # attachment index: these files have none, and mcap 1.6's writer would still write a
         # Summary Offset for the empty group, which pymcap-cli's doctor reports as an error),
         # written by McapWriter, which also takes whole columns of messages at once; zstd level
-        # 1 (mcap's is 3): as small here, twice as fast.
-        self._writer = McapWriter(self._file, chunk_size=chunk_size, level=1)
+        # -3 (mcap's is 3; still zstd, any reader): measured on a 20 s run's log, 83.3 MB in
+        # 0.41 s against 79.5 MB in 1.21 s at 3 and in 0.74 s at 1.
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, level=LOG_ZSTD_LEVEL)
         self._writer.start(profile="ros2", library="ehs_stack")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

@@ -52,13 +52,13 @@ MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
 _MSG_HEAD = struct.Struct("<BQHIQQ")
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _put(out: np.ndarray, p: int, value: int, nbytes: int) -> None:
     for b in range(nbytes):
         out[p + b] = (value >> (8 * b)) & 0xFF
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # (nogil: a writer thread packs while others run)
 def _pack_messages(
     out: np.ndarray,
     start: int,

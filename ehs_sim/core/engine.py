@@ -50,7 +50,7 @@ __all__ = ["RunResult", "simulate"]
 CHUNK_TICKS = 5000
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # (nogil: the writers of a streamed run work meanwhile)
 def run_ticks(
     k0: int,
     k1: int,
@@ -217,6 +217,16 @@ class RunResult:
             est=self.est[sl], ct=self.ct[sl], tau_load=self.tau_load[sl], x3=self.x3[sl],
             missed=None if self.missed is None else self.missed[sl], k0=self.k0 + lo,
             accumulated=None, ticks=None, missed_total=None,
+        )  # fmt: skip
+
+    def detached(self) -> RunResult:
+        """A copy whose arrays are its own (a sink's piece is a view, valid during the call)."""
+        return replace(
+            self,
+            t=self.t.copy(), x=self.x.copy(), y_meas=self.y_meas.copy(), ref=self.ref.copy(),
+            u=self.u.copy(), est=self.est.copy(), ct=self.ct.copy(),
+            tau_load=self.tau_load.copy(), x3=self.x3.copy(),
+            missed=None if self.missed is None else self.missed.copy(),
         )  # fmt: skip
 
     def columns(self) -> dict[str, np.ndarray]:

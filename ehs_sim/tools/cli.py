@@ -249,7 +249,13 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool, sink: Any = Non
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.output import RUN_FILES, RunOutputs, finish_run, prepare_out_dir
+    from ehs_sim.tools.output import (
+        RUN_FILES,
+        BackgroundSink,
+        RunOutputs,
+        finish_run,
+        prepare_out_dir,
+    )
 
     cfg = _config(args, _run_overrides(args))
     _check_run_size(cfg)
@@ -261,7 +267,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     runs = []
 
     def run():  # noqa: ANN202
-        runs.append(_simulate(cfg, profile, out, args.quiet, sink=outs.add))
+        writers = BackgroundSink(outs.add)  # the writers work while the loop computes
+        try:
+            runs.append(_simulate(cfg, profile, out, args.quiet, sink=writers))
+            writers.close()
+        except BaseException:
+            writers.stop()  # before the partial files are removed
+            raise
         return runs[-1]
 
     metrics = finish_run(outs, None, run)

@@ -13,7 +13,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import queue
 import shutil
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,7 @@ from ehs_control.ros.bag import partial_path
 from ehs_sim.core.engine import RunResult
 
 __all__ = [
+    "BackgroundSink",
     "RUN_FILES",
     "RunOutputs",
     "finish_run",
@@ -127,6 +130,54 @@ def prepare_out_dir(out_dir: Path, stale: Iterable[str] = ()) -> Path:
         raise OutputError(f"cannot write into output directory {out_dir}: {cause}") from err
     shutil.rmtree(out_dir / _PLOTS_DIR, ignore_errors=True)
     return out_dir
+
+
+class BackgroundSink:
+    """An engine ``sink`` that hands each piece (a copy) to ``sink`` on a worker thread, so the
+    writers (CSV, ``run.mcap``, the plots' envelopes) run while the compiled loop, which
+    releases the GIL, computes the next chunk. At most ``depth`` pieces wait (memory stays
+    bounded; the engine waits when the writers are behind). An error of ``sink`` is raised in
+    the caller, at the next piece or at :meth:`close`."""
+
+    def __init__(self, sink: Callable[[RunResult], None], depth: int = 4) -> None:
+        self.sink = sink
+        self._queue: queue.Queue[RunResult | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._stop = False
+        self._thread = threading.Thread(target=self._work, name="ehs-writers", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while (part := self._queue.get()) is not None:
+            if self._stop or self._error is not None:
+                continue  # drain: nothing more is written
+            try:
+                self.sink(part)
+            except BaseException as err:  # noqa: BLE001 - re-raised in the caller
+                self._error = err
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def __call__(self, part: RunResult) -> None:
+        self._raise()
+        self._queue.put(part.detached())
+
+    def close(self) -> None:
+        """Wait until every piece is written; raise the writers' error if there was one."""
+        self._queue.put(None)
+        self._thread.join()
+        self._raise()
+
+    def stop(self) -> None:
+        """Abandon what is queued and wait for the piece being written (before an abort)."""
+        self._stop = True
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._queue.get_nowait()
+        self._queue.put(None)  # (room now: only this thread puts)
+        self._thread.join()
 
 
 class RunOutputs:

@@ -278,3 +278,35 @@ def test_writing_names_the_file_in_an_os_error(tmp_path: Path) -> None:
             tmp.write_text("{")
             raise OSError(errno.ENOSPC, "No space left on device")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_background_writers_see_every_piece_whole_and_their_error_reaches_the_caller():
+    """``ehs simulate`` feeds its writers from a thread: each piece is a copy (the engine
+    reuses its window at once), all arrive in order, and a writer's failure is raised in the
+    engine's thread (at the next piece or at close); ``stop`` abandons what is queued."""
+    from ehs_control.core.params import load_config
+    from ehs_sim.core.engine import simulate
+    from ehs_sim.tools.output import BackgroundSink
+
+    cfg = load_config([], ["run.duration=2"])
+    seen: list = []
+    writers = BackgroundSink(seen.append)
+    simulate(cfg, sink=writers, keep=False)
+    writers.close()
+    whole = simulate(cfg)
+    assert sum(p.t.size for p in seen) == whole.t.size
+    np.testing.assert_array_equal(np.concatenate([p.x for p in seen]), whole.x)
+    np.testing.assert_array_equal(np.concatenate([p.u for p in seen]), whole.u)
+
+    def full_disk(part) -> None:
+        raise OSError(28, "No space left on device")
+
+    failing = BackgroundSink(full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        simulate(cfg, sink=failing, keep=False)
+        failing.close()
+    slow = BackgroundSink(lambda part: time.sleep(0.05), depth=2)
+    for part in seen[:3]:
+        slow(part)
+    slow.stop()  # returns once the piece in hand is done; the queued ones are dropped
+    assert not slow._thread.is_alive()

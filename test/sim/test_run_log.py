@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 pytest.importorskip("rclpy")
 pytest.importorskip("mcap")
@@ -156,7 +157,12 @@ def test_a_truncated_log_reports_what_it_holds(run_and_log, tmp_path: Path) -> N
 def test_a_corrupt_chunk_and_a_non_mcap_file_give_clear_errors(run_and_log, tmp_path: Path):
     _, path, _ = run_and_log
     raw = bytearray(path.read_bytes())
-    mid = len(raw) // 2
+    with path.open("rb") as f:  # the middle chunk, by mcap's own reader's summary
+        chunks = sorted(
+            make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        )
+    chunk = chunks[len(chunks) // 2]
+    mid = chunk.chunk_start_offset + chunk.chunk_length // 2
     raw[mid : mid + 64] = bytes(64)  # zeros in the middle of a compressed chunk
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(raw))
