@@ -242,6 +242,22 @@ class JointValueCodec:
         self._D.pack_into(buf, self._off, value)
         return bytes(buf)
 
+    def decode_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`decode` of many messages of one length at once (an (n, L) ``uint8`` array,
+        one message per row): (stamps [ns] int64, values, ``ok``), where ``ok`` marks the rows
+        of this codec's layout (any frame of its frame's length); the others are for
+        :meth:`decode`."""
+        n = rows.shape[0]
+        if rows.ndim != 2 or rows.shape[1] != self._len:
+            return np.zeros(n, np.int64), np.full(n, np.nan), np.zeros(n, bool)
+        off = self._off
+        tmpl = np.frombuffer(bytes(self._template), np.uint8)
+        fixed = np.r_[0:2, 12:16, self._frame.stop : off, off + 8 : self._len]
+        ok = np.all(rows[:, fixed] == tmpl[fixed], axis=1)
+        stamps = _stamps_of(rows, 4)
+        values = np.ascontiguousarray(rows[:, off : off + 8]).view("<f8").reshape(-1)
+        return stamps, values.astype(np.float64), ok
+
     def decode(self, data: bytes) -> tuple[int, float]:
         """(stamp [ns], value of ``name`` in ``field``); raises :class:`WireError`."""
         stamp, value, _ = self.decode_framed(data)
@@ -303,6 +319,17 @@ class Float64ArrayEncoder:
         head = np.frombuffer(self._head, np.uint8)
         return np.hstack((np.tile(head, (data.shape[0], 1)), data.view(np.uint8)))
 
+    def decode_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The data of many messages of one length at once (an (n, L) ``uint8`` array, one
+        message per row): ((n, fields) values, ``ok``), where ``ok`` marks the rows of this
+        layout; the others are for :func:`decode_float64_array`."""
+        n, head = rows.shape[0], len(self._head)
+        if rows.ndim != 2 or rows.shape[1] != head + 8 * self._n:
+            return np.full((n, self._n), np.nan), np.zeros(n, bool)
+        ok = np.all(rows[:, :head] == np.frombuffer(self._head, np.uint8), axis=1)
+        values = np.ascontiguousarray(rows[:, head:]).view("<f8")
+        return values.astype(np.float64), ok
+
     def encode(self, values: np.ndarray | Sequence[float]) -> bytes:
         """Bytes of the message holding ``values`` (length must match the fields)."""
         data = np.asarray(values, dtype="<f8")
@@ -323,6 +350,14 @@ def decode_float64_array(data: bytes) -> tuple[tuple[str, ...], np.ndarray]:
     values = np.array(r.doubles(), dtype=float)
     fields = tuple(labels[0].split(",")) if labels and labels[0] else ()
     return fields, values
+
+
+def _stamps_of(rows: np.ndarray, at: int) -> np.ndarray:
+    """The ``builtin_interfaces/Time`` (int32 sec, uint32 nsec) at byte ``at`` of each row, as
+    int64 ns."""
+    sec = np.ascontiguousarray(rows[:, at : at + 4]).view("<i4").reshape(-1).astype(np.int64)
+    nsec = np.ascontiguousarray(rows[:, at + 4 : at + 8]).view("<u4").reshape(-1)
+    return sec * 1_000_000_000 + nsec.astype(np.int64)
 
 
 def encode_string(text: str) -> bytes:

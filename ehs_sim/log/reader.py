@@ -13,7 +13,10 @@ A record that cannot be read is skipped and reading goes on after it:
 
 Opcode 0x00 and the reserved 0x10-0x7F mark garbage; private records (0x80-0xFF) are skipped.
 The file is memory-mapped; records are parsed by ``mcap``'s record classes, except the messages
-inside chunks, which take one ``struct`` unpack each (the bulk of the work).
+inside chunks: a compiled scan finds them, and each topic keeps them as columns (times, and
+where each payload lies in its chunk's content: :class:`MessageList`), so reading a million
+messages costs no Python object per message; the columns' decoders (``ehs_control.ros.wire``)
+take a topic's payloads as one array.
 
 Every unreadable region is a :class:`Damage` in :attr:`LogData.damage`; it and every other
 problem is described in :attr:`LogData.problems`, in words that name the file, the byte offset
@@ -27,12 +30,15 @@ import mmap
 import struct
 import zlib
 from bisect import bisect_left, bisect_right
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ehs_control.core.errors import EhsError
+from ehs_control.core.jit import njit
 from ehs_control.ros.contract import canonical
 
 __all__ = [
@@ -40,6 +46,7 @@ __all__ = [
     "LogData",
     "LogError",
     "LogMessage",
+    "MessageList",
     "describe_problems",
     "iter_log",
     "qos_of",
@@ -69,6 +76,84 @@ class LogMessage:
     log_time: int
     publish_time: int
     data: bytes
+
+
+class MessageList(Sequence[LogMessage]):
+    """A topic's messages in file order, held as columns: per run of messages (one chunk's),
+    the bytes they lie in, each payload's start and end there, the log and publish times.
+    Behaves as a list of :class:`LogMessage` (made on access); :meth:`log_times` and
+    :meth:`fixed_rows` give the columns without making them."""
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self._parts: list[tuple[bytes, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._ends: list[int] = []  # cumulative message counts after each part
+        self._n = 0
+
+    def extend_columns(
+        self,
+        buf: bytes,
+        starts: np.ndarray,
+        ends: np.ndarray,
+        log_times: np.ndarray,
+        publish_times: np.ndarray,
+    ) -> None:
+        """Append the messages whose payloads are ``buf[starts[i]:ends[i]]``."""
+        if starts.size:
+            self._parts.append((buf, starts, ends, log_times, publish_times))
+            self._n += int(starts.size)
+            self._ends.append(self._n)
+
+    def append(self, msg: LogMessage) -> None:
+        one = np.array([0], dtype=np.int64)
+        self.extend_columns(
+            msg.data, one, np.array([len(msg.data)], dtype=np.int64),
+            np.array([msg.log_time], dtype=np.int64), np.array([msg.publish_time], dtype=np.int64),
+        )  # fmt: skip
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _message(self, part: int, i: int) -> LogMessage:
+        buf, starts, ends, log_t, pub_t = self._parts[part]
+        return LogMessage(self.topic, int(log_t[i]), int(pub_t[i]), bytes(buf[starts[i] : ends[i]]))
+
+    def __getitem__(self, index: Any) -> Any:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(self._n))]
+        i = int(index) + (self._n if index < 0 else 0)
+        if not 0 <= i < self._n:
+            raise IndexError(f"message {index} of {self._n}")
+        part = bisect_right(self._ends, i)
+        return self._message(part, i - (self._ends[part - 1] if part else 0))
+
+    def __iter__(self) -> Iterator[LogMessage]:
+        for part, (_, starts, *_rest) in enumerate(self._parts):
+            for i in range(starts.size):
+                yield self._message(part, i)
+
+    def log_times(self) -> np.ndarray:
+        """Every message's log time [ns], int64."""
+        return _cat([p[3] for p in self._parts], np.int64)
+
+    def fixed_rows(self) -> np.ndarray | None:
+        """Every payload as a row of one (n, L) uint8 array if all are L bytes long, else None
+        (the bulk decoders' input)."""
+        if not self._parts:
+            return None
+        size = int(self._parts[0][2][0] - self._parts[0][1][0])
+        rows = []
+        for buf, starts, ends, _, _ in self._parts:
+            if np.any(ends - starts != size):
+                return None
+            rows.append(np.frombuffer(buf, np.uint8)[starts[:, None] + np.arange(size)])
+        return _cat(rows, np.uint8)
+
+
+def _cat(arrays: list[np.ndarray], dtype: Any) -> np.ndarray:
+    if not arrays:
+        return np.zeros(0, dtype=dtype)
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
 @dataclass(frozen=True)
@@ -109,7 +194,7 @@ class LogData:
     #: topic -> the channel's metadata (``offered_qos_profiles``)
     channel_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     #: topic -> messages in file order
-    messages: dict[str, list[LogMessage]] = field(default_factory=dict)
+    messages: dict[str, MessageList] = field(default_factory=dict)
     #: metadata records by name (``rosbag2``, ``ehs_run``)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     profile: str = ""
@@ -143,6 +228,70 @@ def _parse(cls: Any, body: bytes) -> Any:
         raise _Bad(f"malformed {cls.__name__} record ({type(err).__name__}: {err})") from None
 
 
+#: a topic's messages of one run of records: topic, the bytes, payload starts and ends, log
+#: and publish times, each message's place among the run's records
+_Columns = tuple[str, bytes, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+_SCAN_ERRORS = {
+    1: "its content ends inside a record header",
+    2: "a Message record in its content is cut or too short",
+    3: "a record in its content runs past the content's end",
+}
+
+
+@njit(cache=True)
+def _scan_records(c: np.ndarray) -> tuple:
+    """The records of a chunk's content ``c`` (uint8): per record its opcode, body start and
+    end; for a Message record the body is its payload (after channel id, sequence and the two
+    times, which come out as columns). Stops at the first record that cannot be read; the last
+    item is why (0: none; see ``_SCAN_ERRORS``)."""
+    n = c.size
+    cap = n // 9 + 1
+    ops = np.zeros(cap, np.uint8)
+    starts = np.zeros(cap, np.int64)
+    ends = np.zeros(cap, np.int64)
+    chan = np.zeros(cap, np.int64)
+    log_t = np.zeros(cap, np.int64)
+    pub_t = np.zeros(cap, np.int64)
+    k = 0
+    p = 0
+    err = 0
+    while p < n:
+        op = c[p]
+        head = 31 if op == 0x05 else 9
+        if p + head > n:
+            err = 1
+            break
+        length = 0
+        for b in range(8):
+            length |= np.int64(c[p + 1 + b]) << (8 * b)
+        end = p + 9 + length
+        if length < 0 or length > n - p - 9:  # (and so end <= n, without overflow)
+            err = 2 if op == 0x05 else 3
+            break
+        if op == 0x05:
+            if length < 22:
+                err = 2
+                break
+            ch = 0
+            for b in range(2):
+                ch |= np.int64(c[p + 9 + b]) << (8 * b)
+            lt = 0
+            pt = 0
+            for b in range(8):
+                lt |= np.int64(c[p + 15 + b]) << (8 * b)
+                pt |= np.int64(c[p + 23 + b]) << (8 * b)
+            chan[k], log_t[k], pub_t[k] = ch, lt, pt
+            starts[k] = p + 31
+        else:
+            starts[k] = p + 9
+        ops[k] = op
+        ends[k] = end
+        k += 1
+        p = end
+    return ops[:k], starts[:k], ends[:k], chan[:k], log_t[:k], pub_t[:k], err
+
+
 class _Scan:
     """One pass over a mapped MCAP file, filling a :class:`LogData`."""
 
@@ -157,6 +306,7 @@ class _Scan:
         self.offsets: list[int] = []
         self.metadata_index: list[Any] = []
         self.orphans = 0  # messages on channels whose Channel record was lost
+        self.pending: list[_Columns] = []  # what a run of records gave before a bad record
         from mcap.stream_reader import lz4, zstandard  # None where not installed
 
         #: compression name -> (data, uncompressed size) -> content
@@ -252,7 +402,7 @@ class _Scan:
         self.channels[record.id] = topic
         data.channel_metadata[topic] = dict(record.metadata)
         data.types[topic] = self.schemas.get(record.schema_id, "")
-        data.messages.setdefault(topic, [])
+        data.messages.setdefault(topic, MessageList(topic))
 
     def _definition(self, opcode: int, body: bytes) -> None:
         """A Schema or Channel record."""
@@ -329,32 +479,50 @@ class _Scan:
             )
         return out
 
-    def _records(self, content: bytes, wanted: set[str] | None) -> Iterator[LogMessage]:
-        """The messages of a run of records (a chunk's content), registering definitions."""
-        channels, unpack, u64 = self.channels, _MESSAGE.unpack_from, _U64.unpack_from
-        n, p = len(content), 0
-        try:
-            while p < n:
-                opcode = content[p]
-                if opcode == 0x05:
-                    _, length, channel, _, log_time, publish_time = unpack(content, p)
-                    body, p = p + 31, p + 9 + length
-                    if p > n or length < 22:
-                        raise _Bad("a Message record in its content is cut or too short")
-                    topic = channels.get(channel)
-                    if topic is None:
-                        self.orphans += 1
-                    elif wanted is None or topic in wanted:
-                        yield LogMessage(topic, log_time, publish_time, content[body:p])
-                else:
-                    body = p + 9
-                    p = body + u64(content, p + 1)[0]
-                    if opcode in (0x03, 0x04):
-                        self._definition(opcode, content[body:p])
-        except struct.error:
-            raise _Bad("its content ends inside a record header") from None
-        if p != n:
-            raise _Bad("a record in its content runs past the content's end")
+    def _records(self, content: bytes, wanted: set[str] | None) -> list[_Columns]:
+        """The messages of a run of records (a chunk's content) as columns per topic, in
+        order, registering definitions on the way (:func:`_scan_records` finds the records).
+        A record that cannot be read raises :class:`_Bad` after what comes before it is
+        returned in ``self.pending``."""
+        ops, starts, ends, chan, log_t, pub_t, err = _scan_records(np.frombuffer(content, np.uint8))
+        out: list[_Columns] = []
+        others = np.flatnonzero(ops != 0x05)
+        # each run of messages between two definitions goes out on the channels known then
+        bounds = [*others.tolist(), ops.size]
+        lo = 0
+        for b in bounds:
+            if b > lo:
+                self._message_columns(content, lo, b, starts, ends, chan, log_t, pub_t, wanted, out)
+            if b < ops.size and ops[b] in (0x03, 0x04):
+                try:
+                    self._definition(int(ops[b]), content[starts[b] : ends[b]])
+                except _Bad:
+                    self.pending = out
+                    raise
+            lo = b + 1
+        if err:
+            self.pending = out
+            raise _Bad(_SCAN_ERRORS[err])
+        return out
+
+    def _message_columns(
+        self, content: bytes, lo: int, hi: int, starts: np.ndarray, ends: np.ndarray,
+        chan: np.ndarray, log_t: np.ndarray, pub_t: np.ndarray, wanted: set[str] | None,
+        out: list[_Columns],
+    ) -> None:  # fmt: skip
+        """Records [lo, hi) (all messages) as columns per known channel, in file order of
+        their first message (orphans counted)."""
+        c = chan[lo:hi]
+        ids = np.unique(c)
+        for cid in ids.tolist():
+            topic = self.channels.get(cid)
+            pick = np.flatnonzero(c == cid) + lo
+            if topic is None:
+                self.orphans += int(pick.size)
+            elif wanted is None or topic in wanted:
+                out.append(
+                    (topic, content, starts[pick], ends[pick], log_t[pick], pub_t[pick], pick)
+                )
 
     # -- resynchronisation and damage ----------------------------------------------------------
 
@@ -406,8 +574,9 @@ class _Scan:
 
     # -- the pass ------------------------------------------------------------------------------
 
-    def messages(self, wanted: set[str] | None) -> Iterator[LogMessage]:
-        """Every readable message in file order, filling in the rest of ``data`` on the way."""
+    def batches(self, wanted: set[str] | None) -> Iterator[list[_Columns]]:
+        """Every readable message in file order, a run of records (a chunk) at a time, as
+        columns per topic; fills in the rest of ``data`` on the way."""
         from mcap.records import DataEnd, Header, Metadata
 
         m, data, pos, data_end = self.m, self.data, 8, None
@@ -420,9 +589,9 @@ class _Scan:
             end = pos + 9 + _U64.unpack_from(m, pos + 1)[0]
             try:
                 if opcode == 0x06:
-                    yield from self._records(self._content(pos, end), wanted)
+                    yield self._records(self._content(pos, end), wanted)
                 elif opcode in (0x03, 0x04, 0x05):  # outside chunks
-                    yield from self._records(m[pos:end], wanted)
+                    yield self._records(m[pos:end], wanted)
                 elif opcode == 0x0C:
                     meta = _parse(Metadata, m[pos + 9 : end])
                     data.metadata[meta.name] = dict(meta.metadata)
@@ -434,6 +603,9 @@ class _Scan:
                 elif opcode == 0x02:
                     break
             except _Bad as bad:
+                if self.pending:  # the messages before the bad record stay
+                    yield self.pending
+                    self.pending = []
                 self._damage(pos, end, str(bad))
             pos = end
         self._finish(pos, data_end)
@@ -484,8 +656,23 @@ def iter_log(
     Channel, schema and metadata records, and any problem met, are collected into ``data``
     (pass a :class:`LogData` to see them). Damaged parts are skipped (see the module's doc).
     """
-    path = Path(path)
-    data = data if data is not None else LogData(path)
+    for batch in _batches(Path(path), topics, data if data is not None else LogData(Path(path))):
+        if len(batch) == 1:
+            topic, buf, starts, ends, log_t, pub_t, _ = batch[0]
+            for i in range(starts.size):
+                yield LogMessage(topic, int(log_t[i]), int(pub_t[i]), buf[starts[i] : ends[i]])
+            continue
+        # the topics' columns interleaved back into file order
+        which = np.concatenate([np.full(c[2].size, j) for j, c in enumerate(batch)])
+        row = np.concatenate([np.arange(c[2].size) for c in batch])
+        order = np.argsort(np.concatenate([c[6] for c in batch]), kind="stable")
+        for j, i in zip(which[order].tolist(), row[order].tolist(), strict=True):
+            topic, buf, starts, ends, log_t, pub_t, _ = batch[j]
+            yield LogMessage(topic, int(log_t[i]), int(pub_t[i]), buf[starts[i] : ends[i]])
+
+
+def _batches(path: Path, topics: Iterable[str] | None, data: LogData) -> Iterator[list[_Columns]]:
+    """The pass over ``path`` (see :meth:`_Scan.batches`)."""
     wanted = None if topics is None else set(topics)
     try:
         stream = path.open("rb")
@@ -498,7 +685,7 @@ def iter_log(
         with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as m:
             scan = _Scan(m, data)
             scan.read_end()
-            yield from scan.messages(wanted)
+            yield from scan.batches(wanted)
 
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
@@ -508,8 +695,10 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     reported in :attr:`LogData.problems`.
     """
     data = LogData(Path(path))
-    for msg in iter_log(path, topics, data):
-        data.messages.setdefault(msg.topic, []).append(msg)
+    for batch in _batches(Path(path), topics, data):
+        for topic, buf, starts, ends, log_t, pub_t, _ in batch:
+            messages = data.messages.setdefault(topic, MessageList(topic))
+            messages.extend_columns(buf, starts, ends, log_t, pub_t)
     if not any(data.messages.values()):
         if data.problems:
             raise LogError("; ".join(data.problems) + " (no message could be read)")

@@ -64,7 +64,7 @@ from ehs_control.ros.contract import (
 from ehs_control.ros.tick_log import TickMessages
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
-from ehs_sim.log.reader import LogData
+from ehs_sim.log.reader import LogData, MessageList
 
 __all__ = ["RunLogWriter", "config_from_log", "result_from_log", "write_run_log"]
 
@@ -204,39 +204,61 @@ def config_from_log(
     return load_config(params, overrides, base=Config(values))
 
 
-def _joint_values(data: LogData, topic: str, codec: wire.JointValueCodec) -> dict[int, float]:
-    """stamp -> value (a repeated stamp keeps its last value); undecodable ones are counted."""
-    out: dict[int, float] = {}
-    bad = 0
-    for m in data.messages.get(topic, ()):
+def _joint_series(
+    data: LogData, topic: str, codec: wire.JointValueCodec
+) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted stamps [ns], values) of a single-value JointState topic; a repeated stamp keeps
+    its last value; undecodable messages are counted. The stack's own messages are decoded
+    as one array (:meth:`~ehs_control.ros.wire.JointValueCodec.decode_rows`, in the frame of
+    the first), any other one by itself."""
+    msgs = data.messages.get(topic) or ()
+    n = len(msgs)
+    stamps, values, ok = np.zeros(n, np.int64), np.full(n, np.nan), np.zeros(n, bool)
+    rows = msgs.fixed_rows() if isinstance(msgs, MessageList) else None
+    if rows is not None:
         try:
-            stamp, value = codec.decode(m.data)
+            bulk = codec.with_frame(codec.decode_framed(bytes(rows[0]))[2])
+        except wire.WireError:
+            bulk = codec
+        stamps, values, ok = bulk.decode_rows(rows)
+    bad = 0
+    for i in np.flatnonzero(~ok).tolist():
+        try:
+            stamps[i], values[i] = codec.decode(msgs[i].data)
+            ok[i] = True
         except wire.WireError:
             bad += 1
-            continue
-        out[stamp] = value
     if bad:
         data.problems.append(f"{topic}: {bad} undecodable messages skipped")
-    return out
+    last_first = slice(None, None, -1)  # np.unique keeps the first: of the reversed order
+    keys, at = np.unique(stamps[ok][last_first], return_index=True)
+    return keys, values[ok][last_first][at]
 
 
 def _array_rows(data: LogData, topic: str, fields: Sequence[str]) -> np.ndarray:
-    """(N, len(fields)) rows of a Float64MultiArray topic; rows of another layout are skipped."""
-    rows = []
+    """(N, len(fields)) rows of a Float64MultiArray topic; rows of another layout are skipped.
+    The stack's own messages are decoded as one array
+    (:meth:`~ehs_control.ros.wire.Float64ArrayEncoder.decode_rows`), others one by one."""
+    msgs = data.messages.get(topic) or ()
+    n, k = len(msgs), len(fields)
+    values, ok = np.full((n, k), np.nan), np.zeros(n, bool)
+    rows = msgs.fixed_rows() if isinstance(msgs, MessageList) else None
+    if rows is not None:
+        values, ok = wire.Float64ArrayEncoder(fields).decode_rows(rows)
     bad = 0
-    for m in data.messages.get(topic, ()):
+    for i in np.flatnonzero(~ok).tolist():
         try:
-            names, values = wire.decode_float64_array(m.data)
+            names, row = wire.decode_float64_array(msgs[i].data)
         except wire.WireError:
             bad += 1
             continue
-        if values.size != len(fields) or (names and names != tuple(fields)):
+        if row.size != k or (names and names != tuple(fields)):
             bad += 1
             continue
-        rows.append(values)
+        values[i], ok[i] = row, True
     if bad:
         data.problems.append(f"{topic}: {bad} messages of another layout skipped")
-    return np.array(rows) if rows else np.zeros((0, len(fields)))
+    return values[ok]
 
 
 def _ticks(stamps_ns: np.ndarray, origin_ns: int, h_ns: int) -> np.ndarray:
@@ -284,12 +306,15 @@ def result_from_log(
             spec = spec_from_text(spec_text)
         except EhsError:
             spec = None  # reported by config_from_log
-    angles = _joint_values(data, TOPIC_ANGLE, wire.JointValueCodec(JOINT_NAME, "position"))
-    commands = _joint_values(data, TOPIC_COMMAND, wire.JointValueCodec(PUMP_NAME, "effort"))
-    if not angles:
+    a_stamps, a_values = _joint_series(
+        data, TOPIC_ANGLE, wire.JointValueCodec(JOINT_NAME, "position")
+    )
+    c_stamps, c_values = _joint_series(
+        data, TOPIC_COMMAND, wire.JointValueCodec(PUMP_NAME, "effort")
+    )
+    if not a_stamps.size:
         raise EhsError(f"{data.path}: no {TOPIC_ANGLE} message: nothing to report on")
-    origin = spec.start_ns if spec is not None else min(angles)
-    a_stamps = np.array(sorted(angles), dtype=np.int64)
+    origin = spec.start_ns if spec is not None else int(a_stamps[0])
     a_ticks = _ticks(a_stamps, origin, h_ns)
     truth = _array_rows(data, TOPIC_TRUTH, TRUTH_FIELDS)
     state = _array_rows(data, TOPIC_CONTROLLER_STATE, CONTROLLER_STATE_FIELDS)
@@ -304,10 +329,8 @@ def result_from_log(
         base = np.unique(a_ticks)
     base = base[base >= 0]
     n = base.size
-    y_meas = _hold(a_ticks, np.array([angles[s] for s in a_stamps.tolist()]), base, True)
-    c_stamps = np.array(sorted(commands), dtype=np.int64)
+    y_meas = _hold(a_ticks, a_values, base, True)
     c_ticks = _ticks(c_stamps, origin, h_ns) if c_stamps.size else c_stamps
-    c_values = np.array([commands[s] for s in c_stamps.tolist()])
     u = _hold(c_ticks, c_values, base, lockstep)
     applied = _array_rows(data, TOPIC_DRIVER_STATE, DRIVER_STATE_FIELDS)
     if applied.size:  # what the actuator side applied (limits, disarmed) beats what was sent

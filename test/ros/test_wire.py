@@ -123,3 +123,35 @@ def test_trajectory_and_string_encoders_read_back_by_rclpy() -> None:
         data = wire.encode_string(text)
         assert deserialize(data, String).data == text
         assert wire.decode_string(serialize(String(data=text))) == text
+
+
+def test_the_bulk_decoders_read_what_rclpy_reads_and_leave_other_layouts_alone() -> None:
+    """Rows of messages of one length: ``decode_rows`` gives each row's stamp and value as
+    rclpy deserializes them (our encoder's layout, any frame of the codec's frame length) and
+    marks as not its layout a message of another name, and rclpy's own serialization
+    (which aligns the double differently), all left to ``decode`` one by one."""
+    codec = wire.JointValueCodec("ehs_joint", "position", "tok12345")
+    ours = [
+        codec.encode(10**9 * 3 + 7, 0.125),
+        codec.with_frame("other_fr").encode(2**31 * 10**9 - 1, -1e-9),
+        wire.JointValueCodec("ehs_jxint", "position", "tok12345").encode(5, 2.0),
+    ]
+    assert len({len(m) for m in ours}) == 1
+    rows = np.frombuffer(b"".join(ours), np.uint8).reshape(len(ours), -1)
+    stamps, values, ok = codec.decode_rows(rows)
+    assert ok.tolist() == [True, True, False]
+    for i in (0, 1):
+        m = deserialize(ours[i], JointState)
+        assert int(stamps[i]) == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        assert float(values[i]) == m.position[0]
+    theirs = bytes(serialize(_joint_state(7, ("ehs_joint",), (0.5,), frame_id="tok12345")))
+    one = np.frombuffer(theirs, np.uint8).reshape(1, -1)
+    assert not codec.decode_rows(one)[2][0] and codec.decode(theirs) == (7, 0.5)
+    fields = ("t", "a", "b")
+    enc = wire.Float64ArrayEncoder(fields)
+    good = enc.encode([1.0, -2.5, 1e300])
+    other = wire.Float64ArrayEncoder(("t", "a", "c")).encode([4.0, 5.0, 6.0])
+    rows = np.frombuffer(good + other, np.uint8).reshape(2, -1)
+    got, ok = enc.decode_rows(rows)
+    assert ok.tolist() == [True, False]
+    np.testing.assert_array_equal(got[0], deserialize(good, Float64MultiArray).data)

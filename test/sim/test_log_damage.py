@@ -14,6 +14,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
@@ -288,3 +289,24 @@ def test_the_tools_exit_3_with_one_line_naming_the_problem(
         if cmd == "info":
             state = {"truncated": "INCOMPLETE", "garbage": "complete"}.get(kind, "DAMAGED")
             assert state in done.stdout.splitlines()[0]
+
+
+def test_a_topics_messages_behave_as_a_list_in_file_order(ref: Reference) -> None:
+    """``read_log`` keeps each topic's messages as columns (:class:`MessageList`); indexing,
+    negative indices, slices and iteration give what ``iter_log`` gives, in file order (which
+    another test checks against mcap's reader)."""
+    from ehs_sim.log.reader import MessageList
+
+    path = ref.path
+    data = read_log(path)
+    streamed: dict[str, list] = {}
+    for msg in iter_log(path):
+        streamed.setdefault(msg.topic, []).append(msg)
+    assert set(streamed) <= set(data.messages)
+    for topic, msgs in streamed.items():
+        got = data.messages[topic]
+        assert isinstance(got, MessageList) and len(got) == len(msgs)
+        assert list(got) == msgs and got[-1] == msgs[-1] and got[1:3] == msgs[1:3]
+        np.testing.assert_array_equal(got.log_times(), [m.log_time for m in msgs])
+    with pytest.raises(IndexError):
+        data.messages[next(iter(streamed))][10**9]
