@@ -62,6 +62,9 @@ _EST = slice(_I["y_filt"], _I["y_filt"] + len(ESTIMATE_NAMES))
 _TRUTH = slice(_I["phi"], _I["phi"] + N_TRUTH)
 #: Longest run whose reference is tabulated before the loop (160 MB, 500 s at 10 kHz).
 MAX_TABLE_TICKS = 5_000_000
+#: Wall clock without a reference start ahead: tick 0 this far from now [ns], time to compute
+#: the reference table before it (30 ms for 20 s at 10 kHz here)
+START_LEAD_NS = 100_000_000
 #: Lockstep blocks: after a block cut short, this many ticks (doubling while blocks keep
 #: being cut short, up to ``_COOLDOWN_MAX``) run through the per-tick path before the next.
 _COOLDOWN_MIN, _COOLDOWN_MAX = 64, 8192
@@ -143,6 +146,7 @@ class Executive:
             "ring_waits": 0,
             "trajectories_followed": 0,
             "refused_trajectories": 0,  # counted by the node, which checks them
+            "longest_late": 0,  # wall clock: the most periods one late wake-up passed
             "block_ticks": 0,  # lockstep ticks run in compiled blocks (run_block)
             "blocks_cut_short": 0,  # blocks a safety layer or the driver stopped early
         }
@@ -452,18 +456,23 @@ class Executive:
     def run_wall(self, n_ticks: int | None) -> None:
         """Absolute deadlines: sleep, then spin the last ``executive.spin_us``. Tick 0 is at
         :attr:`start_ns` (system time) if that is still ahead (the reference's start: both
-        begin together, as the topic stack's plant and trajectory do), else two periods from
-        now on the period grid."""
+        begin together, as the topic stack's plant and trajectory do), else ``START_LEAD_NS``
+        from now on the period grid (time to compute the reference table first). The periods
+        that pass while the table is computed are missed ones (counted; the pump holds 0 V):
+        ``ready_before_tick0_ms`` says how long before tick 0 the loop was ready."""
         h, spin = self.h_ns, self.spin_ns
-        now_wall, now_mono = time.time_ns(), time.monotonic_ns()
-        if self.start_ns > now_wall + 2 * h:
+        now_wall = time.time_ns()
+        if self.start_ns > now_wall + 2 * h:  # with the reference's start
             self.epoch_ns = self.start_ns
-        else:
-            self.epoch_ns = (now_wall // h + 2) * h  # stamps on the system clock's period grid
-        mono0 = now_mono + (self.epoch_ns - now_wall)
+        else:  # stamps on the system clock's period grid, time to tabulate before tick 0
+            self.epoch_ns = ((now_wall + START_LEAD_NS) // h + 1) * h
         if self.epoch_hook is not None:
             self.epoch_hook(self.epoch_ns)
         self.tabulate_reference(n_ticks)
+        now_wall, now_mono = time.time_ns(), time.monotonic_ns()
+        #: how long before tick 0 the loop was ready [ms] (< 0: it began late by that much)
+        self.counters["ready_before_tick0_ms"] = (self.epoch_ns - now_wall) / 1e6
+        mono0 = now_mono + (self.epoch_ns - now_wall)
         self.dsafety.start(self.epoch_ns)
         wake, work, size = self.wake_ns, self.work_ns, self.wake_ns.size
         sleep, mono = time.sleep, time.monotonic_ns
@@ -482,6 +491,8 @@ class Executive:
                 if late > 0:  # deadlines passed while asleep: the pump held u meanwhile
                     if n_ticks is not None:
                         late = min(late, n_ticks - 1 - k)
+                    if late > self.counters["longest_late"]:
+                        self.counters["longest_late"] = late
                     for j in range(k, k + late):
                         if not self.hold_period(j, self.epoch_ns + j * h):
                             return

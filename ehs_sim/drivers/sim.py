@@ -72,6 +72,7 @@ class SimDriver(ActuatorDriver):
             self.n_ticks,
         )
         self.quantisation_bits = int(c["noise.quantisation_bits"])
+        quantise(0.0, self.quantisation_bits)  # loaded now: its first call took 6-8 ms of tick 0
         at = float(c["inject.at"])  # [s]; inf = never
         first = at if math.isinf(at) else round(at / self.plant.period)
         self.inject = (c["inject.kind"], first, int(c["inject.ticks"]))

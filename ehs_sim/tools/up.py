@@ -463,6 +463,11 @@ def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[s
     return result, nodes
 
 
+#: ``ehs up --driver X --mode wall``: at least this long from the reference's publication to its
+#: start [s] (the controller's loop and streamer are set up in between)
+IN_PROCESS_START_DELAY = 3.0
+
+
 def up_in_process(
     config: Config,
     out_dir: Path,
@@ -496,8 +501,12 @@ def up_in_process(
         "controller.ros.clock_mode": mode,
         "trajectory.ros.clock_mode": mode,
     }
-    if mode == "wall":
-        settings["trajectory.ros.start_ns"] = (time.time_ns() // 10**9 + 3) * 10**9
+    if mode == "wall":  # the reference starts this long after the controller is waiting for
+        # it (the controller sets up its loop and streamer in between: ~1 s of CPU here)
+        settings["trajectory.ros.start_ns"] = 0
+        settings["trajectory.ros.start_delay"] = max(
+            float(config["trajectory"]["ros.start_delay"]), IN_PROCESS_START_DELAY
+        )
     drive_port = _simulated_drive_port(config, driver)
     if drive_port:  # the simulated CiA 402 drive in a process of its own (ehs drive-sim)
         settings["canopen.bus.interface"] = "remote"
@@ -516,10 +525,19 @@ def up_in_process(
         try:
             if drive_port:
                 procs["drive-sim"] = _start_drive_sim(drive_port, params, out_dir, env)
-            for package, exe, name in NODES[1:3]:  # trajectory, controller
+            # the controller first: in wall mode the trajectory node's reference starts a set
+            # time after it is published, which must find the controller waiting for it (a
+            # loop begun after the reference's start follows it from mid-way: C4 swung 15-37
+            # degrees then)
+            for package, exe, name in (NODES[2], NODES[1]):  # controller, trajectory
                 procs[name] = launch(
                     package, exe, name, params, out_dir, env, namespace_args(namespace)
                 )
+                if name == "controller" and mode == "wall":  # up: "not running yet" (no reference)
+                    call_trigger(
+                        "controller/arm", timeout=min(timeout, 120.0),
+                        alive=_exited(procs, out_dir), namespace=namespace,
+                    )  # fmt: skip
             ctl = procs["controller"]
             alive = _exited(procs, out_dir)
             wait = min(timeout, 120.0)
