@@ -80,7 +80,8 @@ def _config(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
 
 
 class _Progress:
-    """tqdm bar that appears only once a run has lasted more than a second."""
+    """tqdm bar that appears only once a run has lasted more than a second; a context manager
+    (closed on leaving, whatever happened)."""
 
     def __init__(self, desc: str, unit: str, scale: float = 1.0, enabled: bool = True) -> None:
         self.bar = None
@@ -107,6 +108,12 @@ class _Progress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+    def __enter__(self) -> _Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _available_memory() -> int | None:
@@ -221,31 +228,25 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool, sink: Any = Non
     from ehs_sim.core.engine import simulate
 
     duration = cfg["run"]["duration"]
-    bar = _Progress(
-        "simulating",
-        "sim-s",
-        duration / max(round(duration / cfg["plant"]["period"]), 1),
-        not quiet,
-    )
-    try:
-        if sink is None:
-            return simulate(cfg, voltage_profile=profile, progress=bar)
-        return simulate(cfg, voltage_profile=profile, progress=bar, sink=sink, keep=False)
-    except KeyboardInterrupt as err:
-        if err.args:  # a writer fed along the run already said what it was writing
-            raise
-        reached = bar.done * bar.scale
-        raise KeyboardInterrupt(
-            f"during the simulation, after t = {reached:.4f} s of {duration:g} s: "
-            f"nothing written to {out}"
-        ) from None
-    except ArithmeticError as err:
-        raise EhsError(
-            f"the simulation failed ({type(err).__name__}: {err}): the model cannot follow "
-            "these settings (extreme gains, noise or voltages?)"
-        ) from err
-    finally:
-        bar.close()
+    scale = duration / max(round(duration / cfg["plant"]["period"]), 1)
+    with _Progress("simulating", "sim-s", scale, not quiet) as bar:
+        try:
+            if sink is None:
+                return simulate(cfg, voltage_profile=profile, progress=bar)
+            return simulate(cfg, voltage_profile=profile, progress=bar, sink=sink, keep=False)
+        except KeyboardInterrupt as err:
+            if err.args:  # a writer fed along the run already said what it was writing
+                raise
+            reached = bar.done * bar.scale
+            raise KeyboardInterrupt(
+                f"during the simulation, after t = {reached:.4f} s of {duration:g} s: "
+                f"nothing written to {out}"
+            ) from None
+        except ArithmeticError as err:
+            raise EhsError(
+                f"the simulation failed ({type(err).__name__}: {err}): the model cannot follow "
+                "these settings (extreme gains, noise or voltages?)"
+            ) from err
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -401,21 +402,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import signal
 
     previous = signal.signal(signal.SIGINT, _stop)
-    bar = _Progress("replaying", "log-s", 1.0, not args.quiet)
-    try:
-        stats = replay(
-            args.log,
-            rate=args.rate,
-            topics=args.topics or None,
-            loop=args.loop,
-            delay=args.delay,
-            progress=lambda done, total: bar(done, max(total, done)),
-            should_stop=lambda: stop["now"],
-            namespace=args.namespace,
-        )
-    finally:
-        bar.close()
-        signal.signal(signal.SIGINT, previous)
+    with _Progress("replaying", "log-s", 1.0, not args.quiet) as bar:
+        try:
+            stats = replay(
+                args.log,
+                rate=args.rate,
+                topics=args.topics or None,
+                loop=args.loop,
+                delay=args.delay,
+                progress=lambda done, total: bar(done, max(total, done)),
+                should_stop=lambda: stop["now"],
+                namespace=args.namespace,
+            )
+        finally:
+            signal.signal(signal.SIGINT, previous)
     for line in stats.problems:
         print(f"warning: {line}", file=sys.stderr)
     if not args.quiet:
@@ -520,11 +520,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
     if not cases:
         print("ehs: error: no fault case matches", file=sys.stderr)
         return 2
-    bar = _Progress("fault cases", "case", 1.0, not args.quiet)
-    try:
+    with _Progress("fault cases", "case", 1.0, not args.quiet) as bar:
         rows = run_suite(Path(args.out), cases, progress=bar)
-    finally:
-        bar.close()
     text = table(rows)
     (Path(args.out) / "faults.md").write_text(text + "\n")
     print(text)
@@ -541,8 +538,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     cfg = _config(args)
     _check_run_size(cfg)
     modes = ("noise-off", "noise-on") if args.noise == "both" else (f"noise-{args.noise}",)
-    bar = _Progress("reproducing", "run", 1.0, not args.quiet)
-    try:
+    with _Progress("reproducing", "run", 1.0, not args.quiet) as bar:
         summary = reproduce(
             cfg,
             Path(args.out),
@@ -551,8 +547,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             figures=not args.no_plots,
             progress=bar,
         )
-    finally:
-        bar.close()
     failed = [c for c in summary["checks"] if not c["passed"]]
     if not args.quiet:
         for c in summary["checks"]:
@@ -569,14 +563,11 @@ def cmd_study(args: argparse.Namespace) -> int:
     cfg = _study_config(args)
     laws = args.law or list(LAW_NAMES)
     total = len(grid(args.study, cfg)) * len(laws) * 2
-    bar = _Progress(f"study {args.study}", "run", 1.0, not args.quiet)
-    try:
+    with _Progress(f"study {args.study}", "run", 1.0, not args.quiet) as bar:
         rows = run_study(
             args.study, cfg, Path(args.out), laws=laws, jobs=args.jobs,
             plots=not args.no_plots, progress=bar,
         )  # fmt: skip
-    finally:
-        bar.close()
     if not args.quiet:
         for r in rows:
             verdict = "stable" if r["stable"] else "UNSTABLE"
@@ -626,15 +617,12 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             raise EhsError(f"--only {args.only!r}: run ids, comma-separated") from None
     laws = _study_laws(args)
     n = len(only) if only is not None else args.runs
-    bar = _Progress("montecarlo", "run", 1.0, not args.quiet)
-    try:
+    with _Progress("montecarlo", "run", 1.0, not args.quiet) as bar:
         _, summary = run_montecarlo(
             cfg, Path(args.out), draws=draws, runs=args.runs, seed=args.seed, laws=laws,
             jobs=args.jobs, scheduler=args.scheduler, only=only, plots=not args.no_plots,
             progress=bar,
         )  # fmt: skip
-    finally:
-        bar.close()
     _batch_report(f"{n} runs x {len(laws)} laws", args, summary)
     return 0
 
@@ -645,14 +633,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     cfg = _study_config(args)
     grids = [parse_sweep(p) for p in args.param]
     laws = _study_laws(args)
-    bar = _Progress("sweep", "cell", 1.0, not args.quiet)
-    try:
+    with _Progress("sweep", "cell", 1.0, not args.quiet) as bar:
         _, summary = run_sweep(
             cfg, Path(args.out), grids=grids, laws=laws, jobs=args.jobs,
             scheduler=args.scheduler, plots=not args.no_plots, progress=bar,
         )  # fmt: skip
-    finally:
-        bar.close()
     _batch_report(f"sweep of {' x '.join(k for k, _ in grids)}", args, summary)
     return 0
 
@@ -717,8 +702,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     _check_run_size(cfg)
     prepare_out_dir(Path(args.out), RUN_FILES)
     period = cfg["plant"]["period"]
-    bar = _Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet)
-    try:
+    with _Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet) as bar:
         res = up(
             cfg,
             Path(args.out),
@@ -733,8 +717,6 @@ def cmd_up(args: argparse.Namespace) -> int:
             namespace=args.namespace,
             view_port=args.view,
         )
-    finally:
-        bar.close()
     m, ros = res.metrics, res.nodes
     if not args.quiet:
         ctl = ros.get("controller", {})
