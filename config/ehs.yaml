@@ -80,7 +80,7 @@ controller:
       lambda: 2.0                            # sliding-surface slope lambda (C0, C2-C4) [1/s] (0, inf)
     eso:
       alpha: 800.0                           # ESO-1 bandwidth alpha: poles (s + alpha)^4 [rad/s] (0, inf)
-      f2h_mode: omit                         # how C4's RBF estimate enters ESO-1: omit, explicit (eq. 8), semi_implicit (x2h row implicit), zoh (exact ZOH step, network implicit), shifted (law reads x3h - f2h); ESO_STUDY.md one of 'omit', 'explicit', 'semi_implicit', 'zoh', 'shifted'
+      f2h_mode: omit                         # how C4's RBF estimate enters ESO-1: omit, explicit (eq. 8), semi_implicit (x2h row implicit), zoh (exact ZOH step, network implicit), shifted (law reads x3h - f2h); docs/eso-study.md one of 'omit', 'explicit', 'semi_implicit', 'zoh', 'shifted'
     eso2:
       omega: 800.0                           # C3 ESO-2 bandwidth: poles (s + omega)^3 [rad/s] (0, inf)
     do:

@@ -541,7 +541,7 @@ _CONTROLLER: list[Param] = [
         "omit",
         "how C4's RBF estimate enters ESO-1: omit, explicit (eq. 8), semi_implicit (x2h row "
         "implicit), zoh (exact ZOH step, network implicit), shifted (law reads x3h - f2h); "
-        "ESO_STUDY.md",
+        "docs/eso-study.md",
         choices=F2H_MODES,
     ),
     Param("eso2.omega", 800.0, "C3 ESO-2 bandwidth: poles (s + omega)^3", "rad/s", 0.0, None, True),

@@ -65,7 +65,7 @@ def envelope(t: np.ndarray, y: np.ndarray, per: int) -> tuple[np.ndarray, np.nda
 
 def _series(c: Columns, pp: np.ndarray) -> dict[str, np.ndarray]:
     """The plotted traces of a run's columns. ESO-1 sees only y, u and g3, so it can estimate
-    the velocity channel's total acceleration x3 + f2 + d2 but not split it (``ESO_STUDY.md``):
+    the velocity channel's total acceleration x3 + f2 + d2 but not split it (``docs/eso-study.md``):
     x3h is drawn against that total (and x3), and C4's f2h + xe1h against f2 + d2."""
     out = {
         "yd_deg": np.degrees(c["yd"]),

@@ -56,8 +56,8 @@ def _job(
     trace = {k: cols[k][::TRACE_EVERY].copy() for k in TRACE_COLUMNS}
     trace["e1_deg"] = np.degrees(cols["phi"] - cols["yd"])[::TRACE_EVERY]
     trace["e2_deg_s"] = np.degrees(cols["w"] - cols["yd_dot"])[::TRACE_EVERY]
-    # what the observers can estimate (ESO_STUDY.md): the velocity channel's total x3 + f2 + d2,
-    # and f2 + d2 (C4's f2h + xe1h), from this run's truth
+    # what the observers can estimate (docs/eso-study.md): the velocity channel's total
+    # x3 + f2 + d2, and f2 + d2 (C4's f2h + xe1h), from this run's truth
     pp = model.physical_vector(cfg["plant"])
     f2d2 = model.f2(np.ascontiguousarray(cols["w"]), pp) + model.d2(
         np.ascontiguousarray(cols["phi"]), np.ascontiguousarray(cols["tau_load"]), pp
@@ -384,8 +384,8 @@ def _discussion(
         "noise). In `omit` the disturbance observer and the network do not separate friction "
         "and load (an independent review measured corr(f2h + xe1h, f2 + delta2) = 0.03: the DO "
         "cancels the network's output and x3h absorbs f2 + delta2), so the estimate figures "
-        "show the lumped estimate, not the paper's decoupling. Issue 13's study (ESO_STUDY.md) "
-        "found no formulation that does better, and why: from y, u and g3 alone the split of "
+        "show the lumped estimate, not the paper's decoupling. Issue 13's study "
+        "(docs/eso-study.md) found no formulation that does better, and why: from y, u and g3 alone the split of "
         "x3 + f2 + d2 is unobservable. Fig. 6 therefore draws x3h against that total, and "
         "fig8_f2_xe1 C4's f2h + xe1h against f2 + d2, each from the run's truth."
     )

@@ -1,4 +1,4 @@
-"""C4's estimators against the plant's truth (issue 13, ESO_STUDY.md), short closed-loop runs.
+"""C4's estimators against the plant's truth (issue 13, docs/eso-study.md), short closed-loop runs.
 
 Definitions (spec eq. 5, from the plant's parameters): dx2 = f2 + x3 + d2 with the friction
 acceleration f2 = -(b1 w + b2 tanh(kc w)) / J, the mismatched disturbance
@@ -7,7 +7,7 @@ d2 = -(tau_load(t) + 0.5 M g L sin(phi)) / J and x3 = A (P1 - P2) / J, all in ra
 Bounds are the values measured by ``bench/eso_study.py`` on these runs with a margin. The default
 ``eso.f2h_mode = omit``: ESO-1's x3h estimates the whole velocity-channel acceleration
 x3 + f2 + d2 (the pressure term cannot be told from friction and load with y and u alone, see
-ESO_STUDY.md); the network and the disturbance observer cancel each other instead of
+docs/eso-study.md); the network and the disturbance observer cancel each other instead of
 splitting it into f2 and d2. The other modes: stable, and the weight box holds.
 """
 
@@ -77,7 +77,7 @@ def test_omit_network_and_do_cancel_instead_of_splitting_friction_and_load(
 ) -> None:
     """The known limitation (issue 13 item 1): xe1h ~ -f2h, and f2h + xe1h is unrelated to
     f2 + d2. If this starts failing, the estimators may have started to estimate: update
-    ESO_STUDY.md and these bounds. Measured (4 s): corr(f2h + xe1h, f2 + d2) = 0.20 / 0.01,
+    docs/eso-study.md and these bounds. Measured (4 s): corr(f2h + xe1h, f2 + d2) = 0.20 / 0.01,
     corr(f2h, -xe1h) = 0.91 / 0.77, rms(f2h + xe1h) / rms(f2 + d2) = 0.017 / 0.030."""
     _, est, f2, d2 = _truth(omit_run)
     total = est["f2h"] + est["xe1h"]
