@@ -386,8 +386,8 @@ def _discussion(
         "cancels the network's output and x3h absorbs f2 + delta2), so the estimate figures "
         "show the lumped estimate, not the paper's decoupling. Issue 13's study "
         "(docs/eso-study.md) found no formulation that does better, and why: from y, u and g3 "
-        "alone the split of x3 + f2 + d2 is unobservable. Fig. 6 therefore draws x3h against that total, and "
-        "fig8_f2_xe1 C4's f2h + xe1h against f2 + d2, each from the run's truth."
+        "alone the split of x3 + f2 + d2 is unobservable. Fig. 6 therefore draws x3h against "
+        "that total, and fig8_f2_xe1 C4's f2h + xe1h against f2 + d2, each from the run's truth."
     )
     slope = results[(noise, "low", "ofnbsmc")]
     out.append(
