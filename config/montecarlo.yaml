@@ -2,6 +2,12 @@
 # uniform: [low, high] | normal: [mean, std] | log_uniform: [low, high]; relative: true = a
 # factor on the value in force (config/ehs.yaml, --params, --set). Only the plant (the truth)
 # is drawn: the controller keeps its nominal model, so every draw is a plant-model mismatch.
+# settings: the study's own defaults, applied before --params files and --set (which win).
+settings:
+  # the plant's error control, looser than a single run's 3e-9 rad: over 40 default draws of C4
+  # every RMSE within 0.02 % of 3e-9's, in 1.5 s a run instead of 2.7 s (the costliest draw,
+  # noise power 8.9e-13: equal to six digits, 0.84 s instead of 2.28 s)
+  plant.integrator.error_tol: 1.0e-7
 draws:
   plant.beta:               {uniform: [0.7, 1.3], relative: true}   # bulk modulus +-30 %
   plant.inertia:            {uniform: [0.5, 1.5], relative: true}   # J +-50 %

@@ -592,10 +592,11 @@ def _batch_report(kind: str, args: argparse.Namespace, summary: dict) -> None:
     print(f"{kind} -> {args.out}/runs.parquet, summary.json, plots")
 
 
-def _study_config(args: argparse.Namespace) -> Config:
-    """The parameters of a study (``--duration`` over run.duration), its size checked."""
+def _study_config(args: argparse.Namespace, base: Config | None = None) -> Config:
+    """The parameters of a study (``base``: the study's own defaults, then ``--params``,
+    ``--set``, ``--duration`` over run.duration), its size checked."""
     extra = [] if args.duration is None else [f"run.duration={args.duration}"]
-    cfg = _config(args, extra)
+    cfg = load_config(args.params, [*args.overrides, *extra], base=base)
     _check_run_size(cfg)
     return cfg
 
@@ -605,10 +606,16 @@ def _study_laws(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.montecarlo import default_draws_path, load_draws, run_montecarlo
+    from ehs_sim.tools.montecarlo import (
+        default_draws_path,
+        load_draws,
+        load_settings,
+        run_montecarlo,
+    )
 
-    cfg = _study_config(args)
-    draws = load_draws(Path(args.draws) if args.draws else default_draws_path())
+    path = Path(args.draws) if args.draws else default_draws_path()
+    cfg = _study_config(args, load_settings(path))
+    draws = load_draws(path)
     only = None
     if args.only:
         try:
@@ -643,9 +650,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    from ehs_sim.tools.montecarlo import default_draws_path, load_settings
     from ehs_sim.tools.tune import tune
 
-    cfg = _config(args, [f"run.duration={args.duration}"])
+    cfg = load_config(
+        args.params,
+        [*args.overrides, f"run.duration={args.duration}"],
+        base=load_settings(default_draws_path()),  # its draws' file: the study's defaults
+    )
     _check_run_size(cfg)
     note = (lambda _: None) if args.quiet else (lambda text: print(f"  {text}", flush=True))
     report = tune(

@@ -16,6 +16,12 @@ clipped to it and counted). Run ``i`` of a study with seed ``s`` draws from
 run whatever ``--runs`` says, so ``--only ID`` runs it again alone, and a larger ``--runs``
 extends a study.
 
+**Settings**: the file's optional ``settings:`` block (``section.key: value``) is the study's
+own defaults, applied before ``--params`` files and ``--set`` (which win). The default file
+sets ``plant.integrator.error_tol: 1.0e-7``: studies compare metrics, and over 40 default draws
+of C4 every RMSE stayed within 0.02 % of the single run's 3e-9, at 1.5 s a run instead of 2.7 s
+(the costliest draw, noise power 8.9e-13: equal to six digits, 0.84 s instead of 2.28 s).
+
 **Sweeps** lay one or two parameters on a grid: ``--param plant.inertia=0.1:0.4:7`` (linspace),
 ``...=1e-15:1e-11:5:log`` (log-spaced) or ``...=0.1,0.2,0.4`` (values).
 
@@ -37,7 +43,7 @@ import numpy as np
 import yaml
 
 from ehs_control.core.errors import ConfigError
-from ehs_control.core.params import SCHEMA, Config, validate_value, yaml_load
+from ehs_control.core.params import SCHEMA, Config, defaults, validate_value, yaml_load
 from ehs_sim.tools.batch import Task, run_batch, write_parquet
 from ehs_sim.tools.output import write_json
 
@@ -45,6 +51,7 @@ __all__ = [
     "DEFAULT_DRAWS",
     "Draw",
     "load_draws",
+    "load_settings",
     "montecarlo_tasks",
     "parse_sweep",
     "run_montecarlo",
@@ -109,6 +116,25 @@ class Draw:
 
 def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def load_settings(path: Path) -> Config:
+    """The schema's defaults with the ``settings:`` of a draws file (``section.key: value``)
+    applied: the study's own defaults, which ``--params`` files and ``--set`` then override.
+    A bad key or value is named with the file."""
+    try:
+        doc = yaml_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"{path}: {err}") from err
+    settings = doc.get("settings") if isinstance(doc, Mapping) else None
+    if settings is None:
+        return defaults()
+    if not isinstance(settings, Mapping):
+        raise ConfigError(f"{path}: 'settings:' must map section.key to a value")
+    try:
+        return defaults().replace({str(k): v for k, v in settings.items()})
+    except ConfigError as err:
+        raise ConfigError(f"{path}: settings: {err}") from None
 
 
 def load_draws(path: Path) -> list[Draw]:

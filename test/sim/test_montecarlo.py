@@ -215,3 +215,33 @@ def test_a_changed_setting_runs_again_instead_of_reusing_old_rows(tmp_path: Path
                              jobs=1, plots=False)  # fmt: skip
     assert [r["t_end_s"] for r in rows] == pytest.approx([0.4, 0.4])
     assert len(pd.read_parquet(tmp_path / "runs.parquet")) == 2
+
+
+def test_the_draws_files_settings_are_the_studys_defaults_under_params_and_set(tmp_path):
+    """``settings:`` of the draws file over the schema's defaults; a ``--params`` file and
+    ``--set`` override them; a bad key is named with the file."""
+    import argparse
+
+    from ehs_control.core.errors import ConfigError
+    from ehs_control.core.params import defaults
+    from ehs_sim.tools.cli import _study_config
+    from ehs_sim.tools.montecarlo import default_draws_path, load_settings
+
+    base = load_settings(default_draws_path())
+    assert base["plant"]["integrator.error_tol"] == 1e-7
+    assert defaults()["plant"]["integrator.error_tol"] == 3e-9  # a single run keeps its own
+
+    def cfg(params=(), overrides=()):
+        args = argparse.Namespace(params=list(params), overrides=list(overrides), duration=0.5)
+        return _study_config(args, base)
+
+    assert cfg()["plant"]["integrator.error_tol"] == 1e-7
+    assert cfg()["run"]["duration"] == 0.5
+    assert cfg(overrides=["plant.integrator.error_tol=0"])["plant"]["integrator.error_tol"] == 0
+    own = tmp_path / "mine.yaml"
+    own.write_text("plant:\n  ros__parameters:\n    integrator:\n      error_tol: 2.0e-9\n")
+    assert cfg(params=[own])["plant"]["integrator.error_tol"] == 2e-9
+    bad = tmp_path / "draws.yaml"
+    bad.write_text("settings:\n  plant.integrator.eror_tol: 1.0\ndraws: {}\n")
+    with pytest.raises(ConfigError, match=r"draws\.yaml: settings: .*eror_tol"):
+        load_settings(bad)
