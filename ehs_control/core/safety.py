@@ -344,7 +344,8 @@ class ControllerSafety:
         following, every sample valid as it is, the law's ``u`` sent unchanged, nothing
         tripped. ``estimates``: the read-out after each tick (rows). Stricter than the
         per-tick checks where that is simpler (every estimate finite and below 1e300 at every
-        tick, so any sum of them is finite); a tick beyond the count then runs through
+        tick, so the sum the per-tick check takes, of a few dozen of them, is finite); a tick
+        beyond the count then runs through
         :meth:`step` itself. Changes no state; :meth:`passed` commits."""
         if self.latch or self.defined is None or not u.size:
             return 0
@@ -516,6 +517,7 @@ def supervised_catch_up(
     ns_now: int,
     u_held: float,
     max_steps: int = MAX_CATCH_UP,
+    truth: np.ndarray | None = None,
 ) -> int:
     """Run the law over the ``missed`` periods from tick ``k`` on (a late wake-up); returns the
     number of periods re-run.
@@ -532,8 +534,10 @@ def supervised_catch_up(
     invalid newest sample nothing is run (the period that follows rejects it and holds). Up to
     ``max_steps`` periods are re-run: the last ones before the period that runs next, so the
     angle path stays continuous into it. The estimates are then checked for divergence (a
-    fault latches as in :meth:`ControllerSafety.step`). Used by the controller node's
-    wall-clock loop and by the in-process executive.
+    fault latches as in :meth:`ControllerSafety.step`). ``truth``: the plant's true state now
+    (simulation; C0 needs it, and uses it for every missed period, as the offline engine's
+    catch-up does). Used by the controller node's wall-clock loop and by the in-process
+    executive.
     """
     if safety.latch or missed <= 0:
         return 0
@@ -549,7 +553,7 @@ def supervised_catch_up(
     first = missed - n  # skipped periods: start the line where they end
     y_start = y_prev + first / (missed + 1) * (y_now - y_prev)
     refs = np.array([reference_at(j) for j in range(k + first, k + missed)])
-    controller.catch_up(y_start, y_now, refs, u_held)
+    controller.catch_up(y_start, y_now, refs, u_held, truth)
     est = controller.estimates
     defined = safety.defined if safety.defined is not None else np.flatnonzero(np.isfinite(est))
     if not math.isfinite(est.take(defined).sum()):

@@ -152,7 +152,9 @@ class Executive:
         }
         blocks = int(controller_cfg["executive.block_ticks"])
         #: lockstep: ticks per compiled block (0: every tick through period_step)
-        self.block_ticks = blocks if blocks > 1 and driver.block_capable else 0
+        self.block_ticks = (
+            blocks if blocks > 1 and self.mode == "sim" and driver.block_capable else 0
+        )
         self._block_rec = BlockRecord.empty(self.block_ticks, N_ESTIMATES, N_TRUTH)
         self._block_rows = np.full((self.block_ticks, len(ROW_FIELDS)), np.nan)
         self._block_k = np.arange(self.block_ticks, dtype=np.int64)
@@ -239,7 +241,7 @@ class Executive:
             if missed and follows:
                 self.counters["catch_up_steps"] += supervised_catch_up(
                     self.csafety, ctl, self.reference_at, k - missed, missed, y, stamp,
-                    self.u_held, MAX_CATCH_UP,
+                    self.u_held, MAX_CATCH_UP, truth if self.has_truth else None,
                 )  # fmt: skip
                 self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
             t = k * self.period
@@ -473,6 +475,12 @@ class Executive:
         #: how long before tick 0 the loop was ready [ms] (< 0: it began late by that much)
         self.counters["ready_before_tick0_ms"] = (self.epoch_ns - now_wall) / 1e6
         mono0 = now_mono + (self.epoch_ns - now_wall)
+        while mono0 - time.monotonic_ns() > 20_000_000:  # until tick 0: requests are answered
+            time.sleep(0.01)  # (an arm before the start is applied now, its caller told)
+            if self.requests:
+                self._apply_requests(time.time_ns())
+            if self.stop:
+                return
         self.dsafety.start(self.epoch_ns)
         wake, work, size = self.wake_ns, self.work_ns, self.wake_ns.size
         sleep, mono = time.sleep, time.monotonic_ns

@@ -3,13 +3,13 @@
 Every row goes to the MCAP log (``executive.mcap``: the topics, types and layout of a topic-stack
 log, written by :class:`ehs_control.ros.tick_log.TickMessages`); every ``publish_every``-th row
 is published on the contract topics, except while the streamer is behind the loop (the ring
-more than an eighth full, as when lockstep outruns what DDS takes): the topics are a live view
-and are thinned then (rows counted as ``publish_skipped_rows`` in the log's metadata), the log
-is complete. Being another process, its encoding, compression and DDS
-calls never hold the loop's GIL. It ends once the loop says it is done and the ring is empty,
-then waits for the loop's final figures (written as the log's ``ehs_executive`` metadata). If
-the loop's process dies (SIGKILL), it finishes the log with what the ring holds, so the run's
-record is kept.
+more than an eighth full: lockstep outrunning what DDS takes, or in wall mode a machine too
+busy for the streamer): the topics are a live view and are thinned then (rows counted as
+``publish_skipped_rows`` in the log's metadata), the log is complete. Being another process,
+its encoding, compression and DDS calls never hold the loop's GIL. It ends once the loop says
+it is done and the ring is empty, then waits for the loop's final figures (written as the log's
+``ehs_executive`` metadata). If the loop's process dies (SIGKILL), it finishes the log with
+what the ring holds, so the run's record is kept.
 """
 
 from __future__ import annotations

@@ -126,12 +126,14 @@ class SimDriver(ActuatorDriver):
     # -- compiled lockstep blocks -------------------------------------------------------------
     @property
     def block_capable(self) -> bool:  # type: ignore[override]
-        """True unless a subclass changed what a tick reads or writes (its ticks then run
-        through its own :meth:`read` and :meth:`write`)."""
-        cls = type(self)
-        return all(
-            getattr(cls, name) is getattr(SimDriver, name)
-            for name in ("read", "write", "truth", "run_block")
+        """True for this class itself with its own plant and noise: :meth:`run_block` runs the
+        engine's loop on them directly, so a subclass (whatever it changes: ``read``,
+        ``write``, ``fault``, the plant's ``step``) runs tick by tick unless it says otherwise
+        by overriding this property."""
+        return (
+            type(self) is SimDriver
+            and type(self.plant) is Plant
+            and type(self.noise) is NoiseSource
         )
 
     def run_block(self, controller: Any, refs: np.ndarray, k0: int, rec: BlockRecord) -> int:

@@ -108,7 +108,8 @@ class MessageList(Sequence[LogMessage]):
         one = np.array([0], dtype=np.int64)
         self.extend_columns(
             msg.data, one, np.array([len(msg.data)], dtype=np.int64),
-            np.array([msg.log_time], dtype=np.int64), np.array([msg.publish_time], dtype=np.int64),
+            np.array([msg.log_time], dtype=np.uint64),
+            np.array([msg.publish_time], dtype=np.uint64),
         )  # fmt: skip
 
     def __len__(self) -> int:
@@ -133,8 +134,8 @@ class MessageList(Sequence[LogMessage]):
                 yield self._message(part, i)
 
     def log_times(self) -> np.ndarray:
-        """Every message's log time [ns], int64."""
-        return _cat([p[3] for p in self._parts], np.int64)
+        """Every message's log time [ns], uint64 (MCAP's)."""
+        return _cat([p[3] for p in self._parts], np.uint64)
 
     def fixed_rows(self) -> np.ndarray | None:
         """Every payload as a row of one (n, L) uint8 array if all are L bytes long, else None
@@ -265,10 +266,10 @@ def _scan_records(c: np.ndarray) -> tuple:
         length = 0
         for b in range(8):
             length |= np.int64(c[p + 1 + b]) << (8 * b)
-        end = p + 9 + length
-        if length < 0 or length > n - p - 9:  # (and so end <= n, without overflow)
+        if length < 0 or length > n - p - 9:  # (so the end below is <= n, without overflow)
             err = 2 if op == 0x05 else 3
             break
+        end = p + 9 + length
         if op == 0x05:
             if length < 22:
                 err = 2
@@ -289,7 +290,7 @@ def _scan_records(c: np.ndarray) -> tuple:
         ends[k] = end
         k += 1
         p = end
-    return ops[:k], starts[:k], ends[:k], chan[:k], log_t[:k], pub_t[:k], err
+    return ops[:k], starts[:k], ends[:k], chan[:k], log_t[:k], pub_t[:k], err  # (times: u64 bits)
 
 
 class _Scan:
@@ -485,6 +486,7 @@ class _Scan:
         A record that cannot be read raises :class:`_Bad` after what comes before it is
         returned in ``self.pending``."""
         ops, starts, ends, chan, log_t, pub_t, err = _scan_records(np.frombuffer(content, np.uint8))
+        log_t, pub_t = log_t.view(np.uint64), pub_t.view(np.uint64)  # MCAP times are u64
         out: list[_Columns] = []
         others = np.flatnonzero(ops != 0x05)
         # each run of messages between two definitions goes out on the channels known then
@@ -510,19 +512,21 @@ class _Scan:
         chan: np.ndarray, log_t: np.ndarray, pub_t: np.ndarray, wanted: set[str] | None,
         out: list[_Columns],
     ) -> None:  # fmt: skip
-        """Records [lo, hi) (all messages) as columns per known channel, in file order of
-        their first message (orphans counted)."""
+        """Records [lo, hi) (all messages) as columns per topic, each in file order (several
+        channels of one topic, as a namespaced stack's log read as the root's, merge);
+        orphans counted."""
         c = chan[lo:hi]
-        ids = np.unique(c)
-        for cid in ids.tolist():
+        by_topic: dict[str, list[int]] = {}
+        for cid in np.unique(c).tolist():
             topic = self.channels.get(cid)
-            pick = np.flatnonzero(c == cid) + lo
             if topic is None:
-                self.orphans += int(pick.size)
+                self.orphans += int(np.count_nonzero(c == cid))
             elif wanted is None or topic in wanted:
-                out.append(
-                    (topic, content, starts[pick], ends[pick], log_t[pick], pub_t[pick], pick)
-                )
+                by_topic.setdefault(topic, []).append(cid)
+        for topic, cids in by_topic.items():
+            mask = c == cids[0] if len(cids) == 1 else np.isin(c, cids)
+            pick = np.flatnonzero(mask) + lo
+            out.append((topic, content, starts[pick], ends[pick], log_t[pick], pub_t[pick], pick))
 
     # -- resynchronisation and damage ----------------------------------------------------------
 

@@ -177,7 +177,8 @@ class BackgroundSink:
             while True:
                 self._queue.get_nowait()
         self._queue.put(None)  # (room now: only this thread puts)
-        self._thread.join()
+        while self._thread.is_alive():  # (in slices: a second Ctrl-C still gets through)
+            self._thread.join(0.5)
 
 
 class RunOutputs:

@@ -63,7 +63,7 @@ def test_in_process_lockstep_is_the_offline_engine_bit_for_bit(law: str) -> None
     np.testing.assert_array_equal(rows[:, COL["phi"] : COL["phi"] + 4], offline.x)
 
 
-@pytest.mark.parametrize("law", ["ofnbsmc", "pid"])
+@pytest.mark.parametrize("law", ["ofnbsmc", "pid", "model-bsc"])
 def test_injected_misses_are_the_engines_and_every_tick_has_a_row(law: str) -> None:
     cfg = _cfg(f"controller.law={law}", "run.miss_rate=0.05", "run.miss_burst=3")
     r = cfg["run"]
@@ -311,8 +311,51 @@ def test_compiled_blocks_give_the_rows_of_the_tick_by_tick_loop(case: tuple[str,
 
 
 def test_a_driver_that_changes_a_tick_runs_tick_by_tick() -> None:
-    """A subclass of the sim driver with its own ``read`` (``_Broken``) is not run in blocks:
-    its read is what the loop must call."""
+    """Blocks run the engine's loop on the sim driver's own plant and noise, so any subclass
+    (its own ``read``, ``fault``, or a plant of its own) runs tick by tick, and so does the wall
+    clock."""
     cfg = _cfg()
-    assert SimDriver({s: cfg[s] for s in ("plant", "run")}).block_capable
-    assert not _Broken({s: cfg[s] for s in ("plant", "run")}).block_capable
+    sections = {s: cfg[s] for s in ("plant", "run")}
+    assert SimDriver(sections).block_capable
+
+    class Faulty(SimDriver):
+        @property
+        def fault(self) -> str:  # type: ignore[override]
+            return ""
+
+    from ehs_sim.core.plant import Plant
+
+    class OwnPlant(Plant):
+        pass
+
+    own = SimDriver(sections)
+    own.plant = OwnPlant(cfg["plant"])
+    for driver in (_Broken(sections), Faulty(sections), own):
+        assert not driver.block_capable
+    ex, _ = _executive(cfg, Faulty(sections))
+    assert ex.block_ticks == 0
+    wall = _cfg("controller.ros.clock_mode=wall")
+    ex, _ = _executive(wall)
+    assert ex.block_ticks == 0  # (a trajectory's lead would otherwise grow by a block)
+
+
+def test_an_arm_before_the_wall_clocks_tick_0_is_answered_at_once() -> None:
+    """Requests are applied while the loop waits for tick 0 (the reference's start), so an
+    operator's arm is answered then, not seconds later at tick 0."""
+    import threading
+    import time
+
+    cfg = _cfg("controller.ros.clock_mode=wall", "plant.safety.arm_on_start=false",
+               "run.duration=0.01")  # fmt: skip
+    ex, _ = _executive(cfg)
+    ex.start_ns = time.time_ns() + 1_500_000_000
+    loop = threading.Thread(target=ex.run, args=(ex.driver.n_ticks,))
+    loop.start()
+    answered: list[tuple[int, object]] = []
+    time.sleep(0.2)
+    ex.request("arm", lambda result: answered.append((time.time_ns(), result)))
+    time.sleep(0.3)
+    assert answered and answered[0][1][0] is True, answered
+    assert answered[0][0] < ex.start_ns - 500_000_000  # long before tick 0
+    loop.join(10.0)
+    assert not loop.is_alive() and ex.counters["ticks"] > 0 and ex.epoch_ns == ex.start_ns

@@ -310,3 +310,29 @@ def test_a_topics_messages_behave_as_a_list_in_file_order(ref: Reference) -> Non
         np.testing.assert_array_equal(got.log_times(), [m.log_time for m in msgs])
     with pytest.raises(IndexError):
         data.messages[next(iter(streamed))][10**9]
+
+
+def test_two_channels_of_one_topic_keep_their_messages_in_file_order(tmp_path: Path) -> None:
+    """Several channels may carry one topic (MCAP allows it; a namespaced stack's log is read
+    with its topics as the root's): ``read_log`` keeps the topic's messages in file order, as
+    ``iter_log`` and mcap's own reader give them."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    path = tmp_path / "two.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        schema = w.register_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data")
+        a = w.register_channel("/x", "cdr", schema)
+        b = w.register_channel("/x", "cdr", schema)
+        for i in range(40):
+            w.add_message(a if i % 3 else b, log_time=100 + i, data=bytes([i]), publish_time=i)
+        w.finish()
+    with path.open("rb") as f:
+        expected = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert expected == list(range(100, 140))
+    data = read_log(path)
+    assert [m.log_time for m in data.messages["/x"]] == expected
+    assert [m.data[0] for m in data.messages["/x"]] == list(range(40))
+    assert [m.log_time for m in iter_log(path)] == expected
