@@ -34,6 +34,7 @@ from ehs_control.core.params import sections_to_text
 from ehs_control.driver.node import ActuatorDriverNode
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
+    LOCKSTEP_DEPTH,
     TOPIC_ANGLE,
     TOPIC_CLOCK,
     TOPIC_COMMAND,
@@ -42,6 +43,7 @@ from ehs_control.ros.contract import (
     TRUTH_FIELDS,
     latched_qos,
     node_topic,
+    qos_for,
 )
 from ehs_control.ros.loop import SubscriberGate, run_node
 from ehs_control.ros.node_params import usage_text
@@ -68,7 +70,13 @@ class PlantNode(ActuatorDriverNode):
         self.pub_truth = node.create_publisher(
             Float64MultiArray, node_topic(TOPIC_TRUTH), self.stream_out
         )
-        self.pub_clock = node.create_publisher(Clock, node_topic(TOPIC_CLOCK), 10)
+        # lockstep: as deep as the per-tick writers (the plant runs up to recorder_window
+        # ticks ahead of the recorder; a depth of 10 lost a /clock now and then under load)
+        self.pub_clock = node.create_publisher(
+            Clock,
+            node_topic(TOPIC_CLOCK),
+            qos_for("reliable", LOCKSTEP_DEPTH if self.mode == "sim" else 10),
+        )
         # the simulation's settings, latched, so that a log of the run describes it fully
         self.pub_config = node.create_publisher(String, node_topic(TOPIC_SIM_CONFIG), latched_qos())
         text = sections_to_text({NODE_NAME: c, "run": self.run_cfg})

@@ -127,7 +127,9 @@ class RecorderNode:
         for topic in self.topics:
             type_name, kind = TOPICS[topic]
             self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind, self.reliable))
-            depth = int(cfg["queue_depth"]) if kind == "stream" else 100
+            # (/clock in lockstep: as many in flight as the streams, a tenth of them)
+            deep = kind == "stream" or (self.reliable and topic == TOPIC_CLOCK)
+            depth = int(cfg["queue_depth"]) if deep else 100
             qos = qos_for(kind, depth, lockstep=self.reliable)
             if topic == TOPIC_ESTOP:  # the volatile reader matches every e-stop publisher
                 qos = estop_qos()[1]
