@@ -104,14 +104,6 @@ class MessageList(Sequence[LogMessage]):
             self._n += int(starts.size)
             self._ends.append(self._n)
 
-    def append(self, msg: LogMessage) -> None:
-        one = np.array([0], dtype=np.int64)
-        self.extend_columns(
-            msg.data, one, np.array([len(msg.data)], dtype=np.int64),
-            np.array([msg.log_time], dtype=np.uint64),
-            np.array([msg.publish_time], dtype=np.uint64),
-        )  # fmt: skip
-
     def __len__(self) -> int:
         return self._n
 
