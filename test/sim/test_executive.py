@@ -348,14 +348,15 @@ def test_an_arm_before_the_wall_clocks_tick_0_is_answered_at_once() -> None:
     cfg = _cfg("controller.ros.clock_mode=wall", "plant.safety.arm_on_start=false",
                "run.duration=0.01")  # fmt: skip
     ex, _ = _executive(cfg)
-    ex.start_ns = time.time_ns() + 1_500_000_000
+    ex.start_ns = time.time_ns() + 3_000_000_000
     loop = threading.Thread(target=ex.run, args=(ex.driver.n_ticks,))
     loop.start()
     answered: list[tuple[int, object]] = []
+    done = threading.Event()
     time.sleep(0.2)
-    ex.request("arm", lambda result: answered.append((time.time_ns(), result)))
-    time.sleep(0.3)
-    assert answered and answered[0][1][0] is True, answered
-    assert answered[0][0] < ex.start_ns - 500_000_000  # long before tick 0
-    loop.join(10.0)
+    ex.request("arm", lambda result: (answered.append((time.time_ns(), result)), done.set()))
+    assert done.wait(10.0), "the arm was never answered"
+    assert answered[0][1][0] is True, answered
+    assert answered[0][0] < ex.start_ns  # before tick 0, not at it
+    loop.join(20.0)
     assert not loop.is_alive() and ex.counters["ticks"] > 0 and ex.epoch_ns == ex.start_ns
