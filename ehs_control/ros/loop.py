@@ -21,7 +21,18 @@ from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
 
-__all__ = ["SubscriberGate", "WaitLoop", "low_timer_slack", "run_node", "wait_for_subscribers"]
+__all__ = [
+    "SubscriberGate",
+    "WaitLoop",
+    "flush_publishers",
+    "low_timer_slack",
+    "run_node",
+    "wait_for_subscribers",
+]
+
+#: How long a node that is going away waits, in all, for its reliable readers to acknowledge
+#: what it published [s] (below ``ehs up``'s grace period before SIGKILL).
+FLUSH_TIMEOUT_S = 5.0
 
 
 def _take_all(sub: Any, handler: Callable[..., None], with_info: bool = False) -> int:
@@ -250,7 +261,33 @@ def run_node(
         if app is not None:
             app.close()
         if node is not None:
+            flush_publishers(node)
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     return code
+
+
+def flush_publishers(node: Any, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
+    """Before ``node`` goes away: wait until every matched reliable reader has acknowledged
+    everything its publishers sent (``rmw_publisher_wait_for_all_acked``), at most
+    ``timeout_s`` in all. A destroyed writer can no longer repair a sample its reader missed,
+    so without this the last ticks of a lockstep run (up to ``plant.ros.recorder_window``)
+    could be missing from the recorder's log. Best-effort writers return at once. Logs the
+    topics still unacknowledged at the deadline; True if none."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    pending = []
+    for pub in list(node.publishers):
+        left = max(deadline - time.monotonic(), 0.0)
+        try:
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                pending.append(pub.topic_name)
+        except Exception:  # noqa: BLE001 - a publisher already torn down has nothing to flush
+            continue
+    if pending:
+        node.get_logger().warning(
+            f"not acknowledged within {timeout_s:g} s by every reader: {', '.join(pending)}"
+        )
+    return not pending

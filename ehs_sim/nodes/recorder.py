@@ -23,7 +23,10 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
   (``/ehs/recorder/progress``: [id, stamp ns], the *oldest* of the newest stamps of angle and
   command, on every advance, at most every ``PROGRESS_EVERY_S``, and as a heartbeat), while
   the plant runs at most ``plant.ros.recorder_window`` ticks ahead of it, so no writer history
-  (:data:`~ehs_control.ros.contract.LOCKSTEP_DEPTH`) is overwritten before it was taken.
+  (:data:`~ehs_control.ros.contract.LOCKSTEP_DEPTH`) is overwritten before it was taken. At
+  the end, each node waits before it goes away until its reliable readers have acknowledged
+  what it sent (:func:`~ehs_control.ros.loop.flush_publishers`): the plant ends up to a window
+  ahead of the recorder, and a destroyed writer cannot repair a sample its reader missed.
 - Crash safety: a chunk is closed when it reaches ``recorder.chunk_size`` bytes or is
   ``recorder.flush_period`` s old, and handed to the OS. A SIGKILL loses at most that period
   (plus the queue, milliseconds); the rest reads without the summary. SIGINT/SIGTERM drain the
