@@ -6,7 +6,13 @@ the same figures come from the engine, a ROS run or a log.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +41,50 @@ LAW_COLORS = {
     "dual-eso-bsmc": "tab:green",
     "ofnbsmc": "tab:blue",
 }
+
+
+#: The run figures' margins (10 x 10 in, four axes sharing x): fixed, because
+#: ``tight_layout`` measured every label first and cost a third of ``ehs simulate``'s plots.
+_RUN_LAYOUT = {"left": 0.085, "right": 0.985, "bottom": 0.05, "top": 0.97, "hspace": 0.1}
+
+
+def _fork_is_safe() -> bool:
+    return hasattr(os, "fork") and threading.active_count() == 1 and "rclpy" not in sys.modules
+
+
+@contextmanager
+def _aside(draw: Callable[[], Any]) -> Iterator[None]:
+    """``with _aside(draw): <the caller's figure>``: ``draw`` (a figure independent of it) runs
+    in a forked child meanwhile, so two figures take the time of one on two cores. The block
+    ends when the child has; if the child failed, ``draw`` runs again here and raises what it
+    met. If the block raises (or is interrupted), the child is killed. Where a fork is not
+    safe (no ``os.fork``, another Python thread alive, or the ROS middleware loaded: a fork
+    copies only the calling thread, not the locks its other threads may hold), ``draw`` runs
+    in-process first."""
+    if not _fork_is_safe():
+        draw()
+        yield
+        return
+    pid = os.fork()
+    if pid == 0:  # the child: draw, and leave without the parent's exit handlers
+        code = 1
+        try:
+            draw()
+            code = 0
+        except BaseException:  # noqa: BLE001, S110 - the parent redraws and reports it
+            pass
+        finally:
+            os._exit(code)
+    try:
+        yield
+        _, status = os.waitpid(pid, 0)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        raise
+    if os.waitstatus_to_exitcode(status) != 0:
+        draw()
 
 
 def _switches(ax: Any, switches: Sequence[float]) -> None:
@@ -115,7 +165,18 @@ class RunPlots:
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
     def draw(self, out_dir: Path) -> list[Path]:
-        """Write the figures into ``out_dir``; returns their paths."""
+        """Write the figures into ``out_dir``; returns their paths. ``estimates.png`` is drawn
+        in a forked process meanwhile where that is safe (:func:`_aside`)."""
+        paths = [out_dir / "tracking.png"]
+        if "x2h" in self._env and np.any(np.isfinite(self._trace("x2h")[1])):
+            paths.append(out_dir / "estimates.png")
+            with _aside(lambda: self._draw_estimates(paths[1])):
+                self._draw_tracking(paths[0])
+        else:
+            self._draw_tracking(paths[0])
+        return paths
+
+    def _draw_tracking(self, path: Path) -> None:
         tr = self._trace
         fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
         axs[0].plot(*tr("yd_deg"), "k--", lw=1, label="reference $y_d$")
@@ -132,14 +193,11 @@ class RunPlots:
         for ax in axs:
             _switches(ax, self.switches)
             ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))  # (fits the margin)
         axs[0].set_title(f"{LAW_LABELS.get(self.law, self.law)}, trajectory {self.kind}")
-        fig.tight_layout()
-        paths = [out_dir / "tracking.png"]
-        fig.savefig(paths[0], dpi=110)
+        fig.subplots_adjust(**_RUN_LAYOUT)
+        fig.savefig(path, dpi=110)
         plt.close(fig)
-        if "x2h" in self._env and np.any(np.isfinite(tr("x2h")[1])):
-            paths.append(self._draw_estimates(out_dir / "estimates.png"))
-        return paths
 
     def _draw_estimates(self, path: Path) -> Path:
         tr = self._trace
@@ -161,8 +219,9 @@ class RunPlots:
         for ax in axs:
             _switches(ax, self.switches)
             ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))  # (fits the margin)
             ax.legend(loc="upper right", fontsize=8)
-        fig.tight_layout()
+        fig.subplots_adjust(**_RUN_LAYOUT)
         fig.savefig(path, dpi=110)
         plt.close(fig)
         return path

@@ -1,7 +1,14 @@
-"""Full-rate plots from envelopes: every peak kept, memory bounded however the run is fed."""
+"""Full-rate plots from envelopes: every peak kept, memory bounded however the run is fed; the
+second figure drawn in a forked child where that is safe, the same as in-process."""
 
+import os
+from pathlib import Path
+
+import matplotlib.pyplot as plt
 import numpy as np
+import pytest
 
+import ehs_sim.tools.plots as plot_module
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
 from ehs_sim.tools.plots import RunPlots, envelope
@@ -35,3 +42,80 @@ def test_run_plots_hold_a_few_thousand_points_whatever_the_pieces() -> None:
     assert held <= n_series * 2 * (2 * 4 + 5_000)  # 2 points a slice, a slice's carry
     t, y = plots._trace("u")
     assert t.size == 2 * 4 + run.t.size % 5_000 and np.max(y) == np.max(run.u)
+
+
+def _plots() -> RunPlots:
+    cfg = load_config([], ["controller.law=ofnbsmc", "run.duration=0.5"])
+    run = simulate(cfg)
+    plots = RunPlots(run, run.t.size)
+    plots.add(run)
+    return plots
+
+
+def test_estimates_drawn_in_a_forked_child_are_the_ones_drawn_in_process(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plots = _plots()
+    pixels = {}
+    for forked in (True, False):
+        monkeypatch.setattr(plot_module, "_fork_is_safe", lambda forked=forked: forked)
+        out = tmp_path / str(forked)
+        out.mkdir()
+        paths = plots.draw(out)
+        assert [p.name for p in paths] == ["tracking.png", "estimates.png"]
+        pixels[forked] = {p.name: plt.imread(p) for p in paths}
+    for name in ("tracking.png", "estimates.png"):
+        assert pixels[True][name].shape == (1100, 1100, 4)
+        assert np.array_equal(pixels[True][name], pixels[False][name]), name
+
+
+def test_a_child_that_fails_is_redrawn_and_its_error_raised_in_the_caller(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plots = _plots()
+    monkeypatch.setattr(plot_module, "_fork_is_safe", lambda: True)
+    parent = os.getpid()
+    original = RunPlots._draw_estimates
+
+    def only_in_the_parent(self, path):  # noqa: ANN001, ANN202
+        if os.getpid() != parent:
+            raise RuntimeError("the child fails")
+        return original(self, path)
+
+    monkeypatch.setattr(RunPlots, "_draw_estimates", only_in_the_parent)
+    plots.draw(tmp_path)
+    assert plt.imread(tmp_path / "estimates.png").shape == (1100, 1100, 4)
+
+    def always(self, path):  # noqa: ANN001, ANN202
+        raise RuntimeError("no estimates figure")
+
+    monkeypatch.setattr(RunPlots, "_draw_estimates", always)
+    (tmp_path / "again").mkdir()
+    with pytest.raises(RuntimeError, match="no estimates figure"):
+        plots.draw(tmp_path / "again")
+
+
+def test_a_caller_that_fails_leaves_no_child_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plots = _plots()
+    monkeypatch.setattr(plot_module, "_fork_is_safe", lambda: True)
+    forked = []
+    real_fork = os.fork
+
+    def fork() -> int:
+        pid = real_fork()
+        if pid:
+            forked.append(pid)
+        return pid
+
+    def interrupted(self, path):  # noqa: ANN001, ANN202
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "fork", fork)
+    monkeypatch.setattr(RunPlots, "_draw_tracking", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        plots.draw(tmp_path)
+    assert len(forked) == 1
+    with pytest.raises(ChildProcessError):  # killed and reaped already
+        os.waitpid(forked[0], os.WNOHANG)
