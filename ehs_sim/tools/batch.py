@@ -8,7 +8,10 @@ rows (the overrides and every metric, stable or not) come back as runs finish. W
   finished; started again with the same settings it skips the tasks already there: a task is
   known by a hash of the base configuration, its overrides and its laws, so a changed setting
   runs again instead of reusing a stale row);
-- ``runs.parquet`` (one row per run and law) is written from it at the end.
+- ``runs.parquet`` (one row per run and law) is written from it at the end;
+- ``params.yaml``: the base configuration every task starts from (ROS 2 parameter-file format,
+  as ``ehs simulate`` writes it), so that a run of the study can be redone alone with
+  ``ehs simulate --params params.yaml --set`` its row's ``param:`` values.
 
 Execution is a :class:`concurrent.futures.Executor`: a process pool here (``jobs``), or a Dask
 ``distributed`` cluster's (``scheduler = tcp://HOST:8786``, via ``Client.get_executor``: the
@@ -32,6 +35,7 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
+from ehs_sim.tools.output import write_text
 
 __all__ = ["Task", "executor", "read_rows", "run_batch", "run_task", "task_key", "write_parquet"]
 
@@ -126,6 +130,7 @@ def run_batch(
     """Run the ``tasks`` not yet in ``out_dir/runs.jsonl``; returns every row, old and new,
     sorted by run id and law."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    write_text(out_dir / "params.yaml", base.to_ros_yaml())
     log = out_dir / "runs.jsonl"
     keys = {t.run_id: task_key(base, t) for t in tasks}
     wanted = set(keys.values())

@@ -635,9 +635,14 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.montecarlo import parse_sweep, run_sweep
+    from ehs_sim.tools.montecarlo import (
+        default_draws_path,
+        load_settings,
+        parse_sweep,
+        run_sweep,
+    )
 
-    cfg = _study_config(args)
+    cfg = _study_config(args, load_settings(default_draws_path()))  # the studies' defaults
     grids = [parse_sweep(p) for p in args.param]
     laws = _study_laws(args)
     with _Progress("sweep", "cell", 1.0, not args.quiet) as bar:
@@ -1039,7 +1044,9 @@ def build_parser() -> argparse.ArgumentParser:
                 "seeded per run: run ID of seed S is the same run whatever --runs says. Writes "
                 "runs.parquet, summary.json (stability rate, RMSE quantiles, worst ids, the "
                 "paper's ordering C4 < C3 < C2 < C1 per draw), rmse_hist.png, "
-                "rmse_vs_params.png. Killed, it resumes: the same command skips finished runs.",
+                "rmse_vs_params.png and params.yaml (the settings every run starts from: the "
+                "draws file's settings: block, e.g. the integrator tolerance of studies, under "
+                "--params and --set). Killed, it resumes: the same command skips finished runs.",
             )
             p.add_argument("--runs", type=int, default=100, help="number of draws (default 100)")
             p.add_argument("--seed", type=int, default=0, help="the study's seed (default 0)")
@@ -1050,8 +1057,10 @@ def build_parser() -> argparse.ArgumentParser:
                 name,
                 help="a grid over one or two parameters (gains or plant), with a heat map",
                 description="Run each law on the grid of one or two --param KEY=LO:HI:N[:log] "
-                "(or KEY=v1,v2,...). Writes runs.parquet, summary.json and sweep.png (lines for "
-                "one parameter, heat maps for two); resumes like montecarlo.",
+                "(or KEY=v1,v2,...). Writes runs.parquet, summary.json, sweep.png (lines for "
+                "one parameter, heat maps for two) and params.yaml; resumes like montecarlo. "
+                "Starts from the studies' settings in config/montecarlo.yaml (integrator "
+                "tolerance 1e-7), under --params and --set.",
             )
             p.add_argument("--param", action="append", required=True, metavar="KEY=GRID",
                            help="a grid: controller.bsmc.k=100:500:5, plant.noise.power="

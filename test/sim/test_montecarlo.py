@@ -245,3 +245,21 @@ def test_the_draws_files_settings_are_the_studys_defaults_under_params_and_set(t
     bad.write_text("settings:\n  plant.integrator.eror_tol: 1.0\ndraws: {}\n")
     with pytest.raises(ConfigError, match=r"draws\.yaml: settings: .*eror_tol"):
         load_settings(bad)
+
+
+def test_a_sweep_starts_from_the_studies_settings_and_writes_them(tmp_path: Path) -> None:
+    """``ehs sweep`` takes the shipped draws file's ``settings:`` (as montecarlo and tune do),
+    ``--set`` over them, and every study leaves its base configuration in ``params.yaml``."""
+    from ehs_sim.tools.cli import main
+
+    common = ["sweep", "--param", "controller.pid.kp=500,1000", "--law", "pid",
+              "--duration", "0.05", "--jobs", "1", "--no-plots", "--quiet"]  # fmt: skip
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    cfg = load_config([tmp_path / "a" / "params.yaml"], [])
+    assert cfg["plant"]["integrator.error_tol"] == 1e-7
+    assert cfg["run"]["duration"] == 0.05
+    assert len(pd.read_parquet(tmp_path / "a" / "runs.parquet")) == 2
+    own = ["--set", "plant.integrator.error_tol=3e-9", "--out", str(tmp_path / "b")]
+    assert main([*common, *own]) == 0
+    cfg = load_config([tmp_path / "b" / "params.yaml"], [])
+    assert cfg["plant"]["integrator.error_tol"] == 3e-9
