@@ -9,6 +9,8 @@ rows (the overrides and every metric, stable or not) come back as runs finish. W
   known by a hash of the base configuration, its overrides and its laws, so a changed setting
   runs again instead of reusing a stale row);
 - ``runs.parquet`` (one row per run and law) is written from it at the end;
+- ``traces/run-ID.parquet`` (asked for with ``traces``): every N-th tick of each law's run,
+  the columns of ``ehs simulate``'s ``timeseries.csv``; a study keeps no full-rate array;
 - ``params.yaml``: the base configuration every task starts from (ROS 2 parameter-file format,
   as ``ehs simulate`` writes it), so that a run of the study can be redone alone with
   ``ehs simulate --params params.yaml --set`` its row's ``param:`` values.
@@ -32,12 +34,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
 from ehs_sim.tools.output import write_text
 
-__all__ = ["Task", "executor", "read_rows", "run_batch", "run_task", "task_key", "write_parquet"]
+__all__ = [
+    "Task",
+    "executor",
+    "read_rows",
+    "run_batch",
+    "run_task",
+    "run_task_traced",
+    "task_key",
+    "trace_path",
+    "write_parquet",
+    "write_traces",
+]
 
 
 @dataclass(frozen=True)
@@ -58,11 +73,39 @@ def task_key(base: Config, task: Task) -> str:
 
 def run_task(base: Config, task: Task) -> list[dict[str, Any]]:
     """Run ``task`` with each of its laws; one row per law (module-level: workers import it)."""
+    return run_task_traced(base, task, 0)[0]
+
+
+class _Decimated:
+    """A sink keeping every ``every``-th tick of a run's columns (``timeseries.csv``'s)."""
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+        self.parts: list[dict[str, np.ndarray]] = []
+
+    def __call__(self, part: Any) -> None:
+        take = (part.k0 + np.arange(part.t.size)) % self.every == 0
+        self.parts.append({k: np.asarray(v, dtype=float)[take] for k, v in part.columns().items()})
+
+    def table(self) -> dict[str, np.ndarray]:
+        names = self.parts[0] if self.parts else {}
+        return {k: np.concatenate([p[k] for p in self.parts]) for k in names}
+
+
+def run_task_traced(
+    base: Config, task: Task, every: int
+) -> tuple[list[dict[str, Any]], dict[str, dict[str, np.ndarray]]]:
+    """:func:`run_task`, and with ``every`` > 0 each law's trace: every ``every``-th tick of
+    the columns of ``ehs simulate``'s ``timeseries.csv`` (law -> column -> array)."""
     key = task_key(base, task)
     rows = []
+    traces: dict[str, dict[str, np.ndarray]] = {}
     for law in task.laws:
         cfg = base.replace({**task.overrides, "controller.law": law})
-        result = simulate(cfg, keep=False)  # metrics only: no full-rate record to allocate
+        sink = _Decimated(every) if every > 0 else None
+        result = simulate(cfg, keep=False, sink=sink)  # metrics only: no full-rate record
+        if sink is not None:
+            traces[law] = sink.table()
         m = result.metrics()
         row: dict[str, Any] = {"run_id": task.run_id, "law": law, "task_key": key, **task.extra}
         row.update({f"param:{k}": v for k, v in task.overrides.items()})
@@ -75,7 +118,25 @@ def run_task(base: Config, task: Task) -> list[dict[str, Any]]:
         row["wall_time_s"] = float(result.wall_time_s)
         row["stopped_early"] = result.stopped_early or ""
         rows.append(row)
-    return rows
+    return rows, traces
+
+
+def trace_path(out_dir: Path, run_id: int) -> Path:
+    """Where a study keeps run ``run_id``'s traces (every law's, one table)."""
+    return out_dir / "traces" / f"run-{run_id:06d}.parquet"
+
+
+def write_traces(path: Path, run_id: int, traces: dict[str, dict[str, np.ndarray]]) -> None:
+    """One run's traces as a parquet table: ``run_id``, ``law`` and the columns (a column a
+    law does not have, such as C4's weights for the others, is NaN there); written whole,
+    then renamed."""
+    import pandas as pd
+
+    frames = [pd.DataFrame({"run_id": run_id, "law": law, **cols}) for law, cols in traces.items()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    pd.concat(frames, ignore_index=True).to_parquet(tmp, index=False)
+    tmp.replace(path)
 
 
 def _num(value: Any) -> float:
@@ -126,15 +187,21 @@ def run_batch(
     jobs: int | None = None,
     scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    traces: int = 0,
 ) -> list[dict[str, Any]]:
     """Run the ``tasks`` not yet in ``out_dir/runs.jsonl``; returns every row, old and new,
-    sorted by run id and law."""
+    sorted by run id and law. ``traces`` > 0: also every ``traces``-th tick of each run into
+    ``out_dir/traces/run-ID.parquet`` (:func:`write_traces`), written before its rows (a
+    finished task whose trace file is missing, from a study run without traces, runs again)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_text(out_dir / "params.yaml", base.to_ros_yaml())
     log = out_dir / "runs.jsonl"
     keys = {t.run_id: task_key(base, t) for t in tasks}
     wanted = set(keys.values())
-    rows = [r for r in read_rows(log) if r.get("task_key") in wanted]  # stale ones: not ours
+    if traces > 0:
+        wanted -= {keys[t.run_id] for t in tasks if not trace_path(out_dir, t.run_id).exists()}
+    latest = {(r.get("task_key"), r.get("law")): r for r in read_rows(log)}  # a re-run's last
+    rows = [r for r in latest.values() if r.get("task_key") in wanted]  # stale ones: not ours
     done = {r["task_key"] for r in rows}
     todo = [t for t in tasks if keys[t.run_id] not in done]
     if progress is not None:
@@ -142,9 +209,12 @@ def run_batch(
     if todo:
         simulate(base.replace({"run.duration": 0.01}))  # compile before the workers fork
         with executor(jobs, scheduler) as pool, log.open("a") as sink:
-            futures = [pool.submit(run_task, base, t) for t in todo]
+            futures = {pool.submit(run_task_traced, base, t, traces): t for t in todo}
             for n, future in enumerate(as_completed(futures), len(tasks) - len(todo) + 1):
-                new = future.result()
+                new, traced = future.result()
+                if traces > 0:
+                    run_id = futures[future].run_id
+                    write_traces(trace_path(out_dir, run_id), run_id, traced)
                 sink.write(json.dumps(new) + "\n")
                 sink.flush()
                 rows.extend(new)

@@ -628,7 +628,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         _, summary = run_montecarlo(
             cfg, Path(args.out), draws=draws, runs=args.runs, seed=args.seed, laws=laws,
             jobs=args.jobs, scheduler=args.scheduler, only=only, plots=not args.no_plots,
-            progress=bar,
+            progress=bar, traces=args.traces,
         )  # fmt: skip
     _batch_report(f"{n} runs x {len(laws)} laws", args, summary)
     return 0
@@ -649,6 +649,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         _, summary = run_sweep(
             cfg, Path(args.out), grids=grids, laws=laws, jobs=args.jobs,
             scheduler=args.scheduler, plots=not args.no_plots, progress=bar,
+            traces=args.traces,
         )  # fmt: skip
     _batch_report(f"sweep of {' x '.join(k for k, _ in grids)}", args, summary)
     return 0
@@ -777,6 +778,16 @@ def _namespace(text: str) -> str:
         return namespace_of(text)
     except ConfigError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _positive_or_zero(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a whole number of ticks, 0 or more")
+    return value
 
 
 def _add_namespace_arg(p: argparse.ArgumentParser, what: str) -> None:
@@ -1076,6 +1087,11 @@ def build_parser() -> argparse.ArgumentParser:
             "--scheduler", metavar="tcp://HOST:8786",
             help="run on this Dask distributed cluster instead (ehs_stack installed on its "
             "workers); results stream back as runs finish",
+        )  # fmt: skip
+        p.add_argument(
+            "--traces", type=_positive_or_zero, default=0, metavar="EVERY",
+            help="also keep every EVERY-th tick of each run (timeseries.csv's columns) in "
+            "traces/run-ID.parquet; 0 = metrics only (default)",
         )  # fmt: skip
         p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
         p.add_argument("--quiet", action="store_true", help="no progress bar or summary")

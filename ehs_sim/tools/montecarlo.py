@@ -272,13 +272,16 @@ def run_montecarlo(
     base: Config, out_dir: Path, *, draws: Sequence[Draw], runs: int, seed: int,
     laws: Sequence[str], jobs: int | None = None, scheduler: str | None = None,
     only: Sequence[int] | None = None, plots: bool = True,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, traces: int = 0,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
-    """The Monte Carlo study; writes runs.parquet, summary.json and plots into ``out_dir``."""
+    """The Monte Carlo study; writes runs.parquet, summary.json and plots into ``out_dir``
+    (``traces``: see :func:`~ehs_sim.tools.batch.run_batch`)."""
     tasks = montecarlo_tasks(base, draws, runs, seed, laws, only)
-    rows = run_batch(base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress)
+    rows = run_batch(
+        base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress, traces=traces
+    )
     summary = summarize(rows, laws)
-    summary |= {"study": "montecarlo", "runs": len(tasks), "seed": seed,
+    summary |= {"study": "montecarlo", "runs": len(tasks), "seed": seed, "traces_every": traces,
                 "draws": {d.key: {d.kind: [d.a, d.b], "relative": d.relative} for d in draws},
                 "duration_s": float(base["run"]["duration"])}  # fmt: skip
     write_parquet(rows, out_dir / "runs.parquet")
@@ -291,15 +294,18 @@ def run_montecarlo(
 def run_sweep(
     base: Config, out_dir: Path, *, grids: Sequence[tuple[str, list[Any]]], laws: Sequence[str],
     jobs: int | None = None, scheduler: str | None = None, plots: bool = True,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, traces: int = 0,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
-    """The sweep; writes runs.parquet, summary.json and a line plot or heat map."""
+    """The sweep; writes runs.parquet, summary.json and a line plot or heat map (``traces``:
+    see :func:`~ehs_sim.tools.batch.run_batch`)."""
     if not 1 <= len(grids) <= 2:
         raise ConfigError("ehs sweep: one or two --param grids")
     tasks = sweep_tasks(grids, laws)
-    rows = run_batch(base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress)
+    rows = run_batch(
+        base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress, traces=traces
+    )
     summary = summarize(rows, laws)
-    summary |= {"study": "sweep", "grid": {k: v for k, v in grids},
+    summary |= {"study": "sweep", "grid": {k: v for k, v in grids}, "traces_every": traces,
                 "duration_s": float(base["run"]["duration"])}  # fmt: skip
     write_parquet(rows, out_dir / "runs.parquet")
     write_json(out_dir / "summary.json", summary)

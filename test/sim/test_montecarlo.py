@@ -22,6 +22,7 @@ pd = pytest.importorskip("pandas")
 from ehs_control.core.errors import ConfigError  # noqa: E402
 from ehs_control.core.params import load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.tools.batch import read_rows  # noqa: E402
 from ehs_sim.tools.montecarlo import (  # noqa: E402
     Draw,
     default_draws_path,
@@ -263,3 +264,29 @@ def test_a_sweep_starts_from_the_studies_settings_and_writes_them(tmp_path: Path
     assert main([*common, *own]) == 0
     cfg = load_config([tmp_path / "b" / "params.yaml"], [])
     assert cfg["plant"]["integrator.error_tol"] == 3e-9
+
+
+def test_traces_keep_every_nth_tick_of_each_run_and_resume_fills_them_in(tmp_path: Path) -> None:
+    """``--traces N``: each run's columns at every N-th tick, equal to ``ehs simulate``'s own
+    record there; a study first run without traces gets them when run again with them, its
+    rows replaced, not doubled."""
+    base = _base()
+    draws = load_draws(default_draws_path())
+    kw = dict(draws=draws, runs=2, seed=3, laws=["pid", "ofnbsmc"], jobs=1, plots=False)
+    rows, _ = run_montecarlo(base, tmp_path, **kw)
+    assert not (tmp_path / "traces").exists()
+    rows2, summary = run_montecarlo(base, tmp_path, **kw, traces=50)
+    assert summary["traces_every"] == 50 and len(rows2) == 4
+    assert [r["rmse_deg"] for r in rows2] == [r["rmse_deg"] for r in rows]
+    table = pd.read_parquet(tmp_path / "traces" / "run-000001.parquet")
+    assert set(table["law"]) == {"pid", "ofnbsmc"}
+    c4 = table[table["law"] == "ofnbsmc"]
+    task = montecarlo_tasks(base, draws, 2, 3, ["ofnbsmc"])[1]
+    full = simulate(base.replace({**task.overrides, "controller.law": "ofnbsmc"})).columns()
+    n = full["t"].size
+    assert len(c4) == (n + 49) // 50
+    for name in ("t", "phi", "y_meas", "u", "x2h", "w00"):
+        np.testing.assert_array_equal(c4[name].to_numpy(), full[name][::50], err_msg=name)
+    assert table[table["law"] == "pid"]["w00"].isna().all()  # C4's weights only
+    assert len(read_rows(tmp_path / "runs.jsonl")) == 8  # the first rows, then the re-run's
+    assert len(pd.read_parquet(tmp_path / "runs.parquet")) == 4
