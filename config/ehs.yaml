@@ -209,6 +209,7 @@ canopen:
       timeout: 0.5                           # the position bit-identical this long while |u| >= frozen.voltage -> driver fault (a frozen encoder); 0 = not checked [s] [0, inf)
       voltage: 100.0                         # see frozen.timeout [V] [0, inf)
     boot_timeout: 5.0                        # at start: wait this long for the drive's SDO server [s] [0, inf)
+    reset_on_open: true                      # at start: NMT reset node, then wait (boot_timeout) for the drive's boot-up, so every session starts from the drive's power-on state (the simulated drive: its rig, plant included); false = take the drive as it is
     ros:
       clock_mode: wall                       # canopen402 node shell: wall only (lockstep runs with the driver in the controller's process) one of 'wall'
       record: ''                             # canopen402 node shell: write its full-rate record here (.npz) any text

@@ -881,6 +881,13 @@ _CANOPEN: list[Param] = [
     Param("frozen.voltage", 100.0, "see frozen.timeout", "V", 0.0),
     Param("boot_timeout", 5.0, "at start: wait this long for the drive's SDO server", "s", 0.0),
     Param(
+        "reset_on_open",
+        True,
+        "at start: NMT reset node, then wait (boot_timeout) for the drive's boot-up, so every "
+        "session starts from the drive's power-on state (the simulated drive: its rig, plant "
+        "included); false = take the drive as it is",
+    ),
+    Param(
         "ros.clock_mode",
         "wall",
         "canopen402 node shell: wall only (lockstep runs with the driver in the controller's "

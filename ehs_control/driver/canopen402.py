@@ -222,6 +222,15 @@ class Canopen402Driver(ActuatorDriver):
             raise ConfigError(
                 f"node {node.id} is not a CiA 402 drive (device type 0x{device_type:08X})"
             )
+        if c["reset_on_open"]:  # a session starts from the drive's power-on state (CiA 302)
+            booted = threading.Event()  # (set before the command: the answer can be quick)
+            node.nmt.add_heartbeat_callback(lambda state: state == 0 and booted.set())
+            node.nmt.state = "RESET"
+            if not booted.wait(max(float(c["boot_timeout"]), 0.01)):
+                raise ConfigError(
+                    f"drive {node.id}: no boot-up within canopen.boot_timeout = "
+                    f"{c['boot_timeout']:g} s after NMT reset node (canopen.reset_on_open)"
+                )
         node.nmt.state = "PRE-OPERATIONAL"
         sdo[0x1017].raw = round(float(c["heartbeat.producer_time"]) * 1000)
         master_ms = round(float(c["heartbeat.master_time"]) * 1000)

@@ -8,7 +8,13 @@ plant, noise and measurement faults of every other simulated run.
 
 What it does, as a CiA 402 velocity-mode drive would:
 
-- **NMT**: boots pre-operational; PDOs are exchanged only when operational. Producer
+- **NMT**: boots pre-operational; PDOs are exchanged only when operational. Reset node
+  powers the rig on again (the drive and the simulated plant back to their initial state,
+  tick 0; a real actuator would stay where it is, which a simulation has no use for), reset
+  communication restores the communication objects (0x1000-0x1FFF); both boot again
+  (boot-up message, pre-operational). The ``canopen402`` driver resets the node when it
+  opens (``canopen.reset_on_open``), so each session on a running ``ehs drive-sim`` starts
+  fresh. Producer
   heartbeat (0x1017) as the master configures it; consumer heartbeat (0x1016): the master's
   heartbeat missing longer than configured is a fault (0x8130), checked every 10 ms.
 - **Device control**: the power state machine of :mod:`ehs_control.driver.cia402` on the
@@ -72,8 +78,7 @@ class SimulatedCia402Drive:
     ) -> None:
         c = sections["canopen"]
         self.cfg = c
-        self.sim = SimDriver({"plant": sections["plant"], "run": sections["run"]})
-        self.plant_period = self.sim.plant.period
+        self.sections = sections
         self.counts_per_rad = float(c["counts_per_rad"])
         self.velocity_per_volt = float(c["velocity_per_volt"])
         self.angle_offset = float(c["angle_offset"])
@@ -82,6 +87,25 @@ class SimulatedCia402Drive:
         self.node = canopen.LocalNode(int(c["node_id"]), c["eds"] or str(default_eds()))
         self.network.add_node(self.node)
         self.lock = threading.RLock()  # the bus thread and inject() from a test or the CLI
+        self.master_id = 0
+        self.rpdo_cob: int | None = None  # the RPDO's COB-ID while subscribed
+        self.resets = {"node": 0, "communication": 0}  # NMT resets served
+        self._power_on()
+        self.node.add_read_callback(self._on_read)
+        self.node.add_write_callback(self._on_write)
+        self.network.subscribe(0, self._on_nmt)
+        self.network.subscribe(SYNC_COB_ID, self._on_sync)
+        self.stop_event = threading.Event()
+        self.watchdog = threading.Thread(target=self._watch, name="drive-sim-watch", daemon=True)
+
+    def _power_on(self) -> None:
+        """The application's power-on state (also NMT reset node): a fresh rig, the plant at
+        its initial state and tick 0, the power stage disabled, no error, no fault injected
+        (``plant.inject.drive_fault`` scheduled again)."""
+        sections = self.sections
+        if getattr(self, "syncs", 1):  # (a rig that never ran is fresh already)
+            self.sim = SimDriver({"plant": sections["plant"], "run": sections["run"]})
+        self.plant_period = self.sim.plant.period
         self.state = cia402.DISABLED  # transitions 0 and 1 happen at power-up
         self.controlword = 0
         self.applied_controlword = 0
@@ -93,9 +117,6 @@ class SimulatedCia402Drive:
         self.syncs = 0
         self.fault_kind = "none"
         self.frozen_counts: int | None = None
-        self.master_heartbeat_s: float | None = None
-        self.master_timeout_s = 0.0
-        self.master_id = 0
         self.transitions: list[int] = []  # every transition, numbered as in CiA 402
         self.scheduled: tuple[str, float] | None = None  # (fault, simulated time [s])
         plant = sections["plant"]
@@ -103,12 +124,22 @@ class SimulatedCia402Drive:
             self.inject_at(plant["inject.drive_fault"], float(plant["inject.at"]))
         self.u = 0.0
         self.position_counts = self._counts(self.sim.read(0, 0))
-        self.node.add_read_callback(self._on_read)
-        self.node.add_write_callback(self._on_write)
-        self.network.subscribe(0, self._on_nmt)
-        self.network.subscribe(SYNC_COB_ID, self._on_sync)
-        self.stop_event = threading.Event()
-        self.watchdog = threading.Thread(target=self._watch, name="drive-sim-watch", daemon=True)
+        self._reset_communication()
+
+    def _reset_communication(self) -> None:
+        """The communication objects (0x1000-0x1FFF: PDO maps, cycle, heartbeats) back to the
+        EDS's values; the RPDO no longer heard."""
+        for index in [i for i in self.node.data_store if 0x1000 <= i <= 0x1FFF]:
+            del self.node.data_store[index]
+        self.node.nmt.stop_heartbeat()
+        if self.rpdo_cob is not None:
+            self.network.unsubscribe(self.rpdo_cob, self._on_rpdo)
+            self.rpdo_cob = None
+        if self.master_id:
+            self.network.unsubscribe(0x700 + self.master_id, self._on_master_heartbeat)
+            self.master_id = 0
+        self.master_heartbeat_s: float | None = None
+        self.master_timeout_s = 0.0
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> SimulatedCia402Drive:
@@ -170,6 +201,17 @@ class SimulatedCia402Drive:
             self.rpdo_layout = ([v.index for v in rpdo], pdo_struct(rpdo))
             self.tpdo_layout = ([v.index for v in tpdo], pdo_struct(tpdo), tpdo.cob_id)
             self.network.subscribe(rpdo.cob_id, self._on_rpdo)
+            self.rpdo_cob = rpdo.cob_id
+        elif data[0] in (0x81, 0x82):  # reset node / communication: boot again
+            with self.lock:
+                if data[0] == 0x81:
+                    self.resets["node"] += 1
+                    self._power_on()
+                else:
+                    self.resets["communication"] += 1
+                    self._reset_communication()
+                self.node.nmt.state = "PRE-OPERATIONAL"
+                self.network.send_message(0x700 + self.node.id, [0x00])  # boot-up
 
     def _on_rpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
         del can_id, timestamp

@@ -342,3 +342,56 @@ def test_ehs_drive_sim_serves_on_loopback_and_stops_on_its_own() -> None:
     assert "ws://127.0.0.1:" in done.stdout and "canopen.bus.interface:=remote" in done.stdout
     bad = subprocess.run([*cmd, "--inject", "meltdown"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "meltdown" in bad.stderr
+
+
+def test_each_session_on_a_running_drive_starts_from_its_power_on_state() -> None:
+    """A drive that outlives its masters (``ehs drive-sim``): the driver's NMT reset node at
+    open gives each session the same fresh rig (drive state, plant, tick 0), and a second
+    session's cycles equal the first's; with ``canopen.reset_on_open=false`` the plant goes on
+    from where the last session left it."""
+    from ehs_sim.drivers.cia402_drive import SimulatedCia402Drive
+
+    cfg = _config("canopen.bus.simulate=false", "plant.noise.enabled=true")
+    drive = SimulatedCia402Drive(cfg.as_dict()).start()
+    try:
+
+        def session(*overrides: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            """The plant at open, after 200 cycles at 20 V, after close (the disable's cycle)."""
+            c = cfg.replace(list(overrides))  # key=value texts, as --set
+            drv = Canopen402Driver(c.as_dict())
+            drv.lockstep = True
+            drv.open()
+            try:
+                start = drive.truth()
+                drv.enable()
+                _cycles(drv, 200, 20.0)
+                end = drive.truth()
+            finally:
+                drv.close()
+            return start, end, drive.truth()
+
+        start1, end1, left1 = session()
+        assert end1[0] > start1[0] + 0.01  # the plant moved
+        start2, end2, left2 = session()
+        assert drive.resets["node"] == 2
+        np.testing.assert_array_equal(start2, start1)
+        np.testing.assert_array_equal(end2, end1)  # the same cycles, bit for bit
+        start3, end3, _ = session("canopen.reset_on_open=false")
+        assert drive.resets["node"] == 2
+        np.testing.assert_array_equal(start3, left2)  # taken as the last session left it
+        assert end3[0] > left2[0] + 0.01
+        # reset communication: the communication objects (0x1000-0x1FFF) as the EDS has them,
+        # the rig as it is
+        drv = Canopen402Driver(cfg.replace(["canopen.reset_on_open=false"]).as_dict())
+        drv.open()
+        assert 0x1006 in drive.node.data_store  # the cycle the driver wrote
+        before = drive.truth()
+        drv.node.nmt.state = "RESET COMMUNICATION"
+        _until(
+            lambda: drive.resets["communication"] == 1 and drive.node.nmt.state == "PRE-OPERATIONAL"
+        )
+        assert 0x1006 not in drive.node.data_store
+        np.testing.assert_array_equal(drive.truth(), before)
+        drv.close()
+    finally:
+        drive.stop()
