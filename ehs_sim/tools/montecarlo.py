@@ -44,7 +44,7 @@ import yaml
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import SCHEMA, Config, defaults, validate_value, yaml_load
-from ehs_sim.tools.batch import Task, run_batch, write_parquet
+from ehs_sim.tools.batch import Task, run_batch, trace_path, write_parquet
 from ehs_sim.tools.output import write_json
 
 __all__ = [
@@ -288,6 +288,8 @@ def run_montecarlo(
     write_json(out_dir / "summary.json", summary)
     if plots:
         _plot_montecarlo(rows, laws, [d.key for d in draws], out_dir)
+        if traces > 0:
+            _plot_worst(rows, laws, out_dir)
     return rows, summary
 
 
@@ -363,6 +365,41 @@ def _plot_montecarlo(rows: list[dict], laws: Sequence[str], keys: list[str], out
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "rmse_vs_params.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_worst(rows: list[dict], laws: Sequence[str], out: Path) -> None:
+    """``worst.png``: per law, e1 over time of its worst run (an unstable one first) and of
+    its median stable run, from the study's traces."""
+    import pandas as pd
+
+    plt = _plt()
+    fig, axes = plt.subplots(len(laws), 1, figsize=(10, 2.4 * len(laws) + 0.6), sharex=True,
+                             squeeze=False)  # fmt: skip
+    for ax, law in zip(axes[:, 0], laws, strict=True):
+        mine = [r for r in rows if r["law"] == law]
+        ranked = sorted(mine, key=lambda r: (r["stable"], -_finite(r["rmse_deg"])))
+        stable = sorted((r for r in mine if r["stable"]), key=lambda r: r["rmse_deg"])
+        picks = [("worst", ranked[0])] if ranked else []
+        if stable and stable[len(stable) // 2] is not ranked[0]:
+            picks.append(("median", stable[len(stable) // 2]))
+        for label, r in picks:
+            path = trace_path(out, r["run_id"])
+            if not path.exists():
+                continue
+            tr = pd.read_parquet(path)
+            tr = tr[tr["law"] == law]
+            how = f"RMSE {r['rmse_deg']:.3g} deg"
+            if not r["stable"]:
+                how = f"unstable at {r['t_end_s']:g} s"
+            ax.plot(tr["t"], np.degrees(tr["phi"] - tr["yd"]), lw=0.8,
+                    label=f"{label}: run {r['run_id']}, {how}")  # fmt: skip
+        ax.set_ylabel(f"{law}\ne1 [deg]", fontsize=8)
+        ax.legend(fontsize=7, loc="upper right")
+        ax.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(out / "worst.png", dpi=110)
     plt.close(fig)
 
 

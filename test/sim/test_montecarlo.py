@@ -275,8 +275,9 @@ def test_traces_keep_every_nth_tick_of_each_run_and_resume_fills_them_in(tmp_pat
     kw = dict(draws=draws, runs=2, seed=3, laws=["pid", "ofnbsmc"], jobs=1, plots=False)
     rows, _ = run_montecarlo(base, tmp_path, **kw)
     assert not (tmp_path / "traces").exists()
-    rows2, summary = run_montecarlo(base, tmp_path, **kw, traces=50)
+    rows2, summary = run_montecarlo(base, tmp_path, **{**kw, "plots": True}, traces=50)
     assert summary["traces_every"] == 50 and len(rows2) == 4
+    assert (tmp_path / "worst.png").exists()  # each law's worst and median run
     assert [r["rmse_deg"] for r in rows2] == [r["rmse_deg"] for r in rows]
     table = pd.read_parquet(tmp_path / "traces" / "run-000001.parquet")
     assert set(table["law"]) == {"pid", "ofnbsmc"}
