@@ -10,8 +10,9 @@ What it does, as a CiA 402 velocity-mode drive would:
 
 - **NMT**: boots pre-operational; PDOs are exchanged only when operational. Reset node
   powers the rig on again (the drive and the simulated plant back to their initial state,
-  tick 0; a real actuator would stay where it is, which a simulation has no use for), reset
-  communication restores the communication objects (0x1000-0x1FFF); both boot again
+  tick 0, every object as the EDS has it; a real actuator would stay where it is, which a
+  simulation has no use for), reset communication restores the communication objects
+  (0x1000-0x1FFF); both boot again
   (boot-up message, pre-operational). The ``canopen402`` driver resets the node when it
   opens (``canopen.reset_on_open``), so each session on a running ``ehs drive-sim`` starts
   fresh. Producer
@@ -90,6 +91,8 @@ class SimulatedCia402Drive:
         self.master_id = 0
         self.rpdo_cob: int | None = None  # the RPDO's COB-ID while subscribed
         self.resets = {"node": 0, "communication": 0}  # NMT resets served
+        #: faults scheduled again at every power-on (:meth:`inject_at` ``every_power_on``)
+        self.standing: list[tuple[str, float]] = []
         self._power_on()
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
@@ -122,8 +125,11 @@ class SimulatedCia402Drive:
         plant = sections["plant"]
         if plant["inject.drive_fault"] != "none" and math.isfinite(plant["inject.at"]):
             self.inject_at(plant["inject.drive_fault"], float(plant["inject.at"]))
+        for kind, t in self.standing:
+            self.inject_at(kind, t)
         self.u = 0.0
         self.position_counts = self._counts(self.sim.read(0, 0))
+        self.node.data_store.clear()  # every object as the EDS has it
         self._reset_communication()
 
     def _reset_communication(self) -> None:
@@ -177,12 +183,15 @@ class SimulatedCia402Drive:
                 if period_ms:
                     self.node.nmt.start_heartbeat(period_ms)
 
-    def inject_at(self, kind: str, t: float) -> None:
+    def inject_at(self, kind: str, t: float, every_power_on: bool = False) -> None:
         """Inject ``kind`` once the drive's simulated time reaches ``t`` [s] (checked per SYNC:
-        deterministic in lockstep)."""
+        deterministic in lockstep); ``every_power_on``: again after each NMT reset node (each
+        session of ``ehs drive-sim --inject``), as ``plant.inject.drive_fault`` is."""
         if kind not in DRIVE_FAULTS:
             raise ConfigError(f"unknown drive fault {kind!r} (known: {', '.join(DRIVE_FAULTS)})")
         self.scheduled = (kind, t)
+        if every_power_on:
+            self.standing.append((kind, t))
 
     @property
     def off_bus(self) -> bool:
@@ -288,14 +297,22 @@ class SimulatedCia402Drive:
     def _watch(self) -> None:
         """Consumer heartbeat: the master's heartbeat late -> fault (stage off)."""
         while not self.stop_event.wait(WATCH_S):
-            last, timeout = self.master_heartbeat_s, self.master_timeout_s
-            if not timeout or last is None or self.off_bus:
+            if not self._master_lost():
                 continue
-            if time.monotonic() - last > timeout:
-                with self.lock:
+            with self.lock:  # (again under the lock: a reset may have come in between)
+                if self._master_lost():
                     if self.state != cia402.FAULT:
                         self._fault("master_heartbeat")
                     self.master_heartbeat_s = None  # one fault per loss
+
+    def _master_lost(self) -> bool:
+        last, timeout = self.master_heartbeat_s, self.master_timeout_s
+        return (
+            bool(timeout)
+            and last is not None
+            and not self.off_bus
+            and (time.monotonic() - last > timeout)
+        )
 
     def _on_master_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
         del can_id, data, timestamp

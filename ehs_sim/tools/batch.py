@@ -49,6 +49,7 @@ __all__ = [
     "run_task",
     "run_task_traced",
     "task_key",
+    "has_traces",
     "trace_path",
     "write_parquet",
     "write_traces",
@@ -126,17 +127,42 @@ def trace_path(out_dir: Path, run_id: int) -> Path:
     return out_dir / "traces" / f"run-{run_id:06d}.parquet"
 
 
-def write_traces(path: Path, run_id: int, traces: dict[str, dict[str, np.ndarray]]) -> None:
+#: The parquet key-value metadata of a trace file: what made it (task key, tick interval).
+TRACE_TAG = b"ehs_trace"
+
+
+def write_traces(
+    path: Path, run_id: int, traces: dict[str, dict[str, np.ndarray]], key: str, every: int
+) -> None:
     """One run's traces as a parquet table: ``run_id``, ``law`` and the columns (a column a
-    law does not have, such as C4's weights for the others, is NaN there); written whole,
-    then renamed."""
+    law does not have, such as C4's weights for the others, is NaN there), tagged with the
+    task's ``key`` and ``every`` (:data:`TRACE_TAG`); written whole, then renamed."""
     import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
 
     frames = [pd.DataFrame({"run_id": run_id, "law": law, **cols}) for law, cols in traces.items()]
+    table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
+    tag = json.dumps({"task_key": key, "every": every}).encode()
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), TRACE_TAG: tag})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
-    pd.concat(frames, ignore_index=True).to_parquet(tmp, index=False)
+    pq.write_table(table, tmp)
     tmp.replace(path)
+
+
+def has_traces(path: Path, key: str, every: int) -> bool:
+    """Whether ``path`` holds the traces of the task ``key`` at every ``every``-th tick (a
+    file from other settings or another interval, or none, does not count)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.read_schema(path).metadata or {}
+        tag = json.loads(meta.get(TRACE_TAG, b"{}"))
+    except (OSError, pa.ArrowException, ValueError):
+        return False
+    return tag.get("task_key") == key and tag.get("every") == every
 
 
 def _num(value: Any) -> float:
@@ -192,18 +218,21 @@ def run_batch(
     """Run the ``tasks`` not yet in ``out_dir/runs.jsonl``; returns every row, old and new,
     sorted by run id and law. ``traces`` > 0: also every ``traces``-th tick of each run into
     ``out_dir/traces/run-ID.parquet`` (:func:`write_traces`), written before its rows (a
-    finished task whose trace file is missing, from a study run without traces, runs again)."""
+    finished task without its traces, from a study run without them, at another interval or
+    with other settings, runs again)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_text(out_dir / "params.yaml", base.to_ros_yaml())
     log = out_dir / "runs.jsonl"
     keys = {t.run_id: task_key(base, t) for t in tasks}
-    wanted = set(keys.values())
-    if traces > 0:
-        wanted -= {keys[t.run_id] for t in tasks if not trace_path(out_dir, t.run_id).exists()}
-    latest = {(r.get("task_key"), r.get("law")): r for r in read_rows(log)}  # a re-run's last
-    rows = [r for r in latest.values() if r.get("task_key") in wanted]  # stale ones: not ours
-    done = {r["task_key"] for r in rows}
-    todo = [t for t in tasks if keys[t.run_id] not in done]
+    wanted = {  # (a finished task whose traces are wanted and missing, or stale, runs again)
+        (t.run_id, keys[t.run_id]) for t in tasks
+        if traces <= 0 or has_traces(trace_path(out_dir, t.run_id), keys[t.run_id], traces)
+    }  # fmt: skip
+    # a task re-run for its traces has its rows twice in the log: the newest count
+    latest = {(r.get("run_id"), r.get("task_key"), r.get("law")): r for r in read_rows(log)}
+    rows = [r for r in latest.values() if (r.get("run_id"), r.get("task_key")) in wanted]
+    done = {(r["run_id"], r["task_key"]) for r in rows}  # (stale rows, of other settings: not)
+    todo = [t for t in tasks if (t.run_id, keys[t.run_id]) not in done]
     if progress is not None:
         progress(len(tasks) - len(todo), len(tasks))
     if todo:
@@ -214,7 +243,8 @@ def run_batch(
                 new, traced = future.result()
                 if traces > 0:
                     run_id = futures[future].run_id
-                    write_traces(trace_path(out_dir, run_id), run_id, traced)
+                    path = trace_path(out_dir, run_id)
+                    write_traces(path, run_id, traced, keys[run_id], traces)
                 sink.write(json.dumps(new) + "\n")
                 sink.flush()
                 rows.extend(new)

@@ -95,6 +95,9 @@ class _Progress:
         if self.bar is None:
             from tqdm import tqdm
 
+            # no monitor thread: this bar is updated explicitly, and a process with no thread
+            # but its own may fork (the plots draw their second figure in a forked child)
+            tqdm.monitor_interval = 0
             self.bar = tqdm(
                 total=round(total * self.scale, 3),
                 desc=self.desc,

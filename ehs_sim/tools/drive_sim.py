@@ -79,8 +79,8 @@ class DriveServer:
         """Run until ``duration`` [s] of wall time has passed (None = until ``stop()``),
         injecting ``(kind, at)`` when the drive's simulated time reaches ``at`` [s]; ``note``
         gets the drive's figures once a second."""
-        if inject is not None:
-            self.drive.inject_at(*inject)
+        if inject is not None:  # in every session (the driver resets the drive at open)
+            self.drive.inject_at(*inject, every_power_on=True)
         t0 = time.monotonic()
         next_note = t0 + 1.0
         while not stop() and (duration is None or time.monotonic() - t0 < duration):

@@ -59,22 +59,41 @@ def _aside(draw: Callable[[], Any]) -> Iterator[None]:
     ends when the child has; if the child failed, ``draw`` runs again here and raises what it
     met. If the block raises (or is interrupted), the child is killed. Where a fork is not
     safe (no ``os.fork``, another Python thread alive, or the ROS middleware loaded: a fork
-    copies only the calling thread, not the locks its other threads may hold), ``draw`` runs
-    in-process first."""
+    copies only the calling thread, not the locks its other threads may hold) or fails,
+    ``draw`` runs in-process first.
+
+    The child never runs the parent's Python past the fork: SIGINT and SIGTERM are blocked
+    across it and take their default action in the child (a Ctrl-C ends it at once), and on
+    Linux it dies with its parent."""
     if not _fork_is_safe():
         draw()
         yield
         return
-    pid = os.fork()
+    stops = {signal.SIGINT, signal.SIGTERM}
+    parent = os.getpid()
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+    try:
+        pid = os.fork()
+    except OSError:  # no process to be had (a pids limit, memory): draw here
+        pid = -1
     if pid == 0:  # the child: draw, and leave without the parent's exit handlers
         code = 1
         try:
+            for s in stops:
+                signal.signal(s, signal.SIG_DFL)
+            _die_with_parent(parent)
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
             draw()
             code = 0
         except BaseException:  # noqa: BLE001, S110 - the parent redraws and reports it
             pass
         finally:
             os._exit(code)
+    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    if pid < 0:
+        draw()
+        yield
+        return
     try:
         yield
         _, status = os.waitpid(pid, 0)
@@ -85,6 +104,18 @@ def _aside(draw: Callable[[], Any]) -> Iterator[None]:
         raise
     if os.waitstatus_to_exitcode(status) != 0:
         draw()
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a forked child: SIGKILL when the parent dies (Linux ``PR_SET_PDEATHSIG``; elsewhere
+    nothing); gone already if the parent is."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 def _switches(ax: Any, switches: Sequence[float]) -> None:

@@ -72,14 +72,16 @@ rclpy.shutdown()
 
 
 def _line(proc: subprocess.Popen, timeout: float = 60.0) -> str:
+    """The next line ``proc`` prints, waiting at most ``timeout`` s for it."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        line = proc.stdout.readline()
-        if line:
-            return line.strip()
+        if select.select([proc.stdout], [], [], 0.1)[0]:
+            line = proc.stdout.readline()
+            if line:
+                return line.strip()
         if proc.poll() is not None:
             raise AssertionError(f"exited with {proc.returncode}: {proc.stderr.read()}")
-    raise AssertionError("no line in time")
+    raise AssertionError(f"no line within {timeout:g} s")
 
 
 def test_a_writer_that_goes_away_waits_for_its_frozen_reader(ros_env, reap) -> None:

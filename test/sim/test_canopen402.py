@@ -393,5 +393,15 @@ def test_each_session_on_a_running_drive_starts_from_its_power_on_state() -> Non
         assert 0x1006 not in drive.node.data_store
         np.testing.assert_array_equal(drive.truth(), before)
         drv.close()
+        # a fault scheduled for every power-on (ehs drive-sim --inject) comes back each session
+        drive.inject_at("over_current", 0.005, every_power_on=True)
+        for _ in range(2):
+            drv = Canopen402Driver(cfg.as_dict())
+            drv.lockstep = True
+            drv.open()
+            drv.enable()
+            _cycles(drv, 40, 5.0)
+            assert "0x2310" in drv.fault
+            drv.close()
     finally:
         drive.stop()

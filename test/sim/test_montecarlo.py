@@ -291,3 +291,38 @@ def test_traces_keep_every_nth_tick_of_each_run_and_resume_fills_them_in(tmp_pat
     assert table[table["law"] == "pid"]["w00"].isna().all()  # C4's weights only
     assert len(read_rows(tmp_path / "runs.jsonl")) == 8  # the first rows, then the re-run's
     assert len(pd.read_parquet(tmp_path / "runs.parquet")) == 4
+
+
+def test_traces_of_another_interval_or_other_settings_are_made_again(tmp_path: Path) -> None:
+    """A trace file counts only for the task and interval that wrote it (tagged in its
+    metadata): asked at another interval, or left by a study of other settings in the same
+    directory, it is made again."""
+    from ehs_sim.tools.batch import has_traces, task_key, trace_path
+
+    base = _base(0.2)
+    kw = dict(draws=load_draws(default_draws_path()), runs=1, seed=3, laws=["pid"], jobs=1,
+              plots=False)  # fmt: skip
+    path = trace_path(tmp_path, 0)
+    run_montecarlo(base, tmp_path, **kw, traces=50)
+    assert len(pd.read_parquet(path)) == 2001 // 50 + 1
+    run_montecarlo(base, tmp_path, **kw, traces=10)
+    assert len(pd.read_parquet(path)) == 2001 // 10 + 1
+    other = base.replace({"controller.pid.kp": 900.0})
+    run_montecarlo(other, tmp_path, **kw, traces=10)  # writes its own trace over it
+    rows, _ = run_montecarlo(base, tmp_path, **kw, traces=10)  # base again: made again
+    task = montecarlo_tasks(base, kw["draws"], 1, 3, ["pid"])[0]
+    assert has_traces(path, task_key(base, task), 10)
+    assert not has_traces(path, task_key(other, task), 10)
+    u = simulate(base.replace({**task.overrides, "controller.law": "pid"})).u[::10]
+    np.testing.assert_array_equal(pd.read_parquet(path)["u"].to_numpy(), u)
+
+
+def test_resume_keeps_every_task_that_shares_its_settings(tmp_path: Path) -> None:
+    """Two cells of a sweep with the same value are two tasks of one key: both rows come back
+    on resume (de-duplication is per run id, key and law)."""
+    grids = [("controller.pid.kp", [500.0, 500.0])]
+    kw = dict(grids=grids, laws=["pid"], jobs=1, plots=False)
+    first, _ = run_sweep(_base(0.05), tmp_path, **kw)
+    again, _ = run_sweep(_base(0.05), tmp_path, **kw)
+    assert len(first) == len(again) == 2
+    assert len(read_rows(tmp_path / "runs.jsonl")) == 2  # nothing ran twice

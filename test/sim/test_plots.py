@@ -57,12 +57,21 @@ def test_estimates_drawn_in_a_forked_child_are_the_ones_drawn_in_process(
 ) -> None:
     plots = _plots()
     pixels = {}
+    original = RunPlots._draw_estimates
+    here = []  # the processes that drew estimates.png and told this one (a child cannot)
+
+    def counted(self, path):  # noqa: ANN001, ANN202
+        here.append(os.getpid())
+        return original(self, path)
+
+    monkeypatch.setattr(RunPlots, "_draw_estimates", counted)
     for forked in (True, False):
         monkeypatch.setattr(plot_module, "_fork_is_safe", lambda forked=forked: forked)
         out = tmp_path / str(forked)
         out.mkdir()
         paths = plots.draw(out)
         assert [p.name for p in paths] == ["tracking.png", "estimates.png"]
+        assert here == ([] if forked else [os.getpid()])  # forked: the child drew it
         pixels[forked] = {p.name: plt.imread(p) for p in paths}
     for name in ("tracking.png", "estimates.png"):
         assert pixels[True][name].shape == (1100, 1100, 4)
@@ -119,3 +128,17 @@ def test_a_caller_that_fails_leaves_no_child_behind(
     assert len(forked) == 1
     with pytest.raises(ChildProcessError):  # killed and reaped already
         os.waitpid(forked[0], os.WNOHANG)
+
+
+def test_a_fork_that_fails_draws_in_process(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plots = _plots()
+    monkeypatch.setattr(plot_module, "_fork_is_safe", lambda: True)
+
+    def no_fork() -> int:
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    paths = plots.draw(tmp_path)
+    assert all(plt.imread(p).shape == (1100, 1100, 4) for p in paths) and len(paths) == 2
