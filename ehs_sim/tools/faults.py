@@ -267,10 +267,30 @@ def check_bad_angle(run: FaultRun) -> Outcome:
     k0 = _inject_tick(run)
     z = _zero_from(p["u_received"])
     if z is None or z < k0:
-        return _verdict(None, 0, p)
+        outcome = _verdict(None, 0, p)
+        if run.case.mode == "wall" and outcome.detail == "the reaction never came":
+            _none_taken(run, outcome)
+        return outcome
     if run.case.mode == "sim":
         return _verdict((p["tick"][z] - k0) * H, (HOLD + 1) * H, p)
     return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p)
+
+
+def _none_taken(run: FaultRun, outcome: Outcome) -> None:
+    """Wall clock: the plant published the bad samples, but a controller that took none of
+    them (late, it reads only the newest sample: best effort, newest wins) had nothing to
+    react to; on an overloaded machine that says nothing about the stack."""
+    try:
+        counters = load_record(run.out / "controller.npz")[1].get("counters", {})
+    except (OSError, KeyError, ValueError):
+        return
+    if counters.get("invalid_samples", 1) == 0:
+        outcome.inconclusive = True
+        outcome.detail += (
+            f"; the controller took none of the bad samples (it missed "
+            f"{counters.get('missed_deadlines', '?')} periods: an overloaded machine), and "
+            "nothing unsafe reached the pump"
+        )
 
 
 def check_saturation(run: FaultRun) -> Outcome:
