@@ -39,7 +39,7 @@ import numpy as np
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
-from ehs_sim.tools.output import write_text
+from ehs_sim.tools.output import every_nth, write_text
 
 __all__ = [
     "Task",
@@ -85,8 +85,7 @@ class _Decimated:
         self.parts: list[dict[str, np.ndarray]] = []
 
     def __call__(self, part: Any) -> None:
-        take = (part.k0 + np.arange(part.t.size)) % self.every == 0
-        self.parts.append({k: np.asarray(v, dtype=float)[take] for k, v in part.columns().items()})
+        self.parts.append(every_nth(part, self.every))
 
     def table(self) -> dict[str, np.ndarray]:
         names = self.parts[0] if self.parts else {}

@@ -30,6 +30,7 @@ __all__ = [
     "BackgroundSink",
     "RUN_FILES",
     "RunOutputs",
+    "every_nth",
     "finish_run",
     "atomic_path",
     "prepare_out_dir",
@@ -181,6 +182,13 @@ class BackgroundSink:
             self._thread.join(0.5)
 
 
+def every_nth(part: RunResult, every: int) -> dict[str, np.ndarray]:
+    """``part``'s columns (``timeseries.csv``'s) at the run's ticks 0, ``every``, 2 ``every``,
+    ... (``part`` starts at tick ``part.k0``), as float arrays."""
+    take = (part.k0 + np.arange(part.t.size)) % every == 0
+    return {k: np.asarray(v, dtype=float)[take] for k, v in part.columns().items()}
+
+
 class RunOutputs:
     """Everything a run writes into ``out_dir``, fed as the run goes (:meth:`add`: the engine's
     ``sink``, or a whole result at once), finished by :meth:`finish`: ``timeseries.csv`` and
@@ -213,13 +221,12 @@ class RunOutputs:
 
     def add(self, part: RunResult) -> None:
         """Consecutive ticks of the run (row 0 is tick ``part.k0``)."""
-        cols = part.columns()
+        cols = every_nth(part, self.every)
         with writing(self._csv_path):
             if self._csv is None:
                 self._csv = partial_path(self._csv_path).open("w")
                 self._csv.write(",".join(cols) + "\n")
-            take = (part.k0 + np.arange(part.t.size)) % self.every == 0
-            data = np.column_stack([np.asarray(v, dtype=float)[take] for v in cols.values()])
+            data = np.column_stack(list(cols.values()))
             np.savetxt(self._csv, data, delimiter=",", fmt="%.9g")
             self.rows += int(data.shape[0])
         if self.plots:
