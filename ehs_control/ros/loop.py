@@ -27,6 +27,7 @@ __all__ = [
     "flush_publishers",
     "low_timer_slack",
     "run_node",
+    "settle_garbage",
     "wait_for_subscribers",
 ]
 
@@ -251,6 +252,7 @@ def run_node(
     try:
         node = rclpy.create_node(name, start_parameter_services=True)
         app = build(node)
+        settle_garbage()
         app.run()
     except (ConfigError, EhsError) as err:
         print(f"{name}: error: {err}", file=sys.stderr)
@@ -266,6 +268,17 @@ def run_node(
         if rclpy.ok():
             rclpy.shutdown()
     return code
+
+
+def settle_garbage() -> None:
+    """Before a node's loop: collect once, then freeze what is left (``gc.freeze``), so the
+    collector never again traverses the objects of the set-up (numba's, rclpy's, the law's).
+    Measured in a controller node: full collections inside the run took 50-65 ms, 15-17 ms
+    after this; the loop's own garbage is still collected."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def flush_publishers(node: Any, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:

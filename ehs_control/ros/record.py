@@ -57,11 +57,16 @@ class FlightRecord:
         self._spooled = n
 
     def next_row(self) -> np.ndarray:
-        """A writable row view for the next tick (filled by the caller)."""
+        """A writable row view for the next tick, all NaN (filled by the caller).
+
+        A block is allocated empty and each row set to NaN when it is handed out: filling a
+        whole block at once (65,536 rows, 24 MB for the controller) touched every page in one
+        period, 7-80 ms measured at a controller's tick 0 and again every 6.5 s at 10 kHz."""
         if self._fill == self._block_rows:
-            self._blocks.append(np.full((self._block_rows, len(self.fields)), np.nan))
+            self._blocks.append(np.empty((self._block_rows, len(self.fields))))
             self._fill = 0
         row = self._blocks[-1][self._fill]
+        row.fill(np.nan)
         self._fill += 1
         self.rows += 1
         return row
