@@ -229,7 +229,7 @@ def summarize(rows: Sequence[dict[str, Any]], laws: Sequence[str], worst: int = 
             if rmse.size
             else {}
         )
-        ranked = sorted(mine, key=lambda r: (r["stable"], -_finite(r["rmse_deg"])))
+        ranked = _worst_first(mine)
         out["laws"][law] = {
             "runs": len(mine),
             "stable": len(stable),
@@ -262,6 +262,11 @@ def summarize(rows: Sequence[dict[str, Any]], laws: Sequence[str], worst: int = 
             "share": sum(held) / len(held) if held else None,
         }
     return out
+
+
+def _worst_first(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``rows`` from the worst: unstable ones first, then by falling RMSE."""
+    return sorted(rows, key=lambda r: (r["stable"], -_finite(r["rmse_deg"])))
 
 
 def _finite(x: float) -> float:
@@ -378,7 +383,7 @@ def _plot_worst(rows: list[dict], laws: Sequence[str], out: Path) -> None:
                              squeeze=False)  # fmt: skip
     for ax, law in zip(axes[:, 0], laws, strict=True):
         mine = [r for r in rows if r["law"] == law]
-        ranked = sorted(mine, key=lambda r: (r["stable"], -_finite(r["rmse_deg"])))
+        ranked = _worst_first(mine)
         stable = sorted((r for r in mine if r["stable"]), key=lambda r: r["rmse_deg"])
         picks = [("worst", ranked[0])] if ranked else []
         if stable and stable[len(stable) // 2] is not ranked[0]:

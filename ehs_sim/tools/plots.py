@@ -221,16 +221,20 @@ class RunPlots:
         axs[3].plot(*tr("u"), lw=0.8)
         axs[3].set_ylabel("u [V]")
         axs[3].set_xlabel("time [s]")
+        axs[0].set_title(f"{LAW_LABELS.get(self.law, self.law)}, trajectory {self.kind}")
+        self._finish(fig, axs, path)
+
+    def _finish(self, fig: Any, axs: Any, path: Path) -> None:
+        """Switch lines, grid and short tick labels on every axis; save ``path``, close."""
         for ax in axs:
             _switches(ax, self.switches)
             ax.grid(alpha=0.3)
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))  # (fits the margin)
-        axs[0].set_title(f"{LAW_LABELS.get(self.law, self.law)}, trajectory {self.kind}")
         fig.subplots_adjust(**_RUN_LAYOUT)
         fig.savefig(path, dpi=110)
         plt.close(fig)
 
-    def _draw_estimates(self, path: Path) -> Path:
+    def _draw_estimates(self, path: Path) -> None:
         tr = self._trace
         fig, axs = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
         axs[0].plot(*tr("w"), lw=1, label="true w")
@@ -248,14 +252,8 @@ class RunPlots:
         axs[3].set_ylabel(r"[rad/s$^2$]")
         axs[3].set_xlabel("time [s]")
         for ax in axs:
-            _switches(ax, self.switches)
-            ax.grid(alpha=0.3)
-            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))  # (fits the margin)
             ax.legend(loc="upper right", fontsize=8)
-        fig.subplots_adjust(**_RUN_LAYOUT)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return path
+        self._finish(fig, axs, path)
 
 
 def plot_run(result: Any, out_dir: Path) -> list[Path]:
