@@ -65,6 +65,7 @@ controller:
   ros__parameters:
     law: ofnbsmc                             # control law one of 'ofnbsmc', 'pid', 'eso-bsmc', 'dual-eso-bsmc', 'model-bsc'
     period: 0.0001                           # control period h [s] (0, 0.1]
+    discretisation: auto                     # C2-C4 in discrete time: euler (the paper's forward-Euler observers and its gains as given; diverges below about 3 kHz), exact (current-estimator ESOs with their poles at exp(-bandwidth h), exact DO step, K and eta matched to decay as exp(-gain h) per period: correct at any period), auto (euler while every bandwidth and gain times h is <= 0.16, the paper's 10 kHz, else exact); docs/rates.md one of 'auto', 'euler', 'exact'
     filter:
       cutoff_hz: 10000.0                     # first-order low-pass on the measurement; 0 = off [Hz] [0, inf)
     saturation:

@@ -42,12 +42,17 @@ from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
 from ehs_control.core.model import PP_G, PP_J, PP_L, PP_M
 from ehs_control.core.observers import (
+    chain_current_gains,
     disturbance_observer_step,
+    eso1_correct,
+    eso1_predict,
     eso1_step,
     eso1_zoh_step,
+    eso2_correct,
+    eso2_predict,
     eso2_step,
 )
-from ehs_control.core.params import F2H_MODES, LAW_NAMES
+from ehs_control.core.params import DISCRETISATIONS, F2H_MODES, LAW_NAMES
 from ehs_control.core.rbf import N_NODES, rbf_centres, rbf_eval
 
 __all__ = [
@@ -58,6 +63,8 @@ __all__ = [
     "catch_up_angle",
     "controller_catch_up",
     "controller_step",
+    "matched_gain",
+    "resolve_discretisation",
 ]
 
 LAW_IDS = {"model-bsc": 0, "pid": 1, "eso-bsmc": 2, "dual-eso-bsmc": 3, "ofnbsmc": 4}
@@ -90,8 +97,16 @@ assert set(LAW_IDS) == set(LAW_NAMES)
     CP_RBF_IN_A,
     CP_RBF_IN_SCALE,
     CP_RBF_GAIN_SCALE,
+    CP_ESO_CURRENT,
+    CP_L1_0,
+    CP_L1_1,
+    CP_L1_2,
+    CP_L1_3,
+    CP_L2_0,
+    CP_L2_1,
+    CP_L2_2,
     CP_SIZE,
-) = range(26)
+) = range(34)
 
 # ``cp[CP_F2H_MODE]``: index into params.F2H_MODES.
 F2H_OMIT, F2H_EXPLICIT, F2H_SEMI_IMPLICIT, F2H_ZOH, F2H_SHIFTED = range(5)
@@ -287,6 +302,28 @@ def _observer_bsmc(
 
 
 @njit(cache=True)
+def _correct_observers(law: int, cp: np.ndarray, xs: np.ndarray, y: float) -> None:
+    """Current-form ESOs (``controller.discretisation = exact``): this period's filtered angle ``y``
+    corrects ESO-1's (and C3's ESO-2's) prediction before the law reads it
+    (:func:`ehs_control.core.observers.eso1_correct`)."""
+    xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_correct(
+        xs[XS_X1H],
+        xs[XS_X2H],
+        xs[XS_X3H],
+        xs[XS_XE2H],
+        y,
+        cp[CP_L1_0],
+        cp[CP_L1_1],
+        cp[CP_L1_2],
+        cp[CP_L1_3],
+    )
+    if law == 3:
+        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_correct(
+            xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, cp[CP_L2_0], cp[CP_L2_1], cp[CP_L2_2]
+        )
+
+
+@njit(cache=True)
 def _advance_observers(
     law: int,
     cp: np.ndarray,
@@ -303,12 +340,15 @@ def _advance_observers(
     """One step of ESO-1, and of ESO-2 (C3) or the DO, RBF input filter and weights (C4).
 
     ESO-1 takes a forward-Euler step (:func:`eso1_step`), or the exact zero-order-hold one
-    (:func:`eso1_zoh_step`) in ``eso.f2h_mode = zoh``; everything else is forward Euler. f2h
-    enters ESO-1 in modes explicit, semi_implicit and zoh; its slope (the implicit treatment) in
+    (:func:`eso1_zoh_step`) in ``eso.f2h_mode = zoh``, or, with ``discretisation =
+    current``, the model's exact prediction (:func:`eso1_predict`, :func:`eso2_predict`; the
+    correction ran before the law); the DO and the weights are forward Euler. f2h enters ESO-1
+    in modes explicit, semi_implicit and zoh; its slope (the implicit treatment) in
     semi_implicit and zoh, through the input filter as slope * a (d x2f / d x2h over a period).
     """
     h = cp[CP_H]
     mode = int(cp[CP_F2H_MODE])
+    current = cp[CP_ESO_CURRENT] != 0.0
     in_eso = law == 4 and mode in (F2H_EXPLICIT, F2H_SEMI_IMPLICIT, F2H_ZOH)
     f2h_eso = f2h if in_eso else 0.0
     slope_eso = 0.0
@@ -329,11 +369,17 @@ def _advance_observers(
         cp[CP_ALPHA],
         h,
     )
-    if law == 4 and mode == F2H_ZOH:
+    if current:
+        xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_predict(
+            xs[XS_X1H], x2h_now, x3h_now, xs[XS_XE2H], u, model.g3(y, pp), f2h_eso, h
+        )
+    elif law == 4 and mode == F2H_ZOH:
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_zoh_step(*args)
     else:
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(*args)
-    if law == 3:
+    if law == 3 and current:
+        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_predict(xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], x3h_now, h)
+    elif law == 3:
         xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_step(
             xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, x3h_now, cp[CP_OMEGA2], h
         )
@@ -341,7 +387,7 @@ def _advance_observers(
         s = est[E_S]
         x3h_do = x3h_now - f2h if mode == F2H_SHIFTED else x3h_now
         xs[XS_V] = disturbance_observer_step(
-            xs[XS_V], s, x3h_do, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h
+            xs[XS_V], s, x3h_do, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h, current
         )
         xs[XS_X2F] += cp[CP_RBF_IN_A] * (x2h_now - xs[XS_X2F])
         bound = cp[CP_W_BOUND]
@@ -392,6 +438,8 @@ def controller_step(
         xs[XS_YF] += cp[CP_FILTER_A] * (y_meas - xs[XS_YF])
     y = xs[XS_YF]
     est[E_Y] = y
+    if law >= 2 and cp[CP_ESO_CURRENT] != 0.0:
+        _correct_observers(law, cp, xs, y)
     f2h = 0.0
     slope = 0.0
     if law == 1:
@@ -532,6 +580,7 @@ class Controller:
         cp[CP_W_BOUND] = section["rbf.weight_bound"]
         cp[CP_GAMMA_OBS] = section["rbf.gamma_obs"]
         cp[CP_RBF_IN_A] = filter_coefficient(section["rbf.input_cutoff_hz"], h)
+        _set_discretisation(cp, section, h)
         self.period = h
         self.cp = cp
         self.pp = model.physical_vector(section, "nominal.")
@@ -660,6 +709,51 @@ class Controller:
     def estimates_dict(self) -> dict[str, float]:
         """The last step's estimates by name (NaN where the law has no such quantity)."""
         return dict(zip(ESTIMATE_NAMES, self.estimates.tolist(), strict=True))
+
+
+#: ``discretisation = auto`` keeps the paper's Euler form while every rate times h is at most
+#: this (alpha h = 0.08 and eta h = 0.15 at 10 kHz with the paper's gains), else exact.
+AUTO_EULER_LIMIT = 0.16
+
+
+def resolve_discretisation(section: Mapping[str, Any]) -> str:
+    """``controller.discretisation`` as it acts: ``euler`` or ``exact`` (``auto`` resolved by
+    :data:`AUTO_EULER_LIMIT` on alpha, ESO-2's omega, the DO's omega, K and eta times h)."""
+    disc = str(section["discretisation"])
+    if disc not in DISCRETISATIONS:
+        raise ConfigError(f"controller.discretisation must be one of {DISCRETISATIONS}")
+    if disc != "auto":
+        return disc
+    h = float(section["period"])
+    rates = ("eso.alpha", "eso2.omega", "do.omega", "bsmc.k", "bsmc.eta")
+    fast = max(float(section[k]) for k in rates)
+    return "euler" if fast * h <= AUTO_EULER_LIMIT else "exact"
+
+
+def matched_gain(gain: float, h: float) -> float:
+    """The discrete equivalent (1 - exp(-gain h)) / h [1/s] of a first-order decay rate: an
+    error the continuous law shrinks as exp(-gain t) shrinks by exp(-gain h) per period.
+    Tends to ``gain`` as h -> 0; stays below 1/h (a forward step 1 - gain h stays in (0, 1))."""
+    return gain if gain * h < 1e-12 else -math.expm1(-gain * h) / h
+
+
+def _set_discretisation(cp: np.ndarray, section: Mapping[str, Any], h: float) -> None:
+    """``controller.discretisation`` into ``cp``: in ``exact``, the current-form gains of ESO-1
+    (alpha) and ESO-2 (omega) for period ``h`` and the matched K and eta."""
+    disc = resolve_discretisation(section)
+    cp[CP_ESO_CURRENT] = float(disc == "exact")
+    if disc != "exact":
+        return
+    mode = str(section["eso.f2h_mode"])
+    if mode in ("semi_implicit", "zoh"):
+        raise ConfigError(
+            f"controller.eso.f2h_mode = {mode} is a form of the Euler ESO; with "
+            "controller.discretisation = exact use omit, explicit or shifted"
+        )
+    cp[CP_L1_0 : CP_L1_3 + 1] = chain_current_gains(4, float(section["eso.alpha"]), h)
+    cp[CP_L2_0 : CP_L2_2 + 1] = chain_current_gains(3, float(section["eso2.omega"]), h)
+    cp[CP_K] = matched_gain(float(section["bsmc.k"]), h)
+    cp[CP_ETA] = matched_gain(float(section["bsmc.eta"]), h)
 
 
 def _finite_voltage(u: float, name: str) -> float:

@@ -1,18 +1,45 @@
-"""Discrete-time observers (spec section 2), one forward-Euler step of period ``h`` each.
+"""Discrete-time observers (spec section 2).
+
+Two discretisations of the linear ESOs, chosen by ``controller.discretisation``:
+
+- ``euler``: one forward-Euler step of the continuous observer per period (the paper's form).
+  Its poles are z = 1 - alpha h, but the law reads the estimate predicted from the previous
+  sample, one period old, and the chain of integrators is integrated to first order only; at
+  alpha h ~ 0.3 and above (alpha = 800 below 3 kHz) the closed loop diverges.
+  :func:`eso1_zoh_step` is the exact zero-order-hold discretisation of the same predictor.
+- ``exact``: the *current estimator* of a discrete observer designed in z (Franklin, Powell
+  and Workman, Digital Control, section 8.2; for ESOs, Miklosovic, Radke and Gao, "Discrete
+  implementation and generalization of the extended state observer", ACC 2006). The model is
+  the ESO's chain of integrators under a zero-order hold, x[k+1] = Phi x[k] + Gamma u[k]
+  (exact for the model), the period's sample corrects the prediction before the law reads it,
+  x_hat[k] = x_bar[k] + Lc (y[k] - x_bar1[k]), and Lc places every pole of the estimation error
+  e[k+1] = (I - Lc C) Phi e[k] at z = exp(-alpha h), the exact image of the continuous
+  (s + alpha)^n. It is correct at any period: at h -> 0 its gains tend to the continuous ones
+  times h; at 1 kHz it keeps alpha = 800 (z = 0.45).
 
 Each kernel takes the current estimates and returns the next ones as a tuple; the caller owns the
-state. Forward Euler maps the continuous poles -alpha to z = 1 - alpha h, so every observer here is
-stable for alpha h < 2 (alpha = 800, h = 1e-4 gives z = 0.92). :func:`eso1_zoh_step` is the exact
-zero-order-hold discretisation of ESO-1 instead (poles z = exp(-alpha h)).
+state.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from ehs_control.core.jit import njit
 
-__all__ = ["disturbance_observer_step", "eso1_step", "eso1_zoh_step", "eso2_step"]
+__all__ = [
+    "chain_current_gains",
+    "disturbance_observer_step",
+    "eso1_correct",
+    "eso1_predict",
+    "eso1_step",
+    "eso1_zoh_step",
+    "eso2_correct",
+    "eso2_predict",
+    "eso2_step",
+]
 
 _PHI1_TERMS = 12  # Taylor terms of phi1 after scaling to norm <= 0.5 (error < 0.5^12 / 13!)
 
@@ -168,10 +195,96 @@ def disturbance_observer_step(
     lam: float,
     omega: float,
     h: float,
+    exact: bool = False,
 ) -> float:
     """Auxiliary state of the disturbance observer of C4 (paper eq. 31).
 
     xe1h = v + omega s;  dv = -omega v - omega (omega s + x3h + f2h - ydd + lambda eps2).
     Along the observer model this makes d xe1h/dt = omega (xe1 - xe1h) + omega (f2 - f2h).
+    A forward-Euler step, or with ``exact`` the exact step of this first-order ODE with its
+    input held over the period: v' = exp(-omega h) v - (1 - exp(-omega h)) (omega s + ...).
     """
-    return v + h * (-omega * v - omega * (omega * s + x3h + f2h - ydd + lam * eps2))
+    drive = omega * s + x3h + f2h - ydd + lam * eps2
+    if exact:
+        decay = math.exp(-omega * h)
+        return decay * v - (1.0 - decay) * drive
+    return v + h * (-omega * v - omega * drive)
+
+
+def chain_current_gains(n: int, bandwidth: float, h: float) -> np.ndarray:
+    """Current-estimator gains Lc of an ``n``-integrator chain observed through its first state,
+    every error pole at z = exp(-bandwidth h) (module docstring).
+
+    Ackermann's formula for the pair (Phi, C Phi): Lc = p(Phi) [C Phi; ...; C Phi^n]^-1 e_n,
+    p(z) = (z - exp(-bandwidth h))^n, evaluated in the scaled states xi_i = h^i x_i, where
+    Phi_ij = 1 / (j - i)! does not depend on h; then Lc_i = Lc(xi)_i / h^i [1/s^i].
+    """
+    if n < 1 or not (bandwidth > 0.0 and h > 0.0):
+        raise ValueError(f"need n >= 1, bandwidth > 0 and h > 0 (got {n}, {bandwidth}, {h})")
+    phi = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            phi[i, j] = 1.0 / math.factorial(j - i)
+    pole = math.exp(-bandwidth * h)
+    p_phi = np.linalg.matrix_power(phi - pole * np.eye(n), n)
+    obs = np.array([np.linalg.matrix_power(phi, k + 1)[0] for k in range(n)])
+    e_n = np.zeros(n)
+    e_n[-1] = 1.0
+    lc = p_phi @ np.linalg.solve(obs, e_n)
+    return lc / h ** np.arange(n)
+
+
+@njit(cache=True)
+def eso1_correct(
+    x1h: float,
+    x2h: float,
+    x3h: float,
+    xe2h: float,
+    y: float,
+    l0: float,
+    l1: float,
+    l2: float,
+    l3: float,
+) -> tuple[float, float, float, float]:
+    """ESO-1, current form: the prediction corrected by this period's sample,
+    x_hat = x_bar + Lc (y - x1_bar), Lc from :func:`chain_current_gains` (n = 4, alpha)."""
+    e = y - x1h
+    return x1h + l0 * e, x2h + l1 * e, x3h + l2 * e, xe2h + l3 * e
+
+
+@njit(cache=True)
+def eso1_predict(
+    x1h: float, x2h: float, x3h: float, xe2h: float, u: float, g3y: float, f2h: float, h: float
+) -> tuple[float, float, float, float]:
+    """ESO-1, current form: the model's exact step over one period, u and f2h held (ZOH).
+
+    dx1 = x2, dx2 = x3 + f2h, dx3 = g3(y) u + xe2, dxe2 = 0 integrated over h:
+    x1 += h x2 + h^2/2 (x3 + f2h) + h^3/6 b,  x2 += h (x3 + f2h) + h^2/2 b,  x3 += h b,
+    b = g3(y) u + xe2.
+    """
+    b = g3y * u + xe2h
+    a2 = x3h + f2h
+    return (
+        x1h + h * x2h + 0.5 * h * h * a2 + h * h * h / 6.0 * b,
+        x2h + h * a2 + 0.5 * h * h * b,
+        x3h + h * b,
+        xe2h,
+    )
+
+
+@njit(cache=True)
+def eso2_correct(
+    z1: float, z2: float, z3: float, y: float, l0: float, l1: float, l2: float
+) -> tuple[float, float, float]:
+    """ESO-2 of C3, current form: z_hat = z_bar + Lc (y - z1_bar), Lc for n = 3, omega."""
+    e = y - z1
+    return z1 + l0 * e, z2 + l1 * e, z3 + l2 * e
+
+
+@njit(cache=True)
+def eso2_predict(
+    z1: float, z2: float, z3: float, x3h: float, h: float
+) -> tuple[float, float, float]:
+    """ESO-2 of C3, current form: dz1 = z2, dz2 = x3h + z3, dz3 = 0 over one period, x3h held."""
+    a = x3h + z3
+    return z1 + h * z2 + 0.5 * h * h * a, z2 + h * a, z3

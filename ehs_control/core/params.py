@@ -42,6 +42,8 @@ __all__ = [
 LAW_NAMES = ("ofnbsmc", "pid", "eso-bsmc", "dual-eso-bsmc", "model-bsc")
 TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p", "waypoints")
 F2H_MODES = ("omit", "explicit", "semi_implicit", "zoh", "shifted")
+#: How the laws C2-C4 are discretised (:mod:`ehs_control.core.observers`, docs/rates.md).
+DISCRETISATIONS = ("auto", "euler", "exact")
 CLOCK_MODES = ("sim", "wall")
 
 
@@ -522,6 +524,16 @@ _PLANT: list[Param] = [
 _CONTROLLER: list[Param] = [
     Param("law", "ofnbsmc", "control law", choices=LAW_NAMES),
     Param("period", 1.0e-4, "control period h", "s", 0.0, 0.1, True),
+    Param(
+        "discretisation",
+        "auto",
+        "C2-C4 in discrete time: euler (the paper's forward-Euler observers and its gains as "
+        "given; diverges below about 3 kHz), exact (current-estimator ESOs with their poles at "
+        "exp(-bandwidth h), exact DO step, K and eta matched to decay as exp(-gain h) per "
+        "period: correct at any period), auto (euler while every bandwidth and gain times h "
+        "is <= 0.16, the paper's 10 kHz, else exact); docs/rates.md",
+        choices=DISCRETISATIONS,
+    ),
     Param("filter.cutoff_hz", 1.0e4, "first-order low-pass on the measurement; 0 = off", "Hz", 0.0),
     Param("saturation.enabled", False, "clip the pump voltage (off in the paper)"),
     Param(
