@@ -124,3 +124,34 @@ def test_a_streamed_run_hands_over_exactly_the_kept_record(extra) -> None:
     m_full, m_lean = full.metrics(), lean.metrics()
     m_full.pop("wall_time_s"), m_lean.pop("wall_time_s")
     assert m_full == m_lean
+
+
+def _at_rate(law: str, trajectory: str, period: float, duration: float, **extra: object):
+    cfg = load_config(
+        overrides=[
+            f"controller.law={law}",
+            f"trajectory.kind={trajectory}",
+            f"plant.period={period}",
+            f"controller.period={period}",
+            f"run.duration={duration}",
+            *(f"{k}={v}" for k, v in extra.items()),
+        ]
+    )
+    return simulate(cfg, keep=False).metrics()
+
+
+def test_c4_at_1_khz_tracks_at_a_fraction_of_pids_error() -> None:
+    """Issue 27's bus rate: at 1 kHz (the default discretisation resolves to exact) C4 is
+    stable on both trajectories with noise on through the leakage and the load switches, with
+    a sane voltage, and its RMSE is below 0.1x PID's at the same rate (measured: 0.062 deg
+    against 4.08 low, 0.18 high over 20 s). The paper's Euler form diverges there."""
+    pid = _at_rate("pid", "low", 1e-3, 14.0)
+    c4 = {}
+    for trajectory, bound in (("low", 0.08), ("high", 0.23)):
+        c4[trajectory] = m = _at_rate("ofnbsmc", trajectory, 1e-3, 14.0)
+        assert m["stable"], m["stopped_early"]
+        assert m["rmse_deg"] < bound
+        assert m["max_abs_u_v"] < 600.0
+    assert c4["low"]["rmse_deg"] < 0.1 * pid["rmse_deg"]
+    euler = _at_rate("ofnbsmc", "low", 1e-3, 1.0, **{"controller.discretisation": "euler"})
+    assert not euler["stable"]
