@@ -221,3 +221,4 @@ canopen:
       slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
+# controller.discretisation: auto resolves to euler at controller.period 0.0001 s (docs/rates.md)

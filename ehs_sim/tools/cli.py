@@ -662,9 +662,12 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from ehs_sim.tools.montecarlo import default_draws_path, load_settings
     from ehs_sim.tools.tune import tune
 
+    period = [] if args.period is None else [
+        f"plant.period={args.period}", f"controller.period={args.period}"
+    ]  # fmt: skip
     cfg = load_config(
         args.params,
-        [*args.overrides, f"run.duration={args.duration}"],
+        [*args.overrides, *period, f"run.duration={args.duration}"],
         base=load_settings(default_draws_path()),  # its draws' file: the study's defaults
     )
     _check_run_size(cfg)
@@ -771,8 +774,16 @@ def _run_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
+    from ehs_control.core.laws import resolve_discretisation
+
     cfg = _config(args)
     sys.stdout.write(cfg.to_ros_yaml())
+    ctl = cfg["controller"]
+    if ctl["discretisation"] == "auto":
+        sys.stdout.write(
+            f"# controller.discretisation: auto resolves to {resolve_discretisation(ctl)} at "
+            f"controller.period {ctl['period']:g} s (docs/rates.md)\n"
+        )
     return 0
 
 
@@ -1031,14 +1042,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "study",
-        help="every law over measurement noise or plant mismatch, both trajectories",
+        help="every law over measurement noise, plant mismatch or control rate, both trajectories",
         description="noise: noise power 1e-16 ... 1e-11 rad^2 s, noise off, and an absolute "
         "encoder's quantisation alone (12, 14, 16, 18, 20 bits, noise off); mismatch: the "
         "plant's beta -30 %%, J +50 %%, leakage x2, friction x2, each alone and all together "
-        "(the controller keeps its nominal model). One 20 s run per cell, law and trajectory, "
-        "in parallel; writes study.json, study.csv and study.png into --out.",
+        "(the controller keeps its nominal model); rate: the control period at 10, 5, 2, 1 "
+        "and 0.5 kHz, noise on and off (combine with --set for a mismatched plant at a rate). "
+        "One 20 s run per cell, law and trajectory, in parallel; writes study.json, study.csv "
+        "and study.png into --out.",
     )
-    p.add_argument("study", choices=("noise", "mismatch"))
+    p.add_argument("study", choices=("noise", "mismatch", "rate"))
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--law", nargs="+", choices=LAW_NAMES, help="laws (default: all five)")
     p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
@@ -1122,7 +1135,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds per run (default 14: leakage and load on)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of draws and sampler (default 0)")
     p.add_argument("--quantile", type=float, default=0.75, help="robust RMSE quantile (0.75)")
-    p.add_argument("--chatter-hz", type=float, default=500.0, help="chatter cut-off (500 Hz)")
+    p.add_argument("--chatter-hz", type=float, default=None,
+                   help="chatter cut-off (default 500 Hz or a quarter of the control rate, "
+                   "whichever is lower)")  # fmt: skip
+    p.add_argument("--period", type=float, default=None, metavar="S",
+                   help="control period = plant step to tune at [s] (default: controller.period;"
+                   " 0.001 for a 1 kHz bus)")  # fmt: skip
     p.add_argument("--jobs", type=int, help="worker processes (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress lines or summary")
     _add_config_args(p)

@@ -1,11 +1,15 @@
-"""``ehs study noise|mismatch``: every law over a grid of measurement noise, or of plant
-mismatch, on both of the paper's trajectories, in parallel (issue 13).
+"""``ehs study noise|mismatch|rate``: every law over a grid of measurement noise, of plant
+mismatch, or of control rates, on both of the paper's trajectories, in parallel.
 
 - ``noise``: the measured angle's noise power from 1e-16 to 1e-11 rad^2 s (Simulink's band-
   limited white noise, ``plant.noise.power``; 1e-13 is a 16-bit-class encoder), noise off, and
   an absolute encoder's quantisation alone (``plant.noise.quantisation_bits`` 12-20, noise off).
 - ``mismatch``: the plant's truth away from the controller's nominal model, each alone and all
   together: beta -30 %, J +50 %, leakage x2, viscous and Coulomb friction x2.
+- ``rate``: the control period (plant step = control period, the pump's voltage held over it)
+  at 10, 5, 2, 1 and 0.5 kHz, noise on and off: the picture to look at before choosing a bus.
+  Each law runs with ``controller.discretisation`` as configured (``auto``: the paper's Euler
+  form at 10 kHz, the exact one below; docs/rates.md).
 
 Each cell is one 20 s offline run (``ehs simulate``'s engine) with the paper's gains; the
 outputs are ``study.json`` (every cell's settings and metrics), ``study.csv`` (one row per
@@ -25,7 +29,7 @@ from ehs_control.core.params import LAW_NAMES, Config
 from ehs_sim.tools.batch import Task, run_batch
 from ehs_sim.tools.output import write_json
 
-__all__ = ["NOISE_POWERS", "QUANTISATION_BITS", "STUDIES", "grid", "run_study"]
+__all__ = ["NOISE_POWERS", "QUANTISATION_BITS", "RATES_HZ", "STUDIES", "grid", "run_study"]
 
 #: Noise powers of the noise study [rad^2 s]
 NOISE_POWERS = (1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11)
@@ -40,7 +44,9 @@ MISMATCHES: dict[str, dict[str, float]] = {
     "friction x2": {"viscous_friction": 2.0, "coulomb_friction": 2.0},
 }
 MISMATCHES["all together"] = {k: v for m in list(MISMATCHES.values()) for k, v in m.items()}
-STUDIES = ("noise", "mismatch")
+#: Control rates of the rate study [Hz]
+RATES_HZ = (10000.0, 5000.0, 2000.0, 1000.0, 500.0)
+STUDIES = ("noise", "mismatch", "rate")
 TRAJECTORIES = ("low", "high")
 
 
@@ -61,6 +67,19 @@ def grid(study: str, base: Config) -> list[tuple[str, dict[str, Any]]]:
         return [
             (name, {f"plant.{k}": plant[k] * f for k, f in factors.items()})
             for name, factors in MISMATCHES.items()
+        ]
+    if study == "rate":
+        return [
+            (
+                f"{rate / 1000:g} kHz{'' if noise else ', noise off'}",
+                {
+                    "plant.period": 1.0 / rate,
+                    "controller.period": 1.0 / rate,
+                    "plant.noise.enabled": noise,
+                },
+            )
+            for noise in (True, False)
+            for rate in RATES_HZ
         ]
     raise EhsError(f"unknown study {study!r} (known: {', '.join(STUDIES)})")
 

@@ -13,9 +13,12 @@ figures of a candidate (:class:`Evaluator`):
 
 Candidates must first meet Remark 2's conditions as far as they can be checked here
 (:func:`remark2_violations`): every gain positive (with the free weights theta_i the paper's
-inequalities reduce to that), and each observer's forward-Euler step stable at the control
-period (pole 1 - g h inside the unit circle: alpha h, omega h < 2). Violators are pruned, never
-run.
+inequalities reduce to that), and, where the candidate's ``controller.discretisation``
+resolves to ``euler``, each observer's forward-Euler step stable at the control period (pole
+1 - g h inside the unit circle: alpha h, omega h < 2; the exact form is stable at any gain).
+Violators are pruned, never run. The period is the base configuration's (``ehs tune --period``
+tunes for a bus rate); the chatter cut-off defaults to 500 Hz or a quarter of the control rate,
+whichever is lower.
 
 (a) **Remark 2's procedure, automated** (:func:`tune_remark2`): stage 1 raises K and eta
 together (x ``step``) while the RMSE improves by more than ``min_gain`` and the command does not
@@ -41,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from ehs_control.core.errors import ConfigError
-from ehs_control.core.laws import ESTIMATE_NAMES
+from ehs_control.core.laws import ESTIMATE_NAMES, resolve_discretisation
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
 from ehs_sim.tools.batch import executor
@@ -71,10 +74,13 @@ UNSTABLE_RMSE = 100.0
 _EST = {name: i for i, name in enumerate(ESTIMATE_NAMES)}
 
 
-def remark2_violations(gains: dict[str, float], period: float) -> list[str]:
-    """Which of Remark 2's checkable conditions ``gains`` break (empty = admissible)."""
+def remark2_violations(
+    gains: dict[str, float], period: float, discretisation: str = "euler"
+) -> list[str]:
+    """Which of Remark 2's checkable conditions ``gains`` break (empty = admissible);
+    ``discretisation`` is the law's resolved form (the Euler step bounds apply to ``euler``)."""
     out = [f"{k} = {v:g} must be > 0" for k, v in gains.items() if not v > 0]
-    for key in BANDWIDTHS:
+    for key in BANDWIDTHS if discretisation == "euler" else ():
         if key in gains and gains[key] * period >= 2.0:
             out.append(f"{key} * h = {gains[key] * period:.3g} >= 2: its Euler step is unstable")
     return out
@@ -125,7 +131,13 @@ class Evaluator:
         self.pruned = 0
 
     def __call__(self, gains: dict[str, float], on: Sequence[dict] | None = None) -> dict:
-        why = remark2_violations(gains, self.period)
+        ctl = self.base["controller"]
+        form = (
+            resolve_discretisation({**ctl, **gains})
+            if all(v > 0 for v in gains.values())
+            else "euler"
+        )
+        why = remark2_violations(gains, self.period, form)
         if why:
             self.pruned += 1
             return {"gains": gains, "pruned": why}
@@ -242,17 +254,21 @@ def _param_file(law: str, gains: dict[str, float]) -> str:
 def tune(
     base: Config, out_dir: Path, *, law: str, methods: Sequence[str] = ("remark2", "optuna"),
     trials: int = 40, draws: int = 3, held_out: int = 10, seed: int = 0, quantile: float = 0.75,
-    chatter_hz: float = 500.0, jobs: int | None = None,
+    chatter_hz: float | None = None, jobs: int | None = None,
     note: Callable[[str], None] = lambda _: None,
 ) -> dict[str, Any]:  # fmt: skip
-    """Both methods on ``law``; writes tune.json, tuned_<method>.yaml, pareto.png."""
+    """Both methods on ``law``; writes tune.json, tuned_<method>.yaml, pareto.png.
+    ``chatter_hz`` None: 500 Hz or a quarter of the control rate, whichever is lower."""
     if law not in GAINS:
         raise ConfigError(f"ehs tune: --law must be one of {', '.join(GAINS)} (C2-C4)")
+    if chatter_hz is None:
+        chatter_hz = min(500.0, 0.25 / float(base["controller"]["period"]))
     out_dir.mkdir(parents=True, exist_ok=True)
     ctl = base["controller"]
     paper = {k: float(ctl[k]) for k in GAINS[law]}
     report: dict[str, Any] = {"law": law, "paper_gains": paper, "quantile": quantile,
                               "evaluation_draws": draws, "chatter_hz": chatter_hz,
+                              "period_s": float(base["controller"]["period"]),
                               "duration_s": float(base["run"]["duration"])}  # fmt: skip
     simulate(base.replace({"run.duration": 0.01, "controller.law": law}))  # compile, then fork
     with executor(jobs, None) as pool:
