@@ -8,8 +8,9 @@
 controller:
   ros__parameters:
     driver: canopen402        # the drive in the controller's process: one loop, no DDS inside
-    law: pid                  # C4 with the paper's gains needs a loop of 5 kHz or more (README)
+    law: ofnbsmc              # C4, the paper's law: at 1 kHz its exact discretisation (docs/rates.md)
     period: 0.001             # the controller runs at the bus cycle: 1 kHz
+    discretisation: auto      # resolves to exact at 1 kHz (`ehs config` says so)
     filter:
       cutoff_hz: 0.0          # no extra low-pass: the drive's encoder is clean
     ros:

@@ -65,7 +65,7 @@ controller:
   ros__parameters:
     law: ofnbsmc                             # control law one of 'ofnbsmc', 'pid', 'eso-bsmc', 'dual-eso-bsmc', 'model-bsc'
     period: 0.0001                           # control period h [s] (0, 0.1]
-    discretisation: auto                     # C2-C4 in discrete time: euler (the paper's forward-Euler observers and its gains as given; diverges below about 3 kHz), exact (current-estimator ESOs with their poles at exp(-bandwidth h), exact DO step, K and eta matched to decay as exp(-gain h) per period: correct at any period), auto (euler while every bandwidth and gain times h is <= 0.16, the paper's 10 kHz, else exact); docs/rates.md one of 'auto', 'euler', 'exact'
+    discretisation: auto                     # C2-C4 in discrete time: euler (the paper's forward-Euler observers and its gains as given; diverges below about 3 kHz), exact (current-estimator ESOs with their poles at exp(-bandwidth h), the DO and K, eta matched to decay as exp(-gain h) per period, the RBF input filtered: correct at any period), auto (euler while every bandwidth and gain times h is <= 0.16, the paper's 10 kHz, else exact); docs/rates.md one of 'auto', 'euler', 'exact'
     filter:
       cutoff_hz: 10000.0                     # first-order low-pass on the measurement; 0 = off [Hz] [0, inf)
     saturation:
@@ -95,7 +95,7 @@ controller:
       gamma_obs: 0.0                         # C4 RBF observer-residual adaptation: dxi += gamma_obs 6 alpha^2 (y - x1h) phi, the x2h row's innovation (needs f2h in ESO-1); 0 = the paper's eq. 32 only [1/s] [0, inf)
       normalised_input: false                # C4 RBF feature 0 = x2h / S against centres j/10 (S = rbf.speed_scale or the peak speed) instead of x2h against S j/10 (the paper's)
       tanh_gain_scale: 1.0                   # C4 RBF: multiplies the tanh gains 1, 10, 100, 1000 of features 1-4 (1 = the paper's) (0, inf)
-      input_cutoff_hz: 0.0                   # C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself [Hz] [0, inf)
+      input_cutoff_hz: 0.0                   # C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself in the euler form, 0.1 x the control rate in the exact form (controller.discretisation) [Hz] [0, inf)
       slope_in_dx3d: false                   # include (d f2h/d x2h) dx2 in C4's analytic dx3d (the spec's full derivative; off by default: it diverges at noise 1e-13, README)
       speed_scale: 0.0                       # velocity spread of RBF centres; 0 = the reference's peak speed [rad/s] [0, inf)
     catch_up:

@@ -342,7 +342,8 @@ def _advance_observers(
     ESO-1 takes a forward-Euler step (:func:`eso1_step`), or the exact zero-order-hold one
     (:func:`eso1_zoh_step`) in ``eso.f2h_mode = zoh``, or, with ``discretisation =
     current``, the model's exact prediction (:func:`eso1_predict`, :func:`eso2_predict`; the
-    correction ran before the law); the DO and the weights are forward Euler. f2h enters ESO-1
+    correction ran before the law; the DO then steps with its matched omega and x3h's period
+    average, :func:`disturbance_observer_step`); the weights are forward Euler. f2h enters ESO-1
     in modes explicit, semi_implicit and zoh; its slope (the implicit treatment) in
     semi_implicit and zoh, through the input filter as slope * a (d x2f / d x2h over a period).
     """
@@ -378,7 +379,10 @@ def _advance_observers(
     else:
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(*args)
     if law == 3 and current:
-        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_predict(xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], x3h_now, h)
+        dx3h = model.g3(y, pp) * u + xs[XS_XE2H]  # x3h's slope over the period (ESO-1's model)
+        xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_predict(
+            xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], x3h_now, dx3h, h
+        )
     elif law == 3:
         xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_step(
             xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], y, x3h_now, cp[CP_OMEGA2], h
@@ -386,8 +390,15 @@ def _advance_observers(
     elif law == 4:
         s = est[E_S]
         x3h_do = x3h_now - f2h if mode == F2H_SHIFTED else x3h_now
+        eps2, ydd = est[E_EPS2], ref[2]
+        if current:  # period averages along ESO-1's exact prediction and the reference, so the
+            # DO's model of ds matches the increment of s the ESO will report
+            b = model.g3(y, pp) * u + xs[XS_XE2H]
+            x3h_do += 0.5 * h * b
+            eps2 += 0.5 * h * (x3h_now + f2h_eso - ref[2]) + h * h / 6.0 * (b - ref[3])
+            ydd += 0.5 * h * ref[3]
         xs[XS_V] = disturbance_observer_step(
-            xs[XS_V], s, x3h_do, f2h, ref[2], est[E_EPS2], cp[CP_LAM], cp[CP_OMEGA_DO], h, current
+            xs[XS_V], s, x3h_do, f2h, ydd, eps2, cp[CP_LAM], cp[CP_OMEGA_DO], h
         )
         xs[XS_X2F] += cp[CP_RBF_IN_A] * (x2h_now - xs[XS_X2F])
         bound = cp[CP_W_BOUND]
@@ -716,6 +727,14 @@ class Controller:
 AUTO_EULER_LIMIT = 0.16
 
 
+#: ``exact``: C4's RBF input low-pass at this fraction of the control rate when
+#: ``rbf.input_cutoff_hz`` is 0 (filter pole z = exp(-0.2 pi) = 0.53). The network's steepest
+#: feature, tanh(1000 x2h), makes the friction compensation a loop of gain ~ d f2h/d x2h h that
+#: chatters at period 2 from 0.5 kHz without it (measured: 1.7 deg, 2.2 kV; 0.073 deg, 287 V
+#: with it); at 1 kHz it lowers C4's RMSE by 10 %.
+RBF_INPUT_CUTOFF_PER_RATE = 0.1
+
+
 def resolve_discretisation(section: Mapping[str, Any]) -> str:
     """``controller.discretisation`` as it acts: ``euler`` or ``exact`` (``auto`` resolved by
     :data:`AUTO_EULER_LIMIT` on alpha, ESO-2's omega, the DO's omega, K and eta times h)."""
@@ -739,7 +758,8 @@ def matched_gain(gain: float, h: float) -> float:
 
 def _set_discretisation(cp: np.ndarray, section: Mapping[str, Any], h: float) -> None:
     """``controller.discretisation`` into ``cp``: in ``exact``, the current-form gains of ESO-1
-    (alpha) and ESO-2 (omega) for period ``h`` and the matched K and eta."""
+    (alpha) and ESO-2 (omega) for period ``h``, the matched K, eta and DO omega, and C4's RBF
+    input filter at :data:`RBF_INPUT_CUTOFF_PER_RATE` / h where none is set."""
     disc = resolve_discretisation(section)
     cp[CP_ESO_CURRENT] = float(disc == "exact")
     if disc != "exact":
@@ -754,6 +774,9 @@ def _set_discretisation(cp: np.ndarray, section: Mapping[str, Any], h: float) ->
     cp[CP_L2_0 : CP_L2_2 + 1] = chain_current_gains(3, float(section["eso2.omega"]), h)
     cp[CP_K] = matched_gain(float(section["bsmc.k"]), h)
     cp[CP_ETA] = matched_gain(float(section["bsmc.eta"]), h)
+    cp[CP_OMEGA_DO] = matched_gain(float(section["do.omega"]), h)
+    if float(section["rbf.input_cutoff_hz"]) == 0.0:
+        cp[CP_RBF_IN_A] = filter_coefficient(RBF_INPUT_CUTOFF_PER_RATE / h, h)
 
 
 def _finite_voltage(u: float, name: str) -> float:

@@ -195,19 +195,20 @@ def disturbance_observer_step(
     lam: float,
     omega: float,
     h: float,
-    exact: bool = False,
 ) -> float:
-    """Auxiliary state of the disturbance observer of C4 (paper eq. 31).
+    """Auxiliary state of the disturbance observer of C4 (paper eq. 31), one forward-Euler step.
 
     xe1h = v + omega s;  dv = -omega v - omega (omega s + x3h + f2h - ydd + lambda eps2).
     Along the observer model this makes d xe1h/dt = omega (xe1 - xe1h) + omega (f2 - f2h).
-    A forward-Euler step, or with ``exact`` the exact step of this first-order ODE with its
-    input held over the period: v' = exp(-omega h) v - (1 - exp(-omega h)) (omega s + ...).
+
+    The same step is the exact discrete DO (``controller.discretisation = exact``) when omega is
+    the matched gain omega_d = (1 - exp(-omega h)) / h and x3h is its period average under
+    ESO-1's prediction: then xe1h[k+1] = exp(-omega h) xe1h[k] + (1 - exp(-omega h)) r[k], r[k]
+    = (s[k+1] - s[k]) / h - (x3h_avg + f2h - ydd + lambda eps2), the discrete residual of the
+    sliding variable (with the feed-through omega s of the continuous form, x3h would leak into
+    xe1h as (omega h)^2 / 2 x3h per period: kilovolt period-2 chatter at 0.5 kHz).
     """
     drive = omega * s + x3h + f2h - ydd + lam * eps2
-    if exact:
-        decay = math.exp(-omega * h)
-        return decay * v - (1.0 - decay) * drive
     return v + h * (-omega * v - omega * drive)
 
 
@@ -283,8 +284,14 @@ def eso2_correct(
 
 @njit(cache=True)
 def eso2_predict(
-    z1: float, z2: float, z3: float, x3h: float, h: float
+    z1: float, z2: float, z3: float, x3h: float, dx3h: float, h: float
 ) -> tuple[float, float, float]:
-    """ESO-2 of C3, current form: dz1 = z2, dz2 = x3h + z3, dz3 = 0 over one period, x3h held."""
+    """ESO-2 of C3, current form: dz1 = z2, dz2 = x3h(t) + z3, dz3 = 0 over one period, with
+    x3h(t) = x3h + dx3h t the ramp ESO-1's exact prediction gives it (dx3h = g3(y) u + xe2h):
+    z1 += h z2 + h^2/2 (x3h + z3) + h^3/6 dx3h,  z2 += h (x3h + z3) + h^2/2 dx3h."""
     a = x3h + z3
-    return z1 + h * z2 + 0.5 * h * h * a, z2 + h * a, z3
+    return (
+        z1 + h * z2 + 0.5 * h * h * a + h * h * h / 6.0 * dx3h,
+        z2 + h * a + 0.5 * h * h * dx3h,
+        z3,
+    )

@@ -529,9 +529,9 @@ _CONTROLLER: list[Param] = [
         "auto",
         "C2-C4 in discrete time: euler (the paper's forward-Euler observers and its gains as "
         "given; diverges below about 3 kHz), exact (current-estimator ESOs with their poles at "
-        "exp(-bandwidth h), exact DO step, K and eta matched to decay as exp(-gain h) per "
-        "period: correct at any period), auto (euler while every bandwidth and gain times h "
-        "is <= 0.16, the paper's 10 kHz, else exact); docs/rates.md",
+        "exp(-bandwidth h), the DO and K, eta matched to decay as exp(-gain h) per period, "
+        "the RBF input filtered: correct at any period), auto (euler while every bandwidth and "
+        "gain times h is <= 0.16, the paper's 10 kHz, else exact); docs/rates.md",
         choices=DISCRETISATIONS,
     ),
     Param("filter.cutoff_hz", 1.0e4, "first-order low-pass on the measurement; 0 = off", "Hz", 0.0),
@@ -597,7 +597,8 @@ _CONTROLLER: list[Param] = [
     Param(
         "rbf.input_cutoff_hz",
         0.0,
-        "C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself",
+        "C4 RBF input: first-order low-pass of x2h at this cut-off; 0 = x2h itself in the euler "
+        "form, 0.1 x the control rate in the exact form (controller.discretisation)",
         "Hz",
         0.0,
     ),

@@ -86,24 +86,39 @@ def test_predictions_are_the_exact_held_input_steps() -> None:
     x = np.array([0.2, -0.5, 40.0, -7.0])
     want = (expm(aug * h) @ np.r_[x, f2h, u])[:4]
     np.testing.assert_allclose(eso1_predict(*x, u, g3, f2h, h), want, rtol=1e-12, atol=1e-12)
-    aug3 = np.zeros((4, 4))
+    aug3 = np.zeros((5, 5))  # [z1, z2, z3, x3h, dx3h]: x3h a ramp over the period
     aug3[:3, :3] = np.diag(np.ones(2), 1)
     aug3[1, 3] = 1.0  # x3h into dz2
-    z = np.array([0.1, 0.4, -3.0])
-    want3 = (expm(aug3 * h) @ np.r_[z, x3h])[:3]
-    np.testing.assert_allclose(eso2_predict(*z, x3h, h), want3, rtol=1e-12, atol=1e-12)
+    aug3[3, 4] = 1.0  # dx3h into dx3h
+    z, dx3h = np.array([0.1, 0.4, -3.0]), 2.5e3
+    want3 = (expm(aug3 * h) @ np.r_[z, x3h, dx3h])[:3]
+    np.testing.assert_allclose(eso2_predict(*z, x3h, dx3h, h), want3, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(
         eso2_correct(*z, 0.3, 1.0, 2.0, 3.0), z + 0.2 * np.array([1.0, 2.0, 3.0])
     )
 
 
-def test_exact_do_step_solves_its_first_order_ode() -> None:
-    """dv = -omega v - omega drive with the drive held: v(h) = e^-wh v + (e^-wh - 1) drive."""
-    v, s, x3h, f2h, ydd, eps2, lam, om, h = 2.0, 0.01, 5.0, -1.0, 0.3, 0.02, 2.0, 50.0, 2e-3
-    drive = om * s + x3h + f2h - ydd + lam * eps2
-    ref = math.exp(-om * h) * v + (math.exp(-om * h) - 1.0) * drive
-    got = disturbance_observer_step(v, s, x3h, f2h, ydd, eps2, lam, om, h, True)
-    assert got == pytest.approx(ref, rel=1e-13)
+def test_exact_do_sees_no_disturbance_along_the_esos_own_prediction() -> None:
+    """No disturbance, no innovation: along ESO-1's exact prediction with a large x3h and u, the
+    exact DO (matched omega; x3h and eps2 averaged over the period) keeps xe1h at 0; the
+    continuous form's omega with held inputs leaks x3h into it."""
+    h, om, lam, g3, u = 2e-3, 50.0, 2.0, 1836.0, 3000.0
+
+    def run(omega: float, average: bool) -> float:
+        x1, x2, x3, xe2 = 0.0, 0.0, 1.3e4, 0.0
+        s = x2 + lam * x1  # zero reference
+        v = 0.0 - omega * s  # xe1h = 0 at the start
+        for _ in range(5):
+            b = g3 * u + xe2
+            x3_do = x3 + 0.5 * h * b if average else x3
+            eps2 = x2 + 0.5 * h * x3 + h * h / 6.0 * b if average else x2
+            v = disturbance_observer_step(v, s, x3_do, 0.0, 0.0, eps2, lam, omega, h)
+            x1, x2, x3, xe2 = eso1_predict(x1, x2, x3, xe2, u, g3, 0.0, h)
+            s = x2 + lam * x1
+        return v + omega * s
+
+    assert abs(run(matched_gain(om, h), True)) < 1e-6
+    assert abs(run(om, False)) > 100.0  # rad/s^2: the leak the exact form removes
 
 
 def test_matched_gain_gives_the_continuous_decay_per_period() -> None:

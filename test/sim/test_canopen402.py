@@ -301,21 +301,30 @@ def test_no_drive_on_the_bus_and_bad_settings_are_named() -> None:
 
 
 @pytest.mark.slow
-def test_c4_closed_loop_through_the_bus_for_20_s() -> None:
-    """The paper's low trajectory, 20 s, C4 at 10 kHz through a 5 kHz bus cycle (lockstep), the
-    sample held between cycles: stable and as accurate as the same run on the sim driver."""
+@pytest.mark.parametrize(
+    ("period", "cycle", "duration"), [(1e-4, 2e-4, 20.0), (1e-3, 1e-3, 14.0)], ids=["10k", "1k"]
+)
+def test_c4_closed_loop_through_the_bus(period: float, cycle: float, duration: float) -> None:
+    """The paper's low trajectory, C4 through the bus in lockstep, the sample held between
+    cycles: at 10 kHz over a 5 kHz cycle, and at the 1 kHz a classic CAN bus carries (loop =
+    cycle = plant step, the exact discretisation: issue 27) through the leakage and load
+    switches; stable and as accurate as the same run on the sim driver."""
     cfg = _config(
-        "run.duration=20.0", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
-        "canopen.cycle=0.0002", "plant.noise.enabled=true",
+        f"run.duration={duration}", "controller.ros.clock_mode=sim",
+        "canopen.safety.arm_on_start=true", f"canopen.cycle={cycle}", f"canopen.period={period}",
+        f"controller.period={period}", f"plant.period={period}", "plant.noise.enabled=true",
     )  # fmt: skip
     ex, rows = _run_executive(cfg)
     offline = simulate(cfg)
-    assert not ex.stopped_early and not ex.driver.fault and rows.shape[0] == 200001
-    window = slice(10000, None)
+    ticks = round(duration / period) + 1
+    assert not ex.stopped_early and not ex.driver.fault and rows.shape[0] == ticks
+    window = slice(round(1.0 / period), None)
     e_bus = rows[window, COL["y_meas"]] - rows[window, COL["yd"]]
     e_sim = offline.y_meas[window] - offline.ref[window, 0]
     rmse_bus, rmse_sim = (math.degrees(float(np.sqrt(np.mean(e**2)))) for e in (e_bus, e_sim))
-    print(f"C4, low, 20 s: RMSE {rmse_bus:.4f} deg through the bus, {rmse_sim:.4f} deg sim driver")
+    print(f"C4, low, {duration:g} s, h {period:g} s: RMSE {rmse_bus:.4f} deg through the bus, "
+          f"{rmse_sim:.4f} deg sim driver")  # fmt: skip
+    assert offline.stopped_early is None
     assert rmse_bus < 1.5 * rmse_sim
     assert np.max(np.abs(rows[:, COL["u_applied"]])) < 1000.0
 
@@ -324,9 +333,13 @@ def test_the_worked_real_drive_parameter_file_is_valid() -> None:
     """README's example for a real drive: valid, and consistent (periods, cycle, no simulation)."""
     from pathlib import Path
 
+    from ehs_control.core.laws import resolve_discretisation
+
     path = Path(__file__).resolve().parents[2] / "config" / "canopen_drive.yaml"
     cfg = load_config([path])
     assert cfg["controller"]["driver"] == "canopen402"
+    assert cfg["controller"]["law"] == "ofnbsmc"  # the paper's law at the bus's 1 kHz
+    assert resolve_discretisation(cfg["controller"]) == "exact"
     assert cfg["canopen"]["period"] == cfg["controller"]["period"] == cfg["canopen"]["cycle"]
     drv = Canopen402Driver(cfg.as_dict())  # not opened: there is no can0 here
     assert drv.cycle_ticks == 1 and not drv.simulated and drv.n_ticks is None
