@@ -13,9 +13,10 @@ figures of a candidate (:class:`Evaluator`):
 
 Candidates must first meet Remark 2's conditions as far as they can be checked here
 (:func:`remark2_violations`): every gain positive (with the free weights theta_i the paper's
-inequalities reduce to that), and, where the candidate's ``controller.discretisation``
-resolves to ``euler``, each observer's forward-Euler step stable at the control period (pole
-1 - g h inside the unit circle: alpha h, omega h < 2; the exact form is stable at any gain).
+inequalities reduce to that), and, where the law's ``controller.discretisation`` resolves to
+``euler`` at the period (pinned for every candidate), each observer's forward-Euler step
+stable at the control period (pole 1 - g h inside the unit circle: alpha h, omega h < 2; the
+exact form is stable at any gain).
 Violators are pruned, never run. The period is the base configuration's (``ehs tune --period``
 tunes for a bus rate); the chatter cut-off defaults to 500 Hz or a quarter of the control rate,
 whichever is lower.
@@ -120,7 +121,11 @@ class Evaluator:
         self, base: Config, law: str, draws: int, seed: int, quantile: float, cutoff_hz: float,
         pool: Executor,
     ) -> None:  # fmt: skip
-        self.base = base.replace({"controller.law": law, "trajectory.kind": "low"})
+        base = base.replace({"controller.law": law, "trajectory.kind": "low"})
+        # the form the paper's gains get at this period, pinned: a candidate's faster gain must
+        # not switch an ``auto`` law to another discretisation midway through a search
+        self.form = resolve_discretisation(base["controller"])
+        self.base = base.replace({"controller.discretisation": self.form})
         self.law, self.quantile, self.cutoff, self.pool = law, quantile, cutoff_hz, pool
         dist = load_draws(default_draws_path())
         self.set = [{}] + [
@@ -131,13 +136,7 @@ class Evaluator:
         self.pruned = 0
 
     def __call__(self, gains: dict[str, float], on: Sequence[dict] | None = None) -> dict:
-        ctl = self.base["controller"]
-        form = (
-            resolve_discretisation({**ctl, **gains})
-            if all(v > 0 for v in gains.values())
-            else "euler"
-        )
-        why = remark2_violations(gains, self.period, form)
+        why = remark2_violations(gains, self.period, self.form)
         if why:
             self.pruned += 1
             return {"gains": gains, "pruned": why}

@@ -24,6 +24,21 @@ def test_remark2_conditions() -> None:
     assert remark2_violations(PAPER, 1e-4) == []
     bad = remark2_violations(PAPER | {"bsmc.k": 0.0, "eso.alpha": 2.5e4}, 1e-4)
     assert len(bad) == 2 and "bsmc.k = 0 must be > 0" in bad[0] and "eso.alpha * h = 2.5" in bad[1]
+    # the exact form (any period where auto resolves to it) has no Euler step bound
+    assert remark2_violations(PAPER | {"eso.alpha": 2.5e4}, 1e-4, "exact") == []
+
+
+def test_the_evaluator_pins_the_form_the_papers_gains_get_at_its_period() -> None:
+    """At 1 kHz auto resolves to exact and every candidate runs exact (no Euler bound, alpha h
+    = 3 admitted); at 10 kHz it stays euler for a fast candidate too (alpha h = 3 pruned)."""
+    with CountingPool() as pool:
+        slow = load_config([], ["run.duration=0.05", "plant.period=1e-3", "controller.period=1e-3"])
+        ev = Evaluator(slow, "ofnbsmc", 0, 0, 0.75, 125.0, pool)
+        assert ev.form == "exact" and ev.base["controller"]["discretisation"] == "exact"
+        assert remark2_violations(PAPER | {"eso.alpha": 3.0e3}, ev.period, ev.form) == []
+        fast = Evaluator(load_config([], ["run.duration=0.05"]), "ofnbsmc", 0, 0, 0.75, 500.0, pool)
+        assert fast.form == "euler"
+        assert "pruned" in fast(PAPER | {"eso.alpha": 3.0e4}) and pool.calls == 0
 
 
 def test_the_chatter_measure_is_the_power_share_above_the_cut_off() -> None:
@@ -45,7 +60,9 @@ class CountingPool(ThreadPoolExecutor):
 
 
 def test_a_pruned_candidate_never_runs() -> None:
-    base = load_config([], ["run.duration=0.2", "controller.eso.alpha=15000"])
+    base = load_config(
+        [], ["run.duration=0.2", "controller.eso.alpha=15000", "controller.discretisation=euler"]
+    )
     with CountingPool() as pool:
         ev = Evaluator(base, "ofnbsmc", 1, 0, 0.75, 500.0, pool)
         r = ev(PAPER | {"eso.alpha": 3.0e4})
