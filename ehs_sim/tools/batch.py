@@ -42,6 +42,8 @@ from ehs_sim.core.engine import simulate
 from ehs_sim.tools.output import every_nth, write_text
 
 __all__ = [
+    "DEFAULT_MAX_RUNS",
+    "PLAN_BYTES_PER_RUN",
     "Task",
     "executor",
     "read_rows",
@@ -54,6 +56,14 @@ __all__ = [
     "write_parquet",
     "write_traces",
 ]
+
+
+#: A study plans at most this many runs (tasks x laws) unless told otherwise (``--max-runs``):
+#: at about 1.5 s a 20 s run on a core, 20,000 runs are some 4 hours on 2 cores.
+DEFAULT_MAX_RUNS = 20_000
+#: What a planned run holds in memory until the study ends [bytes, generous]: its task and
+#: future, its row and its share of the final table (PLAN_BYTES_PER_RUN in the docs).
+PLAN_BYTES_PER_RUN = 16_384
 
 
 @dataclass(frozen=True)

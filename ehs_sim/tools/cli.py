@@ -610,23 +610,24 @@ def _study_laws(args: argparse.Namespace) -> list[str]:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     from ehs_sim.tools.montecarlo import (
+        check_draws,
         default_draws_path,
         load_draws,
         load_settings,
         run_montecarlo,
     )
 
+    only = _run_ids(args.only) if args.only else None
     path = Path(args.draws) if args.draws else default_draws_path()
     cfg = _study_config(args, load_settings(path))
     draws = load_draws(path)
-    only = None
-    if args.only:
-        try:
-            only = [int(x) for x in args.only.split(",")]
-        except ValueError:
-            raise EhsError(f"--only {args.only!r}: run ids, comma-separated") from None
+    try:
+        check_draws(cfg, draws)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
     laws = _study_laws(args)
     n = len(only) if only is not None else args.runs
+    _check_plan("ehs montecarlo", n, len(laws), cfg, args.max_runs)
     with _Progress("montecarlo", "run", 1.0, not args.quiet) as bar:
         _, summary = run_montecarlo(
             cfg, Path(args.out), draws=draws, runs=args.runs, seed=args.seed, laws=laws,
@@ -645,9 +646,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         run_sweep,
     )
 
-    cfg = _study_config(args, load_settings(default_draws_path()))  # the studies' defaults
-    grids = [parse_sweep(p) for p in args.param]
     laws = _study_laws(args)
+    grids = [parse_sweep(p, args.max_runs) for p in args.param]
+    keys = [k for k, _ in grids]
+    if not 1 <= len(grids) <= 2 or len(set(keys)) < len(keys):
+        raise ConfigError(f"--param: one or two grids of different keys, got {', '.join(keys)}")
+    cfg = _study_config(args, load_settings(default_draws_path()))  # the studies' defaults
+    _check_plan("ehs sweep", math.prod(len(v) for _, v in grids), len(laws), cfg, args.max_runs)
     with _Progress("sweep", "cell", 1.0, not args.quiet) as bar:
         _, summary = run_sweep(
             cfg, Path(args.out), grids=grids, laws=laws, jobs=args.jobs,
@@ -660,7 +665,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from ehs_sim.tools.montecarlo import default_draws_path, load_settings
-    from ehs_sim.tools.tune import tune
+    from ehs_sim.tools.tune import planned_runs, tune
 
     period = [] if args.period is None else [
         f"plant.period={args.period}", f"controller.period={args.period}"
@@ -671,6 +676,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
         base=load_settings(default_draws_path()),  # its draws' file: the study's defaults
     )
     _check_run_size(cfg)
+    nyquist = 0.5 / float(cfg["controller"]["period"])
+    if args.chatter_hz is not None and not args.chatter_hz < nyquist:
+        raise ConfigError(
+            f"--chatter-hz {args.chatter_hz:g}: at or above the controller's Nyquist frequency "
+            f"{nyquist:g} Hz (controller.period): no power can be found there"
+        )
+    runs = planned_runs(args.method, args.trials, args.draws, args.held_out)
+    _check_plan("ehs tune", runs, 1, cfg, args.max_runs)
     note = (lambda _: None) if args.quiet else (lambda text: print(f"  {text}", flush=True))
     report = tune(
         cfg, Path(args.out), law=args.law, methods=args.method, trials=args.trials,
@@ -802,6 +815,107 @@ def _positive_or_zero(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r}: a whole number of ticks, 0 or more")
     return value
+
+
+def _whole(low: int, high: int | None = None, what: str = "a whole number") -> Any:
+    """An argparse type: an integer in [``low``, ``high``] (the message says the range)."""
+    span = f"{low} or more" if high is None else f"{low} ... {high}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: {what}, {span}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"{text!r}: {what}, {span}")
+        return value
+
+    return parse
+
+
+def _study_seed(text: str) -> int:
+    """A study's seed: one 32-bit word of ``default_rng([seed, run id])``
+    (:data:`ehs_sim.tools.montecarlo.SEED_LIMIT`)."""
+    return _whole(0, 2**32 - 1, "a seed")(text)
+
+
+#: ``--jobs`` at most this many worker processes per core (each holds a compiled engine)
+JOBS_PER_CORE = 4
+
+
+def _jobs(text: str) -> int:
+    """``--jobs``: 1 to :data:`JOBS_PER_CORE` workers per core of this machine."""
+    return _whole(1, JOBS_PER_CORE * (os.cpu_count() or 1), "worker processes")(text)
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r}: a finite number")
+    return value
+
+
+def _fraction(text: str) -> float:
+    """A quantile: a finite number in [0, 1]."""
+    value = _finite(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a quantile, 0 ... 1")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _finite(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a finite number > 0")
+    return value
+
+
+def _add_max_runs_arg(p: argparse.ArgumentParser) -> None:
+    from ehs_sim.tools.batch import DEFAULT_MAX_RUNS
+
+    p.add_argument(
+        "--max-runs", type=_whole(1), default=DEFAULT_MAX_RUNS, metavar="N",
+        help=f"refuse a study that plans more than N runs (draws or cells x laws; default "
+        f"{DEFAULT_MAX_RUNS}); the memory it plans is checked as well",
+    )  # fmt: skip
+
+
+def _check_plan(what: str, tasks: int, laws: int, cfg: Config, max_runs: int) -> None:
+    """ConfigError unless a study of ``tasks`` runs of ``laws`` laws each stays within
+    ``--max-runs`` and what it plans in memory (:data:`~ehs_sim.tools.batch.PLAN_BYTES_PER_RUN`
+    a run) fits in half the memory available; said before anything is made or written."""
+    from ehs_sim.tools.batch import PLAN_BYTES_PER_RUN
+
+    runs = tasks * laws
+    sim_s = runs * float(cfg["run"]["duration"])
+    size = f"{what}: {tasks} x {laws} law(s) = {runs} runs ({sim_s:.3g} simulated s)"
+    if runs > max_runs:
+        raise ConfigError(
+            f"{size}, more than the study budget of {max_runs} runs: raise it with --max-runs N "
+            "if that is meant"
+        )
+    available = _available_memory()
+    if available is not None and runs * PLAN_BYTES_PER_RUN > available / 2:
+        raise ConfigError(
+            f"{size} plan about {runs * PLAN_BYTES_PER_RUN / 2**30:.3g} GiB in memory, more "
+            f"than half the {available / 2**30:.1f} GiB available here"
+        )
+
+
+def _run_ids(text: str) -> list[int]:
+    """``--only``: run ids, comma-separated, each 0 ... 2**32 - 1; duplicates dropped."""
+    from ehs_sim.tools.montecarlo import SEED_LIMIT
+
+    try:
+        ids = [int(x) for x in text.split(",")]
+    except ValueError:
+        ids = [-1]
+    if not all(0 <= i < SEED_LIMIT for i in ids):
+        raise EhsError(f"--only {text!r}: run ids, comma-separated, each 0 ... 2**32 - 1")
+    return list(dict.fromkeys(ids))
 
 
 def _add_namespace_arg(p: argparse.ArgumentParser, what: str) -> None:
@@ -1033,7 +1147,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="both",
         help="which noise settings to run (default both)",
     )
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--jobs", type=_jobs, default=None, help="worker processes (default: cores)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--strict", action="store_true", help="exit 4 if an expected outcome fails")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -1055,7 +1169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--law", nargs="+", choices=LAW_NAMES, help="laws (default: all five)")
     p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--jobs", type=_jobs, default=None, help="worker processes (default: cores)")
     p.add_argument("--no-plots", action="store_true", help="skip study.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     _add_config_args(p)
@@ -1075,8 +1189,10 @@ def build_parser() -> argparse.ArgumentParser:
                 "draws file's settings: block, e.g. the integrator tolerance of studies, under "
                 "--params and --set). Killed, it resumes: the same command skips finished runs.",
             )
-            p.add_argument("--runs", type=int, default=100, help="number of draws (default 100)")
-            p.add_argument("--seed", type=int, default=0, help="the study's seed (default 0)")
+            p.add_argument("--runs", type=_whole(1), default=100,
+                           help="number of draws (default 100)")  # fmt: skip
+            p.add_argument("--seed", type=_study_seed, default=0,
+                           help="the study's seed, 0 ... 2**32 - 1 (default 0)")  # fmt: skip
             p.add_argument("--draws", metavar="FILE", help="the distributions (YAML)")
             p.add_argument("--only", metavar="IDS", help="just these run ids (comma-separated)")
         else:
@@ -1098,7 +1214,8 @@ def build_parser() -> argparse.ArgumentParser:
             help="laws (default: the paper's four, pid eso-bsmc dual-eso-bsmc ofnbsmc)",
         )  # fmt: skip
         p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
-        p.add_argument("--jobs", type=int, help="worker processes here (default: cores)")
+        p.add_argument("--jobs", type=_jobs, help="worker processes here (default: cores)")
+        _add_max_runs_arg(p)
         p.add_argument(
             "--scheduler", metavar="tcp://HOST:8786",
             help="run on this Dask distributed cluster instead (ehs_stack installed on its "
@@ -1128,20 +1245,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--method", nargs="+", choices=("remark2", "optuna"),
                    default=["remark2", "optuna"], help="which (default both)")  # fmt: skip
-    p.add_argument("--trials", type=int, default=40, help="Optuna trials (default 40)")
-    p.add_argument("--draws", type=int, default=3, help="draws in the evaluation set (default 3)")
-    p.add_argument("--held-out", type=int, default=10, help="held-out draws (default 10)")
+    p.add_argument("--trials", type=_whole(1), default=40, help="Optuna trials (default 40)")
+    p.add_argument("--draws", type=_whole(0), default=3,
+                   help="evaluation draws, besides the nominal plant (default 3)")  # fmt: skip
+    p.add_argument("--held-out", type=_whole(0), default=10, help="held-out draws (default 10)")
     p.add_argument("--duration", type=float, default=14.0,
                    help="seconds per run (default 14: leakage and load on)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of draws and sampler (default 0)")
-    p.add_argument("--quantile", type=float, default=0.75, help="robust RMSE quantile (0.75)")
-    p.add_argument("--chatter-hz", type=float, default=None,
-                   help="chatter cut-off (default 500 Hz or a quarter of the control rate, "
-                   "whichever is lower)")  # fmt: skip
+    p.add_argument("--seed", type=_study_seed, default=0,
+                   help="seed of draws and sampler, 0 ... 2**32 - 1 (default 0)")  # fmt: skip
+    p.add_argument("--quantile", type=_fraction, default=0.75,
+                   help="robust RMSE quantile, 0 ... 1 (0.75)")  # fmt: skip
+    p.add_argument("--chatter-hz", type=_positive, default=None,
+                   help="chatter cut-off, below the Nyquist frequency (default 500 Hz or a "
+                   "quarter of the control rate, whichever is lower)")  # fmt: skip
     p.add_argument("--period", type=float, default=None, metavar="S",
                    help="control period = plant step to tune at [s] (default: controller.period;"
                    " 0.001 for a 1 kHz bus)")  # fmt: skip
-    p.add_argument("--jobs", type=int, help="worker processes (default: cores)")
+    p.add_argument("--jobs", type=_jobs, help="worker processes (default: cores)")
+    _add_max_runs_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines or summary")
     _add_config_args(p)
     p.set_defaults(func=cmd_tune)

@@ -10,11 +10,16 @@ drawn at random or laid on a grid (issue 15).
 
 ``uniform: [low, high]``, ``normal: [mean, std]``, ``log_uniform: [low, high]``; with
 ``relative: true`` the draw multiplies the parameter's value in the base configuration. Every
-key is a schema key, and every drawn value is checked against its range (a draw outside it is
-clipped to it and counted). Run ``i`` of a study with seed ``s`` draws from
+key is a schema key, and a distribution must stay inside the key's schema range before anything
+runs (:meth:`Draw.check`): a uniform or log-uniform draw's whole interval (after ``relative``),
+a normal draw's mean +- :data:`NORMAL_SIGMAS` standard deviations (a draw beyond the range, at
+most 5.7e-7 of them, is drawn again: a normal truncated to the range). A distribution that
+would leave the range is refused, naming the key, never clipped. An integer key's uniform draw
+is an exact integer of [low, high]. Run ``i`` of a study with seed ``s`` draws from
 ``numpy.random.default_rng([s, i])``, its noise seed included: the same (seed, id) is the same
 run whatever ``--runs`` says, so ``--only ID`` runs it again alone, and a larger ``--runs``
-extends a study.
+extends a study. Seeds and ids are below 2**32 (:data:`SEED_LIMIT`): each is one 32-bit word of
+the seed sequence, so no two (seed, id) pairs share a generator.
 
 **Settings**: the file's optional ``settings:`` block (``section.key: value``) is the study's
 own defaults, applied before ``--params`` files and ``--set`` (which win). The default file
@@ -50,6 +55,9 @@ from ehs_sim.tools.output import write_json
 __all__ = [
     "DEFAULT_DRAWS",
     "Draw",
+    "SEED_LIMIT",
+    "check_draws",
+    "check_seed",
     "load_draws",
     "load_settings",
     "montecarlo_tasks",
@@ -64,6 +72,11 @@ DEFAULT_DRAWS = Path(__file__).resolve().parents[2] / "config" / "montecarlo.yam
 #: The paper's ordering of its laws, best first (C4 < C3 < C2 < C1 in RMSE).
 PAPER_ORDER = ("ofnbsmc", "dual-eso-bsmc", "eso-bsmc", "pid")
 KINDS = ("uniform", "normal", "log_uniform")
+#: A normal draw's mean +- this many standard deviations must lie inside the key's range.
+NORMAL_SIGMAS = 5.0
+#: Study seeds and run ids are below this: one 32-bit word each of ``default_rng([seed, id])``
+#: (numpy reads a longer int as several words, and [a, b, 0] as [a, b]: two pairs would collide).
+SEED_LIMIT = 2**32
 
 
 def default_draws_path() -> Path:
@@ -93,7 +106,10 @@ class Draw:
         args = spec[self.kind]
         if not (isinstance(args, list) and len(args) == 2 and all(_is_num(a) for a in args)):
             raise ConfigError(f"draws: {key}.{self.kind} must be a list of two numbers")
-        self.a, self.b = float(args[0]), float(args[1])
+        self.spec = SCHEMA[section][name]
+        self.integer = self.spec.kind == "int"
+        exact = self.integer and all(isinstance(v, int) for v in args)  # (2**63 - 1 stays exact)
+        self.a, self.b = (args[0], args[1]) if exact else (float(args[0]), float(args[1]))
         if self.kind != "normal" and not self.a <= self.b:
             raise ConfigError(f"draws: {key}.{self.kind}: low > high")
         if self.kind == "log_uniform" and self.a <= 0:
@@ -101,31 +117,85 @@ class Draw:
         if self.kind == "normal" and self.b < 0:
             raise ConfigError(f"draws: {key}.normal: negative standard deviation")
         self.relative = bool(spec.get("relative", False))
-        self.integer = SCHEMA[section][name].kind == "int"
+
+    def support(self, base: float) -> tuple[float, float]:
+        """The interval the draws fall in (a normal's mean +- :data:`NORMAL_SIGMAS` std),
+        ``base`` the key's value in force (``relative``: the draw multiplies it)."""
+        a, b = self.a, self.b
+        if self.kind == "normal":
+            a, b = a - NORMAL_SIGMAS * b, a + NORMAL_SIGMAS * b
+        if self.relative:
+            a, b = sorted((a * base, b * base))
+        if self.integer:
+            a, b = (math.ceil(a), math.floor(b)) if self._exact_int else (round(a), round(b))
+        return a, b
+
+    def check(self, base: float) -> None:
+        """ConfigError, naming the key, unless every draw stays inside the schema range."""
+        lo, hi = self.support(base)
+        if lo <= hi and self._allowed(lo) and self._allowed(hi):
+            return
+        what = f"{self.kind} {[self.a, self.b]}" + (f" x {base:g}" if self.relative else "")
+        within = f" within {NORMAL_SIGMAS:g} standard deviations" if self.kind == "normal" else ""
+        raise ConfigError(
+            f"draws: {self.key}: {what} gives values in [{lo:g}, {hi:g}]{within}, outside its "
+            f"range {self.spec.range_text()}: narrow the distribution (draws are not clipped)"
+        )
+
+    def _allowed(self, x: float) -> bool:
+        try:
+            validate_value(*self.key.split(".", 1), x)
+        except ConfigError:
+            return False
+        return True
+
+    @property
+    def _exact_int(self) -> bool:
+        return self.integer and self.kind == "uniform" and not self.relative
 
     def sample(self, rng: np.random.Generator, base: float) -> float:
-        if self.kind == "uniform":
-            x = rng.uniform(self.a, self.b)
-        elif self.kind == "normal":
-            x = rng.normal(self.a, self.b)
-        else:
-            x = math.exp(rng.uniform(math.log(self.a), math.log(self.b)))
-        x = x * base if self.relative else x
-        return int(round(x)) if self.integer else float(x)
+        """One draw (call :meth:`check` first); a normal beyond the range is drawn again."""
+        if self._exact_int:
+            return int(rng.integers(math.ceil(self.a), math.floor(self.b), endpoint=True))
+        for _ in range(1000):  # a normal checked by ``check``: outside with p < 5.7e-7
+            if self.kind == "uniform":
+                x = rng.uniform(self.a, self.b)
+            elif self.kind == "normal":
+                x = rng.normal(self.a, self.b)
+            else:
+                x = math.exp(rng.uniform(math.log(self.a), math.log(self.b)))
+            x = x * base if self.relative else x
+            x = int(round(x)) if self.integer else float(x)
+            if self._allowed(x):
+                return x
+        raise ConfigError(f"draws: {self.key}: no draw inside its range in 1000 tries")
 
 
 def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def _read_yaml(path: Path) -> Any:
+    """A draws file's YAML document; ConfigError naming the file if it cannot be read as text
+    YAML (missing, binary, malformed)."""
+    try:
+        raw = Path(path).read_bytes()
+        if b"\0" in raw:
+            raise UnicodeDecodeError("utf-8", raw[:1], 0, 1, "NUL byte")
+        return yaml_load(raw.decode("utf-8"))
+    except OSError as err:
+        raise ConfigError(f"--draws {path}: {err.strerror or err}") from err
+    except UnicodeDecodeError:
+        raise ConfigError(f"--draws {path}: not a text YAML file (binary content)") from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"--draws {path}: {' '.join(str(err).split())}") from err
+
+
 def load_settings(path: Path) -> Config:
     """The schema's defaults with the ``settings:`` of a draws file (``section.key: value``)
     applied: the study's own defaults, which ``--params`` files and ``--set`` then override.
     A bad key or value is named with the file."""
-    try:
-        doc = yaml_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{path}: {err}") from err
+    doc = _read_yaml(path)
     settings = doc.get("settings") if isinstance(doc, Mapping) else None
     if settings is None:
         return defaults()
@@ -139,51 +209,50 @@ def load_settings(path: Path) -> Config:
 
 def load_draws(path: Path) -> list[Draw]:
     """The ``draws:`` of a YAML file; the first bad entry is named."""
-    try:
-        doc = yaml_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{path}: {err}") from err
+    doc = _read_yaml(path)
     if not isinstance(doc, Mapping) or not isinstance(doc.get("draws"), Mapping):
         raise ConfigError(f"{path}: needs a 'draws:' mapping of parameter -> distribution")
     return [Draw(str(k), v if isinstance(v, Mapping) else {}) for k, v in doc["draws"].items()]
-
-
-def _clip(key: str, value: float) -> tuple[Any, bool]:
-    """``value`` inside ``key``'s schema range (True if it had to move)."""
-    section, _, name = key.partition(".")
-    spec = SCHEMA[section][name]
-    x = value
-    if spec.low is not None:
-        x = max(x, spec.low if not spec.low_open else np.nextafter(spec.low, math.inf))
-    if spec.high is not None:
-        x = min(x, spec.high if not spec.high_open else np.nextafter(spec.high, -math.inf))
-    x = type(value)(x)
-    validate_value(section, name, x)
-    return x, x != value
 
 
 def montecarlo_tasks(
     base: Config, draws: Sequence[Draw], runs: int, seed: int, laws: Sequence[str],
     only: Sequence[int] | None = None,
 ) -> list[Task]:  # fmt: skip
-    """Runs ``0 .. runs-1`` (or just ``only``): each draw from ``default_rng([seed, id])``."""
+    """Runs ``0 .. runs-1`` (or just ``only``): each draw from ``default_rng([seed, id])``
+    (:func:`check_draws` first: ConfigError before any draw)."""
+    check_draws(base, draws)
+    check_seed("seed", seed)
     tasks = []
     for run_id in only if only is not None else range(runs):
+        check_seed("run id", run_id)
         rng = np.random.default_rng([seed, run_id])
         values: dict[str, Any] = {}
-        clipped = 0
         for d in draws:
-            value, moved = _clip(d.key, d.sample(rng, float(base.get(d.key))))
-            values[d.key], clipped = value, clipped + moved
+            x = d.sample(rng, float(base.get(d.key)))
+            values[d.key] = validate_value(*d.key.split(".", 1), x)
         noise_seed = int(rng.integers(0, 2**62))
         values.setdefault("plant.noise.seed", noise_seed)
-        extra = {"seed": seed, "noise_seed": values["plant.noise.seed"], "clipped": clipped}
+        extra = {"seed": seed, "noise_seed": values["plant.noise.seed"]}
         tasks.append(Task(run_id, values, tuple(laws), extra))
     return tasks
 
 
-def parse_sweep(text: str) -> tuple[str, list[Any]]:
-    """``KEY=LO:HI:N[:log]`` or ``KEY=v1,v2,...`` -> (key, values), values range-checked."""
+def check_draws(base: Config, draws: Sequence[Draw]) -> None:
+    """ConfigError, naming the key, unless each draw stays inside its schema range on ``base``."""
+    for d in draws:
+        d.check(float(base.get(d.key)))
+
+
+def check_seed(what: str, value: int) -> None:
+    """ConfigError unless ``value`` is an integer in [0, :data:`SEED_LIMIT`)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < SEED_LIMIT:
+        raise ConfigError(f"{what} {value!r}: a whole number in [0, 2**32 - 1]")
+
+
+def parse_sweep(text: str, max_points: int | None = None) -> tuple[str, list[Any]]:
+    """``KEY=LO:HI:N[:log]`` or ``KEY=v1,v2,...`` -> (key, values), values range-checked;
+    ConfigError if N exceeds ``max_points`` (checked before the grid is made)."""
     key, sep, spec = text.partition("=")
     section, _, name = key.partition(".")
     if not sep or section not in SCHEMA or name not in SCHEMA[section]:
@@ -195,15 +264,26 @@ def parse_sweep(text: str) -> tuple[str, list[Any]]:
             log = len(parts) == 4 and parts[3] == "log"
             if n < 1 or len(parts) > 4 or (len(parts) == 4 and not log) or (log and lo <= 0):
                 raise ValueError
-            grid = np.geomspace(lo, hi, n) if log else np.linspace(lo, hi, n)
-            values: list[Any] = [float(v) for v in grid]
         else:
-            values = [float(v) for v in spec.split(",")]
+            values: list[Any] = [float(v) for v in spec.split(",")]
+            n = 0
     except (ValueError, IndexError):
         raise ConfigError(f"--param {text!r}: KEY=LO:HI:N[:log] or KEY=v1,v2,...") from None
+    points = n or len(values)
+    if max_points is not None and points > max_points:
+        raise ConfigError(
+            f"--param {text!r}: {points} grid points, more than the {max_points} runs the study "
+            "may plan (raise it with --max-runs)"
+        )
+    if n:
+        grid = np.geomspace(lo, hi, n) if log else np.linspace(lo, hi, n)
+        values = [float(v) for v in grid]
     if SCHEMA[section][name].kind == "int":
         values = [int(round(v)) for v in values]
-    return key, [validate_value(section, name, v) for v in values]
+    try:
+        return key, [validate_value(section, name, v) for v in values]
+    except ConfigError as err:
+        raise ConfigError(f"--param {text!r}: {err}") from None
 
 
 def sweep_tasks(grids: Sequence[tuple[str, list[Any]]], laws: Sequence[str]) -> list[Task]:

@@ -55,6 +55,7 @@ __all__ = [
     "GAINS",
     "UNSTABLE_RMSE",
     "Evaluator",
+    "planned_runs",
     "remark2_violations",
     "tune",
     "tune_optuna",
@@ -157,13 +158,26 @@ class Evaluator:
         }
 
 
+#: Remark 2's procedure takes at most this many steps per stage (:func:`tune_remark2`)
+MAX_STEPS = 8
+
+
+def planned_runs(methods: Sequence[str], trials: int, draws: int, held_out: int) -> int:
+    """The most runs :func:`tune` makes: the paper's gains and each candidate on the nominal
+    plant plus ``draws``, then the paper's and each method's gains on ``held_out`` + 1."""
+    stages = 2 + 2 * MAX_STEPS + 3 * MAX_STEPS  # start, back off; stages 1-2; stage 3's three
+    candidates = 1 + (stages if "remark2" in methods else 0)
+    candidates += trials if "optuna" in methods else 0
+    return candidates * (1 + draws) + (1 + len(methods)) * (1 + held_out)
+
+
 def _ok(r: dict, chatter_max: float) -> bool:
     return "pruned" not in r and r["stable"] and r["chatter"] <= chatter_max
 
 
 def tune_remark2(
     ev: Evaluator, start: dict[str, float], *, step: float = 1.25, min_gain: float = 0.02,
-    chatter_max: float, fluct_max: float, backoff: float = 0.9, max_steps: int = 8,
+    chatter_max: float, fluct_max: float, backoff: float = 0.9, max_steps: int = MAX_STEPS,
     note: Callable[[str], None] = lambda _: None,
 ) -> tuple[dict[str, float], list[dict]]:  # fmt: skip
     """Remark 2's four stages; returns the gains and every evaluation made (in order)."""
@@ -277,7 +291,8 @@ def tune(
         chatter_max = max(2.0 * ref["chatter"], 0.02)
         fluct_max = max(2.0 * ref["fluctuation"], 0.02)
         report |= {"paper": ref, "chatter_max": chatter_max, "fluctuation_max": fluct_max}
-        held = Evaluator(base, law, held_out, seed + 1_000_003, quantile, chatter_hz, pool)
+        held_seed = (seed + 1_000_003) % 2**32  # a seed of one 32-bit word (montecarlo)
+        held = Evaluator(base, law, held_out, held_seed, quantile, chatter_hz, pool)
         chosen: dict[str, dict[str, float]] = {}
         if "remark2" in methods:
             gains, path = tune_remark2(ev, paper, chatter_max=chatter_max, fluct_max=fluct_max,

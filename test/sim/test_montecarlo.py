@@ -95,11 +95,13 @@ def test_a_bad_draws_file_is_refused_with_the_key_named(tmp_path: Path, spec, ma
         load_draws(path)
 
 
-def test_a_draw_outside_the_schema_range_is_clipped_and_counted() -> None:
-    draws = [Draw("plant.inertia", {"normal": [0.0, 1.0]})]  # inertia must be > 0
-    tasks = montecarlo_tasks(_base(), draws, 50, 0, ["pid"])
-    assert all(t.overrides["plant.inertia"] > 0 for t in tasks)
-    assert 10 < sum(t.extra["clipped"] for t in tasks) < 40
+def test_a_normal_draw_is_truncated_to_the_range_only_when_5_sigma_fit() -> None:
+    with pytest.raises(ConfigError, match="plant.inertia.*5 standard deviations"):
+        montecarlo_tasks(_base(), [Draw("plant.inertia", {"normal": [0.0, 1.0]})], 5, 0, ["pid"])
+    draws = [Draw("plant.inertia", {"normal": [1.0, 0.19], "relative": True})]  # 1 - 5.3 sigma > 0
+    tasks = montecarlo_tasks(_base(), draws, 200, 0, ["pid"])
+    x = np.array([t.overrides["plant.inertia"] for t in tasks]) / _base()["plant"]["inertia"]
+    assert x.min() > 0 and abs(np.mean(x) - 1.0) < 0.05 and abs(np.std(x) - 0.19) < 0.03
 
 
 def test_montecarlo_rows_are_the_engines_runs_and_reproducible(tmp_path: Path) -> None:
