@@ -27,7 +27,7 @@ from ehs_control.core.errors import EhsError
 from ehs_control.ros.contract import TOPICS, namespaced
 from ehs_control.ros.mcap_writer import McapWriter
 
-__all__ = ["BagWriter", "QosYaml", "message_definition", "partial_path"]
+__all__ = ["BagWriter", "QosYaml", "incomplete_path", "message_definition", "partial_path"]
 
 #: zstd level of the logs' chunks (see BagWriter)
 LOG_ZSTD_LEVEL = -3
@@ -44,6 +44,14 @@ def partial_path(path: str | Path) -> Path:
     directory so that the final rename is atomic."""
     path = Path(path)
     return path.with_name(path.name + ".partial")
+
+
+def incomplete_path(path: str | Path) -> Path:
+    """The name a recording has until it is closed whole (``run.mcap`` ->
+    ``run.incomplete.mcap``): a recorder killed, or stopped by a full disk, leaves what it wrote
+    readable under a name that says it is not the whole file."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.incomplete{path.suffix}")
 
 
 def _share_dirs() -> list[Path]:
@@ -145,7 +153,11 @@ class BagWriter:
     ``atomic`` (opt-in): write to :func:`partial_path` and rename it to ``path`` in :meth:`close`;
     an exception inside a ``with`` block, or :meth:`abort`, removes it instead, so a file under
     the final name is always complete. Off by default: a recorder wants every finished chunk on
-    disk under the final name, readable after a crash.
+    disk, readable after a crash.
+
+    ``recoverable`` (opt-in, the recorder's): write to :func:`incomplete_path` and rename it to
+    ``path`` in :meth:`close`; a failure or :meth:`abort` keeps it under the incomplete name
+    (every finished chunk readable), so a file under the final name is never cut short either.
     """
 
     def __init__(
@@ -155,13 +167,20 @@ class BagWriter:
         *,
         atomic: bool = False,
         namespace: str = "/",
+        recoverable: bool = False,
     ) -> None:
         self.path = Path(path)
         #: the stack's namespace: a contract topic's channel is its name there (``/ehs1/ehs/angle``)
         self.namespace = namespace
         self.atomic = atomic
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._target = partial_path(self.path) if atomic else self.path
+        self._target = (
+            partial_path(self.path)
+            if atomic
+            else incomplete_path(self.path)
+            if recoverable
+            else self.path
+        )
         self._file: BinaryIO = self._target.open("wb")
         # mcap.writer.Writer's layout (zstd chunks; chunk, message and metadata indexes, no
         # attachment index: these files have none, and mcap 1.6's writer would still write a
@@ -255,11 +274,10 @@ class BagWriter:
             )
             self._writer.finish()
             self._file.close()
-            if self.atomic:
+            if self._target != self.path:
                 os.replace(self._target, self.path)
         except BaseException:
-            if self.atomic:
-                self.abort()
+            self.abort()
             raise
 
     def abort(self) -> None:

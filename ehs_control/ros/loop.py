@@ -233,8 +233,9 @@ def run_node(
     """Process entry point shared by the nodes: init rclpy, build, run, always clean up.
 
     ``build(node)`` returns an object with ``run()`` (blocking until done or stopped) and
-    ``close()`` (persist records; called even after an error). Invalid parameters give exit
-    code 2 and one error line naming the key. ``-h``/``--help`` prints ``usage``.
+    ``close()`` (persist records; called even after an error). Invalid parameters, and a
+    record that cannot be saved (a full disk), give exit code 2 and one error line.
+    ``-h``/``--help`` prints ``usage``.
     """
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -261,7 +262,14 @@ def run_node(
         code = 0
     finally:
         if app is not None:
-            app.close()
+            try:
+                app.close()
+            except (OSError, EhsError) as err:  # its record or log cannot be saved (disk full)
+                if isinstance(err, OSError):
+                    where = f" {err.filename}" if err.filename else ""
+                    err = f"cannot save its record{where}: {err.strerror or err}"
+                print(f"{name}: error: {err}", file=sys.stderr)
+                code = 2
         if node is not None:
             flush_publishers(node)
             node.destroy_node()

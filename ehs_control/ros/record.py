@@ -78,17 +78,22 @@ class FlightRecord:
         return np.concatenate(self._blocks)[: self.rows]
 
     def save(self, path: str | Path, meta: dict[str, Any]) -> Path:
-        """Write ``path`` (.npz): ``data`` (rows, fields), ``fields`` and ``meta`` (JSON text)."""
+        """Write ``path`` (.npz): ``data`` (rows, fields), ``fields`` and ``meta`` (JSON text);
+        written whole under ``<path>.part.npz`` and renamed (removed if the write fails)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".part.npz")
-        np.savez(
-            tmp,
-            data=self.table(),
-            fields=np.array(self.fields),
-            meta=np.array(json.dumps(meta, default=str)),
-        )
-        tmp.replace(path)
+        try:
+            np.savez(
+                tmp,
+                data=self.table(),
+                fields=np.array(self.fields),
+                meta=np.array(json.dumps(meta, default=str)),
+            )
+            tmp.replace(path)
+        except BaseException:  # (a full disk): no torn .part.npz; the spool stays for load_record
+            tmp.unlink(missing_ok=True)
+            raise
         if self._spool is not None:  # the complete record replaces the spool
             self._spool.close()
             self._spool = None

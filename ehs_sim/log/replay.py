@@ -33,6 +33,8 @@ class ReplayStats:
     #: how far behind schedule the latest message went out [s] (the loop could not keep up)
     max_lag_s: float = 0.0
     problems: list[str] = field(default_factory=list)
+    #: the log is damaged (truncated, unreadable regions): what could be read was replayed
+    damaged: bool = False
 
 
 def _qos(data: LogData, topic: str) -> Any:
@@ -181,6 +183,7 @@ def replay(
                     last_note = time.monotonic()
                     progress((msg.log_time - t_log0) / 1e9, max(span, stats.log_span_s))
             stats.problems.extend(p for p in data.problems if p not in stats.problems)
+            stats.damaged = stats.damaged or bool(data.problems)
             stats.passes += 1
             if not loop or should_stop() or t_log0 is None:
                 break

@@ -30,7 +30,9 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 - Crash safety: a chunk is closed when it reaches ``recorder.chunk_size`` bytes or is
   ``recorder.flush_period`` s old, and handed to the OS. A SIGKILL loses at most that period
   (plus the queue, milliseconds); the rest reads without the summary. SIGINT/SIGTERM drain the
-  subscriptions and finish the file (summary, statistics, rosbag2 record).
+  subscriptions and finish the file (summary, statistics, rosbag2 record). The file is written
+  as ``<stem>.incomplete.mcap`` and renamed to ``recorder.path`` only once finished whole: a
+  killed recorder, or one stopped by a full disk, leaves its readable part under that name.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
-from ehs_control.ros.bag import BagWriter, QosYaml
+from ehs_control.ros.bag import BagWriter, QosYaml, incomplete_path
 from ehs_control.ros.contract import (
     TOPIC_ANGLE,
     TOPIC_CLOCK,
@@ -112,8 +114,9 @@ class RecorderNode:
         self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
         self.flush_period = float(cfg["flush_period"])
         self.writer = BagWriter(
-            self.path, chunk_size=int(cfg["chunk_size"]), namespace=node.get_namespace()
-        )
+            self.path, chunk_size=int(cfg["chunk_size"]), namespace=node.get_namespace(),
+            recoverable=True,
+        )  # fmt: skip
         self.writer.add_metadata("ehs_run", {"source": "recorder", "clock": self.mode})
         self.queue: deque[tuple[str, int, bytes, int]] = deque()
         self.received = dict.fromkeys(self.topics, 0)
@@ -280,7 +283,13 @@ class RecorderNode:
                 **{f"before first {t}": str(n) for t, n in self.before_first.items() if n},
             },
         )
-        self.writer.close()
+        try:
+            self.writer.close()
+        except OSError as err:  # (a full disk): one line, the readable part under its name
+            raise EhsError(
+                f"cannot finish {self.path}: {err.strerror or err}; what was written stays "
+                f"readable in {incomplete_path(self.path)}"
+            ) from err
         self.log.info(f"wrote {self.path}: {self.writer.counts()}; lost {self.lost}")
 
 
@@ -291,7 +300,8 @@ def _noop(_: Any) -> None:
 USAGE = usage_text(
     "ros2 run ehs_sim recorder [--ros-args --params-file FILE -p name:=value ...]\n\n"
     "Records the stack's topics (recorder.topics, default all) into recorder.path (MCAP in\n"
-    "rosbag2's layout). Ctrl-C finishes the file; a killed recorder's file stays readable.",
+    "rosbag2's layout) as STEM.incomplete.mcap, renamed to recorder.path when Ctrl-C finishes\n"
+    "the file; a killed recorder's incomplete file stays readable.",
     NODE_NAME,
 )
 

@@ -427,7 +427,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"replayed {total} messages ({stats.passes} pass(es), {stats.log_span_s:.3f} log-s in "
             f"{stats.wall_s:.3f} s, max lag {stats.max_lag_s * 1e3:.1f} ms): {stats.published}"
         )
-    return 0
+    return 3 if stats.damaged else 0  # as report, rerun and info: what was read went out
 
 
 def cmd_trigger(args: argparse.Namespace) -> int:
@@ -1300,16 +1300,54 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Commands that write a run's outputs: SIGTERM and SIGHUP stop them as Ctrl-C does (their
+#: partial files removed, no metrics.json), instead of killing them mid-write.
+STOPPED_LIKE_CTRL_C = ("simulate", "up", "report", "rerun")
+
+
+def _stop_like_ctrl_c(received: list[int]) -> dict[int, Any]:
+    """Make SIGTERM and SIGHUP raise ``KeyboardInterrupt`` (their numbers appended to
+    ``received``); returns the handlers they replace (none off the main thread)."""
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def interrupt(signum: int, frame: object) -> None:
+        del frame
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    return {s: signal.signal(s, interrupt) for s in (signal.SIGTERM, signal.SIGHUP)}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ehs``; returns the exit status.
 
     2 = invalid input or an output that cannot be written (one line naming the key or file),
-    3 = the run ended early or a log is damaged (the command's own result), 130 = Ctrl-C.
+    3 = the run ended early or a log is damaged (the command's own result), 130 = Ctrl-C
+    (128 + the signal's number for SIGTERM and SIGHUP, which stop :data:`STOPPED_LIKE_CTRL_C`
+    as Ctrl-C does).
     """
+    import signal
+
     args = build_parser().parse_args(argv)
     if getattr(args, "every", 1) < 1:
         print("ehs: error: --every must be >= 1", file=sys.stderr)
         return 2
+    received: list[int] = []
+    previous = _stop_like_ctrl_c(received) if args.command in STOPPED_LIKE_CTRL_C else {}
+    try:
+        return _run(args, received)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _run(args: argparse.Namespace, received: list[int]) -> int:
+    """``args.func(args)`` with every expected failure as one line and its exit status."""
+    import signal
+
     try:
         return int(args.func(args))
     except EhsError as err:
@@ -1323,8 +1361,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ehs: error: out of memory ({err or 'no detail'})", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:
-        print(f"ehs: interrupted{f' {err}' if err.args else ''}", file=sys.stderr)
-        return 130
+        by = f" by {signal.Signals(received[0]).name}" if received else ""
+        print(f"ehs: interrupted{by}{f' {err}' if err.args else ''}", file=sys.stderr)
+        return 128 + (received[0] if received else signal.SIGINT)
 
 
 if __name__ == "__main__":

@@ -2,10 +2,13 @@
 
 Every file is written under a temporary name in its directory (``<name>.partial``) and renamed
 into place when complete, so a file under its final name is never cut short. ``metrics.json``
-comes last: its presence means that the run's outputs are complete. A write that fails (an
-``OSError`` such as a full disk) or is interrupted (Ctrl-C) removes its partial file and raises
-:class:`~ehs_control.core.errors.OutputError` or ``KeyboardInterrupt`` naming the file. No fsync:
-a power cut can still lose what the OS had not written.
+comes last: its presence means that the run's outputs are complete. A run that was cut short
+(``ehs up`` interrupted, timed out, or a node's record incomplete) writes its metrics to
+``metrics.partial.json`` instead (:data:`METRICS_PARTIAL`), never ``metrics.json``. A write
+that fails (an ``OSError`` such as a full disk) or is interrupted (Ctrl-C, SIGTERM, SIGHUP)
+removes its partial file and raises :class:`~ehs_control.core.errors.OutputError` or
+``KeyboardInterrupt`` naming the file. No fsync: a power cut can still lose what the OS had not
+written.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from ehs_sim.core.engine import RunResult
 
 __all__ = [
     "BackgroundSink",
+    "METRICS_PARTIAL",
     "RUN_FILES",
     "RunOutputs",
     "every_nth",
@@ -51,6 +55,9 @@ RUN_FILES = (
     "metrics.json",
 )
 _PLOTS_DIR = "plots.partial"
+#: Where the metrics of a run that was cut short go (``ehs up`` interrupted or failed), so
+#: that ``metrics.json`` always means a complete run; ``partial`` in it is true.
+METRICS_PARTIAL = "metrics.partial.json"
 
 
 @contextlib.contextmanager
@@ -119,6 +126,7 @@ def prepare_out_dir(out_dir: Path, stale: Iterable[str] = ()) -> Path:
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "metrics.json").unlink(missing_ok=True)
+        (out_dir / METRICS_PARTIAL).unlink(missing_ok=True)
         for name in stale:
             (out_dir / name).unlink(missing_ok=True)
         for name in RUN_FILES:
@@ -242,8 +250,11 @@ class RunOutputs:
                     self._mcap = self._mcap_factory(path, part)
                 self._mcap.add(part)
 
-    def finish(self, result: RunResult, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-        """Write what is left and ``metrics.json`` (last); returns the metrics."""
+    def finish(
+        self, result: RunResult, extra: dict[str, Any] | None = None, complete: bool = True
+    ) -> dict[str, Any]:
+        """Write what is left and ``metrics.json`` (last; :data:`METRICS_PARTIAL` unless
+        ``complete``); returns the metrics."""
         out_dir = self.out_dir
         metrics = result.metrics()
         metrics["timeseries_every"] = self.every
@@ -261,7 +272,7 @@ class RunOutputs:
                 with writing(out_dir / "run.mcap"):
                     self._mcap.close()
                     self._mcap = None
-            write_json(out_dir / "metrics.json", metrics)
+            write_json(out_dir / ("metrics.json" if complete else METRICS_PARTIAL), metrics)
         except BaseException:
             self.abort()
             raise
@@ -298,6 +309,7 @@ def write_run(
     every: int = 10,
     plots: bool = True,
     extra: dict[str, Any] | None = None,
+    complete: bool = True,
 ) -> dict[str, Any]:
     """Write everything about ``result`` into ``out_dir``; returns the metrics.
 
@@ -305,14 +317,16 @@ def write_run(
     ``metrics.json`` last (:class:`RunOutputs` fed the whole result). ``extra`` entries are added
     to ``metrics.json`` (``ehs up`` adds the nodes' counters). ``partial`` in it is true when the
     record ends before ``run.duration`` (``requested_duration_s``); ``stopped_early`` says why
-    and at what simulated time.
+    and at what simulated time. ``complete=False`` (a run cut short by its tools: ``ehs up``
+    interrupted, timed out, a node killed): the metrics go to :data:`METRICS_PARTIAL` and no
+    ``metrics.json`` is written.
 
     A file that cannot be written (:class:`OutputError`) or an interruption (``KeyboardInterrupt``)
     leaves no partial file and no ``metrics.json``, and the error says so.
     """
     prepare_out_dir(out_dir)
     outs = RunOutputs(out_dir, result.t.size, every=every, plots=plots)
-    return finish_run(outs, result, lambda: outs.add(result), extra)
+    return finish_run(outs, result, lambda: outs.add(result), extra, complete)
 
 
 def finish_run(
@@ -320,10 +334,11 @@ def finish_run(
     result: RunResult | None,
     feed: Callable[[], RunResult | None],
     extra: dict[str, Any] | None = None,
+    complete: bool = True,
 ) -> dict[str, Any]:
     """``feed()`` (which hands the run to ``outs``, and may return the result), then
-    ``outs.finish``; any failure or interruption removes the partial files and says that the
-    directory holds no complete run."""
+    ``outs.finish`` (``complete``: see :func:`write_run`); any failure or interruption removes
+    the partial files and says that the directory holds no complete run."""
     incomplete = f"no metrics.json: {outs.out_dir} does not hold a complete run"
     try:
         try:
@@ -331,7 +346,7 @@ def finish_run(
         except BaseException:
             outs.abort()
             raise
-        return outs.finish(got if result is None else result, extra)
+        return outs.finish(got if result is None else result, extra, complete)
     except OutputError as err:
         raise OutputError(f"{err}; {incomplete}") from err
     except KeyboardInterrupt as err:

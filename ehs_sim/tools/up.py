@@ -3,10 +3,14 @@
 The executables are found the way ``ros2 run`` finds them: the package's install prefix from the
 ament resource index, then ``lib/<package>/<executable>`` (:func:`resolve_executable`). Each node
 gets the run's parameter file and writes its full-rate record; when the plant has run its
-duration (or on Ctrl-C / SIGTERM) the others are stopped with SIGINT, and the records are
-joined by tick into the same ``metrics.json``, ``timeseries.csv`` and plots as ``ehs simulate``.
-The recorder writes everything that went over DDS to ``run.mcap`` (stopped last, so that it
-takes the final messages); in lockstep the plant and the controller hold tick 0 until it listens.
+duration (or on Ctrl-C / SIGTERM / SIGHUP) the others are stopped with SIGINT, and the records
+are joined by tick into the same ``metrics.json``, ``timeseries.csv`` and plots as ``ehs
+simulate``; a run cut short (interrupted, timed out, a node's record incomplete) writes
+``metrics.partial.json`` instead, never ``metrics.json``. The recorder writes everything that
+went over DDS to ``run.incomplete.mcap``, renamed ``run.mcap`` once it has closed the file whole
+(stopped last, so that it takes the final messages; killed, or on a full disk, what it wrote
+stays readable under the incomplete name); in lockstep the plant and the controller hold tick 0
+until it listens.
 """
 
 from __future__ import annotations
@@ -54,6 +58,8 @@ NODES = (
     ("ehs_sim", "plant", "plant"),
 )
 STOP_GRACE_S = 10.0
+#: The recorder's file until it is closed whole (:func:`ehs_control.ros.bag.incomplete_path`)
+INCOMPLETE_MCAP = "run.incomplete.mcap"
 
 
 def ament_env(env: dict[str, str] | None = None) -> dict[str, str]:
@@ -155,7 +161,7 @@ def up(
     config = config.replace(settings)
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml(namespace=namespace))
-    for stale in ("plant.npz", "controller.npz", "plant.progress", "run.mcap"):
+    for stale in ("plant.npz", "controller.npz", "plant.progress", "run.mcap", INCOMPLETE_MCAP):
         (out_dir / stale).unlink(missing_ok=True)
     env = ament_env(env)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -176,7 +182,10 @@ def up(
     result, nodes = collect(config, out_dir, mode)
     _mark_stopped(result, timed_out, signals.interrupted, timeout)
     result.wall_time_s = time.monotonic() - started
-    metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
+    whole = nodes["plant_complete"] and not (timed_out or signals.interrupted)
+    metrics = write_run(
+        result, out_dir, every=every, plots=plots, extra={"ros": nodes}, complete=whole
+    )
     return UpResult(result, metrics, nodes)
 
 
@@ -224,7 +233,8 @@ def _run_stack(
 
 
 class _Signals:
-    """SIGINT/SIGTERM only set :attr:`interrupted` while a bring-up runs (then restored)."""
+    """SIGINT/SIGTERM/SIGHUP only set :attr:`interrupted` while a bring-up runs (then
+    restored)."""
 
     def __init__(self) -> None:
         self.interrupted = False
@@ -236,7 +246,8 @@ class _Signals:
             del signum, frame
             self.interrupted = True
 
-        self._previous = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
+        stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+        self._previous = {s: signal.signal(s, _forward) for s in stops}
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -419,6 +430,7 @@ def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[s
     traj = trajectory_from_config(config["trajectory"])
     est = np.full((n, N_ESTIMATES), np.nan)
     nodes = {"plant": pmeta.get("counters", {}), "controller": cmeta.get("counters", {})}
+    nodes["plant_complete"] = bool(pmeta.get("complete", False))  # ran its ticks, or stopped
     if mode == "sim" and c is not None:
         index = {int(tick): i for i, tick in enumerate(c["tick"].astype(np.int64))}
         rows = np.array([index.get(int(tick), -1) for tick in k])
@@ -568,6 +580,7 @@ def up_in_process(
     if not log_path.exists():
         raise EhsError(_failure(out_dir, "controller", procs["controller"].returncode))
     data = read_log(log_path)
+    whole = data.complete and not (signals.timed_out or signals.interrupted)
     result, info = result_from_log(data)
     meta = data.metadata.get("ehs_executive", {})
     nodes = _executive_counters(meta, info, float(config["plant"]["period"]))
@@ -575,7 +588,9 @@ def up_in_process(
         result.stopped_early = meta["stopped_early"]
     _mark_stopped(result, signals.timed_out, signals.interrupted, timeout)
     result.wall_time_s = time.monotonic() - started
-    metrics = write_run(result, out_dir, every=every, plots=plots, extra={"ros": nodes})
+    metrics = write_run(
+        result, out_dir, every=every, plots=plots, extra={"ros": nodes}, complete=whole
+    )
     return UpResult(result, metrics, nodes)
 
 

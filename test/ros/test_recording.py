@@ -45,7 +45,7 @@ def _child(parent: int, needle: str, timeout: float = 60) -> int:
     raise AssertionError(f"no child {needle!r} of {parent}")
 
 
-def test_a_killed_recorder_leaves_a_readable_file(ros_env, tmp_path: Path, reap) -> None:
+def test_a_killed_recorder_leaves_a_readable_incomplete_file(ros_env, tmp_path: Path, reap) -> None:
     """SIGKILL mid-run: everything up to the last closed chunk reads, by our reader and by
     mcap's non-indexed reader; at most ``flush_period`` of messages is lost."""
     from mcap.exceptions import McapError
@@ -72,7 +72,9 @@ def test_a_killed_recorder_leaves_a_readable_file(ros_env, tmp_path: Path, reap)
     _, err = p.communicate(timeout=60)
     assert p.returncode != 0 and "recorder exited" in err
 
-    path = tmp_path / "run.mcap"
+    assert not (tmp_path / "run.mcap").exists()  # the final name is for a file closed whole
+    assert not (tmp_path / "metrics.json").exists()
+    path = tmp_path / "run.incomplete.mcap"
     data = read_log(path)
     assert not data.complete and data.problems
     n = data.count("/ehs/angle")
@@ -143,3 +145,20 @@ def test_replay_is_recorded_back_unchanged(ros_env, tmp_path: Path, reap) -> Non
     assert last.log_time == wire.header_stamp(last.data)
     spec = [wire.decode_string(m.data) for m in b.messages["/ehs/reference/spec"]]
     assert spec == [wire.decode_string(a.messages["/ehs/reference/spec"][0].data)]
+
+
+def test_replay_of_a_damaged_log_replays_what_it_can_and_exits_3(ros_env, tmp_path: Path):
+    """As ``ehs report``, ``rerun`` and ``info`` do: the readable part goes out, exit 3."""
+    whole = tmp_path / "run.mcap"
+    write_run_log(simulate(load_config([], ["run.duration=0.2"])), whole)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size * 2 // 3])
+    args = ["replay", "--delay", "0", "--rate", "100"]
+    done = subprocess.run([str(EHS), *args, str(whole)], env=ros_env, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    done = subprocess.run([str(EHS), *args, str(cut)], env=ros_env, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 3, done.stderr
+    assert "warning: " in done.stderr and "Traceback" not in done.stderr
+    assert "replayed " in done.stdout and "/ehs/angle" in done.stdout  # the readable part

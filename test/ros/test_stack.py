@@ -165,21 +165,33 @@ def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, r
     assert ctl["missed_deadlines"] >= 0
 
 
-def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap) -> None:
+def _ticks_done(progress: Path) -> int:
+    """The plant's ticks so far, from its progress file (written about once a second)."""
+    try:
+        return int(json.loads(progress.read_text())["done"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP])
+def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap, sig) -> None:
+    """Interrupted, the run is reported (exit 3) with its metrics in metrics.partial.json:
+    metrics.json means a complete run."""
     cmd = [str(EHS), "up", "--duration", "60", "--out", str(tmp_path), "--no-plots", "--quiet"]
     p = subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, text=True,
                          stderr=subprocess.PIPE)  # fmt: skip
     reap(p)
     progress = tmp_path / "plant.progress"
     deadline = time.monotonic() + 90
-    while not progress.exists() and time.monotonic() < deadline:
+    while _ticks_done(progress) < 2000 and time.monotonic() < deadline:  # 0.2 s simulated
         time.sleep(0.2)
-    time.sleep(1.0)
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 3, err
     assert "interrupted at t =" in err
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert not (tmp_path / "metrics.json").exists()
+    metrics = json.loads((tmp_path / "metrics.partial.json").read_text())
+    assert metrics["partial"] is True
     assert metrics["stable"] is False and metrics["stopped_early"].startswith("interrupted")
     assert 0.1 < metrics["duration_s"] < 60  # it ran a while, and stopped long before the end
     # the recorder was stopped with SIGINT too: its file is finished, and holds the run

@@ -1,4 +1,4 @@
-"""Fixtures of the offline-tool tests."""
+"""Fixtures shared by the offline-tool and the ROS tests."""
 
 from __future__ import annotations
 
