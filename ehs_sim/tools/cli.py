@@ -647,7 +647,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
 
     laws = _study_laws(args)
-    grids = [parse_sweep(p, args.max_runs) for p in args.param]
+    grids = [parse_sweep(p, _plan_limit(args.max_runs)[0]) for p in args.param]
     keys = [k for k, _ in grids]
     if not 1 <= len(grids) <= 2 or len(set(keys)) < len(keys):
         raise ConfigError(f"--param: one or two grids of different keys, got {', '.join(keys)}")
@@ -883,25 +883,31 @@ def _add_max_runs_arg(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def _check_plan(what: str, tasks: int, laws: int, cfg: Config, max_runs: int) -> None:
-    """ConfigError unless a study of ``tasks`` runs of ``laws`` laws each stays within
-    ``--max-runs`` and what it plans in memory (:data:`~ehs_sim.tools.batch.PLAN_BYTES_PER_RUN`
-    a run) fits in half the memory available; said before anything is made or written."""
+def _plan_limit(max_runs: int) -> tuple[int, str]:
+    """The most runs a study may plan here, and why: ``--max-runs``, or what half the memory
+    available holds at :data:`~ehs_sim.tools.batch.PLAN_BYTES_PER_RUN` a run."""
     from ehs_sim.tools.batch import PLAN_BYTES_PER_RUN
 
-    runs = tasks * laws
-    sim_s = runs * float(cfg["run"]["duration"])
-    size = f"{what}: {tasks} x {laws} law(s) = {runs} runs ({sim_s:.3g} simulated s)"
-    if runs > max_runs:
-        raise ConfigError(
-            f"{size}, more than the study budget of {max_runs} runs: raise it with --max-runs N "
-            "if that is meant"
-        )
     available = _available_memory()
-    if available is not None and runs * PLAN_BYTES_PER_RUN > available / 2:
+    if available is not None and available / 2 // PLAN_BYTES_PER_RUN < max_runs:
+        fit = int(available / 2 // PLAN_BYTES_PER_RUN)
+        return fit, (
+            f"the {fit} runs half the {available / 2**30:.1f} GiB of memory available here "
+            f"holds (about {PLAN_BYTES_PER_RUN // 1024} KiB a planned run)"
+        )
+    return max_runs, f"the study budget of {max_runs} runs: raise it with --max-runs N if meant"
+
+
+def _check_plan(what: str, tasks: int, laws: int, cfg: Config, max_runs: int) -> None:
+    """ConfigError unless a study of ``tasks`` runs of ``laws`` laws each stays within
+    :func:`_plan_limit`; said before anything is made or written."""
+    runs = tasks * laws
+    limit, why = _plan_limit(max_runs)
+    if runs > limit:
+        sim_s = runs * float(cfg["run"]["duration"])
         raise ConfigError(
-            f"{size} plan about {runs * PLAN_BYTES_PER_RUN / 2**30:.3g} GiB in memory, more "
-            f"than half the {available / 2**30:.1f} GiB available here"
+            f"{what}: {tasks} x {laws} law(s) = {runs} runs ({sim_s:.3g} simulated s), more "
+            f"than {why}"
         )
 
 

@@ -273,7 +273,7 @@ def parse_sweep(text: str, max_points: int | None = None) -> tuple[str, list[Any
     if max_points is not None and points > max_points:
         raise ConfigError(
             f"--param {text!r}: {points} grid points, more than the {max_points} runs the study "
-            "may plan (raise it with --max-runs)"
+            "may plan (--max-runs, and the memory available)"
         )
     if n:
         grid = np.geomspace(lo, hi, n) if log else np.linspace(lo, hi, n)

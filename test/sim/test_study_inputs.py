@@ -96,10 +96,16 @@ def test_a_study_beyond_the_run_budget_is_refused_with_the_figure(tmp_path: Path
 def test_a_plan_beyond_the_memory_is_refused_even_under_max_runs(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    monkeypatch.setattr(cli, "_available_memory", lambda: 64 << 20)  # 64 MiB
+    monkeypatch.setattr(cli, "_available_memory", lambda: 64 << 20)  # 64 MiB: 2048 runs
     argv = ["montecarlo", "--runs", "10000", "--max-runs", "1000000000", *QUIET]
-    line = _refused(capsys, argv, tmp_path / "o", "40000 runs", "GiB in memory")
-    assert "available" in line
+    line = _refused(capsys, argv, tmp_path / "o", "40000 runs", "the 2048 runs", "memory")
+    assert "0.1 GiB" in line
+    # a grid too: refused before it is made (a 1e9-point grid alone is 8 GB of floats)
+    argv = ["sweep", "--param", "controller.pid.kp=100:600:1000000000", "--max-runs", "1e11"]
+    _refused(capsys, argv, tmp_path / "o", "--max-runs")
+    argv = ["sweep", "--param", "controller.pid.kp=100:600:1000000000",
+            "--max-runs", "100000000000", *QUIET]  # fmt: skip
+    _refused(capsys, argv, tmp_path / "o", "1000000000 grid points", "2048 runs", "memory")
 
 
 @pytest.mark.parametrize(
