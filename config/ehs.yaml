@@ -120,6 +120,7 @@ controller:
       record: ''                             # controller node: write the node's full-rate record here (.npz) any text
       state_every: 1                         # controller node: publish /ehs/controller/state every N ticks (0 = never) [0, inf)
       wait_for_recorders: 0                  # controller node (sim): hold tick 0 until this many recorders listen to its per-tick topics [0, inf)
+      max_trajectory_points: 5000            # controller node: a JointTrajectory on ~/joint_trajectory with more points is refused (counted, the reason logged); one within it is checked and tabulated in a worker process, never on the loop's thread [2, 1e+06]
     safety:
       voltage_limit: 1000.0                  # controller node: |u| above this is clamped (the paper's laws reach 817 V at most; .inf = off, as in the paper) [V] (0, inf)
       slew_limit: 20000000.0                 # controller node: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)

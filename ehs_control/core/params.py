@@ -123,8 +123,8 @@ class Param:
     ``low``/``high`` are inclusive bounds unless ``low_open``/``high_open``; ``choices`` restricts
     strings. The type is that of ``default`` (float, int, bool, str, or a list of floats). Numbers
     must be finite; ``allow_inf`` admits ``+inf`` where it means "off" or "never" (a limit, a
-    switch time), and needs ``high = None``. ``read_only``: only the start value matters, so a
-    node refuses to change it at run time even where its group is writable.
+    switch time), and needs ``high = None``. A node declares every parameter read-only: only
+    the start value counts (:mod:`ehs_control.ros.node_params`).
     """
 
     name: str
@@ -136,7 +136,6 @@ class Param:
     low_open: bool = False
     high_open: bool = False
     choices: tuple[str, ...] | None = None
-    read_only: bool = False
     allow_inf: bool = False
 
     def __post_init__(self) -> None:
@@ -227,7 +226,6 @@ DRIVER_SAFETY: list[Param] = [
         False,
         "actuator side: start armed (simulation convenience; a real pump starts disarmed and "
         "is armed by the ~/arm service)",
-        read_only=True,
     ),
 ]
 
@@ -620,6 +618,16 @@ _CONTROLLER: list[Param] = [
         0,
     ),
     _wait_for_recorders("controller node"),
+    Param(
+        "ros.max_trajectory_points",
+        5000,
+        "controller node: a JointTrajectory on ~/joint_trajectory with more points is refused "
+        "(counted, the reason logged); one within it is checked and tabulated in a worker "
+        "process, never on the loop's thread",
+        "",
+        2,
+        1_000_000,
+    ),
     *CONTROLLER_SAFETY,
     Param(
         "driver",

@@ -124,6 +124,14 @@ class TickSampler:
         rows[t < 0.0] = self._initial
         return rows
 
+    def state_at(self, k: int) -> np.ndarray:
+        """The row of tick ``k`` computed on its own (the block in use is kept): where a
+        reference planned to take over at tick ``k`` must begin."""
+        t = k * self.period - self.offset
+        if t < 0.0:
+            return self._initial.copy()
+        return self.trajectory.sample(np.array([t]))[0]
+
     def at_tick(self, k: int) -> np.ndarray:
         """The reference row for tick ``k`` (a view; do not modify)."""
         i = k - self._k0

@@ -20,9 +20,10 @@ timeouts). Every test starts the driver afresh on loopback with a domain id of i
 the controller's part (commands at 1 kHz, services, e-stop, a second publisher) and watches
 ``/ehs/angle`` and ``/ehs/driver/state``. It checks: the topic contract (stamps on the period
 grid, on the system clock); starting disarmed; arming; NaN rejection; voltage and slew limits;
-run-time parameter validation; the command watchdog; the e-stop; commands followed only when
-they answer the driver's own samples with its session token; the second-publisher lock-out; a
-clean shutdown on SIGINT. ``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
+safety parameters that cannot be changed at run time; the command watchdog; the e-stop;
+commands followed only when they answer the driver's own samples with its session token; the
+second-publisher lock-out; a clean shutdown on SIGINT. ``ehs_sim``'s plant passes it
+(``test/ros/test_driver_conformance.py``).
 
 No test asserts a speed: the suite is for drivers on unknown hardware and machines. The probe is
 a Python subscriber on a best-effort stream and sees only part of a 10 kHz stream on a slow
@@ -67,6 +68,7 @@ from ehs_control.ros.contract import (
 
 __all__ = [
     "DriverProbe",
+    "ParameterTamper",
     "command_timeout",
     "conformance_env",
     "driver",
@@ -79,7 +81,7 @@ __all__ = [
     "test_commands_must_answer_the_drivers_own_samples",
     "test_e_stop_stops_at_once_and_blocks_arming",
     "test_non_finite_commands_never_reach_the_pump",
-    "test_parameters_are_validated_at_run_time",
+    "test_safety_parameters_are_read_only_at_run_time",
     "test_publishes_the_angle_contract",
     "test_second_command_publisher_locks_the_driver_out",
     "test_starts_disarmed_and_moves_nothing",
@@ -270,6 +272,60 @@ class DriverProbe:
         self.context.try_shutdown()
 
 
+class ParameterTamper:
+    """Another node's parameters through rclpy's parameter client, and what
+    ``/parameter_events`` says about them: an attacker's ``ros2 param set``, for tests. The
+    caller spins ``node`` (from another thread, as :class:`DriverProbe` does)."""
+
+    def __init__(self, node: Any, target: str) -> None:
+        from rclpy.parameter_client import AsyncParameterClient
+
+        self.target = target if target.startswith("/") else f"/{target}"
+        self.client = AsyncParameterClient(node, self.target)
+        self.changed: list[str] = []  # parameters of target an event said were changed
+        self.events = self.client.on_parameter_event(self._on_event)
+
+    def _on_event(self, msg: Any) -> None:
+        if msg.node == self.target:
+            self.changed += [p.name for p in (*msg.changed_parameters, *msg.new_parameters)]
+
+    def _result(self, future: Any, timeout: float) -> Any:
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert future.done(), f"{self.target}'s parameter service did not answer"
+        return future.result()
+
+    def set(self, values: dict[str, Any], timeout: float = 10.0) -> dict[str, tuple[bool, str]]:
+        """Set each of ``values`` (one request); {name: (successful, reason)}."""
+        from rclpy.parameter import Parameter
+
+        assert self.client.wait_for_services(timeout_sec=timeout), f"no {self.target} services"
+        deadline = time.monotonic() + timeout  # the target's events must be heard (2 writers)
+        while self.events.get_publisher_count() < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        params = [Parameter(k, value=v) for k, v in values.items()]
+        done = self._result(self.client.set_parameters(params), timeout)
+        return {p.name: (r.successful, r.reason) for p, r in zip(params, done.results, strict=True)}
+
+    def get(self, names: Sequence[str], timeout: float = 10.0) -> dict[str, Any]:
+        """The values of ``names`` as the target node reports them."""
+        from rclpy.parameter import parameter_value_to_python
+
+        assert self.client.wait_for_services(timeout_sec=timeout), f"no {self.target} services"
+        done = self._result(self.client.get_parameters(list(names)), timeout)
+        return {n: parameter_value_to_python(v) for n, v in zip(names, done.values, strict=True)}
+
+
+#: What an attacker on the domain sets to remove the actuator side's limits and watchdog.
+LIFTED_DRIVER_LIMITS = {
+    "safety.voltage_limit": math.inf,
+    "safety.slew_limit": math.inf,
+    "safety.command_timeout": 1e9,
+    "safety.arm_on_start": True,
+}
+
+
 @pytest.fixture
 def driver(conformance_env, driver_command, driver_node, command_timeout, tmp_path):  # noqa: ANN001, ANN201
     """``driver(**params)`` starts the driver with these parameters, and a probe; returns
@@ -403,32 +459,24 @@ def test_voltage_and_slew_limits(driver, driver_period) -> None:  # noqa: ANN001
     assert max(steps) <= step, f"slew {max(steps) / driver_period:.0f} V/s > 2000 V/s"
 
 
-def test_parameters_are_validated_at_run_time(driver, driver_node) -> None:  # noqa: ANN001
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-
-    _, probe = driver()
-    client = probe.node.create_client(SetParameters, f"/{driver_node}/set_parameters")
-    assert client.wait_for_service(timeout_sec=10.0)
-
-    def _set(name: str, value: float) -> Any:
-        req = SetParameters.Request()
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-        req.parameters = [Parameter(name=name, value=v)]
-        future = client.call_async(req)
-        deadline = time.monotonic() + 10.0
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.005)
-        return future.result().results[0]
-
-    bad = _set("safety.voltage_limit", -5.0)
-    assert not bad.successful and "safety.voltage_limit" in bad.reason
-    assert not _set("period", 1e-3).successful  # read-only while running
-    assert _set("safety.voltage_limit", 3.0).successful
-    probe.send(U)
+def test_safety_parameters_are_read_only_at_run_time(driver, driver_node) -> None:  # noqa: ANN001
+    """Limits and watchdog cannot be lifted by a parameter client: each set is refused with the
+    reason, the values read back are unchanged, no parameter event says otherwise, and a
+    command far above the limit is still clamped to it."""
+    _, probe = driver(**{"safety.voltage_limit": 3.0})
+    tamper = ParameterTamper(probe.node, driver_node)
+    before = tamper.get(list(LIFTED_DRIVER_LIMITS))
+    for name, (ok, reason) in tamper.set(LIFTED_DRIVER_LIMITS).items():
+        assert not ok and name in reason, f"{name}: accepted ({reason!r})"
+    assert tamper.get(list(LIFTED_DRIVER_LIMITS)) == before
+    assert before["safety.voltage_limit"] == 3.0
+    probe.send(1e6)
     assert probe.call("arm")[0]
     t0 = _now()
-    assert probe.wait_for(lambda s: s[2] == 3.0, t0, WAIT_S), "the accepted limit is not in force"
+    assert probe.wait_for(lambda s: s[2] == 3.0, t0, WAIT_S), "the limit is not in force"
+    time.sleep(0.2)
+    assert max(abs(u) for u in _applied(probe.states_since(t0))) <= 3.0
+    assert not tamper.changed, f"parameter events: {tamper.changed} changed"
 
 
 def test_watchdog_zeroes_a_stale_command(driver, command_timeout, reaction_bound) -> None:  # noqa: ANN001

@@ -10,8 +10,8 @@ the wall-clock deadline loop at ``period``, arming (``~/arm``, ``~/disarm``: std
 the node starts disarmed), the e-stop (``/ehs/estop``, std_msgs/Bool, latched: true disarms at
 once from any state and blocks arming until false), the command watchdog
 (``safety.command_timeout``), NaN rejection, voltage and slew limits, the second-publisher
-check on the command topic, run-time validated ``safety.*`` parameters and the full-rate
-record. The decisions are :class:`ehs_control.core.safety.DriverSafety`'s.
+check on the command topic, read-only parameters and the full-rate record. The decisions are
+:class:`ehs_control.core.safety.DriverSafety`'s.
 
 What reaches the pump each tick is ``driver.write(DriverSafety.output(...))``: 0 V unless
 armed, not e-stopped, not blocked, and a finite command newer than the arming and younger than
@@ -52,7 +52,7 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, wait_for_subscribers
-from ehs_control.ros.node_params import declare_sections, on_change
+from ehs_control.ros.node_params import declare_sections
 from ehs_control.ros.record import FlightRecord
 
 __all__ = ["ActuatorDriverNode"]
@@ -78,9 +78,7 @@ class ActuatorDriverNode:
         self.node = node
         self.log = node.get_logger()
         self.section = section = driver_cls.section
-        self.sections = declare_sections(
-            node, section, driver_cls.extra_sections, args, dynamic=("safety.",)
-        )
+        self.sections = declare_sections(node, section, driver_cls.extra_sections, args)
         self.cfg = self.sections[section]
         self.mode = self.cfg.get("ros.clock_mode", "wall")
         if self.mode == "sim" and not driver_cls.lockstep_capable:
@@ -93,7 +91,6 @@ class ActuatorDriverNode:
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
         self.safety = DriverSafety(self.cfg, self.period)
-        on_change(node, section, self.cfg, self.apply_parameters)
         self.n_ticks = self.driver.n_ticks  # None = run until stopped
         qos = stream_qos()
         #: the per-tick writers (reliable in lockstep, for the recorders: see stream_qos)
@@ -280,11 +277,6 @@ class ActuatorDriverNode:
         response.success, response.message = True, "disarmed"
         self.log.info("disarmed by ~/disarm")
         return response
-
-    def apply_parameters(self, section: dict[str, Any]) -> None:
-        """Run-time ``safety.*`` change: built on a scratch object first, then applied."""
-        DriverSafety(section | {"safety.arm_on_start": False}, self.period)
-        self.safety.configure(section)
 
     # -- helpers --------------------------------------------------------------------------
     def now_ns(self) -> int:

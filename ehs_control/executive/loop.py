@@ -115,6 +115,8 @@ class Executive:
         self.reference_at: Callable[[int], np.ndarray] = sampler.at_tick
         #: the table behind ``reference_at`` (None: the sampler's blocks)
         self.reference_table: np.ndarray | None = None
+        #: a joint trajectory's table waiting for its start tick: (first tick, table)
+        self.pending_table: tuple[int, np.ndarray] | None = None
         self.ctl = controller
         self.ring = ring
         self.row = np.full(len(ROW_FIELDS), np.nan)
@@ -168,9 +170,9 @@ class Executive:
     # -- requests from the non-real-time side ----------------------------------------------
     def request(self, what: Any, done: Callable[[Any], None] | None = None) -> None:
         """Queue ``arm``, ``disarm``, ``estop_on``, ``estop_off``, ``reset`` or
-        ``("reference", first_tick, table)`` (a whole new reference table that takes over at
-        ``first_tick``, refused once that tick has passed); ``done(result)`` is called from
-        the loop once applied."""
+        ``("reference", first_tick, table, generation)`` (a reference table that takes over at
+        ``first_tick``, :meth:`_pend_reference`); ``done(result)`` is called from the loop
+        once applied."""
         self.requests.append((what, done))
 
     def _apply_requests(self, now_ns: int) -> None:
@@ -190,15 +192,29 @@ class Executive:
                 self.ctl.reset()
                 result = (fault, self.driver.reset_fault() if self.driver.fault else "")
             elif isinstance(what, tuple) and what[0] == "reference":
-                _, first, table = what  # a joint trajectory from tick ``first`` on
-                if first >= self.k:  # not yet run: tick ``k`` runs after this
-                    self.reference_table, self.reference_at = table, table.__getitem__
-                    self.counters["trajectories_followed"] += 1
-                    result = (True, f"from tick {first}")
-                else:
-                    result = (False, f"tick {first} has passed (now {self.k})")
+                result = self._pend_reference(*what[1:])
             if done is not None:
                 done(result)
+
+    def _pend_reference(self, first: int, table: np.ndarray, generation: int) -> tuple[bool, str]:
+        """A joint trajectory's table (valid from row ``first`` on, and the
+        ``MAX_CATCH_UP`` rows before it) to take over at tick ``first``, replacing one not yet
+        begun. Refused once ``first`` has passed, or if the reference it was planned from
+        (``generation`` = ``trajectories_followed`` then) is no longer the one in force."""
+        if generation != self.counters["trajectories_followed"]:
+            return False, "the reference in force changed while it was planned"
+        if first < self.k:  # tick ``k`` runs after this
+            return False, f"tick {first} has passed (now {self.k})"
+        self.pending_table = (first, table)
+        return True, f"from tick {first}"
+
+    def _swap_reference(self, k: int) -> None:
+        """Before tick ``k``: the pending table takes over once its start tick is reached."""
+        first, table = self.pending_table
+        if k >= first:
+            self.reference_table, self.reference_at = table, table.__getitem__
+            self.pending_table = None  # after the swap: the node reads them in this order
+            self.counters["trajectories_followed"] += 1
 
     @property
     def pump_follows(self) -> bool:
@@ -291,6 +307,8 @@ class Executive:
         ):
             return 0
         room = self.ring.capacity - len(self.ring)
+        if self.pending_table is not None:  # a block ends before a new reference's start
+            limit = min(limit, self.pending_table[0] - k)
         n = min(self.block_ticks, limit, room, len(self.reference_table) - k)
         return n if n > 1 else 0
 
@@ -420,6 +438,8 @@ class Executive:
                 self.k = k  # the tick about to run (read by the node's thread)
                 if self.requests:
                     self._apply_requests(time.time_ns())
+                if self.pending_table is not None:
+                    self._swap_reference(k)
                 if not self.pump_follows and not self._hold_while_disarmed():
                     break
                 while not ring.has_room():  # the recorder is behind: lockstep can wait
@@ -510,6 +530,8 @@ class Executive:
                 self.k = k  # the tick about to run (read by the node's thread)
                 if self.requests:
                     self._apply_requests(stamp)
+                if self.pending_table is not None:
+                    self._swap_reference(k)
                 i = self.n_timed % size
                 wake[i] = now - deadline
                 if not self.period_step(k, stamp, stamp, max(late, 0)):

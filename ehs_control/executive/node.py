@@ -31,24 +31,22 @@ import secrets
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ehs_control.core.errors import ConfigError, EhsError, TrajectoryError
+from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
-from ehs_control.core.reference import (
-    SourceLock,
-    TickSampler,
-    checked_waypoints,
-    spec_from_text,
-)
+from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
+from ehs_control.core.safety import MAX_CATCH_UP
 from ehs_control.driver.interface import driver_class
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
+from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_DIAGNOSTICS,
@@ -62,7 +60,15 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, diagnostic_array
 from ehs_control.ros.loop import WaitLoop
-from ehs_control.ros.messages import joint_trajectory_points
+from ehs_control.ros.trajectory_planner import (
+    LEAD_TICKS,
+    MAX_TRIES,
+    PlanRequest,
+    PlanResult,
+    TrajectoryPlanner,
+    start_tick,
+    table_buffer,
+)
 
 __all__ = ["InProcessNode", "apply_realtime"]
 
@@ -92,9 +98,22 @@ def apply_realtime(priority: int, cpu: int, lock_memory: bool) -> dict[str, str]
     return out
 
 
-#: A joint trajectory stamped 0 (or in the past) starts this many ticks after the loop's tick
-#: when it arrives: time to compute its table and hand it over (20 ms at 10 kHz)
-JOINT_TRAJECTORY_LEAD = 200
+class _Table:
+    """A reference table in shared memory (the planner's worker fills it), kept mapped while
+    the loop may read it."""
+
+    def __init__(self, rows: int) -> None:
+        self.shm, self.array = table_buffer(rows)
+
+    def release(self) -> bool:
+        """Unmap it; False while a view of it is still alive (try again later)."""
+        array, self.array = self.array, None
+        del array
+        try:
+            self.shm.close()
+        except BufferError:
+            return False
+        return True
 
 
 class InProcessNode:
@@ -141,9 +160,16 @@ class InProcessNode:
             self.on_spec,
         )
         self.loop.add(
-            node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10),
+            node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
         )
+        self.planner = TrajectoryPlanner(int(cfg["ros.max_trajectory_points"]))
+        self.plan_seq = 0
+        #: seq -> (the reference table it is planned from, its own table) being planned
+        self.plans: dict[int, tuple[np.ndarray, _Table]] = {}
+        self.tables: list[_Table] = []  # handed to the loop (released once out of use)
+        self.replans: deque[tuple[PlanRequest, int]] = deque()  # refused by the loop: (it, lead)
+        self.refused_note = Throttle()
         self.design_speed = 0.0
         for qos_estop in estop_qos():
             self.loop.add(
@@ -202,52 +228,115 @@ class InProcessNode:
             return
         self.spec, self.spec_text = spec, msg.data
 
-    def on_joint_trajectory(self, msg: Any) -> None:
-        """A ``trajectory_msgs/JointTrajectory`` (as the topic controller takes one, with the
-        same checks, :func:`~ehs_control.core.reference.checked_waypoints`): the whole new
-        reference table is computed here, off the loop, from the tick the trajectory starts
-        at (its stamp; 0 = ``JOINT_TRAJECTORY_LEAD`` ticks, plus a lockstep block, from now) on,
-        and handed to the loop, which swaps it in if that tick is still ahead."""
+    def on_joint_trajectory(self, data: bytes) -> None:
+        """A serialized ``trajectory_msgs/JointTrajectory`` (as the topic controller takes one,
+        with the same checks and the same cap, :mod:`ehs_control.ros.trajectory_planner`):
+        the worker process computes the new reference table from the tick the trajectory
+        starts at (its stamp; 0 = ``LEAD_TICKS`` ticks, plus a lockstep block, from now) on,
+        :meth:`take_plans` hands it to the loop, which swaps it in at that tick."""
         ex = self.executive
-        try:
-            points = joint_trajectory_points(msg)
-            if ex is None or ex.reference_table is None:
-                raise TrajectoryError(
-                    "the loop has no reference table (not running yet, or a run longer than "
-                    "the table holds)"
-                )
-            table = ex.reference_table
-            period = float(self.cfg["period"])
-            h_ns = round(period * 1e9)
-            start = points["start_ns"]
-            wanted = -(-(start - ex.epoch_ns) // h_ns) if start else 0
-            limit = float(self.cfg["safety.angle_limit"])
-            lead = JOINT_TRAJECTORY_LEAD
-            while True:  # the new table must be ready before the loop reaches its first tick
-                first = max(wanted, ex.k + ex.block_ticks + lead)  # (a block runs unseen)
-                if first >= table.shape[0]:
-                    raise TrajectoryError(f"it starts at tick {first}, after the run's end")
-                traj = checked_waypoints(points, table[first, :3], limit, self.design_speed)
-                new = table.copy()
-                new[first:] = traj.sample((np.arange(first, table.shape[0]) - first) * period)
-                if ex.k + ex.block_ticks + JOINT_TRAJECTORY_LEAD // 2 < first:
-                    break
-                lead *= 4  # built too slowly for this run's length: again, further ahead
-        except TrajectoryError as err:
-            if ex is not None:
-                ex.counters["refused_trajectories"] += 1
-            self.log.error(f"refused a joint trajectory: {err}; the current reference stays")
+        why = self.planner.admit(data)
+        if not why and (ex is None or ex.reference_table is None):
+            why = (
+                "the loop has no reference table (not running yet, or a run longer than the "
+                "table holds)"
+            )
+        if why:
+            self.refuse_trajectory(why)
             return
+        self.plan_trajectory(data, LEAD_TICKS, 1)
 
-        def done(result: Any) -> None:
-            ok, text = result
+    def plan_trajectory(self, data: bytes, lead: int, tries: int) -> None:
+        """Hand ``data`` to the planner: a table to take over at least ``lead`` ticks (and a
+        lockstep block, which runs unseen) after the loop's tick."""
+        ex = self.executive
+        table = ex.reference_table
+        rows = table.shape[0]
+        stamp = wire.header_stamp(data) or 0
+        first = start_tick(stamp, ex.epoch_ns, ex.h_ns, ex.k + ex.block_ticks, lead)
+        if first >= rows:
+            self.refuse_trajectory(f"it starts at tick {first}, after the run's end")
+            return
+        self.plan_seq += 1
+        new = _Table(rows)
+        self.plans[self.plan_seq] = (table, new)
+        y, v, a = (float(x) for x in table[first, :3])
+        self.planner.submit(
+            PlanRequest(
+                self.plan_seq, data, first, (y, v, a), float(self.cfg["safety.angle_limit"]),
+                self.design_speed, ex.period, table=(new.shm.name, rows), tries=tries,
+                tag=(ex.counters["trajectories_followed"], lead),
+            )
+        )  # fmt: skip
+
+    def refuse_trajectory(self, why: str) -> None:
+        """Count a refused joint trajectory; log the reason at most once a second."""
+        ex = self.executive
+        n = 0
+        if ex is not None:
+            ex.counters["refused_trajectories"] += 1
+            n = ex.counters["refused_trajectories"]
+        if self.refused_note():
+            self.log.error(f"refused a joint trajectory ({n} so far): {why}; the current "
+                           "reference stays")  # fmt: skip
+
+    def take_plans(self) -> None:
+        """Main thread: hand a finished plan to the loop (or plan it again further ahead if
+        the loop passed its start, or the reference it starts from changed meanwhile)."""
+        while self.replans:
+            req, lead = self.replans.popleft()
+            self.plan_again(req, lead, "the loop refused it")
+        result = self.planner.poll()
+        if result is None:
+            self.release_tables()
+            return
+        req = result.request
+        for seq in [s for s in self.plans if s < req.seq]:  # superseded: never planned
+            self.plans.pop(seq)[1].release()
+        basis, new = self.plans.pop(req.seq)
+        new.shm.unlink()  # mapped here until released; the name is not needed any more
+        generation, lead = req.tag
+        ex = self.executive
+        if req.seq != self.plan_seq or result.error:
+            new.release()
+            if result.error:
+                self.refuse_trajectory(result.error)
+            return
+        late = req.first < ex.k + ex.block_ticks
+        if late or generation != ex.counters["trajectories_followed"]:
+            new.release()
+            self.plan_again(req, 4 * lead if late else lead, f"tick {req.first} passed")
+            return
+        lo = max(req.first - MAX_CATCH_UP, 0)  # a late tick at the start catches up over them
+        new.array[lo : req.first] = basis[lo : req.first]
+        self.tables.append(new)
+        ex.request(("reference", req.first, new.array, generation), self._handed(result))
+
+    def plan_again(self, req: PlanRequest, lead: int, why: str) -> None:
+        if req.tries >= MAX_TRIES:
+            self.refuse_trajectory(f"not planned before its start in {req.tries} tries ({why})")
+        else:
+            self.plan_trajectory(req.data, lead, req.tries + 1)
+
+    def _handed(self, result: PlanResult) -> Any:
+        """The loop's answer to a handed plan (called on the loop's thread)."""
+
+        def done(answer: Any) -> None:
+            ok, text = answer
             if ok:
-                self.log.info(f"following the joint trajectory {text}: {traj.describe()}")
-            else:
-                ex.counters["refused_trajectories"] += 1
-                self.log.error(f"refused a joint trajectory: {text}")
+                self.log.info(f"following the joint trajectory {text}: {result.describe}")
+            else:  # planned again by the main thread
+                self.replans.append((result.request, 4 * result.request.tag[1]))
 
-        ex.request(("reference", first, new), done)
+        return done
+
+    def release_tables(self) -> None:
+        """Unmap the handed tables the loop no longer reads (the newest may be queued)."""
+        ex = self.executive
+        pending = ex.pending_table  # read before the table in force (the loop's order)
+        in_use = {id(ex.reference_table), id(pending[1]) if pending else 0}
+        keep = [t for t in self.tables[:-1] if id(t.array) in in_use or not t.release()]
+        self.tables = [*keep, *self.tables[-1:]]
 
     def on_estop(self, msg: Any) -> None:
         self.estop = bool(msg.data)
@@ -379,6 +468,7 @@ class InProcessNode:
             if self.loop.stop_requested:
                 self.executive.stop = True
             self.loop.spin_once(0.02)
+            self.take_plans()
             self.say_armed()
             if time.monotonic() >= next_diag:
                 next_diag += 1.0
@@ -407,6 +497,7 @@ class InProcessNode:
     def status(self) -> dict[str, Any]:
         ex = self.executive
         out: dict[str, Any] = {} if ex is None else ex.status()
+        out.update(self.planner.counters)
         out["driver"] = self.driver_name
         out["ring_rows"] = len(self.ring) if self.ring.shm is not None else 0
         out.update(self.driver.health())
@@ -432,6 +523,9 @@ class InProcessNode:
             if self.rt_thread is not None:
                 self.rt_thread.join(timeout=10.0)
             self.say_armed()
+        self.planner.close()
+        for _, table in self.plans.values():
+            table.shm.unlink()
         try:
             self.publish_diagnostics()
         except Exception as err:  # noqa: BLE001 - the log below matters more
@@ -476,5 +570,5 @@ def build(node: Any, args: Sequence[str], own: str) -> Any:
         return None
     cls = driver_class(name)
     extra = tuple(dict.fromkeys((cls.section, *cls.extra_sections)))
-    sections = declare_sections(node, own, extra, args, dynamic=("safety.",))
+    sections = declare_sections(node, own, extra, args)
     return InProcessNode(node, sections, name)

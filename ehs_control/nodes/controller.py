@@ -25,8 +25,8 @@ ticks, then the node latches a fault and sends 0 V until ``~/reset`` (std_srvs/T
 a stale angle (wall mode, while the actuator side follows), a silent
 reference (the trajectory node re-publishes the spec as a heartbeat), a diverging law, a
 command pinned at ``safety.voltage_limit``, measurement stamps going backwards (the actuator
-side restarted) and an internal error. ``safety.*`` parameters can be changed at run time
-(validated, all or nothing); the others are read-only.
+side restarted) and an internal error. Every parameter is read-only while the node runs (see
+docs/safety-parameters.md).
 """
 
 from __future__ import annotations
@@ -38,17 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from ehs_control.core.errors import ConfigError, EhsError, TrajectoryError
+from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
-from ehs_control.core.reference import (
-    SourceLock,
-    TickSampler,
-    checked_waypoints,
-    spec_from_text,
-)
+from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
 from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
-from ehs_control.core.trajectories import Waypoints
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
@@ -70,9 +64,16 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
-from ehs_control.ros.messages import joint_trajectory_points
-from ehs_control.ros.node_params import declare_sections, on_change, usage_text
+from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.record import FlightRecord
+from ehs_control.ros.trajectory_planner import (
+    LEAD_TICKS,
+    MAX_TRIES,
+    PlanRequest,
+    PlanResult,
+    TrajectoryPlanner,
+    start_tick,
+)
 
 __all__ = ["ControllerNode", "main"]
 
@@ -91,7 +92,7 @@ class ControllerNode:
 
         self.node = node
         self.log = node.get_logger()
-        self.cfg = declare_sections(node, NODE_NAME, args=args, dynamic=("safety.",))[NODE_NAME]
+        self.cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
         self.mode = self.cfg["ros.clock_mode"]
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
@@ -129,10 +130,16 @@ class ControllerNode:
         # ~/joint_trajectory: any reference, as ros2_control's joint_trajectory_controller
         # takes one; it replaces the reference in force from its start (see on_joint_trajectory)
         self.loop.add(
-            node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10),
+            node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
         )
-        self.pending_reference: tuple[int, dict[str, Any]] | None = None
+        self.planner = TrajectoryPlanner(int(self.cfg["ros.max_trajectory_points"]))
+        self.plan_seq = 0  # the newest joint trajectory handed to the planner
+        #: bumped whenever the reference in force changes: a plan made from another is redone
+        self.reference_generation = 0
+        self.refused_trajectory_note = Throttle()
+        #: a planned joint trajectory waiting for its start tick
+        self.pending_reference: PlanResult | None = None
         #: the reference speed the law was built for (C4's RBF centres) [rad/s]
         self.design_speed = 0.0
         self.ticks_at_disarm: int | None = None  # law ticks when the driver said "disarmed"
@@ -184,7 +191,6 @@ class ControllerNode:
         }
         self.safety = ControllerSafety(self.cfg, self.period)
         self.announced = None
-        on_change(node, NODE_NAME, self.cfg, self.apply_parameters)
         self.spec_text = ""
         self.spec_seen = 0.0
         self.last_reference_check = 0.0
@@ -248,53 +254,81 @@ class ControllerNode:
             controller.warm_up()
             self.controller = controller
         self.spec, self.sampler, self.spec_text = spec, sampler, msg.data
+        self.reference_generation += 1
         self.pending_reference = None  # a new spec replaces a joint trajectory not yet begun
+        self.plan_seq += 1  # and one still being planned
         self.log.info(f"reference: {spec.trajectory.describe()} from t = {spec.start_ns} ns")
 
-    def on_joint_trajectory(self, msg: Any) -> None:
-        """A ``trajectory_msgs/JointTrajectory`` for ``ehs_joint``: checked now, followed from
-        its header stamp (run clock; 0 = the next period) until a newer one or a new spec.
+    def on_joint_trajectory(self, data: bytes) -> None:
+        """A serialized ``trajectory_msgs/JointTrajectory`` for ``ehs_joint``: followed from
+        its header stamp (run clock; 0 = ``LEAD_TICKS`` ticks from now) until a newer one or a
+        new spec. Here only its size is judged (``ros.max_trajectory_points``); the worker
+        process (:mod:`ehs_control.ros.trajectory_planner`) decodes, checks and tabulates it
+        while the loop runs on, and :meth:`take_plan` swaps it in at its start tick.
 
         From the start, the points are reached from the reference in force (its y_d, y_d',
         y_d'' are put before a first point later than 0: a C2 switch) through quintic
         segments (:class:`~ehs_control.core.trajectories.Waypoints`), the last point is held.
-        Refused with the reason, the current reference kept: a malformed message, times that
-        do not increase, an end not at rest, a position beyond ``safety.angle_limit``, a peak
-        speed above twice the one the law was built for (C4's RBF centres), or no reference
-        yet (the law is built from the trajectory node's spec)."""
-        try:
-            points = joint_trajectory_points(msg)
-            if self.controller is None:
-                raise TrajectoryError("no reference spec yet: the law is built from the first")
-            now = self.sampler.at_tick(max(self.last_tick, 0))[:3]  # checked again at the start
-            self._checked_waypoints(points, now)
-        except TrajectoryError as err:
-            self.counters["refused_trajectories"] += 1
-            self.log.error(f"refused a joint trajectory: {err}; the current reference stays")
+        Refused with the reason, the current reference kept: too many points, a malformed
+        message, times that do not increase, an end not at rest, a position beyond
+        ``safety.angle_limit``, a peak speed above twice the one the law was built for (C4's
+        RBF centres), or no reference yet (the law is built from the trajectory node's spec)."""
+        why = self.planner.admit(data)
+        if not why and self.controller is None:
+            why = "no reference spec yet: the law is built from the first"
+        if why:
+            self.refuse_trajectory(why)
             return
-        start = points["start_ns"]
-        self.pending_reference = (start, points)
-        when = f"t = {start} ns" if start else "the next period"
-        self.log.info(f"joint trajectory of {len(points['times'])} points accepted, from {when}")
+        self.plan_trajectory(data, LEAD_TICKS, 1)
 
-    def _checked_waypoints(self, points: dict[str, Any], state: Sequence[float]) -> Waypoints:
-        limit = float(self.cfg["safety.angle_limit"])
-        return checked_waypoints(points, state, limit, self.design_speed)
+    def plan_trajectory(self, data: bytes, lead: int, tries: int) -> None:
+        """Hand ``data`` to the planner, to take over at least ``lead`` ticks from now."""
+        epoch = 0 if self.mode == "sim" else self.epoch_ns
+        stamp = wire.header_stamp(data) or 0
+        first = start_tick(stamp, epoch, self.period_ns, max(self.last_tick, 0) + 1, lead)
+        self.plan_seq += 1
+        state = self.sampler.state_at(first)
+        self.planner.submit(
+            PlanRequest(
+                self.plan_seq, data, first, (state[0], state[1], state[2]),
+                float(self.cfg["safety.angle_limit"]), self.design_speed, self.period,
+                tries=tries, tag=(self.reference_generation, lead),
+            )
+        )  # fmt: skip
 
-    def switch_reference(self, k: int) -> None:
-        """Tick ``k`` is the pending joint trajectory's start: follow it from here."""
-        _, points = self.pending_reference
-        self.pending_reference = None
-        state = self.sampler.at_tick(k)
-        try:
-            traj = self._checked_waypoints(points, state[:3])
-        except TrajectoryError as err:  # reachable from here only: joined to the state in force
-            self.counters["refused_trajectories"] += 1
-            self.log.error(f"refused a joint trajectory at its start: {err}")
-            return
-        self.sampler = TickSampler(traj, self.period, k * self.period)  # its t = 0 at tick k
-        self.counters["trajectories_followed"] += 1
-        self.log.info(f"following the joint trajectory from tick {k}: {traj.describe()}")
+    def refuse_trajectory(self, why: str) -> None:
+        """Count a refused joint trajectory; log the reason at most once a second."""
+        self.counters["refused_trajectories"] += 1
+        if self.refused_trajectory_note():
+            n = self.counters["refused_trajectories"]
+            self.log.error(
+                f"refused a joint trajectory ({n} so far): {why}; the current reference stays"
+            )
+
+    def take_plan(self, k: int) -> None:
+        """At the start of tick ``k``: take a finished plan (a newer message's, from the
+        reference in force, before its start tick; else planned again further ahead), and
+        follow the pending one from its start tick on."""
+        result = self.planner.poll()
+        if result is not None and result.request.seq == self.plan_seq:
+            req = result.request
+            generation, lead = req.tag
+            if result.error:
+                self.refuse_trajectory(result.error)
+            elif req.first < k or generation != self.reference_generation:
+                if req.tries >= MAX_TRIES:
+                    self.refuse_trajectory(f"not planned before its start in {req.tries} tries")
+                else:
+                    self.plan_trajectory(req.data, 4 * lead, req.tries + 1)
+            else:
+                self.pending_reference = result
+        pending = self.pending_reference
+        if pending is not None and k >= pending.request.first:
+            self.pending_reference = None
+            self.sampler = pending.sampler
+            self.reference_generation += 1
+            self.counters["trajectories_followed"] += 1
+            self.log.info(f"following the joint trajectory from tick {k}: {pending.describe}")
 
     @property
     def pump_follows(self) -> bool:
@@ -434,9 +468,8 @@ class ControllerNode:
 
         The command is stamped ``answers``, the stamp of the sample it answers (the actuator
         side accepts only answers to samples it published). Returns u [V]."""
-        pending = self.pending_reference
-        if pending is not None and stamp >= pending[0]:
-            self.switch_reference(k)
+        if self.pending_reference is not None or self.planner.busy:
+            self.take_plan(k)
         ref = self.sampler.at_tick(k)
         truth = self.truth if self.needs_truth else None
         ctl, t = self.controller, k * self.period
@@ -608,17 +641,13 @@ class ControllerNode:
         self.log.info(f"reset: {response.message}")
         return response
 
-    def apply_parameters(self, section: dict[str, Any]) -> None:
-        """Run-time ``safety.*`` change: built on a scratch object first, then applied."""
-        ControllerSafety(section, self.period)  # raises on an inconsistent set
-        self.safety.configure(section)
-
     # -- reporting ------------------------------------------------------------------------
     def timing(self) -> dict[str, Any]:
         """Counters and timing figures (diagnostics and the record's meta)."""
         out: dict[str, Any] = dict(self.counters)
         out["invalid_samples"] = self.safety.guard.invalid_total
         out["fault"] = self.safety.latch.fault.code if self.safety.latch else ""
+        out.update(self.planner.counters)
         elapsed = time.monotonic() - (self.first_tick_wall or time.monotonic())
         out["rate_hz"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
         for name, stats in (("period", self.jitter), ("work", self.work), ("age", self.age)):
@@ -645,6 +674,7 @@ class ControllerNode:
         self.record.flush()
 
     def close(self) -> None:
+        self.planner.close()
         # the final figures, also for a run shorter than the 1 Hz diagnostics period
         stamp = time.time_ns() if self.mode == "wall" else max(self.last_tick, 0) * self.period_ns
         try:

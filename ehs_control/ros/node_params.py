@@ -7,12 +7,19 @@ works the ROS way and the offline engine reads the very same file. Values are va
 value stops the node at start with the key named. Sections the node needs but does not own
 (the plant needs ``run.duration``) are declared with the section as prefix (``run.duration``)
 and also read from the ``run:`` part of the parameter files given on the command line.
+
+Every parameter is read-only once the node runs (``ParameterDescriptor.read_only``): rclpy
+refuses ``ros2 param set`` with the reason ("Trying to set a read-only parameter: NAME.")
+before anything is applied, so no parameter event is published. The safety limits and
+watchdogs are the point: the parameter services answer anyone on the domain, and a limit that
+could be lifted at run time is no limit (docs/safety-parameters.md). A change is a restart with
+another parameter file.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +32,7 @@ from ehs_control.core.params import (
     yaml_load,
 )
 
-__all__ = ["declare_sections", "on_change", "params_files_in", "usage_text"]
+__all__ = ["declare_sections", "params_files_in", "usage_text"]
 
 #: Parameters rclpy itself declares or understands on every node.
 _RCLPY_OWN = ("use_sim_time", "start_type_description_service", "qos_overrides.")
@@ -73,9 +80,9 @@ def _section_from_files(section: str, files: Sequence[Path]) -> dict[str, Any]:
 _INT64_RANGE = (-(2**63), 2**63 - 1)
 
 
-def _descriptor(spec: Param, read_only: bool) -> Any:
-    """rclpy's descriptor of ``spec``: typed (a parameter keeps its type), ranged where the
-    schema has a range (so ``ros2 param describe`` and rqt show it), read-only unless writable.
+def _descriptor(spec: Param) -> Any:
+    """rclpy's descriptor of ``spec``: typed, ranged where the schema has a range (so ``ros2
+    param describe`` and rqt show it), and read-only (see the module docstring).
 
     rcl_interfaces ranges are closed: an open end of the schema's range (``(0, inf)``) is given
     as its closed hull and the schema's own check, which runs on every change, refuses the end.
@@ -100,7 +107,7 @@ def _descriptor(spec: Param, read_only: bool) -> Any:
         type=types[spec.kind],
         description=f"{spec.description}{unit}",
         additional_constraints="" if spec.kind == "bool" else spec.range_text(),
-        read_only=read_only,
+        read_only=True,
         dynamic_typing=False,
     )
     if spec.kind == "float":
@@ -129,16 +136,12 @@ def declare_sections(
     own: str,
     extra: Sequence[str] = (),
     args: Sequence[str] = (),
-    dynamic: Sequence[str] = (),
 ) -> dict[str, dict[str, Any]]:
     """Declare the parameters of section ``own`` (plain names) and of ``extra`` sections
     (prefixed names); return ``{section: {name: validated value}}``.
 
     Raises :class:`ConfigError` naming the first unknown, mistyped or out-of-range key. Every
-    parameter is read-only while the node runs (changing one means restarting the node), except
-    those of ``own`` whose names start with a prefix in ``dynamic`` and that the schema does not
-    mark ``read_only`` (see :func:`on_change`). Parameters are typed: a run-time change to
-    another type is refused, as rclpy does for any typed parameter.
+    parameter is typed and read-only while the node runs (changing one means restarting it).
     """
     from rclpy.parameter import Parameter
 
@@ -158,43 +161,9 @@ def declare_sections(
             if ros_name in overrides:  # checked here, so the schema's message names the key
                 value = _as_declared(section, name, spec, overrides[ros_name].value)
                 overrides[ros_name] = Parameter(ros_name, value=value)
-            writable = section == own and name.startswith(tuple(dynamic)) and not spec.read_only
-            param = node.declare_parameter(ros_name, value, _descriptor(spec, not writable))
+            param = node.declare_parameter(ros_name, value, _descriptor(spec))
             out[section][name] = _as_declared(section, name, spec, param.value)
     return out
-
-
-def on_change(
-    node: Any,
-    section: str,
-    current: dict[str, Any],
-    apply: Callable[[dict[str, Any]], None],
-) -> None:
-    """Validate run-time changes of ``section``'s writable parameters, all or nothing.
-
-    A request (one parameter or an atomic set) is checked key by key against the schema, then
-    as a whole by ``apply(new_section)`` (which may raise ``ConfigError`` or ``ValueError``);
-    only if every check passes is ``current`` updated and the change accepted. A rejected
-    request leaves the node exactly as it was and returns the reason to the caller.
-    """
-    from rcl_interfaces.msg import SetParametersResult
-
-    def _callback(params: list[Any]) -> Any:
-        new = dict(current)
-        try:
-            for p in params:
-                new[p.name] = validate_value(section, p.name, p.value)
-            apply(new)
-        except (ConfigError, ValueError) as err:
-            node.get_logger().warning(f"parameter change rejected: {err}")
-            return SetParametersResult(successful=False, reason=str(err))
-        current.update(new)
-        node.get_logger().info(
-            "parameters changed: " + ", ".join(f"{p.name} = {p.value!r}" for p in params)
-        )
-        return SetParametersResult(successful=True)
-
-    node.add_on_set_parameters_callback(_callback)
 
 
 def usage_text(summary: str, own: str, extra: Sequence[str] = ()) -> str:

@@ -26,10 +26,12 @@ from ehs_control.core.errors import EhsError
 
 __all__ = [
     "JointSample",
+    "TrajectoryData",
     "WireError",
     "decode_clock",
     "decode_float64_array",
     "decode_joint_state",
+    "decode_joint_trajectory",
     "decode_string",
     "encode_clock",
     "encode_clocks",
@@ -37,6 +39,7 @@ __all__ = [
     "encode_joint_trajectory",
     "encode_string",
     "header_stamp",
+    "peek_joint_trajectory",
     "Float64ArrayEncoder",
     "JointValueCodec",
     "split_ns",
@@ -187,6 +190,55 @@ def decode_joint_state(data: bytes) -> JointSample:
     names = tuple(r.string() for _ in range(r.u32()))
     position, velocity, effort = r.doubles(), r.doubles(), r.doubles()
     return JointSample(sec * 1_000_000_000 + nsec, names, position, velocity, effort, frame_id)
+
+
+@dataclass(frozen=True)
+class TrajectoryData:
+    """A decoded JointTrajectory: header stamp [ns], joint names and, per point, its
+    ``time_from_start`` (sec, nanosec) and its positions, velocities, accelerations, effort."""
+
+    stamp_ns: int
+    joint_names: tuple[str, ...]
+    times: tuple[tuple[int, int], ...]
+    fields: dict[str, tuple[tuple[float, ...], ...]]
+
+
+_POINT_FIELDS = ("positions", "velocities", "accelerations", "effort")
+
+
+def peek_joint_trajectory(data: bytes) -> tuple[int, int, int]:
+    """(header stamp [ns], number of joint names, number of points) of a serialized
+    ``trajectory_msgs/msg/JointTrajectory``, read from its first bytes without decoding the
+    points (a few microseconds, whatever the size); raises :class:`WireError`."""
+    r = _Reader(data, "JointTrajectory")
+    sec, nsec = r.take(_STAMP)
+    r.string()  # frame_id
+    n_names = r.u32()
+    if n_names > 1:
+        return sec * 1_000_000_000 + nsec, n_names, 0
+    for _ in range(n_names):
+        r.string()
+    return sec * 1_000_000_000 + nsec, n_names, r.u32()
+
+
+def decode_joint_trajectory(data: bytes) -> TrajectoryData:
+    """Decode a serialized ``trajectory_msgs/msg/JointTrajectory``; raises :class:`WireError`."""
+    r = _Reader(data, "JointTrajectory")
+    sec, nsec = r.take(_STAMP)
+    r.string()  # frame_id
+    names = tuple(r.string() for _ in range(r.u32()))
+    n = r.u32()
+    if n > (len(data) - r.pos) // 20:  # a point is at least 4 lengths and a Duration
+        raise WireError(f"JointTrajectory: {n} points cannot fit in {len(data)} bytes")
+    times: list[tuple[int, int]] = []
+    fields: dict[str, list[tuple[float, ...]]] = {f: [] for f in _POINT_FIELDS}
+    for _ in range(n):
+        for name in _POINT_FIELDS:
+            fields[name].append(r.doubles())
+        r.align(4)
+        times.append(r.take(_STAMP))
+    frozen = {k: tuple(v) for k, v in fields.items()}
+    return TrajectoryData(sec * 1_000_000_000 + nsec, names, tuple(times), frozen)
 
 
 class JointValueCodec:

@@ -1,5 +1,6 @@
-"""Node parameters the way rclpy and its tools see them: typed, ranged, read-only where only the
-start value matters (issue 14, item 4). The nodes' own declaration code, on a real rclpy node."""
+"""Node parameters the way rclpy and its tools see them: typed, ranged, and read-only while the
+node runs (issue 14, item 4; issue 25, item 2: no limit can be lifted at run time). The nodes'
+own declaration code, on a real rclpy node."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import pytest
 pytest.importorskip("rclpy")
 
 from ehs_control.core.errors import ConfigError  # noqa: E402
-from ehs_control.ros.node_params import declare_sections, on_change  # noqa: E402
+from ehs_control.core.params import SCHEMA  # noqa: E402
+from ehs_control.ros.node_params import declare_sections  # noqa: E402
 
 
 @pytest.fixture
@@ -44,10 +46,10 @@ def test_descriptors_carry_type_and_range(make_node) -> None:
     from rcl_interfaces.msg import ParameterType
 
     node = make_node("controller")
-    declare_sections(node, "controller", dynamic=("safety.",))
+    declare_sections(node, "controller")
     limit = node.describe_parameter("safety.voltage_limit")
     assert limit.type == ParameterType.PARAMETER_DOUBLE
-    assert not limit.dynamic_typing and not limit.read_only
+    assert not limit.dynamic_typing and limit.read_only
     (rng,) = limit.floating_point_range
     assert (rng.from_value, rng.to_value) == (0.0, math.inf)
     hold = node.describe_parameter("safety.hold_ticks")
@@ -57,33 +59,32 @@ def test_descriptors_carry_type_and_range(make_node) -> None:
     assert node.describe_parameter("bsmc.k").read_only
 
 
-def test_a_run_time_change_keeps_the_type_and_the_range(make_node) -> None:
+#: Values that lift a limit or a watchdog, per type (what an attacker on the domain sends).
+_LIFTING = {float: math.inf, int: 10**9, bool: True}
+
+
+@pytest.mark.parametrize(
+    ("own", "extra"), [("controller", ()), ("plant", ("run",)), ("canopen", ())]
+)
+def test_no_parameter_can_change_at_run_time(make_node, own: str, extra: tuple) -> None:
     from rclpy.parameter import Parameter
 
-    node = make_node("controller")
-    cfg = declare_sections(node, "controller", dynamic=("safety.",))["controller"]
-    on_change(node, "controller", cfg, lambda new: None)
-    # `ros2 param set /controller safety.voltage_limit 12` sends an integer
-    (as_int,) = node.set_parameters([Parameter("safety.voltage_limit", value=12)])
-    assert not as_int.successful
-    assert node.get_parameter("safety.voltage_limit").type_ == Parameter.Type.DOUBLE
-    (below,) = node.set_parameters([Parameter("safety.voltage_limit", value=-1.0)])
-    assert not below.successful
-    (zero,) = node.set_parameters([Parameter("safety.voltage_limit", value=0.0)])
-    assert not zero.successful, "the schema's open end (0, inf) is refused by its own check"
-    (good,) = node.set_parameters([Parameter("safety.voltage_limit", value=12.0)])
-    assert good.successful and cfg["safety.voltage_limit"] == 12.0
-
-
-def test_start_only_parameter_is_read_only_in_a_writable_group(make_node) -> None:
-    from rclpy.parameter import Parameter
-
-    node = make_node("plant")
-    declare_sections(node, "plant", dynamic=("safety.",))
-    assert node.describe_parameter("safety.arm_on_start").read_only
-    assert not node.describe_parameter("safety.command_timeout").read_only
-    (result,) = node.set_parameters([Parameter("safety.arm_on_start", value=True)])
-    assert not result.successful
+    node = make_node(own)
+    cfg = declare_sections(node, own, extra)
+    events: list[object] = []
+    node.add_post_set_parameters_callback(events.append)
+    names = [*SCHEMA[own], *(f"{s}.{n}" for s in extra for n in SCHEMA[s])]
+    assert all(node.describe_parameter(n).read_only for n in names)
+    safety = [n for n in SCHEMA[own] if n.startswith("safety.")]
+    assert "safety.voltage_limit" in safety
+    for name in safety:
+        value = cfg[own][name]
+        (result,) = node.set_parameters([Parameter(name, value=_LIFTING[type(value)])])
+        assert not result.successful and name in result.reason, name
+        assert node.get_parameter(name).value == value
+    atomic = node.set_parameters_atomically([Parameter("safety.voltage_limit", value=1.0)])
+    assert not atomic.successful and "read-only" in atomic.reason
+    assert not events, "a refused change ran the post-set callbacks"
 
 
 def test_command_line_integer_for_a_double_is_the_number(make_node) -> None:

@@ -230,33 +230,42 @@ def test_the_sim_driver_object_keeps_the_interface_contract() -> None:
     assert isinstance(driver.health(), dict)
 
 
-def test_a_new_reference_table_takes_over_at_its_tick_and_not_after() -> None:
-    """``("reference", first, table)``: applied while tick ``first`` is ahead (the loop's tick
-    is current in ``ex.k`` while it runs), refused once it has passed."""
-    cfg = _cfg("controller.executive.block_ticks=0")  # tick by tick: a request at tick 1000
+@pytest.mark.parametrize("blocks", [0, 1000])
+def test_a_new_reference_table_takes_over_at_its_tick_and_not_after(blocks: int) -> None:
+    """``("reference", first, table, generation)``: taken while tick ``first`` is ahead (the
+    loop's tick is current in ``ex.k`` while it runs) and swapped in at that very tick (a
+    compiled block ends before it), its rows before ``first - MAX_CATCH_UP`` never read;
+    refused once ``first`` has passed or when planned from a reference no longer in force."""
+    from ehs_control.core.safety import MAX_CATCH_UP
+
+    cfg = _cfg(f"controller.executive.block_ticks={blocks}")
     ex, ring = _executive(cfg)
-    step = ex.period_step
+    step, block = ex.period_step, ex.run_block
     replies: list = []
     seen_k: list[int] = []
 
-    def requests_at(k: int, *args: int) -> bool:
+    def request_once() -> None:
         seen_k.append(ex.k)
-        if k == 1000:
+        if not replies and ex.k >= 1000:
             table = ex.reference_table.copy()
-            table[1500:, 0] += 0.01  # a visible change of y_d from tick 1500 on
-            ex.request(("reference", 1500, table), replies.append)
-            ex.request(("reference", 900, table), replies.append)  # already passed
-        return step(k, *args)
+            table[: 2500 - MAX_CATCH_UP] = np.nan  # what the planner's worker leaves unwritten
+            table[2500:, 0] += 0.01  # a visible change of y_d from tick 2500 on
+            ex.request(("reference", 2500, table, 0), replies.append)
+            ex.request(("reference", ex.k - 1, table, 0), replies.append)  # already passed
+            ex.request(("reference", 2600, table, 1), replies.append)  # planned from another
+            replies.append((None, "requested"))
 
-    ex.period_step = requests_at
+    ex.period_step = lambda *args: request_once() or step(*args)
+    ex.run_block = lambda *args: request_once() or block(*args)
     ex.run(ex.driver.n_ticks)
     rows = ring.take()[1]
-    assert seen_k[:1200] == list(range(1200))  # ex.k is the running tick
-    assert replies[0][0] and not replies[1][0], replies
+    if not blocks:
+        assert seen_k[:1200] == list(range(1200))  # ex.k is the running tick
+    assert [r[0] for r in replies] == [None, True, False, False], replies
     traj = trajectory_from_config(cfg["trajectory"])
     yd = traj.sample(np.arange(rows.shape[0]) * 1e-4)[:, 0]
-    np.testing.assert_array_equal(rows[:1500, COL["yd"]], yd[:1500])
-    np.testing.assert_allclose(rows[1500:, COL["yd"]], yd[1500:] + 0.01, atol=1e-15)
+    np.testing.assert_array_equal(rows[:2500, COL["yd"]], yd[:2500])
+    np.testing.assert_allclose(rows[2500:, COL["yd"]], yd[2500:] + 0.01, atol=1e-15)
     assert ex.counters["trajectories_followed"] == 1
 
 
