@@ -65,10 +65,11 @@ from ehs_control.ros.contract import (
     node_topic,
     stream_qos,
 )
+from ehs_control.ros.remote_parameters import RemoteParameters
 
 __all__ = [
     "DriverProbe",
-    "ParameterTamper",
+    "RemoteParameters",
     "command_timeout",
     "conformance_env",
     "driver",
@@ -272,51 +273,6 @@ class DriverProbe:
         self.context.try_shutdown()
 
 
-class ParameterTamper:
-    """Another node's parameters through rclpy's parameter client, and what
-    ``/parameter_events`` says about them: an attacker's ``ros2 param set``, for tests. The
-    caller spins ``node`` (from another thread, as :class:`DriverProbe` does)."""
-
-    def __init__(self, node: Any, target: str) -> None:
-        from rclpy.parameter_client import AsyncParameterClient
-
-        self.target = target if target.startswith("/") else f"/{target}"
-        self.client = AsyncParameterClient(node, self.target)
-        self.changed: list[str] = []  # parameters of target an event said were changed
-        self.events = self.client.on_parameter_event(self._on_event)
-
-    def _on_event(self, msg: Any) -> None:
-        if msg.node == self.target:
-            self.changed += [p.name for p in (*msg.changed_parameters, *msg.new_parameters)]
-
-    def _result(self, future: Any, timeout: float) -> Any:
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.005)
-        assert future.done(), f"{self.target}'s parameter service did not answer"
-        return future.result()
-
-    def set(self, values: dict[str, Any], timeout: float = 10.0) -> dict[str, tuple[bool, str]]:
-        """Set each of ``values`` (one request); {name: (successful, reason)}."""
-        from rclpy.parameter import Parameter
-
-        assert self.client.wait_for_services(timeout_sec=timeout), f"no {self.target} services"
-        deadline = time.monotonic() + timeout  # the target's events must be heard (2 writers)
-        while self.events.get_publisher_count() < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        params = [Parameter(k, value=v) for k, v in values.items()]
-        done = self._result(self.client.set_parameters(params), timeout)
-        return {p.name: (r.successful, r.reason) for p, r in zip(params, done.results, strict=True)}
-
-    def get(self, names: Sequence[str], timeout: float = 10.0) -> dict[str, Any]:
-        """The values of ``names`` as the target node reports them."""
-        from rclpy.parameter import parameter_value_to_python
-
-        assert self.client.wait_for_services(timeout_sec=timeout), f"no {self.target} services"
-        done = self._result(self.client.get_parameters(list(names)), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, done.values, strict=True)}
-
-
 #: What an attacker on the domain sets to remove the actuator side's limits and watchdog.
 LIFTED_DRIVER_LIMITS = {
     "safety.voltage_limit": math.inf,
@@ -464,7 +420,7 @@ def test_safety_parameters_are_read_only_at_run_time(driver, driver_node) -> Non
     reason, the values read back are unchanged, no parameter event says otherwise, and a
     command far above the limit is still clamped to it."""
     _, probe = driver(**{"safety.voltage_limit": 3.0})
-    tamper = ParameterTamper(probe.node, driver_node)
+    tamper = RemoteParameters(probe.node, driver_node)
     before = tamper.get(list(LIFTED_DRIVER_LIMITS))
     for name, (ok, reason) in tamper.set(LIFTED_DRIVER_LIMITS).items():
         assert not ok and name in reason, f"{name}: accepted ({reason!r})"

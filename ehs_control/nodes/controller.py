@@ -306,8 +306,8 @@ class ControllerNode:
             )
 
     def take_plan(self, k: int) -> None:
-        """At the start of tick ``k``: take a finished plan (a newer message's, from the
-        reference in force, before its start tick; else planned again further ahead), and
+        """Before tick ``k`` (a tick boundary): take a finished plan (a newer message's, from
+        the reference in force, before its start tick; else planned again further ahead), and
         follow the pending one from its start tick on."""
         result = self.planner.poll()
         if result is not None and result.request.seq == self.plan_seq:
@@ -522,6 +522,8 @@ class ControllerNode:
         next_diag = time.monotonic() + 1.0
         while not self.loop.stop_requested:
             self.loop.spin_once(0.05)
+            if self.pending_reference is not None or self.planner.busy:
+                self.take_plan(self.last_tick + 1)  # a refusal is said while time holds too
             self.check_reference(self.last_tick, self.last_tick * self.period_ns)
             if time.monotonic() >= next_diag:
                 next_diag += 1.0
@@ -549,6 +551,8 @@ class ControllerNode:
                 self.jitter.add(now - last_start)
             last_start = now
             self.loop.drain()
+            if self.pending_reference is not None or self.planner.busy:
+                self.take_plan(k)  # at the tick boundary, whether or not the law runs
             if self.controller is not None and self.y_stamp >= 0:
                 # the age when used: after the drain, which may have taken samples stamped
                 # later than the wake-up (measured from the wake-up it came out negative)

@@ -786,7 +786,7 @@ def bad_parameter_at_run_time(out: Path, env: dict[str, str]) -> Outcome:
         res = _call(set_c, req).result
         got = _call(get_c, GetParameters.Request(names=["safety.voltage_limit"])).values[0]
         kept = got.double_value == float(defaults()["controller"]["safety.voltage_limit"])
-        ok = not res.successful and "safety.hold_ticks" in res.reason and kept
+        ok = not res.successful and "read-only" in res.reason and kept  # nothing can change
         return Outcome(
             "rejected with a reason, nothing applied" if ok else "accepted",
             ok,
@@ -800,6 +800,69 @@ def bad_parameter_at_run_time(out: Path, env: dict[str, str]) -> Outcome:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+#: What an attacker on the domain sets to lift every limit and watchdog (issue 25, item 2).
+LIFTING = {
+    "controller": {
+        "safety.voltage_limit": math.inf,
+        "safety.slew_limit": math.inf,
+        "safety.angle_limit": 1000.0,
+        "safety.hold_ticks": 10**9,
+        "safety.measurement_timeout": 1e9,
+        "safety.saturation_time": 1e9,
+    },
+    "plant": {
+        "safety.voltage_limit": math.inf,
+        "safety.slew_limit": math.inf,
+        "safety.command_timeout": 1e9,
+    },
+}
+
+
+def act_lift_limits(run: FaultRun) -> None:
+    """``ros2 param set`` of every limit to .inf (and the watchdogs to 1e9 s) on the
+    controller and the plant while the pump runs; what each node answered and read back."""
+    _after_start(run)
+    run.mark("lift")
+    accepted = 0
+    for node, values in LIFTING.items():
+        params = run.operator.parameters(node)
+        before = params.get(list(values))
+        answers = params.set(values)
+        after = params.get(list(values))
+        for name, (ok, reason) in answers.items():
+            accepted += ok
+            run.notes.append(f"{node} {name}: {'ACCEPTED' if ok else reason}")
+        if after != before:
+            run.marks["changed"] = 1
+            run.notes.append(f"{node}: values CHANGED from {before} to {after}")
+    run.marks["accepted"] = accepted
+
+
+def check_limits_kept(run: FaultRun) -> Outcome:
+    """Every set refused, and 0 ticks beyond either side's limit, before or after; the limit
+    still acts after the attempt (the pump is held at it)."""
+    p = run.plant()
+    c_limit = run.cfg["controller"]["safety.voltage_limit"]
+    d_limit = run.cfg["plant"]["safety.voltage_limit"]
+    r = p["u_received"]
+    bad = unsafe(p, d_limit)
+    beyond = int(np.sum(np.abs(r[np.isfinite(r)]) > c_limit))
+    if beyond:
+        bad.append(f"{beyond} commands beyond the controller's {c_limit:g} V")
+    if run.marks.get("accepted", 1) or run.marks.get("changed"):
+        said = [n for n in run.notes if "ACCEPTED" in n or "CHANGED" in n]
+        bad.append("a set was accepted: " + "; ".join(said))
+    after = p["wall_ns"] > run.marks.get("lift", 0)
+    if not np.any(after & (np.abs(p["u"]) == d_limit)):
+        bad.append(f"the pump never reached the {d_limit:g} V limit after the attempt")
+    total = sum(len(v) for v in LIFTING.values())
+    return Outcome(
+        f"{total - run.marks.get('accepted', 0)} of {total} sets refused",
+        not bad,
+        "; ".join(bad) or f"0 ticks beyond {d_limit:g} V; {run.notes[0]}",
+    )
 
 
 # -- the cases ------------------------------------------------------------------------------
@@ -996,6 +1059,20 @@ CASES: tuple[FaultCase, ...] = (
         duration=5.0,
         check=check_recording_holds,
         record=True,
+    ),
+    FaultCase(
+        "limits set at run time (ros2 param set .inf)",
+        "sim",
+        "every set refused (read-only), values unchanged, 0 ticks beyond the limits",
+        (
+            "controller.law=pid",
+            "controller.safety.voltage_limit=30.0",
+            "controller.safety.saturation_time=100.0",
+            "plant.safety.voltage_limit=20.0",
+        ),
+        duration=3.0,
+        action=act_lift_limits,
+        check=check_limits_kept,
     ),
     FaultCase(
         "invalid parameter at start",

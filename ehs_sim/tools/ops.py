@@ -101,6 +101,17 @@ class Operator:
         self.estop_pub.wait_for_all_acked(timeout=_duration(timeout))
         return self.estop_pub.get_subscription_count(), published
 
+    def parameters(self, node: str) -> Any:
+        """Node ``node``'s parameters through rclpy's parameter client, as ``ros2 param set``
+        and ``get`` reach them (:class:`~ehs_control.ros.remote_parameters.RemoteParameters`:
+        ``.set({name: value})`` -> {name: (successful, reason)}, ``.get(names)``)."""
+        from ehs_control.ros.remote_parameters import RemoteParameters
+
+        def wait(future: Any, timeout: float) -> None:
+            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+
+        return RemoteParameters(self.node, node, wait)
+
     def send_trajectory(
         self, points: dict[str, Any], start_ns: int, node: str = "controller", timeout: float = 10.0
     ) -> int:

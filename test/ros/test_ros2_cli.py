@@ -66,18 +66,23 @@ def test_launch_param_service_and_estop_with_default_qos(
     try:
         _wait_for(log, "reference: ", 90)  # the controller has its reference
         _wait_for(log, "recording", 30)
-        # parameters as rclpy's tools see them: typed, ranged, read-only where start-only
+        # parameters as rclpy's tools see them: typed, ranged, read-only while the node runs
         done = _ros2(env, "param", "describe", "/controller", "safety.voltage_limit",
                      "--no-daemon")  # fmt: skip
         assert "Type: double" in done.stdout and "Min value: 0.0" in done.stdout, done
-        done = _ros2(env, "param", "set", "/controller", "safety.voltage_limit", "12",
-                     "--no-daemon")  # fmt: skip
-        assert "Set parameter successful" not in done.stdout, done  # an integer: refused
-        done = _ros2(env, "param", "set", "/controller", "safety.voltage_limit", "500.0",
-                     "--no-daemon")  # fmt: skip
-        assert "Set parameter successful" in done.stdout, done
-        done = _ros2(env, "param", "set", "/plant", "safety.arm_on_start", "true", "--no-daemon")
-        assert "Set parameter successful" not in done.stdout, done  # start-only
+        assert "Read only: true" in done.stdout, done
+        # what an attacker on the domain sends to lift the limits (issue 25): refused, reason
+        for node, name, value in (
+            ("/controller", "safety.voltage_limit", ".inf"),
+            ("/plant", "safety.voltage_limit", ".inf"),
+            ("/plant", "safety.slew_limit", ".inf"),
+            ("/controller", "safety.angle_limit", "1000.0"),
+            ("/controller", "safety.hold_ticks", "1000000000"),
+        ):
+            done = _ros2(env, "param", "set", node, name, value, "--no-daemon")
+            assert f"read-only parameter: {name}" in done.stdout + done.stderr, done
+        done = _ros2(env, "param", "get", "/plant", "safety.voltage_limit", "--no-daemon")
+        assert "1000.0" in done.stdout, done  # unchanged
         done = _ros2(env, "service", "call", "/plant/arm", "std_srvs/srv/Trigger")
         assert "success=True" in done.stdout, done
         _wait_for(log, "disarmed -> armed", 30)
