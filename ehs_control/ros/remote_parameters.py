@@ -34,13 +34,14 @@ class RemoteParameters:
         self.target = target if target.startswith("/") else f"/{target}"
         self.client = AsyncParameterClient(node, self.target)
         self.wait = wait
-        #: names of target's parameters that an event said were changed or added
+        #: names of target's parameters that an event said were changed (its declarations at
+        #: start are events of new parameters, not changes)
         self.changed: list[str] = []
         self.events = self.client.on_parameter_event(self._on_event)
 
     def _on_event(self, msg: Any) -> None:
         if msg.node == self.target:
-            self.changed += [p.name for p in (*msg.changed_parameters, *msg.new_parameters)]
+            self.changed += [p.name for p in msg.changed_parameters]
 
     def _result(self, future: Any, timeout: float) -> Any:
         self.wait(future, timeout)

@@ -125,6 +125,43 @@ def test_trajectory_and_string_encoders_read_back_by_rclpy() -> None:
         assert wire.decode_string(serialize(String(data=text))) == text
 
 
+def test_the_trajectory_decoder_reads_what_rclpy_writes() -> None:
+    """A JointTrajectory serialized by rclpy (a frame_id, points with and without each array,
+    effort): the peek and the full decoder give its stamp, names, point count and values, and
+    the points as the message-object reader gives them; a truncated one is refused."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from ehs_control.ros.messages import (
+        joint_trajectory_points,
+        joint_trajectory_points_from_bytes,
+    )
+
+    m = JointTrajectory(joint_names=["ehs_joint"])
+    m.header.stamp.sec, m.header.stamp.nanosec = 5, 123
+    m.header.frame_id = "odd frame"
+    for i in range(7):
+        m.points.append(
+            JointTrajectoryPoint(
+                positions=[0.1 * i], velocities=[0.0] if i == 6 else [0.5], effort=[1.0] * (i % 2),
+                time_from_start=Duration(sec=i, nanosec=250_000_000),
+            )
+        )  # fmt: skip
+    data = serialize(m)
+    assert wire.peek_joint_trajectory(data) == (5_000_000_123, 1, 7)
+    got = wire.decode_joint_trajectory(data)
+    assert got.stamp_ns == 5_000_000_123 and got.joint_names == ("ehs_joint",)
+    assert got.times == tuple((i, 250_000_000) for i in range(7))
+    assert got.fields["positions"] == tuple((0.1 * i,) for i in range(7))
+    assert got.fields["effort"] == tuple((1.0,) * (i % 2) for i in range(7))
+    assert joint_trajectory_points_from_bytes(data) == joint_trajectory_points(m)
+    ours = wire.encode_joint_trajectory(0, ["ehs_joint"], [1, 2], *[np.zeros((2, 1))] * 3)
+    with pytest.raises(wire.WireError, match="truncated"):
+        wire.decode_joint_trajectory(ours[:-3])  # (rclpy's buffer has spare bytes at its end)
+    many = JointTrajectory(joint_names=[f"j{i}" for i in range(1000)])
+    assert wire.peek_joint_trajectory(serialize(many))[1:] == (1000, 0)
+
+
 def test_the_bulk_decoders_read_what_rclpy_reads_and_leave_other_layouts_alone() -> None:
     """Rows of messages of one length: ``decode_rows`` gives each row's stamp and value as
     rclpy deserializes them (our encoder's layout, any frame of the codec's frame length) and
