@@ -10,6 +10,8 @@ never call them (the worker, a fresh interpreter, has the real ones)."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -142,3 +144,66 @@ def test_a_trajectory_at_the_cap_is_planned_while_the_loop_ticks_on(controller) 
     want_rows = want.sample((later - first) * 1e-4)
     np.testing.assert_allclose(got, want_rows, rtol=1e-9, atol=1e-12)
     assert list(c.sampler.at_tick(first + 30_000)) == [0.0, 0.0, 0.0, 0.0]  # the end, held
+
+
+def test_the_in_process_executive_plans_off_its_loop_and_swaps_at_the_tick(
+    ros_env,
+    tmp_path,
+    reap,  # noqa: ANN001
+) -> None:
+    """``ofnbsmc -p driver:=sim`` in lockstep, running: a trajectory above the default cap is
+    refused (counted, the reason logged); one at the cap is planned in the worker while the
+    loop runs on, and the log's rows from its start tick on are the core's checked waypoints
+    reached from the reference there; no tick missed, no row lost."""
+    from ehs_control.core.params import load_config
+    from ehs_control.core.trajectories import Waypoints
+    from ehs_sim.log.reader import read_log
+    from ehs_sim.tools.ops import Operator, call_trigger
+    from ehs_sim.tools.up import launch
+
+    cap = int(defaults()["controller"]["ros.max_trajectory_points"])
+    (tmp_path / "logs").mkdir()
+    mcap = tmp_path / "run.mcap"
+    cfg = load_config([], ["controller.law=pid", "run.duration=30.0", "controller.driver=sim",
+                           f"controller.executive.mcap={mcap}",
+                           "controller.executive.ring_size=1048576"])  # fmt: skip
+    params = tmp_path / "params.yaml"
+    params.write_text(cfg.to_ros_yaml())
+    ctl = launch("ehs_control", "ofnbsmc", "controller", params, tmp_path, ros_env)
+    reap(ctl)
+    reap(launch("ehs_control", "trajectory", "trajectory", params, tmp_path, ros_env))
+    op = Operator()
+    try:
+        ok, message = False, ""
+        for _ in range(600):  # the loop exists once the reference has come
+            ok, message = call_trigger("controller/arm", timeout=60)
+            if ok:
+                break
+            time.sleep(0.2)
+        assert ok, message
+        _, too_many = _trajectory(cap + 1)
+        _, at_cap = _trajectory(cap)
+        start = 20 * 10**9  # the run clock's 20 s: ahead of the loop while it is planned
+        assert op.send_trajectory(too_many, start) == 1
+        assert op.send_trajectory(at_cap, start) == 1
+        ctl.wait(timeout=600)
+    finally:
+        op.close()
+    log = (tmp_path / "logs" / "controller.log").read_text()
+    assert f"{cap + 1} points" in log and "ros.max_trajectory_points" in log, log[-3000:]
+    data = read_log(mcap)
+    counters = data.metadata["ehs_executive"]
+    assert counters["trajectories_followed"] == "1" and counters["refused_trajectories"] == "1"
+    assert counters["oversized_trajectories"] == "1", counters
+    assert counters["missed_deadlines"] == "0" and counters["ring_overflows"] == "0", counters
+    rows = np.array([wire.decode_float64_array(m.data)[1][:5]
+                     for m in data.messages["/ehs/controller/state"]])  # fmt: skip
+    k = np.round(rows[:, 0] / 1e-4).astype(np.int64)
+    assert np.array_equal(k, np.arange(k.size)), "a tick is missing from the log"
+    said = log.split("following the joint trajectory from tick ")[1:]
+    (first,) = [int(w.split(":")[0]) for w in said]
+    assert first >= 200_000
+    want = Waypoints.continuing(rows[first, 1:4], at_cap["times"], at_cap["positions"])
+    later = np.arange(first + 3, min(first + 30_000, k.size), 70)
+    np.testing.assert_allclose(rows[later, 1:5], want.sample((later - first) * 1e-4),
+                               rtol=1e-9, atol=1e-12)  # fmt: skip
