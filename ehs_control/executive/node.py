@@ -66,6 +66,7 @@ from ehs_control.ros.trajectory_planner import (
     PlanRequest,
     PlanResult,
     TrajectoryPlanner,
+    next_lead,
     start_tick,
     table_buffer,
 )
@@ -265,7 +266,7 @@ class InProcessNode:
             PlanRequest(
                 self.plan_seq, data, first, (y, v, a), float(self.cfg["safety.angle_limit"]),
                 self.design_speed, ex.period, table=(new.shm.name, rows), tries=tries,
-                tag=(ex.counters["trajectories_followed"], lead),
+                planned_at=ex.k, tag=(ex.counters["trajectories_followed"], lead),
             )
         )  # fmt: skip
 
@@ -305,7 +306,8 @@ class InProcessNode:
         late = req.first < ex.k + ex.block_ticks
         if late or generation != ex.counters["trajectories_followed"]:
             new.release()
-            self.plan_again(req, 4 * lead if late else lead, f"tick {req.first} passed")
+            lead = next_lead(lead, req.planned_at, ex.k) if late else lead
+            self.plan_again(req, lead, f"tick {req.first} passed")
             return
         lo = max(req.first - MAX_CATCH_UP, 0)  # a late tick at the start catches up over them
         new.array[lo : req.first] = basis[lo : req.first]
@@ -326,7 +328,8 @@ class InProcessNode:
             if ok:
                 self.log.info(f"following the joint trajectory {text}: {result.describe}")
             else:  # planned again by the main thread
-                self.replans.append((result.request, 4 * result.request.tag[1]))
+                req = result.request
+                self.replans.append((req, next_lead(req.tag[1], req.planned_at, self.executive.k)))
 
         return done
 

@@ -72,6 +72,7 @@ from ehs_control.ros.trajectory_planner import (
     PlanRequest,
     PlanResult,
     TrajectoryPlanner,
+    next_lead,
     start_tick,
 )
 
@@ -285,14 +286,15 @@ class ControllerNode:
         """Hand ``data`` to the planner, to take over at least ``lead`` ticks from now."""
         epoch = 0 if self.mode == "sim" else self.epoch_ns
         stamp = wire.header_stamp(data) or 0
-        first = start_tick(stamp, epoch, self.period_ns, max(self.last_tick, 0) + 1, lead)
+        now = max(self.last_tick, 0) + 1
+        first = start_tick(stamp, epoch, self.period_ns, now, lead)
         self.plan_seq += 1
         state = self.sampler.state_at(first)
         self.planner.submit(
             PlanRequest(
                 self.plan_seq, data, first, (state[0], state[1], state[2]),
                 float(self.cfg["safety.angle_limit"]), self.design_speed, self.period,
-                tries=tries, tag=(self.reference_generation, lead),
+                tries=tries, planned_at=now, tag=(self.reference_generation, lead),
             )
         )  # fmt: skip
 
@@ -319,7 +321,9 @@ class ControllerNode:
                 if req.tries >= MAX_TRIES:
                     self.refuse_trajectory(f"not planned before its start in {req.tries} tries")
                 else:
-                    self.plan_trajectory(req.data, 4 * lead, req.tries + 1)
+                    self.plan_trajectory(
+                        req.data, next_lead(lead, req.planned_at, k), req.tries + 1
+                    )
             else:
                 self.pending_reference = result
         pending = self.pending_reference

@@ -12,9 +12,10 @@ loop takes the finished reference at a tick boundary, when it is ready; it never
 
 A request names the tick ``first`` where the new reference takes over and the reference state
 (y_d, y_d', y_d'') in force there; a plan that comes back after the loop passed ``first`` is
-planned again further ahead (:data:`LEAD_TICKS`, four times more each time, at most
-:data:`MAX_TRIES` times). At most one request is in the worker and one waits; a newer one
-replaces the waiting one (counted as superseded), so a flood of messages costs no memory.
+planned again further ahead (:func:`next_lead`: four times the lead, or twice the ticks the
+plan took, at most :data:`MAX_TRIES` times). At most one request is in the worker and one
+waits; a newer one replaces the waiting one (counted as superseded), so a flood of messages
+costs no memory.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ __all__ = [
     "PlanRequest",
     "PlanResult",
     "TrajectoryPlanner",
+    "next_lead",
     "start_tick",
     "table_buffer",
 ]
@@ -72,6 +74,8 @@ class PlanRequest:
     period: float
     table: tuple[str, int] | None = None
     tries: int = 1
+    #: the loop's tick when the request was made
+    planned_at: int = 0
     #: the caller's own (its reference generation, the lead used): returned with the result
     tag: Any = None
 
@@ -220,6 +224,12 @@ class TrajectoryPlanner:
             self._proc.terminate()
             self._proc.join(timeout=5.0)
         self._conn.close()
+
+
+def next_lead(lead: int, planned_at: int, now: int) -> int:
+    """The lead [ticks] for planning again a request made at tick ``planned_at`` with ``lead``
+    that came back at tick ``now``, after its start: 4x, or twice the ticks the plan took."""
+    return max(4 * lead, 2 * (now - planned_at))
 
 
 def start_tick(stamp_ns: int, epoch_ns: int, period_ns: int, now_tick: int, lead: int) -> int:
