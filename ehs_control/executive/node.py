@@ -48,6 +48,7 @@ from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
 from ehs_control.ros import wire
 from ehs_control.ros.contract import (
+    JOINT_NAME,
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_DIAGNOSTICS,
     TOPIC_DRIVER_ARMED,
@@ -164,7 +165,7 @@ class InProcessNode:
             node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
         )
-        self.planner = TrajectoryPlanner(int(cfg["ros.max_trajectory_points"]))
+        self.planner = TrajectoryPlanner(int(cfg["ros.max_trajectory_points"]), JOINT_NAME)
         self.plan_seq = 0
         #: seq -> (the reference table it is planned from, its own table) being planned
         self.plans: dict[int, tuple[np.ndarray, _Table]] = {}
@@ -264,8 +265,9 @@ class InProcessNode:
         y, v, a = (float(x) for x in table[first, :3])
         self.planner.submit(
             PlanRequest(
-                self.plan_seq, data, first, (y, v, a), float(self.cfg["safety.angle_limit"]),
-                self.design_speed, ex.period, table=(new.shm.name, rows), tries=tries,
+                self.plan_seq, data, JOINT_NAME, first, (y, v, a),
+                float(self.cfg["safety.angle_limit"]), self.design_speed, ex.period,
+                table=(new.shm.name, rows), tries=tries,
                 planned_at=ex.k, tag=(ex.counters["trajectories_followed"], lead),
             )
         )  # fmt: skip

@@ -134,7 +134,7 @@ class ControllerNode:
             node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
         )
-        self.planner = TrajectoryPlanner(int(self.cfg["ros.max_trajectory_points"]))
+        self.planner = TrajectoryPlanner(int(self.cfg["ros.max_trajectory_points"]), JOINT_NAME)
         self.plan_seq = 0  # the newest joint trajectory handed to the planner
         #: bumped whenever the reference in force changes: a plan made from another is redone
         self.reference_generation = 0
@@ -292,7 +292,7 @@ class ControllerNode:
         state = self.sampler.state_at(first)
         self.planner.submit(
             PlanRequest(
-                self.plan_seq, data, first, (state[0], state[1], state[2]),
+                self.plan_seq, data, JOINT_NAME, first, (state[0], state[1], state[2]),
                 float(self.cfg["safety.angle_limit"]), self.design_speed, self.period,
                 tries=tries, planned_at=now, tag=(self.reference_generation, lead),
             )

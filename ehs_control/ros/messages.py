@@ -6,20 +6,18 @@ The trajectory node publishes these bytes; the offline engine writes the same by
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from ehs_control.core.errors import TrajectoryError
 from ehs_control.core.trajectories import Trajectory
 from ehs_control.ros.contract import JOINT_NAME
-from ehs_control.ros.wire import WireError, decode_joint_trajectory, encode_joint_trajectory
+from ehs_control.ros.trajectory_points import POINT_FIELDS, trajectory_points
+from ehs_control.ros.wire import encode_joint_trajectory
 
 __all__ = [
     "PREVIEW_SECONDS",
     "joint_trajectory_points",
-    "joint_trajectory_points_from_bytes",
     "message_class",
     "reference_preview",
 ]
@@ -60,43 +58,5 @@ def joint_trajectory_points(msg: Any, joint: str = JOINT_NAME) -> dict[str, Any]
     ``TrajectoryError`` names what is malformed."""
     stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
     times = [(p.time_from_start.sec, p.time_from_start.nanosec) for p in msg.points]
-    fields = {f: [tuple(getattr(p, f)) for p in msg.points] for f in _FIELDS}
-    return _points(stamp, list(msg.joint_names), times, fields, joint)
-
-
-def joint_trajectory_points_from_bytes(data: bytes, joint: str = JOINT_NAME) -> dict[str, Any]:
-    """:func:`joint_trajectory_points` of a serialized message (a raw subscription's bytes)."""
-    try:
-        msg = decode_joint_trajectory(data)
-    except WireError as err:
-        raise TrajectoryError(str(err)) from None
-    return _points(msg.stamp_ns, list(msg.joint_names), msg.times, msg.fields, joint)
-
-
-_FIELDS = ("positions", "velocities", "accelerations")
-
-
-def _points(
-    stamp_ns: int,
-    names: list[str],
-    times: Sequence[tuple[int, int]],
-    fields: Mapping[str, Sequence[Sequence[float]]],
-    joint: str,
-) -> dict[str, Any]:
-    if names != [joint]:
-        raise TrajectoryError(f"joint_names must be [{joint!r}], got {names}")
-    if not times:
-        raise TrajectoryError("the trajectory has no point")
-    out: dict[str, Any] = {"start_ns": int(stamp_ns), "times": [s + ns * 1e-9 for s, ns in times]}
-    for field in _FIELDS:
-        sizes = {len(v) for v in fields[field]}
-        if sizes == {0} and field != "positions":
-            out[field] = None
-            continue
-        if sizes != {1}:
-            raise TrajectoryError(
-                f"every point needs one value in {field} (one joint)"
-                + ("" if field == "positions" else ", or none in every point")
-            )
-        out[field] = [float(v[0]) for v in fields[field]]
-    return out
+    fields = {f: [tuple(getattr(p, f)) for p in msg.points] for f in POINT_FIELDS}
+    return trajectory_points(stamp, list(msg.joint_names), times, fields, joint)

@@ -33,7 +33,7 @@ import numpy as np
 from ehs_control.core.errors import EhsError
 from ehs_control.core.reference import TickSampler, checked_waypoints
 from ehs_control.ros import wire
-from ehs_control.ros.contract import JOINT_NAME
+from ehs_control.ros.trajectory_points import joint_trajectory_points_from_bytes
 
 __all__ = [
     "LEAD_TICKS",
@@ -60,13 +60,14 @@ _STOP = object()
 
 @dataclass
 class PlanRequest:
-    """What the worker plans: the message's bytes, where the reference takes over (tick
-    ``first``, at ``state`` = (y_d, y_d', y_d'') of the reference in force there) and the
+    """What the worker plans: the message's bytes (for ``joint``), where the reference takes
+    over (tick ``first``, at ``state`` = (y_d, y_d', y_d'') of the reference in force there) and the
     limits it is checked against. ``table``: (shared-memory name, rows) of an (rows x 4)
     float64 table to fill from row ``first`` on; None = return a :class:`TickSampler`."""
 
     seq: int
     data: bytes
+    joint: str
     first: int
     state: tuple[float, float, float]
     angle_limit: float
@@ -93,10 +94,8 @@ class PlanResult:
 
 def plan(req: PlanRequest) -> PlanResult:
     """Decode, check and tabulate ``req`` (what the worker process runs)."""
-    from ehs_control.ros.messages import joint_trajectory_points_from_bytes
-
     try:
-        points = joint_trajectory_points_from_bytes(req.data, JOINT_NAME)
+        points = joint_trajectory_points_from_bytes(req.data, req.joint)
         traj = checked_waypoints(points, req.state, req.angle_limit, req.design_speed)
     except EhsError as err:
         return PlanResult(req, error=str(err))
@@ -139,8 +138,9 @@ class TrajectoryPlanner:
     decodes); :meth:`poll` there too, at a tick boundary. The courier thread only waits on the
     pipe (the GIL released) and hands over the (small) result."""
 
-    def __init__(self, max_points: int) -> None:
+    def __init__(self, max_points: int, joint: str) -> None:
         self.max_points = int(max_points)
+        self.joint = joint
         self.max_bytes = HEADER_BYTES + BYTES_PER_POINT * self.max_points
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no rclpy state copied
         self._conn, child = ctx.Pipe()
@@ -165,7 +165,7 @@ class TrajectoryPlanner:
         except wire.WireError as err:
             return str(err)
         if n_names != 1:
-            return f"joint_names must be [{JOINT_NAME!r}], got {n_names} names"
+            return f"joint_names must be [{self.joint!r}], got {n_names} names"
         if n_points > self.max_points or len(data) > self.max_bytes:
             self.counters["oversized_trajectories"] += 1
             return (

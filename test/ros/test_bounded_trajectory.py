@@ -86,7 +86,7 @@ def controller(ros_env, monkeypatch):
 
     monkeypatch.setattr(planner, "checked_waypoints", _forbidden)
     monkeypatch.setattr(planner, "plan", _forbidden)
-    monkeypatch.setattr(messages, "joint_trajectory_points_from_bytes", _forbidden)
+    monkeypatch.setattr(planner, "joint_trajectory_points_from_bytes", _forbidden)
     monkeypatch.setattr(messages, "joint_trajectory_points", _forbidden)
     yield c
     c.close()

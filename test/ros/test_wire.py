@@ -132,10 +132,8 @@ def test_the_trajectory_decoder_reads_what_rclpy_writes() -> None:
     from builtin_interfaces.msg import Duration
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from ehs_control.ros.messages import (
-        joint_trajectory_points,
-        joint_trajectory_points_from_bytes,
-    )
+    from ehs_control.ros.messages import joint_trajectory_points
+    from ehs_control.ros.trajectory_points import joint_trajectory_points_from_bytes
 
     m = JointTrajectory(joint_names=["ehs_joint"])
     m.header.stamp.sec, m.header.stamp.nanosec = 5, 123
@@ -154,7 +152,7 @@ def test_the_trajectory_decoder_reads_what_rclpy_writes() -> None:
     assert got.times == tuple((i, 250_000_000) for i in range(7))
     assert got.fields["positions"] == tuple((0.1 * i,) for i in range(7))
     assert got.fields["effort"] == tuple((1.0,) * (i % 2) for i in range(7))
-    assert joint_trajectory_points_from_bytes(data) == joint_trajectory_points(m)
+    assert joint_trajectory_points_from_bytes(data, "ehs_joint") == joint_trajectory_points(m)
     ours = wire.encode_joint_trajectory(0, ["ehs_joint"], [1, 2], *[np.zeros((2, 1))] * 3)
     with pytest.raises(wire.WireError, match="truncated"):
         wire.decode_joint_trajectory(ours[:-3])  # (rclpy's buffer has spare bytes at its end)
