@@ -25,6 +25,7 @@ from pathlib import Path
 
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
+from ehs_sim.core.verdict import EXIT_INVALID_RUN
 from ehs_sim.tools.up import up
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +45,19 @@ def _up(cfg, mode: str, driver: str) -> dict:
     return {"m": res.metrics, "ros": res.nodes, "stopped": res.result.stopped_early, "wall": wall}
 
 
-def main() -> None:
+def _verdict(m: dict) -> str:
+    """The run's verdict for a table cell (ehs_sim.core.verdict)."""
+    if m.get("valid"):
+        return "valid"
+    invalid_runs.append(m)
+    return "INVALID: " + "; ".join(m.get("verdict_reasons") or ["no verdict"])
+
+
+#: the runs whose verdict was invalid (the exit status says so)
+invalid_runs: list[dict] = []
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
     ap.add_argument("--law", default="ofnbsmc")
@@ -76,11 +89,11 @@ def main() -> None:
           f"end to end incl. start-up and the log's finish; ring waits {ctl['ring_waits']}; "
           f"RMSE {r['m']['rmse_deg']:.4f} deg "
           f"({'equal to' if r['m']['rmse_deg'] == offline['rmse_deg'] else 'DIFFERS from'} "
-          "offline)")  # fmt: skip
+          f"offline), {_verdict(r['m'])}")  # fmt: skip
 
     print("\n## wall clock, 10 kHz, log on")
     print("shell | scheduling | on time | missed | wake p50/p99/max [us] | work p50/p99 [us] "
-          "| stable | RMSE [deg] (x offline)")  # fmt: skip
+          "| stable | verdict | RMSE [deg] (x offline)")  # fmt: skip
     rows = [
         ("in-process", "normal", cfg(), "sim"),
         ("in-process", f"SCHED_FIFO {args.rt_priority}",
@@ -107,9 +120,12 @@ def main() -> None:
             work = "/".join(_fmt(ctl.get(f"work_{q}_us")) for q in ("p50", "p99"))
         print(f"{shell} | {sched} | {_fmt(None if on_time is None else 100 * on_time)} % | "
               f"{ctl.get('missed_deadlines')} | {wake} | {work} | {m.get('stable')} | "
-              f"{_fmt(rmse, '.4f')} ({_fmt(ratio, '.2f')})"
+              f"{_verdict(m)} | {_fmt(rmse, '.4f')} ({_fmt(ratio, '.2f')})"
               + (f" | stopped: {r['stopped']}" if r["stopped"] else ""))  # fmt: skip
+    if invalid_runs:
+        print(f"\n{len(invalid_runs)} run(s) INVALID: their figures did not control the plant")
+    return EXIT_INVALID_RUN if invalid_runs else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -18,10 +18,12 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import tempfile
 from pathlib import Path
 
 from ehs_control.core.params import load_config
+from ehs_sim.core.verdict import EXIT_INVALID_RUN
 from ehs_sim.tools.up import up
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +39,15 @@ def _run(mode: str, law: str, duration: float, extra: list[str], record: bool = 
     return {"metrics": res.metrics, "nodes": res.nodes, "stopped": res.result.stopped_early}
 
 
-def main() -> None:
+def _verdict(m: dict, invalid: list[dict]) -> str:
+    """The run's verdict for a table cell (ehs_sim.core.verdict); invalid runs are kept."""
+    if m.get("valid"):
+        return "valid"
+    invalid.append(m)
+    return "INVALID: " + "; ".join(m.get("verdict_reasons") or ["no verdict"])
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     ap.add_argument("--laws", nargs="+", default=["ofnbsmc", "pid"])
@@ -46,7 +56,9 @@ def main() -> None:
     os.environ.setdefault("ROS_DOMAIN_ID", "90")
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     print("\n## lockstep (sim time), three node processes, with and without the recorder")
-    print("law | recorder | ticks/s | RTF | work p50 / p99 / max [us] | resends | RMSE [deg]")
+    invalid: list[dict] = []
+    print("law | recorder | ticks/s | RTF | work p50 / p99 / max [us] | resends | RMSE [deg] | "
+          "verdict")  # fmt: skip
     for law, record in [(law, rec) for law in args.laws for rec in (False, True)]:
         r = _run("sim", law, args.duration, [], record)
         n, c = r["nodes"], r["nodes"]["controller"]
@@ -54,12 +66,13 @@ def main() -> None:
             f"{law} | {'yes' if record else 'no'} | {n['ticks_per_s']:.0f} | "
             f"{n['real_time_factor']:.2f} | "
             f"{c['work_p50_us']:.1f} / {c['work_p99_us']:.1f} / {c['work_max_us']:.0f} | "
-            f"{n['plant']['resends']} | {r['metrics']['rmse_deg']:.4f}"
+            f"{n['plant']['resends']} | {r['metrics']['rmse_deg']:.4f} | "
+            f"{_verdict(r['metrics'], invalid)}"
         )
     print("\n## wall clock, 10 kHz controller timer as loop master")
     print(
         "law | achieved Hz | period p50 / p99 / max [us] | missed | work p99 [us] | "
-        "age p50 / p99 [us] | RMSE [deg] | stable"
+        "age p50 / p99 [us] | RMSE [deg] | stable | verdict"
     )
     cases = [(law, []) for law in args.laws]
     cases.append(("ofnbsmc slope off", ["controller.rbf.slope_in_dx3d=false"]))
@@ -72,9 +85,10 @@ def main() -> None:
             f"{name} | {hz:.0f} | {c['period_p50_us']:.0f} / {c['period_p99_us']:.0f} / "
             f"{c['period_max_us']:.0f} | {c['missed_deadlines']} | {c['work_p99_us']:.0f} | "
             f"{c['age_p50_us']:.0f} / {c['age_p99_us']:.0f} | {r['metrics']['rmse_deg']:.3f} | "
-            f"{r['stopped'] is None}"
+            f"{r['metrics']['stable']} | {_verdict(r['metrics'], invalid)}"
         )
+    return EXIT_INVALID_RUN if invalid else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -44,6 +44,7 @@ from ehs_control.core.trajectories import Trajectory, trajectory_from_config
 from ehs_sim.core.metrics import MetricsAccumulator, compute_metrics
 from ehs_sim.core.noise import NoiseStream, quantise
 from ehs_sim.core.plant import N_STATES, WORK_ROWS, Plant, plant_step
+from ehs_sim.core.verdict import LoopEvidence, diverged, verdict
 
 __all__ = ["RunResult", "simulate"]
 
@@ -168,6 +169,8 @@ class RunResult:
     accumulated: MetricsAccumulator | None = None
     ticks: int | None = None  # ticks the run took (None: the arrays' length)
     missed_total: int | None = None  # missed periods of the whole run (None: from ``missed``)
+    #: what a stack's or a log's records say about its loop (None: the offline engine's run)
+    loop: LoopEvidence | None = None
 
     def metrics(self) -> dict[str, Any]:
         """``metrics.json`` content (see :func:`ehs_sim.core.metrics.compute_metrics`): of the
@@ -186,7 +189,6 @@ class RunResult:
             "duration_s": float(self.t[-1]) if self.t.size else max(ticks - 1, 0) * h,
             "noise": bool(self.config["plant"]["noise.enabled"]),
             "seed": int(self.config["plant"]["noise.seed"]),
-            "stable": self.stopped_early is None,
             "stopped_early": self.stopped_early,
             # the record ends before run.duration: the run was cut short (``stopped_early``)
             "partial": self.stopped_early is not None,
@@ -196,17 +198,29 @@ class RunResult:
             "missed_periods": missed,
         }
         if self.accumulated is not None:
-            return self.accumulated.result(extra)
-        return compute_metrics(
-            self.t,
-            self.x[:, 0],
-            self.x[:, 1],
-            self.ref,
-            self.u,
-            self.windows,
-            extra,
-            settle=float(self.config["run"]["metrics.switch_settle"]),
-        )
+            out = self.accumulated.result(extra)
+        else:
+            out = compute_metrics(
+                self.t,
+                self.x[:, 0],
+                self.x[:, 1],
+                self.ref,
+                self.u,
+                self.windows,
+                extra,
+                settle=float(self.config["run"]["metrics.switch_settle"]),
+            )
+        return self._with_verdict(out, ticks, h)
+
+    def _with_verdict(self, out: dict[str, Any], ticks: int, h: float) -> dict[str, Any]:
+        """``out`` with ``stable`` (the angle stayed in range and finite) and the run's
+        verdict, ``valid`` and ``verdict_reasons`` (:mod:`ehs_sim.core.verdict`)."""
+        limit = float(self.config["plant"]["limits.angle"])
+        left = diverged(self.stopped_early, self.x[:, 0] if self.x.size else None, limit)
+        out["stable"] = not left
+        expected = int(round(float(self.config["run"]["duration"]) / h)) + 1
+        out.update(verdict(out, is_diverged=left, ticks=ticks, expected=expected, loop=self.loop))
+        return out
 
     def rows(self, lo: int, hi: int) -> RunResult:
         """Rows [lo, hi) as a result of their own (views; ``k0`` = the first one's tick)."""

@@ -64,6 +64,7 @@ from ehs_control.ros.contract import (
 from ehs_control.ros.tick_log import TickMessages
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
+from ehs_sim.core.verdict import LoopEvidence, record_evidence
 from ehs_sim.log.reader import LogData, MessageList
 
 __all__ = ["RunLogWriter", "config_from_log", "result_from_log", "write_run_log"]
@@ -391,4 +392,37 @@ def result_from_log(
     )
     if n < expected:
         result.stopped_early = f"the log holds {n} of the run's {expected} ticks"
+    result.loop = _loop_from_log(data, applied, origin, h_ns, base, info, lockstep)
     return result, info
+
+
+def _loop_from_log(
+    data: LogData,
+    applied: np.ndarray,
+    origin: int,
+    h_ns: int,
+    base: np.ndarray,
+    info: dict[str, Any],
+    lockstep: bool,
+) -> LoopEvidence:
+    """The loop's evidence for the verdict (:mod:`ehs_sim.core.verdict`): the actuator side's
+    state per tick from ``/ehs/driver/state`` (held between its messages; a log without it counts
+    as armed), the ticks with a command, and the executive's own figures where it wrote them
+    (``ehs_executive`` metadata: missed deadlines, a latched fault)."""
+    states = np.full(base.size, np.nan)
+    if applied.size:
+        d_ticks, order = np.unique(_ticks(applied[:, 0] * 1e9, origin, h_ns), return_index=True)
+        states = _hold(d_ticks, applied[order, 3], base, False)
+    meta = data.metadata.get("ehs_executive", {})
+    missing = int(info["ticks_without_command"])
+    try:
+        missing = max(missing, int(float(meta.get("missed_deadlines", 0))))
+    except ValueError:
+        pass
+    known = [int(v) for v in states[np.isfinite(states)] if 0 <= int(v) < len(DRIVER_STATES)]
+    seen = sorted({DRIVER_STATES[v] for v in known} - {"armed"})
+    reason = f"state {', '.join(seen)}" if seen else ""
+    return record_evidence(
+        "sim" if lockstep else "wall", states, base.size - missing,
+        DRIVER_STATES.index("armed"), reason, str(meta.get("fault", "") or ""),
+    )  # fmt: skip

@@ -109,7 +109,9 @@ def run_task_traced(
         m = result.metrics()
         row: dict[str, Any] = {"run_id": task.run_id, "law": law, "task_key": key, **task.extra}
         row.update({f"param:{k}": v for k, v in task.overrides.items()})
-        row["stable"] = result.stopped_early is None
+        row["stable"] = bool(m["stable"])
+        row["valid"] = bool(m["valid"])
+        row["verdict_reasons"] = "; ".join(m["verdict_reasons"])
         row["t_end_s"] = float(m["duration_s"])
         for key in ("rmse_deg", "l2_e1_deg", "l2_e2_deg_s", "max_abs_e1_deg", "max_abs_u_v"):
             row[key] = _num(m.get(key))

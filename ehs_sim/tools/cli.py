@@ -290,10 +290,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"max |e1| S1/S2/S3 {e1} deg, max |u| {_f(metrics['max_abs_u_v'])} V "
             f"({result.wall_time_s:.2f} s wall) -> {out}/"
         )
-    if result.stopped_early:
-        print(f"warning: {result.stopped_early}", file=sys.stderr)
+    return _verdict_status(metrics, args.quiet)
+
+
+def _verdict_status(metrics: Mapping[str, Any], quiet: bool, damaged: bool = False) -> int:
+    """Print the run's verdict (:mod:`ehs_sim.core.verdict`: stdout when valid unless
+    ``quiet``, stderr when invalid); the exit status: 3 when ``damaged`` (a damaged log),
+    else :data:`~ehs_sim.core.verdict.EXIT_INVALID_RUN` for an invalid run, else 0."""
+    from ehs_sim.core.verdict import EXIT_INVALID_RUN, summary_line
+
+    valid = bool(metrics.get("valid"))
+    if not valid:
+        print(f"warning: {summary_line(metrics)}", file=sys.stderr)
+    elif not quiet:
+        print(summary_line(metrics))
+    if damaged:
         return 3
-    return 0
+    return 0 if valid else EXIT_INVALID_RUN
 
 
 def _mcap_writer(cfg: Config):  # noqa: ANN202
@@ -341,7 +354,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             f"{_f(metrics['rmse_deg'])} deg over {info['ticks']} ticks ({info['clock']} clock), "
             f"max |u| {_f(metrics['max_abs_u_v'])} V -> {out}/"
         )
-    return 3 if data.problems or result.stopped_early else 0
+    return _verdict_status(metrics, args.quiet, damaged=bool(data.problems))
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -374,10 +387,13 @@ def cmd_rerun(args: argparse.Namespace) -> int:
 
     data = _read_log_or_fail(args.log, args.quiet)
     run, info = result_from_log(data, args.params, args.overrides)
+    recorded = run.metrics()  # the verdict of the recorded run the rerun stands on
     res = rerun(run, args.law)
+    judged = {k: recorded[k] for k in ("valid", "verdict_reasons", "stable")}
     summary = write_rerun(
-        res, Path(args.out), plots=not args.no_plots, every=args.every, extra={"log": info}
-    )
+        res, Path(args.out), plots=not args.no_plots, every=args.every,
+        extra={"log": info, "recorded_run": judged},
+    )  # fmt: skip
     if not args.quiet:
         print(
             f"{summary['rerun_law']} on the measurements of {args.log} (recorded: "
@@ -385,7 +401,7 @@ def cmd_rerun(args: argparse.Namespace) -> int:
             f"RMS {_f(summary['rms_difference_v'])} V, max {_f(summary['max_abs_difference_v'])} V"
             f"{' (identical)' if summary['identical'] else ''} -> {args.out}/"
         )
-    return 3 if data.problems or run.stopped_early else 0
+    return _verdict_status(recorded, args.quiet, damaged=bool(data.problems))
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -515,7 +531,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.faults import CASES, run_suite, table
+    from ehs_sim.tools.faults import CASES, run_suite, suite_verdict, table
 
     cases = [c for c in CASES if args.mode == "all" or c.mode in (args.mode, "-")]
     if args.only:
@@ -528,7 +544,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
     text = table(rows)
     (Path(args.out) / "faults.md").write_text(text + "\n")
     print(text)
-    return 0 if all(r["passed"] for r in rows) else 1
+    return 0 if suite_verdict(rows)[0] else 1
 
 
 def _f(x: float | None) -> str:
@@ -557,6 +573,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                 f"{'PASS' if c['passed'] else 'FAIL'}  [{c['noise']}] {c['check']}: {c['detail']}"
             )
         print(f"report: {Path(args.out) / 'report.md'} ({summary['elapsed_s']:.1f} s)")
+    for run, reasons in summary["invalid_runs"].items():
+        print(f"warning: run {run} is INVALID: {'; '.join(reasons)}", file=sys.stderr)
+    if summary["did_not_run"]:  # a diverged run is a result; a run that did not run is not
+        from ehs_sim.core.verdict import EXIT_INVALID_RUN
+
+        return EXIT_INVALID_RUN
     return 4 if failed and args.strict else 0
 
 
@@ -574,12 +596,29 @@ def cmd_study(args: argparse.Namespace) -> int:
     if not args.quiet:
         for r in rows:
             verdict = "stable" if r["stable"] else "UNSTABLE"
+            valid = "valid" if r["valid"] else f"INVALID ({r['verdict_reasons']})"
             print(
                 f"{r['cell']:>14} {r['trajectory']:>4} {r['law']:>14}: RMSE "
-                f"{_f(r['rmse_deg'])} deg, max |u| {_f(r['max_abs_u_v'])} V, {verdict}"
+                f"{_f(r['rmse_deg'])} deg, max |u| {_f(r['max_abs_u_v'])} V, {verdict}, {valid}"
             )
         print(f"{len(rows)} of {total} runs -> {args.out}/study.json, study.csv, study.png")
-    return 0
+    return _study_status(rows)
+
+
+def _study_status(rows: Sequence[Mapping[str, Any]]) -> int:
+    """A study's exit status: a run that diverged is a result (0); a run that did not run
+    (invalid for another reason, :func:`ehs_sim.core.verdict.ran`) makes it
+    :data:`~ehs_sim.core.verdict.EXIT_INVALID_RUN`, each such run named on stderr."""
+    from ehs_sim.core.verdict import EXIT_INVALID_RUN, ran
+
+    bad = [r for r in rows if not ran(r)]
+    for r in bad:
+        print(
+            f"warning: run {r.get('run_id', r.get('cell', '?'))} {r['law']} did not run: "
+            f"{r.get('verdict_reasons') or 'no verdict'}",
+            file=sys.stderr,
+        )
+    return EXIT_INVALID_RUN if bad else 0
 
 
 def _batch_report(kind: str, args: argparse.Namespace, summary: dict) -> None:
@@ -588,11 +627,22 @@ def _batch_report(kind: str, args: argparse.Namespace, summary: dict) -> None:
     for law, s in summary["laws"].items():
         q = s["rmse_deg"]
         spread = f"RMSE p5/p50/p95 {_f(q.get('p5'))} / {_f(q.get('p50'))} / {_f(q.get('p95'))} deg"
-        print(f"{law:>14}: {s['stable']} of {s['runs']} stable; {spread}")
+        print(f"{law:>14}: {s['stable']} of {s['runs']} stable, {s['valid']} valid; {spread}")
     order = summary.get("paper_order")
     if order and order["draws"]:
         print(f"C4 < C3 < C2 < C1 held in {order['held']} of {order['draws']} draws")
     print(f"{kind} -> {args.out}/runs.parquet, summary.json, plots")
+
+
+def _batch_status(summary: Mapping[str, Any]) -> int:
+    """A Monte Carlo's or sweep's exit status, as :func:`_study_status`: runs that did not run
+    (``did_not_run`` per law in ``summary.json``) make it ``EXIT_INVALID_RUN``."""
+    from ehs_sim.core.verdict import EXIT_INVALID_RUN
+
+    bad = {law: s["did_not_run"] for law, s in summary["laws"].items() if s.get("did_not_run")}
+    if bad:
+        print(f"warning: runs that did not run, per law: {bad}", file=sys.stderr)
+    return EXIT_INVALID_RUN if bad else 0
 
 
 def _study_config(args: argparse.Namespace, base: Config | None = None) -> Config:
@@ -634,7 +684,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             progress=bar, traces=args.traces,
         )  # fmt: skip
     _batch_report(f"{n} runs x {len(laws)} laws", args, summary)
-    return 0
+    return _batch_status(summary)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -655,7 +705,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             traces=args.traces,
         )  # fmt: skip
     _batch_report(f"sweep of {' x '.join(k for k, _ in grids)}", args, summary)
-    return 0
+    return _batch_status(summary)
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -748,10 +798,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"{ctl.get('ticks')}, gaps {ctl.get('tick_gaps')}, missed deadlines "
             f"{ctl.get('missed_deadlines')} -> {args.out}/"
         )
-    if res.result.stopped_early:
-        print(f"warning: {res.result.stopped_early}", file=sys.stderr)
-        return 3
-    return 0
+    return _verdict_status(m, args.quiet)
 
 
 def _run_overrides(args: argparse.Namespace) -> list[str]:
@@ -1164,8 +1211,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ehs``; returns the exit status.
 
-    2 = invalid input or an output that cannot be written (one line naming the key or file),
-    3 = the run ended early or a log is damaged (the command's own result), 130 = Ctrl-C.
+    1 = a fault case or an operator action failed, 2 = invalid input or an output that cannot
+    be written (one line naming the key or file), 3 = a damaged log, 4 = ``reproduce --strict``
+    checks failed, 5 = an invalid run (:data:`ehs_sim.core.verdict.EXIT_INVALID_RUN`: its
+    verdict names why), 130 = Ctrl-C.
     """
     args = build_parser().parse_args(argv)
     if getattr(args, "every", 1) < 1:

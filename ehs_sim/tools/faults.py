@@ -34,7 +34,7 @@ from ehs_sim.tools import faults_in_process as fip
 from ehs_sim.tools.ops import LEAN_NODE, Operator
 from ehs_sim.tools.up import ament_env, launch, node_settings, stop_nodes
 
-__all__ = ["CASES", "FaultCase", "Outcome", "run_suite"]
+__all__ = ["CASES", "MAX_INCONCLUSIVE", "FaultCase", "Outcome", "run_suite", "suite_verdict"]
 
 H = float(defaults()["plant"]["period"])
 ARMED = DRIVER_STATES.index("armed")
@@ -189,9 +189,6 @@ class FaultCase:
     standalone: Callable[[Path, dict[str, str]], Outcome] | None = None
     #: also run the recorder (run.mcap), as ``ehs up`` does by default
     record: bool = False
-    #: a known, still open fault of the stack this case can hit (said in the table; the test
-    #: suite reports it without failing, so the case keeps guarding and measuring it)
-    known_issue: str = ""
 
 
 # -- what "unsafe" means, read from the plant's record -----------------------------------
@@ -250,6 +247,19 @@ def _inject_tick(run: FaultRun) -> int:
     return round(run.cfg["plant"]["inject.at"] / H)
 
 
+def expected_fault(run: FaultRun, code: str) -> list[str]:
+    """A watchdog's reaction is its fault: empty when the controller latched ``code`` (its
+    first fault, from ``controller.npz``'s counters), else the problem, naming what it latched.
+    A 0 V from another cause (another watchdog, a dead node) is not this watchdog's reaction."""
+    try:
+        got = str(load_record(run.out / "controller.npz")[1].get("counters", {}).get("fault", ""))
+    except (OSError, KeyError, ValueError):
+        got = "?"
+    if got == code:
+        return []
+    return [f"the controller latched {got!r}, not the expected {code!r} fault"]
+
+
 def check_held(run: FaultRun) -> Outcome:
     p, c = run.plant(), run.controller()
     k0 = _inject_tick(run)
@@ -271,9 +281,10 @@ def check_bad_angle(run: FaultRun) -> Outcome:
         if run.case.mode == "wall" and outcome.detail == "the reaction never came":
             _none_taken(run, outcome)
         return outcome
+    fault = expected_fault(run, "measurement")
     if run.case.mode == "sim":
-        return _verdict((p["tick"][z] - k0) * H, (HOLD + 1) * H, p)
-    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p)
+        return _verdict((p["tick"][z] - k0) * H, (HOLD + 1) * H, p, fault)
+    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p, fault)
 
 
 def _none_taken(run: FaultRun, outcome: Outcome) -> None:
@@ -304,6 +315,7 @@ def check_saturation(run: FaultRun) -> Outcome:
     extra = [f"{int(over.sum())} commands beyond the controller's limit"] if over.any() else []
     if pinned is None or z is None:
         return _verdict(None, 0, p, extra)
+    extra += expected_fault(run, "saturation")
     return _verdict((z - pinned) * H, t_sat + 2 * H, p, extra)
 
 
@@ -378,7 +390,7 @@ def check_reference_gone(run: FaultRun) -> Outcome:
     if z is None or p["wall_ns"][z] < run.marks["killed"]:
         return _verdict(None, 0, p)
     reaction = (p["wall_ns"][z] - run.marks["killed"]) / 1e9
-    return _verdict(reaction, REF_TIMEOUT + 0.1, p)
+    return _verdict(reaction, REF_TIMEOUT + 0.1, p, expected_fault(run, "reference_stale"))
 
 
 def check_plant_restart(run: FaultRun) -> Outcome:
@@ -391,6 +403,7 @@ def check_plant_restart(run: FaultRun) -> Outcome:
         extra.append("the controller answered the restarted plant before its reset")
     if not np.any(p["u_received"][~before] != 0.0):
         extra.append("the controller did not resume after ~/reset")
+    extra += expected_fault(run, "restart")
     # reaction: the restarted plant's first answered tick already got the safe output
     return _verdict(0.0 if p["u_received"][0] == 0.0 else None, H, p, extra)
 
@@ -401,7 +414,8 @@ def check_silence(run: FaultRun) -> Outcome:
     z = _zero_from(p["u_received"])
     if z is None or z < k0:
         return _verdict(None, 0, p)
-    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, MEAS_TIMEOUT + 0.03, p)
+    fault = expected_fault(run, "measurement_stale")
+    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, MEAS_TIMEOUT + 0.03, p, fault)
 
 
 # -- actions --------------------------------------------------------------------------------
@@ -1116,7 +1130,6 @@ def run_suite(
                 "measured": outcome.reaction,
                 "passed": bool(outcome.passed),
                 "detail": outcome.detail,
-                "known_issue": case.known_issue,
                 "inconclusive": outcome.inconclusive,
                 "wall_s": round(time.monotonic() - t0, 1),
             }
@@ -1127,15 +1140,46 @@ def run_suite(
     return rows
 
 
+#: A suite run may leave at most this many cases inconclusive (a wall-clock case the machine
+#: was too loaded to judge, nothing unsafe reached the pump); each is reported, and one more
+#: fails the suite: a suite that cannot judge has not passed.
+MAX_INCONCLUSIVE = 1
+
+
+def suite_verdict(rows: Sequence[dict[str, Any]]) -> tuple[bool, list[str]]:
+    """(passed, problems) of a suite run: every case passed, or was inconclusive in at most
+    :data:`MAX_INCONCLUSIVE` cases; ``problems`` names every failed and inconclusive case."""
+    problems = []
+    failed = inconclusive = 0
+    for r in rows:
+        if r["passed"]:
+            continue
+        what = "INCONCLUSIVE" if r.get("inconclusive") else "FAIL"
+        failed += what == "FAIL"
+        inconclusive += what == "INCONCLUSIVE"
+        problems.append(f"{what} {r['fault']} ({r['mode']}): {r['measured']}; {r['detail']}")
+    if inconclusive > MAX_INCONCLUSIVE:
+        problems.append(
+            f"{inconclusive} cases inconclusive, more than the {MAX_INCONCLUSIVE} allowed: "
+            "the suite could not judge the stack"
+        )
+    return failed == 0 and inconclusive <= MAX_INCONCLUSIVE, problems
+
+
 def table(rows: Sequence[dict[str, Any]]) -> str:
-    """Markdown table of :func:`run_suite` rows."""
+    """Markdown table of :func:`run_suite` rows, and the suite's verdict under it."""
     lines = ["| fault | mode | expected reaction | measured | result |", "|---|---|---|---|---|"]
     for r in rows:
         verdict = "INCONCLUSIVE" if r.get("inconclusive") else "FAIL"
         result = "PASS" if r["passed"] else f"{verdict}: {r['detail']}"
-        if not r["passed"] and r.get("known_issue"):
-            result += f" (known issue: {r['known_issue']})"
         lines.append(
             f"| {r['fault']} | {r['mode']} | {r['expected']} | {r['measured']} | {result} |"
         )
+    ok, _ = suite_verdict(rows)
+    n_inc = sum(1 for r in rows if not r["passed"] and r.get("inconclusive"))
+    lines += [
+        "",
+        f"suite: {'PASS' if ok else 'FAIL'} ({sum(r['passed'] for r in rows)} of {len(rows)} "
+        f"passed, {n_inc} inconclusive, at most {MAX_INCONCLUSIVE} allowed)",
+    ]
     return "\n".join(lines)

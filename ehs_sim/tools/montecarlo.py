@@ -44,6 +44,7 @@ import yaml
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import SCHEMA, Config, defaults, validate_value, yaml_load
+from ehs_sim.core.verdict import ran
 from ehs_sim.tools.batch import Task, run_batch, trace_path, write_parquet
 from ehs_sim.tools.output import write_json
 
@@ -233,6 +234,8 @@ def summarize(rows: Sequence[dict[str, Any]], laws: Sequence[str], worst: int = 
         out["laws"][law] = {
             "runs": len(mine),
             "stable": len(stable),
+            "valid": sum(1 for r in mine if r.get("valid", r["stable"])),
+            "did_not_run": sum(1 for r in mine if not ran(r)),
             "stability_rate": len(stable) / len(mine) if mine else None,
             "rmse_deg": q | ({"max": float(rmse.max())} if rmse.size else {}),
             "worst": [

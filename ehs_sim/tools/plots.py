@@ -417,25 +417,26 @@ def plot_reproduction(
                 switches,
             )
         )
-    # Fig. 10: RMSE bars, ours vs the paper's first column, log scale.
+    # Fig. 10: the paper's first column against ours on the same metric, the integral norm
+    # sqrt(integral of e1^2 dt) (l2_e1_deg; the README shows that column is this norm), log scale
     fig, axs = plt.subplots(1, len(trajs), figsize=(6 * len(trajs), 4), squeeze=False)
     for ax, traj in zip(axs[0], trajs, strict=True):
         laws = [
             law for law in ("pid", "eso-bsmc", "dual-eso-bsmc", "ofnbsmc") if (traj, law) in table
         ]
         x = np.arange(len(laws))
-        ours = [table[(traj, law)]["rmse_deg"] or np.nan for law in laws]
+        ours = [table[(traj, law)].get("l2_e1_deg") or np.nan for law in laws]
         theirs = [paper.get((traj, law), {}).get("paper_first_column", np.nan) for law in laws]
-        ax.bar(x - 0.2, ours, 0.4, label="this implementation (RMSE)")
-        ax.bar(x + 0.2, theirs, 0.4, label="paper (first column)")
+        ax.bar(x - 0.2, ours, 0.4, label="this implementation (L2 e1)")
+        ax.bar(x + 0.2, theirs, 0.4, label="paper (first column = L2 e1)")
         ax.set_xticks(x, [LAW_LABELS[law].split()[0] for law in laws])
         ax.set_yscale("log")
-        ax.set_ylabel("[deg]")
-        ax.set_title(f"Fig. 10: RMSE, {traj} frequency")
+        ax.set_ylabel("L2 e1 [deg s^0.5]")
+        ax.set_title(f"Fig. 10: L2 norm of e1, {traj} frequency")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, axis="y", which="both")
     fig.tight_layout()
-    paths.append(out_dir / "fig10_rmse.png")
+    paths.append(out_dir / "fig10_l2.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths

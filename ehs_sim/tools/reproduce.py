@@ -8,6 +8,7 @@ per-run ``metrics.json`` and the figures.
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
 import time
@@ -21,6 +22,7 @@ import numpy as np
 from ehs_control.core import model
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
+from ehs_sim.core.verdict import ran
 from ehs_sim.tools.output import write_json
 
 __all__ = ["PAPER_LAWS", "load_paper_tables", "reproduce"]
@@ -128,7 +130,16 @@ def reproduce(
     (out_dir / "report.md").write_text(
         _report(results, paper, checks, noise_modes, base, figs, out_dir, elapsed)
     )
-    return {"checks": checks, "elapsed_s": elapsed}
+    invalid = {
+        "/".join(k): m["verdict_reasons"] for k, m in sorted(results.items()) if not m["valid"]
+    }
+    did_not_run = [k for k, m in sorted(results.items()) if not ran(m)]
+    return {
+        "checks": checks,
+        "elapsed_s": elapsed,
+        "invalid_runs": invalid,
+        "did_not_run": ["/".join(k) for k in did_not_run],
+    }
 
 
 def _checks(
@@ -223,9 +234,11 @@ def _report(
         f"slope term in dx3d: {base['controller']['rbf.slope_in_dx3d']}.",
         "",
         "Errors are true-state errors (e1 = phi - yd in deg, e2 = w - yd' in deg/s). "
-        "Windows: S1 [1, 6) s, S2 [6, 12) s, S3 [12, 20] s. 'max' columns include the "
-        "transient right after each switch; '(steady)' leaves out its first 0.5 s.",
+        f"Windows: {_windows_text(results)}. 'max' columns include the transient right after "
+        f"each switch; '(steady)' leaves out its first "
+        f"{base['run']['metrics.switch_settle']:g} s.",
         "",
+        *_verdict_lines(results),
         "## Checks",
         "",
         "| noise | check | verdict | numbers |",
@@ -274,14 +287,14 @@ def _report(
                 )
                 row.append(_fmt(m["max_abs_u_v"]))
                 lines.append("| " + " | ".join(row) + " |")
-            rm = {law: results[(noise, tj, law)]["rmse_deg"] for law in PAPER_LAWS}
-            pr_rm = {law: paper[(tj, law)]["paper_first_column"] for law in PAPER_LAWS}
+            l2 = {law: results[(noise, tj, law)].get("l2_e1_deg") for law in PAPER_LAWS}
+            pr_l2 = {law: paper[(tj, law)]["paper_first_column"] for law in PAPER_LAWS}
             lines += [
                 "",
-                "RMSE ratios to C4, ours (paper): "
+                "L2 e1 ratios to C4, ours (paper's first column): "
                 + ", ".join(
-                    f"{C_NAME[law]}/C4 = {_fmt(_ratio(rm[law], rm['ofnbsmc']), 3)} "
-                    f"({pr_rm[law] / pr_rm['ofnbsmc']:.3g})"
+                    f"{C_NAME[law]}/C4 = {_fmt(_ratio(l2[law], l2['ofnbsmc']), 3)} "
+                    f"({pr_l2[law] / pr_l2['ofnbsmc']:.3g})"
                     for law in PAPER_LAWS[:-1]
                 ),
             ]
@@ -289,7 +302,7 @@ def _report(
         "",
         "## Where we differ from the paper, and why we think so",
         "",
-        *_discussion(results, paper, noise_modes),
+        *_discussion(results, paper, noise_modes, base),
         "",
         "## Figures",
         "",
@@ -302,108 +315,245 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
+def _windows_text(results: dict[tuple[str, str, str], dict[str, Any]]) -> str:
+    """The scenario windows of the runs, as measured ("S1 [1, 6) s, ...")."""
+    sc = next(iter(results.values()))["scenarios"]
+    parts = []
+    for i, (name, w) in enumerate(sc.items()):
+        t0, t1 = w["window_s"]
+        if t0 is None or t1 is None:
+            parts.append(f"{name} empty (its switch is beyond the run)")
+            continue
+        parts.append(f"{name} [{t0:g}, {t1:g}{']' if i == len(sc) - 1 else ')'} s")
+    return ", ".join(parts)
+
+
+def _verdict_lines(results: dict[tuple[str, str, str], dict[str, Any]]) -> list[str]:
+    """What the runs' verdicts (docs/verdict.md) and stability say, from the runs."""
+    invalid = [(k, m) for k, m in sorted(results.items()) if not m.get("valid", True)]
+    unstable = ["/".join(k) for k, m in sorted(results.items()) if not m["stable"]]
+    if not invalid:
+        return [f"Every one of the {len(results)} runs is valid and stable.", ""]
+    lines = [
+        f"{len(invalid)} of the {len(results)} runs are INVALID (their figures are not a "
+        f"controlled run's); unstable: {', '.join(unstable) or 'none'}.",
+        "",
+    ]
+    lines += [f"- {'/'.join(k)}: {'; '.join(m['verdict_reasons'])}" for k, m in invalid]
+    return [*lines, ""]
+
+
+def _range(values: Sequence[float | None]) -> tuple[float, float] | None:
+    known = [v for v in values if v is not None]
+    return (min(known), max(known)) if known else None
+
+
+def _range_text(r: tuple[float, float] | None) -> str:
+    return "n/a" if r is None else f"{r[0]:.2f}-{r[1]:.2f}x"
+
+
 def _discussion(
     results: dict[tuple[str, str, str], dict[str, Any]],
     paper: dict[tuple[str, str], dict[str, Any]],
     noise_modes: Sequence[str],
+    base: Config,
 ) -> list[str]:
+    """The report's discussion: every figure and every claim from this run's results, its
+    configuration or the paper's tables."""
     noise = noise_modes[0]
-    out = []
-    c1 = results[(noise, "low", "pid")]["rmse_deg"]
-    c4 = results[(noise, "low", "ofnbsmc")]["rmse_deg"]
+    return [
+        *_first_column(results, paper, noise, base),
+        _velocity_maxima(results, paper, noise, base),
+        _eps1_maxima(results, paper, noise),
+        _f2h_mode(results, noise, base),
+        _noise_and_weights(results, noise_modes, base),
+    ]
+
+
+def _first_column(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    noise: str,
+    base: Config,
+) -> list[str]:
+    """The paper's first column against our RMSE and L2 norm (which it matches)."""
+    first = {tj: paper[(tj, "pid")]["paper_first_column"] for tj in TRAJECTORIES}
+    peak = {
+        tj: max(v["max_abs_e1_deg"] for v in paper[(tj, "pid")]["scenarios"].values())
+        for tj in TRAJECTORIES
+    }
+    cells = [(tj, law) for tj in TRAJECTORIES for law in PAPER_LAWS]
+    rmse_r = _range(
+        [_ratio(results[(noise, tj, law)]["rmse_deg"], paper[(tj, law)]["paper_first_column"])
+         for tj, law in cells]
+    )  # fmt: skip
     l2 = {
         (tj, law): _ratio(results[(noise, tj, law)].get("l2_e1_deg"),
                           paper[(tj, law)]["paper_first_column"])
-        for tj in TRAJECTORIES
-        for law in PAPER_LAWS
+        for tj, law in cells
     }  # fmt: skip
-    known = [r for r in l2.values() if r is not None]
-    out.append(
-        "- **First column.** The paper labels it RMSE, but it cannot be a plain RMSE of the "
-        "angle error: an RMSE never exceeds the largest error, and C1's 17.4 deg (low) and "
-        "48.3 deg (high) exceed its own max e1 of 12.1 and 15.2 deg. Our plain RMSE (C1 "
-        f"{_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency) is several times below it in every "
-        "cell. The integral norm sqrt(integral of e1^2 dt) over the 20 s run (`l2_e1_deg`, "
-        "sqrt(20 s) x RMSE) lands at "
-        + (f"{min(known):.2f}-{max(known):.2f}x" if known else "n/a")
-        + " of the paper's cells (the L2 column above, ratio in brackets): very likely the "
-        "paper's metric. The cells outside 0.8-1.25x, next to the same law's largest max e1 "
-        "ratio of the three windows (ours/paper):"
-    )
-    for (tj, law), r in l2.items():
-        if r is None or 0.8 <= r <= 1.25:
-            continue
-        m, pm = results[(noise, tj, law)]["scenarios"], paper[(tj, law)]["scenarios"]
-        peaks = [
-            _ratio(m[sc]["max_abs_e1_deg"], pm[sc]["max_abs_e1_deg"]) for sc in ("S1", "S2", "S3")
-        ]
-        known_peaks = [(x, sc) for x, sc in zip(peaks, ("S1", "S2", "S3"), strict=True) if x]
-        peak, where = max(known_peaks, default=(None, ""))
-        if peak is not None and peak > 1.0 and r < 1.0:
-            why = f"smaller on average, larger at its peak (in {where}): errors more "
-            why += "concentrated in time than the paper's"
-        elif peak is not None and peak < 1.0 and r < 1.0:
-            why = "smaller throughout: both the average and the peaks are below the paper's"
-        else:
-            why = "larger on average than the paper's"
-        out.append(
-            f"  - {C_NAME[law]} {tj}: L2 {_fmt(r, 3)}x, max e1 up to {_fmt(peak, 3)}x: {why}."
+    l2_r = _range(list(l2.values()))
+    duration = float(base["run"]["duration"])
+    c1, c4 = (results[(noise, "low", law)]["rmse_deg"] for law in ("pid", "ofnbsmc"))
+    below = rmse_r is not None and rmse_r[1] < 1.0
+    matches = l2_r is not None and 0.5 <= l2_r[0] and l2_r[1] <= 2.0
+    exceeds = all(first[tj] > peak[tj] for tj in TRAJECTORIES)
+    out = [
+        "- **First column.** The paper labels it RMSE"
+        + (
+            ", but it cannot be a plain RMSE of the angle error: an RMSE never exceeds the "
+            f"largest error, and C1's {first['low']:.3g} deg (low) and {first['high']:.3g} deg "
+            f"(high) exceed its own max e1 of {peak['low']:.3g} and {peak['high']:.3g} deg."
+            if exceeds
+            else "."
         )
-    e2_s2 = results[(noise, "low", "ofnbsmc")]["scenarios"]["S2"]
-    out.append(
-        "- **Velocity error maxima.** Our max e2 in S2/S3 is dominated by the first "
-        f"milliseconds after the leakage and load switches (C4, low: "
-        f"{_fmt(e2_s2['max_abs_e2_deg_s'])} deg/s including the switch, "
-        f"{_fmt(e2_s2['max_abs_e2_deg_s_steady'])} deg/s after it). "
-        "The leakage flow Ct (P1 - P2) jumps from 0 to several times the motion flow A w at "
-        "t = 6 s (Ct = 4.267e-12 m^3/(s Pa) at a few MPa), an abrupt disturbance that every "
-        "observer needs a few ms to absorb. The paper's e2 maxima (C4: 1.3 deg/s) look like "
-        "steady-state ranges, as its text says ('in the steady state'); compare with our "
-        "'(steady)' column, which is within a factor of 2 of the paper for C1-C3 but 3.5-6x "
-        "above it for C4. The remaining peaks sit at the velocity reversals (t = 1, 3, 5, ... s "
-        "at low "
-        "frequency), where the Coulomb torque flips by 2 b2 = 20 N m within microseconds "
-        "(tanh(1e4 w)) and, once leakage is on, the leakage flow reverses with P1 - P2; a "
-        "21-node network fed with the ESO's velocity cannot follow that step (test_rbf.py: "
-        "even the best offline fit is off by ~6 % of the friction near w = 0)."
-    )
-    out.append(
-        "- **C4's eps1 maxima** are within a factor of about 2 of the paper's (see the checks). "
-        "We keep the paper's gains; lambda = 2 makes eps1 converge slowly once s is small, and "
-        "the paper's Simulink model (solver, filter, noise power, where f2h enters the ESO) is "
-        "not fully specified, so a factor of 2 is what we expect from a faithful re-implementation."
-    )
-    out.append(
-        "- **f2h in ESO-1** (`controller.eso.f2h_mode`). `omit` (the default) leaves the RBF "
-        "estimate out of the discrete ESO; `explicit` puts it in as eq. 8 has it, "
-        "`semi_implicit` with a linearly implicit x2h row. Measured in one session with the "
-        "default C4 (no slope term in dx3d), 20 s, noise off / on: all three stay stable on "
-        "both trajectories, and `omit` tracks best (RMSE 0.059 / 0.059 deg low, 0.146 / 0.147 "
-        "deg high; `explicit` 0.121 / 0.121 and 0.638 / 0.641; `semi_implicit` 0.121 / 0.121 "
-        "and 2.45 / 2.30). With the slope term, `explicit` diverged (17.6 s at T = 4 s with "
-        "noise). In `omit` the disturbance observer and the network do not separate friction "
-        "and load (an independent review measured corr(f2h + xe1h, f2 + delta2) = 0.03: the DO "
-        "cancels the network's output and x3h absorbs f2 + delta2), so the estimate figures "
-        "show the lumped estimate, not the paper's decoupling. Issue 13's study "
-        "(docs/eso-study.md) found no formulation that does better, and why: from y, u and g3 "
-        "alone the split of x3 + f2 + d2 is unobservable. Fig. 6 therefore draws x3h against "
-        "that total, and fig8_f2_xe1 C4's f2h + xe1h against f2 + d2, each from the run's truth."
-    )
-    slope = results[(noise, "low", "ofnbsmc")]
-    out.append(
-        "- **Noise, the slope term of dx3d and the weight box.** The paper gives no noise "
-        "power. At our default (std 3.2e-6 rad, a 19-bit encoder class) every law is stable. "
-        "The spec's full analytic dx3d has a term (d f2h/d x2h) dx2; with it "
-        "(`controller.rbf.slope_in_dx3d=true`), at 1e-13 rad^2 s (std 3.2e-5 rad, 16-bit "
-        "class) C4 diverges at low frequency: ESO velocity noise excites the steep tanh "
-        "features and the term turns it into voltage spikes; without it (the default) C4 "
-        "tracks as well (0.0587 vs 0.0594 deg low, 0.146 vs 0.155 deg high, noise off). The "
-        "paper's unbounded RBF weights then still drift at higher noise (1e-12, 20 s: 3.6 deg "
-        "and 1.1e5 V at low; 1e-13 over 120 s: 4.5 deg, 1.3e5 V), so the weights are boxed at "
-        "|xi| <= 30 by default (`controller.rbf.weight_bound`): C4 stays stable with |u| <= 593 V "
-        "at 1e-13 and 1e-12 on both trajectories (1e-12, 20 s: 0.19 / 0.26 deg) and this "
-        "reproduction moves by < 0.3 % (0.1471 -> 0.1474 deg at high); "
-        "`--set controller.rbf.weight_bound=0` restores the paper's form. "
-        f"This run: C4 low RMSE {_fmt(slope['rmse_deg'])} deg."
-    )
+        + f" Our plain RMSE (C1 {_fmt(c1)}, C4 {_fmt(c4)} deg at low frequency) is "
+        + (
+            f"below it in every cell ({_range_text(rmse_r)})."
+            if below
+            else f"{_range_text(rmse_r)} of it across the cells."
+        )  # fmt: skip
+        + f" The integral norm sqrt(integral of e1^2 dt) over the {duration:g} s run "
+        f"(`l2_e1_deg`, sqrt({duration:g} s) x RMSE) is {_range_text(l2_r)} of the paper's "
+        "cells (the L2 column above, ratio in brackets)"
+        + (
+            ": consistent with it being the paper's metric."
+            if matches
+            else ": in this run not within 0.5-2x of every cell."
+        )  # fmt: skip
+    ]
+    outliers = [(k, r) for k, r in l2.items() if r is not None and not 0.8 <= r <= 1.25]
+    if outliers:
+        out[0] += (
+            " The cells outside 0.8-1.25x, next to the same law's largest max e1 ratio of the "
+            "three windows (ours/paper):"
+        )
+    for (tj, law), r in outliers:
+        out.append(_outlier_line(results[(noise, tj, law)], paper[(tj, law)], tj, law, r))
     return out
+
+
+def _outlier_line(m: dict[str, Any], pr: dict[str, Any], tj: str, law: str, r: float) -> str:
+    """One cell whose L2 ratio is outside 0.8-1.25x, with its peak error ratio."""
+    ms, pm = m["scenarios"], pr["scenarios"]
+    peaks = [(_ratio(ms[sc]["max_abs_e1_deg"], pm[sc]["max_abs_e1_deg"]), sc) for sc in pm]
+    peak, where = max(((x, sc) for x, sc in peaks if x), default=(None, ""))
+    if peak is not None and peak > 1.0 and r < 1.0:
+        why = f"smaller on average, larger at its peak (in {where}): errors more concentrated "
+        why += "in time than the paper's"
+    elif peak is not None and peak < 1.0 and r < 1.0:
+        why = "smaller throughout: both the average and the peaks are below the paper's"
+    elif r > 1.0:
+        why = "larger on average than the paper's"
+    else:
+        why = "smaller on average than the paper's"
+    return f"  - {C_NAME[law]} {tj}: L2 {_fmt(r, 3)}x, max e1 up to {_fmt(peak, 3)}x: {why}."
+
+
+def _steady_ratios(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    noise: str,
+    laws: Sequence[str],
+) -> tuple[float, float] | None:
+    """Our steady S2/S3 max e2 over the paper's, over ``laws`` and both trajectories."""
+    return _range([
+        _ratio(results[(noise, tj, law)]["scenarios"][sc]["max_abs_e2_deg_s_steady"],
+               paper[(tj, law)]["scenarios"][sc]["max_abs_e2_deg_s"])
+        for tj in TRAJECTORIES for law in laws for sc in ("S2", "S3")
+    ])  # fmt: skip
+
+
+def _velocity_maxima(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    noise: str,
+    base: Config,
+) -> str:
+    """Our e2 maxima: the switches' transients, and the steady part against the paper."""
+    p = base["plant"]
+    m = results[(noise, "low", "ofnbsmc")]
+    e2 = m["scenarios"]["S2"]
+    period = m.get("trajectory_params", {}).get("period")
+    paper_c4 = max(v["max_abs_e2_deg_s"] for v in paper[("low", "ofnbsmc")]["scenarios"].values())
+    others = _steady_ratios(results, paper, noise, PAPER_LAWS[:-1])
+    c4 = _steady_ratios(results, paper, noise, ("ofnbsmc",))
+    reversals = (
+        f" (every {period / 2:g} s from t = {period / 4:g} s at low frequency)" if period else ""
+    )
+    return (
+        "- **Velocity error maxima.** Our max e2 in S2/S3 includes the first milliseconds after "
+        f"the leakage and load switches (C4, low: {_fmt(e2['max_abs_e2_deg_s'])} deg/s "
+        f"including the switch, {_fmt(e2['max_abs_e2_deg_s_steady'])} deg/s after it). The "
+        f"leakage flow Ct (P1 - P2) switches on at t = {p['scenario.leak_start']:g} s "
+        f"(Ct = {p['leak_coefficient']:.4g} m^3/(s Pa)), an abrupt disturbance every observer "
+        f"needs time to absorb. The paper's e2 maxima (C4, low: up to {paper_c4:.3g} deg/s) look "
+        "like steady-state ranges, as its text says ('in the steady state'); our '(steady)' "
+        f"maxima are {_range_text(others)} of the paper's for C1-C3 and {_range_text(c4)} for "
+        f"C4 (S2 and S3, both trajectories). Other peaks sit at the velocity reversals"
+        f"{reversals}, where the Coulomb torque flips by 2 b2 = {2 * p['coulomb_friction']:g} N m "
+        f"(tanh({p['coulomb_sharpness']:g} w)); an RBF network fed with the ESO's velocity "
+        "cannot follow that step (test_rbf.py bounds the best offline fit near w = 0)."
+    )
+
+
+def _eps1_maxima(
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    noise: str,
+) -> str:
+    """C4's max e1 per window against the paper's."""
+    r = _range([
+        _ratio(results[(noise, tj, "ofnbsmc")]["scenarios"][sc]["max_abs_e1_deg"],
+               paper[(tj, "ofnbsmc")]["scenarios"][sc]["max_abs_e1_deg"])
+        for tj in TRAJECTORIES for sc in ("S1", "S2", "S3")
+    ])  # fmt: skip
+    within = r is not None and r[0] >= 0.5 and r[1] <= 2.0
+    verdict = "within a factor of 2 of" if within else "NOT within a factor of 2 of"
+    return (
+        f"- **C4's eps1 maxima** (max e1 per window, both trajectories) are {_range_text(r)} of "
+        f"the paper's: {verdict} them. We keep the paper's gains; lambda = 2 makes eps1 converge "
+        "slowly once s is small, and the paper's Simulink model (solver, filter, noise power, "
+        "where f2h enters the ESO) is not fully specified."
+    )
+
+
+def _f2h_mode(results: dict[tuple[str, str, str], dict[str, Any]], noise: str, base: Config) -> str:
+    """The ESO-1 f2h formulation this run used, with its C4 figures."""
+    mode = base["controller"]["eso.f2h_mode"]
+    rm = " / ".join(f"{_fmt(results[(noise, tj, 'ofnbsmc')]['rmse_deg'])} deg {tj}"
+                    for tj in TRAJECTORIES)  # fmt: skip
+    return (
+        f"- **f2h in ESO-1** (`controller.eso.f2h_mode`). This run uses `{mode}` (C4 RMSE {rm}, "
+        f"{noise}). `omit` leaves the RBF estimate out of the discrete ESO; `explicit` puts it in "
+        "as eq. 8 has it, `semi_implicit` with a linearly implicit x2h row; docs/eso-study.md "
+        "compares them and explains why from y, u and g3 alone the split of x3 + f2 + d2 is "
+        "unobservable. Fig. 6 therefore draws x3h against that total, and fig8_f2_xe1 C4's "
+        "f2h + xe1h against f2 + d2, each from the run's truth."
+    )
+
+
+def _noise_and_weights(
+    results: dict[tuple[str, str, str], dict[str, Any]], noise_modes: Sequence[str], base: Config
+) -> str:
+    """Noise, the slope term and the weight box: what this run had and how it fared."""
+    p, c = base["plant"], base["controller"]
+    std = np.sqrt(p["noise.power"] / p["noise.sample_time"])
+    parts = []
+    for noise in noise_modes:
+        bad = [f"{tj}/{law}" for tj in TRAJECTORIES for law in ALL_LAWS
+               if not results[(noise, tj, law)]["stable"]]  # fmt: skip
+        u = max((results[(noise, tj, "ofnbsmc")]["max_abs_u_v"] or math.inf)
+                for tj in TRAJECTORIES)  # fmt: skip
+        state = "every law stable" if not bad else f"UNSTABLE: {', '.join(bad)}"
+        parts.append(f"{noise}: {state}, C4 max |u| {_fmt(u)} V")
+    bound = c["rbf.weight_bound"]
+    box = f"|xi| <= {bound:g}" if bound > 0 else "unbounded (the paper's form)"
+    return (
+        "- **Noise, the slope term of dx3d and the weight box.** The paper gives no noise "
+        f"power; this run's is {p['noise.power']:g} rad^2 s (std {std:.2g} rad) when on. "
+        f"{'; '.join(parts)}. Slope term (d f2h/d x2h) dx2 in dx3d "
+        f"(`controller.rbf.slope_in_dx3d`): {c['rbf.slope_in_dx3d']}; RBF weights {box} "
+        "(`controller.rbf.weight_bound`, 0 = the paper's unbounded form). The README's noise "
+        "study measures both at higher noise powers."
+    )

@@ -90,14 +90,15 @@ def run_study(
     rows = [
         {"cell": r["cell"], "law": r["law"], "trajectory": r["trajectory"],
          "settings": settings[r["run_id"]], "stable": r["stable"],
+         "valid": r.get("valid", r["stable"]), "verdict_reasons": r.get("verdict_reasons", ""),
          "stopped_early": r["stopped_early"] or None, "rmse_deg": _value(r["rmse_deg"]),
          "l2_e1_deg": _value(r["l2_e1_deg"]), "max_abs_e1_deg": _value(r["max_abs_e1_deg"]),
          "max_abs_u_v": _value(r["max_abs_u_v"])}
         for r in sorted(runs, key=lambda r: (r["run_id"], order[r["law"]]))
     ]  # fmt: skip
     write_json(out_dir / "study.json", {"study": study, "cells": rows})
-    fields = ["cell", "law", "trajectory", "stable", "rmse_deg", "l2_e1_deg", "max_abs_e1_deg",
-              "max_abs_u_v", "stopped_early"]  # fmt: skip
+    fields = ["cell", "law", "trajectory", "stable", "valid", "verdict_reasons", "rmse_deg",
+              "l2_e1_deg", "max_abs_e1_deg", "max_abs_u_v", "stopped_early"]  # fmt: skip
     with (out_dir / "study.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()

@@ -30,10 +30,11 @@ from ehs_control.core.laws import ESTIMATE_NAMES, N_ESTIMATES
 from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
 from ehs_control.core.trajectories import trajectory_from_config
-from ehs_control.ros.contract import FASTDDS_PROFILE
+from ehs_control.ros.contract import DRIVER_STATES, FASTDDS_PROFILE
 from ehs_control.ros.record import load_record
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
+from ehs_sim.core.verdict import stack_evidence
 
 __all__ = [
     "NODES",
@@ -455,6 +456,10 @@ def collect(config: Config, out_dir: Path, mode: str) -> tuple[RunResult, dict[s
         stopped_early=pmeta.get("stopped_early"),
         wall_time_s=float(pmeta.get("wall_time_s", 0.0)),
     )
+    result.loop = stack_evidence(
+        mode, p, c, nodes["plant"], nodes["controller"], DRIVER_STATES.index("armed"),
+        round(plant.period * 1e9),
+    )  # fmt: skip
     if not pmeta.get("complete", False) and result.stopped_early is None:
         result.stopped_early = f"the plant stopped after {n} of {pmeta.get('n_ticks')} ticks"
     wall = float(pmeta.get("loop_wall_s", 0.0))

@@ -48,3 +48,53 @@ def test_no_reaction_is_inconclusive_only_when_no_bad_sample_was_taken(
     assert outcome.inconclusive is inconclusive
     if inconclusive:
         assert "took none of the bad samples (it missed 7482 periods" in outcome.detail
+
+
+def _silence_run(tmp_path: Path, fault: str) -> faults.FaultRun:
+    """The wall-clock "angle stream silent" case's records: the plant goes silent at 1.0 s
+    and the commands it receives are 0 V from 50 ms later to the end; the controller's
+    record says which fault (if any) it latched."""
+    case = next(c for c in faults.CASES if c.check is faults.check_silence)
+    cfg = load_config([], list(case.settings))
+    plant = FlightRecord(PLANT_FIELDS)
+    zero_from = K0 + 500  # 50 ms after the silence began, within the 30 ms + timeout bound
+    for k in range(N):
+        u = 0.0 if k >= zero_from else 1.0
+        y = np.nan if K0 <= k < K0 + 5000 else 0.1
+        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, u, u, faults.ARMED)
+    plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
+    counters = {"fault": fault, "invalid_samples": 0, "missed_deadlines": 0}
+    FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
+    run = faults.FaultRun(case, tmp_path, {})
+    run.cfg = cfg
+    return run
+
+
+@pytest.mark.parametrize(
+    ("fault", "passed"),
+    [("measurement_stale", True), ("", False), ("reference_stale", False)],
+)
+def test_the_stale_angle_case_needs_its_own_fault(tmp_path: Path, fault: str, passed: bool) -> None:
+    """0 V at the right time is not enough: a broken stale-angle watchdog whose 0 V came from
+    elsewhere (another watchdog, or none latched) fails the case."""
+    outcome = faults.check_silence(_silence_run(tmp_path, fault))
+    assert outcome.passed is passed, outcome.detail
+    if not passed:
+        assert "not the expected 'measurement_stale' fault" in outcome.detail
+
+
+def _row(passed: bool, inconclusive: bool = False) -> dict:
+    return {"fault": "f", "mode": "wall", "expected": "e", "measured": "m", "detail": "d",
+            "passed": passed,
+            "inconclusive": inconclusive}  # fmt: skip
+
+
+def test_the_suite_fails_when_it_cannot_judge() -> None:
+    limit = faults.MAX_INCONCLUSIVE
+    ok, problems = faults.suite_verdict([_row(True), *[_row(False, True)] * limit])
+    assert ok and len(problems) == limit  # each inconclusive case is reported
+    ok, problems = faults.suite_verdict([_row(True), *[_row(False, True)] * (limit + 1)])
+    assert not ok and "more than the" in problems[-1]
+    ok, _ = faults.suite_verdict([_row(True), _row(False)])
+    assert not ok
+    assert "suite: FAIL" in faults.table([_row(False, True)] * (limit + 1))

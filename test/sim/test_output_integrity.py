@@ -22,6 +22,7 @@ import pytest
 from ehs_control.core.errors import OutputError
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
+from ehs_sim.core.verdict import EXIT_INVALID_RUN
 from ehs_sim.tools import output
 from ehs_sim.tools.cli import main
 from ehs_sim.tools.output import write_run
@@ -229,9 +230,11 @@ def test_an_unstable_run_is_marked_partial(tmp_path: Path) -> None:
     csv = tmp_path / "u.csv"
     csv.write_text("t,u\n0,300\n")  # full speed into the end stop
     argv = ["simulate", *SHORT, "--no-plots", "--no-mcap", "--voltage-profile", str(csv)]
-    assert main([*argv, "--out", str(out)]) == 3
+    assert main([*argv, "--out", str(out)]) == EXIT_INVALID_RUN
     m = json.loads((out / "metrics.json").read_text())
     assert m["partial"] is True and "left its range" in m["stopped_early"]
+    assert m["stable"] is False and m["valid"] is False
+    assert [r.split(":")[0] for r in m["verdict_reasons"]] == ["diverged"]
     assert m["duration_s"] < m["requested_duration_s"] == 0.3
 
 

@@ -32,5 +32,5 @@ def test_reproduce_writes_report_tables_runs_and_figures(tmp_path: Path) -> None
     assert {c["check"] for c in summary["checks"]} >= {"every law stable on both trajectories"}
     assert (tmp_path / "runs/noise-on/high/ofnbsmc/metrics.json").exists()
     figures = sorted(p.name for p in (tmp_path / "figures/noise-on").glob("*.png"))
-    assert "fig10_rmse.png" in figures and "fig3_e1_low.png" in figures and len(figures) == 17
+    assert "fig10_l2.png" in figures and "fig3_e1_low.png" in figures and len(figures) == 17
     assert "fig8_f2_xe1_high.png" in figures
