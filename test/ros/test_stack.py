@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
@@ -101,12 +102,17 @@ def test_lockstep_run_equals_the_offline_engine(law: str, ros_env, tmp_path: Pat
     # the recorder's log holds every tick, and the log alone gives the same metrics
     data = read_log(tmp_path / "run.mcap")
     assert data.complete and not data.problems
-    for topic in ("/ehs/angle", "/ehs/pump_voltage", "/ehs/controller/state", "/ehs/sim/truth"):
-        assert data.count(topic) >= n, topic  # re-sent samples and answers may add a few
     assert data.count("/clock") >= (n + 9) // 10
     from_log, info = result_from_log(data)
-    assert info["ticks"] == n and info["ticks_without_command"] == 0
-    assert info["ticks_without_controller_state"] == 0
+    assert info["ticks"] == n and info["ticks_without_angle"] == 0
+    assert info["ticks_without_command"] == 0 and info["ticks_without_controller_state"] == 0
+    # tick by tick: the log's angle, applied voltage and truth at every tick are the plant's
+    # (a re-sent sample is the same sample, counted once)
+    np.testing.assert_array_equal(from_log.t, res.result.t)
+    np.testing.assert_array_equal(from_log.y_meas, res.result.y_meas)
+    np.testing.assert_array_equal(from_log.u, res.result.u)
+    np.testing.assert_array_equal(from_log.x, res.result.x)
+    assert res.metrics["valid"] and from_log.metrics()["valid"], res.metrics["verdict_reasons"]
     _assert_same_metrics(from_log.metrics(), res.metrics)
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["rmse_deg"] == res.metrics["rmse_deg"]

@@ -29,3 +29,22 @@ def tmpfs(tmp_path: Path) -> Iterator[Callable[[str, str], Path]]:
     yield _mount
     for mnt in mounted:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.fixture(scope="session")
+def reproduction(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The paper's study as ``ehs reproduce`` runs it (C0-C4, both trajectories, noise off and
+    on, the full 20 s, no figures), once per session: ``summary`` (the checks, invalid runs),
+    ``runs`` (tables.json's metrics by "noise/trajectory/law") and the ``report`` text.
+    Shared by the golden regression test and the engine's per-law bounds."""
+    import json
+
+    from ehs_control.core.params import load_config
+    from ehs_sim.tools.reproduce import reproduce
+
+    out = tmp_path_factory.mktemp("reproduction")
+    summary = reproduce(
+        load_config([], []), out, jobs=2, noise_modes=("noise-off", "noise-on"), figures=False
+    )
+    runs = json.loads((out / "tables.json").read_text())["runs"]
+    return {"summary": summary, "runs": runs, "report": (out / "report.md").read_text()}

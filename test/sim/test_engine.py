@@ -45,27 +45,39 @@ def test_engine_equals_a_step_by_step_loop_of_the_node_objects(law: str) -> None
         plant.step(u)
 
 
+#: (RMSE [deg], S3 max |e1| [deg]) of each law's 20 s run, noise off and on alike (they differ
+#: by < 1 %), measured at commit 97e5d21 (test/sim/data/reproduction_golden.json); a run
+#: must land within BAND of both
+MEASURED = {
+    ("pid", "low"): (4.0847, 9.4012),
+    ("pid", "high"): (6.8360, 14.2896),
+    ("eso-bsmc", "low"): (0.34082, 0.89413),
+    ("eso-bsmc", "high"): (0.66998, 1.27562),
+    ("dual-eso-bsmc", "low"): (0.11740, 0.32942),
+    ("dual-eso-bsmc", "high"): (0.22958, 0.49975),
+    ("ofnbsmc", "low"): (0.05930, 0.23660),
+    ("ofnbsmc", "high"): (0.14745, 0.37129),
+    ("model-bsc", "low"): (0.02108, 0.01298),
+    ("model-bsc", "high"): (0.04230, 0.01427),
+}
+BAND = (0.9, 1.1)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("noise", [False, True], ids=["noise-off", "noise-on"])
+@pytest.mark.parametrize("noise", ["noise-off", "noise-on"])
 @pytest.mark.parametrize("trajectory", ["low", "high"])
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_every_law_is_stable_over_the_three_scenarios(
-    law: str, trajectory: str, noise: bool
+    law: str, trajectory: str, noise: str, reproduction: dict
 ) -> None:
-    cfg = load_config(
-        [],
-        [
-            f"controller.law={law}",
-            f"trajectory.kind={trajectory}",
-            f"plant.noise.enabled={str(noise).lower()}",
-        ],
-    )
-    m = simulate(cfg).metrics()
-    assert m["stable"] and m["finite"]
-    # Bounds an order of magnitude above what the laws reach, far below an unstable run's.
-    bound = {"pid": 20.0, "eso-bsmc": 2.0, "dual-eso-bsmc": 1.0, "ofnbsmc": 1.0, "model-bsc": 0.2}
-    assert m["scenarios"]["S3"]["max_abs_e1_deg"] < bound[law]
-    assert m["rmse_deg"] < bound[law] / 2
+    """Each law's full 20 s run (the session's reproduction, conftest.py) is valid, stable,
+    and within 10 % of its measured RMSE and S3 peak error."""
+    m = reproduction["runs"][f"{noise}/{trajectory}/{law}"]
+    assert m["stable"] and m["finite"] and m["valid"], m["verdict_reasons"]
+    rmse, peak = MEASURED[(law, trajectory)]
+    lo, hi = BAND
+    assert lo * rmse <= m["rmse_deg"] <= hi * rmse
+    assert lo * peak <= m["scenarios"]["S3"]["max_abs_e1_deg"] <= hi * peak
 
 
 def test_an_unstable_loop_is_stopped_and_reported() -> None:

@@ -94,7 +94,7 @@ def test_open_loop_angle_matches_radau_through_reversals_leakage_and_load() -> N
     assert np.count_nonzero(np.diff(np.sign(w)) != 0) >= 3  # the test does cross w = 0
     ref = _radau(cfg, tp, up, run.t)
     err = np.max(np.abs(run.x[:, 0] - ref))
-    assert err < 1e-7, f"max angle difference {err:.3g} rad"
+    assert err < 1e-8, f"max angle difference {err:.3g} rad"  # the README: 1.8e-9 measured
 
 
 def test_error_control_keeps_a_staircase_with_reversals_far_below_1e_7_rad() -> None:

@@ -54,3 +54,16 @@ def test_quantisation_off_changes_nothing() -> None:
     b = simulate(load_config([], [*base, "plant.noise.quantisation_bits=0"]))
     np.testing.assert_array_equal(a.y_meas, b.y_meas)
     np.testing.assert_array_equal(a.u, b.u)
+
+
+@pytest.mark.parametrize(("bits", "rmse"), [(12, 0.10653), (16, 0.023910)])
+def test_c4_closed_loop_through_a_quantised_encoder(bits: int, rmse: float) -> None:
+    """C4 on the low trajectory for 3 s, noise off, the angle read through a ``bits``-bit
+    encoder: valid, and its RMSE [deg] within 10 % of the value measured at commit 97e5d21
+    (unquantised: 0.0190 deg; a 12-bit step of 1.5e-3 rad costs 5.6x, a 16-bit one 1.26x)."""
+    base = ["run.duration=3", "controller.law=ofnbsmc", "plant.noise.enabled=false"]
+    m = simulate(load_config([], [*base, f"plant.noise.quantisation_bits={bits}"])).metrics()
+    assert m["valid"], m["verdict_reasons"]
+    assert 0.9 * rmse <= m["rmse_deg"] <= 1.1 * rmse
+    clean = simulate(load_config([], base)).metrics()["rmse_deg"]
+    assert m["rmse_deg"] > 1.15 * clean  # the encoder is what changed the run

@@ -61,15 +61,28 @@ def test_noise_study_on_a_reduced_grid_runs_the_encoder_cells(tmp_path: Path) ->
     assert cell["rmse_deg"] != off["rmse_deg"]  # 12 bits (1.5e-3 rad) does change the run
 
 
+#: each law's RMSE [deg] at noise power 1e-13 rad^2 s, 20 s, measured at commit 97e5d21
+RMSE_1E13 = {
+    "low": {"pid": 4.0847, "eso-bsmc": 0.34079, "dual-eso-bsmc": 0.11739, "ofnbsmc": 0.10739,
+            "model-bsc": 0.02108},
+    "high": {"pid": 6.8360, "eso-bsmc": 0.66997, "dual-eso-bsmc": 0.22958, "ofnbsmc": 0.18663,
+             "model-bsc": 0.04230},
+}  # fmt: skip
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("trajectory", ["low", "high"])
 def test_every_law_is_stable_at_a_16_bit_encoder_noise(trajectory: str) -> None:
-    """Noise power 1e-13 rad^2 s (std 3.2e-5 rad): every law's default finishes 20 s in range
-    (C4 with the spec's full dx3d did not: it diverged at 11.7 s on the low trajectory)."""
+    """Noise power 1e-13 rad^2 s (std 3.2e-5 rad): every law's default finishes 20 s in range,
+    valid, within 10 % of its measured RMSE (C4 with the spec's full dx3d did not finish: it
+    diverged at 11.7 s on the low trajectory)."""
     from ehs_control.core.params import LAW_NAMES
 
     base = load_config([], ["plant.noise.power=1e-13", f"trajectory.kind={trajectory}"])
     for law in LAW_NAMES:
         result = simulate(base.replace({"controller.law": law}))
         assert result.stopped_early is None, (law, result.stopped_early)
-        assert result.metrics()["rmse_deg"] < 8.0, law  # C1's own level; C4: 0.12-0.19 deg
+        m = result.metrics()
+        assert m["valid"], (law, m["verdict_reasons"])
+        measured = RMSE_1E13[trajectory][law]
+        assert 0.9 * measured <= m["rmse_deg"] <= 1.1 * measured, (law, m["rmse_deg"])
