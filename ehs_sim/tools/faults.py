@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -248,16 +249,23 @@ def _inject_tick(run: FaultRun) -> int:
 
 
 def expected_fault(run: FaultRun, code: str) -> list[str]:
-    """A watchdog's reaction is its fault: empty when the controller latched ``code`` (its
-    first fault, from ``controller.npz``'s counters), else the problem, naming what it latched.
-    A 0 V from another cause (another watchdog, a dead node) is not this watchdog's reaction."""
-    try:
-        got = str(load_record(run.out / "controller.npz")[1].get("counters", {}).get("fault", ""))
-    except (OSError, KeyError, ValueError):
-        got = "?"
+    """A watchdog's reaction is its fault: empty when the controller's first latched fault is
+    ``code`` (the first ``FAULT <code>`` line of its log, which a later ~/reset does not erase;
+    without a log, the fault in ``controller.npz``'s counters), else the problem, naming what
+    it latched. A 0 V from another cause (another watchdog, a dead node) is not this one's."""
+    log = run.out / "logs" / "controller.log"
+    found = re.search(r"FAULT (\S+) at tick", log.read_text()) if log.exists() else None
+    if found is not None:
+        got = found.group(1)
+    else:
+        try:
+            counters = load_record(run.out / "controller.npz")[1].get("counters", {})
+            got = str(counters.get("fault", ""))
+        except (OSError, KeyError, ValueError):
+            got = "?"
     if got == code:
         return []
-    return [f"the controller latched {got!r}, not the expected {code!r} fault"]
+    return [f"the controller latched {got or 'no fault'!r}, not the expected {code!r} fault"]
 
 
 def check_held(run: FaultRun) -> Outcome:

@@ -83,6 +83,15 @@ def test_the_stale_angle_case_needs_its_own_fault(tmp_path: Path, fault: str, pa
         assert "not the expected 'measurement_stale' fault" in outcome.detail
 
 
+def test_a_fault_the_log_shows_counts_after_a_reset(tmp_path: Path) -> None:
+    """The controller's log keeps its first fault after ~/reset cleared the counters."""
+    run = _silence_run(tmp_path, "")
+    (tmp_path / "logs").mkdir()
+    line = "[ERROR] [1.0] [controller]: FAULT measurement_stale at tick 12500: newest angle"
+    (tmp_path / "logs" / "controller.log").write_text(line + "\n")
+    assert faults.check_silence(run).passed
+
+
 def _row(passed: bool, inconclusive: bool = False) -> dict:
     return {"fault": "f", "mode": "wall", "expected": "e", "measured": "m", "detail": "d",
             "passed": passed,
