@@ -5,6 +5,7 @@ quintic waypoints of the core give it, reached from the reference in force."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -17,6 +18,7 @@ pytest.importorskip("rclpy")
 
 from ehs_control.core.trajectories import Waypoints  # noqa: E402
 from ehs_control.ros.record import load_record  # noqa: E402
+from ehs_sim.core.verdict import EXIT_INVALID_RUN  # noqa: E402
 
 EHS = Path(sys.prefix) / "bin" / "ehs"
 
@@ -63,7 +65,12 @@ def _run_and_send(
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     out, _ = stack.communicate(timeout=120)
-    assert stack.returncode == 0, out
+    # 5 = an invalid run: on a loaded machine a wall-clock loop may miss more than 5 % of its
+    # periods (what this test checks is the trajectory); any other reason fails it
+    assert stack.returncode in (0, EXIT_INVALID_RUN), out
+    if stack.returncode:
+        reasons = json.loads((tmp_path / "run" / "metrics.json").read_text())["verdict_reasons"]
+        assert all(r.startswith("missed periods") for r in reasons), reasons
     return csv, log
 
 

@@ -18,6 +18,7 @@ pytest.importorskip("rclpy")
 
 from ehs_control.core.params import LAW_NAMES, load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.core.verdict import EXIT_INVALID_RUN  # noqa: E402
 from ehs_sim.log.reader import read_log  # noqa: E402
 from ehs_sim.log.run_log import result_from_log  # noqa: E402
 from ehs_sim.tools.up import NODES, resolve_executable, up  # noqa: E402
@@ -183,10 +184,12 @@ def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap) -
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 3, err
+    assert p.returncode == EXIT_INVALID_RUN, err
     assert "interrupted at t =" in err
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["stable"] is False and metrics["stopped_early"].startswith("interrupted")
+    # stable (it never left its range), but not a valid run: it stopped early
+    assert metrics["stable"] is True and metrics["stopped_early"].startswith("interrupted")
+    assert metrics["valid"] is False and metrics["verdict_reasons"][0].startswith("stopped early")
     assert 0.1 < metrics["duration_s"] < 60  # it ran a while, and stopped long before the end
     # the recorder was stopped with SIGINT too: its file is finished, and holds the run
     data = read_log(tmp_path / "run.mcap")
