@@ -2,7 +2,8 @@
 
 PYTHONPATH=. python bench/noise_robust.py --laws ofnbsmc --noise 1e-13 1e-12 --duration 120 \
     --set controller.rbf.weight_bound=30 [--set ...] [--label NAME]
-Prints one markdown row per (law, trajectory, noise): stable, RMSE [deg], max |u| [V].
+Prints one markdown row per (law, trajectory, noise): stable, the run's verdict (valid, else its
+reasons: docs/verdict.md), RMSE [deg], max |u| [V].
 At most 2 simulations at a time (--jobs).
 """
 
@@ -22,7 +23,8 @@ def one(args: tuple[str, str, float, float, tuple[str, ...]]) -> tuple:
     ov += ["plant.noise.enabled=false"] if noise == 0 else [f"plant.noise.power={noise}"]
     r = simulate(load_config([], ov + list(sets)))
     m = r.metrics()
-    return (law, traj, noise, duration, m["stable"], m["rmse_deg"], m["max_abs_u_v"])
+    verdict = "valid" if m["valid"] else "INVALID: " + "; ".join(m["verdict_reasons"])
+    return (law, traj, noise, duration, m["stable"], verdict, m["rmse_deg"], m["max_abs_u_v"])
 
 
 def main() -> None:
@@ -40,9 +42,9 @@ def main() -> None:
              for law, tj, nz in itertools.product(a.laws, a.traj, a.noise)]  # fmt: skip
     label = a.label or (" ".join(a.set) or "default")
     with ProcessPoolExecutor(a.jobs) as ex:
-        for law, tj, nz, d, st, rmse, umax in ex.map(one, cases):
+        for law, tj, nz, d, st, verdict, rmse, umax in ex.map(one, cases):
             print(f"| {label} | {law} | {tj} | {nz:.0e} | {d:g} | {'yes' if st else 'NO'} | "
-                  f"{rmse:.4f} | {umax:.4g} |", flush=True)  # fmt: skip
+                  f"{verdict} | {rmse:.4f} | {umax:.4g} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
