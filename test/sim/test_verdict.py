@@ -113,3 +113,21 @@ def test_stack_evidence_from_the_nodes_records() -> None:
     assert ev.fault == "measurement_stale"
     ev = v.stack_evidence("sim", _plant(np.full(N, float(ARMED))), None, {}, {}, ARMED, 100_000)
     assert ev.commanded == 0 and ev.disarmed == 0
+
+
+def test_the_commands_print_the_verdict_and_exit_5_on_an_invalid_run(tmp_path, capsys) -> None:
+    """``ehs simulate`` of a valid run prints VALID and exits 0; ``ehs report`` of its log
+    under a longer run.duration (the log then holds a third of the run) says INVALID with the
+    reason and exits 5, as ``ehs rerun`` of it does (it judges the recorded run)."""
+    pytest.importorskip("rclpy")
+    from ehs_sim.tools.cli import main
+
+    out = tmp_path / "sim"
+    argv = ["simulate", "--duration", "0.3", "--law", "pid", "--no-plots", "--out", str(out)]
+    assert main(argv) == 0
+    assert "verdict: VALID (stable True)" in capsys.readouterr().out
+    log, longer = str(out / "run.mcap"), ["--set", "run.duration=0.9", "--no-plots"]
+    assert main(["report", log, *longer, "--out", str(tmp_path / "rep")]) == v.EXIT_INVALID_RUN
+    err = capsys.readouterr().err
+    assert "verdict: INVALID (stopped early: the log holds 3001 of the run's 9001 ticks" in err
+    assert main(["rerun", log, *longer, "--out", str(tmp_path / "re")]) == v.EXIT_INVALID_RUN
