@@ -44,7 +44,7 @@ from ehs_control.core.trajectories import Trajectory, trajectory_from_config
 from ehs_sim.core.metrics import MetricsAccumulator, compute_metrics
 from ehs_sim.core.noise import NoiseStream, quantise
 from ehs_sim.core.plant import N_STATES, WORK_ROWS, Plant, plant_step
-from ehs_sim.core.verdict import LoopEvidence, diverged, verdict
+from ehs_sim.core.verdict import LoopEvidence, diverged, saturated_ticks, verdict
 
 __all__ = ["RunResult", "simulate"]
 
@@ -219,7 +219,13 @@ class RunResult:
         left = diverged(self.stopped_early, self.x[:, 0] if self.x.size else None, limit)
         out["stable"] = not left
         expected = int(round(float(self.config["run"]["duration"]) / h)) + 1
-        out.update(verdict(out, is_diverged=left, ticks=ticks, expected=expected, loop=self.loop))
+        loop = self.loop
+        if loop is not None:  # the actuator side's limit: the smallest one in force
+            sections = ("controller", "plant")
+            limits = [self.config[s]["safety.voltage_limit"] for s in sections]
+            n_sat, limit = saturated_ticks(self.u, limits)
+            loop = replace(loop, saturated=n_sat, limit_v=limit)
+        out.update(verdict(out, is_diverged=left, ticks=ticks, expected=expected, loop=loop))
         return out
 
     def rows(self, lo: int, hi: int) -> RunResult:

@@ -12,6 +12,8 @@ each one that failed, as ``"<code>: <detail>"`` with ``<code>`` one of :data:`RE
   :data:`MAX_MISSED_SHARE` of the run's periods (wall clock) or left a tick unanswered
   (lockstep);
 - ``disarmed``: the actuator side was not armed for some tick of the evaluated run;
+- ``saturated``: the applied voltage sat at the voltage limit in more than
+  :data:`MAX_SATURATED_SHARE` of the ticks (the limit set the command, not the law);
 - ``fault``: a watchdog or fault latched during the run (the pump was held at 0 V);
 - ``rmse not finite``: the RMSE is missing or not finite.
 
@@ -37,6 +39,7 @@ __all__ = [
     "diverged",
     "ran",
     "record_evidence",
+    "saturated_ticks",
     "stack_evidence",
     "summary_line",
     "verdict",
@@ -45,6 +48,9 @@ __all__ = [
 #: wall clock: the largest share of the run's periods in which the controller may compute no
 #: command (late, skipped, or not running) for the run to be valid
 MAX_MISSED_SHARE = 0.05
+
+#: a stack's run: the largest share of ticks the applied |u| may sit at the voltage limit
+MAX_SATURATED_SHARE = 0.05
 
 #: exit status of ``ehs up``, ``simulate``, ``report``, ``rerun``, the studies and the benches
 #: when a run is invalid (2 = bad input, 3 = damaged files, 4 = ``reproduce --strict`` checks)
@@ -57,6 +63,7 @@ REASONS = (
     "controller idle",
     "missed periods",
     "disarmed",
+    "saturated",
     "fault",
     "rmse not finite",
 )
@@ -73,6 +80,7 @@ class LoopEvidence:
     ``commanded``: of those, the ticks the controller computed a command for. ``disarmed``:
     ticks the actuator side was not armed, ``disarm_reason`` why (the driver's last reason).
     ``fault``: the code of a fault / watchdog latched during the run ('' = none).
+    ``saturated``: ticks the applied |u| sat at ``limit_v`` [V] (:func:`saturated_ticks`).
     """
 
     mode: str
@@ -81,6 +89,8 @@ class LoopEvidence:
     disarmed: int = 0
     disarm_reason: str = ""
     fault: str = ""
+    saturated: int = 0
+    limit_v: float = math.inf
 
 
 def diverged(stopped_early: str | None, phi: np.ndarray | None, angle_limit: float) -> bool:
@@ -144,6 +154,12 @@ def _loop_reasons(loop: LoopEvidence) -> list[str]:
         out.append(
             f"disarmed: the actuator side was not armed for {loop.disarmed} of {n} ticks{why}"
         )
+    if n and loop.saturated > MAX_SATURATED_SHARE * n:
+        out.append(
+            f"saturated: |u| at the {loop.limit_v:g} V limit in {loop.saturated} of {n} ticks "
+            f"({100 * loop.saturated / n:.1f} % > {100 * MAX_SATURATED_SHARE:g} %): the limit, "
+            "not the law, set the command"
+        )
     if loop.fault:
         out.append(f"fault: {loop.fault} latched during the run (pump held at 0 V)")
     return out
@@ -197,6 +213,17 @@ def stack_evidence(
             fault = str(controller_counters.get("fault") or "a controller fault")
     reason = str(plant_counters.get("disarm_reason") or "")
     return record_evidence(mode, plant["state"], commanded, armed_index, reason, fault)
+
+
+def saturated_ticks(u: np.ndarray, limits: Sequence[float]) -> tuple[int, float]:
+    """(ticks whose applied |u| [V] is at the smallest of ``limits``, that limit); (0, inf)
+    when no limit is finite."""
+    finite = [float(x) for x in limits if math.isfinite(float(x)) and float(x) > 0]
+    if not finite or np.size(u) == 0:
+        return 0, math.inf
+    limit = min(finite)
+    a = np.abs(np.asarray(u, dtype=float))
+    return int(np.count_nonzero(a >= limit * (1 - 1e-9))), limit
 
 
 def ran(metrics: Mapping[str, Any]) -> bool:

@@ -131,3 +131,22 @@ def test_the_commands_print_the_verdict_and_exit_5_on_an_invalid_run(tmp_path, c
     err = capsys.readouterr().err
     assert "verdict: INVALID (stopped early: the log holds 3001 of the run's 9001 ticks" in err
     assert main(["rerun", log, *longer, "--out", str(tmp_path / "re")]) == v.EXIT_INVALID_RUN
+
+
+def test_a_command_pinned_at_the_voltage_limit_is_not_control() -> None:
+    """A stack's run whose applied voltage sits at the limit in more than 5 % of its ticks
+    (C4 through a 1 ms CANopen cycle: 4.7 deg, |u| pinned at 1,000 V) is invalid; the same
+    ticks in the offline engine, which has no limit, are not judged."""
+    cfg = load_config([], ["run.duration=0.3", "controller.law=pid"])
+    run = simulate(cfg)
+    u_max = float(np.max(np.abs(run.u)))
+    pinned = run.config.replace({"controller.safety.voltage_limit": 0.5 * u_max})
+    run.config = pinned
+    n = run.t.size
+    share = np.count_nonzero(np.abs(run.u) >= 0.5 * u_max) / n
+    assert share > 0.05  # the made-up limit is below most of the run's commands
+    m = _with(run, loop=v.LoopEvidence("sim", n, n))
+    assert _codes(m) == ["saturated"] and f"{0.5 * u_max:g} V limit" in m["verdict_reasons"][0]
+    assert _with(run, loop=None)["valid"] is True
+    run.config = cfg
+    assert _with(run, loop=v.LoopEvidence("sim", n, n))["valid"] is True
