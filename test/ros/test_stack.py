@@ -11,12 +11,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 
 from ehs_control.core.params import LAW_NAMES, load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
+from ehs_sim.core.verdict import EXIT_INVALID_RUN  # noqa: E402
 from ehs_sim.log.reader import read_log  # noqa: E402
 from ehs_sim.log.run_log import result_from_log  # noqa: E402
 from ehs_sim.tools.up import NODES, resolve_executable, up  # noqa: E402
@@ -101,12 +103,17 @@ def test_lockstep_run_equals_the_offline_engine(law: str, ros_env, tmp_path: Pat
     # the recorder's log holds every tick, and the log alone gives the same metrics
     data = read_log(tmp_path / "run.mcap")
     assert data.complete and not data.problems
-    for topic in ("/ehs/angle", "/ehs/pump_voltage", "/ehs/controller/state", "/ehs/sim/truth"):
-        assert data.count(topic) >= n, topic  # re-sent samples and answers may add a few
     assert data.count("/clock") >= (n + 9) // 10
     from_log, info = result_from_log(data)
-    assert info["ticks"] == n and info["ticks_without_command"] == 0
-    assert info["ticks_without_controller_state"] == 0
+    assert info["ticks"] == n and info["ticks_without_angle"] == 0
+    assert info["ticks_without_command"] == 0 and info["ticks_without_controller_state"] == 0
+    # tick by tick: the log's angle, applied voltage and truth at every tick are the plant's
+    # (a re-sent sample is the same sample, counted once)
+    np.testing.assert_array_equal(from_log.t, res.result.t)
+    np.testing.assert_array_equal(from_log.y_meas, res.result.y_meas)
+    np.testing.assert_array_equal(from_log.u, res.result.u)
+    np.testing.assert_array_equal(from_log.x, res.result.x)
+    assert res.metrics["valid"] and from_log.metrics()["valid"], res.metrics["verdict_reasons"]
     _assert_same_metrics(from_log.metrics(), res.metrics)
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["rmse_deg"] == res.metrics["rmse_deg"]
@@ -175,8 +182,8 @@ def _ticks_done(progress: Path) -> int:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP])
 def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap, sig) -> None:
-    """Interrupted, the run is reported (exit 3) with its metrics in metrics.partial.json:
-    metrics.json means a complete run."""
+    """Interrupted, the run is reported as invalid (exit 5) with its metrics in
+    metrics.partial.json: metrics.json means a complete run."""
     cmd = [str(EHS), "up", "--duration", "60", "--out", str(tmp_path), "--no-plots", "--quiet"]
     p = subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, text=True,
                          stderr=subprocess.PIPE)  # fmt: skip
@@ -187,12 +194,14 @@ def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap, s
         time.sleep(0.2)
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 3, err
+    assert p.returncode == EXIT_INVALID_RUN, err
     assert "interrupted at t =" in err
     assert not (tmp_path / "metrics.json").exists()
     metrics = json.loads((tmp_path / "metrics.partial.json").read_text())
     assert metrics["partial"] is True
-    assert metrics["stable"] is False and metrics["stopped_early"].startswith("interrupted")
+    # stable (it never left its range), but not a valid run: it stopped early
+    assert metrics["stable"] is True and metrics["stopped_early"].startswith("interrupted")
+    assert metrics["valid"] is False and metrics["verdict_reasons"][0].startswith("stopped early")
     assert 0.1 < metrics["duration_s"] < 60  # it ran a while, and stopped long before the end
     # the recorder was stopped with SIGINT too: its file is finished, and holds the run
     data = read_log(tmp_path / "run.mcap")
