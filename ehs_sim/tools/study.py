@@ -123,7 +123,10 @@ def run_study(
         w.writeheader()
         w.writerows(rows)
     if plots:
-        _plot(study, rows, [label for label, _ in cells], laws, out_dir / "study.png")
+        if study == "rate":
+            _plot_rate(rows, dict(cells), laws, out_dir / "study.png")
+        else:
+            _plot(study, rows, [label for label, _ in cells], laws, out_dir / "study.png")
     return rows
 
 
@@ -151,6 +154,44 @@ def _plot(
             ax.plot(bad, [ax.get_ylim()[1]] * len(bad), "x", color=line.get_color(), ms=10)
         ax.set_xticks(range(len(cells)), cells, rotation=35, ha="right")
         ax.set_title(f"{study}, {tj} trajectory (x = unstable)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("RMSE of e1 [deg]")
+    axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_rate(
+    rows: list[dict[str, Any]], cells: dict[str, dict[str, Any]], laws: Sequence[str], path: Path
+) -> None:
+    """RMSE against the control rate (log-log), one colour per law, noise on solid and off
+    dashed; an unstable cell is an x at the top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TRAJECTORIES), figsize=(12, 4.5), sharey=True)
+    for ax, tj in zip(axes, TRAJECTORIES, strict=True):
+        for i, law in enumerate(laws):
+            colour = f"C{i}"
+            for noise, style in ((True, "o-"), (False, "s--")):
+                pts = sorted(
+                    (1.0 / cells[r["cell"]]["controller.period"], r)
+                    for r in rows
+                    if r["law"] == law and r["trajectory"] == tj
+                    and cells[r["cell"]]["plant.noise.enabled"] == noise
+                )  # fmt: skip
+                x = [f for f, _ in pts]
+                y = [r["rmse_deg"] if r["stable"] and r["rmse_deg"] else math.nan for _, r in pts]
+                label = law if noise else None
+                ax.loglog(x, y, style, color=colour, label=label, ms=4, alpha=1.0 if noise else 0.6)
+                bad = [f for f, r in pts if not r["stable"]]
+                ax.plot(bad, [ax.get_ylim()[1]] * len(bad), "x", color=colour, ms=10)
+        ax.invert_xaxis()
+        ax.set_xlabel("control rate [Hz] (plant step = control period)")
+        ax.set_title(f"rate, {tj} trajectory (solid noise on, dashed off; x = unstable)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("RMSE of e1 [deg]")
     axes[-1].legend(fontsize=8)

@@ -44,6 +44,25 @@ def test_noise_study_grid() -> None:
     assert len(cells) == 1 + 6 + 5
 
 
+def test_rate_study_grid_and_a_reduced_run(tmp_path: Path) -> None:
+    """The rate study: 10, 5, 2, 1, 0.5 kHz with noise on and off, plant step = control period;
+    a cell's numbers are those of the same run made directly at that period."""
+    cells = dict(grid("rate", load_config([])))
+    assert len(cells) == 10
+    assert cells["1 kHz"] == {
+        "plant.period": 1e-3, "controller.period": 1e-3, "plant.noise.enabled": True
+    }  # fmt: skip
+    assert cells["0.5 kHz, noise off"]["plant.period"] == 2e-3
+    assert not cells["0.5 kHz, noise off"]["plant.noise.enabled"]
+    base = load_config([], ["run.duration=0.3"])
+    rows = run_study("rate", base, tmp_path, laws=["ofnbsmc"], jobs=1, plots=True)
+    assert len(rows) == 10 * 2 and (tmp_path / "study.png").stat().st_size > 0
+    cell = next(r for r in rows if r["cell"] == "1 kHz" and r["trajectory"] == "high")
+    direct = simulate(base.replace({"controller.law": "ofnbsmc", "trajectory.kind": "high",
+                                    **cells["1 kHz"]}))  # fmt: skip
+    assert cell["rmse_deg"] == pytest.approx(direct.metrics()["rmse_deg"], rel=1e-12)
+
+
 def test_noise_study_on_a_reduced_grid_runs_the_encoder_cells(tmp_path: Path) -> None:
     """A short noise study of one law: the quantisation cells run with their settings, and a
     cell's numbers are those of the same run made directly."""
