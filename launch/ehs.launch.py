@@ -8,9 +8,11 @@ Arguments (``ros2 launch ehs_control ehs.launch.py --show-args``): ``law``, ``mo
 (``sim`` lockstep | ``wall``), ``trajectory`` (low | high | multisine | p2p), ``duration`` [s],
 ``driver`` (``topic`` = the plant as its own node over DDS; a driver plugin such as ``sim`` =
 inside the controller's process), ``record`` (an MCAP path, '' = none), ``namespace``,
-``params_file``, ``arm`` (the actuator side starts armed; false = arm it yourself with
-``ros2 service call /plant/arm std_srvs/srv/Trigger``). When the plant has run ``duration``
-it exits and the launch shuts the rest down.
+``params_file``, ``arm`` (the actuator side starts armed: the plant node's gate, or with an
+in-process driver the controller's; false = arm it yourself with ``ros2 service call
+/plant/arm std_srvs/srv/Trigger``, in process ``/controller/arm``). When the plant (in process:
+the controller) has run ``duration`` it exits and the launch shuts the rest down; Ctrl-C stops
+every node cleanly.
 """
 
 from __future__ import annotations
@@ -84,8 +86,13 @@ def _nodes(context: LaunchContext) -> list:
             out.append(node("ehs_sim", "recorder", "recorder", {"path": record, **common}))
         main = node("ehs_sim", "plant", "plant", plant)
         out.append(main)
-    else:
-        controller.update({"driver": driver, "run.duration": duration})
+    else:  # the driver in the controller's process: its section holds the actuator gate
+        from ehs_control.driver.interface import driver_class
+
+        section = driver_class(driver).section
+        controller.update(
+            {"driver": driver, "run.duration": duration, f"{section}.safety.arm_on_start": arm}
+        )
         if record:
             controller["executive.mcap"] = record
     ctl = node("ehs_control", "ofnbsmc", "controller", controller)

@@ -15,7 +15,10 @@ what the ring holds, so the run's record is kept.
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -42,7 +45,7 @@ from ehs_control.ros.contract import (
     TRUTH_FIELDS,
 )
 
-__all__ = ["StreamPlan", "stream_main"]
+__all__ = ["StreamPlan", "own_ros_args", "stream_main"]
 
 #: take at most this many rows per pass
 _BATCH = 4096
@@ -72,6 +75,31 @@ class StreamPlan:
     namespace: str = "/"  # the controller node's: topics and log channels live there
 
 
+#: the remap sources that rename a node (``__name`` is the older spelling)
+_NODE_NAME_REMAPS = ("__node", "__name")
+
+
+def own_ros_args(argv: Sequence[str]) -> list[str]:
+    """The streamer's rcl arguments: the controller's command line (``sys.argv``, which a
+    spawned process inherits: topic remaps and log levels apply to it too) without the remaps
+    of the node's name (``-r __node:=controller``, as ``ros2 launch`` passes them; also with a
+    node prefix, ``-r controller:__node:=x``), so the streamer stays ``ehs_streamer`` beside
+    the controller instead of a second node of the controller's name."""
+    out: list[str] = []
+    args = list(argv)
+    j = 0
+    while j < len(args):
+        if args[j] in ("-r", "--remap") and j + 1 < len(args):
+            source = args[j + 1].split(":=", 1)[0].rsplit(":", 1)[-1]
+            if source not in _NODE_NAME_REMAPS:
+                out += args[j : j + 2]
+            j += 2
+        else:
+            out.append(args[j])
+            j += 1
+    return out
+
+
 def _columns(fields: tuple[str, ...]) -> dict[str, Any]:
     i = {name: j for j, name in enumerate(fields)}
     ctl = [i[f] for f in ("yd", "yd_dot", "yd_ddot", "yd_dddot", "y_meas", "u_cmd")]
@@ -92,12 +120,15 @@ class _Publisher:
 
     def __init__(self, plan: StreamPlan, cols: dict[str, Any]) -> None:
         import rclpy
+        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
         from ehs_control.ros.contract import node_topic, stream_qos
 
-        rclpy.init(args=None)
+        # the loop's process ends the run (Ctrl-C reaches it too): rclpy must not shut this
+        # context down under the streamer on SIGINT
+        rclpy.init(args=own_ros_args(sys.argv), signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy
         self.node = rclpy.create_node(
             "ehs_streamer", namespace=plan.namespace, start_parameter_services=False
@@ -137,7 +168,8 @@ class _Publisher:
 
     def close(self) -> None:
         self.node.destroy_node()
-        self.rclpy.shutdown()
+        if self.rclpy.ok():
+            self.rclpy.shutdown()
 
 
 def _yield_to_the_loop(avoid_cpu: int = -1) -> None:
@@ -165,6 +197,9 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     from ehs_control.ros.bag import BagWriter, QosYaml
     from ehs_control.ros.tick_log import TickMessages
 
+    # Ctrl-C in a terminal signals the whole process group: the loop's process stops the
+    # run and tells the streamer, which must finish the log, not die half-way through it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _yield_to_the_loop(plan.avoid_cpu)
     ring = TickRing.attach(plan.ring_name, plan.fields, plan.capacity)
     cols = _columns(plan.fields)

@@ -97,3 +97,55 @@ def test_launch_param_service_and_estop_with_default_qos(
             _ros2(env, "daemon", "stop", timeout=30)
     body = log.read_text()
     assert "armed -> estop" in body or "-> estop" in body, body[-3000:]
+
+
+def _node_names(env: dict[str, str]) -> list[str]:
+    return _ros2(env, "node", "list", "--no-daemon", "--all").stdout.split()
+
+
+@pytest.mark.parametrize(
+    ("launch_file", "driver"),
+    [("ehs.launch.xml", "sim"), ("ehs.launch.py", "topic"), ("ehs.launch.py", "canopen402")],
+)
+def test_a_launch_arms_runs_and_ends_cleanly_on_ctrl_c(
+    ros_env, tmp_path: Path, reap, launch_file: str, driver: str
+) -> None:
+    """The README's launch line: ``arm`` reaches the process that holds the actuator gate (the
+    plant node, or the controller with an in-process driver), so the run goes; every node has
+    a name of its own (the in-process streamer is not a second ``controller``); Ctrl-C (SIGINT
+    to the whole process group, as a terminal sends it) ends every process cleanly: exit 0, no
+    traceback."""
+    env = {**ros_env, "PYTHONUNBUFFERED": "1"}
+    log = tmp_path / "launch.log"
+    with log.open("w") as out:
+        launch = subprocess.Popen(
+            [ROS2, "launch", "ehs_control", launch_file, f"driver:={driver}", "namespace:=ehs1",
+             "duration:=600"],
+            env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+        )  # fmt: skip
+    reap(launch)
+    try:
+        if driver == "topic":
+            _wait_for(log, "clock mode sim, armed", 120)  # the plant node armed on start
+            _wait_for(log, "following the actuator side", 60)  # and the controller runs
+        else:  # the streamer process starts with the run (once the reference came)
+            deadline = time.monotonic() + 120
+            while "/ehs1/ehs_streamer" not in (names := _node_names(env)):
+                assert time.monotonic() < deadline, (names, log.read_text()[-3000:])
+                assert launch.poll() is None, log.read_text()[-3000:]
+                time.sleep(1.0)
+            assert names.count("/ehs1/controller") == 1, names
+    finally:
+        if launch.poll() is None:
+            os.killpg(launch.pid, signal.SIGINT)
+        try:
+            code = launch.wait(timeout=60)
+        finally:
+            _ros2(env, "daemon", "stop", timeout=30)
+    body = log.read_text()
+    assert code == 0, body[-3000:]
+    assert "Traceback" not in body and "exit code" not in body, body[-3000:]
+    assert "user interrupted with ctrl-c" in body, body[-3000:]  # it did not end by itself
+    if driver != "topic":  # the in-process loop armed on start and ran ticks
+        stopped = next(line for line in body.splitlines() if "stopped: {" in line)
+        assert "'arms': 1" in stopped and "'ticks': 0," not in stopped, stopped
