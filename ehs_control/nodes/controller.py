@@ -502,6 +502,17 @@ class ControllerNode:
         last_start = None
         next_diag = time.monotonic() + 1.0
         while not self.loop.stop_requested:
+            if self.controller is None or self.y_stamp < 0:
+                # nothing to control yet (no reference or no sample): wait for one without
+                # ticking, then join the period grid where it then is. Counted as missed
+                # deadlines these idle periods made a run look late at every period.
+                self.loop.spin_once(0.005)
+                k = max(k, -(-(time.time_ns() - self.epoch_ns) // h))
+                self.check_reference(k, self.epoch_ns + k * h)
+                if time.monotonic() >= next_diag:
+                    next_diag += 1.0
+                    self.publish_diagnostics(time.time_ns())
+                continue
             deadline = self.epoch_ns + k * h
             now = self.loop.sleep_until(deadline)
             if self.loop.stop_requested:

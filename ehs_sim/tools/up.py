@@ -12,6 +12,7 @@ takes the final messages); in lockstep the plant and the controller hold tick 0 
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -168,7 +169,7 @@ def up(
         try:
             _run_stack(
                 procs, params, out_dir, env, record, timeout, started, signals, progress,
-                namespace,
+                namespace, mode,
             )  # fmt: skip
         finally:
             stop_nodes(procs)
@@ -191,18 +192,30 @@ def _run_stack(
     signals: _Signals,
     progress: Callable[[int, int], None] | None,
     namespace: str = "/",
+    mode: str = "sim",
 ) -> None:
-    """Start the nodes, arm the plant, follow it until it has run (or timeout / a signal)."""
+    """Start the nodes, arm the plant, follow it until it has run (or timeout / a signal).
+
+    Wall clock: recorder and controller first; plant and reference are then told one start
+    instant (:func:`wall_start_ns`) far enough ahead for them to come up, as measured on the
+    controller: a fixed lead passed under load (nodes took 12 s to start), and the plant then
+    simulated the whole run at once with 0 V, before the controller had a sample."""
     from ehs_sim.tools.ops import call_trigger
 
     extra = namespace_args(namespace)
+    alive = _exited(procs, out_dir)
+    first = ("recorder", "controller") if mode == "wall" else tuple(n for _, _, n in NODES)
     for package, exe, name in NODES:
-        if name == "recorder" and not record:
-            continue
-        procs[name] = launch(package, exe, name, params, out_dir, env, extra)
+        if name in first and (name != "recorder" or record):
+            procs[name] = launch(package, exe, name, params, out_dir, env, extra)
+    if mode == "wall":
+        start = wall_start_ns(out_dir / "logs" / "controller.log", alive, timeout)
+        for package, exe, name in NODES:
+            if name not in first:
+                at = ("-p", f"ros.start_ns:={start}")
+                procs[name] = launch(package, exe, name, params, out_dir, env, (*extra, *at))
     plant = procs["plant"]
     # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
-    alive = _exited(procs, out_dir)
     ok, message = call_trigger(
         "plant/arm", timeout=min(timeout, 120.0), alive=alive, namespace=namespace
     )
@@ -221,6 +234,29 @@ def _run_stack(
     stop_nodes(procs)
     if plant.returncode not in (0, None, -signal.SIGINT) and not (out_dir / "plant.npz").exists():
         raise EhsError(_failure(out_dir, "plant", plant.returncode))
+
+
+#: ``ehs up --mode wall``: the common start is at least this far [s] ahead of the moment the
+#: controller is up, and at least twice as long as the controller took to come up
+WALL_START_LEAD_S = 4.0
+
+
+def wall_start_ns(controller_log: Path, alive: Callable[[], str], timeout: float) -> int:
+    """The plant's and the reference's common start [ns, system clock, a whole second]: once
+    the controller waits for its reference (its log says so), ``max(WALL_START_LEAD_S, 2 x its
+    start-up time)`` ahead: plant and trajectory node take about as long to come up as it did.
+    ``alive()`` raises if a node died meanwhile."""
+    t0 = time.monotonic()
+    deadline = t0 + min(timeout, 120.0)
+    while "waiting for the reference" not in (
+        controller_log.read_text() if controller_log.exists() else ""
+    ):
+        alive()
+        if time.monotonic() > deadline:
+            raise EhsError(f"the controller did not come up within {deadline - t0:.0f} s")
+        time.sleep(0.05)
+    lead = max(WALL_START_LEAD_S, 2.0 * (time.monotonic() - t0))
+    return (time.time_ns() // 10**9 + math.ceil(lead) + 1) * 10**9
 
 
 class _Signals:

@@ -12,17 +12,53 @@ import pytest
 
 from ehs_control.ros.contract import FASTDDS_PROFILE
 
-_DOMAINS = itertools.count(120 + os.getpid() % 40)
+#: each test's ROS_DOMAIN_ID counts up from EHS_TEST_DOMAIN_BASE (for sessions that share a
+#: machine and were given ranges), else from 120 + this process's id modulo 40
+_DOMAINS = itertools.count(int(os.environ.get("EHS_TEST_DOMAIN_BASE") or 120 + os.getpid() % 40))
+
+
+def installed_prefix() -> Path:
+    """The install prefix of the ``ehs_control`` these tests import: the first parent of the
+    module holding its ament index marker (a venv's ``sys.prefix`` after ``pip install .``, a
+    colcon workspace's ``install/ehs_stack`` after ``colcon build``)."""
+    import ehs_control
+
+    marker = Path("share") / "ament_index" / "resource_index" / "packages" / "ehs_control"
+    for parent in Path(ehs_control.__file__).resolve().parents:
+        if (parent / marker).is_file():
+            return parent
+    return Path(sys.prefix)
+
+
+def ament_prefix_path(current: str) -> str:
+    """``AMENT_PREFIX_PATH`` with the tested package's prefix first: a sourced workspace's
+    entries are kept (after it), and this interpreter's prefix (the ROS wheels) is added last
+    when missing."""
+    paths = [str(installed_prefix()), *current.split(os.pathsep), sys.prefix]
+    return os.pathsep.join(dict.fromkeys(p for p in paths if p))
+
+
+@pytest.fixture
+def package_prefix() -> Path:
+    """:func:`installed_prefix`."""
+    return installed_prefix()
 
 
 @pytest.fixture
 def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
-    """Loopback-only discovery and a ROS_DOMAIN_ID no other test of this session uses."""
+    """Loopback-only discovery, a ROS_DOMAIN_ID no other test of this session uses, and the
+    ament index of the environment (a sourced workspace is respected) with the package under
+    test first."""
     domain = str(next(_DOMAINS) % 230)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", domain)
-    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
-    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    monkeypatch.setenv(
+        "AMENT_PREFIX_PATH", ament_prefix_path(os.environ.get("AMENT_PREFIX_PATH", ""))
+    )
+    profile = installed_prefix() / "share" / "ehs_stack" / "config" / "fastdds.xml"
+    monkeypatch.setenv(
+        "FASTRTPS_DEFAULT_PROFILES_FILE", str(profile if profile.is_file() else FASTDDS_PROFILE)
+    )
     return dict(os.environ)
 
 

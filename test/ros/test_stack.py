@@ -47,14 +47,15 @@ def _assert_same_metrics(ros: dict, offline: dict, rel: float = 1e-9) -> None:
             assert x == y, key
 
 
-def test_executables_resolve_through_the_ament_index(ros_env) -> None:
+def test_executables_resolve_through_the_ament_index(ros_env, package_prefix: Path) -> None:
     from ament_index_python.packages import get_package_prefix, get_resource
 
     for package, exe, _ in NODES:
         assert get_resource("packages", package) is not None
         path = resolve_executable(package, exe)
         assert path == Path(get_package_prefix(package)) / "lib" / package / exe
-        assert Path(get_package_prefix(package)) == Path(sys.prefix)
+        # the copy these tests import (a venv, or a colcon workspace's install/ehs_stack)
+        assert Path(get_package_prefix(package)) == package_prefix
         # a non-editable install: the installed copy, not a link into the work tree
         assert path.resolve() != (ROOT / "executables" / package / exe).resolve()
         done = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=60)
@@ -62,10 +63,11 @@ def test_executables_resolve_through_the_ament_index(ros_env) -> None:
         assert "Parameters (--ros-args" in done.stdout
 
 
-def test_the_tests_use_the_installed_package() -> None:
+def test_the_tests_use_the_installed_package(package_prefix: Path) -> None:
     import ehs_control
 
-    assert Path(ehs_control.__file__).is_relative_to(sys.prefix)
+    assert Path(ehs_control.__file__).resolve().is_relative_to(package_prefix.resolve())
+    assert not Path(ehs_control.__file__).resolve().is_relative_to(ROOT.resolve() / "ehs_control")
 
 
 def test_a_bad_parameter_stops_the_node_naming_the_key(ros_env) -> None:
@@ -145,7 +147,14 @@ def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, r
         env=ros_env,
     )
     reap(listener)
-    cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=3.0"])
+    # 1 kHz: three processes at 10 kHz on a loaded 2-core machine fall behind (plant at 0.26 x
+    # real time, angles 173 ms old when used: the stale-angle watchdog rightly ends such a run);
+    # this test is about the wall loop's figures, at a rate a loaded machine keeps
+    cfg = load_config(
+        [ROOT / "config" / "ehs.yaml"],
+        ["controller.law=pid", "run.duration=3.0", "plant.period=0.001",
+         "controller.period=0.001"],
+    )  # fmt: skip
     res = up(cfg, tmp_path, mode="wall", plots=False, timeout=120)
     # what the controller published on /diagnostics while it ran
     # (the controller publishes its final figures at exit too, so a short or overloaded run
@@ -156,10 +165,12 @@ def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, r
     assert int(published["ticks"]) > 0
     ctl = res.nodes["controller"]
     assert res.result.stopped_early is None  # PID stays stable whatever the jitter
-    assert res.nodes["plant"]["ticks"] == 30001  # the plant keeps simulated = wall time
-    assert ctl["ticks"] > 1000
-    # sanity, not speed: a period is positive and its median near the 100 us target
-    assert 20 < ctl["period_p50_us"] < 2000
+    assert res.nodes["plant"]["ticks"] == 3001  # the plant keeps simulated = wall time
+    # the loop ran (measured on a loaded machine: 1,031 of 3,001 periods computed, the rest
+    # caught up; at 10 kHz it was 0 to 294 of 30,001)
+    assert ctl["ticks"] > 100
+    # sanity, not speed: a period is positive and its median near the 1 ms target
+    assert 200 < ctl["period_p50_us"] < 20000
     assert ctl["period_p50_us"] <= ctl["period_p99_us"] <= ctl["period_max_us"]
     assert ctl["work_p99_us"] > 0 and ctl["age_p50_us"] > 0
     assert ctl["missed_deadlines"] >= 0
@@ -171,10 +182,15 @@ def test_interrupted_run_keeps_what_it_recorded(ros_env, tmp_path: Path, reap) -
                          stderr=subprocess.PIPE)  # fmt: skip
     reap(p)
     progress = tmp_path / "plant.progress"
-    deadline = time.monotonic() + 90
-    while not progress.exists() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)
+    deadline = time.monotonic() + 120
+    done = 0
+    while done < 2000 and time.monotonic() < deadline:  # 0.2 s simulated, however slow
+        try:
+            done = int(json.loads(progress.read_text())["done"])
+        except (OSError, ValueError, KeyError):
+            pass
+        assert p.poll() is None, p.stderr.read()
+        time.sleep(0.1)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 3, err
