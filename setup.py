@@ -20,7 +20,6 @@ data_files = [
         "share/ament_index/resource_index/packages",
         [f"resource/{p}" for p in (PACKAGE, *ROS_PACKAGES)],
     ),
-    (f"share/{PACKAGE}", ["package.xml"]),
     (f"share/{PACKAGE}/config", CONFIG),
 ]
 for pkg in ROS_PACKAGES:
@@ -32,6 +31,9 @@ for pkg in ROS_PACKAGES:
         # `ros2 launch ehs_control ehs.launch.py` (and ehs_sim) finds them here
         (f"share/{pkg}/launch", sorted(glob("launch/*.launch.*"))),
     ]
+# the distribution's own package.xml, explicitly and last: colcon-ros maps each source file to
+# one destination (the last listed) and checks that package.xml goes to share/ehs_stack
+data_files.append((f"share/{PACKAGE}", ["package.xml"]))
 
 setup(
     name=PACKAGE,
@@ -75,6 +77,8 @@ setup(
             "rosbags>=0.10",
             "pymcap-cli>=0.34",  # a second MCAP checker (its doctor)
             "websockets>=12",  # a Foxglove WebSocket client for the ehs view test
+            # the ROS user's way: colcon build / test / test-result in a workspace
+            "colcon-common-extensions>=0.3",
         ],
         # ehs montecarlo / sweep --scheduler tcp://HOST:8786: a Dask distributed cluster
         "cluster": ["distributed>=2024.1"],

@@ -20,13 +20,16 @@ _DOMAINS = itertools.count(int(os.environ.get("EHS_TEST_DOMAIN_BASE") or 120 + o
 def installed_prefix() -> Path:
     """The install prefix of the ``ehs_control`` these tests import: the first parent of the
     module holding its ament index marker (a venv's ``sys.prefix`` after ``pip install .``, a
-    colcon workspace's ``install/ehs_stack`` after ``colcon build``)."""
+    colcon workspace's ``install/ehs_stack`` after ``colcon build``); else the first entry of
+    a sourced ``AMENT_PREFIX_PATH`` that has it; else this interpreter's prefix."""
     import ehs_control
 
     marker = Path("share") / "ament_index" / "resource_index" / "packages" / "ehs_control"
-    for parent in Path(ehs_control.__file__).resolve().parents:
-        if (parent / marker).is_file():
-            return parent
+    here = Path(ehs_control.__file__).resolve().parents
+    sourced = [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    for prefix in (*here, *sourced):
+        if (prefix / marker).is_file():
+            return prefix
     return Path(sys.prefix)
 
 
