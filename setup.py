@@ -50,6 +50,7 @@ setup(
         "matplotlib>=3.7",
         "tqdm>=4.60",
         "mcap>=1.1",
+        "zstandard>=0.19",  # the MCAP writer compresses its chunks itself
         # the canopen402 driver: CANopen (CiA 301/402) on python-can; python-can-remote
         # serves a bus to other processes (ehs drive-sim)
         "canopen>=2.3",
