@@ -95,6 +95,8 @@ def apply_realtime(priority: int, cpu: int, lock_memory: bool) -> dict[str, str]
 #: A joint trajectory stamped 0 (or in the past) starts this many ticks after the loop's tick
 #: when it arrives: time to compute its table and hand it over (20 ms at 10 kHz)
 JOINT_TRAJECTORY_LEAD = 200
+#: while it waits for its reference, the node says so this often [s]
+REFERENCE_NOTE_S = 5.0
 
 
 class InProcessNode:
@@ -134,12 +136,10 @@ class InProcessNode:
         self.spec_note = Throttle()
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
-        self.loop.add(
-            node.create_subscription(
-                String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
-            ),
-            self.on_spec,
+        self.spec_sub = node.create_subscription(
+            String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
         )
+        self.loop.add(self.spec_sub, self.on_spec)
         self.loop.add(
             node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10),
             self.on_joint_trajectory,
@@ -369,10 +369,18 @@ class InProcessNode:
             raise EhsError("the streamer process did not start within 60 s")
 
     def run(self) -> None:
+        note = time.monotonic() + REFERENCE_NOTE_S
         while self.spec is None:
             if self.loop.stop_requested:
                 return
             self.loop.spin_once(0.05)
+            if time.monotonic() >= note:
+                note += REFERENCE_NOTE_S
+                self.log.info(
+                    f"still no reference on {self.spec_sub.topic_name}: the loop starts when "
+                    "the trajectory node publishes one (ros2 run ehs_control trajectory, with "
+                    "the same ros.clock_mode)"
+                )
         self.start()
         next_diag = time.monotonic() + 1.0
         while self.rt_thread.is_alive():

@@ -130,3 +130,32 @@ def test_a_killed_in_process_controller_leaves_its_log(ros_env, tmp_path: Path, 
     assert data.complete and not data.problems
     assert data.count("/ehs/driver/state") > 5000  # at least half a second of ticks
     assert "died" in data.metadata["ehs_executive"]["stopped_early"]
+
+
+def test_a_controller_without_reference_says_what_it_waits_for(ros_env, reap) -> None:
+    """``ros2 run ehs_control ofnbsmc --ros-args -p driver:=canopen402`` alone: it names the
+    topic it waits on, and the node to start, every few seconds (it once waited silently);
+    Ctrl-C then ends it cleanly."""
+    import os
+    import signal
+    import time
+
+    exe = resolve_executable("ehs_control", "ofnbsmc")
+    node = subprocess.Popen(
+        [str(exe), "--ros-args", "-p", "driver:=canopen402", "-r", "__ns:=/lonely"],
+        env={**ros_env, "PYTHONUNBUFFERED": "1"}, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    reap(node)
+    deadline = time.monotonic() + 90
+    seen = []
+    for line in node.stdout:
+        seen.append(line)
+        if "still no reference on /lonely/ehs/reference/spec" in line:
+            assert "ros2 run ehs_control trajectory" in line
+            break
+        assert time.monotonic() < deadline, "".join(seen)
+    os.killpg(node.pid, signal.SIGINT)
+    rest = node.communicate(timeout=60)[0]
+    assert node.returncode == 0, "".join(seen) + rest
+    assert "Traceback" not in rest, rest
