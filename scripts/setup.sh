@@ -10,9 +10,10 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet ".[ros,test,cluster,tune]"
 # The real `ros2` CLI and `ros2 launch` (not on PyPI), when this machine has them as wheels
-# (../shared/ros2-tools); test/ros/test_ros2_cli.py drives the stack with them, and skips
-# with the reason when they are absent. On a full ROS install they come from the distro.
-for tools in "${EHS_ROS2_TOOLS:-}" ../shared/ros2-tools /work/shared/ros2-tools; do
+# (../shared/ros2-tools beside the checkout, or the folder EHS_ROS2_TOOLS names);
+# test/ros/test_ros2_cli.py drives the stack with them, and skips with the reason when absent.
+# On a full ROS install they come from the distro.
+for tools in "${EHS_ROS2_TOOLS:-}" ../shared/ros2-tools; do
   if [ -n "$tools" ] && [ -f "$tools/install.sh" ]; then
     if [ ! -x .venv/bin/ros2 ]; then bash "$tools/install.sh" .venv/bin/python; fi
     break

@@ -1,0 +1,114 @@
+"""Every shell block of the README runs (issue 26): each ```` ```bash ```` block, as written, in one
+scratch folder with this environment's ``.venv`` (``.venv`` and ``config`` linked there), ROS on
+loopback and a domain of its own. Durations are shortened through ONE variable,
+``EHS_DOC_DURATION`` [s] (default 1): ``--duration N``, ``run.duration:=N`` and ``duration:=N``
+become that value, every other word stays. A block preceded by ``<!-- doc-test: skip (REASON)
+-->`` (hardware, a display, the top-level scripts that would run this test again) is skipped
+with its reason; one preceded by ``<!-- doc-test: as written (REASON) -->`` (a run that is
+ended by Ctrl-C, not by its length) keeps its durations. Each block runs in its own session,
+with ``set -euo pipefail``, within a timeout; whatever it leaves running is stopped."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+#: the one knob: run lengths in the README's blocks become this many seconds
+DURATION = os.environ.get("EHS_DOC_DURATION", "1")
+#: per block [s]: a few runs, node start-ups on a loaded 2-core machine
+TIMEOUT_S = 420
+_MARK = re.compile(r"<!--\s*doc-test:\s*(?P<what>skip|as written)\s*\((?P<why>[^)]*)\)\s*-->$")
+_DURATIONS = re.compile(r"(--duration[ =]|run\.duration:=|\bduration:=)[0-9.]+")
+
+
+def readme_blocks(text: str) -> list[tuple[int, str, str | None]]:
+    """(line number, body, skip reason or None) of every ```` ```bash ```` block; the body
+    is shortened unless marked ``as written``."""
+    lines = text.splitlines()
+    out = []
+    i = 0
+    while i < len(lines):
+        if lines[i].strip() == "```bash":
+            j = i + 1
+            while lines[j].strip() != "```":
+                j += 1
+            before = next((lines[k] for k in range(i - 1, -1, -1) if lines[k].strip()), "")
+            mark = _MARK.match(before.strip())
+            body = "\n".join(lines[i + 1 : j])
+            if not (mark and mark["what"] == "as written"):
+                body = shortened(body)
+            skip = mark["why"] if mark and mark["what"] == "skip" else None
+            out.append((i + 1, body, skip))
+            i = j
+        i += 1
+    return out
+
+
+def shortened(body: str, duration: str = DURATION) -> str:
+    """``body`` with every run length set to ``duration`` seconds."""
+    return _DURATIONS.sub(lambda m: m.group(1) + duration, body)
+
+
+BLOCKS = readme_blocks(README.read_text())
+
+
+def test_the_blocks_are_found_and_shortened() -> None:
+    assert len(BLOCKS) >= 8
+    assert sum(why is not None for _, _, why in BLOCKS) == 2, [w for _, _, w in BLOCKS]
+    assert shortened("ehs up --duration 20 -p run.duration:=5.0 duration:=10 law:=pid") == (
+        f"ehs up --duration {DURATION} -p run.duration:={DURATION} duration:={DURATION} law:=pid"
+    )
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One folder for every block, as a user's checkout: ``.venv`` and ``config`` linked."""
+    here = tmp_path_factory.mktemp("readme")
+    (here / ".venv").symlink_to(Path(sys.prefix))
+    (here / "config").symlink_to(Path(sys.prefix) / "share" / "ehs_stack" / "config")
+    return here
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("line", "body", "why"), BLOCKS, ids=[f"README.md:{line}" for line, _, _ in BLOCKS]
+)
+def test_readme_block_runs(
+    ros_domain: str, scratch: Path, line: int, body: str, why: str | None
+) -> None:
+    if why is not None:
+        pytest.skip(why)
+    env = {
+        **os.environ,
+        "PATH": f"{Path(sys.prefix) / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "ROS_DOMAIN_ID": ros_domain,
+        "MPLBACKEND": "Agg",
+        "PYTHONUNBUFFERED": "1",
+    }
+    script = "set -euo pipefail\n" + body
+    proc = subprocess.Popen(
+        ["bash", "-c", script], cwd=scratch, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        out, _ = proc.communicate(timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        pytest.fail(f"README.md:{line} did not end within {TIMEOUT_S} s:\n{out[-4000:]}")
+    finally:
+        try:  # whatever the block left running
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert proc.returncode == 0, f"README.md:{line} exit {proc.returncode}:\n{out[-4000:]}"
+    assert "Traceback" not in out, f"README.md:{line}:\n{out[-4000:]}"
