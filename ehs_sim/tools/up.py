@@ -628,6 +628,10 @@ def _simulated_drive_port(config: Config, driver: str) -> int:
     return free_port()
 
 
+#: how long ``ehs drive-sim`` may take to listen [s]
+DRIVE_SIM_START_S = 120.0
+
+
 def _start_drive_sim(port: int, params: Path, out_dir: Path, env: dict[str, str]) -> Any:
     """``ehs drive-sim --port PORT`` with the run's parameters; returns once it listens."""
     cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", str(port)]
@@ -635,7 +639,9 @@ def _start_drive_sim(port: int, params: Path, out_dir: Path, env: dict[str, str]
     with (out_dir / "logs" / "drive-sim.log").open("a") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                 start_new_session=True)  # fmt: skip
-    deadline = time.monotonic() + 30.0
+    # it listens once its imports and the drive's set-up are done: a few seconds, but 30 s
+    # passed once on a loaded machine; the wait ends as soon as it listens or dies
+    deadline = time.monotonic() + DRIVE_SIM_START_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise EhsError(_failure(out_dir, "drive-sim", proc.returncode))
@@ -645,7 +651,9 @@ def _start_drive_sim(port: int, params: Path, out_dir: Path, env: dict[str, str]
         except OSError:
             time.sleep(0.1)
     proc.kill()
-    raise EhsError(f"ehs drive-sim did not listen on 127.0.0.1:{port} within 30 s")
+    raise EhsError(
+        f"ehs drive-sim did not listen on 127.0.0.1:{port} within {DRIVE_SIM_START_S:g} s"
+    )
 
 
 def _executive_counters(meta: dict[str, str], info: dict[str, Any], period: float) -> dict:

@@ -93,7 +93,10 @@ def test_the_in_process_node_help_names_the_driver_parameter(ros_env) -> None:
 
 
 def test_a_killed_in_process_controller_leaves_its_log(ros_env, tmp_path: Path, reap) -> None:
-    """SIGKILL of the loop's process: the streamer finishes the log with what the ring held."""
+    """SIGKILL of the loop's process: the streamer finishes the log with what the ring held.
+    Lockstep (a wall-clock C4 run once left its range on a loaded machine before the kill, and
+    the run ended by itself), killed once the loop has run 10,000 ticks."""
+    import json
     import os
     import signal
     import time
@@ -104,7 +107,7 @@ def test_a_killed_in_process_controller_leaves_its_log(ros_env, tmp_path: Path, 
     params = tmp_path / "params.yaml"
     log = tmp_path / "run.mcap"
     settings = {"controller.driver": "sim", "controller.executive.mcap": str(log),
-                "controller.ros.clock_mode": "wall", "trajectory.ros.clock_mode": "wall",
+                "controller.ros.clock_mode": "sim", "trajectory.ros.clock_mode": "sim",
                 "plant.safety.arm_on_start": True}  # fmt: skip
     params.write_text(cfg.replace(settings).to_ros_yaml())
     procs = []
@@ -115,10 +118,15 @@ def test_a_killed_in_process_controller_leaves_its_log(ros_env, tmp_path: Path, 
         reap(p)
         procs.append(p)
     progress = log.with_suffix(".progress")
-    deadline = time.monotonic() + 90
-    while not progress.exists() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.5)  # a second or more of ticks in the ring and the log
+    deadline = time.monotonic() + 120
+    done = 0
+    while done < 10_000:  # a second of ticks in the ring and the log
+        assert time.monotonic() < deadline and procs[1].poll() is None, done
+        try:
+            done = int(json.loads(progress.read_text())["done"])
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.1)
     os.kill(procs[1].pid, signal.SIGKILL)
     procs[1].wait()
     deadline = time.monotonic() + 60

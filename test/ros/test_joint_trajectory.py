@@ -97,34 +97,48 @@ def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path,
     _assert_follows(k, yd, Waypoints.from_csv(csv))
 
 
-def _assert_follows(k: np.ndarray, yd: np.ndarray, traj: Waypoints, h: float = 1e-4) -> None:
+def _assert_follows(
+    k: np.ndarray,
+    yd: np.ndarray,
+    traj: Waypoints,
+    h: float = 1e-4,
+    old=None,  # noqa: ANN001
+) -> None:
     """From some tick on, the recorded reference rows ``yd`` (y_d and its three derivatives at
-    ticks ``k``) are the core's waypoints reached from the recorded state at that tick, to
-    1e-9, to the end, where the last point is held."""
+    ticks ``k``) are the core's waypoints reached from the reference state at the tick the
+    trajectory took over, to 1e-9, to the end, where the last point is held. That tick's
+    state is its recorded row; or, when the tick itself is not in the record (a missed period
+    has no row: a loaded machine missed the very tick once), ``old(m)``, the previous
+    reference's state at tick ``m`` (None: only recorded rows are tried)."""
     assert abs(yd[-1, 0] - traj.positions[-1]) < 1e-12 and yd[-1, 1] == 0.0
     for j in range(k.size):
-        cand = Waypoints.continuing(yd[j, :3], traj.times, traj.positions, traj.velocities,
-                                    traj.accelerations)  # fmt: skip
-        later = slice(j, min(j + 50, k.size))
-        if np.allclose(cand.sample((k[later] - k[j]) * h), yd[later], atol=1e-9):
-            t = (k[j:] - k[j]) * h
-            want = cand.sample(t)
-            np.testing.assert_allclose(want[:, :3], yd[j:, :3], atol=1e-9)
-            # the jerk jumps at a knot (the segments meet in position, velocity and
-            # acceleration only): a tick on a knot, to the rounding of its time, may take
-            # either side's value
-            sides = (want[:, 3], cand.sample(t - 1e-9)[:, 3], cand.sample(t + 1e-9)[:, 3])
-            off = np.min([np.abs(yd[j:, 3] - side) for side in sides], axis=0)
-            assert np.max(off) < 1e-6, (
-                f"jerk off by {np.max(off):g} at tick {k[j + np.argmax(off)]}"
-            )
-            return
+        starts = [(int(k[j]), yd[j, :3])]
+        if old is not None and j > 0:
+            starts += [(m, old(m)) for m in range(int(k[j - 1]) + 1, int(k[j]))][-100:]
+        for m, state in starts:
+            cand = Waypoints.continuing(state, traj.times, traj.positions, traj.velocities,
+                                        traj.accelerations)  # fmt: skip
+            later = slice(j, min(j + 50, k.size))
+            if np.allclose(cand.sample((k[later] - m) * h), yd[later], atol=1e-9):
+                _assert_from(cand, (k[j:] - m) * h, yd[j:], k[j:])
+                return
     raise AssertionError("the sent trajectory never shows in the record")
+
+
+def _assert_from(cand: Waypoints, t: np.ndarray, yd: np.ndarray, k: np.ndarray) -> None:
+    want = cand.sample(t)
+    np.testing.assert_allclose(want[:, :3], yd[:, :3], atol=1e-9)
+    # the jerk jumps at a knot (the segments meet in position, velocity and acceleration
+    # only): a tick on a knot, to the rounding of its time, may take either side's value
+    sides = (want[:, 3], cand.sample(t - 1e-9)[:, 3], cand.sample(t + 1e-9)[:, 3])
+    off = np.min([np.abs(yd[:, 3] - side) for side in sides], axis=0)
+    assert np.max(off) < 1e-6, f"jerk off by {np.max(off):g} at tick {k[np.argmax(off)]}"
 
 
 def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
     """The same with the driver in the controller's process (``--driver sim``): the node
     computes the new reference table off the loop and the loop swaps it in."""
+    from ehs_control.core.reference import spec_from_text
     from ehs_control.ros import wire
     from ehs_sim.log.reader import read_log
 
@@ -139,5 +153,13 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
     data = read_log(tmp_path / "run" / "run.mcap")
     rows = np.array([wire.decode_float64_array(m.data)[1][:5]
                      for m in data.messages["/ehs/controller/state"]])  # fmt: skip
-    k = np.round(rows[:, 0] / 1e-4).astype(np.int64)
-    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv))
+    k = np.round(rows[:, 0] / 1e-4).astype(np.int64)  # stamps [s] on the 0.1 ms grid
+    (spec_msg,) = data.messages["/ehs/reference/spec"][:1]
+    spec = spec_from_text(wire.decode_string(spec_msg.data))
+
+    def old(m: int) -> np.ndarray:  # the reference in force before, at the tick stamped m h
+        t = (m * 100_000 - spec.start_ns) / 1e9
+        row = spec.trajectory.sample(np.array([max(t, 0.0)]))[0, :3]
+        return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
+
+    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), old=old)
