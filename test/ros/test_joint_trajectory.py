@@ -146,20 +146,23 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
         ros_env, tmp_path, reap,
         # a ring that holds the whole run: a streamer starved by a loaded machine (a CPU hog)
         # let one overflow (76,582 of 80,001 ticks logged), which is not what this tests
-        ["--driver", "sim", "--set", "controller.executive.ring_size=262144"],
+        # and 1 kHz: at 10 kHz a loaded machine gave the loop 5 % of real time and PID left
+        # its range; this tests the trajectory's swap, not the rate
+        ["--driver", "sim", "--set", "controller.executive.ring_size=262144",
+         "--set", "controller.period=0.001", "--set", "plant.period=0.001"],
         "arm: ", lambda _: time.sleep(1.0),
     )  # fmt: skip
     assert "following the joint trajectory from tick" in log.read_text()
     data = read_log(tmp_path / "run" / "run.mcap")
     rows = np.array([wire.decode_float64_array(m.data)[1][:5]
                      for m in data.messages["/ehs/controller/state"]])  # fmt: skip
-    k = np.round(rows[:, 0] / 1e-4).astype(np.int64)  # stamps [s] on the 0.1 ms grid
+    k = np.round(rows[:, 0] / 1e-3).astype(np.int64)  # stamps [s] on the 1 ms grid
     (spec_msg,) = data.messages["/ehs/reference/spec"][:1]
     spec = spec_from_text(wire.decode_string(spec_msg.data))
 
     def old(m: int) -> np.ndarray:  # the reference in force before, at the tick stamped m h
-        t = (m * 100_000 - spec.start_ns) / 1e9
+        t = (m * 1_000_000 - spec.start_ns) / 1e9
         row = spec.trajectory.sample(np.array([max(t, 0.0)]))[0, :3]
         return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
 
-    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), old=old)
+    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), h=1e-3, old=old)
