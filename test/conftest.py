@@ -1,7 +1,8 @@
-"""Fixtures shared by the offline-tool and the ROS tests."""
+"""Fixtures shared by the offline-tool tests, the ROS tests and the README's blocks."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -48,3 +49,10 @@ def reproduction(tmp_path_factory: pytest.TempPathFactory) -> dict:
     )
     runs = json.loads((out / "tables.json").read_text())["runs"]
     return {"summary": summary, "runs": runs, "report": (out / "report.md").read_text()}
+
+
+@pytest.fixture(scope="session")
+def ros_domain() -> str:
+    """The README blocks' ROS_DOMAIN_ID (they run one after another, each stopping what it
+    started): EHS_DOC_DOMAIN if set, else 200 + this process's id modulo 30."""
+    return os.environ.get("EHS_DOC_DOMAIN") or str(200 + os.getpid() % 30)

@@ -100,6 +100,10 @@ def apply_realtime(priority: int, cpu: int, lock_memory: bool) -> dict[str, str]
     return out
 
 
+#: while it waits for its reference, the node says so this often [s]
+REFERENCE_NOTE_S = 5.0
+
+
 class _Table:
     """A reference table in shared memory (the planner's worker fills it), kept mapped while
     the loop may read it."""
@@ -155,12 +159,10 @@ class InProcessNode:
         self.spec_note = Throttle()
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
-        self.loop.add(
-            node.create_subscription(
-                String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
-            ),
-            self.on_spec,
+        self.spec_sub = node.create_subscription(
+            String, node_topic(TOPIC_REFERENCE_SPEC), _noop, latched_qos()
         )
+        self.loop.add(self.spec_sub, self.on_spec)
         self.loop.add(
             node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
@@ -463,10 +465,18 @@ class InProcessNode:
             raise EhsError("the streamer process did not start within 60 s")
 
     def run(self) -> None:
+        note = time.monotonic() + REFERENCE_NOTE_S
         while self.spec is None:
             if self.loop.stop_requested:
                 return
             self.loop.spin_once(0.05)
+            if time.monotonic() >= note:
+                note += REFERENCE_NOTE_S
+                self.log.info(
+                    f"still no reference on {self.spec_sub.topic_name}: the loop starts when "
+                    "the trajectory node publishes one (ros2 run ehs_control trajectory, with "
+                    "the same ros.clock_mode)"
+                )
         self.start()
         next_diag = time.monotonic() + 1.0
         while self.rt_thread.is_alive():
