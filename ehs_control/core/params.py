@@ -208,6 +208,27 @@ def _limits(role: str) -> list[Param]:
     ]
 
 
+#: The actuator streams' authentication (docs/security.md): every node on /ehs/angle and
+#: /ehs/pump_voltage (the controller, every driver node) declares these.
+AUTH: list[Param] = [
+    Param(
+        "auth.key_file",
+        "",
+        "file holding the stack's shared HMAC key (hex text, mode 0600, refused if group/other "
+        "may read it); '' = ~/.config/ehs/stack.key, created on first use; ehs up makes one "
+        "per run",
+        read_only=True,
+    ),
+    Param(
+        "auth.insecure",
+        False,
+        "send and accept the actuator streams without a message authentication code (session "
+        "token only; anyone on the domain who reads the token can move the pump): for a "
+        "driver that cannot sign, never in production",
+        read_only=True,
+    ),
+]
+
 #: Actuator-side safety settings: every driver node (the simulated plant, a real pump driver)
 #: declares these in its own section.
 DRIVER_SAFETY: list[Param] = [
@@ -229,6 +250,7 @@ DRIVER_SAFETY: list[Param] = [
         "is armed by the ~/arm service)",
         read_only=True,
     ),
+    *AUTH,
 ]
 
 #: Controller-side safety settings.
@@ -259,6 +281,14 @@ CONTROLLER_SAFETY: list[Param] = [
         "controller node: allowance for noise and quantisation on top of safety.max_rate "
         "(100x the per-sample noise at noise power 1e-12)",
         "rad",
+        0.0,
+    ),
+    Param(
+        "safety.stamp_tolerance",
+        1.0e-3,
+        "controller node: an angle stamped more than this ahead of its arrival (wall: the "
+        "system clock; lockstep: of the tick expected next) is invalid",
+        "s",
         0.0,
     ),
     Param(
@@ -621,6 +651,7 @@ _CONTROLLER: list[Param] = [
     ),
     _wait_for_recorders("controller node"),
     *CONTROLLER_SAFETY,
+    *AUTH,
     Param(
         "driver",
         "topic",

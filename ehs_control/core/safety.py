@@ -90,19 +90,34 @@ class CommandLimiter:
 
 
 class MeasurementGuard:
-    """Accept a measured angle only if finite, |y| <= ``angle_limit`` [rad] and plausible: no
-    faster than ``max_rate`` [rad/s] since the last valid sample, plus ``margin`` [rad] for
-    noise and quantisation: |y - y_v| <= max_rate (t - t_v) + margin, with t the sample's stamp.
+    """Accept a measured angle only if finite, |y| <= ``angle_limit`` [rad], not stamped ahead
+    of the receiving clock by more than ``future_ns``, and plausible: no faster than
+    ``max_rate`` [rad/s] since the last valid sample, plus ``margin`` [rad] for noise and
+    quantisation: |y - y_v| <= max_rate (t - t_v) + margin.
+
+    t is the *receiving* clock's time of the sample (its arrival in wall-clock mode, the tick
+    in lockstep), never the sample's own stamp: a stamp cannot widen the bound, and a sample
+    stamped in the future is invalid (``stamp_ns`` of :meth:`check`), so a forged or broken
+    stamp can neither be accepted nor make the real samples after it look implausible.
 
     An invalid sample is replaced by the last valid one, for at most ``hold_ticks`` consecutive
-    ticks; after that :meth:`check` returns None (the caller trips a fault). Counts what it saw.
+    ticks; after that :meth:`check` returns None (the caller trips a fault). The held value
+    never becomes the reference of the rate bound: the next sample is judged against the last
+    *valid* one over the receiving time since, as the plant could have moved. Counts what it
+    saw.
     """
 
     def __init__(
-        self, angle_limit: float, hold_ticks: int, max_rate: float = math.inf, margin: float = 0.0
+        self,
+        angle_limit: float,
+        hold_ticks: int,
+        max_rate: float = math.inf,
+        margin: float = 0.0,
+        future_ns: int = 0,
     ) -> None:
         self.angle_limit, self.hold_ticks = angle_limit, hold_ticks
         self.max_rate, self.margin = max_rate, margin
+        self.future_ns = future_ns
         self.last_valid: float | None = None
         self.last_valid_ns = 0
         self.invalid_run = 0
@@ -117,8 +132,12 @@ class MeasurementGuard:
             return math.inf  # (inf * 0 would be NaN)
         return self.max_rate * max(t_ns - self.last_valid_ns, 0) / 1e9 + self.margin
 
-    def valid(self, y: float, t_ns: int) -> bool:
+    def valid(self, y: float, t_ns: int, stamp_ns: int | None = None) -> bool:
+        """Whether the sample ``y`` received at ``t_ns`` (stamped ``stamp_ns``, default
+        ``t_ns``) passes; changes nothing."""
         if not (math.isfinite(y) and abs(y) <= self.angle_limit):
+            return False
+        if stamp_ns is not None and stamp_ns - t_ns > self.future_ns:
             return False
         return self.last_valid is None or abs(y - self.last_valid) <= self.max_step(t_ns)
 
@@ -143,10 +162,11 @@ class MeasurementGuard:
         """Commit a block that :meth:`passes` accepted."""
         self.last_valid, self.last_valid_ns, self.invalid_run = float(y_last), int(t_last_ns), 0
 
-    def check(self, y: float, t_ns: int) -> float | None:
-        """The value to use for the sample stamped ``t_ns`` [ns], or None when no valid value
-        may be used any more."""
-        if self.valid(y, t_ns):
+    def check(self, y: float, t_ns: int, stamp_ns: int | None = None) -> float | None:
+        """The value to use for the sample received at ``t_ns`` [ns, receiving clock] and
+        stamped ``stamp_ns`` (default ``t_ns``), or None when no valid value may be used any
+        more."""
+        if self.valid(y, t_ns, stamp_ns):
             self.last_valid, self.last_valid_ns, self.invalid_run = y, t_ns, 0
             return y
         self.invalid_run += 1
@@ -155,11 +175,13 @@ class MeasurementGuard:
             return None
         return self.last_valid
 
-    def describe(self, y: float, t_ns: int) -> str:
+    def describe(self, y: float, t_ns: int, stamp_ns: int | None = None) -> str:
         if not math.isfinite(y):
             kind = "not finite"
         elif abs(y) > self.angle_limit:
             kind = f"outside +-{self.angle_limit:g} rad"
+        elif stamp_ns is not None and stamp_ns - t_ns > self.future_ns:
+            kind = f"stamped {(stamp_ns - t_ns) / 1e6:.4g} ms ahead of its arrival"
         else:
             jump = abs(y - (self.last_valid or 0.0))
             kind = (
@@ -258,6 +280,7 @@ class ControllerSafety:
         self.guard.hold_ticks = int(section["safety.hold_ticks"])
         self.guard.max_rate = float(section["safety.max_rate"])
         self.guard.margin = float(section["safety.rate_margin"])
+        self.guard.future_ns = round(float(section.get("safety.stamp_tolerance", 0.0)) * 1e9)
         self.limiter.configure(
             float(section["safety.voltage_limit"]), float(section["safety.slew_limit"]), self.period
         )
@@ -292,11 +315,15 @@ class ControllerSafety:
         send: bool = True,
         sample_ns: int | None = None,
         pump_follows: bool = True,
+        received_ns: int | None = None,
     ) -> float:
         """The voltage to send this tick; ``law(y)`` is called only with a valid measurement.
 
         ``sample_ns``: the stamp of the sample ``y`` (default ``stamp_ns``, as in lockstep; in
-        wall-clock mode the newest sample is older than the tick). ``send=False``: a period
+        wall-clock mode the newest sample is older than the tick). ``received_ns``: when it
+        arrived, on this node's clock (default: its stamp, the lockstep tick); the measurement
+        guard judges the rate on this clock and refuses a stamp ahead of it beyond
+        ``safety.stamp_tolerance`` (:class:`MeasurementGuard`). ``send=False``: a period
         whose output is not sent (the wall-clock catch-up re-runs the law over missed
         periods): every check runs, the limiter's state is left alone (it follows what the
         pump got). ``pump_follows=False``: the actuator side says it is disarmed, so a command
@@ -304,10 +331,11 @@ class ControllerSafety:
         move); the saturation watch is reset instead of tripping."""
         if self.latch:
             return 0.0
-        t_ns = stamp_ns if sample_ns is None else sample_ns
-        y_use = self.guard.check(y, t_ns)
+        sample = stamp_ns if sample_ns is None else sample_ns
+        t_ns = sample if received_ns is None else received_ns
+        y_use = self.guard.check(y, t_ns, sample)
         if y_use is None:
-            self.trip("measurement", self.guard.describe(y, t_ns), tick, stamp_ns)
+            self.trip("measurement", self.guard.describe(y, t_ns, sample), tick, stamp_ns)
             return 0.0
         u = law(y_use)
         if self.defined is None:  # the estimates this law has (the others stay NaN)
@@ -518,36 +546,39 @@ def supervised_catch_up(
     u_held: float,
     max_steps: int = MAX_CATCH_UP,
     truth: np.ndarray | None = None,
+    stamp_ns: int | None = None,
 ) -> int:
     """Run the law over the ``missed`` periods from tick ``k`` on (a late wake-up); returns the
     number of periods re-run.
 
-    The observers integrate with a fixed step h; skipping periods would let their time run
-    slow against the plant's. The missed periods are run by the compiled
-    :meth:`ehs_control.core.laws.Controller.catch_up` (as in the offline engine): the law
-    runs, but its observers advance with ``u_held``, the voltage the pump held, not the one
-    the law would have sent, at angles interpolated between the last angle the law used (the
-    measurement guard's last valid sample) and the newest sample ``y_now`` (stamped
-    ``ns_now``). The newest sample is checked first (:meth:`MeasurementGuard.valid`: in range
-    and within the rate bound over the whole elapsed time); the angles in between then are too,
-    by construction. Without a previous angle (start, restart) the newest one is held; with an
-    invalid newest sample nothing is run (the period that follows rejects it and holds). Up to
-    ``max_steps`` periods are re-run: the last ones before the period that runs next, so the
-    angle path stays continuous into it. The estimates are then checked for divergence (a
-    fault latches as in :meth:`ControllerSafety.step`). ``truth``: the plant's true state now
-    (simulation; C0 needs it, and uses it for every missed period, as the offline engine's
-    catch-up does). Used by the controller node's wall-clock loop and by the in-process
-    executive.
+    The observers integrate with a fixed step h; skipping periods would let their time run slow
+    against the plant's. The missed periods are run by the compiled
+    :meth:`ehs_control.core.laws.Controller.catch_up` (as in the offline engine): the law runs,
+    but its observers advance with ``u_held``, the voltage the pump held, not the one the law
+    would have sent, at angles interpolated between the last angle the law used (the measurement
+    guard's last valid sample) and the newest sample ``y_now`` (received at ``ns_now``, on the
+    receiving clock; ``stamp_ns``: its own stamp, checked against ``ns_now``). The newest sample
+    is checked first (:meth:`MeasurementGuard.valid`: in range and within the rate bound over
+    the whole elapsed time); the angles in between then are too, by construction. Without a
+    previous angle (start, restart) the newest one is held; with an invalid newest sample
+    nothing is run (the period that follows rejects it and holds). Up to ``max_steps`` periods
+    are re-run: the last ones before the period that runs next, so the angle path stays
+    continuous into it. The estimates are then checked for divergence (a fault latches as in
+    :meth:`ControllerSafety.step`). ``truth``: the plant's true state now (simulation; C0 needs
+    it, and uses it for every missed period, as the offline engine's catch-up does). Used by the
+    controller node's wall-clock loop and by the in-process executive.
     """
     if safety.latch or missed <= 0:
         return 0
     guard = safety.guard
     if not (math.isfinite(y_now) and abs(y_now) <= guard.angle_limit):
         return 0
+    if stamp_ns is not None and stamp_ns - ns_now > guard.future_ns:
+        return 0
     y_prev = guard.last_valid
     if y_prev is None:
         y_prev = y_now  # nothing to interpolate from: hold the newest angle
-    elif not guard.valid(y_now, ns_now):
+    elif not guard.valid(y_now, ns_now, stamp_ns):
         return 0
     n = min(missed, max_steps)
     first = missed - n  # skipped periods: start the line where they end

@@ -21,8 +21,13 @@ the controller's part (commands at 1 kHz, services, e-stop, a second publisher) 
 ``/ehs/angle`` and ``/ehs/driver/state``. It checks: the topic contract (stamps on the period
 grid, on the system clock); starting disarmed; arming; NaN rejection; voltage and slew limits;
 run-time parameter validation; the command watchdog; the e-stop; commands followed only when
-they answer the driver's own samples with its session token; the second-publisher lock-out; a
-clean shutdown on SIGINT. ``ehs_sim``'s plant passes it (``test/ros/test_driver_conformance.py``).
+they answer the driver's own samples with its session token and carry a valid message
+authentication code with a sequence number above the last one (token-copying, wrongly keyed,
+unsigned and replayed command streams never act; a stream of them raises an ERROR diagnostic);
+signed samples; a key file others can read refused at start; the second-publisher lock-out; a
+clean shutdown on SIGINT. The driver gets its key by ``-p auth.key_file:=<file>`` (the
+:func:`auth_key` fixture; docs/security.md). ``ehs_sim``'s plant passes it
+(``test/ros/test_driver_conformance.py``).
 
 No test asserts a speed: the suite is for drivers on unknown hardware and machines. The probe is
 a Python subscriber on a best-effort stream and sees only part of a 10 kHz stream on a slow
@@ -43,6 +48,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,6 +56,7 @@ from typing import Any
 import pytest
 
 from ehs_control.ros import wire
+from ehs_control.ros.auth import StreamReceiver, create_key, load_key, sender
 from ehs_control.ros.contract import (
     DRIVER_STATE_FIELDS,
     DRIVER_STATES,
@@ -67,6 +74,7 @@ from ehs_control.ros.contract import (
 
 __all__ = [
     "DriverProbe",
+    "auth_key",
     "command_timeout",
     "conformance_env",
     "driver",
@@ -81,6 +89,8 @@ __all__ = [
     "test_non_finite_commands_never_reach_the_pump",
     "test_parameters_are_validated_at_run_time",
     "test_publishes_the_angle_contract",
+    "test_refuses_a_key_file_others_can_read",
+    "test_unauthenticated_commands_are_counted_and_raise_a_diagnostic",
     "test_second_command_publisher_locks_the_driver_out",
     "test_starts_disarmed_and_moves_nothing",
     "test_voltage_and_slew_limits",
@@ -145,10 +155,20 @@ def conformance_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     return dict(os.environ)
 
 
-class DriverProbe:
-    """The controller's side of the contract, for tests: commands, services, observations."""
+@pytest.fixture
+def auth_key(tmp_path: Path) -> tuple[Path, bytes]:
+    """A fresh key file for the driver under test (mode 0600) and its key."""
+    path = create_key(tmp_path / "stack.key")
+    return path, load_key(path)
 
-    def __init__(self, node_name: str) -> None:
+
+class DriverProbe:
+    """The controller's side of the contract, for tests: commands (signed with ``key``),
+    services, observations. Impostors: :attr:`forge` replaces (stamp, token) of each
+    command, :attr:`forge_key` signs with another key (None: unsigned), :attr:`replay` sends
+    these captured messages again instead of new ones (:attr:`sent` holds what was sent)."""
+
+    def __init__(self, node_name: str, key: bytes) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
@@ -167,8 +187,13 @@ class DriverProbe:
         self.angle_taken_ns: list[int] = []  # system clock when each sample was taken
         self.states: list[tuple[float, ...]] = []
         self.lock = threading.Lock()
-        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
-        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        self.key = key
+        self.angle_receiver = StreamReceiver(JOINT_NAME, "position", key)
+        self.signing: tuple[str, bytes | None] = ("", key)  # (token, key) of command_codec
+        self.command_codec = sender(PUMP_NAME, "effort", key)
+        self.forge_key: bytes | None = key
+        self.replay: list[bytes] | None = None
+        self.sent: deque[bytes] = deque(maxlen=5000)
         qos = stream_qos()
         self.node.create_subscription(
             JointState, node_topic(TOPIC_ANGLE), self._on_angle, qos, raw=True
@@ -202,22 +227,30 @@ class DriverProbe:
             self.executor.spin_once(timeout_sec=0.01)
 
     def _send(self) -> None:
-        """1 kHz: the command answers the newest sample, with the driver's token (as the
-        controller does); ``forge`` replaces (stamp, token) to play an impostor."""
+        """1 kHz: the command answers the newest sample, with the driver's token, signed (as
+        the controller does), or what :attr:`forge`, :attr:`forge_key`, :attr:`replay` say."""
+        replayed = itertools.count()
         while self.running:
-            fn, newest = self.command, self.newest
-            if fn is not None and newest is not None:
+            fn, newest, replay = self.command, self.newest, self.replay
+            if replay:
+                self.pub_cmd.publish(replay[next(replayed) % len(replay)])
+            elif fn is not None and newest is not None:
                 stamp, token = self.forge(*newest) if self.forge else newest
-                if token != self.command_codec.frame_id:
-                    self.command_codec = self.command_codec.with_frame(token)
-                self.pub_cmd.publish(self.command_codec.encode(stamp, fn()))
+                key = self.forge_key if self.forge else self.key
+                if (token, key) != self.signing:
+                    self.command_codec = sender(PUMP_NAME, "effort", key, token)
+                    self.signing = (token, key)
+                data = self.command_codec.encode(stamp, fn())
+                self.pub_cmd.publish(data)
+                self.sent.append(data)
             time.sleep(0.001)
 
     def _on_angle(self, data: bytes) -> None:
         try:
-            stamp, y, token = self.angle_codec.decode_framed(data)
+            taken = self.angle_receiver.take(data)
         except wire.WireError:
-            stamp, y, token = -1, math.nan, ""
+            taken = None
+        stamp, y, token = (-1, math.nan, "") if taken is None else taken
         with self.lock:
             self.angles.append((stamp, y))
             self.angle_taken_ns.append(time.time_ns())
@@ -271,14 +304,19 @@ class DriverProbe:
 
 
 @pytest.fixture
-def driver(conformance_env, driver_command, driver_node, command_timeout, tmp_path):  # noqa: ANN001, ANN201
-    """``driver(**params)`` starts the driver with these parameters, and a probe; returns
-    (process, probe). The driver's output goes to ``tmp_path/driver.log``."""
+def driver(conformance_env, driver_command, driver_node, command_timeout, tmp_path, auth_key):  # noqa: ANN001, ANN201, PLR0913
+    """``driver(**params)`` starts the driver with these parameters (and ``auth.key_file``,
+    the :func:`auth_key` file), and a probe; returns (process, probe). The driver's output
+    goes to ``tmp_path/driver.log``."""
     procs: list[subprocess.Popen] = []
     probes: list[DriverProbe] = []
 
     def _launch(**params: Any) -> tuple[subprocess.Popen, DriverProbe]:
-        settings = {"safety.command_timeout": float(command_timeout), **params}
+        settings = {
+            "safety.command_timeout": float(command_timeout),
+            "auth.key_file": str(auth_key[0]),
+            **params,
+        }
         args = [a for k, v in settings.items() for a in ("-p", f"{k}:={_ros(v)}")]
         with (tmp_path / "driver.log").open("a") as log:
             proc = subprocess.Popen(
@@ -289,7 +327,7 @@ def driver(conformance_env, driver_command, driver_node, command_timeout, tmp_pa
                 start_new_session=True,
             )
         procs.append(proc)
-        probe = DriverProbe(driver_node)
+        probe = DriverProbe(driver_node, auth_key[1])
         probes.append(probe)
         assert probe.wait_for(lambda s: True, 0.0, 30.0) is not None, (
             "no /ehs/driver/state from the driver within 30 s"
@@ -308,7 +346,7 @@ def driver(conformance_env, driver_command, driver_node, command_timeout, tmp_pa
 def _ros(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
-    return repr(value)
+    return value if isinstance(value, str) else repr(value)
 
 
 def _now() -> float:
@@ -329,7 +367,9 @@ def test_publishes_the_angle_contract(driver, driver_period) -> None:  # noqa: A
     with probe.lock:
         samples = list(probe.angles)
         taken = list(probe.angle_taken_ns)
-    assert len(samples) > 10, f"only {len(samples)} /ehs/angle samples in 2 s"
+    assert len(samples) > 10, f"only {len(samples)} signed /ehs/angle samples in 2 s"
+    refused = probe.angle_receiver.counters
+    assert refused == {"unauthenticated": 0, "replayed": 0}, f"samples refused: {refused}"
     stamps = [s for s, _ in samples]
     assert all(math.isfinite(y) for _, y in samples)
     assert all(b > a for a, b in itertools.pairwise(stamps)), "stamps must increase"
@@ -473,26 +513,90 @@ def test_e_stop_stops_at_once_and_blocks_arming(driver, reaction_bound) -> None:
 
 def test_commands_must_answer_the_drivers_own_samples(driver) -> None:  # noqa: ANN001
     """One publisher per stream from the first message: a command without the driver's
-    session token (the angle's frame_id), or answering no sample it published, never acts.
-    A stream of such commands is no command at all: the watchdog disarms."""
+    session token (the angle's frame_id), answering no sample it published, without a valid
+    code (the token copied, but wrongly keyed or unsigned), or a replay of the controller's
+    own captured commands (their sequence numbers are used up), never acts. A stream of such
+    commands is no command at all: the watchdog disarms."""
     _, probe = driver()
+    wrong_key = bytes(32)
     forgeries = (
-        lambda stamp, token: (stamp, "ehs-impostor"),  # another session token
-        lambda stamp, token: (time.time_ns(), token),  # a stamp it never published
-        lambda stamp, token: (stamp + 10**9, token),  # a sample from the future
+        (lambda stamp, token: (stamp, "ehs-impostor"), probe.key),  # another session token
+        (lambda stamp, token: (time.time_ns(), token), probe.key),  # a stamp it never published
+        (lambda stamp, token: (stamp + 10**9, token), probe.key),  # a sample from the future
+        (lambda stamp, token: (stamp, token), wrong_key),  # the token copied, another key
+        (lambda stamp, token: (stamp, token), None),  # the token copied, unsigned
+        (None, "replay"),  # the controller's own commands, captured and sent again
     )
-    for forge in forgeries:
-        probe.forge, probe.command = None, (lambda: U)
+    for forge, key in forgeries:
+        probe.forge, probe.command = None, (lambda: 2 * U)
+        time.sleep(0.3)  # disarmed: 2U commands are sent (and captured), none applied
+        captured = list(probe.sent)[-250:]
+        probe.command = lambda: U
         assert probe.call("arm")[0]
         assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S), "does not follow"
         t0 = _now()
-        probe.forge, probe.command = forge, (lambda: 2 * U)
+        if key == "replay":
+            probe.replay = captured
+        else:
+            probe.forge, probe.forge_key, probe.command = forge, key, (lambda: 2 * U)
         assert probe.wait_for(lambda s: s[3] != ARMED, t0, WAIT_S), "forgeries kept it armed"
         applied = _applied(probe.states_since(t0))
         assert applied and 2 * U not in applied, "a forged command reached the pump"
+        probe.replay = None
     probe.forge, probe.command = None, (lambda: U)  # the real controller's are followed again
     assert probe.call("arm")[0]
     assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
+
+
+def test_unauthenticated_commands_are_counted_and_raise_a_diagnostic(driver) -> None:  # noqa: ANN001
+    """A stream of commands with the token copied but no valid code: ignored, counted, and an
+    ERROR status on /diagnostics says so."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    _, probe = driver()
+    seen: list[Any] = []
+    probe.node.create_subscription(
+        DiagnosticArray, "/diagnostics", lambda m: seen.extend(m.status), 10
+    )
+    probe.forge, probe.forge_key = (lambda stamp, token: (stamp, token)), bytes(32)
+    probe.send(2 * U)
+    deadline = time.monotonic() + WAIT_S
+
+    def alarm() -> Any:
+        for st in list(seen):
+            if st.level == b"\x02" and "unauthenticated" in st.message:
+                return st
+        return None
+
+    while alarm() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    status = alarm()
+    assert status is not None, "no ERROR diagnostic for a stream of unauthenticated commands"
+    values = {kv.key: kv.value for kv in status.values}
+    assert int(values.get("unauthenticated_commands", "0")) > 0, values
+    assert all(s[2] == 0.0 for s in probe.states_since(0.0))
+
+
+def test_refuses_a_key_file_others_can_read(  # noqa: PLR0913
+    conformance_env,
+    driver_command,
+    auth_key,
+    tmp_path,  # noqa: ANN001
+) -> None:
+    """A key file with group/other permission bits: the driver refuses to start, naming it."""
+    path = auth_key[0]
+    path.chmod(0o640)
+    proc = subprocess.run(
+        [*driver_command, "--ros-args", "-p", f"auth.key_file:={path}"],
+        env=conformance_env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0, out[-2000:]
+    assert str(path) in out and "Traceback" not in out, out[-2000:]
 
 
 def test_second_command_publisher_locks_the_driver_out(driver) -> None:  # noqa: ANN001

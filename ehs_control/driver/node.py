@@ -32,6 +32,7 @@ from ehs_control.core.errors import ConfigError
 from ehs_control.core.safety import DriverSafety
 from ehs_control.driver.interface import ActuatorDriver
 from ehs_control.ros import wire
+from ehs_control.ros.auth import FailureAlarm, StreamReceiver, node_key, sender
 from ehs_control.ros.contract import (
     DRIVER_STATE_FIELDS,
     DRIVER_STATES,
@@ -132,8 +133,17 @@ class ActuatorDriverNode:
         #: if it carries it back and answers a sample this driver published (one publisher
         #: per stream, from the first message: see the contract)
         self.token = f"ehs-{secrets.token_hex(6)}"
-        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position", self.token)
-        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        # the actuator streams' authentication (docs/security.md): the angle is signed, a
+        # command without a valid code or with a used sequence number is ignored
+        key, self.key_source = node_key(self.cfg)
+        if key is None:
+            self.log.warning(f"auth: {self.key_source}")
+        else:
+            self.log.info(f"auth: actuator streams signed with the key in {self.key_source}")
+        self.angle_codec = sender(JOINT_NAME, "position", key, self.token)
+        self.command_receiver = StreamReceiver(PUMP_NAME, "effort", key)
+        self.auth_alarm = FailureAlarm()
+        self.auth_note = Throttle()
         self.first_sample_ns: int | None = None  # stamps of the samples published so far
         self.last_sample_ns = -1
         self.refusal_note = Throttle()
@@ -200,10 +210,14 @@ class ActuatorDriverNode:
     # -- inputs ---------------------------------------------------------------------------
     def on_command(self, data: bytes) -> None:
         try:
-            stamp, u, frame = self.command_codec.decode_framed(data)
+            taken = self.command_receiver.take(data)
         except wire.WireError:
             self.counters["undecodable"] += 1
             return
+        if taken is None:  # no valid code, or a replay: counted by the receiver
+            self.note_unauthenticated()
+            return
+        stamp, u, frame = taken
         why = self.refusal(stamp, frame)
         if why:
             self.refuse(why)
@@ -243,6 +257,15 @@ class ActuatorDriverNode:
         if (stamp - first) % self.period_ns:
             return f"stamp {stamp} is off this driver's period grid"
         return ""
+
+    def note_unauthenticated(self) -> None:
+        """A command without a valid code, or a replay: ignored; logged at most once a second."""
+        if self.auth_note():
+            c = self.command_receiver.counters
+            self.log.error(
+                f"ignored {c['unauthenticated']} unauthenticated and {c['replayed']} replayed "
+                f"command(s) on {TOPIC_COMMAND} so far (auth.key_file: {self.key_source})"
+            )
 
     def refuse(self, why: str) -> None:
         """Count a refused command; log it at most once a second."""
@@ -545,6 +568,8 @@ class ActuatorDriverNode:
     # -- reporting ------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         values: dict[str, Any] = dict(self.counters)
+        values["unauthenticated_commands"] = self.command_receiver.counters["unauthenticated"]
+        values["replayed_commands"] = self.command_receiver.counters["replayed"]
         values.update(self.safety.counters)
         values["state"] = self.safety.state
         values["disarm_reason"] = self.safety.disarm_reason
@@ -560,6 +585,12 @@ class ActuatorDriverNode:
         level = 0 if state == "armed" else (2 if state in ("estop", "blocked", "fault") else 1)
         reason = self.safety.disarm_reason
         text = state if not reason else f"{state}: {reason}"
+        if self.auth_alarm(self.command_receiver.refused):
+            level = 2
+            text += (
+                f"; {TOPIC_COMMAND}: a stream of unauthenticated or replayed commands (ignored; "
+                "someone on the domain forges or replays them)"
+            )
         name = f"ehs: {self.section}"
         values = self.status()
         self.pub_diag.publish(

@@ -50,6 +50,7 @@ from ehs_control.core.reference import (
 from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
 from ehs_control.core.trajectories import Waypoints
 from ehs_control.ros import wire
+from ehs_control.ros.auth import FailureAlarm, StreamReceiver, node_key, sender
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
     JOINT_NAME,
@@ -148,8 +149,16 @@ class ControllerNode:
                 self.on_truth,
             )
         self.state_encoder = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
-        self.angle_codec = wire.JointValueCodec(JOINT_NAME, "position")
-        self.command_codec = wire.JointValueCodec(PUMP_NAME, "effort")
+        # the actuator streams' authentication (docs/security.md): refused start without a key
+        key, self.key_source = node_key(self.cfg)
+        self.angle_receiver = StreamReceiver(JOINT_NAME, "position", key)
+        self.command_codec = sender(PUMP_NAME, "effort", key)
+        self.auth_alarm = FailureAlarm()
+        self.auth_note = Throttle()
+        if key is None:
+            self.log.warning(f"auth: {self.key_source}")
+        else:
+            self.log.info(f"auth: actuator streams signed with the key in {self.key_source}")
         self.state_row = np.zeros(len(CONTROLLER_STATE_FIELDS))
         self.state_listened = SubscriberGate(self.pub_state)
         self.record = FlightRecord(RECORD_FIELDS)
@@ -181,6 +190,7 @@ class ControllerNode:
             "resets": 0,
             "law_restarts_on_arming": 0,
             "foreign_samples": 0,
+            "future_samples": 0,
         }
         self.safety = ControllerSafety(self.cfg, self.period)
         self.announced = None
@@ -193,7 +203,7 @@ class ControllerNode:
         node.create_service(Trigger, "~/reset", self.on_reset)
         self.recorders = int(self.cfg["ros.wait_for_recorders"])
         self.last_tick = -1
-        self.last_command = b""
+        self.last_command: tuple[int, float] | None = None  # (answered stamp, u) last sent
         self.truth = np.full(N_TRUTH, np.nan)
         self.truth_stamp = -1
         self.pending: tuple[int, float] | None = None
@@ -201,6 +211,7 @@ class ControllerNode:
         # wall mode: newest sample (zero-order hold)
         self.y_latest = float("nan")
         self.y_stamp = -1
+        self.y_received = -1  # system time [ns] when it arrived
         #: the actuator side's session token (the angle's frame_id) this controller follows;
         #: None = the next sample's (at start and after ~/reset)
         self.source: str | None = None
@@ -334,15 +345,19 @@ class ControllerNode:
     def on_angle(self, data: bytes) -> None:
         self.t_taken = time.perf_counter_ns()
         try:
-            stamp, y, frame = self.angle_codec.decode_framed(data)
+            taken = self.angle_receiver.take(data)
         except wire.WireError:
             self.counters["undecodable"] += 1
             return
+        if taken is None:  # no valid code, or a replay: counted by the receiver
+            self.note_refused()
+            return
+        stamp, y, frame = taken
         if frame != self.source and not self.follow_source(frame, stamp):
             return
         self.source_seen = time.monotonic()
         if self.mode == "wall":
-            self.y_latest, self.y_stamp = y, stamp
+            self.y_latest, self.y_stamp, self.y_received = y, stamp, time.time_ns()
             return
         if self.needs_truth and self.truth_stamp != stamp:
             self.pending = (stamp, y)
@@ -380,12 +395,30 @@ class ControllerNode:
         self.log.info(f"following the actuator side with session token {frame!r}")
         return True
 
+    @property
+    def future_ticks(self) -> int:
+        """Lockstep: how many ticks beyond the next one a sample may be stamped
+        (``safety.stamp_tolerance``); a later one is ignored (``future_samples``)."""
+        return self.safety.guard.future_ns // self.period_ns
+
+    def note_refused(self) -> None:
+        """An angle without a valid code, or a replay: ignored; logged at most once a second."""
+        if self.auth_note():
+            c = self.angle_receiver.counters
+            self.log.error(
+                f"ignored {c['unauthenticated']} unauthenticated and {c['replayed']} replayed "
+                f"sample(s) on {TOPIC_ANGLE} so far (auth.key_file: {self.key_source})"
+            )
+
     # -- lockstep -------------------------------------------------------------------------
     def lockstep_tick(self, stamp: int, y: float) -> None:
         k, rem = divmod(stamp, self.period_ns)
         c = self.counters
         if rem:
             c["off_grid_samples"] += 1
+            return
+        if self.last_tick >= 0 and k > self.last_tick + 1 + self.future_ticks:
+            c["future_samples"] += 1  # not the tick that comes next: unanswered, ignored
             return
         if self.controller is None:
             c["samples_before_reference"] += 1
@@ -408,8 +441,9 @@ class ControllerNode:
                 c["duplicates_answered"] += 1
             if self.safety.latch:  # an old sample after a fault: the safe output, never a cache
                 self.pub_cmd.publish(self.command_codec.encode(stamp, 0.0))
-            elif k == self.last_tick:
-                self.pub_cmd.publish(self.last_command)
+            elif k == self.last_tick and self.last_command is not None:
+                # the same answer, encoded again: a signed one carries the next sequence number
+                self.pub_cmd.publish(self.command_codec.encode(*self.last_command))
             return
         if self.last_tick >= 0 and k != self.last_tick + 1:
             c["tick_gaps"] += k - self.last_tick - 1
@@ -417,11 +451,13 @@ class ControllerNode:
         # per-tick work: from taking the sample to the last publish (decode, law, encode, send)
         self.work.add(time.perf_counter_ns() - self.t_taken)
 
-    def compute_safely(self, k: int, stamp: int, y: float, answers: int | None = None) -> None:
+    def compute_safely(
+        self, k: int, stamp: int, y: float, answers: int | None = None, received: int | None = None
+    ) -> None:
         """:meth:`compute`; an unexpected error latches a fault and sends 0 V, never a crash."""
         answers = stamp if answers is None else answers
         try:
-            self.compute(k, stamp, y, answers)
+            self.compute(k, stamp, y, answers, received)
         except Exception as err:  # noqa: BLE001 - the pump must get a safe answer regardless
             if not self.safety.latch:
                 self.log.error(f"internal error at tick {k}: {err!r}")
@@ -429,11 +465,14 @@ class ControllerNode:
             self.pub_cmd.publish(self.command_codec.encode(answers, 0.0))
             self.last_tick = k
 
-    def compute(self, k: int, stamp: int, y: float, answers: int) -> float:
+    def compute(
+        self, k: int, stamp: int, y: float, answers: int, received: int | None = None
+    ) -> float:
         """One control period at tick ``k`` (time ``stamp``): law, command, state, record.
 
         The command is stamped ``answers``, the stamp of the sample it answers (the actuator
-        side accepts only answers to samples it published). Returns u [V]."""
+        side accepts only answers to samples it published); ``received``: when that sample
+        arrived (wall clock; None in lockstep, where the tick is the clock). Returns u [V]."""
         pending = self.pending_reference
         if pending is not None and stamp >= pending[0]:
             self.switch_reference(k)
@@ -442,15 +481,14 @@ class ControllerNode:
         ctl, t = self.controller, k * self.period
         u = self.safety.step(
             k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates,
-            sample_ns=answers, pump_follows=self.pump_follows,
+            sample_ns=answers, pump_follows=self.pump_follows, received_ns=received,
         )  # fmt: skip
         faulted = bool(self.safety.latch)
         if faulted:
             self.counters["faulted_ticks"] += 1
             self.announce_fault()
-        cmd = self.command_codec.encode(answers, u)
-        self.pub_cmd.publish(cmd)
-        self.last_command, self.last_tick = cmd, k
+        self.pub_cmd.publish(self.command_codec.encode(answers, u))
+        self.last_command, self.last_tick = (answers, u), k
         self.counters["ticks"] += 1
         if self.first_tick_wall is None:
             self.first_tick_wall = time.monotonic()
@@ -518,8 +556,9 @@ class ControllerNode:
             self.loop.drain()
             if self.controller is not None and self.y_stamp >= 0:
                 # the age when used: after the drain, which may have taken samples stamped
-                # later than the wake-up (measured from the wake-up it came out negative)
-                age = time.time_ns() - self.y_stamp
+                # later than the wake-up (measured from the wake-up it came out negative);
+                # on this node's clock: a stamp ahead of the arrival counts from the arrival
+                age = time.time_ns() - min(self.y_stamp, self.y_received)
                 if age > self.cfg["safety.measurement_timeout"] * 1e9:
                     self.counters["stale_measurement_ticks"] += 1
                     # a driver that said it is disarmed (or shutting down) owes no samples
@@ -534,7 +573,7 @@ class ControllerNode:
                     self.pub_cmd.publish(self.command_codec.encode(self.y_stamp, 0.0))
                 else:
                     self.age.add(age)
-                    self.compute_safely(k, deadline, self.y_latest, self.y_stamp)
+                    self.compute_safely(k, deadline, self.y_latest, self.y_stamp, self.y_received)
                     self.work.add(time.time_ns() - now)
             k += 1
             self.check_reference(k, deadline)
@@ -549,17 +588,12 @@ class ControllerNode:
         older ones are counted as ``skipped_periods``)."""
         if self.controller is None or self.y_stamp < 0 or self.safety.latch:
             return
-        u_held = 0.0
-        if self.last_command:
-            try:
-                u_held = self.command_codec.decode(self.last_command)[1]
-            except wire.WireError:
-                u_held = 0.0
-            if not np.isfinite(u_held):
-                u_held = 0.0
+        u_held = 0.0 if self.last_command is None else self.last_command[1]
+        if not np.isfinite(u_held):
+            u_held = 0.0
         self.counters["catch_up_steps"] += supervised_catch_up(
             self.safety, self.controller, self.sampler.at_tick, k, missed, self.y_latest,
-            self.y_stamp, u_held, MAX_CATCH_UP,
+            self.y_received, u_held, MAX_CATCH_UP, stamp_ns=self.y_stamp,
         )  # fmt: skip
         self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
         if self.safety.latch:
@@ -598,7 +632,7 @@ class ControllerNode:
         fault = self.safety.reset()
         if self.controller is not None:
             self.controller.reset()
-        self.last_tick, self.last_command = -1, b""
+        self.last_tick, self.last_command = -1, None
         self.source = None  # follow the next sample's actuator side
         self.reference_lock.release()  # and the next reference's publisher
         self.spec_text = ""
@@ -618,6 +652,8 @@ class ControllerNode:
         """Counters and timing figures (diagnostics and the record's meta)."""
         out: dict[str, Any] = dict(self.counters)
         out["invalid_samples"] = self.safety.guard.invalid_total
+        out["unauthenticated_samples"] = self.angle_receiver.counters["unauthenticated"]
+        out["replayed_samples"] = self.angle_receiver.counters["replayed"]
         out["fault"] = self.safety.latch.fault.code if self.safety.latch else ""
         elapsed = time.monotonic() - (self.first_tick_wall or time.monotonic())
         out["rate_hz"] = self.counters["ticks"] / elapsed if elapsed > 0 else 0.0
@@ -631,6 +667,12 @@ class ControllerNode:
         waiting = self.controller is None
         level = 1 if waiting or values["tick_gaps"] or values["missed_deadlines"] else 0
         text = "waiting for the reference" if waiting else f"{self.law_name} running"
+        if self.auth_alarm(self.angle_receiver.refused):
+            level = 2
+            text += (
+                f"; {TOPIC_ANGLE}: a stream of unauthenticated or replayed samples (ignored; "
+                "someone on the domain forges or replays them)"
+            )
         fault = self.safety.latch.fault
         if fault is not None:
             level, text = 2, f"FAULT {fault.code}: {fault.message} (0 V until ~/reset)"

@@ -16,9 +16,12 @@ serialization. No rclpy import: this is pure byte layout.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,6 +29,9 @@ from ehs_control.core.errors import EhsError
 
 __all__ = [
     "JointSample",
+    "MAC_BYTES",
+    "SignedSample",
+    "SignedValueCodec",
     "WireError",
     "decode_clock",
     "decode_float64_array",
@@ -39,6 +45,7 @@ __all__ = [
     "header_stamp",
     "Float64ArrayEncoder",
     "JointValueCodec",
+    "sample_mac",
     "split_ns",
 ]
 
@@ -406,3 +413,109 @@ def decode_clock(data: bytes) -> int:
     """Time [ns] carried by a serialized ``rosgraph_msgs/msg/Clock``."""
     sec, nsec = _Reader(data, "Clock").take(_STAMP)
     return sec * 1_000_000_000 + nsec
+
+
+#: Bytes of the HMAC-SHA256 tag kept on each signed sample (the leading half, as RFC 2104
+#: section 5 and NIST SP 800-107 permit): 128 bits, so a forger's chance per message is
+#: 2^-128, and the frame_id stays 66 characters (token, sequence, tag in hex).
+MAC_BYTES = 16
+_MAC_FIELDS = struct.Struct("<Qqd")  # sequence, stamp [ns], value
+_SEQ_HEX = 16
+_TAG_HEX = 2 * MAC_BYTES
+
+
+def sample_mac(key: bytes, prefix: bytes, seq: int, stamp_ns: int, value: float) -> bytes:
+    """HMAC-SHA256 tag (truncated to :data:`MAC_BYTES`) of one sample: ``prefix`` (the
+    stream's joint/field and the session token, :meth:`SignedValueCodec.prefix_of`), then the
+    sequence number, the stamp [ns] and the value as little-endian u64, i64, f64."""
+    data = prefix + _MAC_FIELDS.pack(seq, stamp_ns, value)
+    return hmac.digest(key, data, "sha256")[:MAC_BYTES]
+
+
+class SignedSample(NamedTuple):
+    """A decoded signed sample: stamp [ns], value, the session token and sequence number from
+    its frame_id, and whether its tag is valid (``ok``; False also for an unsigned frame)."""
+
+    stamp_ns: int
+    value: float
+    token: str
+    seq: int
+    ok: bool
+
+
+class SignedValueCodec:
+    """:class:`JointValueCodec` whose ``frame_id`` carries a message authentication code.
+
+    frame_id = ``<session token>:<sequence, 16 hex digits>:<tag, 32 hex digits>``, the tag
+    :func:`sample_mac` over the stream (joint name and field), the token, the sequence, the
+    stamp and the value. The message stays a standard ``sensor_msgs/JointState`` (logs,
+    rosbags and Foxglove read it as before). ``key``: the stack's shared secret. Encoding
+    numbers the messages from ``first_seq`` on (each call the next); decoding checks the tag
+    only (the sequence rule is the receiver's, :class:`ehs_control.ros.auth.SequenceCheck`).
+    """
+
+    def __init__(
+        self, name: str, field: str, key: bytes, token: str = "", first_seq: int = 0
+    ) -> None:
+        if not key:
+            raise ValueError("a signed codec needs a key")
+        self.key, self.token, self.seq = key, token, int(first_seq)
+        self.stream = f"{name}/{field}\0".encode()
+        frame = f"{token}:{'0' * _SEQ_HEX}:{'0' * _TAG_HEX}"
+        self.plain = JointValueCodec(name, field, frame)
+        self._buf = bytearray(self.plain.encode(0, 0.0))
+        self._seq_at = 16 + len(token.encode()) + 1
+        self._mac_at = self._seq_at + _SEQ_HEX + 1
+        self._prefix = self.prefix_of(token)
+        self._value_at = self.plain._off
+        self._keyed = hmac.new(key, None, hashlib.sha256)  # copied per message (faster)
+
+    def tag(self, prefix: bytes, seq: int, stamp_ns: int, value: float) -> bytes:
+        """:func:`sample_mac` with this codec's key."""
+        mac = self._keyed.copy()
+        mac.update(prefix + _MAC_FIELDS.pack(seq, stamp_ns, value))
+        return mac.digest()[:MAC_BYTES]
+
+    def prefix_of(self, token: str) -> bytes:
+        """The bytes the tag covers before the numbers: the stream, then the token."""
+        return self.stream + token.encode()
+
+    def with_token(self, token: str) -> SignedValueCodec:
+        """The same stream signed for session ``token``, continuing the sequence."""
+        name, field = self.stream[:-1].decode().split("/")
+        return SignedValueCodec(name, field, self.key, token, self.seq)
+
+    def encode(self, stamp_ns: int, value: float) -> bytes:
+        """Serialized JointState holding ``value`` at ``stamp_ns``, signed, next sequence."""
+        seq = self.seq
+        self.seq = seq + 1
+        buf = self._buf
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        _STAMP.pack_into(buf, 4, sec, nsec)
+        JointValueCodec._D.pack_into(buf, self._value_at, value)
+        tag = self.tag(self._prefix, seq, stamp_ns, value)
+        buf[self._seq_at : self._seq_at + _SEQ_HEX] = b"%016x" % seq
+        buf[self._mac_at : self._mac_at + _TAG_HEX] = tag.hex().encode()
+        return bytes(buf)
+
+    def decode(self, data: bytes) -> SignedSample:
+        """The sample and whether its tag is valid; raises :class:`WireError` when ``data``
+        is no JointState for this stream (any valid one is read, any frame)."""
+        stamp, value, frame = self.plain.decode_framed(data)
+        token, seq, tag = _split_frame(frame)
+        if tag is None:
+            return SignedSample(stamp, value, token, seq, False)
+        prefix = self._prefix if token == self.token else self.prefix_of(token)
+        good = self.tag(prefix, seq, stamp, value)
+        return SignedSample(stamp, value, token, seq, hmac.compare_digest(good, tag))
+
+
+def _split_frame(frame: str) -> tuple[str, int, bytes | None]:
+    """(token, sequence, tag) of a signed frame_id; (frame, -1, None) if it is not one."""
+    n = len(frame) - _SEQ_HEX - _TAG_HEX - 2  # the token's length
+    if n < 0 or frame[n] != ":" or frame[-_TAG_HEX - 1] != ":":
+        return frame, -1, None
+    try:
+        return frame[:n], int(frame[n + 1 : n + 1 + _SEQ_HEX], 16), bytes.fromhex(frame[-_TAG_HEX:])
+    except ValueError:
+        return frame, -1, None

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -152,7 +154,8 @@ def up(
     _fresh_logs(out_dir)
     duration = float(config["run"]["duration"])
     settings = node_settings(out_dir, mode, record, state_every)
-    config = config.replace(settings)
+    key_dir = Path(tempfile.mkdtemp(prefix="ehs-key-"))  # mode 0700, removed after the run
+    config = config.replace(settings | run_key_settings(config, key_dir))
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml(namespace=namespace))
     for stale in ("plant.npz", "controller.npz", "plant.progress", "run.mcap"):
@@ -172,6 +175,7 @@ def up(
             )  # fmt: skip
         finally:
             stop_nodes(procs)
+            shutil.rmtree(key_dir, ignore_errors=True)
     timed_out = signals.timed_out
     result, nodes = collect(config, out_dir, mode)
     _mark_stopped(result, timed_out, signals.interrupted, timeout)
@@ -308,6 +312,19 @@ def node_settings(
                 "recorder.reliable_streams": True,
             }
     return settings
+
+
+def run_key_settings(config: Config, key_dir: Path) -> dict[str, object]:
+    """A fresh key for this run's actuator streams (:func:`ehs_control.ros.auth.create_key`
+    in ``key_dir``), passed to the plant and the controller by ``auth.key_file``; a key file
+    the configuration names already is kept (a deployment's own)."""
+    from ehs_control.ros.auth import create_key
+
+    names = [s for s in ("plant", "controller") if not config[s]["auth.key_file"]]
+    if not names:
+        return {}
+    key = str(create_key(key_dir / "stack.key"))
+    return {f"{s}.auth.key_file": key for s in names}
 
 
 def start_viewer(port: int, namespace: str, out_dir: Path, env: dict[str, str]) -> subprocess.Popen:

@@ -35,8 +35,6 @@ from ehs_control.core.reference import TickSampler
 from ehs_control.core.safety import ControllerSafety
 from ehs_control.core.trajectories import MultiSine
 from ehs_control.nodes.controller import MAX_CATCH_UP, ControllerNode
-from ehs_control.ros import wire
-from ehs_control.ros.contract import PUMP_NAME
 
 TRAJ = MultiSine([0.3, 0.05], [2.0, 0.7], [0.2, 1.0])
 H = 1e-4
@@ -198,11 +196,10 @@ def _node_stub(
     k0, h_ns = missed_from - 1, 100_000
     safety.step(k0, k0 * h_ns, 0.0101, lambda y: ctl.step(0.0, y, sampler.at_tick(k0)),
                 ctl.estimates)  # fmt: skip
-    codec = wire.JointValueCodec(PUMP_NAME, "effort")
     node = SimpleNamespace(
         controller=ctl, safety=safety, sampler=sampler, period=H, period_ns=h_ns, epoch_ns=0,
-        y_latest=0.0135, y_stamp=(k0 + 3) * h_ns, last_command=codec.encode(k0 * h_ns, 12.5),
-        command_codec=codec, pump_follows=True,
+        y_latest=0.0135, y_stamp=(k0 + 3) * h_ns, y_received=(k0 + 3) * h_ns,
+        last_command=(k0 * h_ns, 12.5), pump_follows=True,
         counters={"catch_up_steps": 0, "skipped_periods": 0},
         announce_fault=lambda: None,
     )  # fmt: skip
@@ -237,7 +234,7 @@ def test_the_node_catch_up_holds_the_newest_angle_without_a_previous_one() -> No
     k, missed = 300, 4
     node, by_hand = _node_stub("eso-bsmc", k, "held")
     node.safety.restart()  # as after re-arming: no last valid sample
-    node.last_command = b""  # nothing sent yet: 0 V
+    node.last_command = None  # nothing sent yet: 0 V
     ControllerNode.catch_up(node, k, missed)
     for j in range(missed):
         by_hand.missed_step(0.0, 0.0135, node.sampler.at_tick(k + j), 0.0)
