@@ -133,7 +133,7 @@ def sender(name: str, field: str, key: bytes | None, token: str = "") -> Any:
     """The encoder of one actuator stream: signed with ``key`` (sequence numbers from the
     system clock in ns, so a restarted sender continues above its predecessor), or plain
     (the token as frame_id) without one. Both have ``encode(stamp, value)`` and
-    ``with_frame(token)``."""
+    ``with_frame(token)`` (the same stream for another session token)."""
     if key is None:
         return wire.JointValueCodec(name, field, token)
     return wire.SignedValueCodec(name, field, key, token, time.time_ns())

@@ -480,8 +480,9 @@ class SignedValueCodec:
         """The bytes the tag covers before the numbers: the stream, then the token."""
         return self.stream + token.encode()
 
-    def with_token(self, token: str) -> SignedValueCodec:
-        """The same stream signed for session ``token``, continuing the sequence."""
+    def with_frame(self, token: str) -> SignedValueCodec:
+        """The same stream signed for session ``token``, continuing the sequence (as
+        :meth:`JointValueCodec.with_frame` gives another frame_id)."""
         name, field = self.stream[:-1].decode().split("/")
         return SignedValueCodec(name, field, self.key, token, self.seq)
 

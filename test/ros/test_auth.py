@@ -52,6 +52,8 @@ def test_signed_sample_is_a_standard_joint_state_with_the_documented_tag() -> No
     assert len(msg.frame_id) == len(TOKEN) + 1 + 16 + 1 + 32
     assert codec.decode(data) == (1_234_500_000_000, 0.25, TOKEN, 41, True)
     assert codec.encode(0, 0.0) != data and codec.seq == 43  # numbered on
+    other = codec.with_frame("ehs-another")  # another session, the sequence continues
+    assert other.decode(other.encode(5, 1.0)) == (5, 1.0, "ehs-another", 43, True)
 
 
 def test_signed_sample_round_trips_through_rclpy() -> None:
