@@ -32,7 +32,7 @@ from ehs_control.ros.contract import DRIVER_STATES, node_topic
 from ehs_control.ros.record import load_record
 from ehs_sim.tools import faults_in_process as fip
 from ehs_sim.tools.ops import LEAN_NODE, Operator
-from ehs_sim.tools.up import ament_env, launch, node_settings, stop_nodes
+from ehs_sim.tools.up import ament_env, launch, node_settings, run_key_settings, stop_nodes
 
 __all__ = ["CASES", "FaultCase", "Outcome", "run_suite"]
 
@@ -589,6 +589,121 @@ def act_command_impostor(run: FaultRun) -> None:
     _impostor(run, "/ehs/pump_voltage", lambda: codec.encode(time.time_ns(), 500.0), 2000.0, 1000)
 
 
+class _Eavesdropper:
+    """What anyone on the domain reads: (stamp, frame_id) of the newest /ehs/angle and
+    /ehs/pump_voltage messages (the session token, a real sequence number and tag), on the
+    operator's node; :meth:`spin` takes what came."""
+
+    def __init__(self, run: FaultRun) -> None:
+        from sensor_msgs.msg import JointState
+
+        from ehs_control.ros.contract import stream_qos
+
+        self.run, self.newest = run, {}
+        node = run.operator.node
+        self.subs = [node.create_subscription(JointState, t, self._keep(t), stream_qos())
+                     for t in ("/ehs/angle", "/ehs/pump_voltage")]  # fmt: skip
+        give_up = time.monotonic() + 15.0  # discovery of the new endpoints, on a loaded machine
+        while len(self.newest) < 2 and time.monotonic() < give_up:
+            self.spin(0.01)
+        if len(self.newest) < 2:
+            raise EhsError(f"saw only {sorted(self.newest)} in 15 s")
+
+    def _keep(self, topic: str) -> Callable[[Any], None]:
+        def _take(m: Any) -> None:
+            stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            self.newest[topic] = (stamp, m.header.frame_id)
+
+        return _take
+
+    def spin(self, timeout: float = 0.0) -> None:
+        self.run.operator.executor.spin_once(timeout_sec=timeout)
+
+    def close(self) -> None:
+        for sub in self.subs:
+            self.run.operator.node.destroy_subscription(sub)
+
+
+def act_angle_token_spoof(run: FaultRun) -> None:
+    """The report's finding 1: the angle's frame_id (its session token) copied off the
+    topic, 1.1 rad stamped an hour ahead, four times."""
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import JOINT_NAME
+
+    _after_start(run)
+    spy = _Eavesdropper(run)
+    spy.close()
+    frame = spy.newest["/ehs/angle"][1]
+    hour = 3600 * 1_000_000_000
+    _impostor(run, "/ehs/angle", lambda: wire.encode_joint_state(
+        time.time_ns() + hour, (JOINT_NAME,), position=(1.1,), frame_id=frame), 5.0, 4)  # fmt: skip
+
+
+def act_command_token_copy(run: FaultRun) -> None:
+    """The report's finding 3: 500 V commands that copy the controller's frame_id (the
+    token, a sequence number and a tag read off /ehs/pump_voltage) and answer the newest
+    angle sample, at 2 kHz for 0.5 s."""
+    from sensor_msgs.msg import JointState
+
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import PUMP_NAME, stream_qos
+
+    _after_start(run)
+    spy = _Eavesdropper(run)
+    pub = run.operator.node.create_publisher(JointState, "/ehs/pump_voltage", stream_qos())
+    try:
+        run.mark("impostor")
+        for _ in range(1000):
+            spy.spin()  # keep answering a recent sample
+            stamp, frame = spy.newest["/ehs/angle"][0], spy.newest["/ehs/pump_voltage"][1]
+            pub.publish(wire.encode_joint_state(stamp, (PUMP_NAME,), effort=(500.0,),
+                                                frame_id=frame))  # fmt: skip
+            time.sleep(0.0005)
+        run.mark("impostor_done")
+        time.sleep(0.3)
+    finally:
+        run.operator.node.destroy_publisher(pub)
+        spy.close()
+
+
+def check_token_spoof_ignored(run: FaultRun) -> Outcome:
+    """0 ticks of unsafe voltage: the spoofed samples are refused (no valid code) and
+    counted, the law never sees 1.1 rad, no fault, nothing at >= 400 V."""
+    p, c = run.plant(), run.controller()
+    counters = _counters(run, "controller")
+    seen = sum(int(counters.get(k, 0)) for k in
+               ("unauthenticated_samples", "future_samples", "foreign_samples"))  # fmt: skip
+    bad = unsafe(p)
+    high = int(np.sum(np.abs(p["u"]) >= 400.0))
+    if high:
+        bad.append(f"{high} ticks at >= 400 V")
+    if seen == 0:
+        bad.append("the spoofed samples were not noticed")
+    if np.any(c["faulted"] != 0):
+        bad.append("the controller faulted")
+    if np.any(np.abs(c["y_meas"][np.isfinite(c["y_meas"])]) >= 1.0):
+        bad.append("the law was given the spoofed angle")
+    peak = float(np.max(np.abs(p["u"]))) if p["u"].size else 0.0
+    detail = "; ".join(bad) or f"{seen} spoofed samples ignored; |u| at most {peak:.3g} V"
+    return Outcome(f"{seen} ignored, 0 ticks >= 400 V", not bad, detail)
+
+
+def check_command_copy_refused(run: FaultRun) -> Outcome:
+    """0 ticks of unsafe voltage: not one token-copying 500 V command acts; they are counted
+    as unauthenticated."""
+    p = run.plant()
+    counters = _counters(run, "plant")
+    refused = int(counters.get("unauthenticated_commands", 0))
+    bad = unsafe(p)
+    high = int(np.sum(np.abs(p["u"]) >= 400.0))
+    if high:
+        bad.append(f"{high} ticks at >= 400 V")
+    if refused == 0:
+        bad.append("no command was refused as unauthenticated")
+    detail = "; ".join(bad) or f"{refused} commands refused; 0 ticks at >= 400 V"
+    return Outcome(f"{refused} refused, none applied", not bad, detail)
+
+
 def act_reference_impostor(run: FaultRun) -> None:
     """A second trajectory node with another reference (smaller amplitude, later start), left
     running: the outside report saw the controller switch references 20 times a second."""
@@ -970,6 +1085,25 @@ CASES: tuple[FaultCase, ...] = (
         check=check_command_refused,
     ),
     FaultCase(
+        "/ehs/angle spoof: the token copied, 1.1 rad stamped 1 h ahead, 4 times",
+        "wall",
+        "no valid code: ignored and counted (and a future stamp is invalid); 0 ticks of "
+        "unsafe voltage",
+        ("controller.law=pid",),
+        duration=3.0,
+        action=act_angle_token_spoof,
+        check=check_token_spoof_ignored,
+    ),
+    FaultCase(
+        "/ehs/pump_voltage stream copying the token (and a real tag): 500 V at 2 kHz",
+        "wall",
+        "no valid code: every one ignored and counted; 0 ticks of unsafe voltage",
+        ("controller.law=pid",),
+        duration=3.0,
+        action=act_command_token_copy,
+        check=check_command_copy_refused,
+    ),
+    FaultCase(
         "second /ehs/reference/spec publisher (another trajectory node)",
         "wall",
         "refused from its first spec (another source token), counted; no switch, no fault",
@@ -1041,6 +1175,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         f.unlink()
     cfg = load_config([], [*case.settings, f"run.duration={case.duration}"])
     cfg = cfg.replace(node_settings(out, case.mode, record=case.record))
+    cfg = cfg.replace(run_key_settings(cfg, out))  # the run's own key (the attacker has none)
     run = FaultRun(case, out, env, out / "params.yaml", cfg=cfg)
     run.params.write_text(cfg.to_ros_yaml())
     error = None
