@@ -3,9 +3,11 @@ on the topic contract, with the actuator side's safety.
 
 :class:`ActuatorDriverNode` hosts a driver object (the hardware calls: ``read``, ``write``,
 ``hold``, ``enable``, ``disable``, ``health``; see :mod:`ehs_control.driver.interface`) and gives
-it the contract (``/ehs/angle`` out with this driver's session token as the ``frame_id``;
-``/ehs/pump_voltage`` in, followed only when a command carries the token back and answers a
-sample this driver published; ``/ehs/driver/state``, ``/ehs/driver/armed``, ``/diagnostics``),
+it the contract (``/ehs/angle`` out with this driver's session token as the ``frame_id``,
+signed; ``/ehs/pump_voltage`` in, followed only when a command carries a valid message
+authentication code with a sequence number not used before, carries the token back and
+answers a sample this driver published (``auth.*``, docs/security.md); ``/ehs/driver/state``,
+``/ehs/driver/armed``, ``/diagnostics``),
 the wall-clock deadline loop at ``period``, arming (``~/arm``, ``~/disarm``: std_srvs/Trigger;
 the node starts disarmed), the e-stop (``/ehs/estop``, std_msgs/Bool, latched: true disarms at
 once from any state and blocks arming until false), the command watchdog

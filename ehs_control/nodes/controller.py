@@ -18,6 +18,9 @@ One publisher per stream: the controller follows the session token (``frame_id``
 angle sample it takes and answers with it and with the answered sample's stamp; samples with
 another token while that source is alive are ignored and counted (``foreign_samples``), a new
 token after its silence is a restart (latched fault). See the README's topic contract.
+Both streams are authenticated (``auth.*``, docs/security.md): an angle sample without a valid
+message authentication code, or with a used sequence number, is ignored before anything else
+and counted (``unauthenticated_samples``, ``replayed_samples``); the commands are signed.
 
 Safety (:class:`ehs_control.core.safety.ControllerSafety`): a non-finite, out-of-range or
 implausibly fast-moving angle is replaced by the last valid one for ``safety.hold_ticks``

@@ -28,6 +28,13 @@ topic                     type                             content
                                                            taken, ns]: lockstep flow control
 ========================  ===============================  ========================================
 
+The actuator streams (``/ehs/angle``, ``/ehs/pump_voltage``) are authenticated: their
+``frame_id`` is ``<session token>:<sequence, 16 hex>:<HMAC-SHA256 tag, 32 hex>`` over the
+stream, token, sequence, stamp and value, with the key the stack's processes share (``auth.*``;
+:class:`ehs_control.ros.wire.SignedValueCodec`, docs/security.md). The session token is the
+driver's (the controller answers with it); receivers ignore a message without a valid tag or
+with a sequence number not above the last one. The e-stop is open to anyone.
+
 The names above are those of a stack in the root namespace (what logs show). Nodes use them
 relative to their namespace (:func:`node_topic`), so ``--ros-args -r __ns:=/ehs1`` moves the
 whole contract to ``/ehs1/ehs/angle``, ``/ehs1/clock`` and so on, and two stacks run side by

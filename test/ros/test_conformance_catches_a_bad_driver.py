@@ -52,3 +52,41 @@ def test_a_driver_without_its_safety_gate_fails(tmp_path: Path) -> None:
         "test_e_stop_stops_at_once_and_blocks_arming",
     }, out[-3000:]
     assert "1 passed" in out  # the angle contract still holds: only the gate is broken
+
+
+TRUSTING = """
+import sys
+from ehs_control.ros import auth
+
+def take(self, data):
+    # a driver that reads the code but never checks it (nor the sequence numbers)
+    s = self.codec.decode(data)
+    return s.stamp_ns, s.value, s.token
+
+auth.StreamReceiver.take = take
+from ehs_sim.nodes.plant import main
+sys.exit(main())
+"""
+
+
+def test_a_driver_that_does_not_check_the_codes_fails(tmp_path: Path) -> None:
+    """Token-copying, wrongly keyed, unsigned and replayed command streams are the suite's
+    impostors: a driver that follows them fails it."""
+    script = tmp_path / "trusting_driver.py"
+    script.write_text(TRUSTING)
+    (tmp_path / "test_trusting.py").write_text(SUITE.format(script=str(script)))
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path),
+         "-k", "commands_must or unauthenticated"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    out = done.stdout
+    assert done.returncode == 1, out[-3000:]
+    failed = {
+        line.split("::")[1].split()[0] for line in out.splitlines() if line.startswith("FAILED")
+    }
+    assert failed == {
+        "test_commands_must_answer_the_drivers_own_samples",
+        "test_unauthenticated_commands_are_counted_and_raise_a_diagnostic",
+    }, out[-3000:]
+    assert "a forged command reached the pump" in out or "kept it armed" in out, out[-3000:]
