@@ -56,6 +56,9 @@ plant:
       slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
+    auth:
+      key_file: ''                           # file holding the stack's shared HMAC key (hex text, mode 0600, refused if group/other may read it); '' = ~/.config/ehs/stack.key, created on first use; ehs up makes one per run any text
+      insecure: false                        # send and accept the actuator streams without a message authentication code (session token only; anyone on the domain who reads the token can move the pump): for a driver that cannot sign, never in production
     inject:
       kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'jump', 'silence'
       drive_fault: none                      # the simulated CiA 402 drive (canopen402 driver): this drive fault from inject.at on one of 'none', 'over_current', 'lost_heartbeat', 'frozen_position', 'bus_off'
@@ -126,10 +129,14 @@ controller:
       angle_limit: 1.2                       # controller node: a measured |angle| above this is invalid (as is a non-finite one) [rad] (0, inf)
       max_rate: 50.0                         # controller node: a measured angle moving faster than this since the last valid one is invalid (the plant reaches 46 rad/s open loop at the 1000 V envelope) [rad/s] (0, inf)
       rate_margin: 0.01                      # controller node: allowance for noise and quantisation on top of safety.max_rate (100x the per-sample noise at noise power 1e-12) [rad] [0, inf)
+      stamp_tolerance: 0.001                 # controller node: an angle stamped more than this ahead of its arrival (wall: the system clock; lockstep: of the tick expected next) is invalid [s] [0, inf)
       hold_ticks: 10                         # controller node: invalid samples replaced by the last valid one this many ticks, then fault [0, inf)
       measurement_timeout: 0.25              # controller node (wall): newest angle older than this -> fault [s] (0, inf)
       reference_timeout: 0.5                 # controller node: no reference spec (heartbeat) for this long -> fault [s] (0, inf)
       saturation_time: 0.5                   # controller node: command pinned at safety.voltage_limit this long -> fault [s] (0, inf)
+    auth:
+      key_file: ''                           # file holding the stack's shared HMAC key (hex text, mode 0600, refused if group/other may read it); '' = ~/.config/ehs/stack.key, created on first use; ehs up makes one per run any text
+      insecure: false                        # send and accept the actuator streams without a message authentication code (session token only; anyone on the domain who reads the token can move the pump): for a driver that cannot sign, never in production
     driver: topic                            # controller node: 'topic' = the actuator side over the topic contract (another process); a driver plugin name (e.g. 'sim') = that driver in this process, one real-time loop any text
     executive:
       spin_us: 50.0                          # in-process loop (wall): sleep to this long before each deadline, then spin [us] [0, 100000]
@@ -220,3 +227,6 @@ canopen:
       slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
+    auth:
+      key_file: ''                           # file holding the stack's shared HMAC key (hex text, mode 0600, refused if group/other may read it); '' = ~/.config/ehs/stack.key, created on first use; ehs up makes one per run any text
+      insecure: false                        # send and accept the actuator streams without a message authentication code (session token only; anyone on the domain who reads the token can move the pump): for a driver that cannot sign, never in production
