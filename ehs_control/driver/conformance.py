@@ -527,13 +527,13 @@ def test_commands_must_answer_the_drivers_own_samples(driver) -> None:  # noqa: 
         (lambda stamp, token: (stamp, token), None),  # the token copied, unsigned
         (None, "replay"),  # the controller's own commands, captured and sent again
     )
-    for forge, key in forgeries:
+    for i, (forge, key) in enumerate(forgeries):
         probe.forge, probe.command = None, (lambda: 2 * U)
         time.sleep(0.3)  # disarmed: 2U commands are sent (and captured), none applied
         captured = list(probe.sent)[-250:]
         probe.command = lambda: U
         assert probe.call("arm")[0]
-        assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S), "does not follow"
+        assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S), f"does not follow ({i})"
         t0 = _now()
         if key == "replay":
             probe.replay = captured
