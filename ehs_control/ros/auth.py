@@ -158,8 +158,13 @@ class StreamReceiver:
 
     def take(self, data: bytes) -> tuple[int, float, str] | None:
         if self.codec is None:
-            return self.plain.decode_framed(data)
+            taken = self.plain.decode_framed(data)
+            if not self.plain.fits(data):  # the sender's frame: decoded at fixed offsets now on
+                self.plain = self.plain.with_frame(taken[2])
+            return taken
         s = self.codec.decode(data)
+        if s.ok and not self.codec.plain.fits(data):
+            self.codec = self.codec.with_frame(s.token)  # (as above)
         if not s.ok:
             self.counters["unauthenticated"] += 1
             return None

@@ -16,6 +16,7 @@ serialization. No rclpy import: this is pure byte layout.
 
 from __future__ import annotations
 
+import binascii
 import hashlib
 import hmac
 import struct
@@ -236,6 +237,11 @@ class JointValueCodec:
             np.asarray(values, dtype="<f8").reshape(-1, 1).view(np.uint8)
         )
         return rows
+
+    def fits(self, data: bytes) -> bool:
+        """Whether ``data`` has this codec's length (then :meth:`decode_framed` reads it at
+        fixed offsets; a message of another length is decoded field by field, ~10x slower)."""
+        return len(data) == self._len
 
     def with_frame(self, frame_id: str) -> JointValueCodec:
         """The same codec encoding ``frame_id``."""
@@ -469,11 +475,14 @@ class SignedValueCodec:
         self._prefix = self.prefix_of(token)
         self._value_at = self.plain._off
         self._keyed = hmac.new(key, None, hashlib.sha256)  # copied per message (faster)
+        self._fields = bytearray(self._prefix + bytes(_MAC_FIELDS.size))  # what the tag covers
+        self._prefixes = {token: self._prefix}
 
     def tag(self, prefix: bytes, seq: int, stamp_ns: int, value: float) -> bytes:
         """:func:`sample_mac` with this codec's key."""
         mac = self._keyed.copy()
-        mac.update(prefix + _MAC_FIELDS.pack(seq, stamp_ns, value))
+        mac.update(prefix)
+        mac.update(_MAC_FIELDS.pack(seq, stamp_ns, value))
         return mac.digest()[:MAC_BYTES]
 
     def prefix_of(self, token: str) -> bytes:
@@ -490,13 +499,15 @@ class SignedValueCodec:
         """Serialized JointState holding ``value`` at ``stamp_ns``, signed, next sequence."""
         seq = self.seq
         self.seq = seq + 1
-        buf = self._buf
+        buf, fields = self._buf, self._fields
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         _STAMP.pack_into(buf, 4, sec, nsec)
         JointValueCodec._D.pack_into(buf, self._value_at, value)
-        tag = self.tag(self._prefix, seq, stamp_ns, value)
+        _MAC_FIELDS.pack_into(fields, len(fields) - _MAC_FIELDS.size, seq, stamp_ns, value)
+        mac = self._keyed.copy()
+        mac.update(fields)  # = self.tag(self._prefix, seq, stamp_ns, value), without copies
         buf[self._seq_at : self._seq_at + _SEQ_HEX] = b"%016x" % seq
-        buf[self._mac_at : self._mac_at + _TAG_HEX] = tag.hex().encode()
+        buf[self._mac_at : self._mac_at + _TAG_HEX] = binascii.hexlify(mac.digest()[:MAC_BYTES])
         return bytes(buf)
 
     def decode(self, data: bytes) -> SignedSample:
@@ -506,7 +517,11 @@ class SignedValueCodec:
         token, seq, tag = _split_frame(frame)
         if tag is None:
             return SignedSample(stamp, value, token, seq, False)
-        prefix = self._prefix if token == self.token else self.prefix_of(token)
+        prefix = self._prefixes.get(token)
+        if prefix is None:  # a session token seen first (kept for the few there are)
+            prefix = self.prefix_of(token)
+            if len(self._prefixes) < 16:
+                self._prefixes[token] = prefix
         good = self.tag(prefix, seq, stamp, value)
         return SignedSample(stamp, value, token, seq, hmac.compare_digest(good, tag))
 

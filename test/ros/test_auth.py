@@ -111,6 +111,22 @@ def test_receiver_ignores_bad_codes_and_replays_and_counts_them() -> None:
     assert rx.take(sender("ehs_pump", "effort", KEY, TOKEN).encode(400, 4.0)) is not None
 
 
+def test_receiver_reads_the_senders_frame_at_fixed_offsets_after_the_first() -> None:
+    """The first message of a frame length other than the receiver's template is decoded
+    field by field; the receiver then adopts its layout (the 10 kHz fast path)."""
+    send = sender("ehs_joint", "position", KEY, TOKEN)
+    rx = StreamReceiver("ehs_joint", "position", KEY)
+    first = send.encode(100, 0.5)
+    assert not rx.codec.plain.fits(first)
+    assert rx.take(first) == (100, 0.5, TOKEN)
+    assert rx.codec.plain.fits(send.encode(200, 0.5))
+    assert rx.take(send.encode(200, 0.25)) == (200, 0.25, TOKEN)
+    plain_rx = StreamReceiver("ehs_joint", "position", None)
+    plain = sender("ehs_joint", "position", None, TOKEN)
+    assert plain_rx.take(plain.encode(1, 1.0)) == (1, 1.0, TOKEN)
+    assert plain_rx.plain.fits(plain.encode(2, 1.0))
+
+
 def test_insecure_receiver_takes_the_plain_token() -> None:
     rx = StreamReceiver("ehs_pump", "effort", None)
     plain = sender("ehs_pump", "effort", None, TOKEN)
