@@ -231,12 +231,13 @@ class DriverProbe:
         the controller does), or what :attr:`forge`, :attr:`forge_key`, :attr:`replay` say."""
         replayed = itertools.count()
         while self.running:
-            fn, newest, replay = self.command, self.newest, self.replay
+            # one read of each: the test thread switches them while this one runs
+            fn, newest, replay, forge = self.command, self.newest, self.replay, self.forge
             if replay:
                 self.pub_cmd.publish(replay[next(replayed) % len(replay)])
             elif fn is not None and newest is not None:
-                stamp, token = self.forge(*newest) if self.forge else newest
-                key = self.forge_key if self.forge else self.key
+                stamp, token = forge(*newest) if forge else newest
+                key = self.forge_key if forge else self.key
                 if (token, key) != self.signing:
                     self.command_codec = sender(PUMP_NAME, "effort", key, token)
                     self.signing = (token, key)
@@ -538,7 +539,8 @@ def test_commands_must_answer_the_drivers_own_samples(driver) -> None:  # noqa: 
         if key == "replay":
             probe.replay = captured
         else:
-            probe.forge, probe.forge_key, probe.command = forge, key, (lambda: 2 * U)
+            probe.forge_key = key  # before the forge: a forged command is never signed right
+            probe.forge, probe.command = forge, (lambda: 2 * U)
         assert probe.wait_for(lambda s: s[3] != ARMED, t0, WAIT_S), "forgeries kept it armed"
         applied = _applied(probe.states_since(t0))
         assert applied and 2 * U not in applied, "a forged command reached the pump"
@@ -558,7 +560,8 @@ def test_unauthenticated_commands_are_counted_and_raise_a_diagnostic(driver) -> 
     probe.node.create_subscription(
         DiagnosticArray, "/diagnostics", lambda m: seen.extend(m.status), 10
     )
-    probe.forge, probe.forge_key = (lambda stamp, token: (stamp, token)), bytes(32)
+    probe.forge_key = bytes(32)
+    probe.forge = lambda stamp, token: (stamp, token)
     probe.send(2 * U)
     deadline = time.monotonic() + WAIT_S
 
