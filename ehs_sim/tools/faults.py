@@ -748,7 +748,8 @@ def check_angle_ignored(run: FaultRun) -> Outcome:
     command, the controller's record never saw the impostor's value."""
     p, c = run.plant(), run.controller()
     counters = _counters(run, "controller")
-    seen = int(counters.get("foreign_samples", 0)) + int(counters.get("undecodable", 0))
+    seen = sum(int(counters.get(k, 0)) for k in
+               ("foreign_samples", "undecodable", "unauthenticated_samples"))  # fmt: skip
     bad = unsafe(p)
     if seen == 0:
         bad.append("the impostor's samples were not noticed")
@@ -770,7 +771,9 @@ def check_angle_ignored(run: FaultRun) -> Outcome:
 def check_command_refused(run: FaultRun) -> Outcome:
     """Not one of the impostor's 500 V commands acts, from the first one on."""
     p = run.plant()
-    refused = int(_counters(run, "plant").get("refused_commands", 0))
+    counters = _counters(run, "plant")
+    refused = int(counters.get("refused_commands", 0))
+    refused += int(counters.get("unauthenticated_commands", 0))  # no valid code: refused first
     bad = unsafe(p)
     after = p["wall_ns"] >= run.marks["impostor"]
     peak = float(np.max(np.abs(p["u"][after]))) if np.any(after) else 0.0
@@ -1051,7 +1054,7 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "second /ehs/angle publisher: 1e6 rad (20 samples)",
         "wall",
-        "not the driver's session token: ignored before it acts, counted, no fault",
+        "no valid code (nor the session token): ignored before it acts, counted, no fault",
         ("controller.law=pid",),
         duration=3.0,
         action=act_angle_impostor_huge,
@@ -1060,7 +1063,7 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "second /ehs/angle publisher: 0.8 rad at 2 kHz",
         "wall",
-        "ignored (session token), counted, the law never sees it",
+        "ignored (no valid code), counted, the law never sees it",
         ("controller.law=pid",),
         duration=3.0,
         action=act_angle_impostor_plausible,
@@ -1078,7 +1081,7 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "second /ehs/pump_voltage publisher: 500 V at 2 kHz",
         "wall",
-        "refused from the first message (answers no sample of the driver's)",
+        "refused from the first message (no valid code, answers no sample of the driver's)",
         ("controller.law=pid",),
         duration=3.0,
         action=act_command_impostor,
