@@ -56,6 +56,13 @@ plant:
       slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
+      motion:
+        window: 0.02                         # actuator side, sensor plausibility: the measured angle's change over this window against the motion the applied voltage gives (a frozen, mis-scaled or reversed encoder -> fault, disarm); 0 = off [s] [0, 1]
+        speed_per_volt: 0.026428             # actuator side, sensor plausibility: the actuator's no-load speed per volt, Dp kp / A of the nominal model [rad/s/V] (0, inf)
+        hold_speed: 3.7812                   # actuator side, sensor plausibility: the speed leakage may swallow with the actuator held still, Ct (b2 + tau_load + M g L / 2) / A^2 (143 V of pump command at the defaults) [rad/s] [0, inf)
+        leak_ratio: 1.2502                   # actuator side, sensor plausibility: the measured motion may fall short of the commanded one by this share of itself (viscous friction's pressure through the leak), Ct b1 / A^2 [0, inf)
+        slack: 0.02                          # actuator side, sensor plausibility: allowance for compression of the oil, inertia, noise and quantisation [rad] [0, inf)
+        lag: 0.0                             # actuator side, sensor plausibility: how late a sample may be, on top of the driver's own delay (a bus cycle) [s] [0, 1]
     inject:
       kind: none                             # plant node, fault injection: what the published angle does from inject.at on one of 'none', 'nan', 'out_of_range', 'jump', 'silence'
       drive_fault: none                      # the simulated CiA 402 drive (canopen402 driver): this drive fault from inject.at on one of 'none', 'over_current', 'lost_heartbeat', 'frozen_position', 'bus_off'
@@ -196,8 +203,8 @@ canopen:
     master_id: 127                           # the driver's own node id (heartbeat COB-ID 0x700 + id) [1, 127]
     eds: ''                                  # the drive's EDS file; '' = the simulated drive's (config/ehs_drive.eds) any text
     mode: cyclic_sync_velocity               # mode of operation (0x6060): cyclic_sync_velocity (9: target applied on SYNC) or profile_velocity (3) one of 'cyclic_sync_velocity', 'profile_velocity'
-    velocity_per_volt: 1000.0                # target velocity (0x60FF) units per commanded volt: the pump's speed per volt in the drive's velocity unit [1/V] (0, inf)
-    counts_per_rad: 10000000.0               # position actual value (0x6064) counts per radian of the actuator angle [1/rad] (0, inf)
+    velocity_per_volt: 1000.0                # target velocity (0x60FF) units per commanded volt: the pump's speed per volt in the drive's velocity unit (at least 0.1: a unit of 10 V or finer; times canopen.safety.voltage_limit it must fit the 32-bit target and the drive's 0x607F) [1/V] [0.1, 2.14748e+09]
+    counts_per_rad: 10000000.0               # position actual value (0x6064) counts per radian of the actuator angle (at least 100: a count of 10 mrad or finer; at most (2^31 - 1) / pi, half a turn each way fits the 32-bit value) [1/rad] [100, 6.83565e+08]
     angle_offset: 0.0                        # angle = counts / counts_per_rad + angle_offset [rad] (-inf, inf)
     heartbeat:
       producer_time: 0.1                     # the drive's heartbeat period, written to 0x1017 at start [s] [0.001, 65]
@@ -208,6 +215,9 @@ canopen:
     frozen:
       timeout: 0.5                           # the position bit-identical this long while |u| >= frozen.voltage -> driver fault (a frozen encoder); 0 = not checked [s] [0, inf)
       voltage: 100.0                         # see frozen.timeout [V] [0, inf)
+    quick_stop:
+      deceleration: 10000.0                  # e-stop: the drive's quick-stop ramp (0x6085, written at start in velocity units/s), in commanded volts per second; the drive stays in quick stop active (0x605A = 6) until it reports the pump halted, then disable voltage [V/s] (0, inf)
+      timeout: 0.5                           # e-stop: disable voltage after this long in quick stop active even if the drive has not reported the pump halted [s] (0, inf)
     boot_timeout: 5.0                        # at start: wait this long for the drive's SDO server [s] [0, inf)
     reset_on_open: true                      # at start: NMT reset node, then wait (boot_timeout) for the drive's boot-up, so every session starts from the drive's power-on state (the simulated drive: its rig, plant included); false = take the drive as it is
     ros:
@@ -220,3 +230,10 @@ canopen:
       slew_limit: 20000000.0                 # actuator side: |du/dt| above this is limited (the paper's laws chatter at up to 1.4e7 V/s; .inf = off) [V/s] (0, inf)
       command_timeout: 0.25                  # actuator side: no new command for this long (wall clock; lockstep: the controller gone this long) -> 0 V and disarm [s] (0, inf)
       arm_on_start: false                    # actuator side: start armed (simulation convenience; a real pump starts disarmed and is armed by the ~/arm service)
+      motion:
+        window: 0.02                         # actuator side, sensor plausibility: the measured angle's change over this window against the motion the applied voltage gives (a frozen, mis-scaled or reversed encoder -> fault, disarm); 0 = off [s] [0, 1]
+        speed_per_volt: 0.026428             # actuator side, sensor plausibility: the actuator's no-load speed per volt, Dp kp / A of the nominal model [rad/s/V] (0, inf)
+        hold_speed: 3.7812                   # actuator side, sensor plausibility: the speed leakage may swallow with the actuator held still, Ct (b2 + tau_load + M g L / 2) / A^2 (143 V of pump command at the defaults) [rad/s] [0, inf)
+        leak_ratio: 1.2502                   # actuator side, sensor plausibility: the measured motion may fall short of the commanded one by this share of itself (viscous friction's pressure through the leak), Ct b1 / A^2 [0, inf)
+        slack: 0.02                          # actuator side, sensor plausibility: allowance for compression of the oil, inertia, noise and quantisation [rad] [0, inf)
+        lag: 0.0                             # actuator side, sensor plausibility: how late a sample may be, on top of the driver's own delay (a bus cycle) [s] [0, 1]

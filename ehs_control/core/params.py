@@ -369,6 +369,93 @@ def _physical(prefix: str, role: str) -> list[Param]:
     ]
 
 
+def _nominal_motion() -> dict[str, float]:
+    """The motion check's defaults from the schema's default physical parameters (spec
+    section 1; :class:`ehs_control.core.safety.MotionCheck`): the no-load actuator speed per
+    volt Dp kp / A, the speed a stalled actuator's leakage can swallow under the largest
+    nominal torque Ct (b2 + tau_load + M g L / 2) / A^2, and the share of a speed change that
+    viscous friction's pressure sends through the leak, Ct b1 / A^2."""
+    p = {q.name: q.default for q in _physical("", "")}
+    a2 = p["area"] ** 2
+    torque = (
+        p["coulomb_friction"]
+        + p["load_torque"]
+        + 0.5 * p["link_mass"] * p["gravity"] * (p["link_length"])
+    )
+    return {
+        "speed_per_volt": p["pump_displacement"] * p["pump_gain"] / p["area"],
+        "hold_speed": p["leak_coefficient"] * torque / a2,
+        "leak_ratio": p["leak_coefficient"] * p["viscous_friction"] / a2,
+    }
+
+
+def _motion_check() -> list[Param]:
+    """Actuator-side sensor plausibility (``MotionCheck``): read-only once a node runs."""
+    nominal = _nominal_motion()
+    role = "actuator side, sensor plausibility"
+    return [
+        Param(
+            "safety.motion.window",
+            0.02,
+            f"{role}: the measured angle's change over this window against the motion the "
+            "applied voltage gives (a frozen, mis-scaled or reversed encoder -> fault, "
+            "disarm); 0 = off",
+            "s",
+            0.0,
+            1.0,
+            read_only=True,
+        ),
+        Param(
+            "safety.motion.speed_per_volt",
+            round(nominal["speed_per_volt"], 6),
+            f"{role}: the actuator's no-load speed per volt, Dp kp / A of the nominal model",
+            "rad/s/V",
+            0.0,
+            None,
+            True,
+            read_only=True,
+        ),
+        Param(
+            "safety.motion.hold_speed",
+            round(nominal["hold_speed"], 4),
+            f"{role}: the speed leakage may swallow with the actuator held still, Ct (b2 + "
+            "tau_load + M g L / 2) / A^2 (143 V of pump command at the defaults)",
+            "rad/s",
+            0.0,
+            read_only=True,
+        ),
+        Param(
+            "safety.motion.leak_ratio",
+            round(nominal["leak_ratio"], 4),
+            f"{role}: the measured motion may fall short of the commanded one by this share of "
+            "itself (viscous friction's pressure through the leak), Ct b1 / A^2",
+            "",
+            0.0,
+            read_only=True,
+        ),
+        Param(
+            "safety.motion.slack",
+            0.02,
+            f"{role}: allowance for compression of the oil, inertia, noise and quantisation",
+            "rad",
+            0.0,
+            read_only=True,
+        ),
+        Param(
+            "safety.motion.lag",
+            0.0,
+            f"{role}: how late a sample may be, on top of the driver's own delay (a bus cycle)",
+            "s",
+            0.0,
+            1.0,
+            read_only=True,
+        ),
+    ]
+
+
+#: every driver's section has the motion check (the defaults need the physical parameters)
+DRIVER_SAFETY.extend(_motion_check())
+
 _PLANT: list[Param] = [
     *_physical("", "plant truth"),
     Param(
@@ -811,20 +898,21 @@ _CANOPEN: list[Param] = [
         "velocity_per_volt",
         1000.0,
         "target velocity (0x60FF) units per commanded volt: the pump's speed per volt in the "
-        "drive's velocity unit",
+        "drive's velocity unit (at least 0.1: a unit of 10 V or finer; times "
+        "canopen.safety.voltage_limit it must fit the 32-bit target and the drive's 0x607F)",
         "1/V",
-        0.0,
-        None,
-        True,
+        0.1,
+        float(2**31 - 1),
     ),
     Param(
         "counts_per_rad",
         1.0e7,
-        "position actual value (0x6064) counts per radian of the actuator angle",
+        "position actual value (0x6064) counts per radian of the actuator angle (at least 100:"
+        " a count of 10 mrad or finer; at most (2^31 - 1) / pi, half a turn each way fits the "
+        "32-bit value)",
         "1/rad",
-        0.0,
-        None,
-        True,
+        100.0,
+        float((2**31 - 1) // math.pi),
     ),
     Param("angle_offset", 0.0, "angle = counts / counts_per_rad + angle_offset", "rad"),
     Param(
@@ -879,6 +967,27 @@ _CANOPEN: list[Param] = [
         0.0,
     ),
     Param("frozen.voltage", 100.0, "see frozen.timeout", "V", 0.0),
+    Param(
+        "quick_stop.deceleration",
+        1.0e4,
+        "e-stop: the drive's quick-stop ramp (0x6085, written at start in velocity units/s), "
+        "in commanded volts per second; the drive stays in quick stop active (0x605A = 6) "
+        "until it reports the pump halted, then disable voltage",
+        "V/s",
+        0.0,
+        None,
+        True,
+    ),
+    Param(
+        "quick_stop.timeout",
+        0.5,
+        "e-stop: disable voltage after this long in quick stop active even if the drive has "
+        "not reported the pump halted",
+        "s",
+        0.0,
+        None,
+        True,
+    ),
     Param("boot_timeout", 5.0, "at start: wait this long for the drive's SDO server", "s", 0.0),
     Param(
         "reset_on_open",

@@ -14,6 +14,8 @@ same code runs in lockstep (simulated time) and wall-clock mode and is tested wi
 - :class:`SaturationWatch`: the command pinned at the voltage limit for too long.
 - :class:`ControllerSafety`: all of the above around the law, per controller tick.
 - :class:`DriverSafety`: the actuator side's arming, e-stop, watchdog and limits.
+- :class:`MotionCheck`: the actuator side's sensor plausibility (measured against commanded
+  motion).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ __all__ = [
     "Fault",
     "FaultLatch",
     "MeasurementGuard",
+    "MotionCheck",
     "SaturationWatch",
 ]
 
@@ -376,14 +379,22 @@ class DriverSafety:
     """The actuator side's gate between the command it receives and the voltage it applies.
 
     Applied voltage is 0 V unless armed, not e-stopped, not blocked (a second command
-    publisher), the driver reports no fault, and a fresh, finite command is in force; then it
-    is the command through the limiter. A non-finite command or a command timeout disarms
-    (re-arming is required). Times are integer ns of the caller's clock.
+    publisher), the driver reports no fault, the sensor is plausible, and a fresh, finite
+    command is in force; then it is the command through the limiter. A non-finite command or a
+    command timeout disarms (re-arming is required). The sensor check (:class:`MotionCheck`,
+    fed by :meth:`observe`) latches a fault until :meth:`reset_sensor_fault`. Times are
+    integer ns of the caller's clock. ``delay``: how late the driver's samples may be [s]
+    (:attr:`ehs_control.driver.interface.ActuatorDriver.sample_delay`).
     """
 
-    def __init__(self, section: Mapping[str, Any], period: float) -> None:
+    def __init__(self, section: Mapping[str, Any], period: float, delay: float = 0.0) -> None:
         self.period = period
         self.limiter = CommandLimiter(math.inf, math.inf, period)
+        self.motion = MotionCheck(section, period, delay)
+        #: a latched sensor fault (:meth:`observe`), None = plausible
+        self.sensor_fault: str | None = None
+        #: the voltage :meth:`output` gave last [V]
+        self.applied = 0.0
         self.configure(section)
         self.armed = False
         self.estop = False
@@ -396,7 +407,13 @@ class DriverSafety:
         self.armed_ns = 0
         #: the watchdog counts from here: arming, or the first tick if that comes later
         self.watch_ns = 0
-        self.counters = {"nan_commands": 0, "timeouts": 0, "disarms": 0, "arms": 0}
+        self.counters = {
+            "nan_commands": 0,
+            "timeouts": 0,
+            "disarms": 0,
+            "arms": 0,
+            "sensor_faults": 0,
+        }
         if section["safety.arm_on_start"]:
             self.arm(0)
 
@@ -405,6 +422,7 @@ class DriverSafety:
             float(section["safety.voltage_limit"]), float(section["safety.slew_limit"]), self.period
         )
         self.timeout_ns = int(round(float(section["safety.command_timeout"]) * 1e9))
+        self.motion.configure(section)
 
     def arm(self, now_ns: int) -> tuple[bool, str]:
         """Arm (the ~/arm service). Refused while e-stopped or blocked."""
@@ -414,6 +432,10 @@ class DriverSafety:
             return False, f"refusing to arm: {self.blocked}"
         if self.fault:
             return False, f"refusing to arm: driver fault: {self.fault} (reset it: ~/reset)"
+        if self.sensor_fault:
+            why = self.sensor_fault
+            return False, f"refusing to arm: sensor fault: {why} (reset it: ~/reset)"
+        self.motion.reset()
         self.armed, self.armed_ns, self.command_ns = True, now_ns, None
         self.watch_ns = now_ns
         self.limiter.reset()
@@ -453,7 +475,7 @@ class DriverSafety:
     @property
     def follows(self) -> bool:
         """Armed, and nothing stops the pump from following commands."""
-        return self.armed and not (self.estop or self.blocked or self.fault)
+        return self.armed and not (self.estop or self.blocked or self.fault or self.sensor_fault)
 
     def command(self, u: float, now_ns: int) -> None:
         """A command arrived at ``now_ns``."""
@@ -463,8 +485,33 @@ class DriverSafety:
             return
         self.u, self.command_ns = u, now_ns
 
+    def observe(self, y: float | None, t_ns: int) -> str | None:
+        """The driver's sample of this tick (before :meth:`output`): the sensor check; an
+        implausible one latches the sensor fault and disarms. Returns the fault if this call
+        latched it."""
+        if not self.follows:
+            if self.motion.last_ns is not None:
+                self.motion.reset()
+            return None
+        why = self.motion(y, t_ns, self.applied)
+        if why is None:
+            return None
+        self.sensor_fault = why
+        self.counters["sensor_faults"] += 1
+        self.disarm(f"sensor fault: {why}")
+        return why
+
+    def reset_sensor_fault(self) -> str:
+        """Clear a latched sensor fault (``~/reset``); re-arming is still needed."""
+        why, self.sensor_fault = self.sensor_fault, None
+        return f"cleared sensor fault: {why}" if why else ""
+
     def output(self, now_ns: int, check_age: bool = True) -> float:
         """The voltage to apply now [V]."""
+        self.applied = self._output(now_ns, check_age)
+        return self.applied
+
+    def _output(self, now_ns: int, check_age: bool) -> float:
         if not self.follows:
             return 0.0
         if self.command_ns is None or self.command_ns < self.armed_ns:
@@ -476,16 +523,20 @@ class DriverSafety:
             return 0.0
         return self.limiter(self.u)
 
-    def passes(self, u: np.ndarray) -> int:
-        """Block form of :meth:`command` then :meth:`output` (age unchecked, as in lockstep):
-        how many leading commands would reach the pump unchanged. Changes no state;
-        :meth:`passed` commits."""
-        return self.limiter.passes(u) if self.follows else 0
+    def passes(self, u: np.ndarray, y: np.ndarray, t_ns: np.ndarray) -> int:
+        """Block form of :meth:`observe`, :meth:`command` then :meth:`output` (age
+        unchecked, as in lockstep) for samples ``y`` at ``t_ns`` answered by ``u``: how many
+        leading ticks would pass unchanged. Changes no state; :meth:`passed` commits."""
+        if not self.follows:
+            return 0
+        return min(self.limiter.passes(u), self.motion.passes(y, t_ns, u, self.applied))
 
-    def passed(self, u_last: float, now_ns: int) -> None:
+    def passed(self, u: np.ndarray, y: np.ndarray, t_ns: np.ndarray, now_ns: int) -> None:
         """Commit a block that :meth:`passes` accepted: its last command is in force."""
-        self.u, self.command_ns = float(u_last), now_ns
-        self.limiter.passed(u_last)
+        self.motion.passed(y, t_ns, u, self.applied)
+        self.u, self.command_ns = float(u[-1]), now_ns
+        self.limiter.passed(float(u[-1]))
+        self.applied = float(u[-1])
 
     def timed_out(self, why: str) -> None:
         self.counters["timeouts"] += 1
@@ -495,11 +546,157 @@ class DriverSafety:
     def state(self) -> str:
         if self.estop:
             return "estop"
-        if self.fault:
+        if self.fault or self.sensor_fault:
             return "fault"
         if self.blocked:
             return "blocked"
         return "armed" if self.armed else "disarmed"
+
+
+class MotionCheck:
+    """Sensor plausibility on the actuator side: the measured motion against the motion the
+    applied voltage gives, over a sliding window (a frozen, mis-scaled or reversed encoder).
+
+    Nominal model (spec section 1, paper eqs. 1-3): the pump's flow Dp kp u fills the actuator
+    (A w) but for what leaks (Ct dP) and what compresses the oil, and the pressure carries the
+    torques, A dP = J w' + b1 w + b2 tanh(kc w) + tau_ext. Over a window of length T ending
+    now, with the measured displacement D = y(t) - y(t - T) and the commanded one
+    C = g int u dt (g = ``speed_per_volt`` = Dp kp / A), the residual r = C - D is therefore
+
+        r = c D + (Ct / A^2) int (b2 tanh(kc w) + tau_ext) dt + (inertia, compression),
+
+    with c = Ct b1 / A^2 in [0, ``leak_ratio``] (no leakage up to the nominal leakage) and the
+    integral bounded by ``hold_speed`` T (the speed leakage swallows under the largest torque,
+    the actuator still). So a sane sensor keeps
+
+        -E + c_max min(D, 0) - lag <= r <= E + c_max max(D, 0) + lag,   E = hold_speed T + slack,
+
+    where ``lag`` = g int |u| dt over the sample's possible delay at both ends of the window.
+    A frozen encoder (D = 0) leaves it once the mean |u| exceeds about hold_speed / g (143 V at
+    the defaults), a scale too small or a reversed one sooner. Pure: the caller gives each
+    sample's time and the voltage applied since the one before.
+    """
+
+    def __init__(self, section: Mapping[str, Any], period: float, delay: float = 0.0) -> None:
+        self.period, self.delay = period, delay
+        self.configure(section)
+
+    def configure(self, section: Mapping[str, Any]) -> None:
+        """Apply ``safety.motion.*``; the window starts again."""
+        self.window = float(section["safety.motion.window"])
+        self.g = float(section["safety.motion.speed_per_volt"])
+        self.hold_speed = float(section["safety.motion.hold_speed"])
+        self.leak_ratio = float(section["safety.motion.leak_ratio"])
+        self.slack = float(section["safety.motion.slack"])
+        lag = float(section["safety.motion.lag"]) + self.delay
+        self.n = max(round(self.window / self.period), 1)  # samples per window
+        self.n_lag = round(lag / self.period)
+        self.size = self.n + self.n_lag + 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window (arming, a disarm: the pump did not follow meanwhile)."""
+        self.t = [0] * self.size  # sample time [ns]
+        self.y = [0.0] * self.size  # measured angle [rad]
+        self.c = [0.0] * self.size  # commanded displacement so far, g int u dt [rad]
+        self.a = [0.0] * self.size  # g int |u| dt [rad]
+        self.count = 0
+        self.last_ns: int | None = None
+        self.c_now = self.a_now = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return self.window > 0.0
+
+    def __call__(self, y: float | None, t_ns: int, u: float) -> str | None:
+        """The sample ``y`` [rad] at ``t_ns``, ``u`` [V] applied since the previous call:
+        why the sensor is implausible, or None."""
+        if not self.enabled:
+            return None
+        if self.last_ns is not None:
+            dt = (t_ns - self.last_ns) * 1e-9 * self.g
+            self.c_now += u * dt
+            self.a_now += abs(u) * dt
+        self.last_ns = t_ns
+        if y is None or not math.isfinite(y):
+            return None  # (the controller's measurement guard judges it)
+        i = self.count % self.size
+        self.t[i], self.y[i], self.c[i], self.a[i] = t_ns, y, self.c_now, self.a_now
+        self.count += 1
+        if self.count < self.size:
+            return None
+        j = (self.count - 1 - self.n) % self.size  # the window's start
+        s, e = self.size, self.count - 1
+        lag = self.a[i] - self.a[(e - self.n_lag) % s] + self.a[j] - self.a[(j - self.n_lag) % s]
+        d = y - self.y[j]
+        r = self.c_now - self.c[j] - d
+        bound = self.hold_speed * (t_ns - self.t[j]) * 1e-9 + self.slack + lag
+        if -bound + self.leak_ratio * min(d, 0.0) <= r <= bound + self.leak_ratio * max(d, 0.0):
+            return None
+        ms = (t_ns - self.t[j]) / 1e6
+        return (
+            f"the angle moved {d:+.4f} rad in {ms:.0f} ms where the applied voltage moves it "
+            f"{r + d:+.4f} rad (plausible within {bound:.4f} rad + {self.leak_ratio:g} of the "
+            "motion): encoder frozen, mis-scaled or reversed?"
+        )
+
+    def passes(self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float) -> int:
+        """Block form of :meth:`__call__` (tick i: sample ``y[i]`` at ``t_ns[i]``, then ``u[i]``
+        applied): how many leading samples it accepts, without changing any state;
+        :meth:`passed` then commits them."""
+        if not self.enabled or not y.size:
+            return int(y.size)
+        t_all, y_all, c_all, a_all = self._with(y, t_ns, u, u_before)
+        h = t_all.size - y.size  # the history's length
+        idx = np.arange(h, t_all.size)
+        ok = np.ones(y.size, dtype=bool)
+        full = self.count - h + idx + 1 >= self.size  # the window is complete there
+        k, j = idx[full], idx[full] - self.n
+        s = a_all[k] - a_all[k - self.n_lag] + a_all[j] - a_all[j - self.n_lag]
+        d = y_all[k] - y_all[j]
+        r = c_all[k] - c_all[j] - d
+        bound = self.hold_speed * (t_all[k] - t_all[j]) * 1e-9 + self.slack + s
+        lo = -bound + self.leak_ratio * np.minimum(d, 0.0)
+        hi = bound + self.leak_ratio * np.maximum(d, 0.0)
+        ok[full] = ~((r < lo) | (r > hi))  # (a NaN sample passes, as in __call__)
+        return _leading(ok)
+
+    def passed(self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float) -> None:
+        """Commit a block that :meth:`passes` accepted (the same arrays)."""
+        if not self.enabled or not y.size:
+            return
+        t_all, y_all, c_all, a_all = self._with(y, t_ns, u, u_before)
+        for q in range(t_all.size - y.size, t_all.size):
+            i = self.count % self.size
+            self.t[i], self.y[i], self.c[i], self.a[i] = (
+                int(t_all[q]),
+                float(y_all[q]),
+                float(c_all[q]),
+                float(a_all[q]),
+            )
+            self.count += 1
+        self.last_ns = int(t_ns[-1])
+        self.c_now, self.a_now = float(c_all[-1]), float(a_all[-1])
+        # (u[-1] is applied after the last sample: the next call integrates it)
+
+    def _with(
+        self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The window's history (oldest first) followed by the block's samples."""
+        m = min(self.count, self.size)
+        order = [(self.count - m + q) % self.size for q in range(m)]
+        t_hist = np.array([self.t[q] for q in order], dtype=np.int64)
+        prev_ns = self.last_ns if self.last_ns is not None else int(t_ns[0])
+        dt = np.diff(t_ns, prepend=prev_ns) * 1e-9 * self.g
+        u_prev = np.concatenate(([u_before], u[:-1]))
+        c = self.c_now + np.cumsum(u_prev * dt)
+        a = self.a_now + np.cumsum(np.abs(u_prev) * dt)
+        return (
+            np.concatenate((t_hist, t_ns.astype(np.int64))),
+            np.concatenate(([self.y[q] for q in order], y)),
+            np.concatenate(([self.c[q] for q in order], c)),
+            np.concatenate(([self.a[q] for q in order], a)),
+        )
 
 
 #: A late wake-up: at most this many missed periods are caught up by the law (0.2 s at 10 kHz,

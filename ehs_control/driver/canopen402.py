@@ -19,10 +19,15 @@ calls :meth:`read` then :meth:`write` each period):
   state, :func:`~ehs_control.driver.cia402.controlword_toward`, and the target velocity
   ``u * velocity_per_volt``, 0 unless armed) and then SYNC.
 
-Arming = operation enabled; disarm = disable operation (switched on); e-stop = quick stop,
-then disable voltage. A drive in fault (its error code 0x603F and EMCY), a heartbeat missing
-longer than ``heartbeat.consumer_time``, no TPDO for ``pdo_timeout``, a position frozen while
-the pump is driven, or a bus error is a driver fault (:attr:`fault`): the shells hold 0 V and
+Arming = operation enabled; disarm = disable operation (switched on); e-stop = quick stop on
+the drive's ramp (0x605A = 6, 0x6085 from ``quick_stop.deceleration``, both written at start
+when the drive has them), held until the drive reports the pump halted (statusword bit 10) or
+``quick_stop.timeout``, then disable voltage. Objects a drive's EDS lacks are skipped with a
+logged reason (:data:`OPTIONAL_OBJECTS`), or refused at start (:data:`MANDATORY_OBJECTS`).
+
+A drive in fault (its error code 0x603F and EMCY), a heartbeat missing longer than
+``heartbeat.consumer_time``, no TPDO for ``pdo_timeout``, a position frozen while the pump is
+driven, or a bus error is a driver fault (:attr:`fault`): the shells hold 0 V and
 latch it until ``~/reset`` (which sends the drive's fault reset).
 
 ``bus.interface = virtual`` with ``bus.simulate`` starts the simulated drive (an
@@ -32,6 +37,7 @@ runs with no hardware; ``remote`` reaches ``ehs drive-sim`` in another process.
 
 from __future__ import annotations
 
+import logging
 import struct
 import sys
 import threading
@@ -47,7 +53,19 @@ from ehs_control.core.errors import ConfigError
 from ehs_control.driver import cia402
 from ehs_control.driver.interface import ActuatorDriver
 
-__all__ = ["SIMULATOR_GROUP", "Canopen402Driver", "default_eds", "open_network", "pdo_struct"]
+__all__ = [
+    "MANDATORY_OBJECTS",
+    "OPTIONAL_OBJECTS",
+    "SIMULATOR_GROUP",
+    "Canopen402Driver",
+    "check_dictionary",
+    "default_eds",
+    "open_network",
+    "pdo_struct",
+    "read_dictionary",
+]
+
+log = logging.getLogger(__name__)
 
 #: Entry-point group of simulated drives (``name = module:Class``, built with the driver's
 #: sections, with ``start()`` and ``stop()``); the driver starts the one named ``canopen402``.
@@ -63,6 +81,61 @@ NOTIFIER_CYCLE_S = 0.1
 #: Bus cycles after a fault reset before a drive still in fault is a fault again (the reset's
 #: SYNC, the drive's answer, and one cycle of margin).
 RESET_GRACE_CYCLES = 3
+#: Objects the driver cannot work without (CiA 301 device type and PDO 1 communication and
+#: mapping; CiA 402 device control, mode, position, target velocity, error code).
+MANDATORY_OBJECTS = {
+    0x1000: "device type",
+    0x1400: "RPDO1 communication parameter",
+    0x1600: "RPDO1 mapping",
+    0x1800: "TPDO1 communication parameter",
+    0x1A00: "TPDO1 mapping",
+    0x603F: "error code",
+    0x6040: "controlword",
+    0x6041: "statusword",
+    0x6060: "modes of operation",
+    0x6064: "position actual value",
+    0x60FF: "target velocity",
+}
+#: Objects the driver configures or checks when the drive has them, and what their absence
+#: costs.
+OPTIONAL_OBJECTS = {
+    0x1006: "communication cycle period: the drive times its cycle by the SYNCs alone",
+    0x1016: "consumer heartbeat time: the drive does not stop when this master's heartbeat stops",
+    0x1017: "producer heartbeat time: the drive's heartbeat is not configured, nor watched",
+    0x605A: "quick stop option code: the drive's own quick-stop reaction applies",
+    0x6085: "quick stop deceleration: the drive's own quick-stop ramp applies",
+    0x607F: "max profile velocity: the target's range is checked against 32 bits only",
+    0x6502: "supported drive modes: canopen.mode is not checked before it is set",
+}
+#: Quick stop option code 6: slow down on the quick-stop ramp and stay in *quick stop active*.
+QUICK_STOP_STAY = 6
+#: Statusword bit 10, target reached: in *quick stop active* (option codes 5-8), the drive has
+#: halted.
+SW_TARGET_REACHED = 0x0400
+
+
+def read_dictionary(eds: str, node_id: int) -> Any:
+    """The object dictionary of the EDS/DCF file ``eds`` (``canopen.eds``), or ConfigError."""
+    from canopen.objectdictionary import import_od
+
+    try:
+        return import_od(eds, node_id)
+    except Exception as err:  # noqa: BLE001 - any parser failure is a bad file here
+        raise ConfigError(
+            f"canopen.eds = {eds!r}: cannot read the EDS: {type(err).__name__}: {err}"
+        ) from err
+
+
+def check_dictionary(od: Any, eds: str) -> list[str]:
+    """ConfigError naming a missing mandatory object; returns what each missing optional
+    object costs (logged at start)."""
+    missing = [f"0x{i:04X} ({name})" for i, name in MANDATORY_OBJECTS.items() if i not in od]
+    if missing:
+        raise ConfigError(
+            f"canopen.eds = {eds!r}: the drive's dictionary lacks {', '.join(missing)}, which "
+            "the canopen402 driver needs"
+        )
+    return [f"0x{i:04X} absent ({why})" for i, why in OPTIONAL_OBJECTS.items() if i not in od]
 
 
 def default_eds() -> Path:
@@ -112,6 +185,21 @@ def _simulator(name: str) -> Any:
     return eps[name].load()
 
 
+def _max_target(c: Mapping[str, Any]) -> float:
+    """``velocity_per_volt`` times the actuator side's voltage limit, checked to fit the
+    32-bit target velocity (ConfigError naming both keys)."""
+    limit = float(c["safety.voltage_limit"])
+    target = float(c["velocity_per_volt"]) * limit
+    if not target <= _INT32[1]:
+        raise ConfigError(
+            f"canopen.velocity_per_volt = {c['velocity_per_volt']:g} times "
+            f"canopen.safety.voltage_limit = {limit:g} V is a target velocity of {target:g}, "
+            f"beyond the 32-bit 0x60FF ({_INT32[1]}): lower either (a drive needs a finite "
+            "voltage limit)"
+        )
+    return target
+
+
 def _emcy_text(code: int) -> str:
     from canopen.emcy import EmcyError
 
@@ -140,6 +228,8 @@ class Canopen402Driver(ActuatorDriver):
         self.counts_per_rad = float(c["counts_per_rad"])
         self.velocity_per_volt = float(c["velocity_per_volt"])
         self.angle_offset = float(c["angle_offset"])
+        #: the largest target velocity the driver can send [drive units]
+        self.max_target = _max_target(c)
         #: the drive is the simulated one: started here (virtual) or ``ehs drive-sim`` (remote)
         self.simulated = c["bus.interface"] in ("virtual", "remote") and bool(c["bus.simulate"])
         #: a simulated drive's settings (plant, run) describe the run, as the sim driver's
@@ -166,9 +256,15 @@ class Canopen402Driver(ActuatorDriver):
         self.tpdo_count = 0
         self.tpdo_seen = 0
         self.heartbeat_ns = 0
+        self.heartbeat_watched = True  # (not without 0x1017: the drive's beat is unknown)
         self.awaiting = False  # a SYNC is out and its TPDO not read yet
         self.unanswered_ns = 0
         self.u_sent = 0.0
+        #: the stamp [ns] the drive was first seen in quick stop active (None: it is not)
+        self.quick_stop_since: int | None = None
+        self.stamp_ns = 0
+        #: what the drive's dictionary lacks, and what that costs (logged at start)
+        self.skipped: list[str] = []
         self.frozen_since: int | None = None
         self.frozen_counts = 0
         self.counters = {
@@ -182,16 +278,22 @@ class Canopen402Driver(ActuatorDriver):
         #: at the first tick the loop runs in it (a late loop skips ticks, not cycles)
         self.read_cycle = self.write_cycle = -1
 
+    @property
+    def sample_delay(self) -> float:  # type: ignore[override]
+        """A sample is held over its bus cycle, and on the wall clock may come a cycle late."""
+        return self.cycle_ticks * self.period * (1 if self.lockstep else 2)
+
     # -- start and stop ---------------------------------------------------------------------
     def open(self) -> None:
         import canopen
 
         c = self.cfg
         eds = c["eds"] or str(default_eds())
-        try:
-            self.node = canopen.RemoteNode(int(c["node_id"]), eds)
-        except (OSError, ValueError, KeyError) as err:
-            raise ConfigError(f"canopen.eds = {eds!r}: cannot read the EDS: {err}") from err
+        od = read_dictionary(eds, int(c["node_id"]))
+        self.skipped = check_dictionary(od, eds)
+        for note in self.skipped:
+            log.warning(f"drive {c['node_id']}: {note}")
+        self.node = canopen.RemoteNode(int(c["node_id"]), od)
         self.network = open_network(c)
         try:
             if self.simulated and c["bus.interface"] == "virtual":
@@ -232,11 +334,17 @@ class Canopen402Driver(ActuatorDriver):
                     f"{c['boot_timeout']:g} s after NMT reset node (canopen.reset_on_open)"
                 )
         node.nmt.state = "PRE-OPERATIONAL"
-        sdo[0x1017].raw = round(float(c["heartbeat.producer_time"]) * 1000)
+        od = node.object_dictionary
+        self.heartbeat_watched = 0x1017 in od
+        if 0x1017 in od:
+            sdo[0x1017].raw = round(float(c["heartbeat.producer_time"]) * 1000)
         master_ms = round(float(c["heartbeat.master_time"]) * 1000)
-        if master_ms and 0x1016 in node.object_dictionary:
+        if master_ms and 0x1016 in od:
             sdo[0x1016][1].raw = (int(c["master_id"]) << 16) | min(round(3.5 * master_ms), 65535)
-        sdo[0x1006].raw = round(float(c["cycle"]) * 1e6)
+        if 0x1006 in od:
+            sdo[0x1006].raw = round(float(c["cycle"]) * 1e6)
+        self._check_velocity_range(sdo)
+        self._configure_quick_stop(sdo)
         mode = cia402.MODES[c["mode"]]
         if 0x6502 in node.object_dictionary:
             supported = int(sdo[0x6502].raw)
@@ -271,6 +379,29 @@ class Canopen402Driver(ActuatorDriver):
                 0x700 + int(c["master_id"]), [0x05], master_ms / 1000.0
             )
         node.nmt.state = "OPERATIONAL"
+
+    def _check_velocity_range(self, sdo: Any) -> None:
+        """The target at the voltage limit within the drive's max profile velocity (0x607F)."""
+        if 0x607F not in self.node.object_dictionary:
+            return
+        limit = int(sdo[0x607F].raw)
+        if self.max_target > limit:
+            raise ConfigError(
+                f"canopen.velocity_per_volt = {self.velocity_per_volt:g} times "
+                f"canopen.safety.voltage_limit = {self.cfg['safety.voltage_limit']:g} V is a "
+                f"target velocity of {self.max_target:.0f}, beyond the drive's max profile "
+                f"velocity 0x607F = {limit}: the drive would clamp it"
+            )
+
+    def _configure_quick_stop(self, sdo: Any) -> None:
+        """Quick stop on the drive's ramp (0x6085, from ``quick_stop.deceleration``) and stay
+        in *quick stop active* (0x605A = 6) until the master disables voltage."""
+        od = self.node.object_dictionary
+        if 0x6085 in od:
+            rate = float(self.cfg["quick_stop.deceleration"]) * self.velocity_per_volt
+            sdo[0x6085].raw = min(max(round(rate), 1), 2**32 - 1)
+        if 0x605A in od:
+            sdo[0x605A].raw = QUICK_STOP_STAY
 
     def _map(self, pdo: Any, indices: tuple[int, ...]) -> tuple[int, struct.Struct]:
         """Map ``indices`` into ``pdo`` (synchronous, transmission type 1) and save it by SDO;
@@ -346,6 +477,7 @@ class Canopen402Driver(ActuatorDriver):
         if cycle == self.write_cycle:
             return True  # the drive holds the cycle's target until the next SYNC
         self.write_cycle = cycle
+        self.stamp_ns = stamp_ns
         cw = self._controlword()
         velocity = 0
         if self.target == cia402.ENABLED and not self.fault:
@@ -401,9 +533,25 @@ class Canopen402Driver(ActuatorDriver):
             self.reset_pending = False
             return cia402.CW_FAULT_RESET
         target = self.target
-        if target == cia402.QUICK_STOP and self.state != cia402.ENABLED:
+        if self.state != cia402.QUICK_STOP:
+            self.quick_stop_since = None
+        elif self.quick_stop_since is None:
+            self.quick_stop_since = self.stamp_ns
+        if (
+            target == cia402.QUICK_STOP
+            and self.state != cia402.ENABLED
+            and not (self.state == cia402.QUICK_STOP and not self._quick_stop_done())
+        ):
             target = cia402.DISABLED  # quick stop done (or not needed): disable voltage
         return cia402.controlword_toward(self.state, target)
+
+    def _quick_stop_done(self) -> bool:
+        """In *quick stop active*: the drive reports the pump halted (statusword bit 10), or
+        ``quick_stop.timeout`` has passed since it entered the state."""
+        if self.statusword & SW_TARGET_REACHED:
+            return True
+        since = self.quick_stop_since if self.quick_stop_since is not None else self.stamp_ns
+        return self.stamp_ns - since >= float(self.cfg["quick_stop.timeout"]) * 1e9
 
     def _decode_status(self, statusword: int, counts: int, error_code: int) -> None:
         self.statusword, self.counts, self.error_code = statusword, counts, error_code
@@ -422,7 +570,7 @@ class Canopen402Driver(ActuatorDriver):
         elif self.state in (cia402.FAULT, cia402.FAULT_REACTION):
             self._set_fault(self._drive_fault_text())
         now = time.monotonic_ns()
-        consumer = float(c["heartbeat.consumer_time"])
+        consumer = float(c["heartbeat.consumer_time"]) if self.heartbeat_watched else 0.0
         if consumer and now - self.heartbeat_ns > consumer * 1e9:
             age = (now - self.heartbeat_ns) / 1e6
             self._set_fault(f"no heartbeat from drive {self.node.id} for {age:.0f} ms")

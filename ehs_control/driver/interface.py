@@ -70,6 +70,9 @@ class ActuatorDriver:
     n_ticks: int | None = None
     #: Why the driver stopped the run ('' = it did not).
     stopped_early = ""
+    #: How late a sample :meth:`read` returns may be [s] (a bus cycle's held sample): the
+    #: actuator side's sensor check allows for it (:class:`ehs_control.core.safety.MotionCheck`).
+    sample_delay = 0.0
     #: A fault the hardware reports ('' = none): the shells then hold the pump at 0 V, refuse
     #: to arm (driver state ``fault``) and, in the controller's process, latch the
     #: controller's fault ``driver_fault``, until :meth:`reset_fault` clears it. Read every

@@ -92,7 +92,7 @@ class ActuatorDriverNode:
         self.driver.open()
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
-        self.safety = DriverSafety(self.cfg, self.period)
+        self.safety = DriverSafety(self.cfg, self.period, self.driver.sample_delay)
         on_change(node, section, self.cfg, self.apply_parameters)
         self.n_ticks = self.driver.n_ticks  # None = run until stopped
         qos = stream_qos()
@@ -175,6 +175,9 @@ class ActuatorDriverNode:
             if self.driver.fault:
                 self.log.error(f"driver fault: {self.driver.fault}")
             self.safety.set_fault(self.driver.fault)
+        implausible = self.safety.observe(y, stamp_ns)
+        if implausible:
+            self.log.error(f"sensor fault: {implausible}")
         return y
 
     def write_voltage(self, u: float, k: int, stamp_ns: int) -> bool:
@@ -262,7 +265,8 @@ class ActuatorDriverNode:
     def on_reset(self, request: Any, response: Any) -> Any:
         """``~/reset``: clear the driver's fault (a drive's fault reset); re-arm afterwards."""
         del request
-        response.success, response.message = True, self.driver.reset_fault()
+        notes = (self.safety.reset_sensor_fault(), self.driver.reset_fault())
+        response.success, response.message = True, "; ".join(n for n in notes if n)
         self.log.info(f"reset: {response.message}")
         return response
 

@@ -107,7 +107,7 @@ class Executive:
             )
         self.spin_ns = int(float(controller_cfg["executive.spin_us"]) * 1e3)
         self.csafety = ControllerSafety(controller_cfg, self.period)
-        self.dsafety = DriverSafety(driver_cfg, self.period)
+        self.dsafety = DriverSafety(driver_cfg, self.period, driver.sample_delay)
         self.sampler = sampler
         #: the reference row of tick k: a table computed before the loop when the run's length
         #: is known (computing a block inside a period cost 2-4 ms, a burst of misses every
@@ -188,7 +188,8 @@ class Executive:
             elif what == "reset":
                 fault = self.csafety.reset()
                 self.ctl.reset()
-                result = (fault, self.driver.reset_fault() if self.driver.fault else "")
+                notes = (self.dsafety.reset_sensor_fault(), self.driver.reset_fault())
+                result = (fault, "; ".join(n for n in notes if n and n != "no driver fault"))
             elif isinstance(what, tuple) and what[0] == "reference":
                 _, first, table = what  # a joint trajectory from tick ``first`` on
                 if first >= self.k:  # not yet run: tick ``k`` runs after this
@@ -229,6 +230,12 @@ class Executive:
                 if self.mode == "sim":  # lockstep: a simulation with a faulted drive ends
                     self.stopped_early = f"driver fault: {drv.fault}"
             follows = self.pump_follows
+        implausible = self.dsafety.observe(y, stamp)  # the sensor against the motion commanded
+        if implausible:
+            self.csafety.trip("sensor_fault", implausible, k, stamp)
+            if self.mode == "sim":
+                self.stopped_early = f"sensor fault: {implausible}"
+            follows = False
         ref = self.reference_at(k)
         if self.has_truth:
             drv.truth(k, self.truth)
@@ -309,7 +316,11 @@ class Executive:
         good = drv.run_block(ctl, refs, k, rec)
         stamps = (k + self._block_k[:good]) * self.h_ns
         y, u = rec.y[:good], rec.u[:good]
-        ok = min(good, self.csafety.passes(y, stamps, u, rec.est[:good]), self.dsafety.passes(u))
+        ok = min(
+            good,
+            self.csafety.passes(y, stamps, u, rec.est[:good]),
+            self.dsafety.passes(u, y, stamps),
+        )
         if ok < n:  # cut short: back to tick k, then the kept ticks again
             self.counters["blocks_cut_short"] += 1
             self._cooldown, self._cooldown_next = (
@@ -326,7 +337,7 @@ class Executive:
             return 0
         last = ok - 1
         self.csafety.passed(ok, float(y[last]), int(stamps[last]), float(u[last]))
-        self.dsafety.passed(float(u[last]), time.time_ns())
+        self.dsafety.passed(u[:ok], y[:ok], stamps[:ok], time.time_ns())
         rows = self._block_rows[:ok]
         rows[:, _I["tick"]] = k + self._block_k[:ok]
         rows[:, _I["ran"]] = rows[:, _I["sampled"]] = 1.0

@@ -19,7 +19,12 @@ What it does, as a CiA 402 velocity-mode drive would:
   heartbeat (0x1017) as the master configures it; consumer heartbeat (0x1016): the master's
   heartbeat missing longer than configured is a fault (0x8130), checked every 10 ms.
 - **Device control**: the power state machine of :mod:`ehs_control.driver.cia402` on the
-  controlword of each RPDO, applied at the next SYNC (synchronous RPDO).
+  controlword of each RPDO, applied at the next SYNC (synchronous RPDO). Quick stop ramps the
+  pump's voltage to 0 at the quick stop deceleration (0x6085, velocity units/s); the quick
+  stop option code (0x605A) says what then: 0 the stage off at once, 1-4 switch on disabled
+  once halted, 5-8 stay in *quick stop active* with statusword bit 10 (target reached) set
+  once halted, until the master disables voltage.
+- **Target velocity** (0x60FF) by RPDO or by SDO, applied at the next SYNC.
 - **On SYNC**: apply the controlword, hold the voltage ``target velocity / velocity_per_volt``
   over one communication cycle (0x1006) while the plant advances (0 V unless operation
   enabled), then sample the angle into the position actual value (counts, the driver's
@@ -242,10 +247,14 @@ class SimulatedCia402Drive:
             self.syncs += 1
             self._apply_controlword()
             enabled = self.state == cia402.ENABLED
-            self.u = self.target_velocity / self.velocity_per_volt if enabled else 0.0
-            self.sim.powered = enabled
+            if self.state != cia402.QUICK_STOP:
+                self.u = self.target_velocity / self.velocity_per_volt if enabled else 0.0
+            self.sim.powered = enabled or self.state == cia402.QUICK_STOP
             steps = max(1, round(self._cycle_s() / self.plant_period))
+            ramp = self._quick_stop_ramp()
             for _ in range(steps):
+                if ramp is not None:
+                    self.u = math.copysign(max(abs(self.u) - ramp, 0.0), self.u)
                 if not self.sim.write(self.u, self.tick, 0):
                     self._fault("plant_range", self.sim.stopped_early)
                     self.sim.plant.reset()
@@ -254,6 +263,7 @@ class SimulatedCia402Drive:
             if self.scheduled is not None and self.sim.plant.time >= self.scheduled[1] - 1e-12:
                 kind, self.scheduled = self.scheduled[0], None
                 self.inject(kind)
+            self._quick_stop_end()
             y = self.sim.read(self.tick, 0)
             counts = self._counts(y) if y is not None and math.isfinite(y) else 0
             self.position_counts = counts if self.frozen_counts is None else self.frozen_counts
@@ -273,10 +283,34 @@ class SimulatedCia402Drive:
         self.transitions.append(number)
         self.state = state
 
+    def _quick_stop_ramp(self) -> float | None:
+        """In *quick stop active*: the voltage the ramp takes off per plant step [V] (None:
+        not in quick stop); option code 0 stops the stage at once."""
+        if self.state != cia402.QUICK_STOP:
+            return None
+        if self._od_int(0x605A, "<h") == 0:
+            return math.inf
+        return self._od_int(0x6085, "<I") / self.velocity_per_volt * self.plant_period
+
+    def _quick_stop_end(self) -> None:
+        """Halted in *quick stop active*: option codes 0-4 go on to switch on disabled (the
+        drive's own transition 12); 5-8 stay (the statusword says halted)."""
+        if self.state == cia402.QUICK_STOP and self.u == 0.0:
+            if self._od_int(0x605A, "<h") <= 4:
+                self.transitions.append(12)
+                self.state = cia402.DISABLED
+
+    def statusword(self) -> int:
+        """0x6041: the state's bits; bit 10 (target reached) once halted in quick stop."""
+        sw = cia402.statusword_of(self.state)
+        if self.state == cia402.QUICK_STOP and self.u == 0.0:
+            sw |= 0x0400
+        return sw
+
     def _send_tpdo(self) -> None:
         indices, layout, cob_id = self.tpdo_layout
         values = {
-            0x6041: cia402.statusword_of(self.state),
+            0x6041: self.statusword(),
             0x6064: self.position_counts,
             0x603F: self.error_code,
             0x606C: int(self.u * self.velocity_per_volt),
@@ -322,7 +356,7 @@ class SimulatedCia402Drive:
     def _on_read(self, index: int, subindex: int, od: Any) -> Any:
         del subindex, od
         return {
-            0x6041: lambda: cia402.statusword_of(self.state),
+            0x6041: self.statusword,
             0x6064: lambda: self.position_counts,
             0x603F: lambda: self.error_code,
             0x1001: lambda: self.error_register,
@@ -349,12 +383,25 @@ class SimulatedCia402Drive:
             self.master_heartbeat_s = None
             if master and ms:
                 self.network.subscribe(0x700 + master, self._on_master_heartbeat)
+        elif index == 0x60FF:  # by SDO: applied at the next SYNC, as an RPDO's value
+            with self.lock:
+                (self.target_velocity,) = struct.unpack("<i", data)
         elif index == 0x6040:  # by SDO: applied at once
             with self.lock:
                 (self.controlword,) = struct.unpack("<H", data)
                 self._apply_controlword()
 
     # -- helpers ------------------------------------------------------------------------------
+    def _od_int(self, index: int, fmt: str) -> int:
+        """An integer object as the master wrote it, else the EDS's default (a dictionary
+        without it: CiA 402's defaults, option code 2 and no ramp limit)."""
+        if index not in self.node.object_dictionary:
+            return {0x605A: 2, 0x6085: 2**32 - 1}.get(index, 0)
+        raw = self.node.data_store.get(index, {}).get(0)
+        if raw:
+            return int(struct.unpack(fmt, raw)[0])
+        return int(self.node.object_dictionary[index].default or 0)
+
     def _cycle_s(self) -> float:
         """The communication cycle period (0x1006) [s]; one plant period until written."""
         raw = self.node.data_store.get(0x1006, {}).get(0)

@@ -13,10 +13,12 @@ from ehs_control.core.safety import (
     ControllerSafety,
     DriverSafety,
     MeasurementGuard,
+    MotionCheck,
     SaturationWatch,
 )
 
 H = 1e-4
+H_NS = 100_000
 MS = 1_000_000
 
 
@@ -223,9 +225,10 @@ def test_block_forms_pass_exactly_what_the_per_tick_forms_pass_untouched(seed: i
 
 def test_the_driver_block_form_passes_only_while_it_follows_and_limits_nothing() -> None:
     d = _driver(voltage_limit=24.0, slew_limit=1e5)  # 10 V per period
+    y7, t7 = np.zeros(7), np.arange(7, dtype=np.int64) * H_NS  # (the motion window: 200 ticks)
     slewed = np.array([1.0, 5.0, 16.0, 20.0, 23.0, 30.0, 0.0])  # 5 -> 16: over 10 V
     limited = np.array([1.0, 5.0, 12.0, 20.0, 23.0, 30.0, 0.0])  # 30 V: over the limit
-    assert d.passes(slewed) == 0  # disarmed: nothing reaches the pump unchanged
+    assert d.passes(slewed, y7, t7) == 0  # disarmed: nothing reaches the pump unchanged
     d.arm(0)
     for u, expected in ((slewed, 2), (limited, 5)):
         ref = _driver(voltage_limit=24.0, slew_limit=1e5)
@@ -234,9 +237,85 @@ def test_the_driver_block_form_passes_only_while_it_follows_and_limits_nothing()
         for k, v in enumerate(u):
             ref.command(float(v), k)
             outs.append(ref.output(k, check_age=False))
-        assert d.passes(u) == expected
+        assert d.passes(u, y7, t7) == expected
         assert outs[:expected] == u[:expected].tolist() and outs[expected] != u[expected]
-    d.passed(u[4], 4)
+    d.passed(u[:5], y7[:5], t7[:5], 4)
     assert d.limiter.last == 23.0 and d.u == 23.0 and d.command_ns == 4
     d.set_estop(True)
-    assert d.passes(u) == 0
+    assert d.passes(u, y7, t7) == 0
+
+
+# -- the actuator side's sensor plausibility (MotionCheck) ------------------------------------
+G = defaults()["plant"]["safety.motion.speed_per_volt"]
+
+
+def _feed(check: MotionCheck, u: np.ndarray, y: np.ndarray) -> int | None:
+    """Tick i: sample y[i], then u[i] applied; the first tick the check objects to (None)."""
+    for i in range(u.size):
+        if check(float(y[i]), i * H_NS, float(u[i - 1]) if i else 0.0):
+            return i
+    return None
+
+
+def _kinematic(u: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """An independent reference: the no-load actuator, y = scale g int u dt (no leak)."""
+    return scale * G * np.concatenate(([0.0], np.cumsum(u[:-1]) * H))
+
+
+def test_the_motion_check_passes_a_sane_sensor_and_catches_frozen_scaled_and_reversed_ones() -> (
+    None
+):
+    section = defaults()["plant"]
+    u = 300.0 * np.sin(np.arange(5000) * H * 2 * np.pi * 3)  # 300 V at 3 Hz
+    assert _feed(MotionCheck(section, H), u, _kinematic(u)) is None
+    # a sensor that shows a leaky, slower actuator is still plausible (leak_ratio 1.25)
+    assert _feed(MotionCheck(section, H), u, _kinematic(u, 1 / 2.2)) is None
+    step = np.full(2000, 250.0)  # 250 V held: 6.6 rad/s without load
+    frozen = _feed(MotionCheck(section, H), step, np.zeros(2000))
+    n = round(section["safety.motion.window"] / H)
+    assert frozen == n  # at the first full window (20 ms)
+    for scale in (1 / 10, 10.0, -1.0):  # mis-scaled either way, reversed
+        assert _feed(MotionCheck(section, H), step, _kinematic(step, scale)) == n
+    # within the band a still actuator is possible (leakage holding the load: 143 V here)
+    assert _feed(MotionCheck(section, H), np.full(2000, 120.0), np.zeros(2000)) is None
+    # off
+    assert _feed(MotionCheck(section | {"safety.motion.window": 0.0}, H), step, 0 * step) is None
+
+
+def test_the_motion_checks_block_form_passes_exactly_what_the_per_tick_form_passes() -> None:
+    section = defaults()["plant"]
+    rng = np.random.default_rng(3)
+    for trial in range(6):
+        u = rng.uniform(-400, 400, 3000) * (trial % 3)
+        y = _kinematic(u, rng.choice([1.0, 0.5, 0.0, 3.0]))
+        t = np.arange(u.size, dtype=np.int64) * H_NS
+        first = _feed(MotionCheck(section, H), u, y)
+        block = MotionCheck(section, H)
+        k, u_before = 0, 0.0
+        for size in (150, 7, 1000, 2000):  # committed in pieces, as the executive does
+            n = block.passes(y[k : k + size], t[k : k + size], u[k : k + size], u_before)
+            if n < min(size, u.size - k):
+                assert first == k + n
+                break
+            block.passed(y[k : k + n], t[k : k + n], u[k : k + n], u_before)
+            k, u_before = k + n, float(u[k + n - 1])
+        else:
+            assert first is None
+
+
+def test_an_implausible_sensor_latches_a_fault_that_disarms_until_reset() -> None:
+    d = _driver()
+    d.arm(0)
+    k = 0
+    while d.sensor_fault is None:
+        d.observe(0.0, k * H_NS)  # frozen
+        d.command(300.0, k * H_NS)
+        assert d.output(k * H_NS, check_age=False) in (300.0, 0.0)
+        k += 1
+        assert k < 1000
+    assert k == 201 and d.state == "fault" and not d.follows  # the first full window
+    assert d.output(k * H_NS, check_age=False) == 0.0
+    ok, why = d.arm(k * H_NS)
+    assert not ok and "sensor fault" in why and "frozen" in why
+    assert d.reset_sensor_fault().startswith("cleared sensor fault")
+    assert d.arm(k * H_NS)[0] and d.state == "armed"

@@ -248,7 +248,11 @@ def test_a_lost_heartbeat_is_a_driver_fault(open_driver) -> None:
 
 
 def test_bus_off_is_a_driver_fault_on_the_wall_clock_and_in_lockstep(open_driver) -> None:
-    drv = open_driver("canopen.pdo_timeout=0.3", lockstep=False)
+    # (the heartbeat watch well beyond: a bus-off stops the heartbeat too, and at 0.35 s it
+    # raced the TPDO watch's 0.3 s by the phase of the drive's last beat)
+    drv = open_driver(
+        "canopen.pdo_timeout=0.3", "canopen.heartbeat.consumer_time=2.0", lockstep=False
+    )
     _wall_cycles(drv, 0.6)
     assert drv.fault == ""
     drv.drive_sim.inject("bus_off")
@@ -405,3 +409,42 @@ def test_each_session_on_a_running_drive_starts_from_its_power_on_state() -> Non
             drv.close()
     finally:
         drive.stop()
+
+
+def test_a_frozen_encoder_is_caught_from_the_motion_the_voltage_gives() -> None:
+    """The encoder freezes at 0.5 s (C4, low trajectory, lockstep): the controller, seeing no
+    motion, drives the pump harder; the actuator side's motion check latches a sensor fault
+    within 50 ms, the actuator still well inside its range, and from that tick on the pump
+    gets 0 V. (Before the check: up to 300 V for 286 ms, until the actuator left its range.)"""
+    cfg = _config(
+        "run.duration=0.8", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
+        "plant.noise.enabled=true", "plant.inject.drive_fault=frozen_position",
+        "plant.inject.at=0.5",
+        # heartbeats with room for a loaded machine (the lockstep loop holds the GIL)
+        "canopen.heartbeat.consumer_time=2.0", "canopen.heartbeat.master_time=0.3",
+    )  # fmt: skip
+    ex, rows = _run_executive(cfg)
+    t = rows[:, COL["tick"]] * 1e-4
+    assert ex.stopped_early.startswith("sensor fault: the angle moved"), ex.stopped_early
+    assert "frozen" in ex.csafety.latch.fault.message
+    assert ex.csafety.latch.fault.code == "sensor_fault" and ex.dsafety.state == "fault"
+    print(f"frozen at 0.5 s: sensor fault at {t[-1]:.4f} s; {ex.stopped_early}")
+    assert 0.5 < t[-1] < 0.55  # within 50 ms of the freeze
+    faulted = rows[:, COL["state"]] == DRIVER_STATES.index("fault")
+    assert faulted.any() and np.all(rows[faulted, COL["u_applied"]] == 0.0)
+    assert np.all(rows[t < 0.5, COL["state"]] == DRIVER_STATES.index("armed"))
+    drive = ex.driver.drive_sim
+    assert abs(drive.truth()[0]) < 0.8 and drive.error_code != 0xFF01  # the range: 1.2 rad
+
+
+def test_absurd_scales_are_refused_at_start_with_the_parameter_named(open_driver) -> None:
+    for bad in ("canopen.counts_per_rad=1e-9", "canopen.velocity_per_volt=1e12"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0]):
+            _config(bad)
+    # the 32-bit target velocity at the voltage limit
+    with pytest.raises(ConfigError, match="velocity_per_volt = 3e.06 times .*voltage_limit"):
+        Canopen402Driver(_config("canopen.velocity_per_volt=3e6").as_dict())
+    # the drive's own max profile velocity (0x607F = 1e7 in the simulated drive's EDS)
+    with pytest.raises(ConfigError, match="beyond the drive's max profile velocity 0x607F"):
+        open_driver("canopen.velocity_per_volt=2e4")
+    open_driver("canopen.velocity_per_volt=1e4")  # 1e7 at 1000 V: just fits
