@@ -27,9 +27,11 @@ clean shutdown on SIGINT. ``ehs_sim``'s plant passes it (``test/ros/test_driver_
 No test asserts a speed: the suite is for drivers on unknown hardware and machines. The probe is
 a Python subscriber on a best-effort stream and sees only part of a 10 kHz stream on a slow
 machine, so the contract is checked on what it does see (every stamp on the period grid, the
-stamps on the system clock), and reactions (e-stop, watchdog) within :data:`REACTION_BOUND_S`,
-a bound in seconds that includes DDS delivery and a loaded machine's stalls. A driver package
-can tighten it by overriding the ``reaction_bound`` fixture. Waits for something that must
+stamps on the system clock), and reactions (e-stop, watchdog) within :data:`REACTION_BOUND_S`
+(150 ms, a safety reviewer's figure; it includes the DDS delivery of the e-stop or the last
+command). A slow drive's package raises it with the environment variable
+:data:`REACTION_BOUND_ENV` (seconds) or by overriding the ``reaction_bound`` fixture, which
+also tightens it. Waits for something that must
 happen end as soon as it does; :data:`WAIT_S` only bounds a failure.
 """
 
@@ -74,6 +76,7 @@ __all__ = [
     "driver_node",
     "driver_period",
     "reaction_bound",
+    "reaction_bound_s",
     "test_arming_makes_it_follow_commands",
     "test_clean_shutdown_on_sigint",
     "test_commands_must_answer_the_drivers_own_samples",
@@ -88,10 +91,13 @@ __all__ = [
 ]
 
 _DOMAINS = itertools.count(180 + os.getpid() % 20)
-#: How late a reaction (e-stop, command watchdog) may be seen by the probe [s], beyond the
-#: driver's own timeout: DDS delivery both ways plus stalls of a loaded 2-core machine
-#: (100-300 ms seen), with margin. It is not a real-time figure: measure those in a benchmark.
-REACTION_BOUND_S = 1.0
+#: How late a reaction (e-stop, command watchdog) may be [s], beyond the driver's own timeout:
+#: from the probe's e-stop (or its last command) to the first tick the driver stamps with 0 V,
+#: so DDS delivery one way included. What a safety reviewer accepts for a pump's stop; not a
+#: real-time figure (measure those in a benchmark).
+REACTION_BOUND_S = 0.15
+#: Environment variable that sets the bound [s] for a slow drive (a number > 0).
+REACTION_BOUND_ENV = "EHS_CONFORMANCE_REACTION_BOUND_S"
 #: How long to wait for something that must happen before calling it a failure [s].
 WAIT_S = 10.0
 #: How far the newest sample's stamp may trail the system clock when the probe takes it [s].
@@ -128,8 +134,24 @@ def command_timeout() -> float:
 
 @pytest.fixture
 def reaction_bound() -> float:
-    """How late an e-stop or watchdog reaction may be seen [s] (:data:`REACTION_BOUND_S`)."""
-    return REACTION_BOUND_S
+    """How late an e-stop or watchdog reaction may be [s]: :data:`REACTION_BOUND_S`, or the
+    value of :data:`REACTION_BOUND_ENV`."""
+    return reaction_bound_s()
+
+
+def reaction_bound_s() -> float:
+    """:data:`REACTION_BOUND_S`, or :data:`REACTION_BOUND_ENV`'s value (refused unless a finite
+    number > 0)."""
+    text = os.environ.get(REACTION_BOUND_ENV, "").strip()
+    if not text:
+        return REACTION_BOUND_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise pytest.UsageError(f"{REACTION_BOUND_ENV}={text!r}: a bound in seconds > 0")
+    return value
 
 
 @pytest.fixture

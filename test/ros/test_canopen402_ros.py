@@ -85,6 +85,26 @@ def test_the_pump_driver_node_names_its_plugins_and_parameters(ros_env) -> None:
     assert done.returncode == 2 and "node_id" in done.stderr and "Traceback" not in done.stderr
 
 
+def test_a_bad_eds_stops_the_node_with_the_reason_not_a_traceback(ros_env, tmp_path) -> None:
+    """A binary EDS, or one without the position actual value 0x6064 (README: issue found
+    from outside): exit 2 naming the file or the object."""
+    from ehs_control.driver.canopen402 import default_eds
+
+    binary = tmp_path / "binary.eds"
+    binary.write_bytes(bytes(range(256)) * 4)
+    text = default_eds().read_text()
+    cut = text.index("[6064]")
+    lacking = tmp_path / "no-6064.eds"
+    lacking.write_text(text[:cut] + text[text.index("[606C]") :])
+    for eds, why in ((binary, "cannot read the EDS"), (lacking, "lacks 0x6064")):
+        done = subprocess.run(
+            [str(PUMP_DRIVER), "--ros-args", "-p", "driver:=canopen402", "-p", f"eds:={eds}"],
+            capture_output=True, text=True, timeout=120, env=ros_env,
+        )  # fmt: skip
+        assert done.returncode == 2, done.stderr[-2000:]
+        assert why in done.stderr and "Traceback" not in done.stderr
+
+
 def test_a_drive_fault_in_the_topic_shell_holds_zero_volts_in_state_fault(driver) -> None:
     """Over-current in the drive at 1 s (its simulated time: one cycle per SYNC, about the wall
     clock): the shell's state goes to ``fault``, 0 V, arming is refused with the drive's code;

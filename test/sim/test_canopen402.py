@@ -448,3 +448,118 @@ def test_absurd_scales_are_refused_at_start_with_the_parameter_named(open_driver
     with pytest.raises(ConfigError, match="beyond the drive's max profile velocity 0x607F"):
         open_driver("canopen.velocity_per_volt=2e4")
     open_driver("canopen.velocity_per_volt=1e4")  # 1e7 at 1000 V: just fits
+
+
+def _eds_without(tmp_path, *indices: int) -> str:
+    """The simulated drive's EDS with the objects ``indices`` (and their sub-indices) cut."""
+    import re
+
+    from ehs_control.driver.canopen402 import default_eds
+
+    text = default_eds().read_text()
+    for index in indices:
+        text = re.sub(rf"\n\[{index:04X}(sub\d+)?\]\n(?:[^\[\n][^\n]*\n)*", "\n", text)
+    path = tmp_path / f"without-{'-'.join(f'{i:04X}' for i in indices)}.eds"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("index", [0x1006, 0x1017, 0x605A, 0x6085, 0x607F])
+def test_an_optional_object_absent_is_skipped_with_its_reason(tmp_path, caplog, index: int) -> None:
+    """The driver's EDS (a vendor's) lacks an optional object: skipped with the reason logged;
+    the drive (the simulated one, with its full dictionary) is driven as before."""
+    from ehs_sim.drivers.cia402_drive import SimulatedCia402Drive
+
+    cfg = _config("canopen.bus.simulate=false")
+    drive = SimulatedCia402Drive(cfg.as_dict()).start()
+    drv = Canopen402Driver(cfg.replace([f"canopen.eds={_eds_without(tmp_path, index)}"]).as_dict())
+    drv.lockstep = True
+    try:
+        with caplog.at_level("WARNING", logger="ehs_control.driver.canopen402"):
+            drv.open()
+        assert index not in drv.node.object_dictionary
+        assert any(note.startswith(f"0x{index:04X} absent (") for note in drv.skipped)
+        assert f"0x{index:04X} absent" in caplog.text
+        assert index not in drive.node.data_store  # not written
+        drv.enable()
+        _cycles(drv, 5, 20.0)  # and it runs
+        assert drv.fault == "" and drive.u == pytest.approx(20.0)
+    finally:
+        drv.close()
+        drive.stop()
+
+
+@pytest.mark.parametrize("index", [0x6064, 0x6040, 0x60FF, 0x1A00])
+def test_a_mandatory_object_absent_fails_at_start_naming_it(tmp_path, index: int) -> None:
+    eds = _eds_without(tmp_path, index)
+    drv = Canopen402Driver(_config(f"canopen.eds={eds}").as_dict())
+    with pytest.raises(ConfigError, match=f"lacks 0x{index:04X} \\("):
+        drv.open()
+
+
+def test_an_unreadable_eds_fails_at_start_naming_the_file(tmp_path) -> None:
+    for name, data in (("binary.eds", bytes(range(256)) * 8), ("no-sections.eds", b"\x00[1000]\n")):
+        path = tmp_path / name
+        path.write_bytes(data)
+        drv = Canopen402Driver(_config(f"canopen.eds={path}").as_dict())
+        with pytest.raises(ConfigError, match=f"canopen.eds = '{path}': cannot read the EDS"):
+            drv.open()
+
+
+def test_the_e_stop_is_a_quick_stop_on_the_drives_ramp_then_disable_voltage(open_driver) -> None:
+    """CiA 402 quick stop: 0x605A = 6 and 0x6085 written at start; on the e-stop the drive
+    ramps the pump down at the deceleration (here 1e5 V/s: 20 V per 0.2 ms cycle) in *quick
+    stop active*, and only once it reports the pump halted does the master disable voltage."""
+    drv = open_driver("canopen.quick_stop.deceleration=1e5")
+    drive = drv.drive_sim
+    store = drive.node.data_store
+    assert int.from_bytes(store[0x605A][0], "little", signed=True) == 6
+    assert int.from_bytes(store[0x6085][0], "little") == round(1e5 * 1000)  # units/s
+    drv.enable()
+    _cycles(drv, 3, 300.0)
+    assert drive.state == cia402.ENABLED and drive.u == pytest.approx(300.0)
+    drv.estop(True)
+    drv.disable()
+    states, volts = [], []
+    for _ in range(25):
+        _cycles(drv, 1, 300.0)
+        states.append(drive.state)
+        volts.append(drive.u)
+    ramp = [v for v, s in zip(volts, states, strict=True) if s == cia402.QUICK_STOP and v > 0]
+    assert ramp == pytest.approx([300.0 - 20.0 * (i + 1) for i in range(len(ramp))])
+    assert len(ramp) == 14  # 300 V down to 20 V, then 0 V (halted)
+    halted = states.index(cia402.DISABLED)
+    assert states[: len(ramp) + 1] == [cia402.QUICK_STOP] * (len(ramp) + 1)
+    assert volts[len(ramp)] == 0.0 and halted <= len(ramp) + 3
+    assert drive.transitions[-2:] == [11, 12] and set(volts[halted:]) == {0.0}
+
+
+def test_a_quick_stop_that_never_halts_is_ended_by_its_timeout(open_driver) -> None:
+    drv = open_driver("canopen.quick_stop.deceleration=1.0", "canopen.quick_stop.timeout=0.01")
+    drive = drv.drive_sim
+    drv.enable()
+    _cycles(drv, 3, 300.0)
+    drv.estop(True)
+    seen = []
+    for _ in range(80):
+        _cycles(drv, 1, 300.0)
+        seen.append((drive.state, drv.stamp_ns))  # (the stamp of the last cycle sent)
+    states = [state for state, _ in seen]
+    entered = seen[states.index(cia402.QUICK_STOP)][1]
+    left = seen[states.index(cia402.DISABLED)][1]
+    assert drive.u == 0.0 and drive.transitions[-2:] == [11, 12] and drive.u == 0.0
+    assert 0.01 <= (left - entered) / 1e9 <= 0.01 + 0.001  # the timeout, within a few cycles
+
+
+def test_a_target_velocity_written_by_sdo_is_honoured(open_driver) -> None:
+    drv = open_driver()
+    drive = drv.drive_sim
+    drv.enable()
+    _cycles(drv, 3, 0.0)
+    assert drive.state == cia402.ENABLED
+    drv.node.sdo[0x60FF].raw = 12345  # 12.345 V at 1000 units per volt
+    assert drv.node.sdo[0x60FF].raw == 12345  # read back
+    drv.tpdo_event.clear()
+    drv.network.sync.transmit()  # a SYNC with no RPDO before it: the SDO's value is in force
+    assert drv.tpdo_event.wait(5.0)
+    assert drive.u == pytest.approx(12.345)
