@@ -553,6 +553,11 @@ class DriverSafety:
         return "armed" if self.armed else "disarmed"
 
 
+#: The motion check's window has a point every this long [s] (cost: every sample only adds
+#: to two integrals; a point is checked).
+MOTION_POINT_S = 5e-4
+
+
 class MotionCheck:
     """Sensor plausibility on the actuator side: the measured motion against the motion the
     applied voltage gives, over a sliding window (a frozen, mis-scaled or reversed encoder).
@@ -579,6 +584,8 @@ class MotionCheck:
 
     def __init__(self, section: Mapping[str, Any], period: float, delay: float = 0.0) -> None:
         self.period, self.delay = period, delay
+        #: the window's points are every this many samples (one per ``MOTION_POINT_S``)
+        self.stride = max(round(MOTION_POINT_S / period), 1)
         self.configure(section)
 
     def configure(self, section: Mapping[str, Any]) -> None:
@@ -588,19 +595,23 @@ class MotionCheck:
         self.hold_speed = float(section["safety.motion.hold_speed"])
         self.leak_ratio = float(section["safety.motion.leak_ratio"])
         self.slack = float(section["safety.motion.slack"])
+        self.on = self.window > 0.0
+        self.g_ns = self.g * 1e-9  # [rad/V/ns]
         lag = float(section["safety.motion.lag"]) + self.delay
-        self.n = max(round(self.window / self.period), 1)  # samples per window
-        self.n_lag = round(lag / self.period)
+        step = self.stride * self.period
+        self.n = max(round(self.window / step), 1)  # points per window
+        self.n_lag = math.ceil(lag / step - 1e-9)  # points the lag spans (rounded up)
         self.size = self.n + self.n_lag + 1
         self.reset()
 
     def reset(self) -> None:
         """Forget the window (arming, a disarm: the pump did not follow meanwhile)."""
-        self.t = [0] * self.size  # sample time [ns]
+        self.t = [0] * self.size  # the points' sample times [ns]
         self.y = [0.0] * self.size  # measured angle [rad]
         self.c = [0.0] * self.size  # commanded displacement so far, g int u dt [rad]
         self.a = [0.0] * self.size  # g int |u| dt [rad]
-        self.count = 0
+        self.count = 0  # points taken
+        self.samples = 0  # finite samples seen
         self.last_ns: int | None = None
         self.c_now = self.a_now = 0.0
 
@@ -610,24 +621,29 @@ class MotionCheck:
 
     def __call__(self, y: float | None, t_ns: int, u: float) -> str | None:
         """The sample ``y`` [rad] at ``t_ns``, ``u`` [V] applied since the previous call:
-        why the sensor is implausible, or None."""
-        if not self.enabled:
+        why the sensor is implausible, or None. Every ``stride``-th finite sample is a point
+        of the window and is checked."""
+        if not self.on:
             return None
-        if self.last_ns is not None:
-            dt = (t_ns - self.last_ns) * 1e-9 * self.g
+        last, self.last_ns = self.last_ns, t_ns
+        if last is not None:
+            dt = (t_ns - last) * self.g_ns
             self.c_now += u * dt
             self.a_now += abs(u) * dt
-        self.last_ns = t_ns
         if y is None or not math.isfinite(y):
             return None  # (the controller's measurement guard judges it)
+        self.samples += 1
+        if self.samples % self.stride:
+            return None
         i = self.count % self.size
         self.t[i], self.y[i], self.c[i], self.a[i] = t_ns, y, self.c_now, self.a_now
         self.count += 1
         if self.count < self.size:
             return None
-        j = (self.count - 1 - self.n) % self.size  # the window's start
         s, e = self.size, self.count - 1
-        lag = self.a[i] - self.a[(e - self.n_lag) % s] + self.a[j] - self.a[(j - self.n_lag) % s]
+        j = (e - self.n) % s  # the window's start
+        a = self.a
+        lag = a[i] - a[(e - self.n_lag) % s] + a[j] - a[(j - self.n_lag) % s]
         d = y - self.y[j]
         r = self.c_now - self.c[j] - d
         bound = self.hold_speed * (t_ns - self.t[j]) * 1e-9 + self.slack + lag
@@ -646,56 +662,63 @@ class MotionCheck:
         :meth:`passed` then commits them."""
         if not self.enabled or not y.size:
             return int(y.size)
-        t_all, y_all, c_all, a_all = self._with(y, t_ns, u, u_before)
-        h = t_all.size - y.size  # the history's length
+        where, t_all, y_all, c_all, a_all = self._points(y, t_ns, u, u_before)
+        h = t_all.size - where.size  # the history's length
         idx = np.arange(h, t_all.size)
-        ok = np.ones(y.size, dtype=bool)
-        full = self.count - h + idx + 1 >= self.size  # the window is complete there
+        full = self.count + idx - h + 1 >= self.size  # the window is complete there
         k, j = idx[full], idx[full] - self.n
-        s = a_all[k] - a_all[k - self.n_lag] + a_all[j] - a_all[j - self.n_lag]
+        lag = a_all[k] - a_all[k - self.n_lag] + a_all[j] - a_all[j - self.n_lag]
         d = y_all[k] - y_all[j]
         r = c_all[k] - c_all[j] - d
-        bound = self.hold_speed * (t_all[k] - t_all[j]) * 1e-9 + self.slack + s
-        lo = -bound + self.leak_ratio * np.minimum(d, 0.0)
-        hi = bound + self.leak_ratio * np.maximum(d, 0.0)
-        ok[full] = ~((r < lo) | (r > hi))  # (a NaN sample passes, as in __call__)
-        return _leading(ok)
+        bound = self.hold_speed * (t_all[k] - t_all[j]) * 1e-9 + self.slack + lag
+        bad = (r < -bound + self.leak_ratio * np.minimum(d, 0.0)) | (
+            r > bound + self.leak_ratio * np.maximum(d, 0.0)
+        )
+        if not bad.any():
+            return int(y.size)
+        return int(where[full][np.flatnonzero(bad)[0]])
 
     def passed(self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float) -> None:
         """Commit a block that :meth:`passes` accepted (the same arrays)."""
         if not self.enabled or not y.size:
             return
-        t_all, y_all, c_all, a_all = self._with(y, t_ns, u, u_before)
-        for q in range(t_all.size - y.size, t_all.size):
+        c, a = self._integrals(t_ns, u, u_before)
+        where, t_all, y_all, c_all, a_all = self._points(y, t_ns, u, u_before)
+        for q in range(t_all.size - where.size, t_all.size):
             i = self.count % self.size
-            self.t[i], self.y[i], self.c[i], self.a[i] = (
-                int(t_all[q]),
-                float(y_all[q]),
-                float(c_all[q]),
-                float(a_all[q]),
-            )
+            self.t[i], self.y[i] = int(t_all[q]), float(y_all[q])
+            self.c[i], self.a[i] = float(c_all[q]), float(a_all[q])
             self.count += 1
+        self.samples += int(np.count_nonzero(np.isfinite(y)))
         self.last_ns = int(t_ns[-1])
-        self.c_now, self.a_now = float(c_all[-1]), float(a_all[-1])
+        self.c_now, self.a_now = float(c[-1]), float(a[-1])
         # (u[-1] is applied after the last sample: the next call integrates it)
 
-    def _with(
-        self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The window's history (oldest first) followed by the block's samples."""
-        m = min(self.count, self.size)
-        order = [(self.count - m + q) % self.size for q in range(m)]
-        t_hist = np.array([self.t[q] for q in order], dtype=np.int64)
+    def _integrals(
+        self, t_ns: np.ndarray, u: np.ndarray, u_before: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """g int u dt and g int |u| dt at each of the block's samples."""
         prev_ns = self.last_ns if self.last_ns is not None else int(t_ns[0])
         dt = np.diff(t_ns, prepend=prev_ns) * 1e-9 * self.g
         u_prev = np.concatenate(([u_before], u[:-1]))
-        c = self.c_now + np.cumsum(u_prev * dt)
-        a = self.a_now + np.cumsum(np.abs(u_prev) * dt)
+        return self.c_now + np.cumsum(u_prev * dt), self.a_now + np.cumsum(np.abs(u_prev) * dt)
+
+    def _points(
+        self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The block's samples that are points (their indices), and the window's history
+        (oldest first) followed by those points: times, angles, both integrals."""
+        c, a = self._integrals(t_ns, u, u_before)
+        finite = np.isfinite(y)
+        where = np.flatnonzero(finite & ((self.samples + np.cumsum(finite)) % self.stride == 0))
+        m = min(self.count, self.size)
+        order = [(self.count - m + q) % self.size for q in range(m)]
         return (
-            np.concatenate((t_hist, t_ns.astype(np.int64))),
-            np.concatenate(([self.y[q] for q in order], y)),
-            np.concatenate(([self.c[q] for q in order], c)),
-            np.concatenate(([self.a[q] for q in order], a)),
+            where,
+            np.concatenate((np.array([self.t[q] for q in order], dtype=np.int64), t_ns[where])),
+            np.concatenate(([self.y[q] for q in order], y[where])),
+            np.concatenate(([self.c[q] for q in order], c[where])),
+            np.concatenate(([self.a[q] for q in order], a[where])),
         )
 
 

@@ -689,19 +689,25 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_drive_sim(args: argparse.Namespace) -> int:
     import signal
 
-    from ehs_sim.tools.drive_sim import DriveServer
+    from ehs_sim.tools.drive_sim import CHANNEL, DriveServer
 
     cfg = _config(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    server = DriveServer(cfg, args.port).start()
+    server = DriveServer(cfg, args.port, args.socketcand_port).start()
     node_id = cfg["canopen"]["node_id"]
     print(
         f"ehs drive-sim: simulated CiA 402 drive, node {node_id}, on {server.url}\n"
         f"  driver side: -p canopen.bus.interface:=remote -p canopen.bus.channel:={server.url}",
         flush=True,
     )
+    if server.socketcand is not None:
+        print(
+            f"  socketcand: interface='socketcand', host='127.0.0.1', "
+            f"port={server.socketcand.port}, channel='{CHANNEL}' (any python-can master)",
+            flush=True,
+        )
 
     def note(figures: dict) -> None:
         if not args.quiet:
@@ -1137,6 +1143,11 @@ def build_parser() -> argparse.ArgumentParser:
         "canopen.bus.channel:=ws://127.0.0.1:PORT/). Ctrl-C stops it.",
     )
     p.add_argument("--port", type=int, default=54701, help="TCP port (default 54701; 0 = any)")
+    p.add_argument(
+        "--socketcand-port", type=int, metavar="P",
+        help="also serve the bus socketcand-style on 127.0.0.1:P (0 = any) for third-party "
+        "masters (python-can interface 'socketcand'; docs/canopen.md)",
+    )  # fmt: skip
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: never)")
     p.add_argument(
         "--inject",

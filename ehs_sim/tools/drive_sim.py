@@ -7,6 +7,11 @@ serves that bus over a WebSocket on 127.0.0.1 (never another interface), so the
 canopen.bus.channel:=ws://127.0.0.1:PORT/``. Each client gets its own end of the bus and sees
 every frame of the others, as on a wire. ``ehs up --driver canopen402`` starts this itself.
 
+``--socketcand-port P`` serves the same bus socketcand-style as well
+(:mod:`ehs_sim.tools.socketcand`), for third-party masters (``canopen``'s ``BaseNode402``,
+any python-can program: ``interface="socketcand", host="127.0.0.1", port=P,
+channel="ehs-drive-sim"``), whose periodic sending python-can-remote 0.3.0 breaks.
+
 Faults can be injected on a schedule (``--inject KIND --inject-at S``: when the drive's
 simulated time reaches S seconds), for the driver's supervision to catch.
 """
@@ -41,8 +46,12 @@ def free_port() -> int:
 class DriveServer:
     """The simulated drive on a virtual bus, served on ``ws://127.0.0.1:port/``."""
 
-    def __init__(self, config: Config, port: int = DEFAULT_PORT) -> None:
+    def __init__(
+        self, config: Config, port: int = DEFAULT_PORT, socketcand_port: int | None = None
+    ) -> None:
         from can_remote import RemoteServer
+
+        from ehs_sim.tools.socketcand import SocketcandServer
 
         sections = config.as_dict()
         sections["canopen"] = sections["canopen"] | {
@@ -58,13 +67,26 @@ class DriveServer:
         self.port = int(self.server.server_address[1])
         self.url = f"ws://127.0.0.1:{self.port}/"
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.socketcand: SocketcandServer | None = None
+        if socketcand_port is not None:
+            try:
+                self.socketcand = SocketcandServer(CHANNEL, socketcand_port)
+            except OSError as err:
+                self.stop()
+                raise ConfigError(
+                    f"--socketcand-port {socketcand_port}: cannot listen on 127.0.0.1: {err}"
+                ) from err
 
     def start(self) -> DriveServer:
         self.drive.start()
         self.thread.start()
+        if self.socketcand is not None:
+            self.socketcand.start()
         return self
 
     def stop(self) -> None:
+        if self.socketcand is not None:
+            self.socketcand.stop()
         self.server.shutdown()
         self.server.server_close()
         self.drive.stop()

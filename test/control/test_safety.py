@@ -271,9 +271,10 @@ def test_the_motion_check_passes_a_sane_sensor_and_catches_frozen_scaled_and_rev
     # a sensor that shows a leaky, slower actuator is still plausible (leak_ratio 1.25)
     assert _feed(MotionCheck(section, H), u, _kinematic(u, 1 / 2.2)) is None
     step = np.full(2000, 250.0)  # 250 V held: 6.6 rad/s without load
-    frozen = _feed(MotionCheck(section, H), step, np.zeros(2000))
-    n = round(section["safety.motion.window"] / H)
-    assert frozen == n  # at the first full window (20 ms)
+    check = MotionCheck(section, H)
+    n = check.stride * check.size - 1  # the first full window: 20 ms (points every 0.5 ms)
+    assert check.size == 41 and check.stride == 5
+    assert _feed(check, step, np.zeros(2000)) == n
     for scale in (1 / 10, 10.0, -1.0):  # mis-scaled either way, reversed
         assert _feed(MotionCheck(section, H), step, _kinematic(step, scale)) == n
     # within the band a still actuator is possible (leakage holding the load: 143 V here)
@@ -313,7 +314,7 @@ def test_an_implausible_sensor_latches_a_fault_that_disarms_until_reset() -> Non
         assert d.output(k * H_NS, check_age=False) in (300.0, 0.0)
         k += 1
         assert k < 1000
-    assert k == 201 and d.state == "fault" and not d.follows  # the first full window
+    assert k == 205 and d.state == "fault" and not d.follows  # the first full window
     assert d.output(k * H_NS, check_age=False) == 0.0
     ok, why = d.arm(k * H_NS)
     assert not ok and "sensor fault" in why and "frozen" in why
