@@ -41,7 +41,14 @@ canopen:
     frozen:
       timeout: 0.25           # the encoder frozen 0.25 s while driving >= frozen.voltage ...
       voltage: 50.0           # ... is a driver fault
+    quick_stop:
+      deceleration: 3000.0    # [V/s] e-stop: the drive's ramp (0x6085), 300 V down in 0.1 s ...
+      timeout: 0.3            # ... then disable voltage (at the latest after this long)
     safety:
       voltage_limit: 300.0
       slew_limit: 1.0e6
       command_timeout: 0.05
+      motion:                 # sensor plausibility (docs/canopen.md): your pump's figures
+        speed_per_volt: 0.026428  # [rad/s/V] the actuator's no-load speed per volt, Dp kp / A
+        hold_speed: 3.7812    # [rad/s] leakage under the largest load, Ct (b2 + tau) / A^2
+        leak_ratio: 1.2502    # Ct b1 / A^2
