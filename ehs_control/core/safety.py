@@ -597,6 +597,9 @@ class MotionCheck:
         self.slack = float(section["safety.motion.slack"])
         self.on = self.window > 0.0
         self.g_ns = self.g * 1e-9  # [rad/V/ns]
+        #: faster than this between points is a glitch, not motion [rad/ns]: twice the
+        #: no-load speed at the voltage limit (a glitch is the controller's guard's to judge)
+        self.glitch_ns = 2.0 * self.g_ns * float(section["safety.voltage_limit"])
         lag = float(section["safety.motion.lag"]) + self.delay
         step = self.stride * self.period
         self.n = max(round(self.window / step), 1)  # points per window
@@ -612,6 +615,7 @@ class MotionCheck:
         self.a = [0.0] * self.size  # g int |u| dt [rad]
         self.count = 0  # points taken
         self.samples = 0  # finite samples seen
+        self.glitches = 0  # consecutive candidate points skipped as glitches
         self.last_ns: int | None = None
         self.c_now = self.a_now = 0.0
 
@@ -633,7 +637,7 @@ class MotionCheck:
         if y is None or not math.isfinite(y):
             return None  # (the controller's measurement guard judges it)
         self.samples += 1
-        if self.samples % self.stride:
+        if self.samples % self.stride or self._glitch(y, t_ns):
             return None
         i = self.count % self.size
         self.t[i], self.y[i], self.c[i], self.a[i] = t_ns, y, self.c_now, self.a_now
@@ -656,14 +660,39 @@ class MotionCheck:
             "motion): encoder frozen, mis-scaled or reversed?"
         )
 
+    def _glitch(self, y: float, t_ns: int) -> bool:
+        """A point that jumps from the last one faster than the pump can move the actuator is
+        skipped (a glitch: the controller's measurement guard judges it); after a window's
+        worth of them in a row the window starts again at the new level."""
+        if not self.count:
+            return False
+        last = (self.count - 1) % self.size
+        if abs(y - self.y[last]) <= self.glitch_ns * (t_ns - self.t[last]) + self.slack:
+            self.glitches = 0
+            return False
+        self.glitches += 1
+        if self.glitches < self.n:
+            return True
+        c_now, a_now, samples = self.c_now, self.a_now, self.samples
+        self.reset()
+        self.c_now, self.a_now, self.samples, self.last_ns = c_now, a_now, samples, t_ns
+        return False
+
     def passes(self, y: np.ndarray, t_ns: np.ndarray, u: np.ndarray, u_before: float) -> int:
         """Block form of :meth:`__call__` (tick i: sample ``y[i]`` at ``t_ns[i]``, then ``u[i]``
         applied): how many leading samples it accepts, without changing any state;
-        :meth:`passed` then commits them."""
+        :meth:`passed` then commits them. A glitch ends the block before it (the per-tick
+        form then skips it)."""
         if not self.enabled or not y.size:
             return int(y.size)
         where, t_all, y_all, c_all, a_all = self._points(y, t_ns, u, u_before)
         h = t_all.size - where.size  # the history's length
+        if self.count and (self.glitches or where.size):
+            # glitches: a jump from the point before faster than the pump moves the actuator
+            jump = np.abs(np.diff(y_all[h - 1 :]))
+            fast = jump > self.glitch_ns * np.diff(t_all[h - 1 :]) + self.slack
+            if self.glitches or fast.any():
+                return int(where[np.flatnonzero(fast)[0]]) if fast.any() else 0
         idx = np.arange(h, t_all.size)
         full = self.count + idx - h + 1 >= self.size  # the window is complete there
         k, j = idx[full], idx[full] - self.n

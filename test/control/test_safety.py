@@ -320,3 +320,24 @@ def test_an_implausible_sensor_latches_a_fault_that_disarms_until_reset() -> Non
     assert not ok and "sensor fault" in why and "frozen" in why
     assert d.reset_sensor_fault().startswith("cleared sensor fault")
     assert d.arm(k * H_NS)[0] and d.state == "armed"
+
+
+def test_a_glitch_is_left_to_the_controllers_guard_and_a_lasting_step_trips() -> None:
+    """A sample faster than the pump can move the actuator (here 2 g 1000 V) is the
+    controller's measurement guard's to judge (held, then its fault): the motion check skips
+    it. A step that stays is implausible once the time since the last point makes it a
+    possible speed (here 0.3 rad after 5 ms), and trips; a frozen sensor still trips."""
+    section = defaults()["plant"]
+    u = np.full(3000, 50.0)  # 50 V: within the band, so only a glitch could trip it
+    y = _kinematic(u)
+    for start, ticks, value in ((1000, 5, 0.5), (1000, 50, 12.0)):  # jump, out of range
+        bad = y.copy()
+        bad[start : start + ticks] += value
+        assert _feed(MotionCheck(section, H), u, bad) is None
+    stepped = y + np.where(np.arange(y.size) >= 1000, 0.3, 0.0)  # a step that stays
+    assert 1000 < _feed(MotionCheck(section, H), u, stepped) < 1100
+    t = np.arange(u.size, dtype=np.int64) * H_NS
+    bad = y.copy()
+    bad[1000:1005] += 0.5
+    assert MotionCheck(section, H).passes(bad, t, u, 0.0) == 1004  # the block stops before it
+    assert _feed(MotionCheck(section, H), np.full(3000, 250.0), np.zeros(3000)) is not None
