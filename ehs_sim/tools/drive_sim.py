@@ -61,7 +61,7 @@ class DriveServer:
         self.drive = SimulatedCia402Drive(sections)
         try:
             self.server = RemoteServer("127.0.0.1", port, interface="virtual", channel=CHANNEL)
-        except OSError as err:
+        except (OSError, OverflowError) as err:
             self.drive.stop()
             raise ConfigError(f"--port {port}: cannot listen on 127.0.0.1: {err}") from err
         self.port = int(self.server.server_address[1])
@@ -71,8 +71,9 @@ class DriveServer:
         if socketcand_port is not None:
             try:
                 self.socketcand = SocketcandServer(CHANNEL, socketcand_port)
-            except OSError as err:
-                self.stop()
+            except (OSError, OverflowError) as err:
+                self.server.server_close()  # (never served: shutdown() would wait for it)
+                self.drive.stop()
                 raise ConfigError(
                     f"--socketcand-port {socketcand_port}: cannot listen on 127.0.0.1: {err}"
                 ) from err

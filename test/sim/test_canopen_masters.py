@@ -84,3 +84,13 @@ def test_canopens_base_node_402_drives_ehs_drive_sim(drive_sim_socketcand) -> No
         net.sync.stop()
     finally:
         net.disconnect()
+
+
+def test_a_bad_socketcand_port_is_refused_naming_it() -> None:
+    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", "0", "--quiet"]
+    done = subprocess.run(
+        [*cmd, "--socketcand-port", "-1", "--duration", "1"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 2 and "--socketcand-port -1" in done.stderr
+    assert "Traceback" not in done.stderr
