@@ -154,6 +154,14 @@ def _plot(
             ax.plot(bad, [ax.get_ylim()[1]] * len(bad), "x", color=line.get_color(), ms=10)
         ax.set_xticks(range(len(cells)), cells, rotation=35, ha="right")
         ax.set_title(f"{study}, {tj} trajectory (x = unstable)")
+    _finish(fig, axes, path)
+
+
+def _finish(fig: Any, axes: Any, path: Path) -> None:
+    """A study figure's common end: grids, the y label, the legend, saved at 110 dpi."""
+    import matplotlib.pyplot as plt
+
+    for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("RMSE of e1 [deg]")
     axes[-1].legend(fontsize=8)
@@ -192,9 +200,4 @@ def _plot_rate(
         ax.invert_xaxis()
         ax.set_xlabel("control rate [Hz] (plant step = control period)")
         ax.set_title(f"rate, {tj} trajectory (solid noise on, dashed off; x = unstable)")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("RMSE of e1 [deg]")
-    axes[-1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes, path)
