@@ -66,7 +66,8 @@ def controller(ros_env, monkeypatch):
 
     context = rclpy.Context()
     rclpy.init(context=context)
-    overrides = {"law": "pid", "ros.max_trajectory_points": CAP}
+    # the samples below are fed unsigned (this tests the trajectory path, test_auth the codes)
+    overrides = {"law": "pid", "ros.max_trajectory_points": CAP, "auth.insecure": True}
     node = rclpy.create_node(
         "controller",
         context=context,
