@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import multiprocessing
 import queue
+import signal
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -116,7 +117,10 @@ def plan(req: PlanRequest) -> PlanResult:
 
 
 def _worker_main(conn: Any) -> None:
-    """The worker process: plan each request received, send the result back."""
+    """The worker process: plan each request received, send the result back. It ignores
+    SIGINT (Ctrl-C, or ``ros2 launch`` signalling the process group): its parent ends it by
+    closing the pipe, or terminates it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     while True:
         try:
             req = conn.recv()
@@ -129,6 +133,20 @@ def _worker_main(conn: Any) -> None:
         except Exception as err:  # noqa: BLE001 - a bad message must not end the worker
             result = PlanResult(req, error=f"internal error: {type(err).__name__}: {err}")
         conn.send(result)
+
+
+def _start_ignoring_sigint(proc: Any) -> None:
+    """Start ``proc`` with SIGINT ignored from its first instruction (an ignored signal stays
+    ignored across exec, so a Ctrl-C to the process group during its imports is no traceback);
+    the caller's own handler is restored at once. Off the main thread it just starts."""
+    if threading.current_thread() is not threading.main_thread():
+        proc.start()
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        proc.start()
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class TrajectoryPlanner:
@@ -147,7 +165,7 @@ class TrajectoryPlanner:
         self._proc = ctx.Process(
             target=_worker_main, args=(child,), name="ehs-trajectory", daemon=True
         )
-        self._proc.start()
+        _start_ignoring_sigint(self._proc)
         child.close()
         self._waiting: deque[PlanRequest] = deque(maxlen=1)
         self._wake: queue.SimpleQueue[Any] = queue.SimpleQueue()

@@ -68,17 +68,26 @@ class Operator:
                 if time.monotonic() >= deadline:
                     raise EhsError(f"service {service} did not appear within {timeout:g} s")
             deadline = time.monotonic() + timeout
+            pending: list[Any] = []
             while True:
                 # a request sent before the server's reply writer has matched us is lost (DDS
-                # discovery is not atomic), so ask again; Trigger services here are idempotent
-                future = client.call_async(Trigger.Request())
-                wait = min(RETRY_S, deadline - time.monotonic())
-                self.executor.spin_until_future_complete(future, timeout_sec=max(wait, 0.0))
-                if future.done() and future.result() is not None:
-                    result = future.result()
-                    return bool(result.success), str(result.message)
-                client.remove_pending_request(future)
+                # discovery is not atomic), so ask again; Trigger services here are idempotent.
+                # Earlier requests stay pending: a server slower than RETRY_S (a loaded loop
+                # answers between its blocks) still gets its answer taken.
+                pending.append(client.call_async(Trigger.Request()))
+                retry_at = min(time.monotonic() + RETRY_S, deadline)
+                while time.monotonic() < retry_at:
+                    done = next((f for f in pending if f.done() and f.result() is not None), None)
+                    if done is not None:
+                        for f in pending:
+                            if f is not done:
+                                client.remove_pending_request(f)
+                        result = done.result()
+                        return bool(result.success), str(result.message)
+                    self.executor.spin_once(timeout_sec=min(0.05, RETRY_S))
                 if time.monotonic() >= deadline:
+                    for f in pending:
+                        client.remove_pending_request(f)
                     raise EhsError(f"service {service} did not answer within {timeout:g} s")
         finally:
             self.node.destroy_client(client)
