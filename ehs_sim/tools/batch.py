@@ -198,9 +198,25 @@ def executor(jobs: int | None, scheduler: str | None) -> Iterable[Executor]:
         finally:
             client.close()
         return
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ProcessPoolExecutor(max_workers=jobs or os.cpu_count() or 1, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(
+        max_workers=jobs or os.cpu_count() or 1, mp_context=pool_context()
+    ) as pool:
         yield pool
+
+
+def pool_context() -> Any:
+    """The multiprocessing context of the studies' workers: ``fork`` (the compiled kernels and
+    the parent's settings inherited, no start-up) where forking is safe, i.e. this process runs
+    one thread and has no DDS participant (rclpy) loaded; ``spawn`` otherwise (a fork copies
+    only the forking thread, and a lock another thread held stays locked in the child: seen as
+    a study that hung after in-process ROS tests had run in the same pytest process)."""
+    import sys
+    import threading
+
+    safe = threading.active_count() == 1 and "rclpy" not in sys.modules
+    if safe and "fork" in mp.get_all_start_methods():
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:

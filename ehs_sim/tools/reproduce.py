@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -23,6 +23,7 @@ from ehs_control.core import model
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
 from ehs_sim.core.verdict import ran
+from ehs_sim.tools.batch import pool_context
 from ehs_sim.tools.output import write_json
 
 __all__ = ["PAPER_LAWS", "load_paper_tables", "reproduce"]
@@ -98,11 +99,14 @@ def reproduce(
     jobs = jobs or min(len(tasks), os.cpu_count() or 1)
     results: dict[tuple[str, str, str], dict[str, Any]] = {}
     traces: dict[tuple[str, str, str], dict[str, np.ndarray]] = {}
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     paper = load_paper_tables()
     figs: list[Path] = []
-    with ctx.Pool(jobs) as pool:
-        for i, (key, metrics, trace) in enumerate(pool.imap_unordered(_job, tasks), 1):
+    # an executor, not mp.Pool: a worker that dies fails the run (BrokenProcessPool) instead of
+    # leaving its task unanswered for ever
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=pool_context()) as pool:
+        futures = [pool.submit(_job, task) for task in tasks]
+        for i, future in enumerate(as_completed(futures), 1):
+            key, metrics, trace = future.result()
             results[key], traces[key] = metrics, trace
             run_dir = out_dir.joinpath("runs", *key)
             run_dir.mkdir(parents=True, exist_ok=True)
@@ -121,7 +125,7 @@ def reproduce(
                     (tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS
                 }
                 jobs_args.append((tr, tab, paper, out_dir / "figures" / noise, switches))
-            for paths in pool.starmap(_plot, jobs_args):
+            for paths in pool.map(_plot, *zip(*jobs_args, strict=True)):
                 figs += paths
     checks = _checks(results, paper, noise_modes)
     tables = {"/".join(k): v for k, v in sorted(results.items())}
