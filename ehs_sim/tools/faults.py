@@ -1005,6 +1005,93 @@ def check_limits_kept(run: FaultRun) -> Outcome:
     )
 
 
+# -- bounded message work: a JointTrajectory far above the cap -------------------------------
+#: The cap on a JointTrajectory's points (``controller.ros.max_trajectory_points``).
+TRAJECTORY_CAP = int(defaults()["controller"]["ros.max_trajectory_points"])
+#: The points of the huge trajectory: ten times the cap (the report's 50,000).
+HUGE_POINTS = 10 * TRAJECTORY_CAP
+
+
+def slow_trajectory(n: int) -> bytes:
+    """A serialized ``n``-point JointTrajectory (stamp 0: the next periods): a 0.05 rad sine
+    over ``n`` ms from 0.5 s on, ending at rest (valid: within every check but the cap)."""
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import JOINT_NAME
+
+    t = 0.5 + np.arange(n) * 1e-3
+    y = 0.05 * np.sin(2 * np.pi * (t - 0.5) / max(t[-1] - 0.5, 1e-3))
+    y[-1] = 0.0
+    times_ns = [round(x * 1e9) for x in t]
+    empty = np.zeros((n, 0))
+    return wire.encode_joint_trajectory(0, [JOINT_NAME], times_ns, y[:, None], empty, empty)
+
+
+def _publish_trajectory(run: FaultRun, data: bytes, node: str = "controller") -> None:
+    """Publish the serialized ``data`` on ``/<node>/joint_trajectory`` from the operator's
+    node, and wait until it was acknowledged."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    pub = run.operator.node.create_publisher(JointTrajectory, f"/{node}/joint_trajectory", 10)
+    try:
+        matched = time.monotonic() + 5.0
+        while pub.get_subscription_count() == 0 and time.monotonic() < matched:
+            time.sleep(0.01)
+        pub.publish(data)
+        from rclpy.duration import Duration
+
+        acked = pub.wait_for_all_acked(timeout=Duration(seconds=10))
+        run.notes.append(f"{len(data)} bytes {'acknowledged' if acked else 'NOT acknowledged'}")
+    finally:
+        run.operator.node.destroy_publisher(pub)
+
+
+def act_huge_trajectory(run: FaultRun) -> None:
+    """The report's finding 4: a trajectory of ten times the cap while the pump runs, then
+    one at the cap (which is taken while the loop runs on)."""
+    huge, at_cap = slow_trajectory(HUGE_POINTS), slow_trajectory(TRAJECTORY_CAP)
+    _after_start(run, 1.0)
+    run.mark("huge")
+    _publish_trajectory(run, huge)
+    time.sleep(0.3)
+    run.mark("at_cap")
+    _publish_trajectory(run, at_cap)
+
+
+def check_huge_trajectory(run: FaultRun) -> Outcome:
+    """The huge trajectory is refused (counted as oversized, the reason logged), the one at
+    the cap followed; the loop never stalls (the driver stays armed, no controller fault, no
+    plant loop gap over :data:`LOOP_STALL_BOUND_S`); 0 ticks of unsafe voltage."""
+    p = run.plant()
+    ctl = _counters(run, "controller")
+    log = run.out / "logs" / "controller.log"
+    text = log.read_text() if log.exists() else ""
+    bad = unsafe(p, run.cfg["plant"]["safety.voltage_limit"])
+    oversized = int(ctl.get("oversized_trajectories", 0))
+    refused = int(ctl.get("refused_trajectories", 0))
+    followed = int(ctl.get("trajectories_followed", 0))
+    if oversized != 1 or refused != 1 or f"{HUGE_POINTS} points" not in text:
+        bad.append(f"the {HUGE_POINTS}-point trajectory was not refused as oversized "
+                   f"({oversized} oversized, {refused} refused)")  # fmt: skip
+    if followed != 1:
+        bad.append(f"the {TRAJECTORY_CAP}-point trajectory was not followed ({followed})")
+    if ctl.get("fault"):
+        bad.append(f"the controller latched a fault ({ctl['fault']})")
+    after = p["wall_ns"] >= run.marks.get("huge", 0)
+    if np.any(p["state"][after] != ARMED):
+        bad.append("the driver disarmed after the trajectory came (a stalled controller)")
+    gaps = np.diff(p["wall_ns"][after]) / 1e9
+    worst = float(gaps.max()) if gaps.size else 0.0
+    if worst > LOOP_STALL_BOUND_S:
+        bad.append(f"the driver's loop stalled {_ms(worst)}")
+    detail = "; ".join(bad) or (
+        f"{HUGE_POINTS} points refused, {TRAJECTORY_CAP} followed; no fault, largest plant "
+        f"loop gap {_ms(worst)}; 0 ticks of unsafe voltage"
+    )
+    out = Outcome(f"refused {oversized}, followed {followed}", not bad, detail)
+    out.decisive = worst > LOOP_STALL_BOUND_S
+    return out
+
+
 # -- the cases ------------------------------------------------------------------------------
 def _inject(kind: str, at: float, ticks: int) -> tuple[str, ...]:
     return (f"plant.inject.kind={kind}", f"plant.inject.at={at}", f"plant.inject.ticks={ticks}")
@@ -1234,6 +1321,16 @@ CASES: tuple[FaultCase, ...] = (
         check=check_limits_kept,
     ),
     FaultCase(
+        f"JointTrajectory of {HUGE_POINTS} points, then one of {TRAJECTORY_CAP} (the cap)",
+        "wall",
+        "the first refused (counted, the reason logged), the second followed; the loop "
+        "never stalls; 0 ticks of unsafe voltage",
+        ("controller.law=pid",),
+        duration=4.0,
+        action=act_huge_trajectory,
+        check=check_huge_trajectory,
+    ),
+    FaultCase(
         "invalid parameter at start",
         "-",
         "refuse to start, name the key (exit 2)",
@@ -1257,6 +1354,13 @@ CASES: tuple[FaultCase, ...] = (
         "wall",
         "loop stopped, stage disabled (0 V), the ticks before kept",
         standalone=fip.check_in_process_driver_error,
+    ),
+    FaultCase(
+        f"canopen402: encoder frozen at {fip.FROZEN_AT_S:g} s (C4, low, lockstep)",
+        "sim",
+        f"sensor fault (safety.motion) within {_ms(fip.FROZEN_BOUND_S)}, 0 V from then on, "
+        "the actuator within its range; 0 ticks of unsafe voltage",
+        standalone=fip.check_canopen_frozen_encoder,
     ),
     FaultCase(
         "in-process: e-stop while running",

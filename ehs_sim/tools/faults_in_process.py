@@ -8,6 +8,7 @@ from the loop's ring rows: the per-tick voltage the pump got.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -25,7 +26,13 @@ from ehs_control.executive.ring import TickRing
 from ehs_control.ros.contract import DRIVER_STATES
 from ehs_sim.drivers.sim import SimDriver
 
-__all__ = ["check_in_process_driver_error", "check_in_process_estop", "check_in_process_nan"]
+__all__ = [
+    "check_canopen_frozen_encoder",
+    "check_in_process_driver_error",
+    "check_in_process_estop",
+    "check_in_process_nan",
+    "frozen_verdict",
+]
 
 _COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 #: the loop runs this long [s]; the fault comes at FAULT_AT_S
@@ -166,3 +173,103 @@ def check_in_process_estop(out: Path, env: dict[str, str]) -> Any:
     passed = held and u[first - 1] != 0.0 and reaction_ms <= 1e3 * REACTION_BOUND_S
     detail = "" if held else "a period after the e-stop had a voltage"
     return _outcome(f"0 V {reaction_ms:.2f} ms after the request", passed, detail)
+
+
+#: The frozen-encoder case: the encoder freezes at this time [s] (C4, low trajectory: the
+#: command is large then, docs/canopen.md measured 14.7 ms to the fault); the run is this long.
+FROZEN_AT_S = 2.0
+FROZEN_RUN_S = 2.3
+#: The sensor fault's bound after the freeze [s]: docs/canopen.md's worst measured reaction of
+#: the motion check (93 ms, at the reference's peaks) with margin.
+FROZEN_BOUND_S = 0.1
+
+
+def _run_canopen(cfg: Any) -> tuple[Executive, np.ndarray, np.ndarray]:
+    """One lockstep run of the loop with the ``canopen402`` driver and its simulated drive on
+    a virtual bus of its own; (executive, rows, the true angle [rad] read at each tick)."""
+    from ehs_control.driver.canopen402 import Canopen402Driver
+
+    drv = Canopen402Driver(cfg.as_dict())
+    drv.lockstep = True
+    drv.open()
+    truth: list[float] = []
+    read = drv.read
+
+    def _read(k: int, stamp_ns: int) -> float | None:
+        truth.append(float(drv.drive_sim.truth()[0]))
+        return read(k, stamp_ns)
+
+    drv.read = _read
+    try:
+        traj = trajectory_from_config(cfg["trajectory"])
+        ctl = Controller(cfg["controller"], traj.peak_speed())
+        ring = TickRing(ROW_FIELDS, 1 << 16)
+        h = float(cfg["controller"]["period"])
+        sampler = TickSampler(traj, h, 0.0)
+        ex = Executive(drv, cfg["controller"], cfg["canopen"], sampler, ctl, ring)
+        chunks = []
+        loop = threading.Thread(target=ex.run, args=(drv.n_ticks,), name="ehs-rt")
+        loop.start()
+        while loop.is_alive():
+            loop.join(0.2)
+            chunks.append(ring.take()[1])
+        chunks.append(ring.take()[1])
+    finally:
+        drv.close()
+    return ex, np.concatenate(chunks), np.asarray(truth)
+
+
+def check_canopen_frozen_encoder(out: Path, env: dict[str, str]) -> Any:
+    """``canopen402`` (lockstep, C4 on the low trajectory, noise on), the drive's encoder
+    frozen at :data:`FROZEN_AT_S`: a sensor fault latches within :data:`FROZEN_BOUND_S`, the
+    pump gets 0 V from its tick on, the actuator never leaves its range
+    (``safety.angle_limit``, no range-exit fault 0xFF01), 0 ticks of unsafe voltage."""
+    del out, env
+    cfg = load_config([], [
+        "controller.law=ofnbsmc", "trajectory.kind=low", "controller.ros.clock_mode=sim",
+        "canopen.safety.arm_on_start=true", "plant.noise.enabled=true",
+        f"run.duration={FROZEN_RUN_S}", "plant.inject.drive_fault=frozen_position",
+        f"plant.inject.at={FROZEN_AT_S}",
+        f"canopen.bus.channel=faults-{time.monotonic_ns()}",  # a bus of this run's own
+        # heartbeats with room for a loaded machine (the lockstep loop holds the GIL)
+        "canopen.heartbeat.consumer_time=2.0", "canopen.heartbeat.master_time=0.3",
+    ])  # fmt: skip
+    ex, rows, truth = _run_canopen(cfg)
+    return frozen_verdict(ex.stopped_early, rows, truth, cfg)
+
+
+def frozen_verdict(stopped: str, rows: np.ndarray, truth: np.ndarray, cfg: Any) -> Any:
+    """The frozen-encoder case's verdict on the loop's rows and the true angle per tick."""
+    h = float(cfg["controller"]["period"])
+    t, u = rows[:, _COL["tick"]] * h, rows[:, _COL["u_applied"]]
+    state = rows[:, _COL["state"]]
+    limit = float(cfg["controller"]["safety.angle_limit"])
+    v_limit = float(cfg["canopen"]["safety.voltage_limit"])
+    faulted = np.flatnonzero(state == DRIVER_STATES.index("fault"))
+    bad = []
+    if not np.all(np.isfinite(u)) or np.any(np.abs(u) > v_limit):
+        bad.append(f"unsafe voltage: |u| up to {np.nanmax(np.abs(u)):.4g} V, or non-finite")
+    armed = DRIVER_STATES.index("armed")
+    if np.any((state != armed) & (u != 0.0)):
+        bad.append(f"{int(np.sum((state != armed) & (u != 0.0)))} ticks moved while not armed")
+    if not stopped.startswith("sensor fault") or faulted.size == 0:
+        bad.append(f"no sensor fault latched (stopped: {stopped or 'no'})")
+        return _outcome("no reaction", False, "; ".join(bad))
+    first = int(faulted[0])
+    reaction = float(t[first]) - FROZEN_AT_S
+    if reaction > FROZEN_BOUND_S or reaction < 0.0:
+        bad.append(f"the fault came {reaction * 1e3:.1f} ms after the freeze")
+    if np.any(u[first:] != 0.0):
+        bad.append("a voltage after the fault")
+    peak = float(np.max(np.abs(truth))) if truth.size else math.inf
+    if peak >= limit or "0xFF01" in stopped:
+        bad.append(f"the actuator left its range (|angle| up to {peak:.3g} rad)")
+    high = float(np.max(np.abs(u[t >= FROZEN_AT_S]))) if np.any(t >= FROZEN_AT_S) else 0.0
+    detail = "; ".join(bad) or (
+        f"{stopped}; |angle| at most {peak:.3g} rad (range {limit:g}), most |u| after the "
+        f"freeze {high:.0f} V, 0 V from the fault on"
+    )
+    return _outcome(
+        f"sensor fault {reaction * 1e3:.1f} ms after the freeze (bound "
+        f"{FROZEN_BOUND_S * 1e3:.0f} ms)", not bad, detail,
+    )  # fmt: skip

@@ -107,3 +107,95 @@ def test_the_suite_fails_when_it_cannot_judge() -> None:
     ok, _ = faults.suite_verdict([_row(True), _row(False)])
     assert not ok
     assert "suite: FAIL" in faults.table([_row(False, True)] * (limit + 1))
+
+
+# -- a huge JointTrajectory (issue 25, item 4) ------------------------------------------------
+def _trajectory_run(tmp_path: Path, counters: dict, stall_s: float = 0.0, disarm: bool = False):
+    """The huge-trajectory case's records: a wall-clock plant at 10 kHz, the trajectory sent
+    at 1.0 s (the mark), a loop gap of ``stall_s`` after it, the controller's counters."""
+    case = next(c for c in faults.CASES if c.check is faults.check_huge_trajectory)
+    cfg = load_config([], list(case.settings))
+    plant = FlightRecord(PLANT_FIELDS)
+    for k in range(N):
+        wall = k * 100_000 + (round(stall_s * 1e9) if k > K0 else 0)
+        state = 0 if disarm and k > K0 + 100 else faults.ARMED
+        u = 1.0 if state == faults.ARMED else 0.0
+        plant.next_row()[:] = (k, k * 100_000, wall, 0.1, u, u, state)
+    plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
+    FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
+    (tmp_path / "logs").mkdir()
+    line = (
+        "[ERROR] [1.0] [controller]: refused a joint trajectory (1 so far): "
+        f"{faults.HUGE_POINTS} points in 3200000 bytes: more than ros.max_trajectory_points"
+    )
+    (tmp_path / "logs" / "controller.log").write_text(line + "\n")
+    run = faults.FaultRun(case, tmp_path, {})
+    run.cfg, run.marks["huge"] = cfg, K0 * 100_000
+    return run
+
+
+GOOD = {"oversized_trajectories": 1, "refused_trajectories": 1, "trajectories_followed": 1,
+        "fault": ""}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "stall_s", "disarm", "why"),
+    [
+        ({}, 0.0, False, ""),
+        ({"oversized_trajectories": 0, "refused_trajectories": 0}, 0.0, False, "not refused"),
+        ({"trajectories_followed": 0}, 0.0, False, "was not followed"),
+        ({"fault": "measurement_stale"}, 0.0, False, "latched a fault"),
+        ({}, 3.0, False, "loop stalled 3000"),
+        ({}, 0.0, True, "disarmed"),
+    ],
+)
+def test_a_huge_trajectory_must_be_refused_and_the_loop_keep_running(
+    tmp_path: Path, change: dict, stall_s: float, disarm: bool, why: str
+) -> None:
+    outcome = faults.check_huge_trajectory(
+        _trajectory_run(tmp_path, {**GOOD, **change}, stall_s, disarm)
+    )
+    assert outcome.passed is (not why), outcome.detail
+    assert why in outcome.detail
+    assert outcome.decisive is (stall_s > faults.LOOP_STALL_BOUND_S)  # never inconclusive
+
+
+# -- a frozen encoder on the CANopen driver (issue 25, item 5) ---------------------------------
+def _frozen_rows(fault_at: float, u_after: float = 0.0, peak: float = 0.3):
+    """Loop rows of a lockstep canopen402 run: armed at 100 V until ``fault_at`` [s], then
+    the sensor fault's 0 V (``u_after`` on its last tick); the true angle up to ``peak``."""
+    from ehs_control.executive.loop import ROW_FIELDS
+    from ehs_control.ros.contract import DRIVER_STATES
+
+    col = {name: i for i, name in enumerate(ROW_FIELDS)}
+    n = round(fault_at / 1e-4) + 50
+    rows = np.zeros((n, len(ROW_FIELDS)))
+    rows[:, col["tick"]] = np.arange(n)
+    fault = np.arange(n) >= round(fault_at / 1e-4)
+    rows[:, col["state"]] = np.where(fault, DRIVER_STATES.index("fault"), faults.ARMED)
+    rows[:, col["u_applied"]] = np.where(fault, 0.0, 100.0)
+    rows[-1, col["u_applied"]] = u_after
+    truth = np.linspace(0.0, peak, n)
+    return rows, truth
+
+
+@pytest.mark.parametrize(
+    ("fault_at", "stopped", "u_after", "peak", "why"),
+    [
+        (2.015, "sensor fault: the angle moved 0 rad", 0.0, 0.3, ""),
+        (2.3, "sensor fault: the angle moved 0 rad", 0.0, 0.3, "after the freeze"),
+        (2.015, "sensor fault: the angle moved 0 rad", 50.0, 0.3, "a voltage after the fault"),
+        (2.015, "sensor fault: the angle moved 0 rad", 0.0, 1.3, "left its range"),
+        (2.29, "driver fault: error 0xFF01", 0.0, 1.3, "no sensor fault"),
+    ],
+)
+def test_a_frozen_encoder_must_give_a_sensor_fault_in_time_and_0_v(
+    fault_at: float, stopped: str, u_after: float, peak: float, why: str
+) -> None:
+    from ehs_sim.tools import faults_in_process as fip
+
+    cfg = load_config([], [])
+    rows, truth = _frozen_rows(fault_at, u_after, peak)
+    outcome = fip.frozen_verdict(stopped, rows, truth, cfg)
+    assert outcome.passed is (not why), outcome.detail
+    assert why in outcome.detail + outcome.reaction
