@@ -176,9 +176,11 @@ def check_in_process_estop(out: Path, env: dict[str, str]) -> Any:
 
 
 #: The frozen-encoder case: the encoder freezes at this time [s] (C4, low trajectory: the
-#: command is large then, docs/canopen.md measured 14.7 ms to the fault); the run is this long.
-FROZEN_AT_S = 2.0
-FROZEN_RUN_S = 2.3
+#: reference rises fast, so the command grows large at once; docs/canopen.md measured 17.9 ms
+#: to the fault, 345 V before it); the run is this long (a lockstep canopen402 run takes
+#: 20-50 s of a loaded machine per simulated second).
+FROZEN_AT_S = 0.5
+FROZEN_RUN_S = 0.6
 #: The sensor fault's bound after the freeze [s]: docs/canopen.md's worst measured reaction of
 #: the motion check (93 ms, at the reference's peaks) with margin.
 FROZEN_BOUND_S = 0.1
