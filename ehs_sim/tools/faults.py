@@ -1012,9 +1012,10 @@ TRAJECTORY_CAP = int(defaults()["controller"]["ros.max_trajectory_points"])
 HUGE_POINTS = 10 * TRAJECTORY_CAP
 
 
-def slow_trajectory(n: int) -> bytes:
-    """A serialized ``n``-point JointTrajectory (stamp 0: the next periods): a 0.05 rad sine
-    over ``n`` ms from 0.5 s on, ending at rest (valid: within every check but the cap)."""
+def slow_trajectory(n: int, stamp_ns: int = 0) -> bytes:
+    """A serialized ``n``-point JointTrajectory stamped ``stamp_ns`` (run clock; 0: the next
+    periods): a 0.05 rad sine over ``n`` ms from 0.5 s on, ending at rest (valid: within
+    every check but the cap)."""
     from ehs_control.ros import wire
     from ehs_control.ros.contract import JOINT_NAME
 
@@ -1023,7 +1024,7 @@ def slow_trajectory(n: int) -> bytes:
     y[-1] = 0.0
     times_ns = [round(x * 1e9) for x in t]
     empty = np.zeros((n, 0))
-    return wire.encode_joint_trajectory(0, [JOINT_NAME], times_ns, y[:, None], empty, empty)
+    return wire.encode_joint_trajectory(stamp_ns, [JOINT_NAME], times_ns, y[:, None], empty, empty)
 
 
 def _publish_trajectory(run: FaultRun, data: bytes, node: str = "controller") -> None:
@@ -1047,20 +1048,22 @@ def _publish_trajectory(run: FaultRun, data: bytes, node: str = "controller") ->
 
 def act_huge_trajectory(run: FaultRun) -> None:
     """The report's finding 4: a trajectory of ten times the cap while the pump runs, then
-    one at the cap (which is taken while the loop runs on)."""
-    huge, at_cap = slow_trajectory(HUGE_POINTS), slow_trajectory(TRAJECTORY_CAP)
+    one at the cap (stamped 0: taken once the worker has planned it)."""
+    huge = slow_trajectory(HUGE_POINTS)
     _after_start(run, 1.0)
     run.mark("huge")
     _publish_trajectory(run, huge)
     time.sleep(0.3)
     run.mark("at_cap")
-    _publish_trajectory(run, at_cap)
+    _publish_trajectory(run, slow_trajectory(TRAJECTORY_CAP))
 
 
 def check_huge_trajectory(run: FaultRun) -> Outcome:
     """The huge trajectory is refused (counted as oversized, the reason logged), the one at
-    the cap followed; the loop never stalls (the driver stays armed, no controller fault, no
-    plant loop gap over :data:`LOOP_STALL_BOUND_S`); 0 ticks of unsafe voltage."""
+    the cap followed; the loop never waits for either (lockstep: a controller that stops
+    answering for ``safety.command_timeout`` disarms the driver; so the driver stays armed
+    from arming to the end, its ticks go on for at least 1 s after both messages, no
+    controller fault); 0 ticks of unsafe voltage."""
     p = run.plant()
     ctl = _counters(run, "controller")
     log = run.out / "logs" / "controller.log"
@@ -1073,23 +1076,23 @@ def check_huge_trajectory(run: FaultRun) -> Outcome:
         bad.append(f"the {HUGE_POINTS}-point trajectory was not refused as oversized "
                    f"({oversized} oversized, {refused} refused)")  # fmt: skip
     if followed != 1:
-        bad.append(f"the {TRAJECTORY_CAP}-point trajectory was not followed ({followed})")
+        bad.append(f"the {TRAJECTORY_CAP}-point trajectory was not followed ({followed}; "
+                   f"sent: {', '.join(run.notes) or 'nothing'})")  # fmt: skip
     if ctl.get("fault"):
         bad.append(f"the controller latched a fault ({ctl['fault']})")
-    after = p["wall_ns"] >= run.marks.get("huge", 0)
-    if np.any(p["state"][after] != ARMED):
-        bad.append("the driver disarmed after the trajectory came (a stalled controller)")
-    gaps = np.diff(p["wall_ns"][after]) / 1e9
-    worst = float(gaps.max()) if gaps.size else 0.0
-    if worst > LOOP_STALL_BOUND_S:
-        bad.append(f"the driver's loop stalled {_ms(worst)}")
+    armed = _first(p["state"] == ARMED)
+    if armed is None or np.any(p["state"][armed:] != ARMED):
+        bad.append("the driver disarmed (a controller that stopped answering)")
+    sent = max(run.marks.get("huge", 0), run.marks.get("at_cap", 0))
+    ran = (int(p["wall_ns"][-1]) - sent) / 1e9 if p["wall_ns"].size else -1.0
+    if ran < 1.0:  # the run's end, or the suite's deadline on a slow lockstep run
+        bad.append(f"the plant's ticks stopped {_ms(ran)} after the last trajectory came")
+    peak = float(np.max(np.abs(p["u"]))) if p["u"].size else 0.0
     detail = "; ".join(bad) or (
-        f"{HUGE_POINTS} points refused, {TRAJECTORY_CAP} followed; no fault, largest plant "
-        f"loop gap {_ms(worst)}; 0 ticks of unsafe voltage"
+        f"{HUGE_POINTS} points refused, {TRAJECTORY_CAP} followed; armed throughout, no "
+        f"fault, |u| at most {peak:.3g} V; 0 ticks of unsafe voltage"
     )
-    out = Outcome(f"refused {oversized}, followed {followed}", not bad, detail)
-    out.decisive = worst > LOOP_STALL_BOUND_S
-    return out
+    return Outcome(f"refused {oversized}, followed {followed}", not bad, detail)
 
 
 # -- the cases ------------------------------------------------------------------------------
@@ -1322,11 +1325,11 @@ CASES: tuple[FaultCase, ...] = (
     ),
     FaultCase(
         f"JointTrajectory of {HUGE_POINTS} points, then one of {TRAJECTORY_CAP} (the cap)",
-        "wall",
+        "sim",
         "the first refused (counted, the reason logged), the second followed; the loop "
-        "never stalls; 0 ticks of unsafe voltage",
+        "never waits (armed throughout, no fault); 0 ticks of unsafe voltage",
         ("controller.law=pid",),
-        duration=4.0,
+        duration=2.0,
         action=act_huge_trajectory,
         check=check_huge_trajectory,
     ),

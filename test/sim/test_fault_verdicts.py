@@ -110,14 +110,15 @@ def test_the_suite_fails_when_it_cannot_judge() -> None:
 
 
 # -- a huge JointTrajectory (issue 25, item 4) ------------------------------------------------
-def _trajectory_run(tmp_path: Path, counters: dict, stall_s: float = 0.0, disarm: bool = False):
-    """The huge-trajectory case's records: a wall-clock plant at 10 kHz, the trajectory sent
-    at 1.0 s (the mark), a loop gap of ``stall_s`` after it, the controller's counters."""
+def _trajectory_run(tmp_path: Path, counters: dict, ticks: int = N, disarm: bool = False):
+    """The huge-trajectory case's records: a lockstep plant ticking at 10 kHz of wall time
+    for ``ticks`` ticks, both trajectories sent at 1.0 s (the marks), disarmed 10 ms later if
+    ``disarm`` (a controller that stopped answering); the controller's counters."""
     case = next(c for c in faults.CASES if c.check is faults.check_huge_trajectory)
     cfg = load_config([], list(case.settings))
     plant = FlightRecord(PLANT_FIELDS)
-    for k in range(N):
-        wall = k * 100_000 + (round(stall_s * 1e9) if k > K0 else 0)
+    for k in range(ticks):
+        wall = k * 100_000
         state = 0 if disarm and k > K0 + 100 else faults.ARMED
         u = 1.0 if state == faults.ARMED else 0.0
         plant.next_row()[:] = (k, k * 100_000, wall, 0.1, u, u, state)
@@ -130,7 +131,8 @@ def _trajectory_run(tmp_path: Path, counters: dict, stall_s: float = 0.0, disarm
     )
     (tmp_path / "logs" / "controller.log").write_text(line + "\n")
     run = faults.FaultRun(case, tmp_path, {})
-    run.cfg, run.marks["huge"] = cfg, K0 * 100_000
+    run.cfg = cfg
+    run.marks.update(huge=K0 * 100_000, at_cap=K0 * 100_000)
     return run
 
 
@@ -139,25 +141,24 @@ GOOD = {"oversized_trajectories": 1, "refused_trajectories": 1, "trajectories_fo
 
 
 @pytest.mark.parametrize(
-    ("change", "stall_s", "disarm", "why"),
+    ("change", "ticks", "disarm", "why"),
     [
-        ({}, 0.0, False, ""),
-        ({"oversized_trajectories": 0, "refused_trajectories": 0}, 0.0, False, "not refused"),
-        ({"trajectories_followed": 0}, 0.0, False, "was not followed"),
-        ({"fault": "measurement_stale"}, 0.0, False, "latched a fault"),
-        ({}, 3.0, False, "loop stalled 3000"),
-        ({}, 0.0, True, "disarmed"),
+        ({}, N, False, ""),
+        ({"oversized_trajectories": 0, "refused_trajectories": 0}, N, False, "not refused"),
+        ({"trajectories_followed": 0}, N, False, "was not followed"),
+        ({"fault": "measurement_stale"}, N, False, "latched a fault"),
+        ({}, K0 + 5000, False, "ticks stopped 499.9 ms after"),
+        ({}, N, True, "the driver disarmed"),
     ],
 )
 def test_a_huge_trajectory_must_be_refused_and_the_loop_keep_running(
-    tmp_path: Path, change: dict, stall_s: float, disarm: bool, why: str
+    tmp_path: Path, change: dict, ticks: int, disarm: bool, why: str
 ) -> None:
     outcome = faults.check_huge_trajectory(
-        _trajectory_run(tmp_path, {**GOOD, **change}, stall_s, disarm)
+        _trajectory_run(tmp_path, {**GOOD, **change}, ticks, disarm)
     )
     assert outcome.passed is (not why), outcome.detail
     assert why in outcome.detail
-    assert outcome.decisive is (stall_s > faults.LOOP_STALL_BOUND_S)  # never inconclusive
 
 
 # -- a frozen encoder on the CANopen driver (issue 25, item 5) ---------------------------------
@@ -180,22 +181,22 @@ def _frozen_rows(fault_at: float, u_after: float = 0.0, peak: float = 0.3):
 
 
 @pytest.mark.parametrize(
-    ("fault_at", "stopped", "u_after", "peak", "why"),
+    ("after", "stopped", "u_after", "peak", "why"),
     [
-        (2.015, "sensor fault: the angle moved 0 rad", 0.0, 0.3, ""),
-        (2.3, "sensor fault: the angle moved 0 rad", 0.0, 0.3, "after the freeze"),
-        (2.015, "sensor fault: the angle moved 0 rad", 50.0, 0.3, "a voltage after the fault"),
-        (2.015, "sensor fault: the angle moved 0 rad", 0.0, 1.3, "left its range"),
-        (2.29, "driver fault: error 0xFF01", 0.0, 1.3, "no sensor fault"),
+        (0.015, "sensor fault: the angle moved 0 rad", 0.0, 0.3, ""),
+        (0.3, "sensor fault: the angle moved 0 rad", 0.0, 0.3, "after the freeze"),
+        (0.015, "sensor fault: the angle moved 0 rad", 50.0, 0.3, "a voltage after the fault"),
+        (0.015, "sensor fault: the angle moved 0 rad", 0.0, 1.3, "left its range"),
+        (0.29, "driver fault: error 0xFF01", 0.0, 1.3, "no sensor fault"),
     ],
 )
 def test_a_frozen_encoder_must_give_a_sensor_fault_in_time_and_0_v(
-    fault_at: float, stopped: str, u_after: float, peak: float, why: str
+    after: float, stopped: str, u_after: float, peak: float, why: str
 ) -> None:
     from ehs_sim.tools import faults_in_process as fip
 
     cfg = load_config([], [])
-    rows, truth = _frozen_rows(fault_at, u_after, peak)
+    rows, truth = _frozen_rows(fip.FROZEN_AT_S + after, u_after, peak)
     outcome = fip.frozen_verdict(stopped, rows, truth, cfg)
     assert outcome.passed is (not why), outcome.detail
     assert why in outcome.detail + outcome.reaction
