@@ -1027,23 +1027,27 @@ def slow_trajectory(n: int, stamp_ns: int = 0) -> bytes:
     return wire.encode_joint_trajectory(stamp_ns, [JOINT_NAME], times_ns, y[:, None], empty, empty)
 
 
-def _publish_trajectory(run: FaultRun, data: bytes, node: str = "controller") -> None:
-    """Publish the serialized ``data`` on ``/<node>/joint_trajectory`` from the operator's
-    node, and wait until it was acknowledged."""
+def _publish_on(op: Operator, topic: str, data: bytes) -> str:
+    """Publish the serialized JointTrajectory ``data`` on ``topic`` from the operator's node
+    and wait until it was acknowledged; returns what happened."""
+    from rclpy.duration import Duration
     from trajectory_msgs.msg import JointTrajectory
 
-    pub = run.operator.node.create_publisher(JointTrajectory, f"/{node}/joint_trajectory", 10)
+    pub = op.node.create_publisher(JointTrajectory, topic, 10)
     try:
         matched = time.monotonic() + 5.0
         while pub.get_subscription_count() == 0 and time.monotonic() < matched:
             time.sleep(0.01)
         pub.publish(data)
-        from rclpy.duration import Duration
-
         acked = pub.wait_for_all_acked(timeout=Duration(seconds=10))
-        run.notes.append(f"{len(data)} bytes {'acknowledged' if acked else 'NOT acknowledged'}")
+        return f"{len(data)} bytes {'acknowledged' if acked else 'NOT acknowledged'}"
     finally:
-        run.operator.node.destroy_publisher(pub)
+        op.node.destroy_publisher(pub)
+
+
+def _publish_trajectory(run: FaultRun, data: bytes) -> None:
+    """Publish ``data`` on ``/controller/joint_trajectory`` (noted in the run)."""
+    run.notes.append(_publish_on(run.operator, "/controller/joint_trajectory", data))
 
 
 def act_huge_trajectory(run: FaultRun) -> None:
@@ -1364,6 +1368,13 @@ CASES: tuple[FaultCase, ...] = (
         f"sensor fault (safety.motion) within {_ms(fip.FROZEN_BOUND_S)}, 0 V from then on, "
         "the actuator within its range; 0 ticks of unsafe voltage",
         standalone=fip.check_canopen_frozen_encoder,
+    ),
+    FaultCase(
+        f"in-process: JointTrajectory of {HUGE_POINTS} points",
+        "wall",
+        "refused (counted, the reason logged); the loop runs every period on "
+        f"(no gap > {_ms(fip.HUGE_STALL_BOUND_S)}); 0 ticks of unsafe voltage",
+        standalone=fip.check_in_process_huge_trajectory,
     ),
     FaultCase(
         "in-process: e-stop while running",

@@ -275,3 +275,107 @@ def frozen_verdict(stopped: str, rows: np.ndarray, truth: np.ndarray, cfg: Any) 
         f"sensor fault {reaction * 1e3:.1f} ms after the freeze (bound "
         f"{FROZEN_BOUND_S * 1e3:.0f} ms)", not bad, detail,
     )  # fmt: skip
+
+
+#: The in-process huge-trajectory case: the run's length [s] and when the trajectory comes
+#: (in ticks the loop reported done)
+HUGE_RUN_S = 3.0
+HUGE_AT_TICKS = 5000
+#: The longest the loop may go without running a period after it came [s] (the report saw
+#: 9 s: 90,012 periods skipped)
+HUGE_STALL_BOUND_S = 0.5
+
+
+def _send_when_running(out: Path, data: bytes, op: Any, sent: list[int]) -> None:
+    """Publish ``data`` on /controller/joint_trajectory once the loop reports
+    :data:`HUGE_AT_TICKS` ticks done (``run.progress``); the system time of the send in
+    ``sent``."""
+    import json
+
+    progress = out / "run.progress"
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        try:
+            if json.loads(progress.read_text())["done"] >= HUGE_AT_TICKS:
+                break
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.05)
+    else:
+        return
+    from ehs_sim.tools.faults import _publish_on
+
+    sent.append(time.time_ns())
+    _publish_on(op, "/controller/joint_trajectory", data)
+
+
+def check_in_process_huge_trajectory(out: Path, env: dict[str, str]) -> Any:
+    """``ehs up --driver sim`` (the in-process executive, wall clock, PID) given a
+    JointTrajectory of ten times ``ros.max_trajectory_points`` while the pump runs: refused
+    (counted as oversized, the reason logged), the loop runs every period on (no gap over
+    :data:`HUGE_STALL_BOUND_S` in its log's ticks, no fault, not stopped early), 0 ticks of
+    unsafe voltage."""
+    from ehs_sim.log.reader import read_log
+    from ehs_sim.tools.faults import HUGE_POINTS, slow_trajectory
+    from ehs_sim.tools.ops import Operator
+    from ehs_sim.tools.up import up_in_process
+
+    data = slow_trajectory(HUGE_POINTS)
+    cfg = load_config([], ["controller.law=pid", f"run.duration={HUGE_RUN_S}"])
+    sent: list[int] = []
+    op = Operator()  # joined before the nodes start (joining mid-run stalls them)
+    try:
+        sender = threading.Thread(target=_send_when_running, args=(out, data, op, sent),
+                                  daemon=True)  # fmt: skip
+        sender.start()
+        up = up_in_process(cfg, out, "sim", mode="wall", env=env, plots=False)
+        sender.join(10.0)
+    finally:
+        op.close()
+    log = read_log(out / "run.mcap")
+    return huge_in_process_verdict(log, up.result.stopped_early, sent, out, cfg)
+
+
+def huge_in_process_verdict(log: Any, stopped: str, sent: list[int], out: Path, cfg: Any) -> Any:
+    """The in-process huge-trajectory case's verdict on its MCAP log."""
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import TOPIC_DRIVER_STATE
+    from ehs_sim.tools.faults import HUGE_POINTS
+
+    meta = log.metadata.get("ehs_executive", {})
+    h = float(cfg["controller"]["period"])
+    drv = np.array([wire.decode_float64_array(m.data)[1][:4]
+                    for m in log.messages.get(TOPIC_DRIVER_STATE, ())])  # fmt: skip
+    bad = []
+    if not sent:
+        return _outcome("not sent", False, "the loop never reported its first ticks")
+    if meta.get("oversized_trajectories") != "1" or meta.get("refused_trajectories") != "1":
+        bad.append(f"not refused as oversized ({meta.get('oversized_trajectories')} "
+                   f"oversized, {meta.get('refused_trajectories')} refused)")  # fmt: skip
+    text = (out / "logs" / "controller.log").read_text()
+    if f"{HUGE_POINTS} points" not in text:
+        bad.append("the refusal's reason was not logged")
+    if stopped:
+        bad.append(f"stopped early: {stopped}")
+    if drv.size == 0:
+        return _outcome("no driver rows", False, "; ".join(bad))
+    ticks = np.round(drv[:, 0] / h).astype(np.int64)
+    gap = float(np.max(np.diff(ticks))) * h if ticks.size > 1 else 0.0
+    if gap > HUGE_STALL_BOUND_S:
+        bad.append(f"the loop ran no period for {gap * 1e3:.1f} ms")
+    u, state = drv[:, 2], drv[:, 3]
+    armed = DRIVER_STATES.index("armed")
+    limit = float(cfg["plant"]["safety.voltage_limit"])
+    if not np.all(np.isfinite(u)) or np.any(np.abs(u) > limit):
+        bad.append("a non-finite voltage or one beyond the limit")
+    first = np.flatnonzero(state == armed)
+    if first.size == 0 or np.any(state[first[0] :] != armed):
+        bad.append("the driver left armed (a fault, a stall)")
+    if np.any((state != armed) & (u != 0.0)):
+        bad.append("a voltage while not armed")
+    detail = "; ".join(bad) or (
+        f"refused; largest gap in the loop's ticks {gap * 1e3:.1f} ms, "
+        f"{meta.get('skipped_periods', '?')} periods skipped, armed throughout"
+    )
+    return _outcome(f"refused {meta.get('refused_trajectories')}, loop gap {gap * 1e3:.1f} ms",
+                    not bad, detail)  # fmt: skip
