@@ -1372,8 +1372,8 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         f"in-process: JointTrajectory of {HUGE_POINTS} points",
         "wall",
-        "refused (counted, the reason logged); the loop runs every period on "
-        f"(no gap > {_ms(fip.HUGE_STALL_BOUND_S)}); 0 ticks of unsafe voltage",
+        "refused (counted, the reason logged); the loop runs on (at most "
+        f"{_ms(fip.HUGE_STALL_BOUND_S)} of periods skipped); 0 ticks of unsafe voltage",
         standalone=fip.check_in_process_huge_trajectory,
     ),
     FaultCase(

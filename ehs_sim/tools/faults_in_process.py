@@ -281,8 +281,8 @@ def frozen_verdict(stopped: str, rows: np.ndarray, truth: np.ndarray, cfg: Any) 
 #: (in ticks the loop reported done)
 HUGE_RUN_S = 3.0
 HUGE_AT_TICKS = 5000
-#: The longest the loop may go without running a period after it came [s] (the report saw
-#: 9 s: 90,012 periods skipped)
+#: The periods the loop may skip in the run [s] (a stall longer than MAX_CATCH_UP periods
+#: skips the rest; the report saw 9 s: 90,012 periods skipped)
 HUGE_STALL_BOUND_S = 0.5
 
 
@@ -312,9 +312,9 @@ def _send_when_running(out: Path, data: bytes, op: Any, sent: list[int]) -> None
 def check_in_process_huge_trajectory(out: Path, env: dict[str, str]) -> Any:
     """``ehs up --driver sim`` (the in-process executive, wall clock, PID) given a
     JointTrajectory of ten times ``ros.max_trajectory_points`` while the pump runs: refused
-    (counted as oversized, the reason logged), the loop runs every period on (no gap over
-    :data:`HUGE_STALL_BOUND_S` in its log's ticks, no fault, not stopped early), 0 ticks of
-    unsafe voltage."""
+    (counted as oversized, the reason logged), the loop runs on (at most
+    :data:`HUGE_STALL_BOUND_S` of periods skipped, armed throughout, not stopped early), 0
+    ticks of unsafe voltage."""
     from ehs_sim.log.reader import read_log
     from ehs_sim.tools.faults import HUGE_POINTS, slow_trajectory
     from ehs_sim.tools.ops import Operator
@@ -359,10 +359,14 @@ def huge_in_process_verdict(log: Any, stopped: str, sent: list[int], out: Path, 
         bad.append(f"stopped early: {stopped}")
     if drv.size == 0:
         return _outcome("no driver rows", False, "; ".join(bad))
+    # a late loop catches up over up to MAX_CATCH_UP missed periods (their rows are logged);
+    # a longer stall skips periods (no rows for them)
     ticks = np.round(drv[:, 0] / h).astype(np.int64)
     gap = float(np.max(np.diff(ticks))) * h if ticks.size > 1 else 0.0
-    if gap > HUGE_STALL_BOUND_S:
-        bad.append(f"the loop ran no period for {gap * 1e3:.1f} ms")
+    skipped = int(meta.get("skipped_periods", 0)) * h
+    if max(gap, skipped) > HUGE_STALL_BOUND_S:
+        bad.append(f"the loop skipped {skipped * 1e3:.1f} ms of periods (largest gap in its "
+                   f"rows {gap * 1e3:.1f} ms)")  # fmt: skip
     u, state = drv[:, 2], drv[:, 3]
     armed = DRIVER_STATES.index("armed")
     limit = float(cfg["plant"]["safety.voltage_limit"])
@@ -374,8 +378,8 @@ def huge_in_process_verdict(log: Any, stopped: str, sent: list[int], out: Path, 
     if np.any((state != armed) & (u != 0.0)):
         bad.append("a voltage while not armed")
     detail = "; ".join(bad) or (
-        f"refused; largest gap in the loop's ticks {gap * 1e3:.1f} ms, "
-        f"{meta.get('skipped_periods', '?')} periods skipped, armed throughout"
+        f"refused; {meta.get('skipped_periods')} periods skipped, "
+        f"{meta.get('missed_deadlines')} caught up, armed throughout"
     )
-    return _outcome(f"refused {meta.get('refused_trajectories')}, loop gap {gap * 1e3:.1f} ms",
-                    not bad, detail)  # fmt: skip
+    return _outcome(f"refused {meta.get('refused_trajectories')}, {skipped * 1e3:.1f} ms "
+                    "of periods skipped", not bad, detail)  # fmt: skip

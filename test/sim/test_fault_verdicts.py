@@ -200,3 +200,50 @@ def test_a_frozen_encoder_must_give_a_sensor_fault_in_time_and_0_v(
     outcome = fip.frozen_verdict(stopped, rows, truth, cfg)
     assert outcome.passed is (not why), outcome.detail
     assert why in outcome.detail + outcome.reaction
+
+
+def _in_process_log(tmp_path: Path, meta: dict, disarm_at: int | None = None, n: int = 3000):
+    """An in-process run's log as the verdict reads it: the driver's rows (armed at 5 V, or
+    disarmed at 0 V from ``disarm_at``), the executive's counters, the controller's log."""
+    from types import SimpleNamespace
+
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import DRIVER_STATE_FIELDS, DRIVER_STATES, TOPIC_DRIVER_STATE
+
+    enc = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
+    msgs = []
+    for k in range(n):
+        off = disarm_at is not None and k >= disarm_at
+        u = 0.0 if off else 5.0
+        state = DRIVER_STATES.index("disarmed") if off else faults.ARMED
+        msgs.append(SimpleNamespace(data=enc.encode([k * 1e-4, u, u, state])))
+    (tmp_path / "logs").mkdir(exist_ok=True)
+    (tmp_path / "logs" / "controller.log").write_text(
+        f"refused a joint trajectory (1 so far): {faults.HUGE_POINTS} points in 1600048 bytes\n"
+    )
+    return SimpleNamespace(metadata={"ehs_executive": meta}, messages={TOPIC_DRIVER_STATE: msgs})
+
+
+REFUSED = {"oversized_trajectories": "1", "refused_trajectories": "1", "skipped_periods": "0",
+           "missed_deadlines": "12"}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "disarm_at", "why"),
+    [
+        ({}, None, ""),
+        ({"oversized_trajectories": "0", "refused_trajectories": "0"}, None, "not refused"),
+        ({"skipped_periods": "90012"}, None, "skipped 9001.2 ms of periods"),
+        ({}, 2000, "left armed"),
+    ],
+)
+def test_the_in_process_executive_must_refuse_a_huge_trajectory_and_run_on(
+    tmp_path: Path, change: dict, disarm_at: int | None, why: str
+) -> None:
+    from ehs_sim.tools import faults_in_process as fip
+
+    cfg = load_config([], [])
+    log = _in_process_log(tmp_path, {**REFUSED, **change}, disarm_at)
+    outcome = fip.huge_in_process_verdict(log, "", [1], tmp_path, cfg)
+    assert outcome.passed is (not why), outcome.detail
+    assert why in outcome.detail
