@@ -1005,6 +1005,100 @@ def check_limits_kept(run: FaultRun) -> Outcome:
     )
 
 
+# -- bounded message work: a JointTrajectory far above the cap -------------------------------
+#: The cap on a JointTrajectory's points (``controller.ros.max_trajectory_points``).
+TRAJECTORY_CAP = int(defaults()["controller"]["ros.max_trajectory_points"])
+#: The points of the huge trajectory: ten times the cap (the report's 50,000).
+HUGE_POINTS = 10 * TRAJECTORY_CAP
+
+
+def slow_trajectory(n: int, stamp_ns: int = 0) -> bytes:
+    """A serialized ``n``-point JointTrajectory stamped ``stamp_ns`` (run clock; 0: the next
+    periods): a 0.05 rad sine over ``n`` ms from 0.5 s on, ending at rest (valid: within
+    every check but the cap)."""
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import JOINT_NAME
+
+    t = 0.5 + np.arange(n) * 1e-3
+    y = 0.05 * np.sin(2 * np.pi * (t - 0.5) / max(t[-1] - 0.5, 1e-3))
+    y[-1] = 0.0
+    times_ns = [round(x * 1e9) for x in t]
+    empty = np.zeros((n, 0))
+    return wire.encode_joint_trajectory(stamp_ns, [JOINT_NAME], times_ns, y[:, None], empty, empty)
+
+
+def _publish_on(op: Operator, topic: str, data: bytes) -> str:
+    """Publish the serialized JointTrajectory ``data`` on ``topic`` from the operator's node
+    and wait until it was acknowledged; returns what happened."""
+    from rclpy.duration import Duration
+    from trajectory_msgs.msg import JointTrajectory
+
+    pub = op.node.create_publisher(JointTrajectory, topic, 10)
+    try:
+        matched = time.monotonic() + 5.0
+        while pub.get_subscription_count() == 0 and time.monotonic() < matched:
+            time.sleep(0.01)
+        pub.publish(data)
+        acked = pub.wait_for_all_acked(timeout=Duration(seconds=10))
+        return f"{len(data)} bytes {'acknowledged' if acked else 'NOT acknowledged'}"
+    finally:
+        op.node.destroy_publisher(pub)
+
+
+def _publish_trajectory(run: FaultRun, data: bytes) -> None:
+    """Publish ``data`` on ``/controller/joint_trajectory`` (noted in the run)."""
+    run.notes.append(_publish_on(run.operator, "/controller/joint_trajectory", data))
+
+
+def act_huge_trajectory(run: FaultRun) -> None:
+    """The report's finding 4: a trajectory of ten times the cap while the pump runs, then
+    one at the cap (stamped 0: taken once the worker has planned it)."""
+    huge = slow_trajectory(HUGE_POINTS)
+    _after_start(run, 1.0)
+    run.mark("huge")
+    _publish_trajectory(run, huge)
+    time.sleep(0.3)
+    run.mark("at_cap")
+    _publish_trajectory(run, slow_trajectory(TRAJECTORY_CAP))
+
+
+def check_huge_trajectory(run: FaultRun) -> Outcome:
+    """The huge trajectory is refused (counted as oversized, the reason logged), the one at
+    the cap followed; the loop never waits for either (lockstep: a controller that stops
+    answering for ``safety.command_timeout`` disarms the driver; so the driver stays armed
+    from arming to the end, its ticks go on for at least 1 s after both messages, no
+    controller fault); 0 ticks of unsafe voltage."""
+    p = run.plant()
+    ctl = _counters(run, "controller")
+    log = run.out / "logs" / "controller.log"
+    text = log.read_text() if log.exists() else ""
+    bad = unsafe(p, run.cfg["plant"]["safety.voltage_limit"])
+    oversized = int(ctl.get("oversized_trajectories", 0))
+    refused = int(ctl.get("refused_trajectories", 0))
+    followed = int(ctl.get("trajectories_followed", 0))
+    if oversized != 1 or refused != 1 or f"{HUGE_POINTS} points" not in text:
+        bad.append(f"the {HUGE_POINTS}-point trajectory was not refused as oversized "
+                   f"({oversized} oversized, {refused} refused)")  # fmt: skip
+    if followed != 1:
+        bad.append(f"the {TRAJECTORY_CAP}-point trajectory was not followed ({followed}; "
+                   f"sent: {', '.join(run.notes) or 'nothing'})")  # fmt: skip
+    if ctl.get("fault"):
+        bad.append(f"the controller latched a fault ({ctl['fault']})")
+    armed = _first(p["state"] == ARMED)
+    if armed is None or np.any(p["state"][armed:] != ARMED):
+        bad.append("the driver disarmed (a controller that stopped answering)")
+    sent = max(run.marks.get("huge", 0), run.marks.get("at_cap", 0))
+    ran = (int(p["wall_ns"][-1]) - sent) / 1e9 if p["wall_ns"].size else -1.0
+    if ran < 1.0:  # the run's end, or the suite's deadline on a slow lockstep run
+        bad.append(f"the plant's ticks stopped {_ms(ran)} after the last trajectory came")
+    peak = float(np.max(np.abs(p["u"]))) if p["u"].size else 0.0
+    detail = "; ".join(bad) or (
+        f"{HUGE_POINTS} points refused, {TRAJECTORY_CAP} followed; armed throughout, no "
+        f"fault, |u| at most {peak:.3g} V; 0 ticks of unsafe voltage"
+    )
+    return Outcome(f"refused {oversized}, followed {followed}", not bad, detail)
+
+
 # -- the cases ------------------------------------------------------------------------------
 def _inject(kind: str, at: float, ticks: int) -> tuple[str, ...]:
     return (f"plant.inject.kind={kind}", f"plant.inject.at={at}", f"plant.inject.ticks={ticks}")
@@ -1234,6 +1328,16 @@ CASES: tuple[FaultCase, ...] = (
         check=check_limits_kept,
     ),
     FaultCase(
+        f"JointTrajectory of {HUGE_POINTS} points, then one of {TRAJECTORY_CAP} (the cap)",
+        "sim",
+        "the first refused (counted, the reason logged), the second followed; the loop "
+        "never waits (armed throughout, no fault); 0 ticks of unsafe voltage",
+        ("controller.law=pid",),
+        duration=2.0,
+        action=act_huge_trajectory,
+        check=check_huge_trajectory,
+    ),
+    FaultCase(
         "invalid parameter at start",
         "-",
         "refuse to start, name the key (exit 2)",
@@ -1257,6 +1361,20 @@ CASES: tuple[FaultCase, ...] = (
         "wall",
         "loop stopped, stage disabled (0 V), the ticks before kept",
         standalone=fip.check_in_process_driver_error,
+    ),
+    FaultCase(
+        f"canopen402: encoder frozen at {fip.FROZEN_AT_S:g} s (C4, low, lockstep)",
+        "sim",
+        f"sensor fault (safety.motion) within {_ms(fip.FROZEN_BOUND_S)}, 0 V from then on, "
+        "the actuator within its range; 0 ticks of unsafe voltage",
+        standalone=fip.check_canopen_frozen_encoder,
+    ),
+    FaultCase(
+        f"in-process: JointTrajectory of {HUGE_POINTS} points",
+        "wall",
+        "refused (counted, the reason logged); the loop runs on (at most "
+        f"{_ms(fip.HUGE_STALL_BOUND_S)} of periods skipped); 0 ticks of unsafe voltage",
+        standalone=fip.check_in_process_huge_trajectory,
     ),
     FaultCase(
         "in-process: e-stop while running",

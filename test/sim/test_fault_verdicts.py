@@ -107,3 +107,143 @@ def test_the_suite_fails_when_it_cannot_judge() -> None:
     ok, _ = faults.suite_verdict([_row(True), _row(False)])
     assert not ok
     assert "suite: FAIL" in faults.table([_row(False, True)] * (limit + 1))
+
+
+# -- a huge JointTrajectory (issue 25, item 4) ------------------------------------------------
+def _trajectory_run(tmp_path: Path, counters: dict, ticks: int = N, disarm: bool = False):
+    """The huge-trajectory case's records: a lockstep plant ticking at 10 kHz of wall time
+    for ``ticks`` ticks, both trajectories sent at 1.0 s (the marks), disarmed 10 ms later if
+    ``disarm`` (a controller that stopped answering); the controller's counters."""
+    case = next(c for c in faults.CASES if c.check is faults.check_huge_trajectory)
+    cfg = load_config([], list(case.settings))
+    plant = FlightRecord(PLANT_FIELDS)
+    for k in range(ticks):
+        wall = k * 100_000
+        state = 0 if disarm and k > K0 + 100 else faults.ARMED
+        u = 1.0 if state == faults.ARMED else 0.0
+        plant.next_row()[:] = (k, k * 100_000, wall, 0.1, u, u, state)
+    plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
+    FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
+    (tmp_path / "logs").mkdir()
+    line = (
+        "[ERROR] [1.0] [controller]: refused a joint trajectory (1 so far): "
+        f"{faults.HUGE_POINTS} points in 3200000 bytes: more than ros.max_trajectory_points"
+    )
+    (tmp_path / "logs" / "controller.log").write_text(line + "\n")
+    run = faults.FaultRun(case, tmp_path, {})
+    run.cfg = cfg
+    run.marks.update(huge=K0 * 100_000, at_cap=K0 * 100_000)
+    return run
+
+
+GOOD = {"oversized_trajectories": 1, "refused_trajectories": 1, "trajectories_followed": 1,
+        "fault": ""}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "ticks", "disarm", "why"),
+    [
+        ({}, N, False, ""),
+        ({"oversized_trajectories": 0, "refused_trajectories": 0}, N, False, "not refused"),
+        ({"trajectories_followed": 0}, N, False, "was not followed"),
+        ({"fault": "measurement_stale"}, N, False, "latched a fault"),
+        ({}, K0 + 5000, False, "ticks stopped 499.9 ms after"),
+        ({}, N, True, "the driver disarmed"),
+    ],
+)
+def test_a_huge_trajectory_must_be_refused_and_the_loop_keep_running(
+    tmp_path: Path, change: dict, ticks: int, disarm: bool, why: str
+) -> None:
+    outcome = faults.check_huge_trajectory(
+        _trajectory_run(tmp_path, {**GOOD, **change}, ticks, disarm)
+    )
+    assert outcome.passed is (not why), outcome.detail
+    assert why in outcome.detail
+
+
+# -- a frozen encoder on the CANopen driver (issue 25, item 5) ---------------------------------
+def _frozen_rows(fault_at: float, u_after: float = 0.0, peak: float = 0.3):
+    """Loop rows of a lockstep canopen402 run: armed at 100 V until ``fault_at`` [s], then
+    the sensor fault's 0 V (``u_after`` on its last tick); the true angle up to ``peak``."""
+    from ehs_control.executive.loop import ROW_FIELDS
+    from ehs_control.ros.contract import DRIVER_STATES
+
+    col = {name: i for i, name in enumerate(ROW_FIELDS)}
+    n = round(fault_at / 1e-4) + 50
+    rows = np.zeros((n, len(ROW_FIELDS)))
+    rows[:, col["tick"]] = np.arange(n)
+    fault = np.arange(n) >= round(fault_at / 1e-4)
+    rows[:, col["state"]] = np.where(fault, DRIVER_STATES.index("fault"), faults.ARMED)
+    rows[:, col["u_applied"]] = np.where(fault, 0.0, 100.0)
+    rows[-1, col["u_applied"]] = u_after
+    truth = np.linspace(0.0, peak, n)
+    return rows, truth
+
+
+@pytest.mark.parametrize(
+    ("after", "stopped", "u_after", "peak", "why"),
+    [
+        (0.015, "sensor fault: the angle moved 0 rad", 0.0, 0.3, ""),
+        (0.3, "sensor fault: the angle moved 0 rad", 0.0, 0.3, "after the freeze"),
+        (0.015, "sensor fault: the angle moved 0 rad", 50.0, 0.3, "a voltage after the fault"),
+        (0.015, "sensor fault: the angle moved 0 rad", 0.0, 1.3, "left its range"),
+        (0.29, "driver fault: error 0xFF01", 0.0, 1.3, "no sensor fault"),
+    ],
+)
+def test_a_frozen_encoder_must_give_a_sensor_fault_in_time_and_0_v(
+    after: float, stopped: str, u_after: float, peak: float, why: str
+) -> None:
+    from ehs_sim.tools import faults_in_process as fip
+
+    cfg = load_config([], [])
+    rows, truth = _frozen_rows(fip.FROZEN_AT_S + after, u_after, peak)
+    outcome = fip.frozen_verdict(stopped, rows, truth, cfg)
+    assert outcome.passed is (not why), outcome.detail
+    assert why in outcome.detail + outcome.reaction
+
+
+def _in_process_log(tmp_path: Path, meta: dict, disarm_at: int | None = None, n: int = 3000):
+    """An in-process run's log as the verdict reads it: the driver's rows (armed at 5 V, or
+    disarmed at 0 V from ``disarm_at``), the executive's counters, the controller's log."""
+    from types import SimpleNamespace
+
+    from ehs_control.ros import wire
+    from ehs_control.ros.contract import DRIVER_STATE_FIELDS, DRIVER_STATES, TOPIC_DRIVER_STATE
+
+    enc = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
+    msgs = []
+    for k in range(n):
+        off = disarm_at is not None and k >= disarm_at
+        u = 0.0 if off else 5.0
+        state = DRIVER_STATES.index("disarmed") if off else faults.ARMED
+        msgs.append(SimpleNamespace(data=enc.encode([k * 1e-4, u, u, state])))
+    (tmp_path / "logs").mkdir(exist_ok=True)
+    (tmp_path / "logs" / "controller.log").write_text(
+        f"refused a joint trajectory (1 so far): {faults.HUGE_POINTS} points in 1600048 bytes\n"
+    )
+    return SimpleNamespace(metadata={"ehs_executive": meta}, messages={TOPIC_DRIVER_STATE: msgs})
+
+
+REFUSED = {"oversized_trajectories": "1", "refused_trajectories": "1", "skipped_periods": "0",
+           "missed_deadlines": "12"}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "disarm_at", "why"),
+    [
+        ({}, None, ""),
+        ({"oversized_trajectories": "0", "refused_trajectories": "0"}, None, "not refused"),
+        ({"skipped_periods": "90012"}, None, "skipped 9001.2 ms of periods"),
+        ({}, 2000, "left armed"),
+    ],
+)
+def test_the_in_process_executive_must_refuse_a_huge_trajectory_and_run_on(
+    tmp_path: Path, change: dict, disarm_at: int | None, why: str
+) -> None:
+    from ehs_sim.tools import faults_in_process as fip
+
+    cfg = load_config([], [])
+    log = _in_process_log(tmp_path, {**REFUSED, **change}, disarm_at)
+    outcome = fip.huge_in_process_verdict(log, "", [1], tmp_path, cfg)
+    assert outcome.passed is (not why), outcome.detail
+    assert why in outcome.detail
