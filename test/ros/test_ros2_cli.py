@@ -135,7 +135,10 @@ def test_a_launch_arms_runs_and_ends_cleanly_on_ctrl_c(
             _wait_for(log, "following the actuator side", 60)  # and the controller runs
         else:  # the streamer process starts with the run (once the reference came)
             deadline = time.monotonic() + 120
-            while "/ehs1/ehs_streamer" not in (names := _node_names(env)):
+            # both in one listing (discovery is not atomic: one snapshot may lack either)
+            while "/ehs1/ehs_streamer" not in (names := _node_names(env)) or (
+                "/ehs1/controller" not in names
+            ):
                 assert time.monotonic() < deadline, (names, log.read_text()[-3000:])
                 assert launch.poll() is None, log.read_text()[-3000:]
                 time.sleep(1.0)
