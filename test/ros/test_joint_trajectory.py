@@ -107,7 +107,28 @@ def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path,
     assert counters["refused_trajectories"] == 1, counters
     k = c["tick"].astype(np.int64)
     yd = np.c_[c["yd"], c["yd_dot"], c["yd_ddot"], c["yd_dddot"]]
-    _assert_follows(k, yd, Waypoints.from_csv(csv))
+    _assert_follows(k, yd, Waypoints.from_csv(csv), old=_reference_before(tmp_path / "run"))
+
+
+def _reference_before(run: Path):  # noqa: ANN202
+    """The reference in force before the sent one, at the tick stamped m h (10 kHz): the run's
+    trajectory section (params.yaml) from the start the trajectory node logged."""
+    import re
+
+    from ehs_control.core.params import load_config
+    from ehs_control.core.trajectories import trajectory_from_config
+
+    traj = trajectory_from_config(load_config([run / "params.yaml"])["trajectory"])
+    found = re.search(r"starts at (\d+) ns", (run / "logs" / "trajectory.log").read_text())
+    assert found, "the trajectory node logged no start"
+    start_ns = int(found.group(1))
+
+    def old(m: int) -> np.ndarray:
+        t = (m * 100_000 - start_ns) / 1e9
+        row = traj.sample(np.array([max(t, 0.0)]))[0, :3]
+        return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
+
+    return old
 
 
 def _assert_follows(
