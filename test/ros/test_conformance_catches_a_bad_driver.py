@@ -32,13 +32,17 @@ def driver_command():
 """
 
 
-def test_a_driver_without_its_safety_gate_fails(tmp_path: Path) -> None:
-    script = tmp_path / "reckless_driver.py"
-    script.write_text(RECKLESS)
-    (tmp_path / "test_reckless.py").write_text(SUITE.format(script=str(script)))
+def _run_suite_against(
+    tmp_path: Path, name: str, driver: str, selection: str
+) -> tuple[str, set[str]]:
+    """The conformance suite's ``selection`` against the ``driver`` script: it must fail;
+    returns (pytest's output, the names of the failed tests)."""
+    script = tmp_path / f"{name}_driver.py"
+    script.write_text(driver)
+    (tmp_path / f"test_{name}.py").write_text(SUITE.format(script=str(script)))
     done = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path),
-         "-k", "disarmed or watchdog or e_stop or angle_contract"],
+         "-k", selection],
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )  # fmt: skip
     out = done.stdout
@@ -46,6 +50,13 @@ def test_a_driver_without_its_safety_gate_fails(tmp_path: Path) -> None:
     failed = {
         line.split("::")[1].split()[0] for line in out.splitlines() if line.startswith("FAILED")
     }
+    return out, failed
+
+
+def test_a_driver_without_its_safety_gate_fails(tmp_path: Path) -> None:
+    out, failed = _run_suite_against(
+        tmp_path, "reckless", RECKLESS, "disarmed or watchdog or e_stop or angle_contract"
+    )
     assert failed == {
         "test_starts_disarmed_and_moves_nothing",
         "test_watchdog_zeroes_a_stale_command",
@@ -72,19 +83,9 @@ sys.exit(main())
 def test_a_driver_that_does_not_check_the_codes_fails(tmp_path: Path) -> None:
     """Token-copying, wrongly keyed, unsigned and replayed command streams are the suite's
     impostors: a driver that follows them fails it."""
-    script = tmp_path / "trusting_driver.py"
-    script.write_text(TRUSTING)
-    (tmp_path / "test_trusting.py").write_text(SUITE.format(script=str(script)))
-    done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path),
-         "-k", "commands_must or unauthenticated"],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path,
-    )  # fmt: skip
-    out = done.stdout
-    assert done.returncode == 1, out[-3000:]
-    failed = {
-        line.split("::")[1].split()[0] for line in out.splitlines() if line.startswith("FAILED")
-    }
+    out, failed = _run_suite_against(
+        tmp_path, "trusting", TRUSTING, "commands_must or unauthenticated"
+    )
     assert failed == {
         "test_commands_must_answer_the_drivers_own_samples",
         "test_unauthenticated_commands_are_counted_and_raise_a_diagnostic",
