@@ -357,6 +357,7 @@ def _advance_observers(
         slope_eso = slope * cp[CP_RBF_IN_A]
     x3h_now = xs[XS_X3H]
     x2h_now = xs[XS_X2H]
+    g3y = model.g3(y, pp)
     args = (
         xs[XS_X1H],
         xs[XS_X2H],
@@ -364,7 +365,7 @@ def _advance_observers(
         xs[XS_XE2H],
         y,
         u,
-        model.g3(y, pp),
+        g3y,
         f2h_eso,
         slope_eso,
         cp[CP_ALPHA],
@@ -372,14 +373,14 @@ def _advance_observers(
     )
     if current:
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_predict(
-            xs[XS_X1H], x2h_now, x3h_now, xs[XS_XE2H], u, model.g3(y, pp), f2h_eso, h
+            xs[XS_X1H], x2h_now, x3h_now, xs[XS_XE2H], u, g3y, f2h_eso, h
         )
     elif law == 4 and mode == F2H_ZOH:
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_zoh_step(*args)
     else:
         xs[XS_X1H], xs[XS_X2H], xs[XS_X3H], xs[XS_XE2H] = eso1_step(*args)
     if law == 3 and current:
-        dx3h = model.g3(y, pp) * u + xs[XS_XE2H]  # x3h's slope over the period (ESO-1's model)
+        dx3h = g3y * u + xs[XS_XE2H]  # x3h's slope over the period (ESO-1's model)
         xs[XS_Z1], xs[XS_Z2], xs[XS_Z3] = eso2_predict(
             xs[XS_Z1], xs[XS_Z2], xs[XS_Z3], x3h_now, dx3h, h
         )
@@ -393,7 +394,7 @@ def _advance_observers(
         eps2, ydd = est[E_EPS2], ref[2]
         if current:  # period averages along ESO-1's exact prediction and the reference, so the
             # DO's model of ds matches the increment of s the ESO will report
-            b = model.g3(y, pp) * u + xs[XS_XE2H]
+            b = g3y * u + xs[XS_XE2H]
             x3h_do += 0.5 * h * b
             eps2 += 0.5 * h * (x3h_now + f2h_eso - ref[2]) + h * h / 6.0 * (b - ref[3])
             ydd += 0.5 * h * ref[3]
