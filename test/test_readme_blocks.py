@@ -64,7 +64,7 @@ def test_the_blocks_are_found_and_shortened() -> None:
     assert len(BLOCKS) >= 8
     # the two top-level commands and the real CAN drive, plus three blocks that failed on this
     # 2-core machine in the last session (each marked with its reason; see the session note)
-    assert sum(why is not None for _, _, why in BLOCKS) == 5, [w for _, _, w in BLOCKS]
+    assert sum(why is not None for _, _, why in BLOCKS) == 4, [w for _, _, w in BLOCKS]
     assert shortened("ehs up --duration 20 -p run.duration:=5.0 duration:=10 law:=pid") == (
         f"ehs up --duration {DURATION} -p run.duration:={DURATION} duration:={DURATION} law:=pid"
     )

@@ -447,10 +447,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_trigger(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.ops import call_trigger
+    import time
+
+    from ehs_sim.tools.ops import Operator
 
     service = f"{args.node.strip('/')}/{args.command}"
-    ok, message = call_trigger(service, timeout=args.timeout, namespace=args.namespace)
+    deadline = time.monotonic() + args.timeout
+    op = Operator(args.namespace)
+    try:
+        while True:
+            left = max(deadline - time.monotonic(), 0.1)
+            ok, message = op.trigger(service, timeout=left)
+            if ok or not args.retry or time.monotonic() >= deadline:
+                break
+            time.sleep(0.1)  # refused (say "not running yet"): ask again until the timeout
+    finally:
+        op.close()
     print(f"{args.command} {args.node}: {'ok' if ok else 'REFUSED'}: {message}")
     return 0 if ok else 1
 
@@ -1116,6 +1128,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--node", default=node, help=f"node name (default {node})")
         _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
         p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait (default 10)")
+        p.add_argument(
+            "--retry",
+            action="store_true",
+            help="ask again while the node refuses (e.g. 'not running yet'), until --timeout",
+        )
         p.set_defaults(func=cmd_trigger, command=name)
 
     p = sub.add_parser(
