@@ -194,7 +194,7 @@ def _yield_to_the_loop(avoid_cpu: int = -1) -> None:
 def stream_main(plan: StreamPlan, conn: Connection) -> None:
     """The streamer process: ring -> log and topics; the final figures from ``conn``."""
     from ehs_control.ros import mcap_writer
-    from ehs_control.ros.bag import BagWriter, QosYaml
+    from ehs_control.ros.bag import BagWriter, QosYaml, incomplete_path
     from ehs_control.ros.tick_log import TickMessages
 
     # Ctrl-C in a terminal signals the whole process group: the loop's process stops the
@@ -206,7 +206,8 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     i = cols["i"]
     writer = ticks = None
     if plan.mcap:
-        writer = BagWriter(Path(plan.mcap), namespace=plan.namespace)
+        # as the recorder: STEM.incomplete.mcap until closed whole, then the final name
+        writer = BagWriter(Path(plan.mcap), namespace=plan.namespace, recoverable=True)
         writer.add_metadata("ehs_run", {"source": plan.source, "clock": plan.mode})
         for topic, (type_name, kind) in TOPICS.items():
             writer.add_topic(topic, type_name, QosYaml.for_kind(kind))
@@ -258,8 +259,15 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
         final = final | {"stopped_early": "the controller's process died; the log ends there"}
     if writer is not None:
         figures = {"streamed": str(streamed), "publish_skipped_rows": str(skipped)}
-        writer.add_metadata("ehs_executive", final | figures)
-        writer.close()
+        try:
+            writer.add_metadata("ehs_executive", final | figures)
+            writer.close()
+        except OSError as err:  # a full disk: what was written stays under the incomplete name
+            writer.abort()
+            error = error or (
+                f"cannot finish {plan.mcap}: {err.strerror or err}; what was written stays "
+                f"readable in {incomplete_path(plan.mcap)}"
+            )
     if publisher is not None:
         publisher.close()
     try:

@@ -563,7 +563,7 @@ def up_in_process(
     _fresh_logs(out_dir)
     log_path = out_dir / "run.mcap"
     progress_path = log_path.with_suffix(".progress")
-    for stale in (log_path, progress_path):
+    for stale in (log_path, out_dir / INCOMPLETE_MCAP, progress_path):
         stale.unlink(missing_ok=True)
     settings: dict[str, object] = {
         "controller.driver": driver,

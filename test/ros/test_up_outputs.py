@@ -1,5 +1,6 @@
 """``ehs up`` on a full disk (issue 25): no metrics.json, no run.mcap under its final name, no
-torn part file; what the recorder wrote stays readable in run.incomplete.mcap."""
+torn part file; what the recorder (or the in-process loop's streamer) wrote stays readable in
+run.incomplete.mcap."""
 
 from __future__ import annotations
 
@@ -17,9 +18,12 @@ from ehs_sim.log.reader import read_log  # noqa: E402
 EHS = Path(sys.prefix) / "bin" / "ehs"
 
 
-def test_a_full_disk_under_ehs_up_leaves_nothing_that_looks_complete(ros_env, tmpfs, reap):
-    out = tmpfs("disk", "size=2m") / "run"  # the recorder's log outgrows it in about a second
-    cmd = [str(EHS), "up", "--duration", "5", "--no-plots", "--quiet", "--out", str(out)]
+@pytest.mark.parametrize(
+    "driver", [[], ["--driver", "sim"]], ids=["recorder", "in-process streamer"]
+)
+def test_a_full_disk_under_ehs_up_leaves_nothing_that_looks_complete(ros_env, tmpfs, reap, driver):
+    out = tmpfs("disk", "size=2m") / "run"  # the log outgrows it in about a second
+    cmd = [str(EHS), "up", *driver, "--duration", "5", "--no-plots", "--quiet", "--out", str(out)]
     p = subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, text=True,
                          stderr=subprocess.PIPE)  # fmt: skip
     reap(p)
