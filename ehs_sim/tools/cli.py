@@ -496,12 +496,24 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
         "velocities": traj.velocities.tolist(),
         "accelerations": traj.accelerations.tolist(),
     }
+    node = args.node.strip("/")
     op = Operator(args.namespace)
     try:
-        n = op.send_trajectory(points, start_ns, node=args.node.strip("/"), timeout=args.timeout)
+        # the controller refuses a trajectory over its cap (logged there, unseen here): ask first
+        try:
+            cap = op.parameters(node).get(["ros.max_trajectory_points"], timeout=args.timeout)
+        except TimeoutError as err:
+            raise EhsError(f"{err} within {args.timeout:g} s: is the controller running?") from None
+        limit = int(cap["ros.max_trajectory_points"])
+        if traj.times.size > limit:
+            raise ConfigError(
+                f"{args.file}: {traj.times.size} points, more than {node}'s "
+                f"ros.max_trajectory_points = {limit}: it would refuse the trajectory"
+            )
+        n = op.send_trajectory(points, start_ns, node=node, timeout=args.timeout)
     finally:
         op.close()
-    topic = f"{args.namespace.rstrip('/')}/{args.node.strip('/')}/joint_trajectory"
+    topic = f"{args.namespace.rstrip('/')}/{node}/joint_trajectory"
     print(f"sent {traj.times.size} points to {topic} ({n} subscriber(s) acknowledged)")
     return 0 if n else 1
 

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -83,3 +84,40 @@ def reap():
         fastdds = Path(sys.prefix) / "bin" / "fastdds"
         if fastdds.exists():
             subprocess.run([str(fastdds), "shm", "clean"], capture_output=True, check=False)
+
+
+@pytest.fixture
+def spun_node(ros_env):  # noqa: ARG001 - the node must live in the test's domain
+    """A factory of probe nodes: ``spun_node(name)`` gives an rclpy node spun by a thread of
+    its own (its own context); every one is shut down after the test."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    made: list[tuple[Any, Any, Any, threading.Thread, list[bool]]] = []
+
+    def make(name: str) -> Any:
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node(name, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        running = [True]
+
+        def spin() -> None:
+            while running[0]:
+                executor.spin_once(timeout_sec=0.01)
+
+        thread = threading.Thread(target=spin, daemon=True)
+        thread.start()
+        made.append((context, node, executor, thread, running))
+        return node
+
+    yield make
+    for context, node, executor, thread, running in made:
+        running[0] = False
+        thread.join(timeout=2)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        context.try_shutdown()

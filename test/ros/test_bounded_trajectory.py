@@ -208,3 +208,23 @@ def test_the_in_process_executive_plans_off_its_loop_and_swaps_at_the_tick(
     later = np.arange(first + 3, min(first + 30_000, k.size), 70)
     np.testing.assert_allclose(rows[later, 1:5], want.sample((later - first) * 1e-4),
                                rtol=1e-9, atol=1e-12)  # fmt: skip
+
+
+def test_send_trajectory_refuses_a_file_over_the_controllers_cap(spun_node, tmp_path) -> None:
+    """``ehs send-trajectory`` reads the controller's ``ros.max_trajectory_points`` first: a
+    file over it is refused there (exit 2, the cap named), not sent to be dropped unseen."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    spun_node("controller").declare_parameter("ros.max_trajectory_points", 3)
+    csv = tmp_path / "four.csv"
+    csv.write_text("t,position\n0,0\n1,0.1\n2,0.2\n3,0\n")
+    ehs = Path(sys.prefix) / "bin" / "ehs"
+    p = subprocess.run(
+        [str(ehs), "send-trajectory", str(csv), "--timeout", "60"],
+        env=os.environ.copy(), capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    assert "4 points" in p.stderr and "ros.max_trajectory_points = 3" in p.stderr, p.stderr

@@ -8,7 +8,6 @@ controller and plant over the topic contract the fault suite's case (run here on
 
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 
@@ -27,34 +26,9 @@ def test_the_topic_stack_keeps_its_limits(ros_env, tmp_path: Path) -> None:
     assert row["passed"], row
 
 
-class _Spun:
-    """A probe node spun by a thread of its own."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("tamper", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.running = True
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while self.running:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def close(self) -> None:
-        self.running = False
-        self.thread.join(timeout=2)
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
-def test_the_in_process_executive_keeps_its_limits(ros_env, tmp_path: Path, reap) -> None:
+def test_the_in_process_executive_keeps_its_limits(
+    ros_env, tmp_path: Path, reap, spun_node
+) -> None:
     """``ofnbsmc -p driver:=sim`` (lockstep: time holds until armed): the controller's and the
     hosted driver's limits and watchdogs are refused while the node runs; then, armed, every
     tick of the run is within the 10 V the driver started with, and many are at it."""
@@ -74,25 +48,21 @@ def test_the_in_process_executive_keeps_its_limits(ros_env, tmp_path: Path, reap
     ctl = launch("ehs_control", "ofnbsmc", "controller", params, tmp_path, ros_env)
     reap(ctl)
     values = {**LIFTING["controller"], **{f"plant.{k}": v for k, v in LIFTING["plant"].items()}}
-    probe = _Spun()
-    try:
-        remote = RemoteParameters(probe.node, "controller")
-        before = remote.get(list(values))
-        answers = remote.set(values)
-        assert all(not ok and name in why for name, (ok, why) in answers.items()), answers
-        assert remote.get(list(values)) == before and before["plant.safety.voltage_limit"] == 10
-        reap(launch("ehs_control", "trajectory", "trajectory", params, tmp_path, ros_env))
-        deadline = time.monotonic() + 120
-        while True:  # the loop exists once the reference has come
-            ok, message = call_trigger("controller/arm", timeout=60)
-            if ok or time.monotonic() > deadline:
-                break
-            time.sleep(0.2)
-        assert ok, message
-        ctl.wait(timeout=300)
-        assert not remote.changed, f"parameter events: {remote.changed} changed"
-    finally:
-        probe.close()
+    remote = RemoteParameters(spun_node("tamper"), "controller")
+    before = remote.get(list(values))
+    answers = remote.set(values)
+    assert all(not ok and name in why for name, (ok, why) in answers.items()), answers
+    assert remote.get(list(values)) == before and before["plant.safety.voltage_limit"] == 10
+    reap(launch("ehs_control", "trajectory", "trajectory", params, tmp_path, ros_env))
+    deadline = time.monotonic() + 120
+    while True:  # the loop exists once the reference has come
+        ok, message = call_trigger("controller/arm", timeout=60)
+        if ok or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert ok, message
+    ctl.wait(timeout=300)
+    assert not remote.changed, f"parameter events: {remote.changed} changed"
 
     states = [wire.decode_float64_array(m.data)[1] for m in
               read_log(mcap).messages["/ehs/driver/state"]]  # fmt: skip
