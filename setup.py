@@ -85,6 +85,13 @@ setup(
         "cluster": ["distributed>=2024.1"],
         # ehs tune --method optuna
         "tune": ["optuna>=3.6"],
+        # the Sphinx site in docs/ (scripts/test.sh builds it with warnings as errors)
+        "docs": [
+            "sphinx==8.1.3",
+            "myst-parser==5.2.1",
+            "furo==2025.12.19",
+            "sphinx-argparse==0.6.1",
+        ],
     },
     zip_safe=False,
     maintainer="EHS stack maintainers",

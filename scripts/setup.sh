@@ -8,7 +8,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet ".[ros,test,cluster,tune]"
+.venv/bin/python -m pip install --quiet ".[ros,test,cluster,tune,docs]"
 # The real `ros2` CLI and `ros2 launch` (not on PyPI), when this machine has them as wheels
 # (../shared/ros2-tools beside the checkout, or the folder EHS_ROS2_TOOLS names);
 # test/ros/test_ros2_cli.py drives the stack with them, and skips with the reason when absent.

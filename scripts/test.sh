@@ -8,6 +8,8 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-43
 export MPLBACKEND=Agg
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+# the documentation site (docs/): warnings are errors, so a broken reference fails the run
+.venv/bin/sphinx-build -E -W --keep-going -q -b html docs docs/_build/html
 # `pytest` (not `python -m pytest`) keeps the work tree off sys.path: the tests import the
 # installed package, as users do.
 .venv/bin/pytest "$@"
