@@ -88,7 +88,7 @@ setup(
         # the Sphinx site in docs/ (scripts/test.sh builds it with warnings as errors)
         "docs": [
             "sphinx==8.1.3",
-            "myst-parser==5.2.1",
+            "myst-parser==4.0.1",
             "furo==2025.12.19",
             "sphinx-argparse==0.6.1",
         ],

@@ -1,12 +1,13 @@
-"""Every shell block of the README runs (issue 26): each ```` ```bash ```` block, as written, in one
-scratch folder with this environment's ``.venv`` (``.venv`` and ``config`` linked there), ROS on
-loopback and a domain of its own. Durations are shortened through ONE variable,
-``EHS_DOC_DURATION`` [s] (default 1): ``--duration N``, ``run.duration:=N`` and ``duration:=N``
-become that value, every other word stays. A block preceded by ``<!-- doc-test: skip (REASON)
--->`` (hardware, a display, the top-level scripts that would run this test again) is skipped
-with its reason; one preceded by ``<!-- doc-test: as written (REASON) -->`` (a run that is
-ended by Ctrl-C, not by its length) keeps its durations. Each block runs in its own session,
-with ``set -euo pipefail``, within a timeout; whatever it leaves running is stopped."""
+"""Every shell block of the README and of the site's pages (``docs/*.md``) runs: each
+```` ```bash ```` block, as written, in one scratch folder with this environment's ``.venv``
+(``.venv`` and ``config`` linked there), ROS on loopback and a domain of its own. Durations
+are shortened through ONE variable, ``EHS_DOC_DURATION`` [s] (default 1): ``--duration N``,
+``run.duration:=N`` and ``duration:=N`` become that value, every other word stays. A block
+preceded by ``<!-- doc-test: skip (REASON) -->`` (hardware, a display, the top-level scripts
+that would run this test again) is skipped with its reason; one preceded by ``<!-- doc-test:
+as written (REASON) -->`` (a run that is ended by Ctrl-C, not by its length) keeps its
+durations. Each block runs in its own session, with ``set -euo pipefail``, within a timeout;
+whatever it leaves running is stopped. The skipped blocks are counted per file."""
 
 from __future__ import annotations
 
@@ -21,6 +22,21 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+#: the files whose blocks run: the README, then every page of the site
+DOCS = [README, *sorted((ROOT / "docs").glob("*.md"))]
+#: skipped blocks per file (each marked with its reason): the two top-level commands, the
+#: three-process wall-clock run and the in-process wall-clock C4 run (both miss periods on a
+#: loaded 2-core machine: verdict invalid, exit 5), a real CAN drive, a drive simulator that
+#: serves until Ctrl-C, and a colcon workspace from a placeholder path (test/ros/test_colcon.py
+#: runs those steps)
+EXPECTED_SKIPS = {
+    "README.md": 1,
+    "docs/canopen.md": 1,
+    "docs/drivers.md": 1,
+    "docs/in-process.md": 1,
+    "docs/ros-stack.md": 1,
+    "docs/ros-user.md": 1,
+}
 #: the one knob: run lengths in the README's blocks become this many seconds
 DURATION = os.environ.get("EHS_DOC_DURATION", "1")
 #: per block [s]: a few runs, node start-ups on a loaded 2-core machine
@@ -57,14 +73,22 @@ def shortened(body: str, duration: str = DURATION) -> str:
     return _DURATIONS.sub(lambda m: m.group(1) + duration, body)
 
 
-BLOCKS = readme_blocks(README.read_text())
+BLOCKS = [
+    (path.relative_to(ROOT).as_posix(), line, body, why)
+    for path in DOCS
+    for line, body, why in readme_blocks(path.read_text())
+]
 
 
 def test_the_blocks_are_found_and_shortened() -> None:
-    assert len(BLOCKS) >= 8
-    # the two top-level commands and the real CAN drive, plus three blocks that failed on this
-    # 2-core machine in the last session (each marked with its reason; see the session note)
-    assert sum(why is not None for _, _, why in BLOCKS) == 4, [w for _, _, w in BLOCKS]
+    assert len(BLOCKS) >= 12
+    skips: dict[str, int] = {}
+    for name, _, _, why in BLOCKS:
+        if why is not None:
+            skips[name] = skips.get(name, 0) + 1
+    assert skips == EXPECTED_SKIPS, [(n, w) for n, _, _, w in BLOCKS if w is not None]
+    bodies = [body for _, _, body, _ in BLOCKS]
+    assert len(set(bodies)) == len(bodies), "a block is written twice: keep one, link to it"
     assert shortened("ehs up --duration 20 -p run.duration:=5.0 duration:=10 law:=pid") == (
         f"ehs up --duration {DURATION} -p run.duration:={DURATION} duration:={DURATION} law:=pid"
     )
@@ -81,10 +105,10 @@ def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("line", "body", "why"), BLOCKS, ids=[f"README.md:{line}" for line, _, _ in BLOCKS]
+    ("name", "line", "body", "why"), BLOCKS, ids=[f"{name}:{line}" for name, line, _, _ in BLOCKS]
 )
 def test_readme_block_runs(
-    ros_domain: str, scratch: Path, line: int, body: str, why: str | None
+    ros_domain: str, scratch: Path, name: str, line: int, body: str, why: str | None
 ) -> None:
     if why is not None:
         pytest.skip(why)
@@ -106,11 +130,11 @@ def test_readme_block_runs(
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         out, _ = proc.communicate()
-        pytest.fail(f"README.md:{line} did not end within {TIMEOUT_S} s:\n{out[-4000:]}")
+        pytest.fail(f"{name}:{line} did not end within {TIMEOUT_S} s:\n{out[-4000:]}")
     finally:
         try:  # whatever the block left running
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-    assert proc.returncode == 0, f"README.md:{line} exit {proc.returncode}:\n{out[-4000:]}"
-    assert "Traceback" not in out, f"README.md:{line}:\n{out[-4000:]}"
+    assert proc.returncode == 0, f"{name}:{line} exit {proc.returncode}:\n{out[-4000:]}"
+    assert "Traceback" not in out, f"{name}:{line}:\n{out[-4000:]}"
