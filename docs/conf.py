@@ -59,7 +59,7 @@ autodoc_mock_imports = [
 ]
 autodoc_default_options = {"members": True, "show-inheritance": True}
 autodoc_member_order = "bysource"
-autodoc_typehints = "none"  # signatures carry them; the docstrings name units and meaning
+autodoc_typehints = "none"  # the docstrings name types, units and meaning; the source has the hints
 napoleon_google_docstring = False
 napoleon_numpy_docstring = True
 
