@@ -61,6 +61,7 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, diagnostic_array
 from ehs_control.ros.loop import WaitLoop
+from ehs_control.ros.robot import RobotModel, joint_state_every
 from ehs_control.ros.trajectory_planner import (
     LEAD_TICKS,
     MAX_TRIES,
@@ -454,6 +455,8 @@ class InProcessNode:
             truth=self.driver.truth(0, np.full(N_TRUTH, np.nan)),
             avoid_cpu=int(cfg["executive.cpu"]),
             namespace=self.node.get_namespace(),
+            robot_text=RobotModel.from_controller(cfg).urdf(float(cfg["safety.max_rate"])),
+            joint_every=joint_state_every(float(cfg["period"])),
         )
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no rclpy state copied
         self.stream_conn, child = ctx.Pipe()

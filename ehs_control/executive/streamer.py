@@ -73,6 +73,8 @@ class StreamPlan:
     truth: bool = True  # the simulator gives the true state (a simulated CANopen drive: no)
     avoid_cpu: int = -1  # the loop's CPU (executive.cpu): the streamer runs on the others
     namespace: str = "/"  # the controller node's: topics and log channels live there
+    robot_text: str = ""  # the URDF on /robot_description ('' = none)
+    joint_every: int = 0  # /joint_states every N ticks (0 = none)
 
 
 #: the remap sources that rename a node (``__name`` is the older spelling)
@@ -122,9 +124,15 @@ class _Publisher:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
-        from ehs_control.ros.contract import node_topic, stream_qos
+        from ehs_control.ros.contract import (
+            TOPIC_JOINT_STATES,
+            TOPIC_ROBOT_DESCRIPTION,
+            latched_qos,
+            node_topic,
+            stream_qos,
+        )
 
         # the loop's process ends the run (Ctrl-C reaches it too): rclpy must not shut this
         # context down under the streamer on SIGINT
@@ -150,6 +158,14 @@ class _Publisher:
         self.truth_enc = wire.Float64ArrayEncoder(TRUTH_FIELDS)
         self.every = plan.publish_every
         self.cols = cols
+        # the actuator as a robot (ehs_control.ros.robot), off the loop's process
+        self.robot = self.node.create_publisher(
+            String, node_topic(TOPIC_ROBOT_DESCRIPTION), latched_qos()
+        )
+        if plan.robot_text:
+            self.robot.publish(String(data=plan.robot_text))
+        self.joints = self.node.create_publisher(JointState, node_topic(TOPIC_JOINT_STATES), 10)
+        self.joint_every = plan.joint_every
 
     def publish(self, stamps: np.ndarray, rows: np.ndarray) -> None:
         c, i = self.cols, self.cols["i"]
@@ -165,6 +181,23 @@ class _Publisher:
             self.driver.publish(self.driver_enc.encode(np.r_[t, r[c["drv"]]]))
             if self.truth is not None:
                 self.truth.publish(self.truth_enc.encode(np.r_[t, r[c["truth"]]]))
+        if self.joint_every:
+            self.publish_joints(stamps, rows, ticks, ran)
+
+    def publish_joints(
+        self, stamps: np.ndarray, rows: np.ndarray, ticks: np.ndarray, ran: np.ndarray
+    ) -> None:
+        """``/joint_states`` of the rows every ``joint_every`` ticks with a finite angle."""
+        from ehs_control.ros.robot import joint_state_message
+
+        i = self.cols["i"]
+        y = rows[:, i["y_meas"]]
+        for j in np.flatnonzero((ticks % self.joint_every == 0) & ran & np.isfinite(y)).tolist():
+            r = rows[j]
+            msg = joint_state_message(
+                int(stamps[j]), r[i["y_meas"]], r[i["yd"]], r[i["x2h"]], r[i["yd_dot"]]
+            )
+            self.joints.publish(msg)
 
     def close(self) -> None:
         self.node.destroy_node()

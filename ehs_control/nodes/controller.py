@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from ehs_control.core.errors import ConfigError, EhsError
-from ehs_control.core.laws import N_TRUTH, Controller
+from ehs_control.core.laws import E_X2H, N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
 from ehs_control.core.safety import MAX_CATCH_UP, ControllerSafety, supervised_catch_up
@@ -58,7 +58,9 @@ from ehs_control.ros.contract import (
     TOPIC_CONTROLLER_STATE,
     TOPIC_DIAGNOSTICS,
     TOPIC_DRIVER_ARMED,
+    TOPIC_JOINT_STATES,
     TOPIC_REFERENCE_SPEC,
+    TOPIC_ROBOT_DESCRIPTION,
     TOPIC_TRUTH,
     TRUTH_FIELDS,
     latched_qos,
@@ -70,6 +72,7 @@ from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.record import FlightRecord
+from ehs_control.ros.robot import RobotModel, joint_state_every, joint_state_message
 from ehs_control.ros.trajectory_planner import (
     LEAD_TICKS,
     MAX_TRIES,
@@ -122,6 +125,14 @@ class ControllerNode:
             String, node_topic(TOPIC_CONTROLLER_CONFIG), latched_qos()
         )
         self.pub_config.publish(String(data=sections_to_text({NODE_NAME: self.cfg})))
+        # the actuator as a robot: its URDF (latched) and decimated /joint_states
+        self.pub_robot = node.create_publisher(
+            String, node_topic(TOPIC_ROBOT_DESCRIPTION), latched_qos()
+        )
+        urdf = RobotModel.from_controller(self.cfg).urdf(float(self.cfg["safety.max_rate"]))
+        self.pub_robot.publish(String(data=urdf))
+        self.pub_joints = node.create_publisher(JointState, node_topic(TOPIC_JOINT_STATES), 10)
+        self.joint_every = joint_state_every(self.period)
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.loop.add(
@@ -543,6 +554,10 @@ class ControllerNode:
             s[0] = stamp / 1e9
             s[1:] = row[2:-1]
             self.pub_state.publish(self.state_encoder.encode(s))
+        if k % self.joint_every == 0 and np.isfinite(y):
+            est = self.controller.estimates
+            msg = joint_state_message(stamp, y, ref[0], est[E_X2H], ref[1])
+            self.pub_joints.publish(msg)
         return u
 
     def recorders_listen(self) -> bool:

@@ -26,6 +26,9 @@ topic                     type                             content
 /clock                    rosgraph_msgs/msg/Clock          lockstep mode only
 /ehs/recorder/progress    std_msgs/msg/Int64MultiArray     [recorder id, newest per-tick stamp
                                                            taken, ns]: lockstep flow control
+/joint_states             sensor_msgs/msg/JointState       the joint and its reference ghost at
+                                                           50 Hz (:mod:`ehs_control.ros.robot`)
+/robot_description        std_msgs/msg/String              the actuator's URDF (latched)
 ========================  ===============================  ========================================
 
 The actuator streams (``/ehs/angle``, ``/ehs/pump_voltage``) are authenticated: their
@@ -89,6 +92,16 @@ TOPICS: dict[str, tuple[str, str]] = {
     TOPIC_ESTOP: ("std_msgs/msg/Bool", "latched"),
     TOPIC_DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
     TOPIC_CLOCK: ("rosgraph_msgs/msg/Clock", "reliable"),
+}
+
+TOPIC_JOINT_STATES = "/joint_states"
+TOPIC_ROBOT_DESCRIPTION = "/robot_description"
+#: The actuator seen as a robot (:mod:`ehs_control.ros.robot`): the controller side publishes
+#: its URDF (latched) and its joints at a decimated rate, in every mode and shell. Named as
+#: ROS tools expect them (robot_state_publisher's topics), relative like the contract's.
+ROBOT_TOPICS: dict[str, tuple[str, str]] = {
+    TOPIC_JOINT_STATES: ("sensor_msgs/msg/JointState", "reliable"),
+    TOPIC_ROBOT_DESCRIPTION: ("std_msgs/msg/String", "latched"),
 }
 
 #: Topics that keep their absolute name in any namespace.
