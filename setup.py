@@ -78,6 +78,7 @@ setup(
             "rosbags>=0.10",
             "pymcap-cli>=0.34",  # a second MCAP checker (its doctor)
             "websockets>=12",  # a Foxglove WebSocket client for the ehs view test
+            "yourdfpy>=0.0.56",  # a URDF parser (with trimesh) for the robot description
             # the ROS user's way: colcon build / test / test-result in a workspace
             "colcon-common-extensions>=0.3",
         ],

@@ -3,8 +3,8 @@
 // protocol's published subprotocol, decoding ROS 2 CDR with @foxglove/rosmsg +
 // @foxglove/rosmsg2-serialization from the schema each channel advertises, JSON as JSON.
 //
-// node foxglove_ws_client.js URL SECONDS TOPIC[,TOPIC...] [MIN]
-// ends once every TOPIC has brought MIN (default 1) messages, or after SECONDS; prints one JSON
+// node foxglove_ws_client.js URL SECONDS TOPIC[=N][,TOPIC[=N]...]
+// ends once every TOPIC has brought N (default 1) messages, or after SECONDS; prints one JSON
 // line: {subprotocol, errors, channels: {topic: {schemaName, encoding, count, last}}}
 "use strict";
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
@@ -12,9 +12,11 @@ const WebSocket = require("ws");
 const { parse } = require("@foxglove/rosmsg");
 const { MessageReader } = require("@foxglove/rosmsg2-serialization");
 
-const [url, seconds, topicList, minCount] = process.argv.slice(2);
-const enough = Number(minCount || 1);
-const wanted = new Set(topicList.split(","));
+const [url, seconds, topicList] = process.argv.slice(2);
+const enough = new Map(
+  topicList.split(",").map((t) => [t.split("=")[0], Number(t.split("=")[1] || 1)]),
+);
+const wanted = new Set(enough.keys());
 const ws = new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
 const client = new FoxgloveClient({ ws });
 const report = { subprotocol: null, errors: [], channels: {} };
@@ -26,9 +28,12 @@ function plain(_key, value) {
   return value;
 }
 
+let finished = false;
 function finish() {
-  process.stdout.write(JSON.stringify(report, plain) + "\n");
-  process.exit(0);
+  if (finished) return;
+  finished = true;
+  // exit once the (possibly large) line has been flushed to the pipe
+  process.stdout.write(JSON.stringify(report, plain) + "\n", () => process.exit(0));
 }
 
 client.on("open", () => {
@@ -62,8 +67,8 @@ client.on("message", ({ subscriptionId, data }) => {
   try {
     entry.last = sub.decode(new Uint8Array(data.buffer, data.byteOffset, data.byteLength));
     entry.count += 1;
-    const counts = [...wanted].map((t) => (report.channels[t] ? report.channels[t].count : 0));
-    if (counts.every((n) => n >= enough)) finish();
+    const have = (t) => (report.channels[t] ? report.channels[t].count : 0);
+    if ([...wanted].every((t) => have(t) >= enough.get(t))) finish();
   } catch (err) {
     report.errors.push(`${sub.topic}: ${err.message}`);
   }
