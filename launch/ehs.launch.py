@@ -70,6 +70,11 @@ def _nodes(context: LaunchContext) -> list:
             f.write(load_config([params]).to_ros_yaml(namespace=ns))
         params = f.name
 
+    from ehs_control.ros.contract import namespace_of, sim_time_args
+
+    # lockstep: use_sim_time on the stack's clock (/clock; <ns>/clock in a namespace)
+    sim_time = list(sim_time_args(mode, namespace_of(ns)))
+
     def node(package: str, executable: str, name: str, overrides: dict) -> Node:
         return Node(
             package=package,
@@ -77,6 +82,7 @@ def _nodes(context: LaunchContext) -> list:
             name=name,
             namespace=ns,
             parameters=[params, overrides],
+            ros_arguments=sim_time,
             output="screen",
         )
 

@@ -34,6 +34,7 @@ from ehs_control.ros.contract import (
     JOINT_NAME,
     PUMP_NAME,
     TOPIC_ANGLE,
+    TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_CONTROLLER_STATE,
@@ -166,6 +167,13 @@ class _Publisher:
             self.robot.publish(String(data=plan.robot_text))
         self.joints = self.node.create_publisher(JointState, node_topic(TOPIC_JOINT_STATES), 10)
         self.joint_every = plan.joint_every
+        # lockstep: the run's clock for the nodes' and ROS tools' sim time (use_sim_time), at
+        # the topics' rate
+        self.clock = None
+        if plan.clock_every:
+            from rosgraph_msgs.msg import Clock
+
+            self.clock = self.node.create_publisher(Clock, node_topic(TOPIC_CLOCK), 10)
 
     def publish(self, stamps: np.ndarray, rows: np.ndarray) -> None:
         c, i = self.cols, self.cols["i"]
@@ -174,6 +182,8 @@ class _Publisher:
         for j in np.flatnonzero((ticks % self.every == 0) & ran).tolist():
             s, r = int(stamps[j]), rows[j]
             t = s / 1e9
+            if self.clock is not None:
+                self.clock.publish(wire.encode_clock(s))
             if r[i["sampled"]]:
                 self.angle.publish(self.angle_codec.encode(s, float(r[i["y_meas"]])))
             self.command.publish(self.command_codec.encode(s, float(r[i["u_cmd"]])))

@@ -136,6 +136,21 @@ def canonical(name: str) -> tuple[str, str]:
     return name, "/"
 
 
+def sim_time_args(mode: str, namespace: str = "/") -> tuple[str, ...]:
+    """Node arguments (``--ros-args``) for the node's ROS time in clock mode ``mode``.
+
+    Lockstep (``sim``): ``use_sim_time`` true, so rclpy's time source, and any ROS tool run the
+    same way, follow the stack's ``/clock``. The stack's clock is the global ``/clock`` in the
+    root namespace; in a namespace it is ``<ns>/clock`` (two lockstep stacks on one domain have
+    two clocks, and may share the domain's ``/clock`` only if they share one clock), so the time
+    source's ``/clock`` is remapped there. Wall clock: nothing (system time)."""
+    if mode != "sim":
+        return ()
+    clock = namespaced(TOPIC_CLOCK, namespace)
+    remap = () if clock == TOPIC_CLOCK else ("-r", f"{TOPIC_CLOCK}:={clock}")
+    return ("-p", "use_sim_time:=true", *remap)
+
+
 def namespace_of(value: str) -> str:
     """A namespace as given on a command line (``ehs1``, ``/ehs1/``) -> ``/ehs1`` (``/``: none);
     ``ConfigError`` unless it is a valid ROS name."""

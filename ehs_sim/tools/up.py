@@ -37,7 +37,7 @@ from ehs_control.core.laws import ESTIMATE_NAMES, N_ESTIMATES
 from ehs_control.core.model import active_torque
 from ehs_control.core.params import Config
 from ehs_control.core.trajectories import trajectory_from_config
-from ehs_control.ros.contract import DRIVER_STATES, FASTDDS_PROFILE
+from ehs_control.ros.contract import DRIVER_STATES, FASTDDS_PROFILE, sim_time_args
 from ehs_control.ros.record import load_record
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
@@ -216,7 +216,7 @@ def _run_stack(
     simulated the whole run at once with 0 V, before the controller had a sample."""
     from ehs_sim.tools.ops import call_trigger
 
-    extra = namespace_args(namespace)
+    extra = (*namespace_args(namespace), *sim_time_args(mode, namespace))
     alive = _exited(procs, out_dir)
     first = ("recorder", "controller") if mode == "wall" else tuple(n for _, _, n in NODES)
     for package, exe, name in NODES:
@@ -600,9 +600,8 @@ def up_in_process(
             # loop begun after the reference's start follows it from mid-way: C4 swung 15-37
             # degrees then)
             for package, exe, name in (NODES[2], NODES[1]):  # controller, trajectory
-                procs[name] = launch(
-                    package, exe, name, params, out_dir, env, namespace_args(namespace)
-                )
+                extra = (*namespace_args(namespace), *sim_time_args(mode, namespace))
+                procs[name] = launch(package, exe, name, params, out_dir, env, extra)
                 if name == "controller" and mode == "wall":  # up: "not running yet" (no reference)
                     call_trigger(
                         "controller/arm", timeout=min(timeout, 120.0),

@@ -365,6 +365,7 @@ def layout() -> dict[str, Any]:
                 ],
             ),
             "RawMessages!diag": {"topicPath": "/diagnostics", "expansion": "none"},
+            "3D!arm": _arm_panel(),
         },
         "globalVariables": {},
         "userNodes": {},
@@ -384,10 +385,68 @@ def layout() -> dict[str, Any]:
                     "first": "Plot!voltage",
                     "second": "Plot!estimates",
                 },  # fmt: skip
-                "second": "RawMessages!diag",
-                "splitPercentage": 75,
+                "second": {
+                    "direction": "row",
+                    "first": "3D!arm",
+                    "second": "RawMessages!diag",
+                    "splitPercentage": 60,
+                },
+                "splitPercentage": 60,
             },
         },
+    }
+
+
+def _arm_panel() -> dict[str, Any]:
+    """The 3D panel: the URDF of ``/robot_description`` (the arm and, translucent, the
+    reference's ghost) posed by the view's ``/tf``, seen from +x (REP 103: forward)."""
+    from ehs_control.ros.robot import BASE_FRAME
+
+    urdf_layer = {
+        "visible": True,
+        "frameLocked": True,
+        "label": "EHS actuator (robot_description)",
+        "instanceId": "ehs-urdf",
+        "layerId": "foxglove.Urdf",
+        "sourceType": "topic",
+        "topic": TOPIC_ROBOT_DESCRIPTION,
+        "framePrefix": "",
+        "displayMode": "visual",
+        "fallbackColor": "#ffffff",
+        "order": 1,
+    }
+    return {
+        "followTf": BASE_FRAME,
+        "followMode": "follow-pose",
+        "scene": {"enableStats": False, "transforms": {"showLabel": True, "axisScale": 0.5}},
+        "transforms": {},
+        "topics": {TOPIC_ROBOT_DESCRIPTION: {"visible": True}, TF_TOPIC: {"visible": True}},
+        "layers": {
+            "ehs-grid": {
+                "visible": True,
+                "layerId": "foxglove.Grid",
+                "instanceId": "ehs-grid",
+                "frameId": BASE_FRAME,
+                "size": 2,
+                "divisions": 20,
+                "order": 0,
+            },
+            "ehs-urdf": urdf_layer,
+        },  # fmt: skip
+        "cameraState": {
+            "perspective": True,
+            "distance": 2.5,
+            "phi": 80,
+            "thetaOffset": 90,
+            "targetOffset": [0, 0, 0.4],
+            "target": [0, 0, 0],
+            "targetOrientation": [0, 0, 0, 1],
+            "fovy": 45,
+            "near": 0.01,
+            "far": 100,
+        },
+        "publish": {"type": "point"},
+        "imageMode": {},
     }
 
 

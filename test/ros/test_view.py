@@ -25,7 +25,10 @@ def test_the_layout_file_is_the_generated_one() -> None:
     assert (ROOT / "config" / "foxglove_layout.json").read_text() == layout_text()
     layout = json.loads(layout_text())
     panels = set(layout["configById"])
-    assert {"Plot!angle", "Plot!error", "Plot!voltage", "Plot!estimates"} <= panels
+    assert {"Plot!angle", "Plot!error", "Plot!voltage", "Plot!estimates", "3D!arm"} <= panels
+    arm = layout["configById"]["3D!arm"]
+    assert arm["followTf"] == "base_link"
+    assert arm["layers"]["ehs-urdf"]["topic"] == "/robot_description"
 
 
 def _free_port() -> int:
