@@ -6,8 +6,12 @@ WebSocket" connection): each channel carries the raw CDR bytes with the ``ros2ms
 recorder writes into ``run.mcap``, so the app decodes them as it decodes a recording. The
 per-tick topics are decimated to ``rate_hz`` per topic (a 10 kHz stream is more than a plot
 needs and than a WebSocket should carry); the latched and low-rate topics pass unchanged.
-One derived channel, ``/ehs/view/tracking`` (JSON), carries what no topic holds by itself: the
-tracking error e1 = y_meas - y_d [deg] from the controller's read-out.
+Derived channels (JSON): ``/ehs/view/tracking``, the tracking error e1 = y_meas - y_d [deg]
+from the controller's read-out; ``/ehs/view/controller_state``, ``driver_state`` and ``truth``,
+the per-tick streams with one named field per column (:data:`NAMED_STREAMS`); ``/tf``, the
+joints' ``foxglove.FrameTransforms`` from ``/joint_states`` and the URDF on
+``robot_description`` (docs/robot-model.md). Latched channels are sent again to each new
+subscriber. Clients of every subprotocol of the protocol connect (:mod:`.view_shim`).
 
 Loopback only by default (the server binds 127.0.0.1); ``config/foxglove_layout.json`` is a
 layout for the app (angle vs reference, tracking error, voltage, estimates vs truth).
