@@ -171,3 +171,21 @@ def test_the_robot_reaches_a_v1_client_through_ehs_view(
     out, err = client.communicate(timeout=200)
     assert client.returncode == 0, err
     _check_robot(json.loads(out.strip().splitlines()[-1]), tmp_path)
+
+
+def test_the_shim_translates_only_a_legacy_only_handshake() -> None:
+    from ehs_sim.tools.view_shim import translate_request, translate_response
+
+    def head(protocols: str) -> bytes:
+        return (f"GET / HTTP/1.1\r\nHost: x\r\nSec-WebSocket-Key: k\r\n"
+                f"Sec-WebSocket-Protocol: {protocols}\r\n\r\n").encode()  # fmt: skip
+
+    legacy, translated = translate_request(head("foxglove.websocket.v1"))
+    assert translated and b"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n" in legacy
+    assert legacy.endswith(b"\r\n\r\n") and b"foxglove.websocket.v1" not in legacy
+    both = head("foxglove.sdk.v1, foxglove.websocket.v1")
+    assert translate_request(both) == (both, False)  # the SDK's server chooses
+    other = head("chat")
+    assert translate_request(other) == (other, False)  # refused by the server, as before
+    answer = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
+    assert b"Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n" in translate_response(answer)
