@@ -34,6 +34,7 @@ from ehs_control.ros.contract import (
     JOINT_NAME,
     PUMP_NAME,
     TOPIC_ANGLE,
+    TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_CONTROLLER_STATE,
@@ -73,6 +74,8 @@ class StreamPlan:
     truth: bool = True  # the simulator gives the true state (a simulated CANopen drive: no)
     avoid_cpu: int = -1  # the loop's CPU (executive.cpu): the streamer runs on the others
     namespace: str = "/"  # the controller node's: topics and log channels live there
+    robot_text: str = ""  # the URDF on /robot_description ('' = none)
+    joint_every: int = 0  # /joint_states every N ticks (0 = none)
 
 
 #: the remap sources that rename a node (``__name`` is the older spelling)
@@ -122,9 +125,15 @@ class _Publisher:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
-        from ehs_control.ros.contract import node_topic, stream_qos
+        from ehs_control.ros.contract import (
+            TOPIC_JOINT_STATES,
+            TOPIC_ROBOT_DESCRIPTION,
+            latched_qos,
+            node_topic,
+            stream_qos,
+        )
 
         # the loop's process ends the run (Ctrl-C reaches it too): rclpy must not shut this
         # context down under the streamer on SIGINT
@@ -150,6 +159,21 @@ class _Publisher:
         self.truth_enc = wire.Float64ArrayEncoder(TRUTH_FIELDS)
         self.every = plan.publish_every
         self.cols = cols
+        # the actuator as a robot (ehs_control.ros.robot), off the loop's process
+        self.robot = self.node.create_publisher(
+            String, node_topic(TOPIC_ROBOT_DESCRIPTION), latched_qos()
+        )
+        if plan.robot_text:
+            self.robot.publish(String(data=plan.robot_text))
+        self.joints = self.node.create_publisher(JointState, node_topic(TOPIC_JOINT_STATES), 10)
+        self.joint_every = plan.joint_every
+        # lockstep: the run's clock for the nodes' and ROS tools' sim time (use_sim_time), at
+        # the topics' rate
+        self.clock = None
+        if plan.clock_every:
+            from rosgraph_msgs.msg import Clock
+
+            self.clock = self.node.create_publisher(Clock, node_topic(TOPIC_CLOCK), 10)
 
     def publish(self, stamps: np.ndarray, rows: np.ndarray) -> None:
         c, i = self.cols, self.cols["i"]
@@ -158,6 +182,8 @@ class _Publisher:
         for j in np.flatnonzero((ticks % self.every == 0) & ran).tolist():
             s, r = int(stamps[j]), rows[j]
             t = s / 1e9
+            if self.clock is not None:
+                self.clock.publish(wire.encode_clock(s))
             if r[i["sampled"]]:
                 self.angle.publish(self.angle_codec.encode(s, float(r[i["y_meas"]])))
             self.command.publish(self.command_codec.encode(s, float(r[i["u_cmd"]])))
@@ -165,6 +191,23 @@ class _Publisher:
             self.driver.publish(self.driver_enc.encode(np.r_[t, r[c["drv"]]]))
             if self.truth is not None:
                 self.truth.publish(self.truth_enc.encode(np.r_[t, r[c["truth"]]]))
+        if self.joint_every:
+            self.publish_joints(stamps, rows, ticks, ran)
+
+    def publish_joints(
+        self, stamps: np.ndarray, rows: np.ndarray, ticks: np.ndarray, ran: np.ndarray
+    ) -> None:
+        """``/joint_states`` of the rows every ``joint_every`` ticks with a finite angle."""
+        from ehs_control.ros.robot import joint_state_message
+
+        i = self.cols["i"]
+        y = rows[:, i["y_meas"]]
+        for j in np.flatnonzero((ticks % self.joint_every == 0) & ran & np.isfinite(y)).tolist():
+            r = rows[j]
+            msg = joint_state_message(
+                int(stamps[j]), r[i["y_meas"]], r[i["yd"]], r[i["x2h"]], r[i["yd_dot"]]
+            )
+            self.joints.publish(msg)
 
     def close(self) -> None:
         self.node.destroy_node()

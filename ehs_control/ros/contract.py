@@ -26,6 +26,9 @@ topic                     type                             content
 /clock                    rosgraph_msgs/msg/Clock          lockstep mode only
 /ehs/recorder/progress    std_msgs/msg/Int64MultiArray     [recorder id, newest per-tick stamp
                                                            taken, ns]: lockstep flow control
+/joint_states             sensor_msgs/msg/JointState       the joint and its reference ghost at
+                                                           50 Hz (:mod:`ehs_control.ros.robot`)
+/robot_description        std_msgs/msg/String              the actuator's URDF (latched)
 ========================  ===============================  ========================================
 
 The actuator streams (``/ehs/angle``, ``/ehs/pump_voltage``) are authenticated: their
@@ -91,6 +94,16 @@ TOPICS: dict[str, tuple[str, str]] = {
     TOPIC_CLOCK: ("rosgraph_msgs/msg/Clock", "reliable"),
 }
 
+TOPIC_JOINT_STATES = "/joint_states"
+TOPIC_ROBOT_DESCRIPTION = "/robot_description"
+#: The actuator seen as a robot (:mod:`ehs_control.ros.robot`): the controller side publishes
+#: its URDF (latched) and its joints at a decimated rate, in every mode and shell. Named as
+#: ROS tools expect them (robot_state_publisher's topics), relative like the contract's.
+ROBOT_TOPICS: dict[str, tuple[str, str]] = {
+    TOPIC_JOINT_STATES: ("sensor_msgs/msg/JointState", "reliable"),
+    TOPIC_ROBOT_DESCRIPTION: ("std_msgs/msg/String", "latched"),
+}
+
 #: Topics that keep their absolute name in any namespace.
 GLOBAL_TOPICS = frozenset({TOPIC_DIAGNOSTICS})
 
@@ -121,6 +134,21 @@ def canonical(name: str) -> tuple[str, str]:
             if namespace.startswith("/"):
                 return topic, namespace
     return name, "/"
+
+
+def sim_time_args(mode: str, namespace: str = "/") -> tuple[str, ...]:
+    """Node arguments (``--ros-args``) for the node's ROS time in clock mode ``mode``.
+
+    Lockstep (``sim``): ``use_sim_time`` true, so rclpy's time source, and any ROS tool run the
+    same way, follow the stack's ``/clock``. The stack's clock is the global ``/clock`` in the
+    root namespace; in a namespace it is ``<ns>/clock`` (two lockstep stacks on one domain have
+    two clocks, and may share the domain's ``/clock`` only if they share one clock), so the time
+    source's ``/clock`` is remapped there. Wall clock: nothing (system time)."""
+    if mode != "sim":
+        return ()
+    clock = namespaced(TOPIC_CLOCK, namespace)
+    remap = () if clock == TOPIC_CLOCK else ("-r", f"{TOPIC_CLOCK}:={clock}")
+    return ("-p", "use_sim_time:=true", *remap)
 
 
 def namespace_of(value: str) -> str:
