@@ -58,7 +58,7 @@ from typing import Any
 import pytest
 
 from ehs_control.ros import wire
-from ehs_control.ros.auth import StreamReceiver, create_key, load_key, sender
+from ehs_control.ros.auth import REQUEST_OPS, StreamReceiver, create_key, load_key, sender
 from ehs_control.ros.contract import (
     DRIVER_STATE_FIELDS,
     DRIVER_STATES,
@@ -74,6 +74,7 @@ from ehs_control.ros.contract import (
     stream_qos,
 )
 from ehs_control.ros.remote_parameters import RemoteParameters
+from ehs_control.ros.requests import RequestClient
 
 __all__ = [
     "DriverProbe",
@@ -88,6 +89,9 @@ __all__ = [
     "reaction_bound",
     "reaction_bound_s",
     "test_arming_makes_it_follow_commands",
+    "test_arming_needs_a_signed_request",
+    "test_e_stop_release_needs_a_signed_request",
+    "test_insecure_driver_takes_the_plain_trigger_and_release",
     "test_clean_shutdown_on_sigint",
     "test_commands_must_answer_the_drivers_own_samples",
     "test_e_stop_stops_at_once_and_blocks_arming",
@@ -102,7 +106,10 @@ __all__ = [
     "test_watchdog_zeroes_a_stale_command",
 ]
 
-_DOMAINS = itertools.count(180 + os.getpid() % 20)
+#: each test's ROS_DOMAIN_ID: from EHS_TEST_DOMAIN_BASE + 15 when set (sessions sharing a
+#: machine give each its range; the ros tests' own count starts at the base), else 180-199
+_DOMAIN_BASE = os.environ.get("EHS_TEST_DOMAIN_BASE")
+_DOMAINS = itertools.count(int(_DOMAIN_BASE) + 15 if _DOMAIN_BASE else 180 + os.getpid() % 20)
 #: How late a reaction (e-stop, command watchdog) may be [s], beyond the driver's own timeout:
 #: from the probe's e-stop (or its last command) to the first tick the driver stamps with 0 V,
 #: so DDS delivery one way included. What a safety reviewer accepts for a pump's stop; not a
@@ -233,6 +240,8 @@ class DriverProbe:
             name: self.node.create_client(Trigger, f"/{node_name}/{name}")
             for name in ("arm", "disarm", "reset")
         }
+        #: arm, reset and the e-stop release: signed requests (the spinner thread spins)
+        self.requests = RequestClient(self.node, key, time.sleep)
         self._Trigger = Trigger
         self._Bool = Bool
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -293,6 +302,13 @@ class DriverProbe:
         self.command = u if callable(u) or u is None else (lambda: u)
 
     def call(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
+        """``arm``, ``reset``: a signed request (as ``ehs arm``); ``disarm``: the Trigger."""
+        if service in REQUEST_OPS:
+            return self.requests.call(f"/{self.driver_name}", service, timeout)
+        return self.trigger(service, timeout)
+
+    def trigger(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
+        """The plain std_srvs/Trigger ``/<driver>/<service>`` (as ``ros2 service call``)."""
         client = self.clients[service]
         assert client.wait_for_service(timeout_sec=timeout), f"no /{self.driver_name}/{service}"
         future = client.call_async(self._Trigger.Request())
@@ -302,8 +318,14 @@ class DriverProbe:
         assert future.done(), f"/{self.driver_name}/{service} did not answer"
         return future.result().success, future.result().message
 
-    def estop(self, engaged: bool) -> None:
-        self.pub_estop.publish(self._Bool(data=engaged))
+    def estop(self, engaged: bool, signed: bool = True) -> None:
+        """Engage (``/ehs/estop`` true); release by a signed request (``signed``), or by an
+        unsigned false, which a driver with a key ignores."""
+        if engaged or not signed:
+            self.pub_estop.publish(self._Bool(data=engaged))
+        else:
+            ok, message = self.requests.call(f"/{self.driver_name}", "estop_release")
+            assert ok, f"the signed e-stop release was refused: {message}"
 
     def states_since(self, t_s: float) -> list[tuple[float, ...]]:
         """Driver states (t, u_received, u_applied, state) stamped at or after ``t_s``."""
@@ -324,6 +346,7 @@ class DriverProbe:
         self.running = False
         self.spinner.join(timeout=2)
         self.sender.join(timeout=2)
+        self.requests.close()
         self.node.destroy_node()
         self.context.try_shutdown()
 
@@ -625,6 +648,142 @@ def test_refuses_a_key_file_others_can_read(  # noqa: PLR0913
     out = proc.stdout + proc.stderr
     assert proc.returncode != 0, out[-2000:]
     assert str(path) in out and "Traceback" not in out, out[-2000:]
+
+
+def _watch_diagnostics(probe: DriverProbe) -> list[Any]:
+    """Every /diagnostics status the probe receives from now on (appended as they come)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    seen: list[Any] = []
+    probe.node.create_subscription(
+        DiagnosticArray, "/diagnostics", lambda m: seen.extend(m.status), 10
+    )
+    return seen
+
+
+def _driver_values(seen: list[Any], pred: Callable[[dict[str, str], Any], bool]) -> Any:
+    """The first status in ``seen`` (:func:`_watch_diagnostics`) with the request counters
+    whose values (and status) satisfy ``pred`` within :data:`WAIT_S`, or None."""
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        for st in list(seen):
+            values = {kv.key: kv.value for kv in st.values}
+            if "unsigned_triggers" in values and pred(values, st):
+                return st
+        time.sleep(0.05)
+    return None
+
+
+def _last_values(seen: list[Any]) -> dict[str, str]:
+    """The request counters of the newest status in ``seen`` (for a failure's message)."""
+    for st in reversed(list(seen)):
+        values = {kv.key: kv.value for kv in st.values}
+        if "unsigned_triggers" in values:
+            return {k: v for k, v in values.items() if "request" in k or "unsigned" in k}
+    return {}
+
+
+def _publish_request(probe: DriverProbe, texts: Sequence[str]) -> None:
+    """Publish raw request texts on the driver's ``~/request`` (as a rogue node would)."""
+    from std_msgs.msg import String
+
+    from ehs_control.ros.requests import request_qos
+
+    pub = probe.node.create_publisher(String, f"/{probe.driver_name}/request", request_qos())
+    try:
+        deadline = time.monotonic() + WAIT_S
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for text in texts:  # paced: the driver takes them with its services (every 50 ms), a
+            pub.publish(String(data=text))  # depth-10 queue in between
+            time.sleep(0.01)
+        time.sleep(0.5)
+    finally:
+        probe.node.destroy_publisher(pub)
+
+
+def test_arming_needs_a_signed_request(driver) -> None:  # noqa: ANN001
+    """With a key, the plain Trigger ``~/arm`` and ``~/reset`` (``ros2 service call``) are
+    refused and the pump stays at 0 V; a request signed with another key, a replayed one and
+    a stale one are refused and counted, and a stream of them raises an ERROR diagnostic; a
+    request signed with the stack's key arms."""
+    from ehs_control.ros.auth import RequestSigner
+
+    _, probe = driver()
+    seen = _watch_diagnostics(probe)
+    probe.send(U)
+    t0 = _now()
+    for op in ("arm", "reset"):
+        ok, message = probe.trigger(op)
+        assert not ok and "authenticated request" in message, message
+    target = f"/{probe.driver_name}/request"
+    rogue = RequestSigner(bytes(32), target)  # the layout right, another key
+    good = RequestSigner(probe.key, target)
+    stale = good.request("arm", stamp_ns=time.time_ns() - 60 * 10**9)[1]
+    _publish_request(probe, [rogue.request("arm")[1] for _ in range(30)] + [stale])
+    assert all(u == 0.0 for u in _applied(probe.states_since(t0))), "a refused request armed"
+    captured = good.request("arm")[1]
+    _publish_request(probe, [captured])  # the real operator's arm: it arms
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S), "a signed request did not arm"
+    assert probe.trigger("disarm")[0]
+    t1 = _now()
+    _publish_request(probe, [captured] * 5)  # replayed
+    time.sleep(0.3)
+    assert all(u == 0.0 for u in _applied(probe.states_since(t1))), "a replayed request armed"
+    st = _driver_values(
+        seen,
+        lambda v, st: (
+            int(v["unauthenticated_requests"]) >= 30
+            and int(v["replayed_requests"]) >= 5
+            and int(v["stale_requests"]) >= 1
+            and int(v["unsigned_triggers"]) >= 2
+        ),
+    )
+    assert st is not None, f"the refused requests were not counted: {_last_values(seen)}"
+    alarm = _driver_values(seen, lambda v, st: st.level == b"\x02" and "requests" in st.message)
+    assert alarm is not None, "a stream of refused requests raised no ERROR diagnostic"
+    ok, message = probe.call("arm")
+    assert ok, message
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
+
+
+def test_e_stop_release_needs_a_signed_request(driver) -> None:  # noqa: ANN001
+    """An unsigned e-stop engage (anyone may stop) stops; an unsigned release is ignored and
+    counted (arming stays refused); the signed release lets it be armed again."""
+    _, probe = driver()
+    seen = _watch_diagnostics(probe)
+    probe.send(U)
+    assert probe.call("arm")[0]
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
+    t0 = _now()
+    probe.estop(True)
+    assert probe.wait_for(lambda s: s[2] == 0.0, t0, WAIT_S), "the e-stop did not stop the pump"
+    probe.estop(False, signed=False)
+    time.sleep(0.3)
+    ok, message = probe.call("arm")
+    assert not ok, f"armed after an unsigned e-stop release: {message}"
+    st = _driver_values(seen, lambda v, st: int(v["unsigned_estop_releases"]) >= 1)
+    assert st is not None, "the unsigned release was not counted"
+    probe.estop(False)
+    ok, message = probe.call("arm")
+    assert ok, message
+    assert probe.wait_for(lambda s: s[2] == U, _now(), WAIT_S)
+
+
+def test_insecure_driver_takes_the_plain_trigger_and_release(driver) -> None:  # noqa: ANN001
+    """``auth.insecure``: the old behaviour, the plain Trigger arms and an unsigned false
+    releases the e-stop."""
+    _, probe = driver(**{"auth.insecure": True})
+    ok, message = probe.trigger("arm")
+    assert ok, message
+    assert probe.wait_for(lambda s: s[3] == ARMED, _now(), WAIT_S)
+    probe.estop(True)
+    assert probe.wait_for(lambda s: s[3] != ARMED, _now(), WAIT_S)
+    assert not probe.trigger("arm")[0]
+    probe.estop(False, signed=False)
+    time.sleep(0.3)
+    ok, message = probe.trigger("arm")
+    assert ok, message
 
 
 def test_second_command_publisher_locks_the_driver_out(driver) -> None:  # noqa: ANN001

@@ -8,9 +8,12 @@ signed; ``/ehs/pump_voltage`` in, followed only when a command carries a valid m
 authentication code with a sequence number not used before, carries the token back and
 answers a sample this driver published (``auth.*``, docs/security.md); ``/ehs/driver/state``,
 ``/ehs/driver/armed``, ``/diagnostics``),
-the wall-clock deadline loop at ``period``, arming (``~/arm``, ``~/disarm``: std_srvs/Trigger;
-the node starts disarmed), the e-stop (``/ehs/estop``, std_msgs/Bool, latched: true disarms at
-once from any state and blocks arming until false), the command watchdog
+the wall-clock deadline loop at ``period``, arming (the node starts disarmed; arming, a fault
+reset and the e-stop's release need a signed request on ``~/request``, answered on
+``~/request_answer``: :mod:`ehs_control.ros.requests`; the plain ``~/arm`` and ``~/reset``
+Triggers are refused unless ``auth.insecure``; ``~/disarm`` is open to anyone), the e-stop
+(``/ehs/estop``, std_msgs/Bool, latched: true from anyone disarms at once from any state and
+blocks arming until released; an unsigned false is ignored and counted), the command watchdog
 (``safety.command_timeout``), NaN rejection, voltage and slew limits, the second-publisher
 check on the command topic, read-only parameters and the full-rate record. The decisions are
 :class:`ehs_control.core.safety.DriverSafety`'s.
@@ -57,6 +60,7 @@ from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, wait_for_subscribers
 from ehs_control.ros.node_params import declare_sections
 from ehs_control.ros.record import FlightRecord
+from ehs_control.ros.requests import RequestServer
 
 __all__ = ["ActuatorDriverNode"]
 
@@ -143,6 +147,8 @@ class ActuatorDriverNode:
         self.command_receiver = StreamReceiver(PUMP_NAME, "effort", key)
         self.auth_alarm = FailureAlarm()
         self.auth_note = Throttle()
+        handlers = {"arm": self.arm, "reset": self.reset, "estop_release": self.release_estop}
+        self.requests = RequestServer(node, self.loop, key, handlers)
         self.first_sample_ns: int | None = None  # stamps of the samples published so far
         self.last_sample_ns = -1
         self.refusal_note = Throttle()
@@ -277,29 +283,55 @@ class ActuatorDriverNode:
             self.log.error(f"refused {n} command(s) on {TOPIC_COMMAND} so far; the last: {why}")
 
     def on_estop(self, msg: Any) -> None:
+        """``/ehs/estop``: true engages from anyone; false releases only with ``auth.insecure``
+        (with a key, an unsigned release is ignored and counted: :meth:`release_estop`)."""
         engaged = bool(msg.data)
+        if not engaged and self.safety.estop and not self.requests.plain_release_allowed():
+            return
+        self.set_estop(engaged)
+
+    def set_estop(self, engaged: bool) -> None:
         if engaged != self.safety.estop:
             self.log.warning(f"e-stop {'ENGAGED: 0 V' if engaged else 'released (disarmed)'}")
         self.safety.set_estop(engaged)
         self.driver.estop(engaged)
         self.sync_power()
 
-    def on_reset(self, request: Any, response: Any) -> Any:
-        """``~/reset``: clear the driver's fault (a drive's fault reset); re-arm afterwards."""
-        del request
+    def release_estop(self) -> tuple[bool, str]:
+        """The signed ``estop_release``: the e-stop off, the driver disarmed (arm again)."""
+        if not self.safety.estop:
+            return True, "no e-stop engaged"
+        self.set_estop(False)
+        return True, "e-stop released (disarmed: arm to follow commands)"
+
+    def reset(self) -> tuple[bool, str]:
+        """Clear the driver's fault (a drive's fault reset); re-arm afterwards."""
         notes = (self.safety.reset_sensor_fault(), self.driver.reset_fault())
-        response.success, response.message = True, "; ".join(n for n in notes if n)
-        self.log.info(f"reset: {response.message}")
+        message = "; ".join(n for n in notes if n)
+        self.log.info(f"reset: {message}")
+        return True, message
+
+    def arm(self) -> tuple[bool, str]:
+        """Arm (refused while e-stopped, blocked or faulted: DriverSafety.arm)."""
+        ok, message = self.safety.arm(self.now_ns())
+        self.log.info(f"arm: {message}")
+        self.sync_power()
+        return ok, message
+
+    def on_reset(self, request: Any, response: Any) -> Any:
+        """``~/reset`` (std_srvs/Trigger): refused with a key (a signed request resets)."""
+        del request
+        response.success, response.message = self.requests.plain_trigger("reset") or self.reset()
         return response
 
     def on_arm(self, request: Any, response: Any) -> Any:
+        """``~/arm`` (std_srvs/Trigger): refused with a key (a signed request arms)."""
         del request
-        response.success, response.message = self.safety.arm(self.now_ns())
-        self.log.info(f"arm: {response.message}")
-        self.sync_power()
+        response.success, response.message = self.requests.plain_trigger("arm") or self.arm()
         return response
 
     def on_disarm(self, request: Any, response: Any) -> Any:
+        """``~/disarm``: open to anyone (stopping is always allowed)."""
         del request
         self.safety.disarm("disarmed by ~/disarm")
         self.sync_power()
@@ -568,6 +600,7 @@ class ActuatorDriverNode:
         values: dict[str, Any] = dict(self.counters)
         values["unauthenticated_commands"] = self.command_receiver.counters["unauthenticated"]
         values["replayed_commands"] = self.command_receiver.counters["replayed"]
+        values.update(self.requests.values())
         values.update(self.safety.counters)
         values["state"] = self.safety.state
         values["disarm_reason"] = self.safety.disarm_reason
@@ -589,6 +622,9 @@ class ActuatorDriverNode:
                 f"; {TOPIC_COMMAND}: a stream of unauthenticated or replayed commands (ignored; "
                 "someone on the domain forges or replays them)"
             )
+        refused = self.requests.alarm_text()
+        if refused:
+            level, text = 2, text + refused
         name = f"ehs: {self.section}"
         values = self.status()
         self.pub_diag.publish(

@@ -6,8 +6,11 @@ real-time thread (:class:`ehs_control.executive.loop.Executive`); this shell kee
 else out of it:
 
 - the main thread spins ROS: the reference spec (``/ehs/reference/spec``, latched), the e-stop
-  (``/ehs/estop``), ``~/arm``, ``~/disarm``, ``~/reset`` (std_srvs/Trigger), 1 Hz
-  ``/diagnostics``; requests reach the loop through its queue;
+  (``/ehs/estop``: true from anyone stops; an unsigned false is ignored while a key is in
+  use), the signed operator requests (``~/request``: arm, reset, e-stop release, answered on
+  ``~/request_answer``; :mod:`ehs_control.ros.requests`, keyed by ``controller.auth.*``),
+  ``~/disarm`` and the plain ``~/arm``, ``~/reset`` (std_srvs/Trigger; the last two refused
+  unless ``auth.insecure``), 1 Hz ``/diagnostics``; requests reach the loop through its queue;
 - a streamer *process* (:mod:`ehs_control.executive.streamer`) takes the loop's rows from
   the ring in shared memory and (a) writes every tick to ``executive.mcap`` (the topics, types
   and layout of a topic-stack log: ``ehs report``, ``rerun`` and ``replay`` read it unchanged),
@@ -47,6 +50,7 @@ from ehs_control.driver.interface import driver_class
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
 from ehs_control.ros import wire
+from ehs_control.ros.auth import node_key
 from ehs_control.ros.contract import (
     JOINT_NAME,
     TOPIC_CONTROLLER_CONFIG,
@@ -61,6 +65,7 @@ from ehs_control.ros.contract import (
 )
 from ehs_control.ros.diagnostics import Throttle, diagnostic_array
 from ehs_control.ros.loop import WaitLoop
+from ehs_control.ros.requests import RequestServer
 from ehs_control.ros.trajectory_planner import (
     LEAD_TICKS,
     MAX_TRIES,
@@ -181,8 +186,15 @@ class InProcessNode:
                 self.on_estop,
             )
         self.estop = False
-        for name, what in (("arm", "arm"), ("disarm", "disarm"), ("reset", "reset")):
-            node.create_service(Trigger, f"~/{name}", self._service(what))
+        for name in ("arm", "disarm", "reset"):
+            node.create_service(Trigger, f"~/{name}", self._service(name))
+        # arming, reset and the e-stop's release need a signed request (docs/security.md); the
+        # streamer's read-outs stay unsigned (no node acts on them)
+        key, key_source = node_key(cfg)
+        (self.log.warning if key is None else self.log.info)(f"auth: requests: {key_source}")
+        handlers = {"arm": self._act_for("arm"), "reset": self._act_for("reset")}
+        handlers["estop_release"] = self.release_estop
+        self.requests = RequestServer(node, self.loop, key, handlers)
         self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
         self.pub_armed = node.create_publisher(Bool, node_topic(TOPIC_DRIVER_ARMED), latched_qos())
         self.pub_armed.publish(Bool(data=False))
@@ -346,36 +358,60 @@ class InProcessNode:
         self.tables = [*keep, *self.tables[-1:]]
 
     def on_estop(self, msg: Any) -> None:
-        self.estop = bool(msg.data)
+        """``/ehs/estop``: true engages from anyone; an unsigned false releases only with
+        ``auth.insecure`` (else ignored, counted: :meth:`release_estop` is the signed one)."""
+        engaged = bool(msg.data)
+        if not engaged and self.estop and not self.requests.plain_release_allowed():
+            return
+        self.set_estop(engaged)
+
+    def set_estop(self, engaged: bool) -> None:
+        self.estop = engaged
         if self.executive is not None:
-            self.executive.request("estop_on" if self.estop else "estop_off")
+            self.executive.request("estop_on" if engaged else "estop_off")
+
+    def release_estop(self) -> tuple[bool, str]:
+        """The signed ``estop_release``: the e-stop off (the loop disarmed; arm again)."""
+        if not self.estop:
+            return True, "no e-stop engaged"
+        self.set_estop(False)
+        return True, "e-stop released (disarmed: arm to follow commands)"
 
     def _service(self, what: str) -> Any:
+        """The Trigger ``~/<what>``; ``arm`` and ``reset`` refused while a key is in use."""
+        act = self._act_for(what)
+
         def handler(request: Any, response: Any) -> Any:
             del request
+            refused = self.requests.plain_trigger(what) if what != "disarm" else None
+            response.success, response.message = refused or act()
+            return response
+
+        return handler
+
+    def _act_for(self, what: str) -> Any:
+        """``what`` (arm, disarm, reset) through the loop's queue: () -> (success, message)."""
+
+        def act() -> tuple[bool, str]:
             ex = self.executive
             if ex is None:
-                response.success, response.message = False, "not running yet (no reference)"
-                return response
+                return False, "not running yet (no reference)"
             done = threading.Event()
             box: list[Any] = []
             ex.request(what, lambda result: (box.append(result), done.set()))
             if not done.wait(2.0):
-                response.success, response.message = False, "the loop did not answer in 2 s"
-                return response
+                return False, "the loop did not answer in 2 s"
             result = box[0]
             if what == "reset":
-                response.success = True
                 fault, driver_note = result
-                response.message = "no fault" if fault is None else f"cleared {fault.code}"
-                if driver_note:
-                    response.message += f"; driver: {driver_note}"
+                message = "no fault" if fault is None else f"cleared {fault.code}"
+                ok, message = True, message + (f"; driver: {driver_note}" if driver_note else "")
             else:
-                response.success, response.message = bool(result[0]), str(result[1])
-            self.log.info(f"{what}: {response.message}")
-            return response
+                ok, message = bool(result[0]), str(result[1])
+            self.log.info(f"{what}: {message}")
+            return ok, message
 
-        return handler
+        return act
 
     # -- the run ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -517,6 +553,7 @@ class InProcessNode:
         out["ring_rows"] = len(self.ring) if self.ring.shm is not None else 0
         out.update(self.driver.health())
         out.update({f"rt_{k}": v for k, v in self.rt_report.items()})
+        out.update(self.requests.values())
         return out
 
     def publish_diagnostics(self) -> None:
@@ -524,6 +561,9 @@ class InProcessNode:
         fault = values.get("fault")
         level = 2 if fault else (1 if values.get("ring_overflows") else 0)
         text = f"FAULT {fault}" if fault else f"{self.law_name} + {self.driver_name} in-process"
+        refused = self.requests.alarm_text()
+        if refused:
+            level, text = 2, text + refused
         stamp = time.time_ns()
         if self.mode == "sim" and self.executive is not None:
             stamp = self.executive.k * self.executive.h_ns

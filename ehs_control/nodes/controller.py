@@ -24,7 +24,9 @@ and counted (``unauthenticated_samples``, ``replayed_samples``); the commands ar
 
 Safety (:class:`ehs_control.core.safety.ControllerSafety`): a non-finite, out-of-range or
 implausibly fast-moving angle is replaced by the last valid one for ``safety.hold_ticks``
-ticks, then the node latches a fault and sends 0 V until ``~/reset`` (std_srvs/Trigger). So do
+ticks, then the node latches a fault and sends 0 V until reset: a signed ``reset`` request on
+``~/request`` (:mod:`ehs_control.ros.requests`; ``ehs reset``), since a reset lets the pump move
+again; the plain ``~/reset`` Trigger is refused unless ``auth.insecure``. So do
 a stale angle (wall mode, while the actuator side follows), a silent
 reference (the trajectory node re-publishes the spec as a heartbeat), a diverging law, a
 command pinned at ``safety.voltage_limit``, measurement stamps going backwards (the actuator
@@ -70,6 +72,7 @@ from ehs_control.ros.diagnostics import Throttle, TimingStats, diagnostic_array
 from ehs_control.ros.loop import SubscriberGate, WaitLoop, run_node
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.record import FlightRecord
+from ehs_control.ros.requests import RequestServer
 from ehs_control.ros.trajectory_planner import (
     LEAD_TICKS,
     MAX_TRIES,
@@ -211,6 +214,8 @@ class ControllerNode:
         from std_srvs.srv import Trigger
 
         node.create_service(Trigger, "~/reset", self.on_reset)
+        # a reset lets the pump move again: a signed request (the plain Trigger is refused)
+        self.requests = RequestServer(node, self.loop, key, {"reset": self.reset})
         self.recorders = int(self.cfg["ros.wait_for_recorders"])
         self.last_tick = -1
         self.last_command: tuple[int, float] | None = None  # (answered stamp, u) last sent
@@ -682,8 +687,15 @@ class ControllerNode:
         self.publish_diagnostics(f.stamp_ns)
 
     def on_reset(self, request: Any, response: Any) -> Any:
-        """~/reset: clear the fault, forget the law's state, take the next sample as new."""
+        """``~/reset`` (std_srvs/Trigger): refused while a key is in use (``auth.insecure``:
+        :meth:`reset`)."""
         del request
+        response.success, response.message = self.requests.plain_trigger("reset") or self.reset()
+        return response
+
+    def reset(self) -> tuple[bool, str]:
+        """The signed ``reset``: clear the fault, forget the law's state, take the next sample
+        as new."""
         fault = self.safety.reset()
         if self.controller is not None:
             self.controller.reset()
@@ -692,10 +704,9 @@ class ControllerNode:
         self.reference_lock.release()  # and the next reference's publisher
         self.spec_text = ""
         self.counters["resets"] += 1
-        response.success = True
-        response.message = "no fault" if fault is None else f"cleared {fault.code}: {fault.message}"
-        self.log.info(f"reset: {response.message}")
-        return response
+        message = "no fault" if fault is None else f"cleared {fault.code}: {fault.message}"
+        self.log.info(f"reset: {message}")
+        return True, message
 
     # -- reporting ------------------------------------------------------------------------
     def timing(self) -> dict[str, Any]:
@@ -704,6 +715,7 @@ class ControllerNode:
         out["invalid_samples"] = self.safety.guard.invalid_total
         out["unauthenticated_samples"] = self.angle_receiver.counters["unauthenticated"]
         out["replayed_samples"] = self.angle_receiver.counters["replayed"]
+        out.update(self.requests.values())
         out["fault"] = self.safety.latch.fault.code if self.safety.latch else ""
         out.update(self.planner.counters)
         elapsed = time.monotonic() - (self.first_tick_wall or time.monotonic())
@@ -724,6 +736,9 @@ class ControllerNode:
                 f"; {TOPIC_ANGLE}: a stream of unauthenticated or replayed samples (ignored; "
                 "someone on the domain forges or replays them)"
             )
+        refused = self.requests.alarm_text()
+        if refused:
+            level, text = 2, text + refused
         fault = self.safety.latch.fault
         if fault is not None:
             level, text = 2, f"FAULT {fault.code}: {fault.message} (0 V until ~/reset)"

@@ -14,12 +14,16 @@ stack's processes share through a file only their user can read:
   when ``auth.insecure`` is set.
 - :class:`StreamReceiver`: decode, verify the tag and the increasing sequence (replays), count
   what it refuses; :class:`FailureAlarm`: a stream of refusals raises a diagnostic.
+- The signed operator requests (arm, reset, e-stop release; docs/security.md "Arming and
+  reset"): :class:`RequestSigner` (the client's side), :class:`RequestReceiver` (the node's:
+  tag, freshness, replay), both over the text of a ``std_msgs/String``.
 
 Pure: no rclpy.
 """
 
 from __future__ import annotations
 
+import hmac
 import os
 import secrets
 import stat
@@ -27,7 +31,7 @@ import time
 from collections import OrderedDict, deque
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.ros import wire
@@ -35,6 +39,11 @@ from ehs_control.ros import wire
 __all__ = [
     "FailureAlarm",
     "MIN_KEY_BYTES",
+    "REQUEST_FRESH_S",
+    "REQUEST_OPS",
+    "Request",
+    "RequestReceiver",
+    "RequestSigner",
     "StreamReceiver",
     "create_key",
     "default_key_path",
@@ -206,3 +215,123 @@ class FailureAlarm:
             self.raised += 1
         self.active = active
         return active
+
+
+#: Operations of the signed request channel: the ones that let the pump move again. Stopping
+#: (disarm, e-stop engage) needs no request: it stays open to anyone.
+REQUEST_OPS = ("arm", "reset", "estop_release")
+#: A request stamped further than this from the receiving node's system clock is refused as
+#: stale (or from the future) [s]; within it, each (client nonce, sequence) acts at most once.
+REQUEST_FRESH_S = 10.0
+#: Bytes of the HMAC-SHA256 tag kept (as for the streams: 128 bits, RFC 2104 section 5).
+TAG_BYTES = 16
+_VERSION = "ehs1"
+
+
+class Request(NamedTuple):
+    """One verified request: operation, the client's nonce and sequence, its stamp [ns]."""
+
+    op: str
+    nonce: str
+    seq: int
+    stamp_ns: int
+
+
+def _tag(key: bytes | None, kind: str, target: str, fields: tuple[str, ...]) -> str:
+    """HMAC-SHA256(key, kind NUL target NUL field NUL ...)[:TAG_BYTES] as hex; ``-`` without
+    a key. ``target`` is the resolved request topic (``/plant/request``), so a request for one
+    node means nothing to another."""
+    if key is None:
+        return "-"
+    text = "\0".join((kind, target, *fields)).encode()
+    return hmac.digest(key, text, "sha256")[:TAG_BYTES].hex()
+
+
+class RequestSigner:
+    """The client's side of one node's request channel (``target`` = its resolved
+    ``~/request`` topic): :meth:`request` signs ``op`` with a fresh sequence number under
+    this client's random nonce; :meth:`answer` verifies the node's signed answer.
+
+    Request text: ``ehs1 <op> <nonce> <seq> <stamp_ns> <tag>``; answer text:
+    ``ehs1 <op> <nonce> <seq> <ok 0|1> <tag> <message>``. The tags cover every field and the
+    target (:func:`_tag`)."""
+
+    def __init__(self, key: bytes | None, target: str) -> None:
+        self.key, self.target = key, target
+        self.nonce = secrets.token_hex(8)
+        self.seq = 0
+
+    def request(self, op: str, stamp_ns: int | None = None) -> tuple[int, str]:
+        """(sequence number, text) of a new request for ``op``; stamped now by default."""
+        self.seq += 1
+        stamp = time.time_ns() if stamp_ns is None else stamp_ns
+        fields = (op, self.nonce, str(self.seq), str(stamp))
+        return self.seq, " ".join(
+            (_VERSION, *fields, _tag(self.key, "request", self.target, fields))
+        )
+
+    def answer(self, text: str) -> tuple[str, int, bool, str] | None:
+        """(op, seq, ok, message) of an answer to this client, or None (another client's, or
+        without a valid tag)."""
+        parts = text.split(" ", 6)
+        if len(parts) < 6 or parts[0] != _VERSION or parts[2] != self.nonce:
+            return None
+        _, op, nonce, seq, ok, tag = parts[:6]
+        message = parts[6] if len(parts) > 6 else ""
+        want = _tag(self.key, "answer", self.target, (op, nonce, seq, ok, message))
+        if not hmac.compare_digest(tag, want) or not seq.isdigit() or ok not in ("0", "1"):
+            return None
+        return op, int(seq), ok == "1", message
+
+
+class RequestReceiver:
+    """The node's side of its request channel: :meth:`take` returns the :class:`Request` to
+    act on, or None for one refused and counted in :attr:`counters`: ``malformed`` (not a
+    request text), ``unauthenticated`` (no valid tag), ``stale`` (stamped more than
+    ``fresh_s`` from the receiving clock), ``replayed`` (a sequence number of its nonce not
+    above the last one taken). A captured request is thus refused both within the window
+    (its sequence) and after it (its stamp). Without a key, nothing is verified."""
+
+    #: client nonces whose last sequence number is kept (only key holders create entries)
+    CLIENTS = 1024
+
+    def __init__(self, target: str, key: bytes | None, fresh_s: float = REQUEST_FRESH_S) -> None:
+        self.target, self.key = target, key
+        self.fresh_ns = int(fresh_s * 1e9)
+        self.last_seq: OrderedDict[str, int] = OrderedDict()
+        self.counters = {"malformed": 0, "unauthenticated": 0, "stale": 0, "replayed": 0}
+
+    def take(self, text: str, now_ns: int | None = None) -> Request | None:
+        parts = text.split(" ")
+        if len(parts) != 6 or parts[0] != _VERSION or not (parts[3] + parts[4]).isdigit():
+            self.counters["malformed"] += 1
+            return None
+        op, nonce, seq, stamp, tag = parts[1:]
+        if self.key is not None:
+            want = _tag(self.key, "request", self.target, (op, nonce, seq, stamp))
+            if not hmac.compare_digest(tag, want):
+                self.counters["unauthenticated"] += 1
+                return None
+        now = time.time_ns() if now_ns is None else now_ns
+        if abs(now - int(stamp)) > self.fresh_ns:
+            self.counters["stale"] += 1
+            return None
+        if int(seq) <= self.last_seq.get(nonce, 0):
+            self.counters["replayed"] += 1
+            return None
+        self.last_seq[nonce] = int(seq)
+        self.last_seq.move_to_end(nonce)
+        if len(self.last_seq) > self.CLIENTS:
+            self.last_seq.popitem(last=False)
+        return Request(op, nonce, int(seq), int(stamp))
+
+    def answer(self, request: Request, ok: bool, message: str) -> str:
+        """The signed answer text to ``request``."""
+        fields = (request.op, request.nonce, str(request.seq), "1" if ok else "0", message)
+        tag = _tag(self.key, "answer", self.target, fields)
+        return " ".join((_VERSION, *fields[:4], tag, message))
+
+    @property
+    def refused(self) -> int:
+        """Requests refused so far (every counter)."""
+        return sum(self.counters.values())

@@ -128,6 +128,7 @@ class WaitLoop:
         self._ws = None
         self._service_ws = None
         self._services: list[Any] = []
+        self._slow: list[tuple[Any, Callable[..., None]]] = []
         self._next_service_poll = 0.0
         self.stop_requested = False
 
@@ -136,6 +137,11 @@ class WaitLoop:
         ``handler(message, info)`` with rmw's message info if ``with_info``."""
         self._subs.append((subscription, handler, with_info))
         self._ws = self._rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
+
+    def add_slow(self, subscription: Any, handler: Callable[..., None]) -> None:
+        """Call ``handler(message)`` for each message of a low-rate subscription (operator
+        requests), taken with the services (:meth:`poll_services`), not waited on per tick."""
+        self._slow.append((subscription, handler))
 
     def spin_once(self, timeout: float) -> int:
         """Wait up to ``timeout`` s (capped at ``max_wait``) and handle what arrived.
@@ -189,7 +195,10 @@ class WaitLoop:
         return now
 
     def poll_services(self) -> None:
-        """Serve pending requests of every service of the node (parameter services included)."""
+        """Serve pending requests of every service of the node (parameter services included)
+        and the messages of the :meth:`add_slow` subscriptions."""
+        for sub, handler in self._slow:
+            _take_all(sub, handler)
         services = list(self.node.services)
         if not services:
             return

@@ -453,7 +453,7 @@ def cmd_trigger(args: argparse.Namespace) -> int:
 
     service = f"{args.node.strip('/')}/{args.command}"
     deadline = time.monotonic() + args.timeout
-    op = Operator(args.namespace)
+    op = Operator(args.namespace, args.key_file, args.insecure)
     try:
         while True:
             left = max(deadline - time.monotonic(), 0.1)
@@ -470,7 +470,9 @@ def cmd_trigger(args: argparse.Namespace) -> int:
 def cmd_estop(args: argparse.Namespace) -> int:
     from ehs_sim.tools.ops import publish_estop
 
-    n, _ = publish_estop(not args.release, timeout=args.timeout, namespace=args.namespace)
+    n, _ = publish_estop(
+        not args.release, args.timeout, args.namespace, args.key_file, args.insecure
+    )
     what = "released" if args.release else "ENGAGED"
     topic = namespaced(TOPIC_ESTOP, args.namespace)
     print(f"e-stop {what} on {topic} ({n} subscriber(s) acknowledged)")
@@ -993,6 +995,22 @@ def _add_namespace_arg(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--namespace", type=_namespace, default="/", metavar="NS", help=what)
 
 
+def _add_key_args(p: argparse.ArgumentParser) -> None:
+    """The operator's key for the signed requests (docs/security.md "Arming and reset")."""
+    p.add_argument(
+        "--key-file",
+        default="",
+        metavar="FILE",
+        help="the stack's key (auth.key_file of its nodes; default ~/.config/ehs/stack.key, "
+        "the key of nodes started by hand)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="unsigned: the plain Trigger / /ehs/estop false (nodes with auth.insecure only)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehs", description="EHPS control stack: offline engine, paper reproduction, tools."
@@ -1123,8 +1141,15 @@ def build_parser() -> argparse.ArgumentParser:
         ("disarm", "plant", "disarm the actuator side (0 V)"),
         ("reset", "controller", "clear the controller's latched fault and reset its law"),
     ):
-        text = f"Call the std_srvs/Trigger service /NODE/{name}; exit 1 if it refuses."
+        text = (
+            f"Call the std_srvs/Trigger service /NODE/{name}; exit 1 if it refuses."
+            if name == "disarm"
+            else f"Ask NODE to {name} by a request signed with the stack's key (/NODE/request; "
+            f"the plain Trigger /NODE/{name} is refused unless auth.insecure); exit 1 if it "
+            "refuses."
+        )
         p = sub.add_parser(name, help=what, description=text)
+        _add_key_args(p)
         p.add_argument("--node", default=node, help=f"node name (default {node})")
         _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
         p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait (default 10)")
@@ -1139,9 +1164,12 @@ def build_parser() -> argparse.ArgumentParser:
         "estop",
         help="engage (or --release) the e-stop on /ehs/estop",
         description="Publish std_msgs/Bool on the latched /ehs/estop: every actuator side goes to "
-        "0 V and disarms at once, and refuses to arm until released. Exit 1 if nobody listened.",
+        "0 V and disarms at once, and refuses to arm until released. --release sends a signed "
+        "request to every node on the e-stop (an unsigned false is ignored unless "
+        "auth.insecure). Exit 1 if nobody listened.",
     )
     p.add_argument("--release", action="store_true", help="release instead (then re-arm)")
+    _add_key_args(p)
     _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_estop)

@@ -33,7 +33,14 @@ from ehs_control.ros.contract import DRIVER_STATES, node_topic
 from ehs_control.ros.record import load_record
 from ehs_sim.tools import faults_in_process as fip
 from ehs_sim.tools.ops import LEAN_NODE, Operator
-from ehs_sim.tools.up import ament_env, launch, node_settings, run_key_settings, stop_nodes
+from ehs_sim.tools.up import (
+    ament_env,
+    launch,
+    node_settings,
+    operator_auth,
+    run_key_settings,
+    stop_nodes,
+)
 
 __all__ = ["CASES", "MAX_INCONCLUSIVE", "FaultCase", "Outcome", "run_suite", "suite_verdict"]
 
@@ -1399,7 +1406,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
     run = FaultRun(case, out, env, out / "params.yaml", cfg=cfg)
     run.params.write_text(cfg.to_ros_yaml())
     error = None
-    run.operator = Operator()
+    run.operator = Operator(**operator_auth(cfg, "plant"))  # the operator holds the run's key
     try:
         if case.record:
             run.start("recorder", "ehs_sim", "recorder")

@@ -2,7 +2,10 @@
 
 ``ehs arm|disarm|reset|estop`` call these; ``ehs up`` arms the plant with :func:`call_trigger`
 once the nodes are up, as an operator would. DDS stays on loopback unless the environment says
-otherwise.
+otherwise. What lets the pump move again (arm, reset, the e-stop's release) goes as a signed
+request (:mod:`ehs_control.ros.requests`) with the stack's key: ``key_file``, else the user's
+default key (as the nodes started by hand); ``insecure`` uses the plain Trigger and the
+unsigned release instead (nodes with ``auth.insecure``). Stopping needs no key.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ehs_control.core.errors import EhsError
+from ehs_control.ros.auth import REQUEST_OPS, node_key
 from ehs_control.ros.contract import TOPIC_ESTOP, latched_qos, node_topic
 
 __all__ = ["LEAN_NODE", "Operator", "call_trigger", "publish_estop"]
@@ -32,13 +36,18 @@ class Operator:
     during a run creates one Operator before the run and reuses it. Close it when done.
     """
 
-    def __init__(self, namespace: str = "/") -> None:
+    def __init__(
+        self, namespace: str = "/", key_file: str | os.PathLike[str] = "", insecure: bool = False
+    ) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
+        from ehs_control.ros.requests import RequestClient
         from ehs_sim.tools.up import ament_env
 
+        #: the stack's key (None: insecure); ConfigError naming the file if it is unusable
+        self.key, _ = node_key({"auth.key_file": str(key_file), "auth.insecure": insecure})
         os.environ.update(ament_env())  # loopback, the stack's DDS profile (before rclpy.init)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
@@ -49,12 +58,26 @@ class Operator:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.estop_pub: Any = None
+        self.requests = RequestClient(self.node, self.key, self._spin)
+
+    def _spin(self, seconds: float) -> None:
+        self.executor.spin_once(timeout_sec=seconds)
 
     def trigger(
         self, service: str, timeout: float = 30.0, alive: Callable[[], str] | None = None
     ) -> tuple[bool, str]:
-        """Call a std_srvs/Trigger service; (success, message). EhsError if it never answers,
-        or as soon as ``alive()`` names a reason to give up (the server's process exited)."""
+        """``<node>/<op>``: arm and reset as a signed request to the node (with a key), the
+        others (disarm) as a std_srvs/Trigger call; (success, message). EhsError if it never
+        answers, or as soon as ``alive()`` names a reason to give up (the process exited)."""
+        node_path, _, op = service.rpartition("/")
+        if self.key is not None and op in REQUEST_OPS and node_path:
+            return self.requests.call(node_path, op, timeout, alive)
+        return self.call_service(service, timeout, alive)
+
+    def call_service(
+        self, service: str, timeout: float = 30.0, alive: Callable[[], str] | None = None
+    ) -> tuple[bool, str]:
+        """Call the std_srvs/Trigger ``service`` as it is (unsigned); (success, message)."""
         from std_srvs.srv import Trigger
 
         # a client per call: one made for a server that has since restarted waits for ever
@@ -93,9 +116,58 @@ class Operator:
             self.node.destroy_client(client)
 
     def estop(self, engaged: bool, timeout: float = 10.0) -> tuple[int, int]:
-        """Publish the latched e-stop (True = stop) and wait until every current subscriber
-        acknowledged it; returns (how many subscribers there were, system time [ns] of the
-        publish)."""
+        """Engage (True) or release the e-stop; returns (how many e-stop subscribers there
+        were, system time [ns] of the publish or the first release request).
+
+        Engaging publishes the latched ``/ehs/estop`` true and waits until every current
+        subscriber acknowledged it. With a key, releasing sends a signed ``estop_release`` to
+        every node on the e-stop with a request channel (:meth:`release`); without one
+        (``insecure``) it publishes false."""
+        if engaged or self.key is None:
+            return self.publish_estop(engaged, timeout)
+        return self.release(timeout)
+
+    def release(self, timeout: float = 10.0) -> tuple[int, int]:
+        """The signed e-stop release: first this node's own latched true is withdrawn (a node
+        joining later must not read it), then each e-stop subscriber that has a request channel
+        is asked; EhsError unless every one released. (subscribers, time [ns] of the first
+        request)."""
+        if self.estop_pub is not None:
+            self.node.destroy_publisher(self.estop_pub)
+            self.estop_pub = None
+        topic = self.node.resolve_topic_name(node_topic(TOPIC_ESTOP))
+        deadline = time.monotonic() + min(timeout, 2.0)
+        while not (nodes := self._estop_nodes(topic)) and time.monotonic() < deadline:
+            self._spin(0.05)  # discovery
+        published, answered = 0, 0
+        for path in nodes:
+            wait = time.monotonic() + min(timeout, 2.0)  # its channel: a recorder has none
+            while not self.requests.has_channel(path) and time.monotonic() < wait:
+                self._spin(0.05)
+            if not self.requests.has_channel(path):
+                continue
+            published = published or time.time_ns()
+            ok, message = self.requests.call(path, "estop_release", timeout)
+            if not ok:
+                raise EhsError(f"{path}: the e-stop release was refused: {message}")
+            answered += 1
+        if nodes and not answered:
+            raise EhsError(f"no node on {topic} took a signed release ({', '.join(nodes)})")
+        return len(nodes), published
+
+    def _estop_nodes(self, topic: str) -> list[str]:
+        """The full names of the nodes subscribed to ``topic`` (this one excluded)."""
+        own = self.node.get_fully_qualified_name()
+        names = set()
+        for info in self.node.get_subscriptions_info_by_topic(topic):
+            ns = info.node_namespace.rstrip("/")
+            names.add(f"{ns}/{info.node_name}")
+        return sorted(names - {own})
+
+    def publish_estop(self, engaged: bool, timeout: float = 10.0) -> tuple[int, int]:
+        """Publish the latched ``/ehs/estop`` (True = stop; False, unsigned, releases only
+        nodes with ``auth.insecure``) and wait until every current subscriber acknowledged it;
+        returns (how many subscribers there were, system time [ns] of the publish)."""
         from std_msgs.msg import Bool
 
         if self.estop_pub is None:
@@ -162,6 +234,7 @@ class Operator:
     def close(self) -> None:
         # the executor first: left to the garbage collector after the context's shutdown, its
         # __del__ prints "Exception ignored ... InvalidHandle" at exit
+        self.requests.close()
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
@@ -172,19 +245,28 @@ def call_trigger(
     timeout: float = 30.0,
     alive: Callable[[], str] | None = None,
     namespace: str = "/",
+    key_file: str | os.PathLike[str] = "",
+    insecure: bool = False,
 ) -> tuple[bool, str]:
-    """One Trigger call from a fresh :class:`Operator` in ``namespace`` (see
-    :meth:`Operator.trigger`; a relative ``service`` resolves there)."""
-    op = Operator(namespace)
+    """One operator action from a fresh :class:`Operator` in ``namespace`` (see
+    :meth:`Operator.trigger`: arm and reset signed; a relative ``service`` resolves there)."""
+    op = Operator(namespace, key_file, insecure)
     try:
         return op.trigger(service, timeout, alive)
     finally:
         op.close()
 
 
-def publish_estop(engaged: bool, timeout: float = 10.0, namespace: str = "/") -> tuple[int, int]:
-    """One e-stop publication from a fresh :class:`Operator` in ``namespace``."""
-    op = Operator(namespace)
+def publish_estop(
+    engaged: bool,
+    timeout: float = 10.0,
+    namespace: str = "/",
+    key_file: str | os.PathLike[str] = "",
+    insecure: bool = False,
+) -> tuple[int, int]:
+    """One e-stop engage or release from a fresh :class:`Operator` in ``namespace``
+    (:meth:`Operator.estop`)."""
+    op = Operator(namespace, key_file, insecure)
     try:
         return op.estop(engaged, timeout)
     finally:

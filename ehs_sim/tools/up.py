@@ -179,7 +179,7 @@ def up(
         try:
             _run_stack(
                 procs, params, out_dir, env, record, timeout, started, signals, progress,
-                namespace, mode,
+                namespace, mode, operator_auth(config, "plant"),
             )  # fmt: skip
         finally:
             stop_nodes(procs)
@@ -207,8 +207,10 @@ def _run_stack(
     progress: Callable[[int, int], None] | None,
     namespace: str = "/",
     mode: str = "sim",
+    auth: dict[str, Any] | None = None,
 ) -> None:
-    """Start the nodes, arm the plant, follow it until it has run (or timeout / a signal).
+    """Start the nodes, arm the plant (a request signed as ``auth`` says:
+    :func:`operator_auth`), follow it until it has run (or timeout / a signal).
 
     Wall clock: recorder and controller first; plant and reference are then told one start
     instant (:func:`wall_start_ns`) far enough ahead for them to come up, as measured on the
@@ -231,8 +233,9 @@ def _run_stack(
     plant = procs["plant"]
     # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
     ok, message = call_trigger(
-        "plant/arm", timeout=min(timeout, 120.0), alive=alive, namespace=namespace
-    )
+        "plant/arm", timeout=min(timeout, 120.0), alive=alive, namespace=namespace,
+        **(auth or {}),
+    )  # fmt: skip
     if not ok:
         raise EhsError(f"the plant refused to arm: {message}")
     while plant.poll() is None:
@@ -360,6 +363,14 @@ def node_settings(
                 "recorder.reliable_streams": True,
             }
     return settings
+
+
+def operator_auth(config: Config, section: str) -> dict[str, Any]:
+    """How the operator signs its requests to the node of ``section`` (the run's key, or
+    unsigned if the node runs with ``auth.insecure``): keyword arguments of
+    :func:`~ehs_sim.tools.ops.call_trigger` and :class:`~ehs_sim.tools.ops.Operator`."""
+    cfg = config[section]
+    return {"key_file": str(cfg["auth.key_file"]), "insecure": bool(cfg["auth.insecure"])}
 
 
 def run_key_settings(config: Config, key_dir: Path) -> dict[str, object]:
@@ -581,7 +592,10 @@ def up_in_process(
     if drive_port:  # the simulated CiA 402 drive in a process of its own (ehs drive-sim)
         settings["canopen.bus.interface"] = "remote"
         settings["canopen.bus.channel"] = f"ws://127.0.0.1:{drive_port}/"
+    key_dir = Path(tempfile.mkdtemp(prefix="ehs-key-"))  # the run's key (removed after it)
     config = config.replace(settings)
+    config = config.replace(run_key_settings(config, key_dir))
+    auth = operator_auth(config, "controller")
     params = out_dir / "params.yaml"
     params.write_text(config.to_ros_yaml(namespace=namespace))
     env = ament_env(env)
@@ -606,7 +620,7 @@ def up_in_process(
                 if name == "controller" and mode == "wall":  # up: "not running yet" (no reference)
                     call_trigger(
                         "controller/arm", timeout=min(timeout, 120.0),
-                        alive=_exited(procs, out_dir), namespace=namespace,
+                        alive=_exited(procs, out_dir), namespace=namespace, **auth,
                     )  # fmt: skip
             ctl = procs["controller"]
             alive = _exited(procs, out_dir)
@@ -614,7 +628,7 @@ def up_in_process(
             deadline = time.monotonic() + wait
             while True:  # the loop exists once the reference has come: arm it then
                 ok, message = call_trigger(
-                    "controller/arm", timeout=wait, alive=alive, namespace=namespace
+                    "controller/arm", timeout=wait, alive=alive, namespace=namespace, **auth
                 )
                 if ok or "not running yet" not in message or time.monotonic() > deadline:
                     break
@@ -635,6 +649,7 @@ def up_in_process(
             stop_nodes({k: v for k, v in order.items() if v is not None})
             if "drive-sim" in procs:  # after the driver has let go of the drive
                 stop_nodes({"drive-sim": procs["drive-sim"]})
+            shutil.rmtree(key_dir, ignore_errors=True)
     if not log_path.exists():
         raise EhsError(_failure(out_dir, "controller", procs["controller"].returncode))
     data = read_log(log_path)
