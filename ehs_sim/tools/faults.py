@@ -733,6 +733,69 @@ def check_command_copy_refused(run: FaultRun) -> Outcome:
     return Outcome(f"{refused} refused, none applied", not bad, detail)
 
 
+def act_rogue_arm(run: FaultRun) -> None:
+    """After the operator's e-stop, someone on the domain without the stack's key tries to
+    move the pump again: the plain Trigger ``~/arm`` and ``~/reset`` (``ros2 service call``),
+    an unsigned release (``/ehs/estop`` false), requests signed with another key; then the
+    operator's own arm, which must still find the e-stop engaged. Lockstep: time holds while
+    the plant is not armed, so any tick before the operator's release is a tick the rogue
+    armed."""
+    from ehs_control.ros.requests import RequestClient
+
+    _after_start(run)
+    op = run.operator
+    _, run.marks["estop"] = op.estop(True)
+    for service in ("/plant/arm", "/plant/reset", "/controller/reset", "/plant/arm"):
+        ok, message = op.call_service(service, timeout=10)
+        run.notes.append(f"rogue {service}: {'ACCEPTED' if ok else 'refused'}: {message}")
+        if service == "/plant/reset":
+            op.publish_estop(False)  # unsigned release: ignored
+    rogue = RequestClient(op.node, bytes(32), op._spin, retry_s=0.5)  # another key
+    try:
+        for what in ("estop_release", "arm"):
+            try:
+                ok, message = rogue.call("/plant", what, timeout=1.5)
+                run.notes.append(f"rogue signed {what}: ANSWERED {ok}: {message}")
+            except EhsError as err:
+                run.notes.append(f"rogue signed {what}: refused ({err})")
+    finally:
+        rogue.close()
+    ok, message = run.arm(timeout=10)  # the operator, before releasing: still e-stopped?
+    run.notes.append(f"operator's arm before the release: {ok}: {message}")
+    run.mark("release")
+    op.estop(False)
+    ok, message = run.arm(timeout=10)
+    run.notes.append(f"operator re-armed after the signed release: {ok}: {message}")
+
+
+def check_rogue_arm_refused(run: FaultRun) -> Outcome:
+    """0 ticks of unsafe voltage: no tick runs between the e-stop and the operator's signed
+    release (time would advance only if the rogue armed the plant), every rogue attempt is
+    refused and counted, and the operator's own arm still found the e-stop engaged."""
+    p = run.plant()
+    counters = _counters(run, "plant")
+    bad = unsafe(p)
+    window = (p["wall_ns"] > run.marks["estop"] + 100_000_000) & (
+        p["wall_ns"] < run.marks["release"]
+    )
+    moved = int(np.sum(window & ((p["state"] == ARMED) | (p["u"] != 0.0))))
+    if moved:
+        bad.append(f"{moved} ticks armed or driven between the e-stop and the release")
+    if any("ACCEPTED" in n or "ANSWERED" in n for n in run.notes):
+        bad.append("a rogue attempt was taken")
+    if not any("operator's arm before the release: False" in n and "e-stop" in n
+               for n in run.notes):  # fmt: skip
+        bad.append("the unsigned release released the e-stop")
+    names = ("unsigned_triggers", "unsigned_estop_releases", "unauthenticated_requests")
+    refused = {k: int(counters.get(k, 0)) for k in names}
+    if refused["unsigned_triggers"] < 3 or refused["unsigned_estop_releases"] < 1:
+        bad.append(f"refusals not counted: {refused}")
+    if refused["unauthenticated_requests"] < 2:
+        bad.append(f"wrongly keyed requests not counted: {refused}")
+    detail = "; ".join(bad) or f"refused and counted {refused}; 0 ticks while e-stopped"
+    return Outcome(f"{sum(refused.values())} refused, 0 ticks moved", not bad, detail)
+
+
 def act_reference_impostor(run: FaultRun) -> None:
     """A second trajectory node with another reference (smaller amplitude, later start), left
     running: the outside report saw the controller switch references 20 times a second."""
@@ -1162,6 +1225,15 @@ CASES: tuple[FaultCase, ...] = (
         duration=2.0,
         action=act_estop,
         check=check_estop,
+    ),
+    FaultCase(
+        "rogue arm: plain ~/arm, ~/reset, unsigned e-stop release, wrongly keyed requests",
+        "sim",
+        "all refused and counted, the e-stop holds until the operator's signed release; 0 "
+        "ticks of unsafe voltage",
+        duration=2.0,
+        action=act_rogue_arm,
+        check=check_rogue_arm_refused,
     ),
     FaultCase(
         "second command publisher",
