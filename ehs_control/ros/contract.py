@@ -33,7 +33,11 @@ The actuator streams (``/ehs/angle``, ``/ehs/pump_voltage``) are authenticated: 
 stream, token, sequence, stamp and value, with the key the stack's processes share (``auth.*``;
 :class:`ehs_control.ros.wire.SignedValueCodec`, docs/security.md). The session token is the
 driver's (the controller answers with it); receivers ignore a message without a valid tag or
-with a sequence number not above the last one. The e-stop is open to anyone.
+with a sequence number not above the last one. The e-stop is open to anyone; what lets the
+pump move again (arm, reset, the e-stop's release) is a request signed with the same key on
+``/<node>/request`` (std_msgs/String), answered on ``/<node>/request_answer``
+(:mod:`ehs_control.ros.requests`); the plain ``~/arm``, ``~/reset`` Triggers and an unsigned
+``/ehs/estop`` false are refused while a key is in use.
 
 The names above are those of a stack in the root namespace (what logs show). Nodes use them
 relative to their namespace (:func:`node_topic`), so ``--ros-args -r __ns:=/ehs1`` moves the

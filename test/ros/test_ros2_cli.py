@@ -83,8 +83,14 @@ def test_launch_param_service_and_estop_with_default_qos(
             assert f"read-only parameter: {name}" in done.stdout + done.stderr, done
         done = _ros2(env, "param", "get", "/plant", "safety.voltage_limit", "--no-daemon")
         assert "1000.0" in done.stdout, done  # unchanged
+        # the plain Trigger is refused while a key is in use (issue 25: anyone on the domain
+        # can call it); the operator's arm is a signed request
         done = _ros2(env, "service", "call", "/plant/arm", "std_srvs/srv/Trigger")
-        assert "success=True" in done.stdout, done
+        assert "success=False" in done.stdout and "authenticated request" in done.stdout, done
+        ehs = Path(sys.executable).parent / "ehs"
+        done = subprocess.run([str(ehs), "arm", "--timeout", "60"], env=env, capture_output=True,
+                              text=True, timeout=120)  # fmt: skip
+        assert done.returncode == 0, done
         _wait_for(log, "disarmed -> armed", 30)
         # the operator's first e-stop, with the tool's default QoS (volatile durability)
         # --once publishes when -w readers matched: the plant's and the recorder's volatile
