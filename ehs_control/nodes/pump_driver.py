@@ -25,7 +25,7 @@ __all__ = ["main", "split_driver_arg"]
 USAGE = (
     "ros2 run ehs_control pump_driver --ros-args -p driver:=NAME [-p key:=value ...]\n\n"
     "The pump driver plugin NAME on the topic contract (/ehs/angle out, /ehs/pump_voltage in,\n"
-    "~/arm, ~/disarm, ~/reset, /ehs/estop).\n"
+    "~/request: signed arm/reset/e-stop release, ~/disarm, /ehs/estop).\n"
     "Its parameters: pump_driver --help --ros-args -p driver:=NAME"
 )
 
