@@ -221,7 +221,7 @@ class RequestClient:
                 raise EhsError(f"{ch.pub.topic_name}: {why}")
             if time.monotonic() >= deadline:
                 raise EhsError(
-                    f"{ch.pub.topic_name}: no node's request channel within {timeout:g} s (is "
+                    f"{ch.pub.topic_name}: no node's request channel within {timeout:.1f} s (is "
                     "the node up? a node with auth.insecure takes the plain Trigger: --insecure)"
                 )
             self.spin(0.05)
@@ -235,7 +235,7 @@ class RequestClient:
                 if got is not None:
                     return got
         raise EhsError(
-            f"{ch.pub.topic_name}: no authenticated answer within {timeout:g} s (the node "
+            f"{ch.pub.topic_name}: no authenticated answer within {timeout:.1f} s (the node "
             "refuses requests signed with another key: is auth.key_file the stack's?)"
         )
 
