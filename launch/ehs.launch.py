@@ -9,8 +9,8 @@ Arguments (``ros2 launch ehs_control ehs.launch.py --show-args``): ``law``, ``mo
 ``driver`` (``topic`` = the plant as its own node over DDS; a driver plugin such as ``sim`` =
 inside the controller's process), ``record`` (an MCAP path, '' = none), ``namespace``,
 ``params_file``, ``arm`` (the actuator side starts armed: the plant node's gate, or with an
-in-process driver the controller's; false = arm it yourself with ``ros2 service call
-/plant/arm std_srvs/srv/Trigger``, in process ``/controller/arm``). When the plant (in process:
+in-process driver the controller's; false = arm it yourself with ``ehs arm``, a request signed
+with the stack's key, in process ``ehs arm --node controller``). When the plant (in process:
 the controller) has run ``duration`` it exits and the launch shuts the rest down; Ctrl-C stops
 every node cleanly.
 """
