@@ -60,6 +60,12 @@ _I = {name: i for i, name in enumerate(ROW_FIELDS)}
 _REF = slice(_I["yd"], _I["yd"] + 4)
 _EST = slice(_I["y_filt"], _I["y_filt"] + len(ESTIMATE_NAMES))
 _TRUTH = slice(_I["phi"], _I["phi"] + N_TRUTH)
+_HEAD = _I["yd"]  # the scalar columns before the reference
+assert ROW_FIELDS[:_HEAD] == (
+    "tick", "ran", "sampled", "y_meas", "u_cmd", "u_applied", "state", "faulted"
+)  # fmt: skip
+#: a driver state's code in the row (its index in ``DRIVER_STATES``)
+_STATE = {name: float(i) for i, name in enumerate(DRIVER_STATES)}
 #: Longest run whose reference is tabulated before the loop (160 MB, 500 s at 10 kHz).
 MAX_TABLE_TICKS = 5_000_000
 #: Wall clock without a reference start ahead: tick 0 this far from now [ns], time to compute
@@ -120,7 +126,9 @@ class Executive:
         self.ctl = controller
         self.ring = ring
         self.row = np.full(len(ROW_FIELDS), np.nan)
-        self.truth = np.full(N_TRUTH, np.nan)
+        #: the driver's true state of the tick (simulation): the row's own truth columns, so
+        #: the driver writes them in place (NaN without a truth)
+        self.truth = self.row[_TRUTH]
         self.has_truth = False
         self.requests: deque[tuple[Any, Callable[[Any], None] | None]] = deque()
         self.stop = False
@@ -230,67 +238,66 @@ class Executive:
         catches up over them (:func:`~ehs_control.core.safety.supervised_catch_up`:
         interpolated angles, the observers' input as ``controller.catch_up.observer_input``
         says, at most ``MAX_CATCH_UP``), so it integrates over the real elapsed time."""
-        follows = self.pump_follows
+        dsafety, csafety, drv, row = self.dsafety, self.csafety, self.driver, self.row
+        follows = dsafety.follows
         if follows and not self.armed_before and self.counters["ticks"]:
             # re-armed after running disarmed: the law restarts from this sample (bumpless)
             self.ctl.reset()
-            self.csafety.restart()
+            csafety.restart()
             self.counters["law_restarts_on_arming"] += 1
         self.armed_before = follows
-        drv, row = self.driver, self.row
         y = drv.read(k, stamp)
-        if drv.fault != (self.dsafety.fault or ""):  # a drive fault: 0 V, no arming, latched
-            self.dsafety.set_fault(drv.fault)
+        if drv.fault != (dsafety.fault or ""):  # a drive fault: 0 V, no arming, latched
+            dsafety.set_fault(drv.fault)
             if drv.fault:
-                self.csafety.trip("driver_fault", drv.fault, k, stamp)
+                csafety.trip("driver_fault", drv.fault, k, stamp)
                 if self.mode == "sim":  # lockstep: a simulation with a faulted drive ends
                     self.stopped_early = f"driver fault: {drv.fault}"
-            follows = self.pump_follows
-        implausible = self.dsafety.observe(y, stamp)  # the sensor against the motion commanded
+            follows = dsafety.follows
+        implausible = dsafety.observe(y, stamp)  # the sensor against the motion commanded
         if implausible:
-            self.csafety.trip("sensor_fault", implausible, k, stamp)
+            csafety.trip("sensor_fault", implausible, k, stamp)
             if self.mode == "sim":
                 self.stopped_early = f"sensor fault: {implausible}"
             follows = False
         ref = self.reference_at(k)
+        truth = self.truth  # (the row's truth columns)
         if self.has_truth:
-            drv.truth(k, self.truth)
+            drv.truth(k, truth)
         if y is None:
             self.counters["no_sample_ticks"] += 1
             u_cmd = self.u_held  # no sample: the command in force stays
-            row[_I["sampled"]], row[_I["y_meas"]] = 0.0, math.nan
+            sampled, y_row = 0.0, math.nan
         else:
-            ctl, truth = self.ctl, self.truth
+            ctl = self.ctl
             if missed and follows:
                 self.counters["catch_up_steps"] += supervised_catch_up(
-                    self.csafety, ctl, self.reference_at, k - missed, missed, y, stamp,
+                    csafety, ctl, self.reference_at, k - missed, missed, y, stamp,
                     self.u_held, MAX_CATCH_UP, truth if self.has_truth else None,
                 )  # fmt: skip
                 self.counters["skipped_periods"] += max(missed - MAX_CATCH_UP, 0)
             t = k * self.period
-            u_cmd = self.csafety.step(
+            u_cmd = csafety.step(
                 k, stamp, y, lambda y_ok: ctl.step(t, y_ok, ref, truth), ctl.estimates,
                 pump_follows=follows,
             )  # fmt: skip
-            row[_I["sampled"]], row[_I["y_meas"]] = 1.0, y
-        faulted = bool(self.csafety.latch)
+            sampled, y_row = 1.0, y
+        faulted = csafety.latch.fault is not None
         if faulted:
             self.counters["faulted_ticks"] += 1
-        self.dsafety.command(u_cmd, now_ns)
-        u = self.dsafety.output(now_ns, check_age=False)
-        if self.pump_follows != self.powered:  # armed, disarmed, e-stop, watchdog: the stage
-            self.powered = self.pump_follows  # follows, as the topic shell's sync_power does
-            if self.powered:
+        dsafety.command(u_cmd, now_ns)
+        u = dsafety.output(now_ns, check_age=False)
+        follows = dsafety.follows
+        if follows != self.powered:  # armed, disarmed, e-stop, watchdog: the stage
+            self.powered = follows  # follows, as the topic shell's sync_power does
+            if follows:
                 drv.enable()
             else:
                 drv.disable()
-        row[_I["tick"]], row[_I["ran"]] = k, 1.0
-        row[_I["u_cmd"]], row[_I["u_applied"]] = u_cmd, u
-        row[_I["state"]] = DRIVER_STATES.index(self.dsafety.state)
-        row[_I["faulted"]] = faulted
+        # tick, ran, sampled, y_meas, u_cmd, u_applied, state, faulted (ROW_FIELDS[:8])
+        row[:_HEAD] = (k, 1.0, sampled, y_row, u_cmd, u, _STATE[dsafety.state], faulted)
         row[_REF] = ref
         row[_EST] = self.ctl.estimates
-        row[_TRUTH] = self.truth
         ok = drv.write(u, k, stamp)
         self.u_held = u
         self.counters["ticks"] += 1
@@ -379,15 +386,14 @@ class Executive:
         controller read-out; the applied voltage and, in simulation, the truth), so the log
         still has every tick. False once the run must stop."""
         row = self.row
-        if self.has_truth:
-            self.driver.truth(k, self.truth)
         row[:] = math.nan
+        if self.has_truth:
+            self.driver.truth(k, self.truth)  # (the row's truth columns)
         row[_I["tick"]], row[_I["ran"]], row[_I["sampled"]] = k, 0.0, 0.0
         row[_I["u_applied"]] = self.u_held
         row[_I["state"]] = DRIVER_STATES.index(self.dsafety.state)
         row[_I["faulted"]] = bool(self.csafety.latch)
         row[_REF] = self.reference_at(k)
-        row[_TRUTH] = self.truth
         self.counters["missed_deadlines"] += 1
         if not self.ring.push(stamp, row):
             self.counters["ring_overflows"] += 1

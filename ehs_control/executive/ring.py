@@ -56,6 +56,9 @@ class TickRing:
         else:
             buf = bytearray(nbytes)
         self.ctl = np.ndarray((4,), np.int64, buf, 0)
+        #: the same control block as Python ints (a memoryview: 4-5x cheaper per access than
+        #: numpy's scalars, on the loop's per-tick path)
+        self._ctl = memoryview(buf)[:32].cast("q")
         self.stamps = np.ndarray((cap,), np.int64, buf, 32)
         self.data = np.ndarray((cap, nf), np.float64, buf, 32 + 8 * cap)
         if _name is None:
@@ -89,8 +92,8 @@ class TickRing:
 
     def push(self, stamp_ns: int, row: np.ndarray) -> bool:
         """Append one row (copied); False (and counted) if the ring is full."""
-        ctl = self.ctl
-        head = int(ctl[_HEAD])
+        ctl = self._ctl
+        head = ctl[_HEAD]
         if head - ctl[_TAIL] >= self.capacity:
             ctl[_OVERFLOWS] += 1
             return False
@@ -133,7 +136,8 @@ class TickRing:
         """Detach (and remove the segment if this ring created it)."""
         if self.shm is None:
             return
-        del self.ctl, self.stamps, self.data
+        self._ctl.release()
+        del self.ctl, self._ctl, self.stamps, self.data
         self.shm.close()
         if self._owner:
             self.shm.unlink()

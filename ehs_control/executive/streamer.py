@@ -44,6 +44,7 @@ from ehs_control.ros.contract import (
     TOPICS,
     TRUTH_FIELDS,
 )
+from ehs_control.ros.loop import background_priority
 
 __all__ = ["StreamPlan", "own_ros_args", "stream_main"]
 
@@ -172,25 +173,6 @@ class _Publisher:
             self.rclpy.shutdown()
 
 
-def _yield_to_the_loop(avoid_cpu: int = -1) -> None:
-    """Run only when a CPU is idle (SCHED_IDLE; else the lowest nice level), and off the loop's
-    CPU when it is pinned: the streamer has the ring to catch up with, the loop its deadline."""
-    if avoid_cpu >= 0:
-        try:
-            others = os.sched_getaffinity(0) - {avoid_cpu}
-            if others:
-                os.sched_setaffinity(0, others)
-        except (OSError, AttributeError):
-            pass
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (OSError, AttributeError):
-        try:
-            os.nice(19)
-        except OSError:
-            pass
-
-
 def stream_main(plan: StreamPlan, conn: Connection) -> None:
     """The streamer process: ring -> log and topics; the final figures from ``conn``."""
     from ehs_control.ros import mcap_writer
@@ -200,7 +182,9 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
     # Ctrl-C in a terminal signals the whole process group: the loop's process stops the
     # run and tells the streamer, which must finish the log, not die half-way through it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _yield_to_the_loop(plan.avoid_cpu)
+    # runs only when a CPU is idle, off the loop's CPU when it is pinned: the streamer has
+    # the ring to catch up with, the loop its deadline
+    background_priority(19, True, plan.avoid_cpu)
     ring = TickRing.attach(plan.ring_name, plan.fields, plan.capacity)
     cols = _columns(plan.fields)
     i = cols["i"]

@@ -13,6 +13,7 @@ Signals: SIGINT and SIGTERM set :attr:`WaitLoop.stop_requested`; waits are bound
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -24,6 +25,7 @@ from ehs_control.core.errors import ConfigError, EhsError
 __all__ = [
     "SubscriberGate",
     "WaitLoop",
+    "background_priority",
     "flush_publishers",
     "low_timer_slack",
     "run_node",
@@ -88,6 +90,40 @@ def low_timer_slack() -> None:
         ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         pass
+
+
+def background_priority(nice: int = 19, idle: bool = True, avoid_cpu: int = -1) -> str:
+    """Make every thread of this process (and the threads they start) yield the CPU to the
+    control loops: ``SCHED_IDLE`` if ``idle`` (it runs only on a core that would otherwise be
+    idle, and a waking normal task preempts it at once), else (or where refused) niceness
+    ``nice``; off CPU ``avoid_cpu`` (the pinned loop's) when >= 0. Returns what was applied.
+
+    Per thread, because Linux keeps the policy and the niceness per thread: DDS's receive and
+    event threads exist before a node's own code runs. With a nice level only, a busy
+    background process held the core for whole scheduler slices (milliseconds) while a loop
+    that had just woken waited: both loops of the three-process stack lost the same periods.
+    """
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    applied = ""
+    for tid in tids:
+        try:
+            if avoid_cpu >= 0 and (others := os.sched_getaffinity(tid) - {avoid_cpu}):
+                os.sched_setaffinity(tid, others)
+            if idle:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                applied = "SCHED_IDLE"
+                continue
+        except (OSError, AttributeError):
+            pass
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), nice))
+            applied = applied or f"nice {nice}"
+        except (OSError, AttributeError):
+            pass
+    return applied
 
 
 class SubscriberGate:

@@ -24,6 +24,7 @@ from ehs_control.core.trajectories import trajectory_from_config
 from ehs_control.driver.interface import ActuatorDriver, available_drivers, driver_class
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
+from ehs_control.ros.contract import DRIVER_STATES
 from ehs_sim.core.engine import simulate
 from ehs_sim.drivers.sim import SimDriver
 
@@ -369,3 +370,44 @@ def test_an_arm_before_the_wall_clocks_tick_0_is_answered_at_once() -> None:
     assert answered[0][0] < ex.start_ns  # before tick 0, not at it
     loop.join(20.0)
     assert not loop.is_alive() and ex.counters["ticks"] > 0 and ex.epoch_ns == ex.start_ns
+
+
+def test_every_row_has_the_drivers_truth_and_state_ran_or_held() -> None:
+    """The truth columns (written by the driver in place), leakage and load included, and the
+    state code, on the periods that ran and on the held ones, against the plant's scenario."""
+    cfg = _cfg("run.miss_rate=0.05", "run.miss_burst=3", "plant.scenario.leak_start=0.2",
+               "plant.scenario.load_start=0.3")  # fmt: skip
+    r = cfg["run"]
+    missed = miss_schedule(5001, r["miss_rate"], r["miss_burst"], r["miss_seed"])
+    ex, rows = _run(cfg, missed)
+    offline = simulate(cfg)
+    ct, tau = ex.driver.plant.scenario.at_ticks(np.arange(5001))
+    assert ct[-1] > 0 and tau[-1] != 0 and ct[0] == tau[0] == 0  # the premise: both switch
+    np.testing.assert_array_equal(rows[:, COL["ct"]], ct)
+    np.testing.assert_array_equal(rows[:, COL["tau_load"]], tau)
+    np.testing.assert_array_equal(rows[:, COL["phi"] : COL["phi"] + 4], offline.x)
+    assert (rows[:, COL["state"]] == DRIVER_STATES.index("armed")).all()
+    held = rows[:, COL["ran"]] == 0
+    assert held.sum() > 100 and np.isnan(rows[held, COL["y_meas"]]).all()
+    assert np.isnan(rows[held, COL["u_cmd"]]).all() and np.isfinite(rows[held, COL["phi"]]).all()
+
+
+def test_the_ring_keeps_order_and_its_counts_over_many_wraps() -> None:
+    ring = TickRing(("a",), 8, shared=True)
+    try:
+        reader = TickRing.attach(ring.name, ("a",), 8)
+        got = []
+        for i in range(100):
+            assert ring.push(10 * i, np.array([float(i)]))
+            if i % 5 == 4:
+                stamps, rows = reader.take()
+                assert stamps.tolist() == (10 * rows[:, 0]).astype(int).tolist()
+                got += rows[:, 0].tolist()
+        assert got == list(range(100)) and len(ring) == 0
+        assert int(reader.ctl[0]) == int(ring.ctl[1]) == 100  # head and tail, seen by both
+        for i in range(9):
+            ring.push(i, np.array([0.0]))
+        assert ring.overflows == reader.overflows == 1 and len(reader) == 8
+        reader.close()
+    finally:
+        ring.close()
