@@ -232,6 +232,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
                 time.sleep(0.002)
     except BaseException as err:  # noqa: BLE001 - reported to the loop's process
         error = f"{type(err).__name__}: {err}"
+    background_priority(19, idle=False)  # the loop is done: the log's end without waiting
     final: dict[str, str] = {}
     try:
         if os.getppid() == parent and conn.poll(30.0):

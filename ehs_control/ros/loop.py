@@ -102,6 +102,10 @@ def background_priority(nice: int = 19, idle: bool = True, avoid_cpu: int = -1) 
     event threads exist before a node's own code runs. With a nice level only, a busy
     background process held the core for whole scheduler slices (milliseconds) while a loop
     that had just woken waited: both loops of the three-process stack lost the same periods.
+
+    ``idle=False`` also ends an earlier ``SCHED_IDLE`` (back to normal scheduling at ``nice``):
+    a process that finishes its file once the loops have stopped must not wait for an idle
+    core on a busy machine (a ``SCHED_IDLE`` task gets about 0.3 % of a contended CPU).
     """
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
@@ -116,6 +120,8 @@ def background_priority(nice: int = 19, idle: bool = True, avoid_cpu: int = -1) 
                 os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
                 applied = "SCHED_IDLE"
                 continue
+            if os.sched_getscheduler(tid) == os.SCHED_IDLE:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         except (OSError, AttributeError):
             pass
         try:

@@ -112,6 +112,7 @@ class RecorderNode:
         idle = bool(cfg["idle"]) and self.mode == "wall"
         # (the writer thread started below inherits it)
         priority = background_priority(int(cfg["nice"]), idle) if cfg["nice"] or idle else ""
+        self.idle = idle
         self.topics = parse_topics(cfg["topics"])
         self.reliable = bool(cfg["reliable_streams"])
         self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
@@ -277,6 +278,8 @@ class RecorderNode:
         )
 
     def close(self) -> None:
+        if self.idle:  # the loops are done: finish the file without waiting for an idle core
+            background_priority(int(self.cfg["nice"]), idle=False)
         self.stop_writing.set()
         self.thread.join()
         stats = self.stats()

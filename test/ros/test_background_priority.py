@@ -60,3 +60,19 @@ def test_without_idle_every_thread_gets_the_nice_level() -> None:
     assert got["applied"] == ("nice", "12")
     for name in ("main", "before", "after"):
         assert got[name] == ("other", "12"), got
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling policies")
+def test_idle_false_ends_sched_idle_for_every_thread() -> None:
+    script = SCRIPT.replace(
+        'applied = background_priority(nice=int(sys.argv[1]), idle=sys.argv[2] == "1")',
+        "background_priority(idle=True); "
+        'applied = background_priority(nice=int(sys.argv[1]), idle=sys.argv[2] == "1")',
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, "7", "0"], capture_output=True, text=True, timeout=60,
+        check=True,
+    )  # fmt: skip
+    got = {line.split()[0]: tuple(line.split()[1:]) for line in out.stdout.splitlines()}
+    for name in ("main", "before", "after"):
+        assert got[name] == ("other", "7"), got
