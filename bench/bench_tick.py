@@ -17,6 +17,8 @@ depend on the machine's load the way a wall-clock run does:
   :class:`~ehs_control.core.safety.DriverSafety` (with the motion check), ``ring`` the ring
   write, ``rest`` everything else in the period (the row, counters, the loop's own logic). The
   timers' own cost falls in ``rest`` and is printed as ``wrapped total - total``.
+- a late wake-up's cost: a held period (:meth:`~ehs_control.executive.loop.Executive.hold_period`)
+  and the period after it, which catches the law up over it first.
 
 The budget is the 100 us period of the in-process 10 kHz loop; the plant-only baseline of
 ``bench_core.py`` is printed beside the figures.
@@ -147,6 +149,15 @@ def main() -> None:
     t0 = time.thread_time_ns()
     ticks(ex, 2000, n)
     total = (time.thread_time_ns() - t0) / n / 1e3
+    k = 2000 + n
+    t0 = time.thread_time_ns()
+    for _ in range(n // 10):  # a late wake-up: one period held, the next one catches up
+        ex.hold_period(k, k * ex.h_ns)
+        ex.period_step(k + 1, (k + 1) * ex.h_ns, (k + 1) * ex.h_ns, 1)
+        k += 2
+        if len(ex.ring) > ex.ring.capacity // 2:
+            ex.ring.take()
+    late = (time.thread_time_ns() - t0) / (n // 10) / 1e3
     split = Split()
     for attr, names, part in WRAPPED:
         obj = getattr(ex, attr)
@@ -154,7 +165,7 @@ def main() -> None:
             if hasattr(obj, name):
                 split.wrap(obj, name, part)
     rows = np.zeros((n, len(PARTS)))
-    k0 = 2000 + n
+    k0 = k + 2
     for i in range(n):
         split.start()
         ticks(ex, k0 + i, 1)
@@ -168,6 +179,7 @@ def main() -> None:
     print("split, median per tick [us]: " + ", ".join(
         f"{p} {v:.2f}" for p, v in zip(PARTS, med, strict=True)))  # fmt: skip
     print(f"wrapped total (median) {wrapped:.2f} us; timers' overhead ~{wrapped - total:.2f} us")
+    print(f"one missed period (held) and the catch-up period after it: {late:.2f} us")
     ex.ring.close()
 
 
