@@ -110,8 +110,12 @@ class RecorderNode:
         # wall clock: nothing waits for the recorder, so it takes only idle CPU time
         # (SCHED_IDLE); lockstep's flow control waits for it: there only its nice level
         idle = bool(cfg["idle"]) and self.mode == "wall"
-        # (the writer thread started below inherits it)
-        priority = background_priority(int(cfg["nice"]), idle) if cfg["nice"] or idle else ""
+        priority = ""  # (the writer thread started below inherits it)
+        if idle:
+            priority = background_priority(int(cfg["nice"]), True)
+        elif cfg["nice"]:
+            os.nice(int(cfg["nice"]))  # this thread and the writer's
+            priority = f"nice {cfg['nice']}"
         self.idle = idle
         self.topics = parse_topics(cfg["topics"])
         self.reliable = bool(cfg["reliable_streams"])
