@@ -195,7 +195,6 @@ recorder:
     chunk_size: 1048576                      # recorder node: an MCAP chunk is closed when its messages reach this size [bytes] [4096, inf)
     flush_period: 0.5                        # recorder node: ... or when it is this old; bounds what a SIGKILL can lose [s] [0.01, inf)
     nice: 10                                 # recorder node: CPU niceness (0-19): on few cores the control loop comes first, the recorder catches up from its queue [0, 19]
-    idle: true                               # recorder node, wall clock: run every thread at SCHED_IDLE (CPU time only where a core would idle; a waking control loop preempts it at once); false = niceness only
     queue_depth: 10000                       # recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz) [1, inf)
     ros:
       clock_mode: sim                        # recorder node: sim = log times from the run's simulated clock, wall = system time one of 'sim', 'wall'

@@ -1132,12 +1132,6 @@ _RECORDER: list[Param] = [
         19,
     ),
     Param(
-        "idle",
-        True,
-        "recorder node, wall clock: run every thread at SCHED_IDLE (CPU time only where a core "
-        "would idle; a waking control loop preempts it at once); false = niceness only",
-    ),
-    Param(
         "queue_depth",
         10000,
         "recorder node: history depth of its per-tick subscriptions (1 s at 10 kHz)",

@@ -99,9 +99,7 @@ def background_priority(nice: int = 19, idle: bool = True, avoid_cpu: int = -1) 
     ``nice``; off CPU ``avoid_cpu`` (the pinned loop's) when >= 0. Returns what was applied.
 
     Per thread, because Linux keeps the policy and the niceness per thread: DDS's receive and
-    event threads exist before a node's own code runs. With a nice level only, a busy
-    background process held the core for whole scheduler slices (milliseconds) while a loop
-    that had just woken waited: both loops of the three-process stack lost the same periods.
+    event threads may exist before the caller's code runs.
 
     ``idle=False`` also ends an earlier ``SCHED_IDLE`` (back to normal scheduling at ``nice``):
     a process that finishes its file once the loops have stopped must not wait for an idle

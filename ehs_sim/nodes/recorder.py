@@ -61,7 +61,7 @@ from ehs_control.ros.contract import (
     qos_for,
 )
 from ehs_control.ros.diagnostics import diagnostic_array
-from ehs_control.ros.loop import WaitLoop, background_priority, run_node
+from ehs_control.ros.loop import WaitLoop, run_node
 from ehs_control.ros.messages import message_class
 from ehs_control.ros.node_params import declare_sections, usage_text
 from ehs_control.ros.wire import header_stamp
@@ -107,16 +107,8 @@ class RecorderNode:
         self.log = node.get_logger()
         self.cfg = cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
         self.mode = cfg["ros.clock_mode"]
-        # wall clock: nothing waits for the recorder, so it takes only idle CPU time
-        # (SCHED_IDLE); lockstep's flow control waits for it: there only its nice level
-        idle = bool(cfg["idle"]) and self.mode == "wall"
-        priority = ""  # (the writer thread started below inherits it)
-        if idle:
-            priority = background_priority(int(cfg["nice"]), True)
-        elif cfg["nice"]:
-            os.nice(int(cfg["nice"]))  # this thread and the writer's
-            priority = f"nice {cfg['nice']}"
-        self.idle = idle
+        if cfg["nice"]:
+            os.nice(int(cfg["nice"]))  # this process and the writer thread started below
         self.topics = parse_topics(cfg["topics"])
         self.reliable = bool(cfg["reliable_streams"])
         self.path = Path(cfg["path"] or time.strftime("ehs_%Y%m%d-%H%M%S.mcap"))
@@ -164,10 +156,7 @@ class RecorderNode:
         self.write_error: BaseException | None = None
         self.thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
         self.thread.start()
-        self.log.info(
-            f"recording {len(self.topics)} topics to {self.path} ({self.mode} clock"
-            f"{', ' + priority if priority else ''})"
-        )
+        self.log.info(f"recording {len(self.topics)} topics to {self.path} ({self.mode} clock)")
 
     def _handler(self, topic: str, type_name: str) -> Any:
         stamped = type_name in _STAMPED
@@ -282,8 +271,6 @@ class RecorderNode:
         )
 
     def close(self) -> None:
-        if self.idle:  # the loops are done: finish the file without waiting for an idle core
-            background_priority(int(self.cfg["nice"]), idle=False)
         self.stop_writing.set()
         self.thread.join()
         stats = self.stats()
