@@ -159,7 +159,7 @@ controller:
       lock_memory: false                     # in-process loop: mlockall (no page faults)
 trajectory:
   ros__parameters:
-    kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s); waypoints = trajectory.file one of 'low', 'high', 'sine', 'multisine', 'p2p', 'waypoints'
+    kind: low                                # reference: low/high = the paper's sines (T = 4 s / 2 s); waypoints = trajectory.file; chirp, prbs, steps = excitation for identification (docs/identification.md) one of 'low', 'high', 'sine', 'multisine', 'p2p', 'waypoints', 'chirp', 'prbs', 'steps'
     sine:
       amplitude: 0.5235987755982988          # sine amplitude A0 [rad] [0, 1.2]
       period: 4.0                            # sine period T (kind = sine) [s] (0, inf)
@@ -172,6 +172,25 @@ trajectory:
       waypoints: [0.0, 0.4, -0.3, 0.2, 0.0]  # point-to-point waypoints, visited in order [rad] [-1.2, 1.2]
       move_time: 1.5                         # duration of each septic (C3-continuous) move [s] (0, inf)
       dwell: 0.5                             # rest at each waypoint [s] [0, inf)
+    chirp:
+      amplitude: 0.2                         # chirp amplitude (|offset| + amplitude <= 1.2) [rad] [0, 1.2]
+      f0: 0.2                                # chirp start frequency [Hz] (0, 1000]
+      f1: 5.0                                # chirp end frequency (linear sweep) [Hz] (0, 1000]
+      duration: 20.0                         # chirp sweep length T; offset at rest after it [s] (0, inf)
+      taper: 0.5                             # septic fade-in and fade-out of the chirp at each end [s] [0, inf)
+      offset: 0.0                            # chirp operating point [rad] [-1.2, 1.2]
+    prbs:
+      amplitude: 0.1                         # PRBS level: offset +- amplitude [rad] [0, 1.2]
+      offset: 0.0                            # PRBS operating point [rad] [-1.2, 1.2]
+      bit_time: 0.25                         # PRBS bit (clock) length [s] (0, inf)
+      move_time: 0.1                         # septic move between PRBS levels (<= bit_time) [s] (0, inf)
+      order: 7                               # PRBS register length: the bits repeat after 2^order - 1 [2, 16]
+      seed: 1                                # PRBS register's initial state (not 0 mod 2^order) [1, 65535]
+    steps:
+      amplitudes: [0.05, 0.15, 0.3]          # steps: offset +a, back, -a, back, per amplitude [rad] [0, 1.2]
+      offset: 0.0                            # steps' operating point [rad] [-1.2, 1.2]
+      move_time: 0.3                         # septic move of each step [s] (0, inf)
+      dwell: 0.5                             # rest after each step [s] [0, inf)
     file: ''                                 # kind = waypoints: a CSV with a header row and columns t [s], position [rad], optional velocity [rad/s] and acceleration [rad/s^2], joined by quintic segments any text
     ros:
       clock_mode: sim                        # trajectory node: sim or wall one of 'sim', 'wall'
@@ -249,4 +268,3 @@ canopen:
     auth:
       key_file: ''                           # file holding the stack's shared HMAC key (hex text, mode 0600, refused if group/other may read it); '' = ~/.config/ehs/stack.key, created on first use; ehs up makes one per run any text
       insecure: false                        # send and accept the actuator streams without a message authentication code (session token only; anyone on the domain who reads the token can move the pump): for a driver that cannot sign, never in production
-# controller.discretisation: auto resolves to euler at controller.period 0.0001 s (docs/rates.md)

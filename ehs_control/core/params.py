@@ -40,7 +40,9 @@ __all__ = [
 ]
 
 LAW_NAMES = ("ofnbsmc", "pid", "eso-bsmc", "dual-eso-bsmc", "model-bsc")
-TRAJECTORY_KINDS = ("low", "high", "sine", "multisine", "p2p", "waypoints")
+TRAJECTORY_KINDS = (
+    "low", "high", "sine", "multisine", "p2p", "waypoints", "chirp", "prbs", "steps"
+)  # fmt: skip
 F2H_MODES = ("omit", "explicit", "semi_implicit", "zoh", "shifted")
 #: How the laws C2-C4 are discretised (:mod:`ehs_control.core.observers`, docs/rates.md).
 DISCRETISATIONS = ("auto", "euler", "exact")
@@ -827,7 +829,8 @@ _TRAJECTORY: list[Param] = [
     Param(
         "kind",
         "low",
-        "reference: low/high = the paper's sines (T = 4 s / 2 s); waypoints = trajectory.file",
+        "reference: low/high = the paper's sines (T = 4 s / 2 s); waypoints = trajectory.file; "
+        "chirp, prbs, steps = excitation for identification (docs/identification.md)",
         choices=TRAJECTORY_KINDS,
     ),
     Param("sine.amplitude", math.radians(30.0), "sine amplitude A0", "rad", 0.0, 1.2),
@@ -848,6 +851,25 @@ _TRAJECTORY: list[Param] = [
         "p2p.move_time", 1.5, "duration of each septic (C3-continuous) move", "s", 0.0, None, True
     ),
     Param("p2p.dwell", 0.5, "rest at each waypoint", "s", 0.0),
+    Param("chirp.amplitude", 0.2, "chirp amplitude (|offset| + amplitude <= 1.2)", "rad", 0.0, 1.2),
+    Param("chirp.f0", 0.2, "chirp start frequency", "Hz", 0.0, 1000.0, True),
+    Param("chirp.f1", 5.0, "chirp end frequency (linear sweep)", "Hz", 0.0, 1000.0, True),
+    Param("chirp.duration", 20.0, "chirp sweep length T; offset at rest after it", "s", 0.0,
+          None, True),  # fmt: skip
+    Param("chirp.taper", 0.5, "septic fade-in and fade-out of the chirp at each end", "s", 0.0),
+    Param("chirp.offset", 0.0, "chirp operating point", "rad", -1.2, 1.2),
+    Param("prbs.amplitude", 0.1, "PRBS level: offset +- amplitude", "rad", 0.0, 1.2),
+    Param("prbs.offset", 0.0, "PRBS operating point", "rad", -1.2, 1.2),
+    Param("prbs.bit_time", 0.25, "PRBS bit (clock) length", "s", 0.0, None, True),
+    Param("prbs.move_time", 0.1, "septic move between PRBS levels (<= bit_time)", "s", 0.0,
+          None, True),  # fmt: skip
+    Param("prbs.order", 7, "PRBS register length: the bits repeat after 2^order - 1", "", 2, 16),
+    Param("prbs.seed", 1, "PRBS register's initial state (not 0 mod 2^order)", "", 1, 65535),
+    Param("steps.amplitudes", [0.05, 0.15, 0.3], "steps: offset +a, back, -a, back, per amplitude",
+          "rad", 0.0, 1.2),  # fmt: skip
+    Param("steps.offset", 0.0, "steps' operating point", "rad", -1.2, 1.2),
+    Param("steps.move_time", 0.3, "septic move of each step", "s", 0.0, None, True),
+    Param("steps.dwell", 0.5, "rest after each step", "s", 0.0),
     Param(
         "file",
         "",

@@ -17,15 +17,21 @@ import numpy as np
 from ehs_control.core.errors import TrajectoryError
 
 __all__ = [
+    "Chirp",
     "MultiSine",
     "PointToPoint",
+    "Prbs",
     "Sine",
+    "Steps",
     "Trajectory",
     "Waypoints",
     "trajectory_from_config",
 ]
 
 PAPER_PERIODS = {"low": 4.0, "high": 2.0}
+#: |offset| + amplitude of an excitation reference stays within this [rad] (the schema's angle
+#: bound, below the plant's limits.angle and the chambers' end, min(V0)/A = 1.26 rad)
+ANGLE_ENVELOPE = 1.2
 
 
 class Trajectory(ABC):
@@ -157,6 +163,219 @@ class PointToPoint(Trajectory):
             "waypoints": self.waypoints.tolist(),
             "move_time": self.move_time,
             "dwell": self.dwell,
+        }
+
+
+def _within_envelope(kind: str, offset: float, amplitude: float) -> None:
+    """TrajectoryError unless |offset| + amplitude <= :data:`ANGLE_ENVELOPE`."""
+    if abs(offset) + abs(amplitude) > ANGLE_ENVELOPE + 1e-12:
+        raise TrajectoryError(
+            f"{kind}: |offset| + amplitude = {abs(offset) + abs(amplitude):.4g} rad leaves the "
+            f"angle envelope of {ANGLE_ENVELOPE:g} rad"
+        )
+
+
+class Steps(PointToPoint):
+    """Steps both ways around ``offset``: for each amplitude a, offset -> offset + a -> offset ->
+    offset - a -> offset, each a septic rest-to-rest move of ``move_time`` then ``dwell`` at rest
+    (:class:`PointToPoint`); the response to each shows gain, lag and friction both ways."""
+
+    def __init__(
+        self, amplitudes: Sequence[float], offset: float, move_time: float, dwell: float
+    ) -> None:
+        a = np.asarray(amplitudes, dtype=float)
+        if a.ndim != 1 or a.size == 0:
+            raise TrajectoryError("steps needs at least one amplitude")
+        _within_envelope("steps", offset, float(np.max(np.abs(a))))
+        points = [offset]
+        for amp in a:
+            points += [offset + amp, offset, offset - amp, offset]
+        super().__init__(points, move_time, dwell)
+        self.amplitudes, self.offset = a, float(offset)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "steps",
+            "amplitudes": self.amplitudes.tolist(),
+            "offset": self.offset,
+            "move_time": self.move_time,
+            "dwell": self.dwell,
+        }
+
+
+def _sine_derivatives(theta: np.ndarray, rates: Sequence[np.ndarray]) -> np.ndarray:
+    """[s, s', s'', s'''] of s = sin(theta(t)) given theta', theta'', theta''' in ``rates``."""
+    d1, d2, d3 = rates
+    sn, cs = np.sin(theta), np.cos(theta)
+    return np.stack(
+        [
+            sn,
+            cs * d1,
+            -sn * d1**2 + cs * d2,
+            -cs * d1**3 - 3.0 * sn * d1 * d2 + cs * d3,
+        ],
+        axis=1,
+    )
+
+
+def _taper(t: np.ndarray, duration: float, ramp: float) -> np.ndarray:
+    """[e, e', e'', e'''] of a window that rises from 0 to 1 over [0, ramp], stays 1, and falls
+    back to 0 over [duration - ramp, duration] along the septic profile (0 outside)."""
+    out = np.zeros((t.size, 4))
+    inside = (t >= 0.0) & (t <= duration)
+    out[inside, 0] = 1.0
+    if ramp <= 0.0:
+        return out
+    rise = inside & (t < ramp)
+    fall = inside & (t > duration - ramp) & ~rise
+    for k in range(4):
+        tau_r = t[rise] / ramp
+        out[rise, k] = _SEPTIC_D[k](tau_r) / ramp**k
+        tau_f = (duration - t[fall]) / ramp
+        out[fall, k] = (-1) ** k * _SEPTIC_D[k](tau_f) / ramp**k
+    return out
+
+
+class Chirp(Trajectory):
+    """A linear sweep y_d = offset + a e(t) sin(theta(t)), theta = 2 pi (f0 t + (f1 - f0) t^2 /
+    (2 T)) over [0, T], f0 -> f1 Hz, faded in and out by the septic window e(t) of ``taper``
+    seconds at each end (so y_d starts and ends at ``offset`` at rest); ``offset`` after T.
+    Derivatives by Leibniz's rule on e and sin(theta), all analytic."""
+
+    def __init__(
+        self, amplitude: float, f0: float, f1: float, duration: float, taper: float, offset: float
+    ) -> None:
+        if not (f0 > 0 and f1 > 0 and duration > 0 and taper >= 0):
+            raise TrajectoryError("chirp: f0, f1 and duration must be > 0, taper >= 0")
+        if 2.0 * taper > duration:
+            raise TrajectoryError(
+                f"chirp: two tapers of {taper:g} s do not fit in a sweep of {duration:g} s"
+            )
+        _within_envelope("chirp", offset, amplitude)
+        self.amplitude, self.f0, self.f1 = float(amplitude), float(f0), float(f1)
+        self.duration, self.taper, self.offset = float(duration), float(taper), float(offset)
+        self._rate = (self.f1 - self.f0) / self.duration  # [Hz/s]
+
+    def sample(self, t: np.ndarray | float) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tc = np.clip(t, 0.0, self.duration)
+        theta = 2.0 * np.pi * (self.f0 * tc + 0.5 * self._rate * tc**2)
+        d1 = 2.0 * np.pi * (self.f0 + self._rate * tc)
+        d2 = np.full_like(tc, 2.0 * np.pi * self._rate)
+        s = _sine_derivatives(theta, (d1, d2, np.zeros_like(tc)))
+        e = _taper(t, self.duration, self.taper)
+        out = np.empty((t.size, 4))
+        out[:, 0] = e[:, 0] * s[:, 0]
+        out[:, 1] = e[:, 1] * s[:, 0] + e[:, 0] * s[:, 1]
+        out[:, 2] = e[:, 2] * s[:, 0] + 2 * e[:, 1] * s[:, 1] + e[:, 0] * s[:, 2]
+        out[:, 3] = (
+            e[:, 3] * s[:, 0] + 3 * e[:, 2] * s[:, 1] + 3 * e[:, 1] * s[:, 2] + e[:, 0] * s[:, 3]
+        )
+        out *= self.amplitude
+        out[:, 0] += self.offset
+        return out
+
+    def peak_speed(self) -> float:
+        ramp = _SEPTIC_PEAK_RATE / self.taper if self.taper > 0 else 0.0
+        return float(self.amplitude * (2.0 * np.pi * max(self.f0, self.f1) + ramp))
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "chirp",
+            "amplitude": self.amplitude,
+            "f0": self.f0,
+            "f1": self.f1,
+            "duration": self.duration,
+            "taper": self.taper,
+            "offset": self.offset,
+        }
+
+
+#: Feedback taps (1-based) of a maximal-length Fibonacci LFSR per register length (Xilinx
+#: XAPP052's table): the sequence repeats after 2^order - 1 bits.
+PRBS_TAPS = {
+    2: (2, 1), 3: (3, 2), 4: (4, 3), 5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4),
+    9: (9, 5), 10: (10, 7), 11: (11, 9), 12: (12, 6, 4, 1), 13: (13, 4, 3, 1),
+    14: (14, 5, 3, 1), 15: (15, 14), 16: (16, 15, 13, 4),
+}  # fmt: skip
+
+
+def prbs_bits(order: int, seed: int) -> np.ndarray:
+    """One period (2^order - 1 bits, 0/1) of the maximal-length sequence of
+    :data:`PRBS_TAPS` from the register state ``seed`` (taken mod 2^order; 0 is the LFSR's
+    lock-up state and refused)."""
+    if order not in PRBS_TAPS:
+        raise TrajectoryError(f"prbs.order must be in 2..16 (got {order})")
+    state = int(seed) % (1 << order)
+    if state == 0:
+        raise TrajectoryError(f"prbs.seed mod 2^{order} must not be 0 (the LFSR's lock-up state)")
+    n = (1 << order) - 1
+    out = np.empty(n, dtype=np.int8)
+    for i in range(n):
+        out[i] = state & 1
+        fb = 0
+        for tap in PRBS_TAPS[order]:
+            fb ^= (state >> (order - tap)) & 1
+        state = (state >> 1) | (fb << (order - 1))
+    return out
+
+
+class Prbs(Trajectory):
+    """A pseudo-random binary sequence around an operating point: in bit i (each ``bit_time``
+    long) the reference is offset + amplitude (bit 1) or offset - amplitude (bit 0), reached
+    from the previous level (from ``offset`` for the first bit) by a septic rest-to-rest move of
+    ``move_time`` at the bit's start; the bits repeat after 2^order - 1."""
+
+    def __init__(
+        self,
+        amplitude: float,
+        offset: float,
+        bit_time: float,
+        move_time: float,
+        order: int,
+        seed: int,
+    ) -> None:
+        if not (bit_time > 0 and 0 < move_time <= bit_time):
+            raise TrajectoryError("prbs: bit_time > 0 and 0 < move_time <= bit_time")
+        _within_envelope("prbs", offset, amplitude)
+        self.amplitude, self.offset = float(amplitude), float(offset)
+        self.bit_time, self.move_time = float(bit_time), float(move_time)
+        self.order, self.seed = int(order), int(seed)
+        self.bits = prbs_bits(self.order, self.seed)
+        self._levels = self.offset + self.amplitude * (2.0 * self.bits - 1.0)
+
+    def _level(self, i: np.ndarray) -> np.ndarray:
+        """The level of bit i (``offset`` for i < 0)."""
+        out = self._levels[np.mod(i, self.bits.size)]
+        return np.where(i < 0, self.offset, out)
+
+    def sample(self, t: np.ndarray | float) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tc = np.maximum(t, 0.0)
+        i = np.floor(tc / self.bit_time).astype(np.int64)
+        local = tc - i * self.bit_time
+        start = self._level(i - 1)
+        delta = self._level(i) - start
+        tau = np.clip(local / self.move_time, 0.0, 1.0)
+        moving = (local < self.move_time) & (t >= 0.0)
+        out = np.zeros((t.size, 4))
+        out[:, 0] = np.where(t >= 0.0, start + delta * _SEPTIC_D[0](tau), self.offset)
+        for k in (1, 2, 3):
+            out[:, k] = np.where(moving, delta * _SEPTIC_D[k](tau) / self.move_time**k, 0.0)
+        return out
+
+    def peak_speed(self) -> float:
+        return float(_SEPTIC_PEAK_RATE * 2.0 * self.amplitude / self.move_time)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "prbs",
+            "amplitude": self.amplitude,
+            "offset": self.offset,
+            "bit_time": self.bit_time,
+            "move_time": self.move_time,
+            "order": self.order,
+            "seed": self.seed,
         }
 
 
@@ -360,6 +579,31 @@ def trajectory_from_config(section: Mapping[str, Any]) -> Trajectory:
     if kind == "p2p":
         return PointToPoint(
             section["p2p.waypoints"], section["p2p.move_time"], section["p2p.dwell"]
+        )
+    if kind == "chirp":
+        return Chirp(
+            section["chirp.amplitude"],
+            section["chirp.f0"],
+            section["chirp.f1"],
+            section["chirp.duration"],
+            section["chirp.taper"],
+            section["chirp.offset"],
+        )
+    if kind == "prbs":
+        return Prbs(
+            section["prbs.amplitude"],
+            section["prbs.offset"],
+            section["prbs.bit_time"],
+            section["prbs.move_time"],
+            section["prbs.order"],
+            section["prbs.seed"],
+        )
+    if kind == "steps":
+        return Steps(
+            section["steps.amplitudes"],
+            section["steps.offset"],
+            section["steps.move_time"],
+            section["steps.dwell"],
         )
     if kind == "waypoints":
         if not section.get("file"):

@@ -8,10 +8,14 @@ import pytest
 from ehs_control.core.errors import TrajectoryError
 from ehs_control.core.params import defaults
 from ehs_control.core.trajectories import (
+    Chirp,
     MultiSine,
     PointToPoint,
+    Prbs,
     Sine,
+    Steps,
     Waypoints,
+    prbs_bits,
     trajectory_from_config,
 )
 
@@ -20,6 +24,9 @@ TRAJECTORIES = [
     Sine(math.radians(30), 2.0, 0.1),
     MultiSine([0.3, 0.1, 0.05], [4.0, 1.3, 0.55], [0.0, 0.7, 1.9]),
     PointToPoint([0.0, 0.4, -0.3, 0.2], 1.5, 0.5),
+    Chirp(0.2, 0.3, 4.0, 7.0, 0.8, 0.1),
+    Prbs(0.1, -0.05, 0.25, 0.1, 5, 3),
+    Steps([0.05, 0.2], 0.1, 0.3, 0.2),
 ]
 
 
@@ -149,3 +156,62 @@ def test_continuing_from_the_state_in_force_is_c2() -> None:
     traj = Waypoints.continuing(state, [1.0, 2.0], [0.4, 0.1])
     np.testing.assert_allclose(traj.sample(np.array([0.0]))[0, :3], state, atol=1e-15)
     assert traj.sample(np.array([2.0]))[0, 0] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("kind", ["chirp", "prbs", "steps"])
+def test_excitation_kinds_from_the_schema_start_at_rest_and_stay_in_the_envelope(kind) -> None:
+    section = defaults().replace({"trajectory.kind": kind})["trajectory"]
+    traj = trajectory_from_config(section)
+    assert traj.describe()["kind"] == kind
+    rows = traj.sample(np.arange(0, 20.0, 1e-3))
+    assert np.all(np.isfinite(rows))
+    assert np.max(np.abs(rows[:, 0])) <= 1.2
+    assert traj.sample(0.0)[0, 1] == pytest.approx(0.0, abs=1e-12)  # no velocity step at t = 0
+    assert np.max(np.abs(rows[:, 1])) <= traj.peak_speed() * (1 + 1e-9)
+
+
+def test_chirp_sweeps_from_f0_to_f1_and_ends_at_rest() -> None:
+    traj = Chirp(0.2, 1.0, 3.0, 10.0, 1.0, 0.0)
+    # zero crossings of a linear chirp: theta(t) = 2 pi (t + 0.1 t^2) = k pi
+    t = np.linspace(2.0, 8.0, 600001)
+    y = traj.sample(t)[:, 0]
+    cross = t[:-1][np.sign(y[:-1]) != np.sign(y[1:])]
+    k = np.round(2 * (cross + 0.1 * cross**2))
+    np.testing.assert_allclose(2 * (cross + 0.1 * cross**2), k, atol=1e-4)
+    assert np.max(np.abs(y)) == pytest.approx(0.2, rel=1e-3)
+    np.testing.assert_allclose(traj.sample([10.0, 12.0]), 0.0, atol=1e-12)
+
+
+def test_prbs_is_maximal_length_and_balanced() -> None:
+    for order in (3, 7, 10):
+        bits = prbs_bits(order, 1)
+        assert bits.size == 2**order - 1
+        assert int(bits.sum()) == 2 ** (order - 1)  # one more 1 than 0s
+        # maximal length: no shorter period
+        assert not any(np.array_equal(bits, np.roll(bits, p)) for p in range(1, bits.size))
+    traj = Prbs(0.1, 0.2, 0.5, 0.2, 4, 1)
+    levels = traj.sample(np.arange(15) * 0.5 + 0.4)[:, 0]  # after each move
+    np.testing.assert_allclose(levels, 0.2 + 0.1 * (2 * prbs_bits(4, 1) - 1))
+    assert traj.sample(-1.0)[0].tolist() == [0.2, 0.0, 0.0, 0.0]
+
+
+def test_steps_go_both_ways_around_the_offset() -> None:
+    traj = Steps([0.1, 0.3], 0.2, 0.5, 0.5)
+    ends = traj.sample(1.2 + np.arange(9) * 1.0)[:, 0]  # at rest after each move
+    np.testing.assert_allclose(ends, [0.3, 0.2, 0.1, 0.2, 0.5, 0.2, -0.1, 0.2, 0.2])
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: Chirp(1.0, 0.5, 2.0, 10.0, 1.0, 0.3), "envelope"),
+        (lambda: Chirp(0.2, 0.5, 2.0, 1.0, 0.6, 0.0), "tapers"),
+        (lambda: Prbs(0.9, -0.5, 0.2, 0.1, 7, 1), "envelope"),
+        (lambda: Prbs(0.1, 0.0, 0.2, 0.3, 7, 1), "move_time"),
+        (lambda: Prbs(0.1, 0.0, 0.2, 0.1, 4, 16), "lock-up"),
+        (lambda: Steps([0.1, 1.1], 0.2, 0.3, 0.1), "envelope"),
+    ],
+)
+def test_excitation_outside_its_envelope_is_refused(make, match) -> None:
+    with pytest.raises(TrajectoryError, match=match):
+        make()
