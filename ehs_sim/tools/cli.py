@@ -357,6 +357,39 @@ def cmd_report(args: argparse.Namespace) -> int:
     return _verdict_status(metrics, args.quiet, damaged=bool(data.problems))
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    from ehs_sim.identify.output import FILES, write_identification
+    from ehs_sim.identify.run import identify
+    from ehs_sim.tools.output import prepare_out_dir
+
+    if not 0.0 <= args.holdout < 1.0:
+        raise ConfigError(f"--holdout {args.holdout:g}: a share in [0, 1)")
+    if not args.fit_seconds > 0.0:
+        raise ConfigError(f"--fit-seconds {args.fit_seconds:g}: must be > 0 s")
+    if not args.segment > 0.0:
+        raise ConfigError(f"--segment {args.segment:g}: must be > 0 s")
+    free = [k.strip() for k in args.free.split(",") if k.strip()] if args.free else None
+    out = prepare_out_dir(Path(args.out), FILES)
+    damaged = False
+    for log in args.logs:
+        damaged |= bool(_read_log_or_fail(log, args.quiet).problems)
+    note = (lambda _: None) if args.quiet else (lambda text: print(f"  {text}", flush=True))
+    ident = identify(
+        args.logs, args.params, args.overrides, free=free, holdout=args.holdout,
+        segment=args.segment, leak_start=args.leak_start, load_start=args.load_start,
+        ci_limit=args.ci_limit, fit_seconds=args.fit_seconds, jobs=args.jobs, note=note,
+    )  # fmt: skip
+    rep = write_identification(ident, out)
+    if not args.quiet:
+        for k, v in rep["identified"].items():
+            print(f"{k}: {v['estimate']:.6g} (95 % CI +-{100 * v['ci95_relative']:.2g} %, "
+                  f"configured {v['configured']:.6g}; {v['stands_for']})")  # fmt: skip
+        fits = ", ".join(f"{f:.2f} %" for f in rep["holdout"]["nrmse_fit_percent"])
+        print(f"held-out fit (NRMSE): {fits or 'none'}; fit took {rep['fit']['wall_s']:.1f} s "
+              f"-> {out}/identified.yaml")  # fmt: skip
+    return 3 if damaged else 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from ehs_sim.log.reader import describe_problems, read_log
 
@@ -1077,6 +1110,73 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser(
+        "identify",
+        help="grey-box identification of the plant from recorded runs",
+        description="Fit the plant model's parameters to the measured angle and the applied "
+        "voltage of one or more logs (ehs simulate's or ehs up's run.mcap; the truth is never "
+        "read) by output-error simulation, and write identification.json (estimates, 95 %% "
+        "intervals, what is held and why, the held-out NRMSE fit), identified.yaml "
+        "(controller.nominal.*: ehs simulate --params, ros2 run --params-file), fit.png and "
+        "residuals.png. A log that does not excite a parameter asked for is refused (exit 2, "
+        "naming it); a damaged log is used as far as it reads (exit 3). The configured values "
+        "(--params/--set controller.nominal.*) are the start and what is held.",
+    )
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument(
+        "--free",
+        metavar="A,B",
+        help="parameters to fit (default: leakage, viscous and Coulomb friction, link mass and "
+        "bulk modulus, each held if the log does not identify it; load_torque too with "
+        "--load-start)",
+    )
+    p.add_argument(
+        "--holdout",
+        type=float,
+        default=0.25,
+        help="share of each log's end held out for the comparison (default 0.25)",
+    )
+    p.add_argument(
+        "--segment",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="multiple-shooting segment length [s] (default 0.25)",
+    )
+    p.add_argument(
+        "--leak-start",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="time the leakage is on from in the logs [s] (default 0: always)",
+    )
+    p.add_argument(
+        "--load-start",
+        type=float,
+        default=math.inf,
+        metavar="S",
+        help="time a load torque is on from in the logs [s] (default: never)",
+    )
+    p.add_argument(
+        "--ci-limit",
+        type=float,
+        default=0.05,
+        help="a parameter is identified when its 95 %% half-interval is below this "
+        "share of it (default 0.05)",
+    )
+    p.add_argument(
+        "--fit-seconds",
+        type=float,
+        default=8.0,
+        metavar="S",
+        help="fit on at most this much of the training data, segments taken evenly (default 8)",
+    )
+    p.add_argument("--jobs", type=int, default=2, help="threads for the Jacobian (default 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress or summary")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser(
         "rerun",
         help="feed a log's measurements to a law offline; compare the commands",
         description="Step --law (default: the recorded one) over the recorded angles and "
@@ -1383,7 +1483,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Commands that write a run's outputs: SIGTERM and SIGHUP stop them as Ctrl-C does (their
 #: partial files removed, no metrics.json), instead of killing them mid-write.
-STOPPED_LIKE_CTRL_C = ("simulate", "up", "report", "rerun")
+STOPPED_LIKE_CTRL_C = ("simulate", "up", "report", "rerun", "identify")
 
 
 def _stop_like_ctrl_c(received: list[int]) -> dict[int, Any]:

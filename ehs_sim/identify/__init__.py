@@ -1,0 +1,1 @@
+"""Grey-box identification of the EHPS from recorded runs (``ehs identify``, issue 30)."""
