@@ -854,19 +854,33 @@ _TRAJECTORY: list[Param] = [
     Param("chirp.amplitude", 0.2, "chirp amplitude (|offset| + amplitude <= 1.2)", "rad", 0.0, 1.2),
     Param("chirp.f0", 0.2, "chirp start frequency", "Hz", 0.0, 1000.0, True),
     Param("chirp.f1", 5.0, "chirp end frequency (linear sweep)", "Hz", 0.0, 1000.0, True),
-    Param("chirp.duration", 20.0, "chirp sweep length T; offset at rest after it", "s", 0.0,
-          None, True),  # fmt: skip
+    Param(
+        "chirp.duration",
+        20.0,
+        "chirp sweep length T; offset at rest after it",
+        "s",
+        0.0,
+        None,
+        True,
+    ),  # fmt: skip
     Param("chirp.taper", 0.5, "septic fade-in and fade-out of the chirp at each end", "s", 0.0),
     Param("chirp.offset", 0.0, "chirp operating point", "rad", -1.2, 1.2),
     Param("prbs.amplitude", 0.1, "PRBS level: offset +- amplitude", "rad", 0.0, 1.2),
     Param("prbs.offset", 0.0, "PRBS operating point", "rad", -1.2, 1.2),
     Param("prbs.bit_time", 0.25, "PRBS bit (clock) length", "s", 0.0, None, True),
-    Param("prbs.move_time", 0.1, "septic move between PRBS levels (<= bit_time)", "s", 0.0,
-          None, True),  # fmt: skip
+    Param(
+        "prbs.move_time", 0.1, "septic move between PRBS levels (<= bit_time)", "s", 0.0, None, True
+    ),  # fmt: skip
     Param("prbs.order", 7, "PRBS register length: the bits repeat after 2^order - 1", "", 2, 16),
     Param("prbs.seed", 1, "PRBS register's initial state (not 0 mod 2^order)", "", 1, 65535),
-    Param("steps.amplitudes", [0.05, 0.15, 0.3], "steps: offset +a, back, -a, back, per amplitude",
-          "rad", 0.0, 1.2),  # fmt: skip
+    Param(
+        "steps.amplitudes",
+        [0.05, 0.15, 0.3],
+        "steps: offset +a, back, -a, back, per amplitude",
+        "rad",
+        0.0,
+        1.2,
+    ),  # fmt: skip
     Param("steps.offset", 0.0, "steps' operating point", "rad", -1.2, 1.2),
     Param("steps.move_time", 0.3, "septic move of each step", "s", 0.0, None, True),
     Param("steps.dwell", 0.5, "rest after each step", "s", 0.0),
