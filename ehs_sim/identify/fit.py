@@ -84,7 +84,7 @@ def fit(problem: Problem, theta0: np.ndarray, max_iterations: int = 20) -> FitRe
     z0[:nf] = np.log(theta0)
     res = least_squares(
         residuals, z0, jac=jacobian, method="lm", x_scale="jac",
-        max_nfev=max_iterations * 3, xtol=1e-10, ftol=1e-10, gtol=1e-10,
+        max_nfev=max_iterations * 3, xtol=1e-8, ftol=1e-8, gtol=1e-10,
     )  # fmt: skip
     zz = _physical(res.x, nf)
     jac = jacobian(res.x)

@@ -4,6 +4,7 @@ comparison (the steps of docs/identification.md)."""
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,7 @@ class Identification:
     simulated_holdout: np.ndarray  # the model's angle on the held-out spans (NaN elsewhere)
     train_angles: np.ndarray  # the multiple-shooting fit's angle on the training spans
     nrmse: list[float]  # fit [%] per held-out span
+    wall_s: float = 0.0  # the whole identification (start values, fits, comparison)
 
 
 def _series(records: list[Record], leak_start: float, load_start: float) -> Series:
@@ -111,6 +113,7 @@ def identify(
 ) -> Identification:
     """Identify the free parameters from ``paths`` (see the module docstring of
     :mod:`ehs_sim.identify.model` for what can be); NotExcitingError names what cannot be."""
+    began = time.perf_counter()
     records = [load_record(p, params, overrides) for p in paths]
     series = _series(records, leak_start, load_start)
     cfg = records[0].config
@@ -133,6 +136,11 @@ def identify(
     starts, ends = cut_segments(series.u, train, max(8, int(round(segment / series.h))))
     starts, ends = _spread(starts, ends, fit_seconds / series.h)
     held_why: dict[str, str] = {k: "not identifiable apart (module docstring)" for k in HELD_ALWAYS}
+    # warm-up on a quarter of the segments: most iterations cost a quarter there
+    few = _spread(starts, ends, 0.25 * float(np.sum(ends - starts)))
+    warm = fit(Problem(series, pp0, candidates, *few, integ, limit, jobs), theta0)
+    note(f"warm-up on {few[0].size} segments: {warm.iterations} Jacobians, {warm.wall_s:.1f} s")
+    theta0 = warm.theta
     while True:
         problem = Problem(series, pp0, candidates, starts, ends, integ, limit, jobs)
         result = fit(problem, theta0)
@@ -162,7 +170,8 @@ def identify(
     train_angles = problem.angles(result.theta, result.x0)
     sim, nrmse = _compare(series, held, problem.pp_of(result.theta), integ, limit, jobs)
     return Identification(records, series, candidates, held_why, start, estimate, ci, result,
-                          train, held, sim, train_angles, nrmse)  # fmt: skip
+                          train, held, sim, train_angles, nrmse,
+                          time.perf_counter() - began)  # fmt: skip
 
 
 def _spread(starts: np.ndarray, ends: np.ndarray, ticks: float) -> tuple[np.ndarray, np.ndarray]:

@@ -385,7 +385,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             print(f"{k}: {v['estimate']:.6g} (95 % CI +-{100 * v['ci95_relative']:.2g} %, "
                   f"configured {v['configured']:.6g}; {v['stands_for']})")  # fmt: skip
         fits = ", ".join(f"{f:.2f} %" for f in rep["holdout"]["nrmse_fit_percent"])
-        print(f"held-out fit (NRMSE): {fits or 'none'}; fit took {rep['fit']['wall_s']:.1f} s "
+        print(f"held-out fit (NRMSE): {fits or 'none'}; {ident.wall_s:.1f} s "
               f"-> {out}/identified.yaml")  # fmt: skip
     return 3 if damaged else 0
 
@@ -1114,7 +1114,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="grey-box identification of the plant from recorded runs",
         description="Fit the plant model's parameters to the measured angle and the applied "
         "voltage of one or more logs (ehs simulate's or ehs up's run.mcap; the truth is never "
-        "read) by output-error simulation, and write identification.json (estimates, 95 %% "
+        "read) by output-error simulation, and write identification.json (estimates, 95 % "
         "intervals, what is held and why, the held-out NRMSE fit), identified.yaml "
         "(controller.nominal.*: ehs simulate --params, ros2 run --params-file), fit.png and "
         "residuals.png. A log that does not excite a parameter asked for is refused (exit 2, "
