@@ -53,7 +53,7 @@ def c4_rmse(plant: dict[str, float], nominal: dict[str, float] | None) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trajectory", default="chirp", choices=("chirp", "prbs", "steps"))
-    ap.add_argument("--fit-seconds", type=float, default=8.0)
+    ap.add_argument("--fit-seconds", type=float, default=4.0)
     args = ap.parse_args()
     base = subprocess.run([sys.executable, str(HERE / "bench_core.py"), "--baseline-only"],
                           capture_output=True, text=True, check=False)  # fmt: skip

@@ -107,7 +107,7 @@ def identify(
     leak_start: float = 0.0,
     load_start: float = math.inf,
     ci_limit: float = 0.05,
-    fit_seconds: float = 8.0,
+    fit_seconds: float = 4.0,
     jobs: int = 2,
     note: Callable[[str], None] = lambda _: None,
 ) -> Identification:
@@ -269,6 +269,7 @@ def report(ident: Identification) -> dict[str, Any]:
             "simulations": r.simulations,
             "wall_s": r.wall_s,
             "status": r.status,
+            "identification_wall_s": ident.wall_s,
             "segments": int(r.x0.shape[0]),
         },  # fmt: skip
         "holdout": {

@@ -1167,9 +1167,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fit-seconds",
         type=float,
-        default=8.0,
+        default=4.0,
         metavar="S",
-        help="fit on at most this much of the training data, segments taken evenly (default 8)",
+        help="fit on at most this much of the training data, segments taken evenly (default 4)",
     )
     p.add_argument("--jobs", type=int, default=2, help="threads for the Jacobian (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
