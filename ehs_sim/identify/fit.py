@@ -21,7 +21,7 @@ from scipy.optimize import least_squares
 
 from ehs_sim.identify.problem import Problem
 
-__all__ = ["DEGENERATE", "Z95", "FitResult", "covariance", "fit"]
+__all__ = ["DEGENERATE", "Z95", "FitResult", "covariance", "degenerate_at", "fit"]
 
 DEGENERATE = 1e-10
 Z95 = 1.959964
@@ -102,6 +102,15 @@ def fit(problem: Problem, theta0: np.ndarray, max_iterations: int = 20) -> FitRe
         wall_s=time.perf_counter() - start,
         status=str(res.message),
     )
+
+
+def degenerate_at(problem: Problem, theta: np.ndarray) -> list[str]:
+    """The free parameters the data cannot tell apart at ``theta`` (the segments' states from
+    the data): one Jacobian, before any fit (:func:`covariance`'s rule)."""
+    z = problem.join(theta, problem.initial_states(theta))
+    jac = problem.jacobian(z)
+    jac[:, : problem.n_free] *= theta
+    return covariance(jac, problem.residuals(z), list(problem.free))[1]
 
 
 def _physical(z: np.ndarray, nf: int) -> np.ndarray:

@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 from ehs_control.core.errors import EhsError
 from ehs_control.core.model import PHYSICAL_KEYS, physical_vector
 from ehs_sim.identify.data import Record, load_record
-from ehs_sim.identify.fit import Z95, FitResult, fit
+from ehs_sim.identify.fit import Z95, FitResult, degenerate_at, fit
 from ehs_sim.identify.initial import equation_error
 from ehs_sim.identify.model import DEFAULT_FREE, GROUPS, HELD_ALWAYS
 from ehs_sim.identify.problem import Problem, Series, cut_segments
@@ -138,6 +138,13 @@ def identify(
     held_why: dict[str, str] = {k: "not identifiable apart (module docstring)" for k in HELD_ALWAYS}
     # warm-up on a quarter of the segments: most iterations cost a quarter there
     few = _spread(starts, ends, 0.25 * float(np.sum(ends - starts)))
+    blind = degenerate_at(Problem(series, pp0, candidates, *few, integ, limit, jobs), theta0)
+    if blind:  # a structural degeneracy: no fit resolves it
+        why = "the data cannot tell it from the others (degenerate information)"
+        _refuse_or_hold(records, dict.fromkeys(blind, why), asked, candidates)
+        held_why |= {k: f"not identifiable from this log: {why}" for k in blind}
+        keep = [i for i, k in enumerate(candidates) if k not in blind]
+        candidates, theta0 = [candidates[i] for i in keep], theta0[keep]
     warm = fit(Problem(series, pp0, candidates, *few, integ, limit, jobs), theta0)
     note(f"warm-up on {few[0].size} segments: {warm.iterations} Jacobians, {warm.wall_s:.1f} s")
     theta0 = warm.theta
@@ -149,12 +156,7 @@ def identify(
         weak = _weak(candidates, result, ci_limit)
         if not weak:
             break
-        if asked or len(weak) == len(candidates):
-            raise NotExcitingError(
-                f"{', '.join(r.path for r in records)}: not identifiable from this log: "
-                + "; ".join(f"{k} ({why})" for k, why in weak.items())
-                + ". Excite more (docs/identification.md) or leave it out of --free"
-            )
+        _refuse_or_hold(records, weak, asked, candidates)
         held_why |= {k: f"not identifiable from this log: {why}" for k, why in weak.items()}
         keep = [i for i, k in enumerate(candidates) if k not in weak]
         candidates, theta0 = [candidates[i] for i in keep], result.theta[keep]
@@ -172,6 +174,19 @@ def identify(
     return Identification(records, series, candidates, held_why, start, estimate, ci, result,
                           train, held, sim, train_angles, nrmse,
                           time.perf_counter() - began)  # fmt: skip
+
+
+def _refuse_or_hold(
+    records: list[Record], weak: dict[str, str], asked: bool, candidates: list[str]
+) -> None:
+    """NotExcitingError naming the ``weak`` parameters if they were asked for (``--free``) or
+    are all there is; else they will be held."""
+    if weak and (asked or len(weak) == len(candidates)):
+        raise NotExcitingError(
+            f"{', '.join(r.path for r in records)}: not identifiable from this log: "
+            + "; ".join(f"{k} ({why})" for k, why in weak.items())
+            + ". Excite more (docs/identification.md) or leave it out of --free"
+        )
 
 
 def _spread(starts: np.ndarray, ends: np.ndarray, ticks: float) -> tuple[np.ndarray, np.ndarray]:

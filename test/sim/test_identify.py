@@ -115,3 +115,12 @@ def test_a_damaged_log_is_fitted_from_what_reads_and_exits_3(logs, tmp_path: Pat
     )
     for png in ("fit.png", "residuals.png"):
         assert (tmp_path / "o" / png).stat().st_size > 1000
+
+
+def test_parameters_the_log_cannot_tell_apart_are_refused_by_name(logs) -> None:
+    # with the speed per volt and the oil's stiffness free too, the linear response's three
+    # coefficients cannot separate the speed per volt from the leakage (model.py's docstring)
+    path, _ = logs["clean"]
+    free = ("pump_gain", "beta", *FREE)
+    with pytest.raises(NotExcitingError, match=r"not identifiable from this log: pump_gain"):
+        identify([path], free=free, fit_seconds=1.0)
