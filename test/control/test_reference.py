@@ -11,7 +11,7 @@ from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text, 
 from ehs_control.core.trajectories import trajectory_from_config
 
 
-@pytest.mark.parametrize("kind", ["low", "high", "multisine", "p2p"])
+@pytest.mark.parametrize("kind", ["low", "high", "multisine", "p2p", "chirp", "prbs", "steps"])
 def test_blocks_equal_the_engine_grid_bit_for_bit(kind: str) -> None:
     section = defaults().replace({"trajectory.kind": kind})["trajectory"]
     traj = trajectory_from_config(section)
