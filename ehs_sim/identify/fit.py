@@ -113,7 +113,12 @@ def degenerate_at(problem: Problem, theta: np.ndarray) -> list[str]:
     return covariance(jac, problem.residuals(z), list(problem.free))[1]
 
 
+#: |log theta| at most this: a trial step of the optimiser beyond it meets the clamp, not an
+#: overflow (theta within 1e-9 .. 1e9 of the start)
+_LOG_BOUND = 20.0
+
+
 def _physical(z: np.ndarray, nf: int) -> np.ndarray:
     out = z.copy()
-    out[:nf] = np.exp(z[:nf])
+    out[:nf] = np.exp(np.clip(z[:nf], -_LOG_BOUND, _LOG_BOUND))
     return out

@@ -25,6 +25,9 @@ __all__ = ["Problem", "Series", "cut_segments"]
 #: finite-difference steps: theta (relative), phi0 [rad], w0 [rad/s], dP0 [MPa]
 _STEPS = (1e-6, 1e-7, 1e-6, 1e-6)
 _PRESSURE_UNIT = 1e6  # dP0 is fitted in MPa
+#: the model's angle [rad] at every tick of a trial point it cannot be run at: a large residual
+#: the optimiser steps back from
+FAILED_ANGLE = 10.0
 
 
 @dataclass
@@ -121,10 +124,13 @@ class Problem:
         tau = self.s.load_on * pp[PP_TAU]
         out = np.zeros(self.s.y.size)
         u = np.nan_to_num(self.s.u)
-        simulate_segments(
-            pp, self.starts, self.ends, x0, u, ct, tau, self.s.h, self.integ, self.limit, out
-        )
         self.evaluations += 1
+        try:
+            simulate_segments(
+                pp, self.starts, self.ends, x0, u, ct, tau, self.s.h, self.integ, self.limit, out
+            )
+        except ArithmeticError:  # a trial point where the model breaks down (a volume of 0)
+            out[:] = FAILED_ANGLE
         return out
 
     def residuals(self, z: np.ndarray) -> np.ndarray:
