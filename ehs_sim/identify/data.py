@@ -77,13 +77,26 @@ class Record:
 
 
 def load_record(
-    path: str | Path, params: Sequence[str | Path] = (), overrides: Sequence[str] = ()
+    path: str | Path,
+    params: Sequence[str | Path] = (),
+    overrides: Sequence[str] = (),
+    delay: int = 0,
+    drop_repeats: bool = False,
 ) -> Record:
-    """The :class:`Record` of one log; EhsError if it holds no angle or no voltage."""
+    """The :class:`Record` of one log; EhsError if it holds no angle or no voltage.
+
+    ``delay`` [ticks]: the voltage stamped at tick k acts from tick k + delay (a bus that
+    applies the command at a later SYNC). ``drop_repeats``: an angle equal to the one before
+    is a sample held over a bus cycle, not a new measurement: no residual there."""
     data = read_log(path, READ_TOPICS)
     cfg = config_from_log(data, params, overrides)
     h = float(cfg["controller"]["period"])
     y, u = _series(data, cfg, period_ns(h))
+    if delay > 0:
+        u = np.concatenate([np.full(delay, np.nan), u[:-delay]])
+    if drop_repeats:
+        y = y.copy()
+        y[1:][np.diff(y) == 0.0] = np.nan
     problems = describe_problems(data)
     return Record(str(path), h, y, u, cfg, problems, bool(data.problems))
 

@@ -108,13 +108,15 @@ def identify(
     load_start: float = math.inf,
     ci_limit: float = 0.05,
     fit_seconds: float = 4.0,
+    delay: int = 0,
+    drop_repeats: bool = False,
     jobs: int = 2,
     note: Callable[[str], None] = lambda _: None,
 ) -> Identification:
     """Identify the free parameters from ``paths`` (see the module docstring of
     :mod:`ehs_sim.identify.model` for what can be); NotExcitingError names what cannot be."""
     began = time.perf_counter()
-    records = [load_record(p, params, overrides) for p in paths]
+    records = [load_record(p, params, overrides, delay, drop_repeats) for p in paths]
     series = _series(records, leak_start, load_start)
     cfg = records[0].config
     start = {k: float(cfg["controller"][f"nominal.{k}"]) for k in PHYSICAL_KEYS}

@@ -364,6 +364,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.holdout < 1.0:
         raise ConfigError(f"--holdout {args.holdout:g}: a share in [0, 1)")
+    if args.delay < 0:
+        raise ConfigError(f"--delay {args.delay}: a number of ticks >= 0")
     if not args.fit_seconds > 0.0:
         raise ConfigError(f"--fit-seconds {args.fit_seconds:g}: must be > 0 s")
     if not args.segment > 0.0:
@@ -378,6 +380,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         args.logs, args.params, args.overrides, free=free, holdout=args.holdout,
         segment=args.segment, leak_start=args.leak_start, load_start=args.load_start,
         ci_limit=args.ci_limit, fit_seconds=args.fit_seconds, jobs=args.jobs, note=note,
+        delay=args.delay, drop_repeats=args.drop_repeats,
     )  # fmt: skip
     rep = write_identification(ident, out)
     if not args.quiet:
@@ -1171,6 +1174,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="fit on at most this much of the training data, segments taken evenly (default 4)",
     )
+    p.add_argument("--delay", type=int, default=0, metavar="TICKS",
+                   help="the logged voltage acts this many ticks after its stamp (a bus that "
+                   "applies it at a later SYNC; default 0)")  # fmt: skip
+    p.add_argument("--drop-repeats", action="store_true",
+                   help="an angle equal to the tick before is a sample held over a bus cycle: "
+                   "no residual there")  # fmt: skip
     p.add_argument("--jobs", type=int, default=2, help="threads for the Jacobian (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
     _add_config_args(p)

@@ -124,3 +124,15 @@ def test_parameters_the_log_cannot_tell_apart_are_refused_by_name(logs) -> None:
     free = ("pump_gain", "beta", *FREE)
     with pytest.raises(NotExcitingError, match=r"not identifiable from this log: pump_gain"):
         identify([path], free=free, fit_seconds=1.0)
+
+
+def test_a_bus_delay_shifts_the_voltage_and_held_samples_are_dropped(logs) -> None:
+    from ehs_sim.identify.data import load_record
+
+    path, _ = logs["noisy"]
+    plain, late = load_record(path), load_record(path, delay=2, drop_repeats=True)
+    assert np.isnan(late.u[:2]).all()
+    np.testing.assert_array_equal(late.u[2:], plain.u[:-2])
+    held = np.flatnonzero(np.diff(plain.y) == 0.0) + 1
+    assert np.isnan(late.y[held]).all()
+    assert np.isfinite(late.y).sum() == plain.y.size - held.size
