@@ -38,6 +38,22 @@ def _runs(ok: np.ndarray, spans: list[tuple[int, int]], least: int) -> list[tupl
     return out
 
 
+def _bridge(y: np.ndarray, longest: int) -> tuple[np.ndarray, np.ndarray]:
+    """``y`` with gaps of at most ``longest`` ticks filled linearly (samples held over a bus
+    cycle and dropped), and where it is then known."""
+    ok = np.isfinite(y)
+    if ok.all() or not ok.any():
+        return y, ok
+    idx = np.arange(y.size)
+    filled = np.interp(idx, idx[ok], y[ok])
+    edges = np.diff(np.concatenate(([0], (~ok).astype(np.int8), [0])))
+    known = ok.copy()
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+        if b - a <= longest and a > 0 and b < y.size:
+            known[a:b] = True
+    return filled, known
+
+
 def equation_error(
     series: Series, spans: list[tuple[int, int]], pp0: np.ndarray, window_s: float = 0.02
 ) -> dict[str, float]:
@@ -45,11 +61,12 @@ def equation_error(
     from the training ``spans``; {} where the regression is degenerate."""
     h = series.h
     win = max(7, int(round(window_s / h)) | 1)
-    ok = np.isfinite(series.y) & np.isfinite(series.u)
+    filled, known = _bridge(series.y, 2)
+    ok = known & np.isfinite(series.u)
     rows, rhs = [], []
     g = pp0[PP_DP] * pp0[PP_KP] / pp0[PP_A]
     for a, b in _runs(ok, spans, 3 * win):
-        y = series.y[a:b]
+        y = filled[a:b]
         w = savgol_filter(y, win, 3, deriv=1, delta=h)
         dw = savgol_filter(y, win, 3, deriv=2, delta=h)
         phi = savgol_filter(y, win, 3)
