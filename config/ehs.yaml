@@ -268,3 +268,4 @@ canopen:
     auth:
       key_file: ''                           # file holding the stack's shared HMAC key (hex text, mode 0600, refused if group/other may read it); '' = ~/.config/ehs/stack.key, created on first use; ehs up makes one per run any text
       insecure: false                        # send and accept the actuator streams without a message authentication code (session token only; anyone on the domain who reads the token can move the pump): for a driver that cannot sign, never in production
+# controller.discretisation: auto resolves to euler at controller.period 0.0001 s (docs/rates.md)
