@@ -20,10 +20,11 @@ plant:
     load_torque: 20.0                        # external load torque once the load is on (plant truth) [N m] (-inf, inf)
     period: 0.0001                           # plant step = control period (zero-order hold on u) [s] (0, 0.1]
     integrator:
-      substeps: 2                            # SDIRK3 substeps per control period [1, 1000]
-      error_tol: 3.0e-09                     # local error per period, as the angle it becomes (README): above it the period is redone with more substeps; 0 = fixed substeps [rad] [0, inf)
-      max_substeps: 256                      # most substeps error control may give one period [1, 100000]
-      newton_tol: 1.0e-10                    # Newton tolerance, relative to each state's scale (0, 0.001]
+      method: rodas3                         # plant integrator: rodas3 = Rosenbrock RODAS3 with step-size control inside the period (docs/integrator.md), sdirk3 = the former SDIRK3 with fixed substeps and period redo one of 'rodas3', 'sdirk3'
+      substeps: 2                            # sdirk3: substeps per control period [1, 1000]
+      error_tol: 3.0e-09                     # local error as the angle it becomes (docs/integrator.md); rodas3: per step, above it the step is retried shorter (must be > 0); sdirk3: per period, above it the period is redone with more substeps, 0 = fixed substeps [rad] [0, inf)
+      max_substeps: 256                      # most steps (rodas3: tried, sdirk3: substeps) error control may give one period [1, 100000]
+      newton_tol: 1.0e-10                    # sdirk3: Newton tolerance, relative to each state's scale (0, 0.001]
     scenario:
       leak_start: 6.0                        # time leakage switches on (S2); beyond the run = never [s] [0, inf)
       load_start: 12.0                       # time the load torque switches on (S3) [s] [0, inf)

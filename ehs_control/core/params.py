@@ -483,19 +483,27 @@ _PLANT: list[Param] = [
     Param(
         "period", 1.0e-4, "plant step = control period (zero-order hold on u)", "s", 0.0, 0.1, True
     ),
-    Param("integrator.substeps", 2, "SDIRK3 substeps per control period", "", 1, 1000),
+    Param(
+        "integrator.method",
+        "rodas3",
+        "plant integrator: rodas3 = Rosenbrock RODAS3 with step-size control inside the period "
+        "(docs/integrator.md), sdirk3 = the former SDIRK3 with fixed substeps and period redo",
+        choices=("rodas3", "sdirk3"),
+    ),
+    Param("integrator.substeps", 2, "sdirk3: substeps per control period", "", 1, 1000),
     Param(
         "integrator.error_tol",
         3.0e-9,
-        "local error per period, as the angle it becomes (README): above it the period is "
-        "redone with more substeps; 0 = fixed substeps",
+        "local error as the angle it becomes (docs/integrator.md); rodas3: per step, above it "
+        "the step is retried shorter (must be > 0); sdirk3: per period, above it the period is "
+        "redone with more substeps, 0 = fixed substeps",
         "rad",
         0.0,
     ),
     Param(
         "integrator.max_substeps",
         256,
-        "most substeps error control may give one period",
+        "most steps (rodas3: tried, sdirk3: substeps) error control may give one period",
         "",
         1,
         100000,
@@ -503,7 +511,7 @@ _PLANT: list[Param] = [
     Param(
         "integrator.newton_tol",
         1.0e-10,
-        "Newton tolerance, relative to each state's scale",
+        "sdirk3: Newton tolerance, relative to each state's scale",
         "",
         0.0,
         1.0e-3,

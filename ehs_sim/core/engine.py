@@ -87,6 +87,7 @@ def run_ticks(
     rbf_work: np.ndarray,
     missed: np.ndarray,
     base: int,
+    method: int,
 ) -> int:
     """Run ticks [k0, k1); returns the first tick not run (< k1 if the plant left its range).
 
@@ -138,7 +139,7 @@ def run_ticks(
             rec_x[k - base, i] = x[i]
         rec_y[k - base] = y
         rec_u[k - base] = u
-        plant_step(x, u, ct, tau, pp, h, substeps, tol, err_tol, max_substeps, work, jac)
+        plant_step(x, u, ct, tau, pp, h, substeps, tol, err_tol, max_substeps, work, jac, method)
         if not (math.isfinite(x[0]) and math.isfinite(x[1]) and abs(x[0]) < angle_limit):
             return k + 1
     return k1
@@ -421,6 +422,7 @@ def simulate(
             rbf_work,
             missed,
             base,
+            plant.method,
         )
         sl = slice(k - base, reached - base)
         acc.add(np.arange(k, reached) * h, rec_x[sl, 0], rec_x[sl, 1], refs[sl], rec_u[sl])

@@ -1,6 +1,11 @@
 """The simulated EHPS: the physical model of spec section 1 integrated exactly enough to be truth.
 
-Integrator: Alexander's three-stage, stiffly accurate, L-stable SDIRK of order 3, with a
+Integrator (``plant.integrator.method``): ``rodas3`` (default), the Rosenbrock method RODAS3 with
+step-size control inside the period (:mod:`ehs_sim.core.rodas`, docs/integrator.md); or
+``sdirk3``, the former integrator, kept selectable (and as the machine baseline of
+``bench/bench_core.py``) and described here.
+
+sdirk3: Alexander's three-stage, stiffly accurate, L-stable SDIRK of order 3, with a
 simplified Newton solve at every stage (the analytic 4x4 Jacobian at the step's start,
 I - gamma dt J factorised once and shared by the three stages, rebuilt if an iteration
 stalls), ``substeps`` steps per control period and the input held (zero-order hold).
@@ -24,21 +29,20 @@ import numpy as np
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
 from ehs_control.core.model import (
-    PP_A,
-    PP_BETA,
     PP_CT,
-    PP_J,
     PP_KC,
     PP_TAU,
-    PP_V01,
-    PP_V02,
     active_torque,
     jacobian,
     physical_vector,
     rhs,
 )
+from ehs_sim.core.rodas import RODAS_ROWS, hydraulic_weights, rodas_period
 
-__all__ = ["Plant", "Scenario", "plant_step"]
+__all__ = ["METHODS", "Plant", "Scenario", "plant_step"]
+
+#: ``plant.integrator.method`` choices, in the order of the kernel's ``method`` code
+METHODS = ("rodas3", "sdirk3")
 
 # Alexander (1977) SDIRK3, L-stable, stiffly accurate.
 _G = 0.43586652150845899941601945
@@ -57,7 +61,8 @@ _FLOOR = np.array([1.0, 1.0, 1.0e6, 1.0e6])
 _MAX_NEWTON = 16
 _REFRESH = 4  # simplified-Newton iterations before the matrix is rebuilt
 N_STATES = 4
-WORK_ROWS = 10  # rows of the (WORK_ROWS, 4) workspace
+WORK_ROWS = 10  # rows of the (WORK_ROWS, 4) workspace (either method)
+assert RODAS_ROWS <= WORK_ROWS
 STIFF_ZONE = 20.0  # |kc w| below which the Coulomb term is stiff (tanh not saturated)
 ZONE_SUBSTEPS = 32  # substeps per period inside the stiff zone (at least)
 
@@ -232,22 +237,6 @@ def _step_error(
 
 
 @njit(cache=True)
-def hydraulic_weights(x: np.ndarray, pp: np.ndarray, out: np.ndarray) -> None:
-    """Weights that turn a state error into the angle error it causes within tau_h [rad per unit]:
-    [1, tau_h, tau_h^2 A/J, tau_h^2 A/J], tau_h = 1/omega_h, omega_h^2 = beta A^2 (1/V1 + 1/V2)/J
-    (the actuator's hydraulic natural frequency at the current angle)."""
-    a = pp[PP_A]
-    v1 = pp[PP_V01] + a * x[0]
-    v2 = pp[PP_V02] - a * x[0]
-    wh2 = pp[PP_BETA] * a * a * (1.0 / v1 + 1.0 / v2) / pp[PP_J]
-    tau2 = 1.0 / wh2
-    out[0] = 1.0
-    out[1] = math.sqrt(tau2)
-    out[2] = tau2 * a / pp[PP_J]
-    out[3] = out[2]
-
-
-@njit(cache=True)
 def plant_step(
     x: np.ndarray,
     u: float,
@@ -261,20 +250,27 @@ def plant_step(
     max_substeps: int,
     work: np.ndarray,
     jac: np.ndarray,
+    method: int,
 ) -> int:
     """Advance the state ``x`` in place over one period ``h`` [s] with u [V] held.
 
     ``ct`` [m^3/(s Pa)] and ``tau`` [N m] are the leakage and load in force during the period.
-    ``substeps`` SDIRK3 steps cover the period; if the velocity comes near zero during it
-    (|kc w| < ``STIFF_ZONE``, where the Coulomb term is stiff and SDIRK's stage order of 1
-    limits accuracy), the period is redone with ``ZONE_SUBSTEPS`` steps. Error control
-    (``err_tol`` [rad] > 0): while the period's summed local error estimate
+    ``method`` 0 (``rodas3``, the default): :func:`ehs_sim.core.rodas.rodas_period` with
+    ``err_tol`` [rad] per step and at most ``max_substeps`` steps tried; returns the steps
+    tried (negated if they ran out). ``substeps`` and ``tol`` serve method 1 only.
+
+    ``method`` 1 (``sdirk3``): ``substeps`` SDIRK3 steps cover the period; if the velocity
+    comes near zero during it (|kc w| < ``STIFF_ZONE``, where the Coulomb term is stiff and
+    SDIRK's stage order of 1 limits accuracy), the period is redone with ``ZONE_SUBSTEPS``
+    steps. Error control (``err_tol`` [rad] > 0): while the period's summed local error estimate
     (:func:`_step_error`) exceeds ``err_tol``, the period is redone with as many substeps as the
     estimate asks for (the sum over a period falls as n^-2; x1.2 margin, at least doubled), up
     to ``max_substeps``.
     ``work`` is a (WORK_ROWS, 4) scratch array, ``jac`` a (4, 4) one. Returns the substeps the
     period took, negated if a Newton solve did not converge (the step is still taken).
     """
+    if method == 0:
+        return rodas_period(x, u, ct, tau, pp, h, err_tol, max_substeps, work)
     saved = work[6]
     for i in range(N_STATES):
         saved[i] = x[i]
@@ -348,6 +344,7 @@ class Plant:
     def __init__(self, section: Mapping[str, Any]) -> None:
         self.pp = physical_vector(section)
         self.period = float(section["period"])
+        self.method = METHODS.index(section["integrator.method"])
         self.substeps = int(section["integrator.substeps"])
         self.tol = float(section["integrator.newton_tol"])
         self.err_tol = float(section["integrator.error_tol"])
@@ -369,6 +366,11 @@ class Plant:
             ],
             dtype=float,
         )
+        if self.method == 0 and not self.err_tol > 0.0:
+            raise ConfigError(
+                "plant.integrator.error_tol must be > 0 with plant.integrator.method = rodas3 "
+                "(0 = fixed substeps exists for sdirk3 only)"
+            )
         v1, v2 = section["volume_1"], section["volume_2"]
         a = section["area"]
         limit = min(v1, v2) / a
@@ -420,6 +422,7 @@ class Plant:
             self.max_substeps,
             self._work,
             self._jac,
+            self.method,
         )
         self.tick += 1
         phi, w, p1, p2 = self.x.tolist()

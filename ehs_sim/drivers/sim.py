@@ -160,7 +160,7 @@ class SimDriver(ActuatorDriver):
             plant.angle_limit, controller.cp, controller.pp, controller.centres, controller.xs,
             np.ascontiguousarray(refs), np.ascontiguousarray(noise), self.quantisation_bits,
             _NONE, False, self._rec_x, rec.y, rec.u, rec.est, plant._work, plant._jac,
-            self._truth, controller.estimates, controller.rbf_work, _NO_MISSES, k0,
+            self._truth, controller.estimates, controller.rbf_work, _NO_MISSES, k0, plant.method,
         )  # fmt: skip
         ran = reached - k0
         plant.tick += ran

@@ -35,8 +35,9 @@ def _config(*extra: str):
     )
 
 
-def _radau(cfg, tp, up, t_eval, leak=LEAK, load=LOAD):
-    """Reference: Radau at rtol 1e-10 over every interval on which u, Ct and tau are constant.
+def _radau(cfg, tp, up, t_eval, leak=LEAK, load=LOAD, x0=None):
+    """Reference: Radau at rtol 1e-10 over every interval on which u, Ct and tau are constant,
+    from ``x0`` (default: rest) at t = 0.
 
     The right-hand side is written out here from the spec, independently of ehs_control.model.
     """
@@ -62,7 +63,8 @@ def _radau(cfg, tp, up, t_eval, leak=LEAK, load=LOAD):
         ]
 
     bounds = np.unique(np.round(np.concatenate([tp, [leak, load, t_eval[-1]]]), 10))
-    x = np.zeros(4)
+    bounds = bounds[bounds <= t_eval[-1] + 1e-12]
+    x = np.zeros(4) if x0 is None else np.array(x0, dtype=float)
     out = np.empty(t_eval.size)
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         u = up[np.searchsorted(tp, lo + 1e-12, side="right") - 1]
@@ -97,29 +99,90 @@ def test_open_loop_angle_matches_radau_through_reversals_leakage_and_load() -> N
     assert err < 1e-8, f"max angle difference {err:.3g} rad"  # the README: 1.8e-9 measured
 
 
-def test_error_control_keeps_a_staircase_with_reversals_far_below_1e_7_rad() -> None:
+@pytest.mark.parametrize("method", ["rodas3", "sdirk3"])
+def test_error_control_keeps_a_staircase_with_reversals_far_below_1e_7_rad(method: str) -> None:
     """Held-out: a 770 Hz staircase of random levels (+-25 V, 1 s, leakage and load switched
     on): a reversal or a sticking phase in most steps. With error control (the default) the
-    angle stays within 1e-8 rad of Radau; with the fixed 2 substeps alone it is 6.5e-8 off."""
+    angle stays within 1e-8 rad of Radau with either integrator; sdirk3 with its fixed 2
+    substeps alone is 6.5e-8 off, rodas3 without its friction-knee condition
+    (``ehs_sim.core.rodas.KAPPA`` = inf, K4 alone) 3.6e-8."""
     tp = np.arange(0.0, 1.0, 0.0013)
     up = np.random.default_rng(2).uniform(-25.0, 25.0, tp.size)
-    extra = ("run.duration=1.0", "plant.scenario.leak_start=0.3", "plant.scenario.load_start=0.6")
+    extra = (
+        "run.duration=1.0",
+        "plant.scenario.leak_start=0.3",
+        "plant.scenario.load_start=0.6",
+        f"plant.integrator.method={method}",
+    )
     cfg = _config(*extra)
     run = simulate(cfg, voltage_profile=(tp, up))
-    fixed = simulate(_config(*extra, "plant.integrator.error_tol=0"), voltage_profile=(tp, up))
     assert np.count_nonzero(np.diff(np.sign(run.x[:, 1])) != 0) >= 100
     ref = _radau(cfg, tp, up, run.t, leak=0.3, load=0.6)
     err = np.max(np.abs(run.x[:, 0] - ref))
     assert err < 1e-8, f"max angle difference {err:.3g} rad"
-    err_fixed = np.max(np.abs(fixed.x[:, 0] - ref))
-    assert err_fixed > 2e-8, f"without error control only {err_fixed:.3g} rad: no teeth"
+    if method == "sdirk3":
+        fixed = simulate(_config(*extra, "plant.integrator.error_tol=0"), voltage_profile=(tp, up))
+        err_fixed = np.max(np.abs(fixed.x[:, 0] - ref))
+        assert err_fixed > 2e-8, f"without error control only {err_fixed:.3g} rad: no teeth"
+
+
+def _chirp(duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """20 V, 0.5 -> 80 Hz linear sweep over 1 s, one row per control tick (held-out)."""
+    tp = np.arange(0.0, duration, 1e-4)
+    return tp, 20.0 * np.sin(2 * np.pi * (0.5 * tp + 0.5 * 79.5 * tp * tp))
+
+
+def test_rodas3_follows_radau_on_a_chirp_through_a_breakaway_under_load() -> None:
+    """Held-out chirp (the input changes every period) with leakage on and the 20 N m load
+    switched on at 0.3 s while the actuator sticks: reversals and a breakaway under load."""
+    tp, up = _chirp(0.45)
+    cfg = _config(
+        "run.duration=0.45", "plant.scenario.leak_start=0", "plant.scenario.load_start=0.3"
+    )
+    run = simulate(cfg, voltage_profile=(tp, up))
+    assert np.count_nonzero(np.diff(np.sign(run.x[:, 1])) != 0) >= 3
+    ref = _radau(cfg, tp, up, run.t, leak=0.0, load=0.3)
+    err = np.max(np.abs(run.x[:, 0] - ref))
+    assert err < 1e-8, f"max angle difference {err:.3g} rad"
+
+
+def test_rodas3_follows_radau_on_a_recorded_c4_command_through_a_reversal() -> None:
+    """The command of a C4 closed loop (high-frequency sine, leakage on), replayed open loop
+    from the state recorded 0.1 s before a velocity reversal, 0.2 s long."""
+    closed = simulate(
+        load_config([], ["trajectory.kind=high", "run.duration=7.6", "plant.noise.enabled=true"])
+    )
+    w = closed.x[60_000:, 1]
+    k = 60_000 + int(np.flatnonzero(np.diff(np.sign(w)) != 0)[0])
+    lo, n = k - 1000, 2000
+    x0 = closed.x[lo]
+    names = ("angle", "velocity", "p1", "p2")
+    cfg = _config(
+        "run.duration=0.2",
+        "plant.scenario.leak_start=0",
+        "plant.scenario.load_start=1.0",
+        *(f"plant.initial.{name}={v!r}" for name, v in zip(names, x0.tolist(), strict=True)),
+    )
+    tp, up = np.arange(n) * 1e-4, closed.u[lo : lo + n]
+    run = simulate(cfg, voltage_profile=(tp, up))
+    assert np.count_nonzero(np.diff(np.sign(run.x[:, 1])) != 0) >= 1
+    ref = _radau(cfg, tp, up, run.t, leak=0.0, load=1.0, x0=x0)
+    err = np.max(np.abs(run.x[:, 0] - ref))
+    assert err < 1e-8, f"max angle difference {err:.3g} rad"
+
+
+def test_rodas3_refuses_a_zero_tolerance() -> None:
+    from ehs_control.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="plant.integrator.error_tol must be > 0"):
+        Plant(_config("plant.integrator.error_tol=0")["plant"])
 
 
 def test_coarse_explicit_like_steps_would_fail_the_same_check() -> None:
     """The check has teeth: a single substep without the stiff-zone refinement is far off."""
     import ehs_sim.core.plant as plant_mod
 
-    cfg = _config("plant.integrator.substeps=1")
+    cfg = _config("plant.integrator.substeps=1", "plant.integrator.method=sdirk3")
     tp, up = _profile()
     x = np.zeros(4)
     p = Plant(cfg["plant"])
