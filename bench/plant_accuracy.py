@@ -74,8 +74,8 @@ def _c4_record() -> dict[str, np.ndarray]:
 
 
 def radau(cfg, case: dict[str, np.ndarray]) -> np.ndarray:
-    """Angle at every tick (and after the last) by Radau at rtol 1e-10, restarted wherever
-    (u, Ct, tau_load) changes."""
+    """The state [phi, w, P1, P2] at every tick (and after the last), rows, by Radau at
+    rtol 1e-10, restarted wherever (u, Ct, tau_load) changes."""
     p = cfg["plant"]
     beta, dp, kp, a, j = p["beta"], p["pump_displacement"], p["pump_gain"], p["area"], p["inertia"]
     v01, v02 = p["volume_1"], p["volume_2"]
@@ -109,8 +109,8 @@ def radau(cfg, case: dict[str, np.ndarray]) -> np.ndarray:
     change = np.flatnonzero((np.diff(u) != 0) | (np.diff(ct) != 0) | (np.diff(tau) != 0)) + 1
     bounds = np.concatenate(([0], change, [n]))
     x = case["x0"].astype(float).copy()
-    phi = np.empty(n + 1)
-    phi[0] = x[0]
+    states = np.empty((n + 1, 4))
+    states[0] = x
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         sol = solve_ivp(
             f, (lo * H, hi * H), x, method="Radau", rtol=1e-10,
@@ -119,9 +119,9 @@ def radau(cfg, case: dict[str, np.ndarray]) -> np.ndarray:
         )  # fmt: skip
         if not sol.success:
             raise RuntimeError(sol.message)
-        phi[lo + 1 : hi + 1] = sol.y[0]
+        states[lo + 1 : hi + 1] = sol.y.T
         x = sol.y[:, -1]
-    return phi
+    return states
 
 
 def kernel(cfg, case: dict[str, np.ndarray], method: str) -> tuple[np.ndarray, float]:
@@ -145,7 +145,7 @@ def _cached_radau(cfg, name: str, case: dict, cache: Path) -> np.ndarray:
     path = cache / f"{name}-{key.hexdigest()[:16]}.npy"
     if path.exists():
         return np.load(path)
-    ref = radau(cfg, case)
+    ref = radau(cfg, case)[:, 0]
     cache.mkdir(parents=True, exist_ok=True)
     np.save(path, ref)
     return ref

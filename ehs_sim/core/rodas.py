@@ -21,13 +21,16 @@ bit however they split a run):
 1. the estimate K4, weighted into the angle it becomes within the hydraulic time constant
    (:func:`hydraulic_weights`), max over the states, is at most ``tol`` [rad];
 2. the friction knee: a step that starts or ends with |kc w| < ``KNEE`` or crosses w = 0 moves
-   kc w by at most ``KAPPA``. Inside the knee tanh(kc w) bends within the step (time constant
-   J/(b2 kc) = 2 us at w = 0) and the linearly implicit stages, linearised at the step's start,
-   miss it, and so can K4: on a breakaway from sticking, measured, a 2.2 us step had a velocity
-   error of 4e-6 rad/s with K4 2000 times smaller. The condition is what locates the switch:
-   reversals and breakaways are crossed in steps of |kc dw| <= KAPPA, while in a sticking phase
-   (w on the slow manifold, kc w nearly constant) the L-stable, stiffly accurate method takes
-   long steps.
+   kc w by at most ``KAPPA`` and is at most ``KNEE_STEP`` long. Inside the knee tanh(kc w)
+   bends within the step (time constant J/(b2 kc) = 2 us at w = 0) and the linearly implicit
+   stages, linearised at the step's start, miss it, and so can K4: on a breakaway from
+   sticking, measured, a 2.2 us step had a velocity error of 4e-6 rad/s with K4 2000 times
+   smaller. The condition is what locates the switch: reversals and breakaways are crossed in
+   steps of |kc dw| <= KAPPA. The step cap is for sticking phases (w on the slow manifold):
+   there the stiff component's error is what K4 filters out, and a law that feeds back
+   tanh(kc w) of the true state (C0) amplifies it; with longer steps C0's S1 maxima in
+   ``ehs reproduce`` moved by up to 19 % against a Radau closed loop, with 3 us they agree
+   with it to 1e-4 (docs/integrator.md).
 
 Each period starts with one step over the whole period; a rejected step is retried shorter by
 the factor both conditions ask for (order 3 for the estimate, linear for the knee), and an
@@ -64,7 +67,8 @@ SAFETY = 0.9
 FAC_MIN, FAC_MAX = 0.2, 6.0  # step factor bounds after an accepted step
 FAC_REJECT = 1.0e-3  # smallest step factor after a rejection (a knee crossing can ask for it)
 KNEE = 4.0  # |kc w| below which tanh(kc w) bends (sech^2 > 1.3e-3)
-KAPPA = 0.5  # most |kc dw| per step inside the knee
+KAPPA = 0.1  # most |kc dw| per step inside the knee
+KNEE_STEP = 3.0e-6  # longest step [s] that starts in or touches the knee
 RODAS_ROWS = 9  # rows of the (RODAS_ROWS, 4) workspace
 
 
@@ -187,12 +191,13 @@ def hydraulic_weights(x: np.ndarray, pp: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _knee_ratio(w0: float, w1: float, kc: float, kappa: float) -> float:
-    """|kc (w1 - w0)| / kappa for a step that touches the friction knee (it starts or ends
-    with |kc w| < ``KNEE`` or crosses w = 0), else 0."""
+def _knee_ratio(w0: float, w1: float, kc: float, hs: float) -> float:
+    """For a step of ``hs`` [s] from w0 to w1 that touches the friction knee (starts or ends
+    with |kc w| < ``KNEE``, or crosses w = 0): max(|kc (w1 - w0)| / KAPPA, hs / KNEE_STEP),
+    which must be <= 1; 0 for a step that does not."""
     a0, a1 = kc * w0, kc * w1
     if (a0 > 0.0) != (a1 > 0.0) or min(abs(a0), abs(a1)) < KNEE:
-        return abs(a1 - a0) / kappa
+        return max(abs(a1 - a0) / KAPPA, hs / KNEE_STEP)
     return 0.0
 
 
@@ -211,7 +216,8 @@ def rodas_period(
     """Advance x = [phi, w, P1, P2] in place over one period ``h`` [s] with u [V] held.
 
     Steps of RODAS3 under error control (module docstring): ``tol`` [rad] per step on the
-    weighted estimate, and within the friction knee |kc dw| <= ``KAPPA`` per step.
+    weighted estimate, and within the friction knee |kc dw| <= ``KAPPA`` and at most
+    ``KNEE_STEP`` per step.
     Returns the steps tried (accepted and rejected), negated if ``max_steps`` ran out (the last
     step is then accepted whatever its estimate). ``work`` is a (RODAS_ROWS, 4) scratch array.
     """
@@ -236,7 +242,7 @@ def rodas_period(
         for i in range(4):
             err = max(err, abs(work[3, i]) * wts[i])
         err /= tol
-        knee = _knee_ratio(z[1], work[4, 1], kc, KAPPA)
+        knee = _knee_ratio(z[1], work[4, 1], kc, hs)
         # the estimate's step factor (order 3) and the knee's (dw is linear in the step)
         fac = FAC_MAX if err == 0.0 else SAFETY * err ** (-1.0 / 3.0)
         if knee > 0.0:
