@@ -37,7 +37,7 @@ def _load_block_loop(plant: Plant) -> None:
     run_ticks(
         0, 0, plant.x.copy(), plant.pp, plant.period, 1, 1.0, 0.0, 1, 0, 0, 0.0, 0.0, 1.0,
         v, v, m, v, np.zeros((0, 4)), _NONE, 0, _NONE, False, np.zeros((0, N_STATES)), _NONE,
-        _NONE, m, plant._work, plant._jac, v, v, m, _NO_MISSES, 0,
+        _NONE, m, plant._work, plant._jac, v, v, m, _NO_MISSES, 0, plant.method,
     )  # fmt: skip
 
 
