@@ -25,6 +25,7 @@ from scipy.integrate import solve_ivp
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
 from ehs_sim.core.plant import METHODS, N_STATES, WORK_ROWS, Plant, plant_step
+from ehs_sim.core.reference_ode import plant_ode
 
 H = 1.0e-4
 
@@ -76,34 +77,7 @@ def _c4_record() -> dict[str, np.ndarray]:
 def radau(cfg, case: dict[str, np.ndarray]) -> np.ndarray:
     """The state [phi, w, P1, P2] at every tick (and after the last), rows, by Radau at
     rtol 1e-10, restarted wherever (u, Ct, tau_load) changes."""
-    p = cfg["plant"]
-    beta, dp, kp, a, j = p["beta"], p["pump_displacement"], p["pump_gain"], p["area"], p["inertia"]
-    v01, v02 = p["volume_1"], p["volume_2"]
-    b1, b2, kc = p["viscous_friction"], p["coulomb_friction"], p["coulomb_sharpness"]
-    mgl = 0.5 * p["link_mass"] * p["gravity"] * p["link_length"]
-
-    def f(_t, x, u, ct, tl):
-        phi, w, p1, p2 = x
-        q = dp * kp * u - a * w - ct * (p1 - p2)
-        return [
-            w,
-            (a * (p1 - p2) - b1 * w - b2 * np.tanh(kc * w) - tl - mgl * np.sin(phi)) / j,
-            beta / (v01 + a * phi) * q,
-            -beta / (v02 - a * phi) * q,
-        ]
-
-    def jac(_t, x, u, ct, tl):
-        phi, w, p1, p2 = x
-        v1, v2 = v01 + a * phi, v02 - a * phi
-        q = dp * kp * u - a * w - ct * (p1 - p2)
-        sech2 = 1.0 - np.tanh(kc * w) ** 2
-        return [
-            [0.0, 1.0, 0.0, 0.0],
-            [-mgl * np.cos(phi) / j, -(b1 + b2 * kc * sech2) / j, a / j, -a / j],
-            [-beta * a * q / v1**2, -beta * a / v1, -beta * ct / v1, beta * ct / v1],
-            [-beta * a * q / v2**2, beta * a / v2, beta * ct / v2, -beta * ct / v2],
-        ]
-
+    f, jac = plant_ode(cfg["plant"])
     u, ct, tau = case["u"], case["ct"], case["tau"]
     n = u.size
     change = np.flatnonzero((np.diff(u) != 0) | (np.diff(ct) != 0) | (np.diff(tau) != 0)) + 1

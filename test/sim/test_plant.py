@@ -7,6 +7,7 @@ from scipy.integrate import solve_ivp
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
 from ehs_sim.core.plant import Plant
+from ehs_sim.core.reference_ode import plant_ode
 
 LEAK, LOAD = 0.6, 1.3
 
@@ -39,28 +40,11 @@ def _radau(cfg, tp, up, t_eval, leak=LEAK, load=LOAD, x0=None):
     """Reference: Radau at rtol 1e-10 over every interval on which u, Ct and tau are constant,
     from ``x0`` (default: rest) at t = 0.
 
-    The right-hand side is written out here from the spec, independently of ehs_control.model.
+    The right-hand side is :func:`ehs_sim.core.reference_ode.plant_ode`: written out again from
+    the spec, no code shared with the kernels.
     """
     p = cfg["plant"]
-    beta, dp, kp, a, j = p["beta"], p["pump_displacement"], p["pump_gain"], p["area"], p["inertia"]
-    v01, v02, b1, b2, kc = (
-        p["volume_1"],
-        p["volume_2"],
-        p["viscous_friction"],
-        p["coulomb_friction"],
-        p["coulomb_sharpness"],
-    )
-    mgl = 0.5 * p["link_mass"] * p["gravity"] * p["link_length"]
-
-    def f(_t, x, u, ct, tl):
-        phi, w, p1, p2 = x
-        q = dp * kp * u - a * w - ct * (p1 - p2)
-        return [
-            w,
-            (a * (p1 - p2) - b1 * w - b2 * np.tanh(kc * w) - tl - mgl * np.sin(phi)) / j,
-            beta / (v01 + a * phi) * q,
-            -beta / (v02 - a * phi) * q,
-        ]
+    f, _ = plant_ode(p)
 
     bounds = np.unique(np.round(np.concatenate([tp, [leak, load, t_eval[-1]]]), 10))
     bounds = bounds[bounds <= t_eval[-1] + 1e-12]
