@@ -55,7 +55,7 @@ def _run_suite_against(
 
 def test_a_driver_without_its_safety_gate_fails(tmp_path: Path) -> None:
     out, failed = _run_suite_against(
-        tmp_path, "reckless", RECKLESS, "disarmed or watchdog or e_stop or angle_contract"
+        tmp_path, "reckless", RECKLESS, "disarmed or watchdog or e_stop_stops or angle_contract"
     )
     assert failed == {
         "test_starts_disarmed_and_moves_nothing",
