@@ -685,6 +685,7 @@ def _last_values(seen: list[Any]) -> dict[str, str]:
 
 def _publish_request(probe: DriverProbe, texts: Sequence[str]) -> None:
     """Publish raw request texts on the driver's ``~/request`` (as a rogue node would)."""
+    from rclpy.duration import Duration
     from std_msgs.msg import String
 
     from ehs_control.ros.requests import request_qos
@@ -697,7 +698,9 @@ def _publish_request(probe: DriverProbe, texts: Sequence[str]) -> None:
         for text in texts:  # paced: the driver takes them with its services (every 50 ms), a
             pub.publish(String(data=text))  # depth-10 queue in between
             time.sleep(0.01)
-        time.sleep(0.5)
+        # delivered before the publisher goes (a loaded machine lost the last one unacked)
+        pub.wait_for_all_acked(Duration(nanoseconds=int(WAIT_S * 1e9)))
+        time.sleep(0.5)  # and taken: the driver's next service poll
     finally:
         probe.node.destroy_publisher(pub)
 
