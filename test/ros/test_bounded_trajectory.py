@@ -167,7 +167,11 @@ def test_the_in_process_executive_plans_off_its_loop_and_swaps_at_the_tick(
     mcap = tmp_path / "run.mcap"
     cfg = load_config([], ["controller.law=pid", "run.duration=30.0", "controller.driver=sim",
                            f"controller.executive.mcap={mcap}",
-                           "controller.executive.ring_size=1048576"])  # fmt: skip
+                           "controller.executive.ring_size=1048576",
+                           # tick by tick (~30,000 ticks/s): the run clock's 20 s, when the
+                           # trajectory starts, comes seconds after arming; with compiled
+                           # blocks the loop got there in 0.5 s, before the worker's plan
+                           "controller.executive.block_ticks=0"])  # fmt: skip
     params = tmp_path / "params.yaml"
     params.write_text(cfg.to_ros_yaml())
     ctl = launch("ehs_control", "ofnbsmc", "controller", params, tmp_path, ros_env)
