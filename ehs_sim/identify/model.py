@@ -86,12 +86,14 @@ def simulate_segments(
     Segment s starts from x0[s] = (phi, w, P1 - P2); P1 = -P2 = (P1 - P2)/2 (only the
     difference acts). Per tick k: out[k] = phi(t_k), then u[k] held over the period with the
     leakage ct[k] and load tau[k] in force (as the engine does). ``integ`` = (substeps,
-    newton_tol, error_tol, max_substeps). A segment whose angle leaves ``angle_limit`` holds its
+    newton_tol, error_tol, max_substeps, method: the index in ``ehs_sim.core.plant.METHODS``).
+    A segment whose angle leaves ``angle_limit`` holds its
     last angle to its end. Returns the number of segments that left the range."""
     x = np.zeros(N_STATES)
     work = np.zeros((WORK_ROWS, N_STATES))
     jac = np.zeros((N_STATES, N_STATES))
     substeps, tol, err_tol, max_sub = int(integ[0]), integ[1], integ[2], int(integ[3])
+    method = int(integ[4])
     left = 0
     for s in range(starts.size):
         x[0], x[1] = x0[s, 0], x0[s, 1]
@@ -99,7 +101,9 @@ def simulate_segments(
         k = starts[s]
         while k < ends[s]:
             out[k] = x[0]
-            plant_step(x, u[k], ct[k], tau[k], pp, h, substeps, tol, err_tol, max_sub, work, jac)
+            plant_step(
+                x, u[k], ct[k], tau[k], pp, h, substeps, tol, err_tol, max_sub, work, jac, method
+            )
             k += 1
             if not (math.isfinite(x[0]) and math.isfinite(x[1]) and abs(x[0]) < angle_limit):
                 left += 1

@@ -15,6 +15,7 @@ from scipy.optimize import least_squares
 
 from ehs_control.core.errors import EhsError
 from ehs_control.core.model import PHYSICAL_KEYS, physical_vector
+from ehs_sim.core.plant import METHODS
 from ehs_sim.identify.data import Record, load_record
 from ehs_sim.identify.fit import Z95, FitResult, degenerate_at, fit
 from ehs_sim.identify.initial import equation_error
@@ -132,8 +133,12 @@ def identify(
     note(f"equation-error start: {', '.join(f'{k} {v:.4g}' for k, v in guess.items())}")
     theta0 = np.array([guess.get(k, start[k]) / start[k] for k in candidates])
     plant = cfg["plant"]
-    integ = np.array([plant["integrator.substeps"], plant["integrator.newton_tol"], 0.0,
-                      plant["integrator.max_substeps"]], float)  # fmt: skip
+    # the fit's model: sdirk3 at its fixed substeps (no error control), the cheapest form of
+    # the plant model that the identification's figures were measured with (docs)
+    integ = np.array(
+        [plant["integrator.substeps"], plant["integrator.newton_tol"], 0.0,
+         plant["integrator.max_substeps"], METHODS.index("sdirk3")], float,
+    )  # fmt: skip
     limit = float(plant["limits.angle"])
     starts, ends = cut_segments(series.u, train, max(8, int(round(segment / series.h))))
     starts, ends = _spread(starts, ends, fit_seconds / series.h)

@@ -8,10 +8,11 @@ import numpy as np
 
 from ehs_control.core.model import PHYSICAL_KEYS
 from ehs_control.core.params import defaults
+from ehs_sim.core.plant import METHODS
 from ehs_sim.identify.model import group_values, simulate_segments
 from ehs_sim.identify.problem import cut_segments
 
-INTEG = np.array([2, 1e-12, 0.0, 256.0])
+INTEG = np.array([2, 1e-12, 0.0, 256.0, METHODS.index("sdirk3")])
 
 
 def _angle(section: dict[str, float], x0: np.ndarray, u: np.ndarray) -> np.ndarray:
