@@ -38,13 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from ehs_control.core.laws import Controller
-from ehs_control.core.params import load_config
-from ehs_control.core.reference import TickSampler
-from ehs_control.core.trajectories import trajectory_from_config
-from ehs_control.executive.loop import ROW_FIELDS, Executive
-from ehs_control.executive.ring import TickRing
-from ehs_sim.drivers.sim import SimDriver
+from ehs_control.executive.loop import Executive
+from ehs_sim.drivers.sim import wall_executive
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_core import plant_only_rate  # noqa: E402
@@ -100,23 +95,8 @@ class Split:
 def build(law: str, n_ticks: int, settings: tuple[str, ...] = ()) -> Executive:
     """An armed wall-clock executive on the ``sim`` driver, its reference tabulated;
     ``settings``: more ``section.key=value`` overrides."""
-    cfg = load_config(
-        [],
-        [
-            f"controller.law={law}",
-            "controller.ros.clock_mode=wall",
-            "plant.safety.arm_on_start=true",
-            f"run.duration={n_ticks * 1e-4 + 1.0}",
-            *settings,
-        ],
-    )
-    driver = SimDriver({s: cfg[s] for s in ("plant", "run")})
-    traj = trajectory_from_config(cfg["trajectory"])
-    ctl = Controller(cfg["controller"], traj.peak_speed())
-    ctl.warm_up()
-    ring = TickRing(ROW_FIELDS, 1 << 16)
-    h = float(cfg["controller"]["period"])
-    ex = Executive(driver, cfg["controller"], cfg["plant"], TickSampler(traj, h, 0.0), ctl, ring)
+    ex = wall_executive(law, n_ticks * 1e-4 + 1.0, settings)
+    driver = ex.driver
     ex.has_truth = driver.truth(0, ex.truth)
     ex.tabulate_reference(driver.n_ticks)
     return ex

@@ -25,7 +25,7 @@ from ehs_sim.core.engine import run_ticks
 from ehs_sim.core.noise import NoiseSource, quantise
 from ehs_sim.core.plant import N_STATES, Plant
 
-__all__ = ["JUMP_RAD", "SimDriver"]
+__all__ = ["JUMP_RAD", "SimDriver", "wall_executive"]
 
 _NONE = np.zeros(0)
 _NO_MISSES = np.zeros(0, dtype=np.bool_)
@@ -178,3 +178,40 @@ class SimDriver(ActuatorDriver):
 
     def restore_state(self, state: tuple[np.ndarray, int]) -> None:
         self.plant.x[:], self.plant.tick = state[0], state[1]
+
+
+def wall_executive(
+    law: str,
+    duration: float,
+    settings: tuple[str, ...] = (),
+    driver_cls: type[SimDriver] = SimDriver,
+    ring_rows: int = 1 << 16,
+) -> Any:
+    """An :class:`~ehs_control.executive.loop.Executive` on ``driver_cls`` (the simulated
+    EHPS or a subclass), wall clock, the actuator armed at start, for runs without ROS (the
+    fault suite's in-process cases, ``bench/bench_tick.py``); ``settings``: more
+    ``section.key=value`` overrides. Its ring is ``ex.ring``; run it with ``ex.run``."""
+    from ehs_control.core.laws import Controller
+    from ehs_control.core.params import load_config
+    from ehs_control.core.reference import TickSampler
+    from ehs_control.core.trajectories import trajectory_from_config
+    from ehs_control.executive.loop import ROW_FIELDS, Executive
+    from ehs_control.executive.ring import TickRing
+
+    cfg = load_config(
+        [],
+        [
+            f"controller.law={law}",
+            "controller.ros.clock_mode=wall",
+            "plant.safety.arm_on_start=true",
+            f"run.duration={duration}",
+            *settings,
+        ],
+    )
+    driver = driver_cls({s: cfg[s] for s in ("plant", "run")})
+    traj = trajectory_from_config(cfg["trajectory"])
+    ctl = Controller(cfg["controller"], traj.peak_speed())
+    ctl.warm_up()
+    ring = TickRing(ROW_FIELDS, ring_rows)
+    h = float(cfg["controller"]["period"])
+    return Executive(driver, cfg["controller"], cfg["plant"], TickSampler(traj, h, 0.0), ctl, ring)

@@ -24,7 +24,7 @@ from ehs_control.core.trajectories import trajectory_from_config
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
 from ehs_control.ros.contract import DRIVER_STATES
-from ehs_sim.drivers.sim import SimDriver
+from ehs_sim.drivers.sim import SimDriver, wall_executive
 
 __all__ = [
     "check_canopen_frozen_encoder",
@@ -67,23 +67,8 @@ def _run(
     during: Callable[[Executive], None] | None = None,
 ) -> tuple[Executive, np.ndarray, np.ndarray]:
     """One wall-clock run of the loop (C1 PID, armed at start); (executive, stamps, rows)."""
-    cfg = load_config(
-        [],
-        [
-            "controller.law=pid",
-            "controller.ros.clock_mode=wall",
-            "plant.safety.arm_on_start=true",
-            f"run.duration={DURATION_S}",
-            *settings,
-        ],
-    )
-    driver = driver_cls({s: cfg[s] for s in ("plant", "run")})
-    traj = trajectory_from_config(cfg["trajectory"])
-    ctl = Controller(cfg["controller"], traj.peak_speed())
-    ctl.warm_up()
-    ring = TickRing(ROW_FIELDS, 1 << 15)
-    h = float(cfg["controller"]["period"])
-    ex = Executive(driver, cfg["controller"], cfg["plant"], TickSampler(traj, h, 0.0), ctl, ring)
+    ex = wall_executive("pid", DURATION_S, settings, driver_cls, ring_rows=1 << 15)
+    driver, ring = ex.driver, ex.ring
     loop = threading.Thread(target=ex.run, args=(driver.n_ticks,), name="ehs-rt")
     loop.start()
     if during is not None:
