@@ -121,3 +121,26 @@ def spun_node(ros_env):  # noqa: ARG001 - the node must live in the test's domai
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         context.try_shutdown()
+
+
+@pytest.fixture
+def ehs_view(ros_env, reap):
+    """A factory: ``ehs_view(duration)`` starts ``ehs view`` on a free loopback port (20 Hz)
+    for ``duration`` s, waits until it serves, and returns the port."""
+    import socket
+
+    def start(duration: float) -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        view = subprocess.Popen(
+            [str(Path(sys.prefix) / "bin" / "ehs"), "view", "--port", str(port), "--rate", "20",
+             "--duration", f"{duration:g}"], env=ros_env, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        reap(view)
+        line = view.stdout.readline()
+        assert "serving the stack" in line, line
+        return port
+
+    return start

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import struct
 import subprocess
 import sys
@@ -29,12 +28,6 @@ def test_the_layout_file_is_the_generated_one() -> None:
     arm = layout["configById"]["3D!arm"]
     assert arm["followTf"] == "base_link"
     assert arm["layers"]["ehs-urdf"]["topic"] == "/robot_description"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def _first_messages(port: int, topic: str, seconds: float) -> tuple[dict, list[bytes]]:
@@ -70,7 +63,7 @@ async def _first_messages(port: int, topic: str, seconds: float) -> tuple[dict, 
         return channel, payloads
 
 
-def test_a_live_stack_reaches_a_foxglove_client(ros_env, tmp_path: Path, reap) -> None:
+def test_a_live_stack_reaches_a_foxglove_client(ros_env, tmp_path: Path, reap, ehs_view) -> None:
     pytest.importorskip("rclpy")
     pytest.importorskip("foxglove")
     pytest.importorskip("websockets")
@@ -83,13 +76,7 @@ def test_a_live_stack_reaches_a_foxglove_client(ros_env, tmp_path: Path, reap) -
                            "--out", str(log)], env=ros_env, capture_output=True, text=True,
                           timeout=120)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    port = _free_port()
-    view = subprocess.Popen([str(EHS), "view", "--port", str(port), "--rate", "20",
-                             "--duration", "60"], env=ros_env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    reap(view)
-    line = view.stdout.readline()
-    assert "serving the stack" in line, line
+    port = ehs_view(60)
     replay = subprocess.Popen([str(EHS), "replay", str(log / "run.mcap"), "--loop", "--quiet"],
                               env=ros_env)  # fmt: skip
     reap(replay)

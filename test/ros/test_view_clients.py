@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -54,12 +53,6 @@ def npm_client(request: pytest.FixtureRequest) -> Path:
     return where
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _client(where: Path, port: int, topics: list[str], seconds: float) -> dict:
     """Run the npm client until each topic brought a message (or ``seconds``)."""
     done = subprocess.run(
@@ -71,18 +64,8 @@ def _client(where: Path, port: int, topics: list[str], seconds: float) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def _view(ros_env: dict, reap, port: int) -> subprocess.Popen:
-    view = subprocess.Popen([str(EHS), "view", "--port", str(port), "--rate", "20",
-                             "--duration", "300"], env=ros_env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    reap(view)
-    line = view.stdout.readline()
-    assert "serving the stack" in line, line
-    return view
-
-
 def test_a_v1_client_that_connects_after_start_up_gets_the_one_off_channels(
-    ros_env, tmp_path: Path, reap, npm_client: Path
+    ros_env, tmp_path: Path, reap, npm_client: Path, ehs_view
 ) -> None:
     """The run is over (its one-off messages were published once, before any client came):
     two clients in turn, each offering only foxglove.websocket.v1, both get them."""
@@ -93,8 +76,7 @@ def test_a_v1_client_that_connects_after_start_up_gets_the_one_off_channels(
                            "--out", str(log)], env=ros_env, capture_output=True, text=True,
                           timeout=120)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    port = _free_port()
-    _view(ros_env, reap, port)
+    port = ehs_view(300)
     replayed = subprocess.run([str(EHS), "replay", str(log / "run.mcap"), "--quiet"],
                               env=ros_env, capture_output=True, text=True, timeout=120)  # fmt: skip
     assert replayed.returncode == 0, replayed.stderr
@@ -146,15 +128,14 @@ def _check_robot(got: dict, urdf_dir: Path) -> None:
     [("topic", ["--duration", "0.5"]), ("sim", ["--mode", "wall", "--duration", "3"])],
 )
 def test_the_robot_reaches_a_v1_client_through_ehs_view(
-    ros_env, tmp_path: Path, reap, npm_client: Path, driver: str, run: list[str]
+    ros_env, tmp_path: Path, reap, npm_client: Path, ehs_view, driver: str, run: list[str]
 ) -> None:
     """A lockstep run of the topic controller (``--driver topic``), a wall-clock run of the
     in-process executive (``--driver sim``; a lockstep one is over before DDS discovery):
     the client decodes the joints, their transforms and the URDF."""
     pytest.importorskip("rclpy")
     pytest.importorskip("foxglove")
-    port = _free_port()
-    _view(ros_env, reap, port)
+    port = ehs_view(300)
     client = subprocess.Popen(
         ["node", str(npm_client / CLIENT.name), f"ws://127.0.0.1:{port}", "150",
          "/joint_states=3,/tf=3,/robot_description,/ehs/view/controller_state=3"],
