@@ -72,6 +72,7 @@ setup(
         "test": [
             "pytest>=7",
             "pytest-timeout>=2.2",
+            "pytest-xdist>=3.5",  # the suite on every core (scripts/test.sh: -n auto)
             "pandas>=2",
             "ruff==0.17.7",
             "mcap-ros2-support>=0.5",

@@ -54,5 +54,9 @@ def reproduction(tmp_path_factory: pytest.TempPathFactory) -> dict:
 @pytest.fixture(scope="session")
 def ros_domain() -> str:
     """The README blocks' ROS_DOMAIN_ID (they run one after another, each stopping what it
-    started): EHS_DOC_DOMAIN if set, else 200 + this process's id modulo 30."""
-    return os.environ.get("EHS_DOC_DOMAIN") or str(200 + os.getpid() % 30)
+    started): EHS_DOC_DOMAIN if set, else 200 + this process's id modulo 30; under
+    pytest-xdist, 200 + the worker's number."""
+    if os.environ.get("EHS_DOC_DOMAIN"):
+        return os.environ["EHS_DOC_DOMAIN"]
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    return str(200 + (int(worker.removeprefix("gw")) if worker else os.getpid() % 30))

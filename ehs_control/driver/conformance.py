@@ -51,7 +51,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -106,10 +106,23 @@ __all__ = [
     "test_watchdog_zeroes_a_stale_command",
 ]
 
-#: each test's ROS_DOMAIN_ID: from EHS_TEST_DOMAIN_BASE + 15 when set (sessions sharing a
-#: machine give each its range; the ros tests' own count starts at the base), else 180-199
-_DOMAIN_BASE = os.environ.get("EHS_TEST_DOMAIN_BASE")
-_DOMAINS = itertools.count(int(_DOMAIN_BASE) + 15 if _DOMAIN_BASE else 180 + os.getpid() % 20)
+
+def _domains() -> Iterator[int]:
+    """Each test's ROS_DOMAIN_ID: from EHS_TEST_DOMAIN_BASE + 15 when set (sessions sharing a
+    machine give each its range; the ros tests' own count starts at the base), else in
+    180..199; under pytest-xdist each worker counts through its own slice of 180..199."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if workers > 1:
+        size = max(1, 20 // workers)
+        start = 180 + int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw")) * size
+        return (start + n % size for n in itertools.count())
+    base = os.environ.get("EHS_TEST_DOMAIN_BASE")
+    start = int(base) + 15 if base else 180 + os.getpid() % 20
+    return (n % 230 for n in itertools.count(start))
+
+
+_DOMAINS = _domains()
+
 #: How late a reaction (e-stop, command watchdog) may be [s], beyond the driver's own timeout:
 #: from the probe's e-stop (or its last command) to the first tick the driver stamps with 0 V,
 #: so DDS delivery one way included. What a safety reviewer accepts for a pump's stop; not a
@@ -177,7 +190,7 @@ def reaction_bound_s() -> float:
 def conformance_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """Loopback-only DDS and a domain id of this test's own."""
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(next(_DOMAINS) % 230))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next(_DOMAINS)))
     if FASTDDS_PROFILE.exists() and "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ:
         monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     paths = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)

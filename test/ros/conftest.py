@@ -6,6 +6,7 @@ import itertools
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -13,9 +14,24 @@ import pytest
 
 from ehs_control.ros.contract import FASTDDS_PROFILE
 
-#: each test's ROS_DOMAIN_ID counts up from EHS_TEST_DOMAIN_BASE (for sessions that share a
-#: machine and were given ranges), else from 120 + this process's id modulo 40
-_DOMAINS = itertools.count(int(os.environ.get("EHS_TEST_DOMAIN_BASE") or 120 + os.getpid() % 40))
+
+def _domains() -> Iterator[int]:
+    """Each test's ROS_DOMAIN_ID: counting up from EHS_TEST_DOMAIN_BASE (for sessions that
+    share a machine and were given ranges), else from 120 + this process's id modulo 40, all
+    modulo 230. Under pytest-xdist each worker counts through its own slice of 10..179 (the
+    driver conformance kit uses 180..199, the README blocks 200 and up): concurrent tests
+    never share a domain."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if workers <= 1:
+        start = int(os.environ.get("EHS_TEST_DOMAIN_BASE") or 120 + os.getpid() % 40)
+        return (n % 230 for n in itertools.count(start))
+    worker = int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw"))
+    size = 170 // workers
+    start = 10 + worker * size
+    return (start + n % size for n in itertools.count())
+
+
+_DOMAINS = _domains()
 
 
 def installed_prefix() -> Path:
@@ -53,7 +69,7 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """Loopback-only discovery, a ROS_DOMAIN_ID no other test of this session uses, and the
     ament index of the environment (a sourced workspace is respected) with the package under
     test first."""
-    domain = str(next(_DOMAINS) % 230)
+    domain = str(next(_DOMAINS))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", domain)
     monkeypatch.setenv(

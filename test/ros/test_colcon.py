@@ -45,7 +45,12 @@ def _ignore(folder: str, names: list[str]) -> set[str]:
 def test_colcon_build_ros2_run_colcon_test(ros_env, tmp_path: Path) -> None:
     ws = tmp_path / "ws"
     shutil.copytree(ROOT, ws / "src" / "ehs_stack", ignore=_ignore, symlinks=True)
-    env = {k: v for k, v in ros_env.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
+    # the inner pytest is not a worker of this one's pytest-xdist: it counts from the base
+    env = {
+        k: v
+        for k, v in ros_env.items()
+        if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH") and not k.startswith("PYTEST_XDIST")
+    }
     env |= {"PATH": f"{BIN}{os.pathsep}{env.get('PATH', '')}", "MPLBACKEND": "Agg",
             "EHS_TEST_DOMAIN_BASE": ros_env["ROS_DOMAIN_ID"]}  # fmt: skip
     build = subprocess.run(
