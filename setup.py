@@ -101,7 +101,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "ehs = ehs_sim.tools.cli:main",
+            "ehs = ehs_sim.cli.main:main",
         ],
         # driver plugins (ehs_control.driver.interface): name = module:ActuatorDriver class
         "ehs_control.drivers": [

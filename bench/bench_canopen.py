@@ -31,7 +31,7 @@ from bench_core import plant_only_rate  # noqa: E402
 
 from ehs_control.core.params import load_config  # noqa: E402
 from ehs_control.driver.canopen402 import Canopen402Driver  # noqa: E402
-from ehs_sim.tools.drive_sim import free_port  # noqa: E402
+from ehs_sim.stack.drive_server import free_port  # noqa: E402
 
 SPIN_NS = 50_000
 
@@ -124,7 +124,7 @@ def main() -> None:
     server = None
     port = free_port()
     if "remote" in args.bus:
-        cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", str(port)]
+        cmd = [sys.executable, "-m", "ehs_sim.cli.main", "drive-sim", "--port", str(port)]
         cmd += [
             "--set",
             "plant.scenario.leak_start=.inf",

@@ -31,7 +31,7 @@ from ehs_sim.identify.model import group_values
 from ehs_sim.identify.output import write_identification
 from ehs_sim.identify.run import identify
 from ehs_sim.log.run_log import write_run_log
-from ehs_sim.tools.study import MISMATCHES
+from ehs_sim.studies.grids import MISMATCHES
 
 HERE = Path(__file__).resolve().parent
 

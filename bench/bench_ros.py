@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ehs_control.core.params import load_config
 from ehs_sim.core.verdict import EXIT_INVALID_RUN
-from ehs_sim.tools.up import up
+from ehs_sim.stack.launch import up
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -41,7 +41,7 @@ def reproduction(tmp_path_factory: pytest.TempPathFactory) -> dict:
     import json
 
     from ehs_control.core.params import load_config
-    from ehs_sim.tools.reproduce import reproduce
+    from ehs_sim.studies.reproduce import reproduce
 
     out = tmp_path_factory.mktemp("reproduction")
     summary = reproduce(

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from ehs_control.core.params import Config  # noqa: E402
 from ehs_sim.identify.run import Identification, report  # noqa: E402
-from ehs_sim.tools.output import write_json, write_text  # noqa: E402
+from ehs_sim.output.writers import write_json, write_text  # noqa: E402
 
 __all__ = ["FILES", "write_identification"]
 

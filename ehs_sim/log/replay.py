@@ -121,7 +121,7 @@ def replay(
 
     from ehs_control.ros.loop import low_timer_slack
     from ehs_control.ros.messages import message_class
-    from ehs_sim.tools.ops import LEAN_NODE
+    from ehs_control.ros.tool_node import LEAN_NODE
 
     if not rate > 0:
         raise EhsError(f"--rate must be > 0, got {rate}")

@@ -95,7 +95,7 @@ def write_rerun(
     """``rerun.csv`` (t, y_meas, yd, u_recorded, u_rerun, rerun estimates), ``summary.json``
     (with ``extra`` entries, e.g. what reading the log found), and ``rerun.png``; returns the
     summary."""
-    from ehs_sim.tools.output import write_csv, write_json
+    from ehs_sim.output.writers import write_csv, write_json
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cols = {
@@ -112,7 +112,7 @@ def write_rerun(
     summary = res.summary() | (extra or {})
     write_json(out_dir / "summary.json", summary)
     if plots:
-        from ehs_sim.tools.plots import plot_rerun
+        from ehs_sim.output.plots import plot_rerun
 
         plot_rerun(res, out_dir / "rerun.png")
     return summary

@@ -70,7 +70,7 @@ def test_forward_kinematics_swing_the_tip_as_derived_by_hand(tmp_path) -> None:
 
 
 def test_the_views_transforms_are_the_parsers(tmp_path) -> None:
-    from ehs_sim.tools.view import frame_transforms
+    from ehs_sim.stack.view import frame_transforms
 
     cfg = defaults()["controller"]
     text = RobotModel.from_controller(cfg).urdf()

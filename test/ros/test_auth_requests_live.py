@@ -20,7 +20,7 @@ from ehs_control.ros.auth import create_key  # noqa: E402
 
 def _stack(tmp_path: Path, ros_env: dict[str, str], reap, *settings: str) -> None:  # noqa: ANN001
     """The in-process executive (lockstep, a long run: it stays up) and the trajectory node."""
-    from ehs_sim.tools.up import launch
+    from ehs_sim.stack.launch import launch
 
     (tmp_path / "logs").mkdir(exist_ok=True)
     mcap = tmp_path / "run.mcap"
@@ -47,7 +47,7 @@ def _counters(tmp_path: Path) -> str:
 
 
 def test_in_process_arm_and_release_need_signed_requests(ros_env, tmp_path: Path, reap) -> None:  # noqa: ANN001
-    from ehs_sim.tools.ops import Operator
+    from ehs_sim.stack.operator import Operator
 
     key = create_key(tmp_path / "stack.key")
     other = create_key(tmp_path / "other" / "stack.key")
@@ -80,7 +80,7 @@ def test_in_process_arm_and_release_need_signed_requests(ros_env, tmp_path: Path
 
 
 def test_in_process_insecure_takes_the_plain_trigger(ros_env, tmp_path: Path, reap) -> None:  # noqa: ANN001
-    from ehs_sim.tools.ops import Operator
+    from ehs_sim.stack.operator import Operator
 
     _stack(tmp_path, ros_env, reap, "controller.auth.insecure=true")
     plain = Operator(insecure=True)

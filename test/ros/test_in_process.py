@@ -12,7 +12,7 @@ pytest.importorskip("rclpy")
 
 from ehs_control.core.params import load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
-from ehs_sim.tools.up import resolve_executable, up  # noqa: E402
+from ehs_sim.stack.launch import resolve_executable, up  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 

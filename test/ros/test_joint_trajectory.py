@@ -84,7 +84,7 @@ def _send_one_too_fast(log: Path) -> None:
     """Too fast for the law (built for the paper's low sine, 0.82 rad/s) from wherever the
     reference is (1 rad in 0.1 s; a move to one point was once slow enough from the sine's
     crest, and followed): refused."""
-    from ehs_sim.tools.ops import Operator
+    from ehs_sim.stack.operator import Operator
 
     op = Operator()
     try:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from ehs_sim.tools.view import layout_text
+from ehs_sim.stack.view import layout_text
 
 ROOT = Path(__file__).resolve().parents[2]
 EHS = Path(sys.prefix) / "bin" / "ehs"

@@ -155,7 +155,7 @@ def test_the_robot_reaches_a_v1_client_through_ehs_view(
 
 
 def test_the_shim_translates_only_a_legacy_only_handshake() -> None:
-    from ehs_sim.tools.view_shim import translate_request, translate_response
+    from ehs_sim.stack.view_shim import translate_request, translate_response
 
     def head(protocols: str) -> bytes:
         return (f"GET / HTTP/1.1\r\nHost: x\r\nSec-WebSocket-Key: k\r\n"

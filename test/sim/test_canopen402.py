@@ -353,7 +353,7 @@ def test_ehs_drive_sim_serves_on_loopback_and_stops_on_its_own() -> None:
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", "0", "--quiet"]
+    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "drive-sim", "--port", "0", "--quiet"]
     done = subprocess.run([*cmd, "--duration", "1"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "ws://127.0.0.1:" in done.stdout and "canopen.bus.interface:=remote" in done.stdout

@@ -19,7 +19,7 @@ canopen = pytest.importorskip("canopen")
 
 from ehs_control.driver import cia402  # noqa: E402
 from ehs_control.driver.canopen402 import default_eds  # noqa: E402
-from ehs_sim.tools.drive_sim import CHANNEL  # noqa: E402
+from ehs_sim.stack.drive_server import CHANNEL  # noqa: E402
 
 
 def _until(condition, seconds: float = 10.0) -> None:
@@ -32,7 +32,7 @@ def _until(condition, seconds: float = 10.0) -> None:
 @pytest.fixture
 def drive_sim_socketcand():
     """``ehs drive-sim`` with its bus also served socketcand-style; yields the port."""
-    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", "0",
+    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "drive-sim", "--port", "0",
            "--socketcand-port", "0", "--quiet", "--duration", "300"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -87,7 +87,7 @@ def test_canopens_base_node_402_drives_ehs_drive_sim(drive_sim_socketcand) -> No
 
 
 def test_a_bad_socketcand_port_is_refused_naming_it() -> None:
-    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", "0", "--quiet"]
+    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "drive-sim", "--port", "0", "--quiet"]
     done = subprocess.run(
         [*cmd, "--socketcand-port", "-1", "--duration", "1"],
         capture_output=True, text=True, timeout=120,

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ehs_sim.tools.cli import main
+from ehs_sim.cli.main import main
 
 
 def test_simulate_writes_metrics_timeseries_params_and_plots(tmp_path: Path) -> None:

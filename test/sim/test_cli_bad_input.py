@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from ehs_sim.tools.cli import main
+from ehs_sim.cli.main import main
 
 EHS = Path(sys.prefix) / "bin" / "ehs"
 QUICK = ["--duration", "0.05", "--no-plots", "--no-mcap", "--quiet"]

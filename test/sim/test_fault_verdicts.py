@@ -11,7 +11,7 @@ import pytest
 
 from ehs_control.core.params import load_config
 from ehs_control.ros.record import FlightRecord
-from ehs_sim.tools import faults
+from ehs_sim.faults import verdicts as faults
 
 PLANT_FIELDS = ("tick", "stamp_ns", "wall_ns", "y_meas", "u_received", "u", "state")
 K0, N = 10_000, 20_001  # the case injects 50 NaN samples at 1.0 s
@@ -193,7 +193,7 @@ def _frozen_rows(fault_at: float, u_after: float = 0.0, peak: float = 0.3):
 def test_a_frozen_encoder_must_give_a_sensor_fault_in_time_and_0_v(
     after: float, stopped: str, u_after: float, peak: float, why: str
 ) -> None:
-    from ehs_sim.tools import faults_in_process as fip
+    from ehs_sim.faults import in_process as fip
 
     cfg = load_config([], [])
     rows, truth = _frozen_rows(fip.FROZEN_AT_S + after, u_after, peak)
@@ -240,7 +240,7 @@ REFUSED = {"oversized_trajectories": "1", "refused_trajectories": "1", "skipped_
 def test_the_in_process_executive_must_refuse_a_huge_trajectory_and_run_on(
     tmp_path: Path, change: dict, disarm_at: int | None, why: str
 ) -> None:
-    from ehs_sim.tools import faults_in_process as fip
+    from ehs_sim.faults import in_process as fip
 
     cfg = load_config([], [])
     log = _in_process_log(tmp_path, {**REFUSED, **change}, disarm_at)

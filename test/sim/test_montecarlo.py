@@ -22,8 +22,7 @@ pd = pytest.importorskip("pandas")
 from ehs_control.core.errors import ConfigError  # noqa: E402
 from ehs_control.core.params import load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
-from ehs_sim.tools.batch import read_rows  # noqa: E402
-from ehs_sim.tools.montecarlo import (  # noqa: E402
+from ehs_sim.studies.montecarlo import (  # noqa: E402
     Draw,
     default_draws_path,
     load_draws,
@@ -33,6 +32,7 @@ from ehs_sim.tools.montecarlo import (  # noqa: E402
     run_sweep,
     summarize,
 )
+from ehs_sim.studies.runner import read_rows  # noqa: E402
 
 LAWS = ["pid", "ofnbsmc"]
 
@@ -130,7 +130,7 @@ def test_montecarlo_rows_are_the_engines_runs_and_reproducible(tmp_path: Path) -
 
 def test_a_killed_study_resumes_where_it_stopped(tmp_path: Path) -> None:
     out = tmp_path / "mc"
-    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "montecarlo", "--runs", "12", "--seed", "5",
+    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "montecarlo", "--runs", "12", "--seed", "5",
            "--duration", "0.5", "--law", "pid", "--jobs", "1", "--out", str(out), "--quiet",
            "--no-plots"]  # fmt: skip
     proc = subprocess.Popen(cmd, start_new_session=True)
@@ -227,8 +227,8 @@ def test_the_draws_files_settings_are_the_studys_defaults_under_params_and_set(t
 
     from ehs_control.core.errors import ConfigError
     from ehs_control.core.params import defaults
-    from ehs_sim.tools.cli import _study_config
-    from ehs_sim.tools.montecarlo import default_draws_path, load_settings
+    from ehs_sim.cli.main import _study_config
+    from ehs_sim.studies.montecarlo import default_draws_path, load_settings
 
     base = load_settings(default_draws_path())
     assert base["plant"]["integrator.error_tol"] == 1e-7
@@ -253,7 +253,7 @@ def test_the_draws_files_settings_are_the_studys_defaults_under_params_and_set(t
 def test_a_sweep_starts_from_the_studies_settings_and_writes_them(tmp_path: Path) -> None:
     """``ehs sweep`` takes the shipped draws file's ``settings:`` (as montecarlo and tune do),
     ``--set`` over them, and every study leaves its base configuration in ``params.yaml``."""
-    from ehs_sim.tools.cli import main
+    from ehs_sim.cli.main import main
 
     common = ["sweep", "--param", "controller.pid.kp=500,1000", "--law", "pid",
               "--duration", "0.05", "--jobs", "1", "--no-plots", "--quiet"]  # fmt: skip
@@ -299,7 +299,7 @@ def test_traces_of_another_interval_or_other_settings_are_made_again(tmp_path: P
     """A trace file counts only for the task and interval that wrote it (tagged in its
     metadata): asked at another interval, or left by a study of other settings in the same
     directory, it is made again."""
-    from ehs_sim.tools.batch import has_traces, task_key, trace_path
+    from ehs_sim.studies.runner import has_traces, task_key, trace_path
 
     base = _base(0.2)
     kw = dict(draws=load_draws(default_draws_path()), runs=1, seed=3, laws=["pid"], jobs=1,

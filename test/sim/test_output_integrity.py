@@ -21,11 +21,11 @@ import pytest
 
 from ehs_control.core.errors import OutputError
 from ehs_control.core.params import load_config
+from ehs_sim.cli.main import main
 from ehs_sim.core.engine import simulate
 from ehs_sim.core.verdict import EXIT_INVALID_RUN
-from ehs_sim.tools import output
-from ehs_sim.tools.cli import main
-from ehs_sim.tools.output import write_run
+from ehs_sim.output import writers as output
+from ehs_sim.output.writers import write_run
 
 EHS = Path(sys.prefix) / "bin" / "ehs"
 SHORT = ["--duration", "0.3", "--quiet"]
@@ -79,7 +79,7 @@ def _inject(monkeypatch: pytest.MonkeyPatch, stage: str, kind: str) -> None:
 
         monkeypatch.setattr(output.np, "savetxt", savetxt)
     elif stage == "tracking.png":
-        import ehs_sim.tools.plots as plots
+        import ehs_sim.output.plots as plots
 
         def draw(self, out_dir: Path) -> list[Path]:  # noqa: ANN001
             (out_dir / "tracking.png").write_bytes(b"\x89PNG half")
@@ -289,7 +289,7 @@ def test_the_background_writers_see_every_piece_whole_and_their_error_reaches_th
     engine's thread (at the next piece or at close); ``stop`` abandons what is queued."""
     from ehs_control.core.params import load_config
     from ehs_sim.core.engine import simulate
-    from ehs_sim.tools.output import BackgroundSink
+    from ehs_sim.output.writers import BackgroundSink
 
     cfg = load_config([], ["run.duration=2"])
     seen: list = []

@@ -18,7 +18,7 @@ import pytest
 from ehs_control.core.params import load_config
 from ehs_control.ros.record import FlightRecord, load_record
 from ehs_sim.core.engine import simulate
-from ehs_sim.tools.output import METRICS_PARTIAL, prepare_out_dir, write_run
+from ehs_sim.output.writers import METRICS_PARTIAL, prepare_out_dir, write_run
 
 EHS = Path(sys.prefix) / "bin" / "ehs"
 

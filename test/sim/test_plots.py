@@ -8,10 +8,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-import ehs_sim.tools.plots as plot_module
+import ehs_sim.output.plots as plot_module
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
-from ehs_sim.tools.plots import RunPlots, envelope
+from ehs_sim.output.plots import RunPlots, envelope
 
 
 def test_the_envelope_keeps_every_extreme_in_time_order() -> None:

@@ -4,7 +4,7 @@ import json
 from pathlib import Path
 
 from ehs_control.core.params import load_config
-from ehs_sim.tools.reproduce import PAPER_LAWS, _checks, _report, load_paper_tables, reproduce
+from ehs_sim.studies.reproduce import PAPER_LAWS, _checks, _report, load_paper_tables, reproduce
 
 
 def test_paper_tables_ship_with_the_package() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
-from ehs_sim.tools.study import MISMATCHES, grid, run_study
+from ehs_sim.studies.grids import MISMATCHES, grid, run_study
 
 
 def test_mismatch_study_on_a_reduced_grid(tmp_path: Path) -> None:

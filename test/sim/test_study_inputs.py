@@ -11,9 +11,9 @@ import pytest
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import load_config
-from ehs_sim.tools import cli
-from ehs_sim.tools.cli import main
-from ehs_sim.tools.montecarlo import SEED_LIMIT, Draw, montecarlo_tasks
+from ehs_sim.cli import main as cli
+from ehs_sim.cli.main import main
+from ehs_sim.studies.montecarlo import SEED_LIMIT, Draw, montecarlo_tasks
 
 QUIET = ["--quiet"]
 

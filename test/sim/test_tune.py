@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from ehs_control.core.params import load_config
-from ehs_sim.tools.tune import Evaluator, _hf_share, remark2_violations, tune, tune_optuna
+from ehs_sim.studies.tune import Evaluator, _hf_share, remark2_violations, tune, tune_optuna
 
 PAPER = {"bsmc.k": 300.0, "bsmc.eta": 1500.0, "eso.alpha": 800.0, "do.omega": 50.0,
          "rbf.zeta": 0.1, "rbf.gamma": 1.25e4}  # fmt: skip
@@ -91,7 +91,7 @@ def test_tune_end_to_end_and_the_tuned_file_loads_in_simulate(tmp_path: Path) ->
     assert set(saved["held_out"]) >= {"paper", "remark2", "optuna", "draws"}
     out = tmp_path / "sim"
     done = subprocess.run(
-        [sys.executable, "-m", "ehs_sim.tools.cli", "simulate", "--params",
+        [sys.executable, "-m", "ehs_sim.cli.main", "simulate", "--params",
          str(tmp_path / "tuned_remark2.yaml"), "--duration", "0.2", "--no-mcap", "--out", str(out)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip

@@ -8,9 +8,9 @@ import pytest
 
 from ehs_control.core.params import load_config
 from ehs_control.ros.contract import DRIVER_STATES
+from ehs_sim.cli.main import _study_status
 from ehs_sim.core import verdict as v
 from ehs_sim.core.engine import RunResult, simulate
-from ehs_sim.tools.cli import _study_status
 
 ARMED = DRIVER_STATES.index("armed")
 N = 3001  # 0.3 s at 10 kHz
@@ -120,7 +120,7 @@ def test_the_commands_print_the_verdict_and_exit_5_on_an_invalid_run(tmp_path, c
     under a longer run.duration (the log then holds a third of the run) says INVALID with the
     reason and exits 5, as ``ehs rerun`` of it does (it judges the recorded run)."""
     pytest.importorskip("rclpy")
-    from ehs_sim.tools.cli import main
+    from ehs_sim.cli.main import main
 
     out = tmp_path / "sim"
     argv = ["simulate", "--duration", "0.3", "--law", "pid", "--no-plots", "--out", str(out)]

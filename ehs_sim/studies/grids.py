@@ -26,8 +26,8 @@ from typing import Any
 
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import LAW_NAMES, Config
-from ehs_sim.tools.batch import Task, run_batch
-from ehs_sim.tools.output import write_json
+from ehs_sim.output.writers import write_json
+from ehs_sim.studies.runner import Task, run_batch
 
 __all__ = ["NOISE_POWERS", "QUANTISATION_BITS", "RATES_HZ", "STUDIES", "grid", "run_study"]
 
@@ -95,7 +95,7 @@ def run_study(
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every (cell, law, trajectory) of ``study`` on the batch runner
-    (:mod:`ehs_sim.tools.batch`: resumable, ``runs.jsonl``); write study.json/.csv/.png."""
+    (:mod:`ehs_sim.studies.runner`: resumable, ``runs.jsonl``); write study.json/.csv/.png."""
     cells = grid(study, base)
     pairs = [(label, ov, tj) for label, ov in cells for tj in TRAJECTORIES]
     tasks = [

@@ -253,7 +253,7 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool, sink: Any = Non
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.output import (
+    from ehs_sim.output.writers import (
         RUN_FILES,
         BackgroundSink,
         RunOutputs,
@@ -342,7 +342,7 @@ def _read_log_or_fail(path: str, quiet: bool):  # noqa: ANN202
 
 def cmd_report(args: argparse.Namespace) -> int:
     from ehs_sim.log.run_log import result_from_log
-    from ehs_sim.tools.output import write_run
+    from ehs_sim.output.writers import write_run
 
     data = _read_log_or_fail(args.log, args.quiet)
     result, info = result_from_log(data, args.params, args.overrides)
@@ -360,7 +360,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_identify(args: argparse.Namespace) -> int:
     from ehs_sim.identify.output import FILES, write_identification
     from ehs_sim.identify.run import identify
-    from ehs_sim.tools.output import prepare_out_dir
+    from ehs_sim.output.writers import prepare_out_dir
 
     if not 0.0 <= args.holdout < 1.0:
         raise ConfigError(f"--holdout {args.holdout:g}: a share in [0, 1)")
@@ -444,7 +444,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import os
 
     from ehs_sim.log.replay import replay
-    from ehs_sim.tools.up import ament_env
+    from ehs_sim.stack.launch import ament_env
 
     os.environ.update(ament_env())
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -485,7 +485,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_trigger(args: argparse.Namespace) -> int:
     import time
 
-    from ehs_sim.tools.ops import Operator
+    from ehs_sim.stack.operator import Operator
 
     service = f"{args.node.strip('/')}/{args.command}"
     deadline = time.monotonic() + args.timeout
@@ -504,7 +504,7 @@ def cmd_trigger(args: argparse.Namespace) -> int:
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.ops import publish_estop
+    from ehs_sim.stack.operator import publish_estop
 
     n, _ = publish_estop(
         not args.release, args.timeout, args.namespace, args.key_file, args.insecure
@@ -519,7 +519,7 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
     import time
 
     from ehs_control.core.trajectories import Waypoints
-    from ehs_sim.tools.ops import Operator
+    from ehs_sim.stack.operator import Operator
 
     traj = Waypoints.from_csv(args.file)  # checked here first: the message is well formed
     if args.at is not None:
@@ -559,8 +559,8 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
 def cmd_view(args: argparse.Namespace) -> int:
     import signal
 
-    from ehs_sim.tools.up import ament_env
-    from ehs_sim.tools.view import serve
+    from ehs_sim.stack.launch import ament_env
+    from ehs_sim.stack.view import serve
 
     os.environ.update(ament_env())
     stop = {"now": False}
@@ -593,7 +593,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.faults import CASES, run_suite, suite_verdict, table
+    from ehs_sim.faults.verdicts import CASES, run_suite, suite_verdict, table
 
     cases = [c for c in CASES if args.mode == "all" or c.mode in (args.mode, "-")]
     if args.only:
@@ -614,7 +614,7 @@ def _f(x: float | None) -> str:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.reproduce import reproduce
+    from ehs_sim.studies.reproduce import reproduce
 
     cfg = _config(args)
     _check_run_size(cfg)
@@ -645,7 +645,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.study import grid, run_study
+    from ehs_sim.studies.grids import grid, run_study
 
     cfg = _study_config(args)
     laws = args.law or list(LAW_NAMES)
@@ -721,7 +721,7 @@ def _study_laws(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.montecarlo import (
+    from ehs_sim.studies.montecarlo import (
         check_draws,
         default_draws_path,
         load_draws,
@@ -751,7 +751,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.montecarlo import (
+    from ehs_sim.studies.montecarlo import (
         default_draws_path,
         load_settings,
         parse_sweep,
@@ -776,8 +776,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.montecarlo import default_draws_path, load_settings
-    from ehs_sim.tools.tune import planned_runs, tune
+    from ehs_sim.studies.montecarlo import default_draws_path, load_settings
+    from ehs_sim.studies.tune import planned_runs, tune
 
     period = [] if args.period is None else [
         f"plant.period={args.period}", f"controller.period={args.period}"
@@ -817,7 +817,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_drive_sim(args: argparse.Namespace) -> int:
     import signal
 
-    from ehs_sim.tools.drive_sim import CHANNEL, DriveServer
+    from ehs_sim.stack.drive_server import CHANNEL, DriveServer
 
     cfg = _config(args)
     stop = threading.Event()
@@ -850,8 +850,8 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from ehs_sim.tools.output import RUN_FILES, prepare_out_dir
-    from ehs_sim.tools.up import up
+    from ehs_sim.output.writers import RUN_FILES, prepare_out_dir
+    from ehs_sim.stack.launch import up
 
     cfg = _config(args, _run_overrides(args))
     _check_run_size(cfg)
@@ -950,7 +950,7 @@ def _whole(low: int, high: int | None = None, what: str = "a whole number") -> A
 
 def _study_seed(text: str) -> int:
     """A study's seed: one 32-bit word of ``default_rng([seed, run id])``
-    (:data:`ehs_sim.tools.montecarlo.SEED_LIMIT`)."""
+    (:data:`ehs_sim.studies.montecarlo.SEED_LIMIT`)."""
     return _whole(0, 2**32 - 1, "a seed")(text)
 
 
@@ -989,7 +989,7 @@ def _positive(text: str) -> float:
 
 
 def _add_max_runs_arg(p: argparse.ArgumentParser) -> None:
-    from ehs_sim.tools.batch import DEFAULT_MAX_RUNS
+    from ehs_sim.studies.runner import DEFAULT_MAX_RUNS
 
     p.add_argument(
         "--max-runs", type=_whole(1), default=DEFAULT_MAX_RUNS, metavar="N",
@@ -1000,8 +1000,8 @@ def _add_max_runs_arg(p: argparse.ArgumentParser) -> None:
 
 def _plan_limit(max_runs: int) -> tuple[int, str]:
     """The most runs a study may plan here, and why: ``--max-runs``, or what half the memory
-    available holds at :data:`~ehs_sim.tools.batch.PLAN_BYTES_PER_RUN` a run."""
-    from ehs_sim.tools.batch import PLAN_BYTES_PER_RUN
+    available holds at :data:`~ehs_sim.studies.runner.PLAN_BYTES_PER_RUN` a run."""
+    from ehs_sim.studies.runner import PLAN_BYTES_PER_RUN
 
     available = _available_memory()
     if available is not None and available / 2 // PLAN_BYTES_PER_RUN < max_runs:
@@ -1028,7 +1028,7 @@ def _check_plan(what: str, tasks: int, laws: int, cfg: Config, max_runs: int) ->
 
 def _run_ids(text: str) -> list[int]:
     """``--only``: run ids, comma-separated, each 0 ... 2**32 - 1; duplicates dropped."""
-    from ehs_sim.tools.montecarlo import SEED_LIMIT
+    from ehs_sim.studies.montecarlo import SEED_LIMIT
 
     try:
         ids = [int(x) for x in text.split(",")]

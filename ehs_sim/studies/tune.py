@@ -48,9 +48,9 @@ from ehs_control.core.errors import ConfigError
 from ehs_control.core.laws import ESTIMATE_NAMES, resolve_discretisation
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
-from ehs_sim.tools.batch import executor
-from ehs_sim.tools.montecarlo import default_draws_path, load_draws, montecarlo_tasks
-from ehs_sim.tools.output import write_json
+from ehs_sim.output.writers import write_json
+from ehs_sim.studies.montecarlo import default_draws_path, load_draws, montecarlo_tasks
+from ehs_sim.studies.runner import executor
 
 __all__ = [
     "GAINS",

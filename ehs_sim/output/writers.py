@@ -201,7 +201,7 @@ class RunOutputs:
     """Everything a run writes into ``out_dir``, fed as the run goes (:meth:`add`: the engine's
     ``sink``, or a whole result at once), finished by :meth:`finish`: ``timeseries.csv`` and
     ``run.mcap`` are written along the run under their partial names, the plots keep only their
-    envelopes (:class:`ehs_sim.tools.plots.RunPlots`), the metrics come from the result; so
+    envelopes (:class:`ehs_sim.output.plots.RunPlots`), the metrics come from the result; so
     memory does not grow with the run. ``finish`` writes ``params.yaml``, renames the CSV, draws
     the plots, closes ``run.mcap`` and writes ``metrics.json`` last. A failure or an interruption
     anywhere (:meth:`abort`) removes every partial file: as :func:`write_run` documents.
@@ -238,7 +238,7 @@ class RunOutputs:
             np.savetxt(self._csv, data, delimiter=",", fmt="%.9g")
             self.rows += int(data.shape[0])
         if self.plots:
-            from ehs_sim.tools.plots import RunPlots  # matplotlib only when plotting
+            from ehs_sim.output.plots import RunPlots  # matplotlib only when plotting
 
             if self._plots is None:
                 self._plots = RunPlots(part, self.n_ticks)

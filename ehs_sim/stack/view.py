@@ -276,8 +276,8 @@ def serve(
     from ehs_control.ros.bag import message_definition
     from ehs_control.ros.loop import WaitLoop
     from ehs_control.ros.messages import message_class
-    from ehs_sim.tools.ops import LEAN_NODE
-    from ehs_sim.tools.view_shim import SubprotocolShim
+    from ehs_control.ros.tool_node import LEAN_NODE
+    from ehs_sim.stack.view_shim import SubprotocolShim
 
     if not rate_hz > 0:
         raise EhsError(f"--rate must be > 0, got {rate_hz}")

@@ -18,13 +18,10 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 from ehs_control.ros.auth import REQUEST_OPS, node_key
 from ehs_control.ros.contract import TOPIC_ESTOP, latched_qos, node_topic
+from ehs_control.ros.tool_node import LEAN_NODE
 
-__all__ = ["LEAN_NODE", "Operator", "call_trigger", "publish_estop"]
+__all__ = ["Operator", "call_trigger", "publish_estop"]
 
-#: Options of the short-lived tool nodes: no parameter services, no /rosout. Each endpoint of a
-#: new participant has to be matched by every running node; measured here, a full rclpy node
-#: joining stalled both 10 kHz Python loops by up to 250 ms.
-LEAN_NODE = {"start_parameter_services": False, "enable_rosout": False}
 #: A Trigger request unanswered this long is sent again [s].
 RETRY_S = 2.0
 
@@ -44,7 +41,7 @@ class Operator:
         from rclpy.signals import SignalHandlerOptions
 
         from ehs_control.ros.requests import RequestClient
-        from ehs_sim.tools.up import ament_env
+        from ehs_sim.stack.launch import ament_env
 
         #: the stack's key (None: insecure); ConfigError naming the file if it is unusable
         self.key, _ = node_key({"auth.key_file": str(key_file), "auth.insecure": insecure})

@@ -31,9 +31,9 @@ from ehs_control.core.errors import EhsError
 from ehs_control.core.params import defaults, load_config
 from ehs_control.ros.contract import DRIVER_STATES, node_topic
 from ehs_control.ros.record import load_record
-from ehs_sim.tools import faults_in_process as fip
-from ehs_sim.tools.ops import LEAN_NODE, Operator
-from ehs_sim.tools.up import (
+from ehs_control.ros.tool_node import LEAN_NODE
+from ehs_sim.faults import in_process as fip
+from ehs_sim.stack.launch import (
     ament_env,
     launch,
     node_settings,
@@ -41,6 +41,7 @@ from ehs_sim.tools.up import (
     run_key_settings,
     stop_nodes,
 )
+from ehs_sim.stack.operator import Operator
 
 __all__ = ["CASES", "MAX_INCONCLUSIVE", "FaultCase", "Outcome", "run_suite", "suite_verdict"]
 
@@ -928,7 +929,7 @@ LOOP_STALL_BOUND_S = 0.5
 
 # -- standalone parameter cases ---------------------------------------------------------------
 def bad_parameter_at_start(out: Path, env: dict[str, str]) -> Outcome:
-    from ehs_sim.tools.up import resolve_executable
+    from ehs_sim.stack.launch import resolve_executable
 
     exe = resolve_executable("ehs_control", "ofnbsmc")
     t0 = time.monotonic()
@@ -955,7 +956,7 @@ def bad_parameter_at_run_time(out: Path, env: dict[str, str]) -> Outcome:
     from rcl_interfaces.srv import GetParameters, SetParametersAtomically
     from rclpy.signals import SignalHandlerOptions
 
-    from ehs_sim.tools.up import resolve_executable
+    from ehs_sim.stack.launch import resolve_executable
 
     exe = resolve_executable("ehs_control", "ofnbsmc")
     (out / "logs").mkdir(parents=True, exist_ok=True)

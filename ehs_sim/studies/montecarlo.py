@@ -50,8 +50,8 @@ import yaml
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import SCHEMA, Config, defaults, validate_value, yaml_load
 from ehs_sim.core.verdict import ran
-from ehs_sim.tools.batch import Task, run_batch, trace_path, write_parquet
-from ehs_sim.tools.output import write_json
+from ehs_sim.output.writers import write_json
+from ehs_sim.studies.runner import Task, run_batch, trace_path, write_parquet
 
 __all__ = [
     "DEFAULT_DRAWS",
@@ -363,7 +363,7 @@ def run_montecarlo(
     progress: Callable[[int, int], None] | None = None, traces: int = 0,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
     """The Monte Carlo study; writes runs.parquet, summary.json and plots into ``out_dir``
-    (``traces``: see :func:`~ehs_sim.tools.batch.run_batch`)."""
+    (``traces``: see :func:`~ehs_sim.studies.runner.run_batch`)."""
     tasks = montecarlo_tasks(base, draws, runs, seed, laws, only)
     rows = run_batch(
         base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress, traces=traces
@@ -387,7 +387,7 @@ def run_sweep(
     progress: Callable[[int, int], None] | None = None, traces: int = 0,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
     """The sweep; writes runs.parquet, summary.json and a line plot or heat map (``traces``:
-    see :func:`~ehs_sim.tools.batch.run_batch`)."""
+    see :func:`~ehs_sim.studies.runner.run_batch`)."""
     if not 1 <= len(grids) <= 2:
         raise ConfigError("ehs sweep: one or two --param grids")
     tasks = sweep_tasks(grids, laws)

@@ -23,8 +23,8 @@ from ehs_control.core import model
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
 from ehs_sim.core.verdict import ran
-from ehs_sim.tools.batch import pool_context
-from ehs_sim.tools.output import write_json
+from ehs_sim.output.writers import write_json
+from ehs_sim.studies.runner import pool_context
 
 __all__ = ["PAPER_LAWS", "load_paper_tables", "reproduce"]
 
@@ -72,7 +72,7 @@ def _job(
 
 
 def _plot(*args: Any) -> list[Path]:
-    from ehs_sim.tools.plots import plot_reproduction  # matplotlib only in the workers that plot
+    from ehs_sim.output.plots import plot_reproduction  # matplotlib only in the workers that plot
 
     return plot_reproduction(*args)
 

@@ -140,7 +140,7 @@ def up(
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
     """
-    from ehs_sim.tools.output import write_run
+    from ehs_sim.output.writers import write_run
 
     if view_port is not None:
         _fresh_logs(out_dir)
@@ -216,7 +216,7 @@ def _run_stack(
     instant (:func:`wall_start_ns`) far enough ahead for them to come up, as measured on the
     controller: a fixed lead passed under load (nodes took 12 s to start), and the plant then
     simulated the whole run at once with 0 V, before the controller had a sample."""
-    from ehs_sim.tools.ops import call_trigger
+    from ehs_sim.stack.operator import call_trigger
 
     extra = (*namespace_args(namespace), *sim_time_args(mode, namespace))
     alive = _exited(procs, out_dir)
@@ -308,7 +308,8 @@ def _fresh_logs(out_dir: Path) -> None:
 
 
 def _exited(procs: dict[str, subprocess.Popen], out_dir: Path) -> Callable[[], str]:
-    """For :func:`~ehs_sim.tools.ops.call_trigger`: a node that died at start-up ends the wait."""
+    """For :func:`~ehs_sim.stack.operator.call_trigger`: a node that died at start-up ends the
+    wait."""
 
     def check() -> str:
         for name, p in procs.items():
@@ -368,7 +369,7 @@ def node_settings(
 def operator_auth(config: Config, section: str) -> dict[str, Any]:
     """How the operator signs its requests to the node of ``section`` (the run's key, or
     unsigned if the node runs with ``auth.insecure``): keyword arguments of
-    :func:`~ehs_sim.tools.ops.call_trigger` and :class:`~ehs_sim.tools.ops.Operator`."""
+    :func:`~ehs_sim.stack.operator.call_trigger` and :class:`~ehs_sim.stack.operator.Operator`."""
     cfg = config[section]
     return {"key_file": str(cfg["auth.key_file"]), "insecure": bool(cfg["auth.insecure"])}
 
@@ -388,7 +389,7 @@ def run_key_settings(config: Config, key_dir: Path) -> dict[str, object]:
 
 def start_viewer(port: int, namespace: str, out_dir: Path, env: dict[str, str]) -> subprocess.Popen:
     """``ehs view`` as a process of the run (output to ``out_dir/logs/view.log``)."""
-    code = "import sys; del sys.path[0]; from ehs_sim.tools.cli import main; sys.exit(main())"
+    code = "import sys; del sys.path[0]; from ehs_sim.cli.main import main; sys.exit(main())"
     cmd = [sys.executable, "-c", code, "view", "--port", str(port), "--namespace", namespace]
     with (out_dir / "logs" / "view.log").open("a") as log:
         return subprocess.Popen(
@@ -568,8 +569,8 @@ def up_in_process(
     log (:func:`ehs_sim.log.run_log.result_from_log`), the way ``ehs report`` does."""
     from ehs_sim.log.reader import read_log
     from ehs_sim.log.run_log import result_from_log
-    from ehs_sim.tools.ops import call_trigger
-    from ehs_sim.tools.output import write_run
+    from ehs_sim.output.writers import write_run
+    from ehs_sim.stack.operator import call_trigger
 
     _fresh_logs(out_dir)
     log_path = out_dir / "run.mcap"
@@ -674,7 +675,7 @@ def _simulated_drive_port(config: Config, driver: str) -> int:
     c = config["canopen"]
     if c["bus.interface"] != "virtual" or not c["bus.simulate"]:
         return 0
-    from ehs_sim.tools.drive_sim import free_port
+    from ehs_sim.stack.drive_server import free_port
 
     return free_port()
 
@@ -685,7 +686,7 @@ DRIVE_SIM_START_S = 120.0
 
 def _start_drive_sim(port: int, params: Path, out_dir: Path, env: dict[str, str]) -> Any:
     """``ehs drive-sim --port PORT`` with the run's parameters; returns once it listens."""
-    cmd = [sys.executable, "-m", "ehs_sim.tools.cli", "drive-sim", "--port", str(port)]
+    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "drive-sim", "--port", str(port)]
     cmd += ["--params", str(params), "--quiet"]
     with (out_dir / "logs" / "drive-sim.log").open("a") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,

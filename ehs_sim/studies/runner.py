@@ -39,7 +39,7 @@ import numpy as np
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.core.engine import simulate
-from ehs_sim.tools.output import every_nth, write_text
+from ehs_sim.output.writers import every_nth, write_text
 
 __all__ = [
     "DEFAULT_MAX_RUNS",

@@ -8,7 +8,7 @@ canopen.bus.channel:=ws://127.0.0.1:PORT/``. Each client gets its own end of the
 every frame of the others, as on a wire. ``ehs up --driver canopen402`` starts this itself.
 
 ``--socketcand-port P`` serves the same bus socketcand-style as well
-(:mod:`ehs_sim.tools.socketcand`), for third-party masters (``canopen``'s ``BaseNode402``,
+(:mod:`ehs_sim.stack.socketcand`), for third-party masters (``canopen``'s ``BaseNode402``,
 any python-can program: ``interface="socketcand", host="127.0.0.1", port=P,
 channel="ehs-drive-sim"``), whose periodic sending python-can-remote 0.3.0 breaks.
 
@@ -51,7 +51,7 @@ class DriveServer:
     ) -> None:
         from can_remote import RemoteServer
 
-        from ehs_sim.tools.socketcand import SocketcandServer
+        from ehs_sim.stack.socketcand import SocketcandServer
 
         sections = config.as_dict()
         sections["canopen"] = sections["canopen"] | {

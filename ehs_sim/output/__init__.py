@@ -1,0 +1,1 @@
+"""Files a run leaves: the run writers (atomic files, metrics, CSV) and the plots (matplotlib)."""

@@ -1,1 +1,0 @@
-"""Command-line tools, reports and plots (may import matplotlib; no rclpy)."""
