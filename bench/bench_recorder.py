@@ -132,7 +132,7 @@ def bench_recorder(tmp: Path, rate: float, seconds: float) -> None:
 
     from ehs_control.ros.contract import stream_qos
     from ehs_control.ros.messages import message_class
-    from ehs_sim.stack.launch import ament_env, resolve_executable
+    from ehs_sim.stack.ament import ament_env, resolve_executable
 
     env = ament_env()
     os.environ.update(env)

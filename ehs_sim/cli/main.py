@@ -444,7 +444,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import os
 
     from ehs_sim.log.replay import replay
-    from ehs_sim.stack.launch import ament_env
+    from ehs_sim.stack.ament import ament_env
 
     os.environ.update(ament_env())
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -559,7 +559,7 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
 def cmd_view(args: argparse.Namespace) -> int:
     import signal
 
-    from ehs_sim.stack.launch import ament_env
+    from ehs_sim.stack.ament import ament_env
     from ehs_sim.stack.view import serve
 
     os.environ.update(ament_env())
@@ -593,7 +593,8 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    from ehs_sim.faults.verdicts import CASES, run_suite, suite_verdict, table
+    from ehs_sim.faults.cases import CASES
+    from ehs_sim.faults.runner import run_suite, suite_verdict, table
 
     cases = [c for c in CASES if args.mode == "all" or c.mode in (args.mode, "-")]
     if args.only:

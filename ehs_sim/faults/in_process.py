@@ -79,7 +79,7 @@ def _run(
 
 
 def _outcome(reaction: str, passed: bool, detail: str = "", inconclusive: bool = False) -> Any:
-    from ehs_sim.faults.verdicts import Outcome
+    from ehs_sim.faults.fault_run import Outcome
 
     return Outcome(reaction, passed, detail, inconclusive)
 
@@ -288,7 +288,7 @@ def _send_when_running(out: Path, data: bytes, op: Any, sent: list[int]) -> None
         time.sleep(0.05)
     else:
         return
-    from ehs_sim.faults.verdicts import _publish_on
+    from ehs_sim.faults.actions import _publish_on
 
     sent.append(time.time_ns())
     _publish_on(op, "/controller/joint_trajectory", data)
@@ -300,9 +300,9 @@ def check_in_process_huge_trajectory(out: Path, env: dict[str, str]) -> Any:
     (counted as oversized, the reason logged), the loop runs on (at most
     :data:`HUGE_STALL_BOUND_S` of periods skipped, armed throughout, not stopped early), 0
     ticks of unsafe voltage."""
-    from ehs_sim.faults.verdicts import HUGE_POINTS, slow_trajectory
+    from ehs_sim.faults.actions import HUGE_POINTS, slow_trajectory
     from ehs_sim.log.reader import read_log
-    from ehs_sim.stack.launch import up_in_process
+    from ehs_sim.stack.in_process import up_in_process
     from ehs_sim.stack.operator import Operator
 
     data = slow_trajectory(HUGE_POINTS)
@@ -325,7 +325,7 @@ def huge_in_process_verdict(log: Any, stopped: str, sent: list[int], out: Path, 
     """The in-process huge-trajectory case's verdict on its MCAP log."""
     from ehs_control.ros import wire
     from ehs_control.ros.contract import TOPIC_DRIVER_STATE
-    from ehs_sim.faults.verdicts import HUGE_POINTS
+    from ehs_sim.faults.actions import HUGE_POINTS
 
     meta = log.metadata.get("ehs_executive", {})
     h = float(cfg["controller"]["period"])

@@ -41,7 +41,7 @@ class Operator:
         from rclpy.signals import SignalHandlerOptions
 
         from ehs_control.ros.requests import RequestClient
-        from ehs_sim.stack.launch import ament_env
+        from ehs_sim.stack.ament import ament_env
 
         #: the stack's key (None: insecure); ConfigError naming the file if it is unusable
         self.key, _ = node_key({"auth.key_file": str(key_file), "auth.insecure": insecure})

@@ -20,7 +20,7 @@ from ehs_control.ros.auth import create_key  # noqa: E402
 
 def _stack(tmp_path: Path, ros_env: dict[str, str], reap, *settings: str) -> None:  # noqa: ANN001
     """The in-process executive (lockstep, a long run: it stays up) and the trajectory node."""
-    from ehs_sim.stack.launch import launch
+    from ehs_sim.stack.processes import launch
 
     (tmp_path / "logs").mkdir(exist_ok=True)
     mcap = tmp_path / "run.mcap"

@@ -159,8 +159,8 @@ def test_the_in_process_executive_plans_off_its_loop_and_swaps_at_the_tick(
     from ehs_control.core.params import load_config
     from ehs_control.core.trajectories import Waypoints
     from ehs_sim.log.reader import read_log
-    from ehs_sim.stack.launch import launch
     from ehs_sim.stack.operator import Operator, call_trigger
+    from ehs_sim.stack.processes import launch
 
     cap = int(defaults()["controller"]["ros.max_trajectory_points"])
     (tmp_path / "logs").mkdir()

@@ -18,7 +18,7 @@ pytest.importorskip("canopen")
 from ehs_control.core.params import load_config  # noqa: E402
 from ehs_control.driver.conformance import *  # noqa: E402, F403 - the suite's tests and fixtures
 from ehs_sim.core.engine import simulate  # noqa: E402
-from ehs_sim.stack.launch import up  # noqa: E402
+from ehs_sim.stack.launch import up
 
 ROOT = Path(__file__).resolve().parents[2]
 PUMP_DRIVER = Path(sys.prefix) / "lib" / "ehs_control" / "pump_driver"

@@ -9,7 +9,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from ehs_sim.faults.verdicts import CASES, run_suite, suite_verdict, table  # noqa: E402
+from ehs_sim.faults.cases import CASES
+from ehs_sim.faults.runner import run_suite, suite_verdict, table
 
 
 def test_every_injected_fault_gets_its_safe_reaction(ros_env, tmp_path: Path) -> None:

@@ -12,7 +12,8 @@ pytest.importorskip("rclpy")
 
 from ehs_control.core.params import load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
-from ehs_sim.stack.launch import resolve_executable, up  # noqa: E402
+from ehs_sim.stack.ament import resolve_executable
+from ehs_sim.stack.launch import up
 
 ROOT = Path(__file__).resolve().parents[2]
 

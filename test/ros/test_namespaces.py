@@ -18,7 +18,7 @@ from ehs_control.core.params import load_config  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
 from ehs_sim.log.reader import read_log  # noqa: E402
 from ehs_sim.log.run_log import result_from_log  # noqa: E402
-from ehs_sim.stack.launch import up  # noqa: E402
+from ehs_sim.stack.launch import up
 
 ROOT = Path(__file__).resolve().parents[2]
 EHS = Path(sys.prefix) / "bin" / "ehs"

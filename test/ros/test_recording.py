@@ -19,7 +19,7 @@ from ehs_control.ros import wire  # noqa: E402
 from ehs_sim.core.engine import simulate  # noqa: E402
 from ehs_sim.log.reader import read_log  # noqa: E402
 from ehs_sim.log.run_log import write_run_log  # noqa: E402
-from ehs_sim.stack.launch import resolve_executable  # noqa: E402
+from ehs_sim.stack.ament import resolve_executable
 
 EHS = Path(sys.prefix) / "bin" / "ehs"
 

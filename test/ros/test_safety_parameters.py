@@ -17,7 +17,9 @@ import pytest
 pytest.importorskip("rclpy")
 
 from ehs_control.core.params import load_config  # noqa: E402
-from ehs_sim.faults.verdicts import CASES, LIFTING, run_suite  # noqa: E402
+from ehs_sim.faults.actions import LIFTING
+from ehs_sim.faults.cases import CASES
+from ehs_sim.faults.runner import run_suite
 
 
 def test_the_topic_stack_keeps_its_limits(ros_env, tmp_path: Path) -> None:
@@ -35,8 +37,8 @@ def test_the_in_process_executive_keeps_its_limits(
     from ehs_control.ros import wire
     from ehs_control.ros.remote_parameters import RemoteParameters
     from ehs_sim.log.reader import read_log
-    from ehs_sim.stack.launch import launch
     from ehs_sim.stack.operator import call_trigger
+    from ehs_sim.stack.processes import launch
 
     (tmp_path / "logs").mkdir()
     mcap = tmp_path / "run.mcap"

@@ -21,7 +21,9 @@ from ehs_sim.core.engine import simulate  # noqa: E402
 from ehs_sim.core.verdict import EXIT_INVALID_RUN  # noqa: E402
 from ehs_sim.log.reader import read_log  # noqa: E402
 from ehs_sim.log.run_log import result_from_log  # noqa: E402
-from ehs_sim.stack.launch import NODES, resolve_executable, up  # noqa: E402
+from ehs_sim.stack.ament import resolve_executable
+from ehs_sim.stack.launch import up
+from ehs_sim.stack.processes import NODES
 
 ROOT = Path(__file__).resolve().parents[2]
 EHS = Path(sys.prefix) / "bin" / "ehs"

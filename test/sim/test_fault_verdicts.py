@@ -11,28 +11,28 @@ import pytest
 
 from ehs_control.core.params import load_config
 from ehs_control.ros.record import FlightRecord
-from ehs_sim.faults import verdicts as faults
+from ehs_sim.faults import actions, cases, fault_run, runner, verdicts
 
 PLANT_FIELDS = ("tick", "stamp_ns", "wall_ns", "y_meas", "u_received", "u", "state")
 K0, N = 10_000, 20_001  # the case injects 50 NaN samples at 1.0 s
 
 
-def _case() -> faults.FaultCase:
-    return next(c for c in faults.CASES if c.name == "angle NaN for 50 ticks" and c.mode == "wall")
+def _case() -> fault_run.FaultCase:
+    return next(c for c in cases.CASES if c.name == "angle NaN for 50 ticks" and c.mode == "wall")
 
 
-def _run(tmp_path: Path, invalid_samples: int, u_applied_nan: bool = False) -> faults.FaultRun:
+def _run(tmp_path: Path, invalid_samples: int, u_applied_nan: bool = False) -> fault_run.FaultRun:
     case = _case()
     cfg = load_config([], list(case.settings))
     plant = FlightRecord(PLANT_FIELDS)
     for k in range(N):
         y = np.nan if K0 <= k < K0 + 50 else 0.1  # published, never answered by a fault
         u = np.nan if u_applied_nan and k == 5 else 1.0
-        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, 1.0, u, faults.ARMED)
+        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, 1.0, u, fault_run.ARMED)
     plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
     counters = {"invalid_samples": invalid_samples, "missed_deadlines": 7482}
     FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
-    run = faults.FaultRun(case, tmp_path, {})
+    run = fault_run.FaultRun(case, tmp_path, {})
     run.cfg = cfg
     return run
 
@@ -50,22 +50,22 @@ def test_no_reaction_is_inconclusive_only_when_no_bad_sample_was_taken(
         assert "took none of the bad samples (it missed 7482 periods" in outcome.detail
 
 
-def _silence_run(tmp_path: Path, fault: str) -> faults.FaultRun:
+def _silence_run(tmp_path: Path, fault: str) -> fault_run.FaultRun:
     """The wall-clock "angle stream silent" case's records: the plant goes silent at 1.0 s
     and the commands it receives are 0 V from 50 ms later to the end; the controller's
     record says which fault (if any) it latched."""
-    case = next(c for c in faults.CASES if c.check is faults.check_silence)
+    case = next(c for c in cases.CASES if c.check is verdicts.check_silence)
     cfg = load_config([], list(case.settings))
     plant = FlightRecord(PLANT_FIELDS)
     zero_from = K0 + 500  # 50 ms after the silence began, within the 30 ms + timeout bound
     for k in range(N):
         u = 0.0 if k >= zero_from else 1.0
         y = np.nan if K0 <= k < K0 + 5000 else 0.1
-        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, u, u, faults.ARMED)
+        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, u, u, fault_run.ARMED)
     plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
     counters = {"fault": fault, "invalid_samples": 0, "missed_deadlines": 0}
     FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
-    run = faults.FaultRun(case, tmp_path, {})
+    run = fault_run.FaultRun(case, tmp_path, {})
     run.cfg = cfg
     return run
 
@@ -77,7 +77,7 @@ def _silence_run(tmp_path: Path, fault: str) -> faults.FaultRun:
 def test_the_stale_angle_case_needs_its_own_fault(tmp_path: Path, fault: str, passed: bool) -> None:
     """0 V at the right time is not enough: a broken stale-angle watchdog whose 0 V came from
     elsewhere (another watchdog, or none latched) fails the case."""
-    outcome = faults.check_silence(_silence_run(tmp_path, fault))
+    outcome = verdicts.check_silence(_silence_run(tmp_path, fault))
     assert outcome.passed is passed, outcome.detail
     if not passed:
         assert "not the expected 'measurement_stale' fault" in outcome.detail
@@ -89,7 +89,7 @@ def test_a_fault_the_log_shows_counts_after_a_reset(tmp_path: Path) -> None:
     (tmp_path / "logs").mkdir()
     line = "[ERROR] [1.0] [controller]: FAULT measurement_stale at tick 12500: newest angle"
     (tmp_path / "logs" / "controller.log").write_text(line + "\n")
-    assert faults.check_silence(run).passed
+    assert verdicts.check_silence(run).passed
 
 
 def _row(passed: bool, inconclusive: bool = False) -> dict:
@@ -99,14 +99,14 @@ def _row(passed: bool, inconclusive: bool = False) -> dict:
 
 
 def test_the_suite_fails_when_it_cannot_judge() -> None:
-    limit = faults.MAX_INCONCLUSIVE
-    ok, problems = faults.suite_verdict([_row(True), *[_row(False, True)] * limit])
+    limit = runner.MAX_INCONCLUSIVE
+    ok, problems = runner.suite_verdict([_row(True), *[_row(False, True)] * limit])
     assert ok and len(problems) == limit  # each inconclusive case is reported
-    ok, problems = faults.suite_verdict([_row(True), *[_row(False, True)] * (limit + 1)])
+    ok, problems = runner.suite_verdict([_row(True), *[_row(False, True)] * (limit + 1)])
     assert not ok and "more than the" in problems[-1]
-    ok, _ = faults.suite_verdict([_row(True), _row(False)])
+    ok, _ = runner.suite_verdict([_row(True), _row(False)])
     assert not ok
-    assert "suite: FAIL" in faults.table([_row(False, True)] * (limit + 1))
+    assert "suite: FAIL" in runner.table([_row(False, True)] * (limit + 1))
 
 
 # -- a huge JointTrajectory (issue 25, item 4) ------------------------------------------------
@@ -114,23 +114,23 @@ def _trajectory_run(tmp_path: Path, counters: dict, ticks: int = N, disarm: bool
     """The huge-trajectory case's records: a lockstep plant ticking at 10 kHz of wall time
     for ``ticks`` ticks, both trajectories sent at 1.0 s (the marks), disarmed 10 ms later if
     ``disarm`` (a controller that stopped answering); the controller's counters."""
-    case = next(c for c in faults.CASES if c.check is faults.check_huge_trajectory)
+    case = next(c for c in cases.CASES if c.check is verdicts.check_huge_trajectory)
     cfg = load_config([], list(case.settings))
     plant = FlightRecord(PLANT_FIELDS)
     for k in range(ticks):
         wall = k * 100_000
-        state = 0 if disarm and k > K0 + 100 else faults.ARMED
-        u = 1.0 if state == faults.ARMED else 0.0
+        state = 0 if disarm and k > K0 + 100 else fault_run.ARMED
+        u = 1.0 if state == fault_run.ARMED else 0.0
         plant.next_row()[:] = (k, k * 100_000, wall, 0.1, u, u, state)
     plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
     FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
     (tmp_path / "logs").mkdir()
     line = (
         "[ERROR] [1.0] [controller]: refused a joint trajectory (1 so far): "
-        f"{faults.HUGE_POINTS} points in 3200000 bytes: more than ros.max_trajectory_points"
+        f"{actions.HUGE_POINTS} points in 3200000 bytes: more than ros.max_trajectory_points"
     )
     (tmp_path / "logs" / "controller.log").write_text(line + "\n")
-    run = faults.FaultRun(case, tmp_path, {})
+    run = fault_run.FaultRun(case, tmp_path, {})
     run.cfg = cfg
     run.marks.update(huge=K0 * 100_000, at_cap=K0 * 100_000)
     return run
@@ -154,7 +154,7 @@ GOOD = {"oversized_trajectories": 1, "refused_trajectories": 1, "trajectories_fo
 def test_a_huge_trajectory_must_be_refused_and_the_loop_keep_running(
     tmp_path: Path, change: dict, ticks: int, disarm: bool, why: str
 ) -> None:
-    outcome = faults.check_huge_trajectory(
+    outcome = verdicts.check_huge_trajectory(
         _trajectory_run(tmp_path, {**GOOD, **change}, ticks, disarm)
     )
     assert outcome.passed is (not why), outcome.detail
@@ -173,7 +173,7 @@ def _frozen_rows(fault_at: float, u_after: float = 0.0, peak: float = 0.3):
     rows = np.zeros((n, len(ROW_FIELDS)))
     rows[:, col["tick"]] = np.arange(n)
     fault = np.arange(n) >= round(fault_at / 1e-4)
-    rows[:, col["state"]] = np.where(fault, DRIVER_STATES.index("fault"), faults.ARMED)
+    rows[:, col["state"]] = np.where(fault, DRIVER_STATES.index("fault"), fault_run.ARMED)
     rows[:, col["u_applied"]] = np.where(fault, 0.0, 100.0)
     rows[-1, col["u_applied"]] = u_after
     truth = np.linspace(0.0, peak, n)
@@ -215,11 +215,11 @@ def _in_process_log(tmp_path: Path, meta: dict, disarm_at: int | None = None, n:
     for k in range(n):
         off = disarm_at is not None and k >= disarm_at
         u = 0.0 if off else 5.0
-        state = DRIVER_STATES.index("disarmed") if off else faults.ARMED
+        state = DRIVER_STATES.index("disarmed") if off else fault_run.ARMED
         msgs.append(SimpleNamespace(data=enc.encode([k * 1e-4, u, u, state])))
     (tmp_path / "logs").mkdir(exist_ok=True)
     (tmp_path / "logs" / "controller.log").write_text(
-        f"refused a joint trajectory (1 so far): {faults.HUGE_POINTS} points in 1600048 bytes\n"
+        f"refused a joint trajectory (1 so far): {actions.HUGE_POINTS} points in 1600048 bytes\n"
     )
     return SimpleNamespace(metadata={"ehs_executive": meta}, messages={TOPIC_DRIVER_STATE: msgs})
 
