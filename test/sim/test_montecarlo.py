@@ -227,7 +227,7 @@ def test_the_draws_files_settings_are_the_studys_defaults_under_params_and_set(t
 
     from ehs_control.core.errors import ConfigError
     from ehs_control.core.params import defaults
-    from ehs_sim.cli.main import _study_config
+    from ehs_sim.cli.studies import _study_config
     from ehs_sim.studies.montecarlo import default_draws_path, load_settings
 
     base = load_settings(default_draws_path())

@@ -8,7 +8,7 @@ import pytest
 
 from ehs_control.core.params import load_config
 from ehs_control.ros.contract import DRIVER_STATES
-from ehs_sim.cli.main import _study_status
+from ehs_sim.cli.studies import _study_status
 from ehs_sim.core import verdict as v
 from ehs_sim.core.engine import RunResult, simulate
 
