@@ -11,5 +11,15 @@ export MPLBACKEND=Agg
 # the documentation site (docs/): warnings are errors, so a broken reference fails the run
 .venv/bin/sphinx-build -E -W --keep-going -q -b html docs docs/_build/html
 # `pytest` (not `python -m pytest`) keeps the work tree off sys.path: the tests import the
-# installed package, as users do.
-.venv/bin/pytest "$@"
+# installed package, as users do. Arguments: run what they select, as plain pytest would.
+if [ "$#" -gt 0 ]; then
+  exec .venv/bin/pytest "$@"
+fi
+# The whole suite in two parts: the offline tests (test/control, test/sim) on every core
+# (pytest-xdist, one file per worker at a time); then, one at a time, everything else (the ROS
+# stack and the docs' blocks): those start real processes and keep wall-clock deadlines, and a
+# second test beside them on a 2-core machine is a CPU hog. Both parts always run.
+rc=0
+.venv/bin/pytest -n auto --dist loadfile test/control test/sim || rc=$?
+.venv/bin/pytest test --ignore=test/control --ignore=test/sim || rc=$?
+exit "$rc"

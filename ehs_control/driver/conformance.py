@@ -346,14 +346,21 @@ class DriverProbe:
             return [s for s in self.states if s[0] >= t_s]
 
     def wait_for(self, pred: Callable[[tuple[float, ...]], bool], since: float, timeout: float):
-        """The first state since ``since`` [s, system clock] satisfying ``pred``, or None."""
+        """The first state since ``since`` [s, system clock] satisfying ``pred``, or None.
+        Each state is looked at once: rescanning a long run's states every 5 ms would take CPU
+        (and the GIL) from the probe's own 1 kHz threads on a loaded machine."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for s in self.states_since(since):
-                if pred(s):
+        seen = 0
+        while True:
+            with self.lock:
+                new = self.states[seen:]
+            seen += len(new)
+            for s in new:
+                if s[0] >= since and pred(s):
                     return s
+            if time.monotonic() >= deadline:
+                return None
             time.sleep(0.005)
-        return None
 
     def close(self) -> None:
         self.running = False

@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -310,6 +311,12 @@ def run_node(
     except KeyboardInterrupt:
         code = 0
     finally:
+        # Closing: a second Ctrl-C (a terminal signals the whole group, then ``ros2 launch``
+        # signals each process) must not cut the flush short, nor arrive once the interpreter
+        # has restored SIGINT's default handler at exit (the node would die by the signal).
+        # SIGTERM still ends a close that hangs.
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         if app is not None:
             try:
                 app.close()
