@@ -51,7 +51,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if not 0.0 <= args.holdout < 1.0:
         raise ConfigError(f"--holdout {args.holdout:g}: a share in [0, 1)")
     if args.delay < 0:
-        raise ConfigError(f"--delay {args.delay}: a number of ticks >= 0")
+        raise ConfigError(f"--delay {args.delay}: a number of bus cycles >= 0")
+    if args.bus_cycle is not None and args.bus_cycle < 1:
+        raise ConfigError(f"--bus-cycle {args.bus_cycle}: a number of ticks >= 1")
     if not args.fit_seconds > 0.0:
         raise ConfigError(f"--fit-seconds {args.fit_seconds:g}: must be > 0 s")
     if not args.segment > 0.0:
@@ -66,7 +68,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         args.logs, args.params, args.overrides, free=free, holdout=args.holdout,
         segment=args.segment, leak_start=args.leak_start, load_start=args.load_start,
         ci_limit=args.ci_limit, fit_seconds=args.fit_seconds, jobs=args.jobs, note=note,
-        delay=args.delay, drop_repeats=args.drop_repeats,
+        delay=args.delay, cycle=args.bus_cycle,
     )  # fmt: skip
     rep = write_identification(ident, out)
     if not args.quiet:
@@ -248,12 +250,12 @@ def add_identify(sub: Any) -> None:
         metavar="S",
         help="fit on at most this much of the training data, segments taken evenly (default 4)",
     )
-    p.add_argument("--delay", type=int, default=0, metavar="TICKS",
-                   help="the logged voltage acts this many ticks after its stamp (a bus that "
-                   "applies it at a later SYNC; default 0)")  # fmt: skip
-    p.add_argument("--drop-repeats", action="store_true",
-                   help="an angle equal to the tick before is a sample held over a bus cycle: "
-                   "no residual there")  # fmt: skip
+    p.add_argument("--bus-cycle", type=int, default=None, metavar="TICKS",
+                   help="the drive samples and applies once per this many ticks (default: "
+                   "found from the log's held samples)")  # fmt: skip
+    p.add_argument("--delay", type=int, default=0, metavar="CYCLES",
+                   help="the voltage acts this many bus cycles after the tick it was written "
+                   "at (default 0, as the simulated CiA 402 drive)")  # fmt: skip
     p.add_argument("--jobs", type=int, default=2, help="threads for the Jacobian (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
     _add_config_args(p)

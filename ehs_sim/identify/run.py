@@ -110,14 +110,15 @@ def identify(
     ci_limit: float = 0.05,
     fit_seconds: float = 4.0,
     delay: int = 0,
-    drop_repeats: bool = False,
+    cycle: int | None = None,
     jobs: int = 2,
     note: Callable[[str], None] = lambda _: None,
 ) -> Identification:
     """Identify the free parameters from ``paths`` (see the module docstring of
-    :mod:`ehs_sim.identify.model` for what can be); NotExcitingError names what cannot be."""
+    :mod:`ehs_sim.identify.model` for what can be); NotExcitingError names what cannot be.
+    ``cycle``, ``delay``: the bus timing (:func:`ehs_sim.identify.data.load_record`)."""
     began = time.perf_counter()
-    records = [load_record(p, params, overrides, delay, drop_repeats) for p in paths]
+    records = [load_record(p, params, overrides, delay, cycle) for p in paths]
     series = _series(records, leak_start, load_start)
     cfg = records[0].config
     start = {k: float(cfg["controller"][f"nominal.{k}"]) for k in PHYSICAL_KEYS}
@@ -132,41 +133,14 @@ def identify(
     guess = equation_error(series, train, pp0)
     note(f"equation-error start: {', '.join(f'{k} {v:.4g}' for k, v in guess.items())}")
     theta0 = np.array([guess.get(k, start[k]) / start[k] for k in candidates])
-    plant = cfg["plant"]
-    # the fit's model: sdirk3 at its fixed substeps (no error control), the cheapest form of
-    # the plant model that the identification's figures were measured with (docs)
-    integ = np.array(
-        [plant["integrator.substeps"], plant["integrator.newton_tol"], 0.0,
-         plant["integrator.max_substeps"], METHODS.index("sdirk3")], float,
-    )  # fmt: skip
-    limit = float(plant["limits.angle"])
+    ctx = _Context(series, pp0, _fit_integrator(cfg["plant"]),
+                   float(cfg["plant"]["limits.angle"]), jobs, records, asked, note)  # fmt: skip
     starts, ends = cut_segments(series.u, train, max(8, int(round(segment / series.h))))
-    starts, ends = _spread(starts, ends, fit_seconds / series.h)
+    segs = _spread(starts, ends, fit_seconds / series.h)
     held_why: dict[str, str] = {k: "not identifiable apart (module docstring)" for k in HELD_ALWAYS}
-    # warm-up on a quarter of the segments: most iterations cost a quarter there
-    few = _spread(starts, ends, 0.25 * float(np.sum(ends - starts)))
-    blind = degenerate_at(Problem(series, pp0, candidates, *few, integ, limit, jobs), theta0)
-    if blind:  # a structural degeneracy: no fit resolves it
-        why = "the data cannot tell it from the others (degenerate information)"
-        _refuse_or_hold(records, dict.fromkeys(blind, why), asked, candidates)
-        held_why |= {k: f"not identifiable from this log: {why}" for k in blind}
-        keep = [i for i, k in enumerate(candidates) if k not in blind]
-        candidates, theta0 = [candidates[i] for i in keep], theta0[keep]
-    warm = fit(Problem(series, pp0, candidates, *few, integ, limit, jobs), theta0)
-    note(f"warm-up on {few[0].size} segments: {warm.iterations} Jacobians, {warm.wall_s:.1f} s")
-    theta0 = warm.theta
-    while True:
-        problem = Problem(series, pp0, candidates, starts, ends, integ, limit, jobs)
-        result = fit(problem, theta0)
-        note(f"fit of {', '.join(candidates)}: {result.iterations} Jacobians, residual RMS "
-             f"{result.rms:.3g} rad, {result.wall_s:.1f} s")  # fmt: skip
-        weak = _weak(candidates, result, ci_limit)
-        if not weak:
-            break
-        _refuse_or_hold(records, weak, asked, candidates)
-        held_why |= {k: f"not identifiable from this log: {why}" for k, why in weak.items()}
-        keep = [i for i, k in enumerate(candidates) if k not in weak]
-        candidates, theta0 = [candidates[i] for i in keep], result.theta[keep]
+    candidates, theta0 = _warm_up(ctx, candidates, theta0, segs, held_why)
+    problem, result, candidates = _fit_until_identified(ctx, candidates, theta0, segs,
+                                                        ci_limit, held_why)  # fmt: skip
     estimate = dict(start)
     ci: dict[str, tuple[float, float]] = {}
     for i, k in enumerate(candidates):
@@ -177,10 +151,84 @@ def identify(
         if k not in candidates and k not in held_why:
             held_why[k] = "held at its configured value"
     train_angles = problem.angles(result.theta, result.x0)
-    sim, nrmse = _compare(series, held, problem.pp_of(result.theta), integ, limit, jobs)
+    sim, nrmse = _compare(series, held, problem.pp_of(result.theta), ctx.integ, ctx.limit, jobs)
     return Identification(records, series, candidates, held_why, start, estimate, ci, result,
                           train, held, sim, train_angles, nrmse,
                           time.perf_counter() - began)  # fmt: skip
+
+
+@dataclass
+class _Context:
+    """What every fit of one identification shares."""
+
+    series: Series
+    pp0: np.ndarray
+    integ: np.ndarray
+    limit: float
+    jobs: int
+    records: list[Record]
+    asked: bool  # the free parameters were named (--free): a weak one is refused, not held
+    note: Callable[[str], None]
+
+    def problem(self, free: Sequence[str], segs: tuple[np.ndarray, np.ndarray]) -> Problem:
+        return Problem(self.series, self.pp0, free, *segs, self.integ, self.limit, self.jobs)
+
+
+def _fit_integrator(plant: Any) -> np.ndarray:
+    """The fit's model: sdirk3 at its fixed substeps (no error control), the cheapest form of
+    the plant model that the identification's figures were measured with (docs)."""
+    return np.array(
+        [plant["integrator.substeps"], plant["integrator.newton_tol"], 0.0,
+         plant["integrator.max_substeps"], METHODS.index("sdirk3")], float,
+    )  # fmt: skip
+
+
+def _warm_up(
+    ctx: _Context,
+    candidates: list[str],
+    theta0: np.ndarray,
+    segs: tuple[np.ndarray, np.ndarray],
+    held_why: dict[str, str],
+) -> tuple[list[str], np.ndarray]:
+    """Drop the candidates structurally degenerate at the start (one Jacobian: no fit
+    resolves them), then a fit on a quarter of the segments (most iterations cost a quarter
+    there); returns the candidates left and their start."""
+    few = _spread(*segs, 0.25 * float(np.sum(segs[1] - segs[0])))
+    blind = degenerate_at(ctx.problem(candidates, few), theta0)
+    if blind:
+        why = "the data cannot tell it from the others (degenerate information)"
+        _refuse_or_hold(ctx.records, dict.fromkeys(blind, why), ctx.asked, candidates)
+        held_why |= {k: f"not identifiable from this log: {why}" for k in blind}
+        keep = [i for i, k in enumerate(candidates) if k not in blind]
+        candidates, theta0 = [candidates[i] for i in keep], theta0[keep]
+    warm = fit(ctx.problem(candidates, few), theta0)
+    ctx.note(f"warm-up on {few[0].size} segments: {warm.iterations} Jacobians, "
+             f"{warm.wall_s:.1f} s")  # fmt: skip
+    return candidates, warm.theta
+
+
+def _fit_until_identified(
+    ctx: _Context,
+    candidates: list[str],
+    theta0: np.ndarray,
+    segs: tuple[np.ndarray, np.ndarray],
+    ci_limit: float,
+    held_why: dict[str, str],
+) -> tuple[Problem, FitResult, list[str]]:
+    """Fit; hold (or refuse) the candidates not identified (:func:`_weak`) and fit again
+    without them, until every one left is identified."""
+    while True:
+        problem = ctx.problem(candidates, segs)
+        result = fit(problem, theta0)
+        ctx.note(f"fit of {', '.join(candidates)}: {result.iterations} Jacobians, residual "
+                 f"RMS {result.rms:.3g} rad, {result.wall_s:.1f} s")  # fmt: skip
+        weak = _weak(candidates, result, ci_limit)
+        if not weak:
+            return problem, result, candidates
+        _refuse_or_hold(ctx.records, weak, ctx.asked, candidates)
+        held_why |= {k: f"not identifiable from this log: {why}" for k, why in weak.items()}
+        keep = [i for i, k in enumerate(candidates) if k not in weak]
+        candidates, theta0 = [candidates[i] for i in keep], result.theta[keep]
 
 
 def _refuse_or_hold(

@@ -22,6 +22,7 @@ from a log alone:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ from ehs_control.core.params import (
     sections_from_text,
     sections_to_text,
 )
-from ehs_control.core.reference import spec_from_text, spec_to_text
+from ehs_control.core.reference import ReferenceSpec, spec_from_text, spec_to_text
 from ehs_control.core.trajectories import trajectory_from_config
 from ehs_control.ros import wire
 from ehs_control.ros.bag import BagWriter, QosYaml
@@ -67,7 +68,14 @@ from ehs_sim.core.plant import Plant
 from ehs_sim.core.verdict import LoopEvidence, record_evidence
 from ehs_sim.log.reader import LogData, MessageList
 
-__all__ = ["RunLogWriter", "config_from_log", "result_from_log", "write_run_log"]
+__all__ = [
+    "Measured",
+    "RunLogWriter",
+    "config_from_log",
+    "measured",
+    "result_from_log",
+    "write_run_log",
+]
 
 #: Ticks encoded per batch by :func:`write_run_log` (progress granularity).
 _BATCH = 20000
@@ -293,6 +301,79 @@ def _clock_of(data: LogData, cfg: Config) -> str:
     return "wall"
 
 
+@dataclass
+class Measured:
+    """What a log measured and what the actuator side applied, keyed by tick: tick k is at
+    ``origin_ns + k h_ns`` (the reference's start, else the first angle sample). One reading
+    for every log tool (:func:`measured`): the report's run and identification's data."""
+
+    origin_ns: int
+    h_ns: int
+    lockstep: bool  # every sample answered by a command stamped with it
+    spec: ReferenceSpec | None
+    angle_ticks: np.ndarray  # tick of each /ehs/angle sample (sorted, a repeated stamp once)
+    angle: np.ndarray  # [rad]
+    command_ticks: np.ndarray  # tick of each /ehs/pump_voltage command
+    command: np.ndarray  # [V]
+    applied: np.ndarray  # /ehs/driver/state rows (DRIVER_STATE_FIELDS), by tick, once each
+    applied_ticks: np.ndarray
+    repeated_angle_samples: int  # angle messages re-sent with a stamp already seen
+
+    def angle_at(self, ticks: np.ndarray) -> np.ndarray:
+        """The measured angle at ``ticks`` (NaN where none was sampled)."""
+        return _hold(self.angle_ticks, self.angle, ticks, True)
+
+    def voltage_at(self, ticks: np.ndarray) -> np.ndarray:
+        """The voltage in force from each of ``ticks``: what the actuator side applied where it
+        logged it (limits, disarmed), else the command (stamped with that sample in lockstep;
+        otherwise the newest at or before it); NaN where unknown."""
+        u = _hold(self.command_ticks, self.command, ticks, self.lockstep)
+        if self.applied.size:
+            held = _hold(self.applied_ticks, self.applied[:, 2], ticks, True)
+            u = np.where(np.isfinite(held), held, u)
+        return u
+
+    def driver_states_at(self, ticks: np.ndarray) -> np.ndarray:
+        """The actuator side's state index (DRIVER_STATES) at ``ticks``, held between its
+        messages; NaN before the first or without any."""
+        if not self.applied.size:
+            return np.full(ticks.size, np.nan)
+        return _hold(self.applied_ticks, self.applied[:, 3], ticks, False)
+
+
+def measured(data: LogData, cfg: Config, h_ns: int) -> Measured:
+    """The :class:`Measured` series of ``data`` on the grid of period ``h_ns`` [ns] (``cfg``:
+    :func:`config_from_log`'s, for the clock mode); EhsError without an angle message."""
+    spec = None
+    text = _latest_text(data, TOPIC_REFERENCE_SPEC)
+    if text is not None:
+        try:
+            spec = spec_from_text(text)
+        except EhsError:
+            spec = None  # reported by config_from_log
+    a_stamps, a_values = _joint_series(
+        data, TOPIC_ANGLE, wire.JointValueCodec(JOINT_NAME, "position")
+    )
+    if not a_stamps.size:
+        raise EhsError(f"{data.path}: no {TOPIC_ANGLE} message: nothing to read")
+    c_stamps, c_values = _joint_series(
+        data, TOPIC_COMMAND, wire.JointValueCodec(PUMP_NAME, "effort")
+    )
+    origin = spec.start_ns if spec is not None else int(a_stamps[0])
+    applied = _array_rows(data, TOPIC_DRIVER_STATE, DRIVER_STATE_FIELDS)
+    d_ticks = np.zeros(0, np.int64)
+    if applied.size:
+        d_ticks, order = np.unique(_ticks(applied[:, 0] * 1e9, origin, h_ns), return_index=True)
+        applied = applied[order]
+    return Measured(
+        origin_ns=origin, h_ns=h_ns, lockstep=_clock_of(data, cfg) == "sim", spec=spec,
+        angle_ticks=_ticks(a_stamps, origin, h_ns), angle=a_values,
+        command_ticks=_ticks(c_stamps, origin, h_ns) if c_stamps.size else c_stamps,
+        command=c_values, applied=applied, applied_ticks=d_ticks,
+        repeated_angle_samples=int(data.count(TOPIC_ANGLE) - a_stamps.size),
+    )  # fmt: skip
+
+
 def result_from_log(
     data: LogData, params: Sequence[str | Path] = (), overrides: Sequence[str] = ()
 ) -> tuple[RunResult, dict[str, Any]]:
@@ -300,44 +381,18 @@ def result_from_log(
     cfg = config_from_log(data, params, overrides)
     plant = Plant(cfg["plant"])
     h_ns = period_ns(plant.period)
-    spec_text = _latest_text(data, TOPIC_REFERENCE_SPEC)
-    spec = None
-    if spec_text is not None:
-        try:
-            spec = spec_from_text(spec_text)
-        except EhsError:
-            spec = None  # reported by config_from_log
-    a_stamps, a_values = _joint_series(
-        data, TOPIC_ANGLE, wire.JointValueCodec(JOINT_NAME, "position")
-    )
-    c_stamps, c_values = _joint_series(
-        data, TOPIC_COMMAND, wire.JointValueCodec(PUMP_NAME, "effort")
-    )
-    if not a_stamps.size:
-        raise EhsError(f"{data.path}: no {TOPIC_ANGLE} message: nothing to report on")
-    origin = spec.start_ns if spec is not None else int(a_stamps[0])
-    a_ticks = _ticks(a_stamps, origin, h_ns)
+    m = measured(data, cfg, h_ns)
     truth = _array_rows(data, TOPIC_TRUTH, TRUTH_FIELDS)
-    state = _array_rows(data, TOPIC_CONTROLLER_STATE, CONTROLLER_STATE_FIELDS)
-    lockstep = _clock_of(data, cfg) == "sim"
-
     # the time base: every tick the plant reported, else every measured tick
     if truth.size:
-        t_ticks, order = np.unique(_ticks(truth[:, 0] * 1e9, origin, h_ns), return_index=True)
+        t_ticks, order = np.unique(_ticks(truth[:, 0] * 1e9, m.origin_ns, h_ns), return_index=True)
         truth = truth[order]
         base = t_ticks
     else:
-        base = np.unique(a_ticks)
+        base = np.unique(m.angle_ticks)
     base = base[base >= 0]
     n = base.size
-    y_meas = _hold(a_ticks, a_values, base, True)
-    c_ticks = _ticks(c_stamps, origin, h_ns) if c_stamps.size else c_stamps
-    u = _hold(c_ticks, c_values, base, lockstep)
-    applied = _array_rows(data, TOPIC_DRIVER_STATE, DRIVER_STATE_FIELDS)
-    if applied.size:  # what the actuator side applied (limits, disarmed) beats what was sent
-        d_ticks, order = np.unique(_ticks(applied[:, 0] * 1e9, origin, h_ns), return_index=True)
-        held = _hold(d_ticks, applied[order, 2], base, True)
-        u = np.where(np.isfinite(held), held, u)
+    y_meas = m.angle_at(base)
     if truth.size:
         x = _hold(t_ticks, truth[:, 1:5], base, True)
         ct, tau = _hold(t_ticks, truth[:, 5], base, True), _hold(t_ticks, truth[:, 6], base, True)
@@ -345,34 +400,10 @@ def result_from_log(
         x = np.full((n, 4), np.nan)
         x[:, 0] = y_meas  # hardware: the measurement is the best angle there is
         ct = tau = np.full(n, np.nan)
-    traj = spec.trajectory if spec is not None else trajectory_from_config(cfg["trajectory"])
-    ref = traj.sample(base * plant.period)
-    est = np.full((n, len(ESTIMATE_NAMES)), np.nan)
-    s_ticks = np.zeros(0, dtype=np.int64)
-    if state.size:
-        s_ticks, order = np.unique(_ticks(state[:, 0] * 1e9, origin, h_ns), return_index=True)
-        state = state[order]
-        held = _hold(s_ticks, state[:, 1:], base, lockstep)
-        have = np.isfinite(held[:, 0])
-        ref[have] = held[have, :4]
-        est = held[:, 6:]
+    traj = m.spec.trajectory if m.spec is not None else trajectory_from_config(cfg["trajectory"])
+    ref, est, s_ticks = _controller_series(data, m, base, traj.sample(base * plant.period))
     duration = float(cfg["run"]["duration"])
-    expected = int(round(duration / plant.period)) + 1
-    info: dict[str, Any] = {
-        "log": str(data.path),
-        "complete_file": data.complete,
-        "messages": data.counts(),
-        "ticks": int(n),
-        "expected_ticks": expected,
-        "clock": "sim" if lockstep else "wall",
-        "ticks_without_angle": int(np.sum(~np.isin(base, a_ticks))),
-        "ticks_without_command": int(np.sum(~np.isin(base, c_ticks))),
-        "ticks_without_controller_state": int(np.sum(~np.isin(base, s_ticks)))
-        if state.size
-        else int(n),
-        "repeated_angle_samples": int(data.count(TOPIC_ANGLE) - a_stamps.size),
-        "problems": data.problems,
-    }
+    info = _info(data, m, base, s_ticks, int(round(duration / plant.period)) + 1)
     law = cfg["controller"]["law"] if data.messages.get(TOPIC_CONTROLLER_CONFIG) else None
     law = law or data.metadata.get("ehs_run", {}).get("law") or "unknown"
     result = RunResult(
@@ -382,7 +413,7 @@ def result_from_log(
         x=x,
         y_meas=y_meas,
         ref=ref,
-        u=u,
+        u=m.voltage_at(base),
         est=est,
         ct=ct,
         tau_load=tau,
@@ -390,29 +421,62 @@ def result_from_log(
         windows=plant.scenario.windows(duration, cfg["run"]["metrics.transient"]),
         config=cfg,
     )
-    if n < expected:
-        result.stopped_early = f"the log holds {n} of the run's {expected} ticks"
-    result.loop = _loop_from_log(data, applied, origin, h_ns, base, info, lockstep)
+    if n < info["expected_ticks"]:
+        result.stopped_early = f"the log holds {n} of the run's {info['expected_ticks']} ticks"
+    result.loop = _loop_from_log(data, m, base, info)
     return result, info
 
 
+def _controller_series(
+    data: LogData, m: Measured, base: np.ndarray, ref: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(reference, estimates, the controller's ticks) from ``/ehs/controller/state`` (exact in
+    lockstep, held from the newest controller tick otherwise); ``ref`` (the spec's) where the
+    controller logged none."""
+    state = _array_rows(data, TOPIC_CONTROLLER_STATE, CONTROLLER_STATE_FIELDS)
+    est = np.full((base.size, len(ESTIMATE_NAMES)), np.nan)
+    s_ticks = np.zeros(0, dtype=np.int64)
+    if state.size:
+        s_ticks, order = np.unique(
+            _ticks(state[:, 0] * 1e9, m.origin_ns, m.h_ns), return_index=True
+        )
+        held = _hold(s_ticks, state[order, 1:], base, m.lockstep)
+        have = np.isfinite(held[:, 0])
+        ref[have] = held[have, :4]
+        est = held[:, 6:]
+    return ref, est, s_ticks
+
+
+def _info(
+    data: LogData, m: Measured, base: np.ndarray, s_ticks: np.ndarray, expected: int
+) -> dict[str, Any]:
+    """What :func:`result_from_log` found on the way (counts, gaps, problems)."""
+    n = int(base.size)
+    return {
+        "log": str(data.path),
+        "complete_file": data.complete,
+        "messages": data.counts(),
+        "ticks": n,
+        "expected_ticks": expected,
+        "clock": "sim" if m.lockstep else "wall",
+        "ticks_without_angle": int(np.sum(~np.isin(base, m.angle_ticks))),
+        "ticks_without_command": int(np.sum(~np.isin(base, m.command_ticks))),
+        "ticks_without_controller_state": int(np.sum(~np.isin(base, s_ticks)))
+        if s_ticks.size
+        else n,
+        "repeated_angle_samples": m.repeated_angle_samples,
+        "problems": data.problems,
+    }
+
+
 def _loop_from_log(
-    data: LogData,
-    applied: np.ndarray,
-    origin: int,
-    h_ns: int,
-    base: np.ndarray,
-    info: dict[str, Any],
-    lockstep: bool,
+    data: LogData, m: Measured, base: np.ndarray, info: dict[str, Any]
 ) -> LoopEvidence:
     """The loop's evidence for the verdict (:mod:`ehs_sim.core.verdict`): the actuator side's
     state per tick from ``/ehs/driver/state`` (held between its messages; a log without it counts
     as armed), the ticks with a command, and the executive's own figures where it wrote them
     (``ehs_executive`` metadata: missed deadlines, a latched fault)."""
-    states = np.full(base.size, np.nan)
-    if applied.size:
-        d_ticks, order = np.unique(_ticks(applied[:, 0] * 1e9, origin, h_ns), return_index=True)
-        states = _hold(d_ticks, applied[order, 3], base, False)
+    states = m.driver_states_at(base)
     meta = data.metadata.get("ehs_executive", {})
     missing = int(info["ticks_without_command"])
     try:
@@ -423,6 +487,6 @@ def _loop_from_log(
     seen = sorted({DRIVER_STATES[v] for v in known} - {"armed"})
     reason = f"state {', '.join(seen)}" if seen else ""
     return record_evidence(
-        "sim" if lockstep else "wall", states, base.size - missing,
+        "sim" if m.lockstep else "wall", states, base.size - missing,
         DRIVER_STATES.index("armed"), reason, str(meta.get("fault", "") or ""),
     )  # fmt: skip
