@@ -126,13 +126,14 @@ def test_parameters_the_log_cannot_tell_apart_are_refused_by_name(logs) -> None:
         identify([path], free=free, fit_seconds=1.0)
 
 
-def test_a_bus_delay_shifts_the_voltage_and_held_samples_are_dropped(logs) -> None:
-    from ehs_sim.identify.data import load_record
+def test_an_offline_log_has_a_fresh_sample_and_voltage_every_tick(logs) -> None:
+    """ehs simulate's log: no bus cycle found (1 tick), the data as logged; a delay given
+    shifts the voltage by that many cycles."""
+    from ehs_sim.identify.data import BusTiming, load_record
 
     path, _ = logs["noisy"]
-    plain, late = load_record(path), load_record(path, delay=2, drop_repeats=True)
+    plain, late = load_record(path), load_record(path, delay=2)
+    assert plain.timing == BusTiming()
+    assert np.isfinite(plain.y).all() and np.isfinite(plain.u).all()
     assert np.isnan(late.u[:2]).all()
     np.testing.assert_array_equal(late.u[2:], plain.u[:-2])
-    held = np.flatnonzero(np.diff(plain.y) == 0.0) + 1
-    assert np.isnan(late.y[held]).all()
-    assert np.isfinite(late.y).sum() == plain.y.size - held.size
