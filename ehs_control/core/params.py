@@ -400,23 +400,11 @@ def _physical(prefix: str, role: str) -> list[Param]:
 
 
 def _nominal_motion() -> dict[str, float]:
-    """The motion check's defaults from the schema's default physical parameters (spec
-    section 1; :class:`ehs_control.core.safety.MotionCheck`): the no-load actuator speed per
-    volt Dp kp / A, the speed a stalled actuator's leakage can swallow under the largest
-    nominal torque Ct (b2 + tau_load + M g L / 2) / A^2, and the share of a speed change that
-    viscous friction's pressure sends through the leak, Ct b1 / A^2."""
-    p = {q.name: q.default for q in _physical("", "")}
-    a2 = p["area"] ** 2
-    torque = (
-        p["coulomb_friction"]
-        + p["load_torque"]
-        + 0.5 * p["link_mass"] * p["gravity"] * (p["link_length"])
-    )
-    return {
-        "speed_per_volt": p["pump_displacement"] * p["pump_gain"] / p["area"],
-        "hold_speed": p["leak_coefficient"] * torque / a2,
-        "leak_ratio": p["leak_coefficient"] * p["viscous_friction"] / a2,
-    }
+    """The motion check's defaults: :func:`ehs_control.core.safety.motion_figures` of the
+    schema's default physical parameters."""
+    from ehs_control.core.safety import motion_figures
+
+    return motion_figures({q.name: q.default for q in _physical("", "")})
 
 
 def _motion_check() -> list[Param]:

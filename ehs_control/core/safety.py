@@ -36,6 +36,7 @@ __all__ = [
     "MeasurementGuard",
     "MotionCheck",
     "SaturationWatch",
+    "motion_figures",
 ]
 
 
@@ -584,6 +585,26 @@ class DriverSafety:
 #: The motion check's window has a point every this long [s] (cost: every sample only adds
 #: to two integrals; a point is checked).
 MOTION_POINT_S = 5e-4
+
+
+def motion_figures(p: Mapping[str, float]) -> dict[str, float]:
+    """The motion check's model figures (``safety.motion.*``, :class:`MotionCheck`) of a plant
+    with the physical parameters ``p`` (the keys of ``controller.nominal.*``; spec section 1):
+    ``speed_per_volt`` = Dp kp / A [rad/s/V], the no-load actuator speed per volt;
+    ``hold_speed`` = Ct (b2 + tau_load + M g L / 2) / A^2 [rad/s], the speed the leakage
+    swallows with the actuator still under the largest torque; ``leak_ratio`` = Ct b1 / A^2,
+    the share of a speed change that viscous friction's pressure sends through the leak."""
+    a2 = p["area"] ** 2
+    torque = (
+        p["coulomb_friction"]
+        + p["load_torque"]
+        + 0.5 * p["link_mass"] * p["gravity"] * (p["link_length"])
+    )
+    return {
+        "speed_per_volt": p["pump_displacement"] * p["pump_gain"] / p["area"],
+        "hold_speed": p["leak_coefficient"] * torque / a2,
+        "leak_ratio": p["leak_coefficient"] * p["viscous_friction"] / a2,
+    }
 
 
 class MotionCheck:

@@ -12,23 +12,35 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ehs_control.core.params import Config  # noqa: E402
+from ehs_control.core.params import SCHEMA, Config  # noqa: E402
+from ehs_control.core.safety import motion_figures  # noqa: E402
 from ehs_sim.identify.run import Identification, report  # noqa: E402
 from ehs_sim.output.writers import write_json, write_text  # noqa: E402
 
-__all__ = ["FILES", "write_identification"]
+__all__ = ["FILES", "motion_sections", "param_file", "write_identification"]
 
 FILES = ("identification.json", "identified.yaml", "fit.png", "residuals.png")
 
 
+def motion_sections(estimate: dict[str, float]) -> dict[str, dict[str, float]]:
+    """``safety.motion.speed_per_volt``, ``hold_speed`` and ``leak_ratio`` of the identified
+    plant (:func:`ehs_control.core.safety.motion_figures`) for every driver section that has
+    the motion check: a pump leakier than the nominal one would trip the nominal figures."""
+    figures = {f"safety.motion.{k}": v for k, v in motion_figures(estimate).items()}
+    return {name: dict(figures) for name, keys in SCHEMA.items()
+            if all(k in keys for k in figures)}  # fmt: skip
+
+
 def param_file(ident: Identification) -> str:
-    """The identified nominal model as a ROS 2 parameter file (every ``nominal.*`` key)."""
+    """The identified nominal model as a ROS 2 parameter file: every ``controller.nominal.*``
+    key, and each driver section's ``safety.motion.*`` figures of that model."""
     values = {f"nominal.{k}": v for k, v in ident.estimate.items()}
     head = ("# ehs identify: the controller's nominal model identified from "
-            f"{', '.join(r.path for r in ident.records)}\n"
+            f"{', '.join(r.path for r in ident.records)}, and the actuator side's motion "
+            "check from it\n"
             "# use: ehs simulate --params FILE | ros2 run ehs_control controller --ros-args "
             "--params-file FILE\n")  # fmt: skip
-    return head + Config({"controller": values}).to_ros_yaml()
+    return head + Config({"controller": values, **motion_sections(ident.estimate)}).to_ros_yaml()
 
 
 def write_identification(ident: Identification, out: Path) -> dict[str, Any]:

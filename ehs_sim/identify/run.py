@@ -15,6 +15,7 @@ from scipy.optimize import least_squares
 
 from ehs_control.core.errors import EhsError
 from ehs_control.core.model import PHYSICAL_KEYS, physical_vector
+from ehs_control.core.safety import motion_figures
 from ehs_sim.core.plant import METHODS
 from ehs_sim.identify.data import Record, load_record
 from ehs_sim.identify.fit import Z95, FitResult, degenerate_at, fit
@@ -347,4 +348,5 @@ def report(ident: Identification) -> dict[str, Any]:
             "nrmse_fit_percent": ident.nrmse,
         },  # fmt: skip
         "nominal": {f"controller.nominal.{k}": v for k, v in ident.estimate.items()},
+        "safety_motion": motion_figures(ident.estimate),
     }

@@ -137,3 +137,27 @@ def test_an_offline_log_has_a_fresh_sample_and_voltage_every_tick(logs) -> None:
     assert np.isfinite(plain.y).all() and np.isfinite(plain.u).all()
     assert np.isnan(late.u[:2]).all()
     np.testing.assert_array_equal(late.u[2:], plain.u[:-2])
+
+
+def test_the_parameter_file_carries_the_motion_check_of_the_identified_plant(logs, tmp_path):
+    """The leakier pump (leakage x2, friction x1.5) trips the motion check's nominal figures
+    70 ms into its own excitation run; identified.yaml's figures are that plant's (within 1 %
+    of the true plant's) and pass the whole run, in every driver section."""
+    from ehs_control.core.model import PHYSICAL_KEYS
+    from ehs_control.core.safety import MotionCheck, motion_figures
+    from ehs_sim.identify.output import write_identification
+
+    path, _ = logs["clean"]
+    write_identification(identify([path], free=FREE, fit_seconds=1.0), tmp_path)
+    cfg = load_config([], []).replace({**EXCITATION, **TRUTH, "plant.noise.enabled": True})
+    true = motion_figures({k: float(cfg["plant"][k]) for k in PHYSICAL_KEYS})
+    loaded = load_config([tmp_path / "identified.yaml"], [])
+    for section in ("plant", "canopen"):
+        for k, v in true.items():
+            assert loaded[section][f"safety.motion.{k}"] == pytest.approx(v, rel=0.01), k
+    res = simulate(cfg)
+    h = float(cfg["plant"]["period"])
+    t_ns = np.arange(res.t.size, dtype=np.int64) * round(h * 1e9)
+    nominal = MotionCheck(cfg["plant"], h).passes(res.y_meas, t_ns, res.u, 0.0)
+    assert nominal < 0.1 / h  # tripped within 0.1 s
+    assert MotionCheck(loaded["plant"], h).passes(res.y_meas, t_ns, res.u, 0.0) == res.t.size
