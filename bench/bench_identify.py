@@ -9,9 +9,15 @@ to the fit, then:
   paper's nominal model beside them);
 - the fit of the 20 s log under a minute.
 
+``--driver canopen402``: the excitation run goes through the CANopen driver and the simulated
+CiA 402 drive in lockstep (10 kHz loop over the default 5 kHz bus cycle: half the samples held,
+the voltage applied once per cycle), its motion check off, recorded as the executive writes it
+(:func:`ehs_sim.drivers.lockstep_log.run_lockstep_log`); the bus timing is found in the log.
+
 Prints figures, asserts nothing. Run under the shared lock:
 
-    flock /tmp/ehs-heavy.lock python bench/bench_identify.py [--trajectory chirp]
+    flock /tmp/ehs-heavy.lock python bench/bench_identify.py [--trajectory chirp] \
+        [--driver canopen402]
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from pathlib import Path
 
 from ehs_control.core.model import PHYSICAL_KEYS
 from ehs_control.core.params import load_config
+from ehs_control.executive.loop import ROW_FIELDS
 from ehs_sim.core.engine import simulate
 from ehs_sim.identify.model import group_values
 from ehs_sim.identify.output import write_identification
@@ -50,10 +57,29 @@ def c4_rmse(plant: dict[str, float], nominal: dict[str, float] | None) -> float:
     return float(simulate(cfg).metrics()["rmse_deg"])
 
 
+def _through_the_bus(cfg, log: Path) -> None:  # noqa: ANN001
+    """The excitation run through canopen402 and the simulated drive, lockstep, to ``log``."""
+    from ehs_control.driver.canopen402 import Canopen402Driver
+    from ehs_sim.drivers.lockstep_log import run_lockstep_log
+
+    cfg = cfg.replace({"controller.ros.clock_mode": "sim", "canopen.safety.arm_on_start": True,
+                       "canopen.safety.motion.window": 0.0,
+                       "canopen.bus.channel": f"bench-{time.monotonic_ns()}"})  # fmt: skip
+    drv = Canopen402Driver(cfg.as_dict())
+    t0 = time.perf_counter()
+    ex, rows = run_lockstep_log(cfg, drv, "canopen", log, drv.n_ticks)
+    u = rows[:, list(ROW_FIELDS).index("u_applied")]
+    print(f"excitation run through canopen402 (cycle {cfg['canopen']['cycle']:g} s, loop "
+          f"{cfg['controller']['period']:g} s): {rows.shape[0]} ticks in "
+          f"{time.perf_counter() - t0:.1f} s, stopped early: {ex.stopped_early or 'no'}, "
+          f"max |u| {abs(u).max():.0f} V")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trajectory", default="chirp", choices=("chirp", "prbs", "steps"))
     ap.add_argument("--fit-seconds", type=float, default=4.0)
+    ap.add_argument("--driver", default="offline", choices=("offline", "canopen402"))
     args = ap.parse_args()
     base = subprocess.run([sys.executable, str(HERE / "bench_core.py"), "--baseline-only"],
                           capture_output=True, text=True, check=False)  # fmt: skip
@@ -65,15 +91,20 @@ def main() -> None:
     truth = {k: float(cfg["plant"][k]) for k in PHYSICAL_KEYS}
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "run.mcap"
-        r = simulate(cfg)
-        print(f"excitation run: {args.trajectory}, C4, RMSE {r.metrics()['rmse_deg']:.3f} deg, "
-              f"max |u| {abs(r.u).max():.0f} V")  # fmt: skip
-        write_run_log(r, log)
+        if args.driver == "canopen402":
+            _through_the_bus(cfg, log)
+        else:
+            r = simulate(cfg)
+            print(f"excitation run: {args.trajectory}, C4, RMSE {r.metrics()['rmse_deg']:.3f} "
+                  f"deg, max |u| {abs(r.u).max():.0f} V")  # fmt: skip
+            write_run_log(r, log)
         t0 = time.perf_counter()
         ident = identify([log], fit_seconds=args.fit_seconds, note=lambda s: print(" ", s))
         wall = time.perf_counter() - t0
         rep = write_identification(ident, Path(tmp))
     true_groups, got = group_values(truth), group_values(ident.estimate)
+    print(f"bus timing found: {ident.records[0].timing.describe()}; residual RMS "
+          f"{ident.result.rms * 1e6:.3g} urad")  # fmt: skip
     print(f"identify: {wall:.1f} s wall (target < 60 s); held-out NRMSE fit "
           f"{', '.join(f'{f:.2f} %' for f in ident.nrmse)}")  # fmt: skip
     worst = 0.0

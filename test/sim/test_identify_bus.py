@@ -9,7 +9,6 @@ angle identifies; the fit never sees it.
 
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 
@@ -19,22 +18,9 @@ import pytest
 pytest.importorskip("canopen")
 pytest.importorskip("mcap")
 
-from ehs_control.core.laws import Controller  # noqa: E402
-from ehs_control.core.params import load_config, sections_to_text  # noqa: E402
-from ehs_control.core.reference import TickSampler, spec_to_text  # noqa: E402
-from ehs_control.core.trajectories import trajectory_from_config  # noqa: E402
+from ehs_control.core.params import load_config  # noqa: E402
 from ehs_control.driver.canopen402 import Canopen402Driver  # noqa: E402
-from ehs_control.executive.loop import ROW_FIELDS, Executive  # noqa: E402
-from ehs_control.executive.ring import TickRing  # noqa: E402
-from ehs_control.ros import wire  # noqa: E402
-from ehs_control.ros.bag import BagWriter, QosYaml  # noqa: E402
-from ehs_control.ros.contract import (  # noqa: E402
-    TOPIC_CONTROLLER_CONFIG,
-    TOPIC_DIAGNOSTICS,
-    TOPIC_REFERENCE_SPEC,
-    TOPICS,
-)
-from ehs_control.ros.tick_log import TickMessages  # noqa: E402
+from ehs_sim.drivers.lockstep_log import run_lockstep_log  # noqa: E402
 from ehs_sim.identify.data import BusTiming, apply_timing, bus_timing, load_record  # noqa: E402
 from ehs_sim.identify.model import group_values  # noqa: E402
 from ehs_sim.identify.run import identify  # noqa: E402
@@ -51,45 +37,14 @@ PLANT = (
 
 
 def _record_through_the_bus(path: Path, *settings: str):
-    """Run C4 through canopen402 in lockstep and write the run as the executive's streamer
-    does (per-tick angle, command, driver state; the reference spec and controller config)."""
+    """C4 through canopen402 in lockstep, written as the executive's streamer writes it."""
     cfg = load_config([], [
         f"canopen.bus.channel=ident-{time.monotonic_ns()}", "controller.ros.clock_mode=sim",
         "canopen.safety.arm_on_start=true", "canopen.safety.motion.window=0", *PLANT, *settings,
     ])  # fmt: skip
     drv = Canopen402Driver(cfg.as_dict())
-    drv.lockstep = True
-    drv.open()
-    traj = trajectory_from_config(cfg["trajectory"])
-    h = float(cfg["controller"]["period"])
-    ex = Executive(drv, cfg["controller"], cfg["canopen"], TickSampler(traj, h, 0.0),
-                   Controller(cfg["controller"], traj.peak_speed()),
-                   TickRing(ROW_FIELDS, 1 << 18))  # fmt: skip
-    chunks = []
-    try:
-        thread = threading.Thread(target=ex.run, args=(drv.n_ticks,))
-        thread.start()
-        while thread.is_alive():
-            thread.join(0.2)
-            chunks.append(ex.ring.take())
-        chunks.append(ex.ring.take())
-    finally:
-        drv.close()
+    ex, _ = run_lockstep_log(cfg, drv, "canopen", path, drv.n_ticks)
     assert not ex.stopped_early
-    stamps = np.concatenate([c[0] for c in chunks])
-    rows = np.concatenate([c[1] for c in chunks])
-    i = {name: j for j, name in enumerate(ROW_FIELDS)}
-    w = BagWriter(path)
-    w.add_metadata("ehs_run", {"source": "in-process executive (canopen402)", "clock": "sim"})
-    for topic, (type_name, kind) in TOPICS.items():
-        if topic != TOPIC_DIAGNOSTICS:
-            w.add_topic(topic, type_name, QosYaml.for_kind(kind))
-    w.write(TOPIC_REFERENCE_SPEC, 0, wire.encode_string(spec_to_text(cfg["trajectory"], 0)))
-    text = sections_to_text({"controller": cfg["controller"]})
-    w.write(TOPIC_CONTROLLER_CONFIG, 0, wire.encode_string(text))
-    TickMessages(w).write(stamps.tolist(), rows[:, i["y_meas"]], rows[:, i["u_cmd"]],
-                          rows[:, [i["u_cmd"], i["u_applied"], i["state"]]])  # fmt: skip
-    w.close()
     return cfg
 
 
