@@ -108,6 +108,16 @@ setup(
             "sim = ehs_sim.drivers.sim:SimDriver",
             "canopen402 = ehs_control.driver.canopen402:Canopen402Driver",
         ],
+        # parameter sections (ehs_control.core.params.registry): section name = the module that
+        # registers it; all are imported on the schema's first use, whatever was imported first
+        "ehs_control.parameters": [
+            "plant = ehs_sim.core.plant_params",
+            "controller = ehs_control.nodes.controller_params",
+            "trajectory = ehs_control.core.trajectory_params",
+            "run = ehs_sim.core.run_params",
+            "recorder = ehs_sim.nodes.recorder_params",
+            "canopen = ehs_control.driver.canopen402_params",
+        ],
         # simulated drives the canopen402 driver starts on an in-process bus
         "ehs_control.bus_simulators": [
             "canopen402 = ehs_sim.drivers.cia402_drive:SimulatedCia402Drive",

@@ -40,6 +40,7 @@ import numpy as np
 from ehs_control.core import model
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.jit import njit
+from ehs_control.core.law_params import DISCRETISATIONS, F2H_MODES, LAW_NAMES
 from ehs_control.core.model import PP_G, PP_J, PP_L, PP_M
 from ehs_control.core.observers import (
     chain_current_gains,
@@ -52,7 +53,6 @@ from ehs_control.core.observers import (
     eso2_predict,
     eso2_step,
 )
-from ehs_control.core.params import DISCRETISATIONS, F2H_MODES, LAW_NAMES
 from ehs_control.core.rbf import N_NODES, rbf_centres, rbf_eval
 
 __all__ = [

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from ehs_control.core.errors import ConfigError
-from ehs_control.driver import cia402
+from ehs_control.driver import canopen402_params, cia402
 from ehs_control.driver.interface import ActuatorDriver
 
 __all__ = [
@@ -209,7 +209,7 @@ def _emcy_text(code: int) -> str:
 class Canopen402Driver(ActuatorDriver):
     """A CiA 402 drive in velocity mode, on a CANopen bus; see the module docstring."""
 
-    section = "canopen"
+    section = canopen402_params.SECTION
     #: the simulated drive's model (``bus.simulate``); a real drive ignores them
     extra_sections = ("plant", "run")
     lockstep_capable = True
