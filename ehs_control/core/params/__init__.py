@@ -25,45 +25,26 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from ehs_control.core.params.config import Config, defaults, load_config, parse_override
-from ehs_control.core.params.loader import yaml_load
-from ehs_control.core.params.registry import (
-    DRIVER_ORDER,
-    PARAMETER_GROUP,
-    SCHEMA,
-    register_section,
-)
-from ehs_control.core.params.ros_yaml import (
-    read_param_file,
-    section_of_node_key,
-    sections_from_text,
-    sections_to_text,
-)
-from ehs_control.core.params.schema import CLOCK_MODES, Param, ros_params, wait_for_recorders
-from ehs_control.core.params.validate import validate_value
-
-__all__ = [
-    "CLOCK_MODES",
-    "DRIVER_ORDER",
-    "LAW_NAMES",
-    "PARAMETER_GROUP",
-    "SCHEMA",
-    "TRAJECTORY_KINDS",
-    "Config",
-    "Param",
-    "defaults",
-    "load_config",
-    "parse_override",
-    "read_param_file",
-    "register_section",
-    "ros_params",
-    "section_of_node_key",
-    "sections_from_text",
-    "sections_to_text",
-    "validate_value",
-    "wait_for_recorders",
-    "yaml_load",
-]
+# re-exported (``X as X``, and no ``__all__``: the API reference documents each name once, in
+# the module that defines it)
+from ehs_control.core.params.config import Config as Config
+from ehs_control.core.params.config import defaults as defaults
+from ehs_control.core.params.config import load_config as load_config
+from ehs_control.core.params.config import parse_override as parse_override
+from ehs_control.core.params.loader import yaml_load as yaml_load
+from ehs_control.core.params.registry import DRIVER_ORDER as DRIVER_ORDER
+from ehs_control.core.params.registry import PARAMETER_GROUP as PARAMETER_GROUP
+from ehs_control.core.params.registry import SCHEMA as SCHEMA
+from ehs_control.core.params.registry import register_section as register_section
+from ehs_control.core.params.ros_yaml import read_param_file as read_param_file
+from ehs_control.core.params.ros_yaml import section_of_node_key as section_of_node_key
+from ehs_control.core.params.ros_yaml import sections_from_text as sections_from_text
+from ehs_control.core.params.ros_yaml import sections_to_text as sections_to_text
+from ehs_control.core.params.schema import CLOCK_MODES as CLOCK_MODES
+from ehs_control.core.params.schema import Param as Param
+from ehs_control.core.params.schema import ros_params as ros_params
+from ehs_control.core.params.schema import wait_for_recorders as wait_for_recorders
+from ehs_control.core.params.validate import validate_value as validate_value
 
 #: Constants declared by the sections' owners, re-exported here for the callers that know them
 #: from this module (imported on first use: an owner imports this package to declare its Params).
