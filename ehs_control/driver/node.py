@@ -69,6 +69,18 @@ GRAPH_CHECK_S = 0.1
 #: Columns of the driver's record; subclasses add theirs after these.
 #: ``wall_ns``: the system clock when the tick was applied (reaction times in lockstep too).
 RECORD_FIELDS = ("tick", "stamp_ns", "wall_ns", "y_meas", "u_received", "u", "state")
+#: What /diagnostics counts, in its order.
+COUNTERS = (
+    "ticks",
+    "resends",
+    "stale_commands",
+    "future_commands",
+    "undecodable",
+    "catch_up_steps",
+    "second_publisher_events",
+    "held_for_recorders",
+    "refused_commands",
+)
 
 
 class ActuatorDriverNode:
@@ -77,15 +89,21 @@ class ActuatorDriverNode:
     def __init__(self, node: Any, driver_cls: type[ActuatorDriver], args: Sequence[str]) -> None:
         """Declare the driver's parameter sections on ``node``, build the driver, put it on
         the contract."""
-        from diagnostic_msgs.msg import DiagnosticArray
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray
-        from std_srvs.srv import Trigger
-
         self.node = node
         self.log = node.get_logger()
+        self._open_driver(driver_cls, args)
+        self._create_publishers()
+        self._subscribe_inputs()
+        key = self._set_up_authentication()
+        self._create_services(key)
+        self._set_up_state_and_record(driver_cls)
+        self._init_tick_state()
+
+    def _open_driver(self, driver_cls: type[ActuatorDriver], args: Sequence[str]) -> None:
+        """Declare the driver's sections, build and open it (lockstep if ``ros.clock_mode =
+        sim`` and the driver can), and its safety layer."""
         self.section = section = driver_cls.section
-        self.sections = declare_sections(node, section, driver_cls.extra_sections, args)
+        self.sections = declare_sections(self.node, section, driver_cls.extra_sections, args)
         self.cfg = self.sections[section]
         self.mode = self.cfg.get("ros.clock_mode", "wall")
         if self.mode == "sim" and not driver_cls.lockstep_capable:
@@ -99,7 +117,14 @@ class ActuatorDriverNode:
         self.period_ns = period_ns(self.period)
         self.safety = DriverSafety(self.cfg, self.period, self.driver.sample_delay)
         self.n_ticks = self.driver.n_ticks  # None = run until stopped
-        qos = stream_qos()
+
+    def _create_publishers(self) -> None:
+        """The angle and state streams, /diagnostics, and the armed state (latched, false)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Float64MultiArray
+
+        node = self.node
         #: the per-tick writers (reliable in lockstep, for the recorders: see stream_qos)
         self.stream_out = stream_qos(lockstep=self.mode == "sim")
         self.pub_angle = node.create_publisher(JointState, node_topic(TOPIC_ANGLE), self.stream_out)
@@ -110,10 +135,18 @@ class ActuatorDriverNode:
         self.pub_armed = node.create_publisher(Bool, node_topic(TOPIC_DRIVER_ARMED), latched_qos())
         self.pub_armed.publish(Bool(data=False))
         self._Bool = Bool
+
+    def _subscribe_inputs(self) -> None:
+        """The wait loop, with the command, the e-stop and (lockstep, with recorders) the
+        recorders' progress for flow control."""
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Int64MultiArray
+
+        node = self.node
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.sub_cmd = node.create_subscription(
-            JointState, node_topic(TOPIC_COMMAND), _noop, qos, raw=True
+            JointState, node_topic(TOPIC_COMMAND), _noop, stream_qos(), raw=True
         )
         self.loop.add(self.sub_cmd, self.on_command)
         for qos_estop in estop_qos():
@@ -129,15 +162,15 @@ class ActuatorDriverNode:
                 Int64MultiArray, node_topic(TOPIC_RECORDER_PROGRESS), _noop, 10
             )
             self.loop.add(sub, self.on_recorder_progress)
-        node.create_service(Trigger, "~/arm", self.on_arm)
-        node.create_service(Trigger, "~/disarm", self.on_disarm)
-        node.create_service(Trigger, "~/reset", self.on_reset)
+
+    def _set_up_authentication(self) -> bytes | None:
+        """The session token and the actuator streams' authentication (docs/security.md): the
+        angle is signed, a command without a valid code or with a used sequence number is
+        ignored. Returns the key (None = insecure)."""
         #: this driver's session token, sent as the angle's frame_id; a command is followed only
         #: if it carries it back and answers a sample this driver published (one publisher
         #: per stream, from the first message: see the contract)
         self.token = f"ehs-{secrets.token_hex(6)}"
-        # the actuator streams' authentication (docs/security.md): the angle is signed, a
-        # command without a valid code or with a used sequence number is ignored
         key, self.key_source = node_key(self.cfg)
         if key is None:
             self.log.warning(f"auth: {self.key_source}")
@@ -147,30 +180,36 @@ class ActuatorDriverNode:
         self.command_receiver = StreamReceiver(PUMP_NAME, "effort", key)
         self.auth_alarm = FailureAlarm()
         self.auth_note = Throttle()
+        return key
+
+    def _create_services(self, key: bytes | None) -> None:
+        """~/arm, ~/disarm, ~/reset, and the signed requests (arm, reset, e-stop release)."""
+        from std_srvs.srv import Trigger
+
+        self.node.create_service(Trigger, "~/arm", self.on_arm)
+        self.node.create_service(Trigger, "~/disarm", self.on_disarm)
+        self.node.create_service(Trigger, "~/reset", self.on_reset)
         handlers = {"arm": self.arm, "reset": self.reset, "estop_release": self.release_estop}
-        self.requests = RequestServer(node, self.loop, key, handlers)
-        self.first_sample_ns: int | None = None  # stamps of the samples published so far
-        self.last_sample_ns = -1
-        self.refusal_note = Throttle()
+        self.requests = RequestServer(self.node, self.loop, key, handlers)
+
+    def _set_up_state_and_record(self, driver_cls: type[ActuatorDriver]) -> None:
+        """The state stream's encoder, the full-rate record (spooled at 1 Hz: a killed node
+        leaves its data) and the counters /diagnostics reports."""
         self.state_encoder = wire.Float64ArrayEncoder(DRIVER_STATE_FIELDS)
         self.state_listened = SubscriberGate(self.pub_state)
         #: per-tick read-outs (driver state, a simulator's truth) every N ticks, 0 = never
         self.state_every = int(self.cfg.get("ros.state_every", 1))
         self.record = FlightRecord((*RECORD_FIELDS, *driver_cls.record_fields))
-        if self.cfg.get("ros.record"):  # rows spooled at 1 Hz: a killed node leaves its data
-            spool_meta = {"node": section, "mode": self.mode, "period": self.period}
+        if self.cfg.get("ros.record"):
+            spool_meta = {"node": self.section, "mode": self.mode, "period": self.period}
             self.record.spool_to(self.cfg["ros.record"], spool_meta)
-        self.counters = {
-            "ticks": 0,
-            "resends": 0,
-            "stale_commands": 0,
-            "future_commands": 0,
-            "undecodable": 0,
-            "catch_up_steps": 0,
-            "second_publisher_events": 0,
-            "held_for_recorders": 0,
-            "refused_commands": 0,
-        }
+        self.counters = dict.fromkeys(COUNTERS, 0)
+
+    def _init_tick_state(self) -> None:
+        """What the tick handlers carry from one tick to the next."""
+        self.first_sample_ns: int | None = None  # stamps of the samples published so far
+        self.last_sample_ns = -1
+        self.refusal_note = Throttle()
         self.u_received = math.nan
         self.waiting_for = -1
         self.answered = False

@@ -75,6 +75,24 @@ START_LEAD_NS = 100_000_000
 #: being cut short, up to ``_COOLDOWN_MAX``) run through the per-tick path before the next.
 _COOLDOWN_MIN, _COOLDOWN_MAX = 64, 8192
 
+#: What the loop counts (read by the non-real-time side), in its order.
+COUNTERS = (
+    "ticks",
+    "missed_deadlines",
+    "catch_up_steps",
+    "skipped_periods",
+    "no_sample_ticks",
+    "faulted_ticks",
+    "law_restarts_on_arming",
+    "ring_overflows",
+    "ring_waits",
+    "trajectories_followed",
+    "refused_trajectories",  # counted by the node, which checks them
+    "longest_late",  # wall clock: the most periods one late wake-up passed
+    "block_ticks",  # lockstep ticks run in compiled blocks (run_block)
+    "blocks_cut_short",  # blocks a safety layer or the driver stopped early
+)
+
 
 class Executive:
     """A driver and a law in one loop; see the module docstring.
@@ -144,36 +162,24 @@ class Executive:
         #: whether the driver's power stage is on (``enable``/``disable`` on every change)
         self.powered = False
         #: figures read by the non-real-time side (plain ints/floats: no lock needed)
-        self.counters = {
-            "ticks": 0,
-            "missed_deadlines": 0,
-            "catch_up_steps": 0,
-            "skipped_periods": 0,
-            "no_sample_ticks": 0,
-            "faulted_ticks": 0,
-            "law_restarts_on_arming": 0,
-            "ring_overflows": 0,
-            "ring_waits": 0,
-            "trajectories_followed": 0,
-            "refused_trajectories": 0,  # counted by the node, which checks them
-            "longest_late": 0,  # wall clock: the most periods one late wake-up passed
-            "block_ticks": 0,  # lockstep ticks run in compiled blocks (run_block)
-            "blocks_cut_short": 0,  # blocks a safety layer or the driver stopped early
-        }
-        blocks = int(controller_cfg["executive.block_ticks"])
-        #: lockstep: ticks per compiled block (0: every tick through period_step)
-        self.block_ticks = (
-            blocks if blocks > 1 and self.mode == "sim" and driver.block_capable else 0
-        )
-        self._block_rec = BlockRecord.empty(self.block_ticks, N_ESTIMATES, N_TRUTH)
-        self._block_rows = np.full((self.block_ticks, len(ROW_FIELDS)), np.nan)
-        self._block_k = np.arange(self.block_ticks, dtype=np.int64)
-        self._cooldown, self._cooldown_next = 0, _COOLDOWN_MIN
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self._set_up_blocks(int(controller_cfg["executive.block_ticks"]))
         self.wake_ns = np.zeros(1 << 16, dtype=np.int64)  # wake-up latency after the deadline
         self.work_ns = np.zeros(1 << 16, dtype=np.int64)  # read -> write of a period
         self.n_timed = 0
         self.t_start = 0.0
         self.t_end = 0.0
+
+    def _set_up_blocks(self, blocks: int) -> None:
+        """Lockstep with a block-capable driver: ``blocks`` ticks per compiled block (0 or 1:
+        every tick through :meth:`period_step`), and the block's preallocated rows."""
+        self.block_ticks = (
+            blocks if blocks > 1 and self.mode == "sim" and self.driver.block_capable else 0
+        )
+        self._block_rec = BlockRecord.empty(self.block_ticks, N_ESTIMATES, N_TRUTH)
+        self._block_rows = np.full((self.block_ticks, len(ROW_FIELDS)), np.nan)
+        self._block_k = np.arange(self.block_ticks, dtype=np.int64)
+        self._cooldown, self._cooldown_next = 0, _COOLDOWN_MIN
 
     # -- requests from the non-real-time side ----------------------------------------------
     def request(self, what: Any, done: Callable[[Any], None] | None = None) -> None:

@@ -46,7 +46,7 @@ from ehs_control.core.laws import N_TRUTH, Controller
 from ehs_control.core.params import sections_to_text
 from ehs_control.core.reference import SourceLock, TickSampler, spec_from_text
 from ehs_control.core.safety import MAX_CATCH_UP
-from ehs_control.driver.interface import driver_class
+from ehs_control.driver.interface import ActuatorDriver, driver_class
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
 from ehs_control.ros import wire
@@ -132,33 +132,56 @@ class InProcessNode:
     """The controller node hosting a driver plugin; see the module docstring."""
 
     def __init__(self, node: Any, sections: dict[str, dict[str, Any]], driver_name: str) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from std_msgs.msg import Bool, String
-        from std_srvs.srv import Trigger
-        from trajectory_msgs.msg import JointTrajectory
-
         self.node = node
         self.log = node.get_logger()
         self.cfg = cfg = sections["controller"]
         self.sections = sections
         self.mode = cfg["ros.clock_mode"]
         self.law_name = cfg["law"]
-        cls = driver_class(driver_name)
-        if self.mode == "sim" and not cls.lockstep_capable:
-            raise ConfigError(f"driver {driver_name!r} cannot run in lockstep (ros.clock_mode)")
-        self.driver_name = driver_name
-        self.driver = cls(sections)
-        if abs(self.driver.period - float(cfg["period"])) > 1e-12:
-            raise ConfigError(
-                f"{cls.section}.period = {self.driver.period:g} s must equal controller.period"
-                f" = {float(cfg['period']):g} s with the driver in the controller's process"
-            )
-        self.driver.lockstep = self.mode == "sim"
-        self.driver.open()
+        cls = self._open_driver(driver_name)
         self.token = f"ehs-{secrets.token_hex(6)}"
         self.ring = TickRing(ROW_FIELDS, int(cfg["executive.ring_size"]), shared=True)
         self.executive: Executive | None = None
         self.rt_report: dict[str, str] = {}
+        self._subscribe_reference_inputs()
+        self._subscribe_estop()
+        self._create_services()
+        self._publish_status_and_settings(cls)
+        self.stream_proc: Any = None
+        self.stream_conn: Any = None
+        self.stream_result: dict[str, Any] = {}
+        self.rt_done = threading.Event()
+        self.rt_thread: threading.Thread | None = None
+        self.log.info(
+            f"law {self.law_name} with driver {driver_name!r} in this process, "
+            f"{1 / float(cfg['period']):.0f} Hz, clock mode {self.mode}; waiting for the reference"
+        )
+
+    def _open_driver(self, driver_name: str) -> type[ActuatorDriver]:
+        """Build and open the driver plugin ``driver_name`` (its period must be the
+        controller's); returns its class."""
+        cls = driver_class(driver_name)
+        if self.mode == "sim" and not cls.lockstep_capable:
+            raise ConfigError(f"driver {driver_name!r} cannot run in lockstep (ros.clock_mode)")
+        self.driver_name = driver_name
+        self.driver = cls(self.sections)
+        period = float(self.cfg["period"])
+        if abs(self.driver.period - period) > 1e-12:
+            raise ConfigError(
+                f"{cls.section}.period = {self.driver.period:g} s must equal controller.period"
+                f" = {period:g} s with the driver in the controller's process"
+            )
+        self.driver.lockstep = self.mode == "sim"
+        self.driver.open()
+        return cls
+
+    def _subscribe_reference_inputs(self) -> None:
+        """The wait loop, with the reference spec and ~/joint_trajectory (planned in a worker
+        process, handed to the loop as tables)."""
+        from std_msgs.msg import String
+        from trajectory_msgs.msg import JointTrajectory
+
+        node = self.node
         self.spec = None
         self.spec_text = ""
         self.reference_lock = SourceLock()
@@ -173,7 +196,7 @@ class InProcessNode:
             node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
         )
-        self.planner = TrajectoryPlanner(int(cfg["ros.max_trajectory_points"]), JOINT_NAME)
+        self.planner = TrajectoryPlanner(int(self.cfg["ros.max_trajectory_points"]), JOINT_NAME)
         self.plan_seq = 0
         #: seq -> (the reference table it is planned from, its own table) being planned
         self.plans: dict[int, tuple[np.ndarray, _Table]] = {}
@@ -181,49 +204,57 @@ class InProcessNode:
         self.replans: deque[tuple[PlanRequest, int]] = deque()  # refused by the loop: (it, lead)
         self.refused_note = Throttle()
         self.design_speed = 0.0
+
+    def _subscribe_estop(self) -> None:
+        from std_msgs.msg import Bool
+
         for qos_estop in estop_qos():
             self.loop.add(
-                node.create_subscription(Bool, node_topic(TOPIC_ESTOP), _noop, qos_estop),
+                self.node.create_subscription(Bool, node_topic(TOPIC_ESTOP), _noop, qos_estop),
                 self.on_estop,
             )
         self.estop = False
+
+    def _create_services(self) -> None:
+        """~/arm, ~/disarm, ~/reset; arming, reset and the e-stop's release also as signed
+        requests (docs/security.md). The streamer's read-outs stay unsigned (no node acts on
+        them)."""
+        from std_srvs.srv import Trigger
+
         for name in ("arm", "disarm", "reset"):
-            node.create_service(Trigger, f"~/{name}", self._service(name))
-        # arming, reset and the e-stop's release need a signed request (docs/security.md); the
-        # streamer's read-outs stay unsigned (no node acts on them)
-        key, key_source = node_key(cfg)
+            self.node.create_service(Trigger, f"~/{name}", self._service(name))
+        key, key_source = node_key(self.cfg)
         (self.log.warning if key is None else self.log.info)(f"auth: requests: {key_source}")
         handlers = {"arm": self._act_for("arm"), "reset": self._act_for("reset")}
         handlers["estop_release"] = self.release_estop
-        self.requests = RequestServer(node, self.loop, key, handlers)
+        self.requests = RequestServer(self.node, self.loop, key, handlers)
+
+    def _publish_status_and_settings(self, cls: type[ActuatorDriver]) -> None:
+        """/diagnostics, the armed state (latched, false), and the settings in force, latched:
+        the controller's, and a simulator's (its settings describe the run too)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import Bool, String
+
+        node = self.node
         self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
         self.pub_armed = node.create_publisher(Bool, node_topic(TOPIC_DRIVER_ARMED), latched_qos())
         self.pub_armed.publish(Bool(data=False))
         self._Bool = Bool
         self.armed_said = False
-        self.controller_text = sections_to_text({"controller": cfg})
+        self.controller_text = sections_to_text({"controller": self.cfg})
         self.pub_config = node.create_publisher(
             String, node_topic(TOPIC_CONTROLLER_CONFIG), latched_qos()
         )
         self.pub_config.publish(String(data=self.controller_text))
-        driver_sections = {cls.section: sections[cls.section]}
-        driver_sections.update({s: sections[s] for s in cls.extra_sections})
+        driver_sections = {cls.section: self.sections[cls.section]}
+        driver_sections.update({s: self.sections[s] for s in cls.extra_sections})
         self.sim_text = sections_to_text(driver_sections)
         self.simulated = self.driver.simulator
-        if self.simulated:  # a simulator: its settings describe the run too
+        if self.simulated:
             self.pub_sim = node.create_publisher(
                 String, node_topic(TOPIC_SIM_CONFIG), latched_qos()
             )
             self.pub_sim.publish(String(data=self.sim_text))
-        self.stream_proc: Any = None
-        self.stream_conn: Any = None
-        self.stream_result: dict[str, Any] = {}
-        self.rt_done = threading.Event()
-        self.rt_thread: threading.Thread | None = None
-        self.log.info(
-            f"law {self.law_name} with driver {driver_name!r} in this process, "
-            f"{1 / float(cfg['period']):.0f} Hz, clock mode {self.mode}; waiting for the reference"
-        )
 
     # -- inputs (main thread) ---------------------------------------------------------------
     def on_spec(self, msg: Any) -> None:

@@ -90,20 +90,54 @@ __all__ = ["ControllerNode", "main"]
 
 NODE_NAME = "controller"
 RECORD_FIELDS = ("tick", "stamp_ns", *CONTROLLER_STATE_FIELDS[1:], "faulted")
+#: What /diagnostics counts, in its order.
+COUNTERS = (
+    "ticks",
+    "foreign_references",
+    "refused_trajectories",
+    "trajectories_followed",
+    "duplicates_answered",
+    "stale_samples",
+    "tick_gaps",
+    "off_grid_samples",
+    "samples_before_reference",
+    "undecodable",
+    "missed_deadlines",
+    "stale_measurement_ticks",
+    "catch_up_steps",
+    "skipped_periods",
+    "held_for_recorders",
+    "faulted_ticks",
+    "resets",
+    "law_restarts_on_arming",
+    "foreign_samples",
+    "future_samples",
+)
 
 
 class ControllerNode:
     """State and loops of the controller process (built by :func:`main`)."""
 
     def __init__(self, node: Any, args: Sequence[str]) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Bool, Float64MultiArray, String
-        from trajectory_msgs.msg import JointTrajectory
-
         self.node = node
         self.log = node.get_logger()
-        self.cfg = declare_sections(node, NODE_NAME, args=args)[NODE_NAME]
+        self._read_parameters(args)
+        self._create_publishers()
+        self._subscribe_reference_inputs()
+        self._init_trajectory_following()
+        self._subscribe_actuator_inputs()
+        key = self._set_up_authentication()
+        self._set_up_state_and_record()
+        self._set_up_safety_and_services(key)
+        self._init_tick_state()
+        self.log.info(
+            f"law {self.law_name}, {1 / self.period:.0f} Hz, clock mode {self.mode}; "
+            f"waiting for the reference on {TOPIC_REFERENCE_SPEC}"
+        )
+
+    def _read_parameters(self, args: Sequence[str]) -> None:
+        """Declare and validate the ``controller`` section; the settings read on every tick."""
+        self.cfg = declare_sections(self.node, NODE_NAME, args=args)[NODE_NAME]
         self.mode = self.cfg["ros.clock_mode"]
         self.period = float(self.cfg["period"])
         self.period_ns = period_ns(self.period)
@@ -116,14 +150,20 @@ class ControllerNode:
         if self.needs_truth and self.mode == "wall":
             raise ConfigError("controller.law = 'model-bsc' needs lockstep (ros.clock_mode = sim)")
 
-        qos = stream_qos()
+    def _create_publishers(self) -> None:
+        """The command, state and diagnostics streams; the settings in force and the robot
+        description, latched (a log of the run says which law and gains ran)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray, String
+
+        node = self.node
         out = stream_qos(lockstep=self.mode == "sim")  # reliable in lockstep, for the recorders
         self.pub_cmd = node.create_publisher(JointState, node_topic(TOPIC_COMMAND), out)
         self.pub_state = node.create_publisher(
             Float64MultiArray, node_topic(TOPIC_CONTROLLER_STATE), out
         )
         self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
-        # the settings in force, latched: a log of the run says which law and gains ran
         self.pub_config = node.create_publisher(
             String, node_topic(TOPIC_CONTROLLER_CONFIG), latched_qos()
         )
@@ -136,10 +176,20 @@ class ControllerNode:
         self.pub_robot.publish(String(data=urdf))
         self.pub_joints = node.create_publisher(JointState, node_topic(TOPIC_JOINT_STATES), 10)
         self.joint_every = joint_state_every(self.period)
+
+    def _subscribe_reference_inputs(self) -> None:
+        """The wait loop, with the measured angle, the reference spec and ~/joint_trajectory."""
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
+        from trajectory_msgs.msg import JointTrajectory
+
+        node = self.node
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         self.loop.add(
-            node.create_subscription(JointState, node_topic(TOPIC_ANGLE), _noop, qos, raw=True),
+            node.create_subscription(
+                JointState, node_topic(TOPIC_ANGLE), _noop, stream_qos(), raw=True
+            ),
             self.on_angle,
         )
         self.sub_spec = node.create_subscription(
@@ -152,6 +202,9 @@ class ControllerNode:
             node.create_subscription(JointTrajectory, "~/joint_trajectory", _noop, 10, raw=True),
             self.on_joint_trajectory,
         )
+
+    def _init_trajectory_following(self) -> None:
+        """The joint-trajectory planner (a worker process) and the reference's bookkeeping."""
         self.planner = TrajectoryPlanner(int(self.cfg["ros.max_trajectory_points"]), JOINT_NAME)
         self.plan_seq = 0  # the newest joint trajectory handed to the planner
         #: bumped whenever the reference in force changes: a plan made from another is redone
@@ -162,6 +215,12 @@ class ControllerNode:
         #: the reference speed the law was built for (C4's RBF centres) [rad/s]
         self.design_speed = 0.0
         self.ticks_at_disarm: int | None = None  # law ticks when the driver said "disarmed"
+
+    def _subscribe_actuator_inputs(self) -> None:
+        """The driver's armed state, and the plant's truth for the model-based law (C0)."""
+        from std_msgs.msg import Bool, Float64MultiArray
+
+        node = self.node
         self.loop.add(
             node.create_subscription(Bool, node_topic(TOPIC_DRIVER_ARMED), _noop, latched_qos()),
             self.on_driver_armed,
@@ -169,12 +228,15 @@ class ControllerNode:
         if self.needs_truth:
             self.loop.add(
                 node.create_subscription(
-                    Float64MultiArray, node_topic(TOPIC_TRUTH), _noop, qos, raw=True
+                    Float64MultiArray, node_topic(TOPIC_TRUTH), _noop, stream_qos(), raw=True
                 ),
                 self.on_truth,
             )
+
+    def _set_up_authentication(self) -> bytes | None:
+        """The actuator streams' authentication (docs/security.md): a start without a key is
+        refused unless ``auth.insecure``. Returns the key (None = insecure)."""
         self.state_encoder = wire.Float64ArrayEncoder(CONTROLLER_STATE_FIELDS)
-        # the actuator streams' authentication (docs/security.md): refused start without a key
         key, self.key_source = node_key(self.cfg)
         self.angle_receiver = StreamReceiver(JOINT_NAME, "position", key)
         self.command_codec = sender(PUMP_NAME, "effort", key)
@@ -184,10 +246,15 @@ class ControllerNode:
             self.log.warning(f"auth: {self.key_source}")
         else:
             self.log.info(f"auth: actuator streams signed with the key in {self.key_source}")
+        return key
+
+    def _set_up_state_and_record(self) -> None:
+        """The state row, the full-rate record (spooled at 1 Hz: a killed node leaves its data)
+        and the counters /diagnostics reports."""
         self.state_row = np.zeros(len(CONTROLLER_STATE_FIELDS))
         self.state_listened = SubscriberGate(self.pub_state)
         self.record = FlightRecord(RECORD_FIELDS)
-        if self.cfg["ros.record"]:  # rows spooled at 1 Hz: a killed node leaves its data
+        if self.cfg["ros.record"]:
             spool_meta = {
                 "node": NODE_NAME,
                 "law": self.law_name,
@@ -195,38 +262,23 @@ class ControllerNode:
                 "period": self.period,
             }
             self.record.spool_to(self.cfg["ros.record"], spool_meta)
-        self.counters = {
-            "ticks": 0,
-            "foreign_references": 0,
-            "refused_trajectories": 0,
-            "trajectories_followed": 0,
-            "duplicates_answered": 0,
-            "stale_samples": 0,
-            "tick_gaps": 0,
-            "off_grid_samples": 0,
-            "samples_before_reference": 0,
-            "undecodable": 0,
-            "missed_deadlines": 0,
-            "stale_measurement_ticks": 0,
-            "catch_up_steps": 0,
-            "skipped_periods": 0,
-            "held_for_recorders": 0,
-            "faulted_ticks": 0,
-            "resets": 0,
-            "law_restarts_on_arming": 0,
-            "foreign_samples": 0,
-            "future_samples": 0,
-        }
+        self.counters = dict.fromkeys(COUNTERS, 0)
+
+    def _set_up_safety_and_services(self, key: bytes | None) -> None:
+        """The controller side's safety layer, the reference watchdog's state and ~/reset
+        (a signed request: a reset lets the pump move again, the plain Trigger is refused)."""
+        from std_srvs.srv import Trigger
+
         self.safety = ControllerSafety(self.cfg, self.period)
         self.announced = None
         self.spec_text = ""
         self.spec_seen = 0.0
         self.last_reference_check = 0.0
-        from std_srvs.srv import Trigger
+        self.node.create_service(Trigger, "~/reset", self.on_reset)
+        self.requests = RequestServer(self.node, self.loop, key, {"reset": self.reset})
 
-        node.create_service(Trigger, "~/reset", self.on_reset)
-        # a reset lets the pump move again: a signed request (the plain Trigger is refused)
-        self.requests = RequestServer(node, self.loop, key, {"reset": self.reset})
+    def _init_tick_state(self) -> None:
+        """What the tick handlers carry from one tick to the next."""
         self.recorders = int(self.cfg["ros.wait_for_recorders"])
         self.last_tick = -1
         self.last_command: tuple[int, float] | None = None  # (answered stamp, u) last sent
@@ -251,10 +303,6 @@ class ControllerNode:
         #: monotonic time of the first tick: rates count from it, not from the node's start
         self.first_tick_wall: float | None = None
         self.epoch_ns = 0  # wall mode: system time of tick 0 (set when the loop starts)
-        self.log.info(
-            f"law {self.law_name}, {1 / self.period:.0f} Hz, clock mode {self.mode}; "
-            f"waiting for the reference on {TOPIC_REFERENCE_SPEC}"
-        )
 
     # -- inputs ---------------------------------------------------------------------------
     def on_spec(self, msg: Any) -> None:
