@@ -56,3 +56,33 @@ def ros_domain() -> str:
     """The README blocks' ROS_DOMAIN_ID (they run one after another, each stopping what it
     started): EHS_DOC_DOMAIN if set, else 200 + this process's id modulo 30."""
     return os.environ.get("EHS_DOC_DOMAIN") or str(200 + os.getpid() % 30)
+
+
+#: A third party's pump driver (its parameter section only), as its own distribution ships it.
+ACME_PUMP = '''
+"""acme_pump: a third party's pump driver, its parameter section only."""
+from ehs_control.core.params import DRIVER_SAFETY, Param, register_section
+
+register_section(
+    "acme",
+    [
+        Param("period", 1.0e-4, "acme loop period", "s", 0.0, 0.1, True),
+        Param("gain", 2.0, "acme drive gain", "1/V", 0.0, 10.0),
+        *DRIVER_SAFETY,
+    ],
+)
+'''
+
+
+@pytest.fixture
+def acme_pump(tmp_path: Path) -> Path:
+    """A directory holding the ``acme_pump`` distribution (a bare .dist-info naming its module
+    in the entry-point group ``ehs_control.parameters``): put it on PYTHONPATH."""
+    root = tmp_path / "acme_site"
+    root.mkdir()
+    (root / "acme_pump.py").write_text(ACME_PUMP)
+    info = root / "acme_pump-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: acme-pump\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[ehs_control.parameters]\nacme = acme_pump\n")
+    return root

@@ -4,38 +4,18 @@ entry-point group, is validated, written and loaded exactly as the canopen402 dr
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
 
 EHS = Path(sys.prefix) / "bin" / "ehs"
 
-PLUGIN = '''
-"""acme_pump: a third party's pump driver, its parameter section only."""
-from ehs_control.core.params import DRIVER_SAFETY, Param, register_section
-
-register_section(
-    "acme",
-    [
-        Param("period", 1.0e-4, "acme loop period", "s", 0.0, 0.1, True),
-        Param("gain", 2.0, "acme drive gain", "1/V", 0.0, 10.0),
-        *DRIVER_SAFETY,
-    ],
-)
-'''
-
 
 @pytest.fixture
-def plugin_env(tmp_path: Path) -> dict[str, str]:
-    """An environment whose Python finds the ``acme_pump`` distribution (a bare .dist-info)."""
-    (tmp_path / "acme_pump.py").write_text(textwrap.dedent(PLUGIN))
-    info = tmp_path / "acme_pump-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: acme-pump\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text("[ehs_control.parameters]\nacme = acme_pump\n")
+def plugin_env(acme_pump: Path) -> dict[str, str]:
+    """An environment whose Python finds the ``acme_pump`` distribution (test/conftest.py)."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(tmp_path), env.get("PYTHONPATH")]))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(acme_pump), env.get("PYTHONPATH")]))
     return env
 
 
