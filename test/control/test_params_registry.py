@@ -60,3 +60,63 @@ def test_a_section_registered_twice_or_with_a_repeated_key_is_refused() -> None:
         reg.register("pump", [Param("b", 1.0, "")])
     with pytest.raises(ConfigError, match="declares a twice"):
         reg.register("other", [Param("a", 1.0, ""), Param("a", 2.0, "")])
+
+
+#: Modules of a test distribution: each registers into ``holder.REG`` (the registry under test).
+_MODULES = {
+    "holder": "REG = None\n",
+    "slow_section": (
+        "import time\nimport holder\nfrom ehs_control.core.params import Param\n"
+        "time.sleep(0.3)\nholder.REG.register('slow', [Param('a', 1.0, '')], order=5)\n"
+    ),
+    "silent_section": "x = 1\n",
+    "broken_section": "raise RuntimeError('no bus here')\n",
+}
+
+
+@pytest.fixture
+def distribution(tmp_path, monkeypatch: pytest.MonkeyPatch):
+    """A bare .dist-info naming the modules above in the group ``ehs_test.sections_<n>``."""
+
+    def make(group: str, entries: dict[str, str]):
+        for name, text in _MODULES.items():
+            (tmp_path / f"{name}.py").write_text(text)
+        info = tmp_path / f"ehs_test_{group}-1.0.dist-info"
+        info.mkdir()
+        (info / "METADATA").write_text(
+            f"Metadata-Version: 2.1\nName: ehs-test-{group}\nVersion: 1.0\n"
+        )
+        lines = "".join(f"{k} = {v}\n" for k, v in entries.items())
+        (info / "entry_points.txt").write_text(f"[ehs_test.{group}]\n{lines}")
+        monkeypatch.syspath_prepend(str(tmp_path))
+        import holder
+
+        holder.REG = SectionRegistry(group=f"ehs_test.{group}")
+        return holder.REG
+
+    yield make
+    for name in _MODULES:
+        sys.modules.pop(name, None)
+
+
+def test_threads_reading_the_schema_first_all_see_it_complete(distribution) -> None:
+    """The first look-up imports the modules; a second thread meanwhile waits for them."""
+    import threading
+
+    reg = distribution("threads", {"slow": "slow_section"})
+    seen: list[list[str]] = []
+    threads = [threading.Thread(target=lambda: seen.append(list(reg))) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert seen == [["slow"]] * 4
+
+
+def test_an_entry_point_that_registers_nothing_or_fails_is_named(distribution) -> None:
+    reg = distribution("bad", {"silent": "silent_section"})
+    with pytest.raises(ConfigError, match=r"silent_section .*did not register the section"):
+        list(reg)
+    reg = distribution("broken", {"broken": "broken_section"})
+    with pytest.raises(ConfigError, match=r"'broken' \(broken_section\) cannot be loaded: no bus"):
+        _ = "x" in reg

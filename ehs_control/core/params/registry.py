@@ -12,8 +12,9 @@ unknown key of a known section.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator, Mapping, Sequence
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params.schema import Param
@@ -40,42 +41,54 @@ class SectionRegistry(Mapping[str, dict[str, Param]]):
         self._order: dict[str, int] = {}
         self._names: list[str] | None = None
         self._loaded = False
+        self._loading = False  # this thread is importing the entry points' modules
+        self._lock = threading.RLock()
 
     def register(self, name: str, params: Sequence[Param], order: int = DRIVER_ORDER) -> None:
         """Add section ``name``; :class:`ConfigError` if it exists or repeats a key."""
-        if name in self._sections:
-            raise ConfigError(f"section {name!r} exists already")
         section = {p.name: p for p in params}
         if len(section) != len(params):
             repeated = sorted({p.name for p in params if sum(q.name == p.name for q in params) > 1})
             raise ConfigError(f"section {name!r} declares {', '.join(repeated)} twice")
-        self._sections[name] = section
-        self._order[name] = order
-        self._names = None
+        with self._lock:
+            if name in self._sections:
+                raise ConfigError(f"section {name!r} exists already")
+            self._sections[name] = section
+            self._order[name] = order
+            self._names = None
 
     def _load(self) -> None:
-        """Import every module of the entry-point group once (each registers its section)."""
+        """Import every module of the entry-point group once (each registers its section).
+
+        Another thread waits until they are all in; the importing thread itself, re-entering
+        from a module that reads the schema while it registers, sees the sections so far."""
         if self._loaded:
             return
-        self._loaded = True  # a module that reads the schema while it registers sees it so far
+        with self._lock:
+            if self._loaded or self._loading:
+                return
+            self._loading = True
+            try:
+                for ep in sorted(entry_points(group=self._group), key=lambda e: e.name):
+                    self._load_entry_point(ep)
+            finally:
+                self._loading = False
+            self._loaded = True
+
+    def _load_entry_point(self, ep: EntryPoint) -> None:
+        if ep.name in self._sections:  # its module was imported (and registered) before
+            return
         try:
-            for ep in sorted(entry_points(group=self._group), key=lambda e: e.name):
-                if ep.name in self._sections:  # its module was imported (and registered) before
-                    continue
-                try:
-                    ep.load()
-                except Exception as err:  # noqa: BLE001 - a broken plugin is a configuration error
-                    raise ConfigError(
-                        f"parameter section {ep.name!r} ({ep.value}) cannot be loaded: {err}"
-                    ) from err
-                if ep.name not in self._sections:
-                    raise ConfigError(
-                        f"{ep.value} (entry point {ep.name!r} of {self._group}) did not "
-                        f"register the section {ep.name!r}"
-                    )
-        except ConfigError:
-            self._loaded = False
-            raise
+            ep.load()
+        except Exception as err:  # noqa: BLE001 - a broken plugin is a configuration error
+            raise ConfigError(
+                f"parameter section {ep.name!r} ({ep.value}) cannot be loaded: {err}"
+            ) from err
+        if ep.name not in self._sections:
+            raise ConfigError(
+                f"{ep.value} (entry point {ep.name!r} of {self._group}) did not register the "
+                f"section {ep.name!r}"
+            )
 
     def _ordered(self) -> list[str]:
         self._load()
