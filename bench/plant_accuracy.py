@@ -7,6 +7,7 @@ of ``ehs_control.core.model`` and of the kernels. Prints, per profile and integr
 angle error [rad] against Radau and the steps per period (speed: ``bench/bench_core.py``). Run:
 
     python bench/plant_accuracy.py [--profiles steps,chirp,random,c4] [--cache DIR]
+                                   [--set plant.integrator.error_tol=1e-7 ...]
 
 The Radau solutions take about a minute in all; they are cached (``--cache``, default
 ``.cache/plant_accuracy``) keyed by the profile's content, so reruns only time the kernels.
@@ -129,8 +130,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profiles", default="steps,chirp,random,c4")
     ap.add_argument("--cache", type=Path, default=Path(".cache/plant_accuracy"))
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="a parameter for both kernels, e.g. plant.integrator.error_tol=1e-7 (the "
+        "studies' tolerance); the Radau reference does not depend on it",
+    )  # fmt: skip
     args = ap.parse_args()
-    cfg = load_config([], ["plant.noise.enabled=false"])
+    cfg = load_config([], ["plant.noise.enabled=false", *args.set])
     cases = _profiles(args.profiles.split(","))
     for m in METHODS:  # compile / load every kernel before timing
         kernel(cfg, _case(np.ones(10), np.zeros(10), np.zeros(10)), m)

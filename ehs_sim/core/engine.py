@@ -299,160 +299,208 @@ def simulate(
         (and the few ticks before it that a catch-up reads), the result's arrays are empty and
         its metrics are the ones accumulated along the run: memory no longer grows with the run.
     """
-    plant = Plant(config["plant"])
-    h = plant.period
-    duration = float(config["run"]["duration"])
-    n = int(round(duration / h)) + 1
-    traj = trajectory or trajectory_from_config(config["trajectory"])
-    psec = config["plant"]
-    noisy = psec["noise.enabled"] and psec["noise.power"] > 0
-    noise_stream = NoiseStream(
-        h, psec["noise.power"], psec["noise.sample_time"], psec["noise.seed"]
-    )
-    csec = config["controller"]
-    open_loop = voltage_profile is not None
-    if not open_loop and abs(float(csec["period"]) - h) > 1e-15:
-        raise ConfigError(
-            f"controller.period ({csec['period']:g} s) must equal plant.period "
-            f"({h:g} s) in the offline engine"
-        )
-    if open_loop:
-        _sample_profile(voltage_profile, np.zeros(1))  # reject a bad table before running
-    controller = Controller(csec, traj.peak_speed())
+    run = _Run(config, voltage_profile, trajectory)
+    size = run.n if keep else min(run.n, CHUNK_TICKS + run.margin)
+    buf = _Buffers.allocate(size)
     rsec = config["run"]
-    missed = np.zeros(0, dtype=np.bool_)
-    if not open_loop and rsec["miss_rate"] > 0.0:
-        missed = miss_schedule(n, rsec["miss_rate"], rsec["miss_burst"], rsec["miss_seed"])
-    # ticks before a chunk that the first tick after a missed burst reads (catch-up)
-    margin = 1 + (_longest_run(missed) if missed.size else 0)
-    size = n if keep else min(n, CHUNK_TICKS + margin)
+    acc = MetricsAccumulator(run.windows, float(rsec["metrics.switch_settle"]))
+    start = time.perf_counter()
+    n_done = _run_chunks(run, buf, acc, keep, sink, progress)
+    if keep:
+        result = run.chunk_result(buf, 0, n_done)
+    else:
+        result = run.chunk_result(buf, n_done, n_done, base=n_done)
+    if n_done < run.n:
+        result.stopped_early = (
+            f"plant left its range at t = {(n_done - 1) * run.h:.4f} s "
+            f"(|phi| >= {run.plant.angle_limit:g} rad or non-finite): the loop is unstable"
+        )
+    result.wall_time_s = time.perf_counter() - start
+    result.accumulated = acc
+    result.ticks = n_done
+    result.missed_total = int(np.count_nonzero(run.missed[:n_done])) if run.missed.size else 0
+    return result
 
-    x = plant.x
-    rec_x = np.zeros((size, N_STATES))
-    rec_y = np.zeros(size)
-    rec_u = np.zeros(size)
-    rec_est = np.full((size, N_ESTIMATES), np.nan)
-    refs = np.zeros((size, 4))
-    noise = np.zeros(size)
-    u_open = np.zeros(size)
-    work = np.zeros((WORK_ROWS, N_STATES))
-    jac = np.zeros((N_STATES, N_STATES))
-    truth = np.zeros(N_TRUTH)
-    rbf_work = np.zeros(RBF_WORK_SHAPE)
-    sc = plant.scenario
-    windows = sc.windows(duration, float(rsec["metrics.transient"]))
-    acc = MetricsAccumulator(windows, float(rsec["metrics.switch_settle"]))
-    law = "open-loop" if open_loop else controller.law
-    described = traj.describe() | {"kind": config["trajectory"]["kind"]}
 
-    def chunk_result(lo: int, hi: int, base: int) -> RunResult:
-        """The record of ticks [lo, hi), from arrays whose row 0 is tick ``base``."""
+class _Run:
+    """What one run is made of: plant, controller, trajectory, noise, missed periods, the
+    scenario's windows; checked and built from the configuration before any tick."""
+
+    def __init__(
+        self,
+        config: Config,
+        voltage_profile: tuple[np.ndarray, np.ndarray] | None,
+        trajectory: Trajectory | None,
+    ) -> None:
+        self.config = config
+        self.plant = plant = Plant(config["plant"])
+        self.h = h = plant.period
+        duration = float(config["run"]["duration"])
+        self.n = int(round(duration / h)) + 1
+        self.traj = trajectory or trajectory_from_config(config["trajectory"])
+        psec = config["plant"]
+        self.noisy = bool(psec["noise.enabled"] and psec["noise.power"] > 0)
+        self.noise = NoiseStream(
+            h, psec["noise.power"], psec["noise.sample_time"], psec["noise.seed"]
+        )
+        self.quant_bits = int(psec["noise.quantisation_bits"])
+        csec = config["controller"]
+        self.profile = voltage_profile
+        self.open_loop = open_loop = voltage_profile is not None
+        if not open_loop and abs(float(csec["period"]) - h) > 1e-15:
+            raise ConfigError(
+                f"controller.period ({csec['period']:g} s) must equal plant.period "
+                f"({h:g} s) in the offline engine"
+            )
+        if open_loop:
+            _sample_profile(voltage_profile, np.zeros(1))  # reject a bad table before running
+        self.controller = Controller(csec, self.traj.peak_speed())
+        rsec = config["run"]
+        self.missed = np.zeros(0, dtype=np.bool_)
+        if not open_loop and rsec["miss_rate"] > 0.0:
+            self.missed = miss_schedule(
+                self.n, rsec["miss_rate"], rsec["miss_burst"], rsec["miss_seed"]
+            )
+        # ticks before a chunk that the first tick after a missed burst reads (catch-up)
+        self.margin = 1 + (_longest_run(self.missed) if self.missed.size else 0)
+        self.windows = plant.scenario.windows(duration, float(rsec["metrics.transient"]))
+        self.law = "open-loop" if open_loop else self.controller.law
+        self.described = self.traj.describe() | {"kind": config["trajectory"]["kind"]}
+
+    def fill_inputs(self, buf: _Buffers, k: int, k_end: int) -> None:
+        """The reference, noise and open-loop voltage of ticks [k, k_end) into ``buf``."""
+        sl = slice(k - buf.base, k_end - buf.base)
+        t_chunk = np.arange(k, k_end) * self.h
+        buf.refs[sl] = self.traj.sample(t_chunk)
+        buf.noise[sl] = self.noise.take(k, k_end) if self.noisy else 0.0
+        if self.open_loop:
+            buf.u_open[sl] = _sample_profile(self.profile, t_chunk)
+
+    def run_ticks(self, buf: _Buffers, k: int, k_end: int) -> int:
+        """The compiled loop (:func:`run_ticks`) over ticks [k, k_end); the first not run."""
+        plant, ctl, sc = self.plant, self.controller, self.plant.scenario
+        return run_ticks(
+            k, k_end, plant.x, plant.pp, self.h, plant.substeps, plant.tol, plant.err_tol,
+            plant.max_substeps, sc.leak_tick, sc.load_tick, sc.leak, sc.load,
+            plant.angle_limit, ctl.cp, ctl.pp, ctl.centres, ctl.xs, buf.refs, buf.noise,
+            self.quant_bits, buf.u_open, self.open_loop, buf.rec_x, buf.rec_y, buf.rec_u,
+            buf.rec_est, buf.work, buf.jac, buf.truth, ctl.estimates, buf.rbf_work,
+            self.missed, buf.base, plant.method,
+        )  # fmt: skip
+
+    def chunk_result(self, buf: _Buffers, lo: int, hi: int, base: int | None = None) -> RunResult:
+        """The record of ticks [lo, hi) (views of ``buf``, whose row 0 is tick ``base``,
+        default ``buf.base``)."""
+        base = buf.base if base is None else base
         sl = slice(lo - base, hi - base)
         ticks = np.arange(lo, hi)
-        ct, tau = sc.at_ticks(ticks)
+        ct, tau = self.plant.scenario.at_ticks(ticks)
+        rec_x = buf.rec_x
         return RunResult(
-            law=law,
-            trajectory=described,
-            t=ticks * h,
+            law=self.law,
+            trajectory=self.described,
+            t=ticks * self.h,
             x=rec_x[sl],
-            y_meas=rec_y[sl],
-            ref=refs[sl],
-            u=rec_u[sl],
-            est=rec_est[sl],
+            y_meas=buf.rec_y[sl],
+            ref=buf.refs[sl],
+            u=buf.rec_u[sl],
+            est=buf.rec_est[sl],
             ct=ct,
             tau_load=tau,
-            x3=active_torque(rec_x[sl, 2], rec_x[sl, 3], plant.pp),
-            windows=windows,
-            config=config,
-            missed=missed[lo:hi] if missed.size else np.zeros(hi - lo, dtype=np.bool_),
+            x3=active_torque(rec_x[sl, 2], rec_x[sl, 3], self.plant.pp),
+            windows=self.windows,
+            config=self.config,
+            missed=self.missed[lo:hi] if self.missed.size else np.zeros(hi - lo, dtype=np.bool_),
             k0=lo,
         )
 
-    start = time.perf_counter()
-    base = 0
+
+@dataclass
+class _Buffers:
+    """The compiled loop's arrays: per tick (row ``k - base`` is tick k; the whole run, or a
+    window slid along it) and its scratch."""
+
+    rec_x: np.ndarray
+    rec_y: np.ndarray
+    rec_u: np.ndarray
+    rec_est: np.ndarray
+    refs: np.ndarray
+    noise: np.ndarray
+    u_open: np.ndarray
+    work: np.ndarray
+    jac: np.ndarray
+    truth: np.ndarray
+    rbf_work: np.ndarray
+    base: int = 0
+
+    @classmethod
+    def allocate(cls, size: int) -> _Buffers:
+        """Buffers of ``size`` ticks from tick 0."""
+        return cls(
+            rec_x=np.zeros((size, N_STATES)),
+            rec_y=np.zeros(size),
+            rec_u=np.zeros(size),
+            rec_est=np.full((size, N_ESTIMATES), np.nan),
+            refs=np.zeros((size, 4)),
+            noise=np.zeros(size),
+            u_open=np.zeros(size),
+            work=np.zeros((WORK_ROWS, N_STATES)),
+            jac=np.zeros((N_STATES, N_STATES)),
+            truth=np.zeros(N_TRUTH),
+            rbf_work=np.zeros(RBF_WORK_SHAPE),
+        )
+
+    def make_room(self, k: int, k_end: int, margin: int) -> None:
+        """Slide the window so that it holds ticks [k - margin, k_end) when [base, k_end) does
+        not fit: the ``margin`` ticks before ``k`` are the catch-up's and the sink's lag."""
+        base = self.base
+        if k_end - base <= self.rec_y.size:
+            return
+        keep_from = k - margin
+        for arr in (self.rec_x, self.rec_y, self.rec_u, self.rec_est, self.refs, self.noise,
+                    self.u_open):  # fmt: skip
+            arr[: k - keep_from] = arr[keep_from - base : k - base]
+        self.rec_est[k - keep_from :] = np.nan
+        self.base = keep_from
+
+
+def _run_chunks(
+    run: _Run,
+    buf: _Buffers,
+    acc: MetricsAccumulator,
+    keep: bool,
+    sink: Callable[[RunResult], None] | None,
+    progress: Callable[[int, int], None] | None,
+) -> int:
+    """The run, chunk by chunk: inputs, the compiled loop, the metrics, the sink and the
+    progress after each; returns the ticks run (fewer than ``run.n`` if the plant left its
+    range)."""
     k = 0
     emitted = 0  # ticks handed to the sink
-    n_done = n
+    n = run.n
     while k < n:
         k_end = min(k + CHUNK_TICKS, n)
-        if not keep and k_end - base > size:  # slide the window: keep `margin` ticks before k
-            keep_from = k - margin  # (the catch-up's and the sink's lag both fit in it)
-            for arr in (rec_x, rec_y, rec_u, rec_est, refs, noise, u_open):
-                arr[: k - keep_from] = arr[keep_from - base : k - base]
-            rec_est[k - keep_from :] = np.nan
-            base = keep_from
-        sl = slice(k - base, k_end - base)
-        t_chunk = np.arange(k, k_end) * h
-        refs[sl] = traj.sample(t_chunk)
-        noise[sl] = noise_stream.take(k, k_end) if noisy else 0.0
-        if open_loop:
-            u_open[sl] = _sample_profile(voltage_profile, t_chunk)
-        reached = run_ticks(
-            k,
-            k_end,
-            x,
-            plant.pp,
-            h,
-            plant.substeps,
-            plant.tol,
-            plant.err_tol,
-            plant.max_substeps,
-            sc.leak_tick,
-            sc.load_tick,
-            sc.leak,
-            sc.load,
-            plant.angle_limit,
-            controller.cp,
-            controller.pp,
-            controller.centres,
-            controller.xs,
-            refs,
-            noise,
-            int(psec["noise.quantisation_bits"]),
-            u_open,
-            open_loop,
-            rec_x,
-            rec_y,
-            rec_u,
-            rec_est,
-            work,
-            jac,
-            truth,
-            controller.estimates,
-            rbf_work,
-            missed,
-            base,
-            plant.method,
-        )
-        sl = slice(k - base, reached - base)
-        acc.add(np.arange(k, reached) * h, rec_x[sl, 0], rec_x[sl, 1], refs[sl], rec_u[sl])
+        if not keep:
+            buf.make_room(k, k_end, run.margin)
+        run.fill_inputs(buf, k, k_end)
+        reached = run.run_ticks(buf, k, k_end)
+        sl = slice(k - buf.base, reached - buf.base)
+        rows = (buf.rec_x[sl, 0], buf.rec_x[sl, 1], buf.refs[sl], buf.rec_u[sl])
+        acc.add(np.arange(k, reached) * run.h, *rows)
         if sink is not None:
             # a missed tick's read-out is filled in at its burst's catch-up tick, up to
             # `margin - 1` ticks later: hand over only the ticks whose read-out is final
             last = reached < k_end or reached == n
-            upto = reached if last else max(emitted, reached - (margin - 1))
+            upto = reached if last else max(emitted, reached - (run.margin - 1))
             if upto > emitted:
-                sink(chunk_result(emitted, upto, base))
+                sink(run.chunk_result(buf, emitted, upto))
                 emitted = upto
         if progress is not None:
             progress(reached, n)
         if reached < k_end:
-            n_done = reached
-            break
+            return reached
         k = k_end
-    stopped = None
-    if n_done < n:
-        stopped = (
-            f"plant left its range at t = {(n_done - 1) * h:.4f} s "
-            f"(|phi| >= {plant.angle_limit:g} rad or non-finite): the loop is unstable"
-        )
-    result = chunk_result(0, n_done, 0) if keep else chunk_result(n_done, n_done, n_done)
-    result.stopped_early = stopped
-    result.wall_time_s = time.perf_counter() - start
-    result.accumulated = acc
-    result.ticks = n_done
-    result.missed_total = int(np.count_nonzero(missed[:n_done])) if missed.size else 0
-    return result
+    return n
 
 
 def _longest_run(mask: np.ndarray) -> int:
