@@ -313,3 +313,47 @@ def test_the_background_writers_see_every_piece_whole_and_their_error_reaches_th
         slow(part)
     slow.stop()  # returns once the piece in hand is done; the queued ones are dropped
     assert not slow._thread.is_alive()
+
+
+def test_csv_rows_are_what_numpy_savetxt_writes(tmp_path: Path) -> None:
+    """timeseries.csv's rows are formatted in one call, not by ``np.savetxt``: the same text
+    (%.9g, nan, inf, -0, tiny and huge values), and pandas reads back the same numbers."""
+    rng = np.random.default_rng(7)
+    data = rng.normal(0.0, 1.0, (500, 7)) * 10.0 ** rng.integers(-300, 300, (500, 7))
+    data[3, 2], data[4, 1], data[5, 0], data[6, 6] = np.nan, np.inf, -np.inf, -0.0
+    ref = tmp_path / "ref.csv"
+    np.savetxt(ref, data, delimiter=",", fmt="%.9g")
+    assert output.csv_rows(data) == ref.read_text()
+    assert output.csv_rows(np.zeros((0, 3))) == ""
+    path = tmp_path / "t.csv"
+    cols = {f"c{i}": data[:, i] for i in range(data.shape[1])}
+    assert output.write_csv(path, cols, every=3) == 167
+    back = pd.read_csv(path)
+    assert list(back.columns) == list(cols)
+    np.testing.assert_allclose(back.to_numpy(), data[::3], rtol=1e-8)
+
+
+def test_run_mcap_written_on_its_own_thread_fails_like_any_write(tmp_path: Path, monkeypatch):
+    """run.mcap is written on a thread of its own: its writer's error reaches the caller as an
+    OutputError naming run.mcap, and no partial file or metrics.json is left."""
+    from ehs_sim.output.writers import RunOutputs, finish_run
+
+    cfg = load_config([], ["run.duration=0.3"])
+    run = simulate(cfg)
+
+    class Failing:
+        def __init__(self, path: Path, part) -> None:
+            self.path = Path(str(path) + ".partial")
+            self.path.write_bytes(b"x")
+
+        def add(self, part) -> None:
+            raise OSError(28, "No space left on device")
+
+        def abort(self) -> None:
+            self.path.unlink()
+
+    outs = RunOutputs(tmp_path, run.t.size, plots=False, mcap=Failing)
+    with pytest.raises(OutputError, match="run.mcap: No space left"):
+        finish_run(outs, run, lambda: outs.add(run))
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    assert outs._mcap_thread is None
