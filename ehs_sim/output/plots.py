@@ -293,10 +293,19 @@ def _overlay(
         _switches(ax, switches)
     axs[0, 0].set_title(title)
     axs[-1, 0].set_xlabel("time [s]")
-    fig.tight_layout()
+    _fixed_margins(fig, 2.2 * len(laws) + 0.8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _fixed_margins(fig: Any, height: float) -> None:
+    """Margins for a 10 in wide stack of panels ``height`` [in] tall: 0.5 in above (the title),
+    0.6 in below (the time axis), the y labels in the left 8 %. What ``tight_layout`` gives these
+    figures, without its text-extent pass (a third of ``ehs reproduce``'s plotting CPU)."""
+    fig.subplots_adjust(
+        left=0.08, right=0.98, top=1.0 - 0.5 / height, bottom=0.6 / height, hspace=0.35 / 2.2
+    )
 
 
 def plot_reproduction(

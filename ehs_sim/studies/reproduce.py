@@ -77,6 +77,22 @@ def _plot(*args: Any) -> list[Path]:
     return plot_reproduction(*args)
 
 
+def _plot_args(
+    noise: str,
+    results: dict[tuple[str, str, str], dict[str, Any]],
+    traces: dict[tuple[str, str, str], dict[str, np.ndarray]],
+    paper: dict[tuple[str, str], dict[str, Any]],
+    out_dir: Path,
+) -> tuple[Any, ...]:
+    """:func:`_plot`'s arguments for the figures of one noise setting."""
+    windows = results[(noise, TRAJECTORIES[0], ALL_LAWS[0])]["scenarios"]
+    switches = [windows["S2"]["window_s"][0], windows["S3"]["window_s"][0]]
+    cells = [(tj, law) for tj in TRAJECTORIES for law in ALL_LAWS]
+    tr = {c: traces[(noise, *c)] for c in cells}
+    tab = {c: results[(noise, *c)] for c in cells}
+    return tr, tab, paper, out_dir / "figures" / noise, switches
+
+
 def _fmt(x: float | None, digits: int = 4) -> str:
     return "—" if x is None else f"{x:.{digits}g}"
 
@@ -105,28 +121,21 @@ def reproduce(
     # leaving its task unanswered for ever
     with ProcessPoolExecutor(max_workers=jobs, mp_context=pool_context()) as pool:
         futures = [pool.submit(_job, task) for task in tasks]
+        plots = {}  # a noise setting's figures are drawn as soon as its runs are all in
         for i, future in enumerate(as_completed(futures), 1):
             key, metrics, trace = future.result()
             results[key], traces[key] = metrics, trace
             run_dir = out_dir.joinpath("runs", *key)
             run_dir.mkdir(parents=True, exist_ok=True)
             write_json(run_dir / "metrics.json", metrics)
+            noise = key[0]
+            if figures and sum(k[0] == noise for k in results) == len(tasks) // len(noise_modes):
+                args = _plot_args(noise, results, traces, paper, out_dir)
+                plots[noise] = pool.submit(_plot, *args)
             if progress is not None:
                 progress(i, len(tasks))
-        if figures:  # one figure set per noise setting, drawn in parallel
-            windows = next(iter(results.values()))["scenarios"]
-            switches = [windows["S2"]["window_s"][0], windows["S3"]["window_s"][0]]
-            jobs_args = []
-            for noise in noise_modes:
-                tr = {
-                    (tj, law): traces[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS
-                }
-                tab = {
-                    (tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS
-                }
-                jobs_args.append((tr, tab, paper, out_dir / "figures" / noise, switches))
-            for paths in pool.map(_plot, *zip(*jobs_args, strict=True)):
-                figs += paths
+        for noise in noise_modes if figures else ():
+            figs += plots[noise].result()
     checks = _checks(results, paper, noise_modes)
     tables = {"/".join(k): v for k, v in sorted(results.items())}
     write_json(out_dir / "tables.json", {"runs": tables, "checks": checks})

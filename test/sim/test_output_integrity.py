@@ -70,14 +70,12 @@ def _inject(monkeypatch: pytest.MonkeyPatch, stage: str, kind: str) -> None:
             return original(self, data, *args, **kwargs)
 
         monkeypatch.setattr(Path, "write_text", write_text)
-    elif stage == "timeseries.csv":
-        original_savetxt = np.savetxt
+    elif stage == "timeseries.csv":  # (its header is written, then the rows fail)
 
-        def savetxt(path, data, **kwargs) -> None:  # noqa: ANN001, ANN003
-            original_savetxt(path, data[: len(data) // 2], **kwargs)
+        def csv_rows(data: np.ndarray) -> str:
             raise _fault(kind)
 
-        monkeypatch.setattr(output.np, "savetxt", savetxt)
+        monkeypatch.setattr(output, "csv_rows", csv_rows)
     elif stage == "tracking.png":
         import ehs_sim.output.plots as plots
 
