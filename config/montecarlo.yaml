@@ -4,9 +4,11 @@
 # is drawn: the controller keeps its nominal model, so every draw is a plant-model mismatch.
 # settings: the study's own defaults, applied before --params files and --set (which win).
 settings:
-  # the plant's error control, looser than a single run's 3e-9 rad: over 40 default draws of C4
-  # every RMSE within 0.02 % of 3e-9's, in 1.5 s a run instead of 2.7 s (the costliest draw,
-  # noise power 8.9e-13: equal to six digits, 0.84 s instead of 2.28 s)
+  # the plant's error control (rodas3, the default method), looser than a single run's 3e-9 rad:
+  # still within 1e-8 rad of scipy Radau on bench/plant_accuracy.py's profiles (8.4e-9 at most;
+  # looser changes nothing: the friction-knee condition sets the steps there); over 40 default
+  # draws of C4 the metrics move by 2.6e-6 relative (median), 8e-5 at most, but for one draw
+  # that is as far from 1e-10 at 3e-9 as at 1e-7 (a run sensitive to any perturbation)
   plant.integrator.error_tol: 1.0e-7
 draws:
   plant.beta:               {uniform: [0.7, 1.3], relative: true}   # bulk modulus +-30 %

@@ -314,11 +314,14 @@ def plot_reproduction(
     paper: Mapping[tuple[str, str], Mapping[str, Any]],
     out_dir: Path,
     switches: Sequence[float],
+    *,
+    bars: bool = True,
 ) -> list[Path]:
     """Figures 3-10 in spirit: tracking, errors, estimates against C0, controls, RMSE bars.
 
     ``traces[(trajectory, law)]`` are decimated columns with derived ``e1_deg``/``e2_deg_s``;
-    ``table`` our metrics, ``paper`` the paper's rows, keyed the same way.
+    ``table`` our metrics, ``paper`` the paper's rows, keyed the same way. Figures 3-9 for the
+    trajectories in ``traces``; with ``bars``, Fig. 10 for those in ``table``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
@@ -426,8 +429,20 @@ def plot_reproduction(
                 switches,
             )
         )
-    # Fig. 10: the paper's first column against ours on the same metric, the integral norm
-    # sqrt(integral of e1^2 dt) (l2_e1_deg; the README shows that column is this norm), log scale
+    if bars:
+        paths.append(_l2_bars(table, paper, out_dir))
+    return paths
+
+
+def _l2_bars(
+    table: Mapping[tuple[str, str], Mapping[str, Any]],
+    paper: Mapping[tuple[str, str], Mapping[str, Any]],
+    out_dir: Path,
+) -> Path:
+    """Fig. 10: the paper's first column against ours on the same metric, the integral norm
+    sqrt(integral of e1^2 dt) (l2_e1_deg; the README shows that column is this norm), log
+    scale, one panel per trajectory in ``table``."""
+    trajs = sorted({k[0] for k in table}, key=["low", "high"].index)
     fig, axs = plt.subplots(1, len(trajs), figsize=(6 * len(trajs), 4), squeeze=False)
     for ax, traj in zip(axs[0], trajs, strict=True):
         laws = [
@@ -445,10 +460,10 @@ def plot_reproduction(
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, axis="y", which="both")
     fig.tight_layout()
-    paths.append(out_dir / "fig10_l2.png")
-    fig.savefig(paths[-1], dpi=110)
+    path = out_dir / "fig10_l2.png"
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    return paths
+    return path
 
 
 def plot_rerun(res: Any, path: Path, every: int = 5) -> Path:

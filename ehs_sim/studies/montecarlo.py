@@ -23,9 +23,10 @@ the seed sequence, so no two (seed, id) pairs share a generator.
 
 **Settings**: the file's optional ``settings:`` block (``section.key: value``) is the study's
 own defaults, applied before ``--params`` files and ``--set`` (which win). The default file
-sets ``plant.integrator.error_tol: 1.0e-7``: studies compare metrics, and over 40 default draws
-of C4 every RMSE stayed within 0.02 % of the single run's 3e-9, at 1.5 s a run instead of 2.7 s
-(the costliest draw, noise power 8.9e-13: equal to six digits, 0.84 s instead of 2.28 s).
+sets ``plant.integrator.error_tol: 1.0e-7`` (the method stays the default, rodas3): the plant
+stays within 1e-8 rad of scipy Radau on ``bench/plant_accuracy.py``'s profiles, and over 40
+default draws of C4 the metrics move from the single run's 3e-9 by 2.6e-6 relative (median;
+docs/benchmarks.md).
 
 **Sweeps** lay one or two parameters on a grid: ``--param plant.inertia=0.1:0.4:7`` (linspace),
 ``...=1e-15:1e-11:5:log`` (log-spaced) or ``...=0.1,0.2,0.4`` (values).

@@ -71,10 +71,10 @@ def _job(
     return (noise, traj, law), result.metrics(), trace
 
 
-def _plot(*args: Any) -> list[Path]:
+def _plot(*args: Any, **kwargs: Any) -> list[Path]:
     from ehs_sim.output.plots import plot_reproduction  # matplotlib only in the workers that plot
 
-    return plot_reproduction(*args)
+    return plot_reproduction(*args, **kwargs)
 
 
 def _plot_args(
@@ -83,14 +83,17 @@ def _plot_args(
     traces: dict[tuple[str, str, str], dict[str, np.ndarray]],
     paper: dict[tuple[str, str], dict[str, Any]],
     out_dir: Path,
-) -> tuple[Any, ...]:
-    """:func:`_plot`'s arguments for the figures of one noise setting."""
+) -> list[tuple[str, tuple[Any, ...]]]:
+    """(trajectory, :func:`_plot`'s arguments for its figures) of one noise setting (every
+    trajectory's table in each: Fig. 10 shows them all)."""
     windows = results[(noise, TRAJECTORIES[0], ALL_LAWS[0])]["scenarios"]
     switches = [windows["S2"]["window_s"][0], windows["S3"]["window_s"][0]]
-    cells = [(tj, law) for tj in TRAJECTORIES for law in ALL_LAWS]
-    tr = {c: traces[(noise, *c)] for c in cells}
-    tab = {c: results[(noise, *c)] for c in cells}
-    return tr, tab, paper, out_dir / "figures" / noise, switches
+    tab = {(tj, law): results[(noise, tj, law)] for tj in TRAJECTORIES for law in ALL_LAWS}
+    return [
+        (tj, ({(tj, law): traces[(noise, tj, law)] for law in ALL_LAWS}, tab, paper,
+              out_dir / "figures" / noise, switches))
+        for tj in TRAJECTORIES
+    ]  # fmt: skip
 
 
 def _fmt(x: float | None, digits: int = 4) -> str:
@@ -121,7 +124,9 @@ def reproduce(
     # leaving its task unanswered for ever
     with ProcessPoolExecutor(max_workers=jobs, mp_context=pool_context()) as pool:
         futures = [pool.submit(_job, task) for task in tasks]
-        plots = {}  # a noise setting's figures are drawn as soon as its runs are all in
+        # a noise setting's figures are drawn as soon as its runs are all in, one job per
+        # trajectory (Fig. 10 with the last): the last setting's on both cores
+        plots: dict[str, list[Any]] = {}
         for i, future in enumerate(as_completed(futures), 1):
             key, metrics, trace = future.result()
             results[key], traces[key] = metrics, trace
@@ -130,12 +135,15 @@ def reproduce(
             write_json(run_dir / "metrics.json", metrics)
             noise = key[0]
             if figures and sum(k[0] == noise for k in results) == len(tasks) // len(noise_modes):
-                args = _plot_args(noise, results, traces, paper, out_dir)
-                plots[noise] = pool.submit(_plot, *args)
+                plots[noise] = [
+                    pool.submit(_plot, *args, bars=tj == TRAJECTORIES[-1])
+                    for tj, args in _plot_args(noise, results, traces, paper, out_dir)
+                ]
             if progress is not None:
                 progress(i, len(tasks))
         for noise in noise_modes if figures else ():
-            figs += plots[noise].result()
+            for job in plots[noise]:
+                figs += job.result()
     checks = _checks(results, paper, noise_modes)
     tables = {"/".join(k): v for k, v in sorted(results.items())}
     write_json(out_dir / "tables.json", {"runs": tables, "checks": checks})
