@@ -129,9 +129,11 @@ def test_montecarlo_rows_are_the_engines_runs_and_reproducible(tmp_path: Path) -
 
 
 def test_a_killed_study_resumes_where_it_stopped(tmp_path: Path) -> None:
+    RUNS = 40  # noqa: N806
     out = tmp_path / "mc"
-    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "montecarlo", "--runs", "12", "--seed", "5",
-           "--duration", "0.5", "--law", "pid", "--jobs", "1", "--out", str(out), "--quiet",
+    # runs long and many enough that the kill lands mid-study however fast the machine
+    cmd = [sys.executable, "-m", "ehs_sim.cli.main", "montecarlo", "--runs", str(RUNS), "--seed",
+           "5", "--duration", "2", "--law", "pid", "--jobs", "1", "--out", str(out), "--quiet",
            "--no-plots"]  # fmt: skip
     proc = subprocess.Popen(cmd, start_new_session=True)
     log = out / "runs.jsonl"
@@ -139,16 +141,16 @@ def test_a_killed_study_resumes_where_it_stopped(tmp_path: Path) -> None:
     while time.monotonic() < deadline and (
         not log.exists() or len(log.read_text().splitlines()) < 3
     ):
-        time.sleep(0.05)
+        time.sleep(0.005)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     first = len(log.read_text().splitlines())
-    assert 3 <= first < 12 and not (out / "runs.parquet").exists()
+    assert 3 <= first < RUNS and not (out / "runs.parquet").exists()
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     df = pd.read_parquet(out / "runs.parquet")
-    assert sorted(df["run_id"]) == list(range(12))  # each once: the finished ones not again
-    assert len(log.read_text().splitlines()) == 12
+    assert sorted(df["run_id"]) == list(range(RUNS))  # each once: the finished ones not again
+    assert len(log.read_text().splitlines()) == RUNS
     subprocess.run([*cmd[:-4], "--out", str(tmp_path / "fresh"), "--quiet", "--no-plots"],
                    check=True, timeout=300)  # fmt: skip
     pd.testing.assert_frame_equal(_frame(out), _frame(tmp_path / "fresh"))
