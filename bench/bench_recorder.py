@@ -12,11 +12,14 @@ Target (issue 4): >= 100,000 messages/s written, enough for 10 kHz x all per-tic
 - columns: the same messages encoded and written in bulk
   (:class:`ehs_control.ros.tick_log.TickMessages`: what ``ehs simulate`` and the in-process
   executive's streamer do, no Python call per message), with every message of the contract's
-  six per-tick topics;
+  six per-tick topics and the named-field twins of the three Float64MultiArray streams every
+  ``--named-every`` ticks (0: none);
 - reader: :func:`ehs_sim.log.reader.read_log` on that file;
 - recorder: ``ros2 run ehs_sim recorder`` as its own process; this process publishes the four
   per-tick topics raw at the given total rate (0 = as fast as it can) for ``--seconds``; the
-  figures are what the recorder received, lost (publication sequence gaps) and wrote.
+  figures are what the recorder received, lost (publication sequence gaps) and wrote (the
+  recorder writes a named-field twin of each controller state and truth message too: counted
+  apart).
 
 DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST always; ROS_DOMAIN_ID 91 unless
 set).
@@ -97,18 +100,16 @@ def bench_writer(tmp: Path, n_ticks: int) -> Path:
     return path
 
 
-def bench_columns(tmp: Path, n_ticks: int) -> None:
-
+def bench_columns(tmp: Path, n_ticks: int, named_every: int) -> None:
     from ehs_control.ros.contract import DRIVER_STATE_FIELDS
-    from ehs_control.ros.tick_log import TickMessages
+    from ehs_control.ros.tick_log import TickMessages, add_log_topics
 
     rng = np.random.default_rng(0)
     path = tmp / "columns.mcap"
     start = time.perf_counter()
     with BagWriter(path) as w:
-        for topic, (type_name, kind) in TOPICS.items():
-            w.add_topic(topic, type_name, QosYaml.for_kind(kind))
-        ticks = TickMessages(w, clock_every=1)
+        add_log_topics(w)
+        ticks = TickMessages(w, clock_every=1, named_every=named_every)
         for k0 in range(0, n_ticks, 20_000):
             n = min(20_000, n_ticks - k0)
             ticks.write(
@@ -122,8 +123,8 @@ def bench_columns(tmp: Path, n_ticks: int) -> None:
     dt = time.perf_counter() - start
     size = path.stat().st_size
     print(
-        f"columns | {count / dt:,.0f} msg/s | {count:,} messages of 6 per-tick topics, "
-        f"file {size / 1e6:.1f} MB"
+        f"columns (named twins every {named_every} ticks, 0 = none) | {count / dt:,.0f} msg/s | "
+        f"{n_ticks / dt:,.0f} ticks/s | {count:,} messages, file {size / 1e6:.1f} MB"
     )
 
 
@@ -177,13 +178,15 @@ def bench_recorder(tmp: Path, rate: float, seconds: float) -> None:
     node.destroy_node()
     rclpy.shutdown()
     log = read_log(path)
-    written = sum(log.counts().values())
+    counts = log.counts()
+    written = sum(counts.get(t, 0) for t in PER_TICK)
+    twins = sum(n for t, n in counts.items() if t.startswith("/ehs/named/"))
     lost = sum(int(v) for k, v in log.metadata.get("ehs_recorder", {}).items() if k == "lost")
     target = f"{rate:,.0f}" if rate > 0 else "max"
     print(
         f"recorder @ {target} msg/s | sent {sent / dt:,.0f} msg/s | written {written:,} of "
         f"{sent:,} ({written / dt:,.0f} msg/s) | lost {sent - written:,} "
-        f"(sequence gaps seen {lost:,})"
+        f"(sequence gaps seen {lost:,}) | named twins written {twins:,}"
     )
 
 
@@ -192,6 +195,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0, help="publishing time per rate")
     ap.add_argument("--ticks", type=int, default=100_000, help="ticks for the writer bench")
     ap.add_argument("--rates", type=float, nargs="+", default=[40_000, 80_000, 0])
+    ap.add_argument("--named-every", type=int, nargs="+", default=[1],
+                    help="columns bench: named-field twins every N ticks (0 = none)")  # fmt: skip
     args = ap.parse_args()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # never off this machine
     os.environ.setdefault("ROS_DOMAIN_ID", "91")
@@ -199,7 +204,8 @@ def main() -> None:
           f"Python {sys.version.split()[0]}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         bench_writer(Path(tmp), args.ticks)
-        bench_columns(Path(tmp), args.ticks)
+        for every in args.named_every:
+            bench_columns(Path(tmp), args.ticks, every)
         for rate in args.rates:
             bench_recorder(Path(tmp), rate, args.seconds)
 

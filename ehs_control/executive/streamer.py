@@ -42,7 +42,6 @@ from ehs_control.ros.contract import (
     TOPIC_REFERENCE_SPEC,
     TOPIC_SIM_CONFIG,
     TOPIC_TRUTH,
-    TOPICS,
     TRUTH_FIELDS,
 )
 from ehs_control.ros.loop import background_priority
@@ -199,11 +198,10 @@ class _Publisher:
         self, stamps: np.ndarray, rows: np.ndarray, ticks: np.ndarray, ran: np.ndarray
     ) -> None:
         """``/joint_states`` of the rows every ``joint_every`` ticks with a finite angle."""
-        from ehs_control.ros.robot import joint_state_message
+        from ehs_control.ros.robot import joint_state_message, joint_state_ticks
 
         i = self.cols["i"]
-        y = rows[:, i["y_meas"]]
-        for j in np.flatnonzero((ticks % self.joint_every == 0) & ran & np.isfinite(y)).tolist():
+        for j in joint_state_ticks(ticks, ran, rows[:, i["y_meas"]], self.joint_every).tolist():
             r = rows[j]
             msg = joint_state_message(
                 int(stamps[j]), r[i["y_meas"]], r[i["yd"]], r[i["x2h"]], r[i["yd_dot"]]
@@ -216,40 +214,49 @@ class _Publisher:
             self.rclpy.shutdown()
 
 
-def stream_main(plan: StreamPlan, conn: Connection) -> None:
-    """The streamer process: ring -> log and topics; the final figures from ``conn``."""
+def _open_log(plan: StreamPlan) -> tuple[Any, Any]:
+    """The log's writer with its latched settings written, and the per-tick messages' encoder
+    (:class:`~ehs_control.ros.tick_log.TickMessages`); (None, None) without a log."""
     from ehs_control.ros import mcap_writer
-    from ehs_control.ros.bag import BagWriter, QosYaml, incomplete_path
-    from ehs_control.ros.tick_log import TickMessages
+    from ehs_control.ros.bag import BagWriter
+    from ehs_control.ros.tick_log import RobotMessages, TickMessages, add_log_topics
 
-    # Ctrl-C in a terminal signals the whole process group: the loop's process stops the
-    # run and tells the streamer, which must finish the log, not die half-way through it
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # runs only when a CPU is idle, off the loop's CPU when it is pinned: the streamer has
-    # the ring to catch up with, the loop its deadline
-    background_priority(19, True, plan.avoid_cpu)
-    ring = TickRing.attach(plan.ring_name, plan.fields, plan.capacity)
-    cols = _columns(plan.fields)
+    if not plan.mcap:
+        return None, None
+    # as the recorder: STEM.incomplete.mcap until closed whole, then the final name
+    writer = BagWriter(Path(plan.mcap), namespace=plan.namespace, recoverable=True)
+    writer.add_metadata("ehs_run", {"source": plan.source, "clock": plan.mode})
+    add_log_topics(writer)
+    stamp = 0 if plan.mode == "sim" else time.time_ns()
+    writer.write(TOPIC_REFERENCE_SPEC, stamp, wire.encode_string(plan.spec_text))
+    writer.write(TOPIC_CONTROLLER_CONFIG, stamp, wire.encode_string(plan.controller_text))
+    if plan.sim_text:
+        writer.write(TOPIC_SIM_CONFIG, stamp, wire.encode_string(plan.sim_text))
+    robot = None
+    if plan.robot_text and plan.joint_every:
+        robot = RobotMessages(plan.robot_text, plan.joint_every)
+    ticks = TickMessages(writer, plan.clock_every, plan.frame_id, robot=robot)
+    mcap_writer.warm_up()  # a first compile at idle priority would lag the log by seconds
+    return writer, ticks
+
+
+def _log_rows(plan: StreamPlan, ticks: Any, cols: dict[str, Any], stamps: Any, rows: Any) -> None:
+    """One batch of the ring's rows into the log."""
     i = cols["i"]
-    writer = ticks = None
-    if plan.mcap:
-        # as the recorder: STEM.incomplete.mcap until closed whole, then the final name
-        writer = BagWriter(Path(plan.mcap), namespace=plan.namespace, recoverable=True)
-        writer.add_metadata("ehs_run", {"source": plan.source, "clock": plan.mode})
-        for topic, (type_name, kind) in TOPICS.items():
-            writer.add_topic(topic, type_name, QosYaml.for_kind(kind))
-        stamp = 0 if plan.mode == "sim" else time.time_ns()
-        writer.write(TOPIC_REFERENCE_SPEC, stamp, wire.encode_string(plan.spec_text))
-        writer.write(TOPIC_CONTROLLER_CONFIG, stamp, wire.encode_string(plan.controller_text))
-        if plan.sim_text:
-            writer.write(TOPIC_SIM_CONFIG, stamp, wire.encode_string(plan.sim_text))
-        ticks = TickMessages(writer, plan.clock_every, plan.frame_id)
-        mcap_writer.warm_up()  # a first compile at idle priority would lag the log by seconds
-    publisher = _Publisher(plan, cols) if plan.publish_every else None
-    conn.send("ready")  # the loop starts once its streamer is up (imports cost ~1 s of CPU)
-    parent = os.getppid()
+    ticks.write(
+        stamps.tolist(), rows[:, i["y_meas"]], rows[:, i["u_cmd"]], rows[:, cols["drv"]],
+        rows[:, cols["ctl"]], rows[:, cols["truth"]] if plan.sim_text and plan.truth else None,
+        k0=int(rows[0, i["tick"]]), sampled=rows[:, i["sampled"]] > 0, ran=rows[:, i["ran"]] > 0,
+    )  # fmt: skip
+
+
+def _stream(
+    plan: StreamPlan, ring: TickRing, ticks: Any, publisher: _Publisher | None, parent: int
+) -> tuple[int, int, str]:
+    """Take the ring's rows until the loop is done (or gone) and the ring empty: each into the
+    log, the topics while not behind. Returns (rows streamed, rows not published, error)."""
+    cols = _columns(plan.fields)
     streamed = skipped = 0
-    error = ""
     try:
         while True:
             # the loop's process gone (SIGKILL): finish the log with what the ring holds
@@ -257,13 +264,7 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
             stamps, rows = ring.take(_BATCH)
             if len(stamps):
                 if ticks is not None:
-                    ticks.write(
-                        stamps.tolist(), rows[:, i["y_meas"]], rows[:, i["u_cmd"]],
-                        rows[:, cols["drv"]], rows[:, cols["ctl"]],
-                        rows[:, cols["truth"]] if plan.sim_text and plan.truth else None,
-                        k0=int(rows[0, i["tick"]]), sampled=rows[:, i["sampled"]] > 0,
-                        ran=rows[:, i["ran"]] > 0,
-                    )  # fmt: skip
+                    _log_rows(plan, ticks, cols, stamps, rows)
                 if publisher is not None:
                     if len(ring) < ring.capacity // _BEHIND:
                         publisher.publish(stamps, rows)
@@ -275,8 +276,12 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
             else:
                 time.sleep(0.002)
     except BaseException as err:  # noqa: BLE001 - reported to the loop's process
-        error = f"{type(err).__name__}: {err}"
-    background_priority(19, idle=False)  # the loop is done: the log's end without waiting
+        return streamed, skipped, f"{type(err).__name__}: {err}"
+    return streamed, skipped, ""
+
+
+def _final_figures(conn: Connection, parent: int) -> dict[str, str]:
+    """The loop's final figures (``{}`` if it is gone; then the log says it stopped early)."""
     final: dict[str, str] = {}
     try:
         if os.getppid() == parent and conn.poll(30.0):
@@ -285,17 +290,45 @@ def stream_main(plan: StreamPlan, conn: Connection) -> None:
         final = {}
     if os.getppid() != parent:
         final = final | {"stopped_early": "the controller's process died; the log ends there"}
+    return final
+
+
+def _close_log(plan: StreamPlan, writer: Any, figures: dict[str, str]) -> str:
+    """Write the ``ehs_executive`` metadata and finish the log; an error text or ''."""
+    from ehs_control.ros.bag import incomplete_path
+
+    try:
+        writer.add_metadata("ehs_executive", figures)
+        writer.close()
+    except OSError as err:  # a full disk: what was written stays under the incomplete name
+        writer.abort()
+        return (
+            f"cannot finish {plan.mcap}: {err.strerror or err}; what was written stays "
+            f"readable in {incomplete_path(plan.mcap)}"
+        )
+    return ""
+
+
+def stream_main(plan: StreamPlan, conn: Connection) -> None:
+    """The streamer process: ring -> log and topics; the final figures from ``conn``."""
+    # Ctrl-C in a terminal signals the whole process group: the loop's process stops the
+    # run and tells the streamer, which must finish the log, not die half-way through it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # runs only when a CPU is idle, off the loop's CPU when it is pinned: the streamer has
+    # the ring to catch up with, the loop its deadline
+    background_priority(19, True, plan.avoid_cpu)
+    ring = TickRing.attach(plan.ring_name, plan.fields, plan.capacity)
+    writer, ticks = _open_log(plan)
+    publisher = _Publisher(plan, _columns(plan.fields)) if plan.publish_every else None
+    conn.send("ready")  # the loop starts once its streamer is up (imports cost ~1 s of CPU)
+    parent = os.getppid()
+    streamed, skipped, error = _stream(plan, ring, ticks, publisher, parent)
+    background_priority(19, idle=False)  # the loop is done: the log's end without waiting
+    final = _final_figures(conn, parent)
     if writer is not None:
         figures = {"streamed": str(streamed), "publish_skipped_rows": str(skipped)}
-        try:
-            writer.add_metadata("ehs_executive", final | figures)
-            writer.close()
-        except OSError as err:  # a full disk: what was written stays under the incomplete name
-            writer.abort()
-            error = error or (
-                f"cannot finish {plan.mcap}: {err.strerror or err}; what was written stays "
-                f"readable in {incomplete_path(plan.mcap)}"
-            )
+        closing = _close_log(plan, writer, final | figures)
+        error = error or closing
     if publisher is not None:
         publisher.close()
     try:

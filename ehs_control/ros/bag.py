@@ -24,8 +24,9 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from ehs_control.core.errors import EhsError
-from ehs_control.ros.contract import TOPICS, namespaced
+from ehs_control.ros.contract import namespaced
 from ehs_control.ros.mcap_writer import McapWriter
+from ehs_control.ros.named import DEFINITIONS, LOG_TOPICS
 
 __all__ = ["BagWriter", "QosYaml", "incomplete_path", "message_definition", "partial_path"]
 
@@ -62,6 +63,9 @@ def _share_dirs() -> list[Path]:
 
 
 def _msg_text(full_name: str) -> str:
+    own = DEFINITIONS.get(full_name if "/msg/" in full_name else full_name.replace("/", "/msg/"))
+    if own is not None:  # a type no installed package provides
+        return own
     pkg, _, name = (
         full_name.partition("/msg/") if "/msg/" in full_name else full_name.partition("/")
     )
@@ -199,9 +203,9 @@ class BagWriter:
         self._t1 = 0
 
     def channel_name(self, topic: str) -> str:
-        """The channel (topic) name ``topic`` is written under: a contract topic in the stack's
-        namespace, any other name as it is."""
-        return namespaced(topic, self.namespace) if topic in TOPICS else topic
+        """The channel (topic) name ``topic`` is written under: a topic of the stack's logs in
+        the stack's namespace, any other name as it is."""
+        return namespaced(topic, self.namespace) if topic in LOG_TOPICS else topic
 
     def add_topic(self, topic: str, type_name: str, qos: QosYaml) -> None:
         """Register ``topic`` of ``pkg/msg/Type`` before writing to it."""

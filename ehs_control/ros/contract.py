@@ -108,8 +108,12 @@ ROBOT_TOPICS: dict[str, tuple[str, str]] = {
     TOPIC_ROBOT_DESCRIPTION: ("std_msgs/msg/String", "latched"),
 }
 
+#: The joints' transforms (tf2_msgs/TFMessage): in the logs (no tf2_msgs wheel is on PyPI, so
+#: not on DDS) and in the live view. Global, as tf2's ``/tf`` is.
+TOPIC_TF = "/tf"
+
 #: Topics that keep their absolute name in any namespace.
-GLOBAL_TOPICS = frozenset({TOPIC_DIAGNOSTICS})
+GLOBAL_TOPICS = frozenset({TOPIC_DIAGNOSTICS, TOPIC_TF})
 
 
 def node_topic(topic: str) -> str:

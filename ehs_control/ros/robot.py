@@ -26,8 +26,10 @@ import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from ehs_control.ros.contract import JOINT_NAME
-from ehs_control.ros.wire import encode_joint_state
+from ehs_control.ros.wire import TransformStamped, encode_joint_state, encode_tf_message
 
 __all__ = [
     "BASE_FRAME",
@@ -38,7 +40,10 @@ __all__ = [
     "RobotModel",
     "joint_state_every",
     "joint_state_message",
+    "joint_state_ticks",
+    "joint_transforms",
     "rotation",
+    "tf_message",
     "urdf_joints",
 ]
 
@@ -90,6 +95,26 @@ def urdf_joints(text: str) -> list[UrdfJoint]:
             )
         )  # fmt: skip
     return out
+
+
+def joint_transforms(
+    joints: list[UrdfJoint], positions: Mapping[str, float], stamp_ns: int
+) -> list[TransformStamped]:
+    """The transform of every joint's child in its parent at ``stamp_ns`` [ns]: a fixed joint
+    at its origin, a revolute one rotated about its axis by its position in ``positions``
+    [rad] (a movable joint without one is left out)."""
+    out = []
+    for j in joints:
+        if j.kind != "fixed" and j.name not in positions:
+            continue
+        q = rotation(j.axis, float(positions.get(j.name, 0.0)))
+        out.append(TransformStamped(int(stamp_ns), j.parent, j.child, j.xyz, q))
+    return out
+
+
+def tf_message(joints: list[UrdfJoint], positions: Mapping[str, float], stamp_ns: int) -> bytes:
+    """Serialized ``tf2_msgs/msg/TFMessage`` of :func:`joint_transforms`."""
+    return encode_tf_message(joint_transforms(joints, positions, stamp_ns))
 
 
 def rotation(axis: tuple[float, float, float], angle: float) -> tuple[float, ...]:
@@ -180,6 +205,13 @@ class RobotModel:
             + self._joint(REFERENCE_JOINT, REFERENCE_FRAME, max_rate)
             + "</robot>\n"
         )
+
+
+def joint_state_ticks(ticks: np.ndarray, ok: np.ndarray, y: np.ndarray, every: int) -> np.ndarray:
+    """Indices of the rows that get a ``/joint_states``: tick a multiple of ``every``, ``ok``
+    (the controller ran and had a sample) and a finite angle ``y``."""
+    keep = (np.asarray(ticks, np.int64) % every == 0) & np.asarray(ok, bool)
+    return np.flatnonzero(keep & np.isfinite(np.asarray(y, float)))
 
 
 def joint_state_message(stamp_ns: int, y: float, yd: float, v: float, vd: float) -> bytes:

@@ -29,11 +29,13 @@ import numpy as np
 from ehs_control.core.errors import EhsError
 
 __all__ = [
+    "ENCAPSULATION",
     "JointSample",
     "TrajectoryData",
     "MAC_BYTES",
     "SignedSample",
     "SignedValueCodec",
+    "TransformStamped",
     "WireError",
     "decode_clock",
     "decode_float64_array",
@@ -45,6 +47,7 @@ __all__ = [
     "encode_joint_state",
     "encode_joint_trajectory",
     "encode_string",
+    "encode_tf_message",
     "header_stamp",
     "peek_joint_trajectory",
     "Float64ArrayEncoder",
@@ -54,6 +57,8 @@ __all__ = [
 ]
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE, no options
+#: the 4-byte encapsulation header every serialized message here starts with
+ENCAPSULATION = _ENCAPSULATION
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
 
@@ -133,6 +138,31 @@ def encode_joint_trajectory(
             _put_doubles(buf, values)
         _pad(buf, 4)
         buf += _STAMP.pack(*split_ns(t))
+    return bytes(buf)
+
+
+class TransformStamped(NamedTuple):
+    """One ``geometry_msgs/TransformStamped``: the child frame in the parent frame at a time."""
+
+    stamp_ns: int
+    parent: str
+    child: str
+    translation: tuple[float, float, float]  # [m]
+    rotation: tuple[float, float, float, float]  # unit quaternion (x, y, z, w)
+
+
+def encode_tf_message(transforms: Sequence[TransformStamped]) -> bytes:
+    """Serialized ``tf2_msgs/msg/TFMessage`` (a sequence of ``geometry_msgs/TransformStamped``:
+    header, child_frame_id, translation, rotation)."""
+    buf = bytearray(_ENCAPSULATION)
+    buf += _U32.pack(len(transforms))
+    for tf in transforms:
+        _pad(buf, 4)
+        buf += _STAMP.pack(*split_ns(tf.stamp_ns))
+        _put_string(buf, tf.parent)
+        _put_string(buf, tf.child)
+        _pad(buf, 8)
+        buf += np.asarray((*tf.translation, *tf.rotation), dtype="<f8").tobytes()
     return bytes(buf)
 
 
@@ -375,6 +405,11 @@ class Float64ArrayEncoder:
             _pad(buf, 8)
         self._head = bytes(buf)
         self._n = n
+
+    @property
+    def head(self) -> bytes:
+        """The bytes before the data (header, layout, data length)."""
+        return self._head
 
     def encode_rows(self, rows: np.ndarray) -> np.ndarray:
         """:meth:`encode` of each row of a (k, fields) array at once: a (k, L) ``uint8`` array."""

@@ -16,10 +16,14 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import EhsError
-from ehs_control.ros.contract import TOPIC_CLOCK, TOPICS, canonical, namespaced
+from ehs_control.ros.contract import ROBOT_TOPICS, TOPIC_CLOCK, TOPICS, canonical, namespaced
+from ehs_control.ros.named import DERIVED_TOPICS
 from ehs_sim.log.reader import LogData, iter_log, qos_of
 
 __all__ = ["ReplayStats", "replay"]
+
+#: the topics of the stack a replay publishes in its namespace
+REPLAYED = {**TOPICS, **ROBOT_TOPICS}
 
 
 @dataclass
@@ -95,6 +99,78 @@ def _recorded_namespace(path: str | Path) -> str:
     return "/"
 
 
+class _Replay:
+    """The replay's node, its publishers (False: a topic that cannot be published) and
+    figures; :meth:`one_pass` sends the log once."""
+
+    def __init__(self, node: Any, namespace: str, rate: float, stats: ReplayStats) -> None:
+        self.node, self.ns, self.rate, self.stats = node, namespace, rate, stats
+        self.pubs: dict[str, Any] = {}
+
+    def name(self, topic: str) -> str:
+        """A topic of the stack in the replay's namespace, any other as it is."""
+        return namespaced(topic, self.ns) if topic in REPLAYED else topic
+
+    def open(self, topic: str, type_name: str, qos: Any, early: bool = False) -> Any:
+        """The publisher of ``topic``: False, and a problem noted, if its type is unknown
+        (``early``, from the summary: None, noted when its first message comes)."""
+        from ehs_control.ros.messages import message_class
+
+        if topic in DERIVED_TOPICS:  # the log's own, derived from what is replayed
+            self.pubs[topic] = False
+            return False
+        try:
+            cls = message_class(type_name)
+        except (ValueError, ImportError, AttributeError):
+            if early:
+                return None
+            self.stats.problems.append(f"{topic}: unknown type {type_name!r}; skipped")
+            self.pubs[topic] = False
+            return False
+        self.pubs[topic] = pub = self.node.create_publisher(cls, self.name(topic), qos)
+        return pub
+
+    def one_pass(
+        self,
+        path: str | Path,
+        wanted: set[str] | None,
+        span: float,
+        progress: Callable[[float, float], None] | None,
+        should_stop: Callable[[], bool],
+    ) -> int | None:
+        """Every message of the log once, on time; the first log time (None: no message)."""
+        stats = self.stats
+        data = LogData(Path(path))
+        t_log0: int | None = None
+        t_wall0 = 0
+        last_note = 0.0
+        for msg in iter_log(path, wanted, data):
+            pub = self.pubs.get(msg.topic)
+            if pub is None:
+                pub = self.open(msg.topic, data.types.get(msg.topic, ""), _qos(data, msg.topic))
+            if pub is False:
+                continue
+            if t_log0 is None:
+                t_log0, t_wall0 = msg.log_time, time.monotonic_ns()
+            due = t_wall0 + (msg.log_time - t_log0) / self.rate
+            now = time.monotonic_ns()
+            if due > now:
+                time.sleep((due - now) / 1e9)
+            else:
+                stats.max_lag_s = max(stats.max_lag_s, (now - due) / 1e9)
+            pub.publish(msg.data)
+            stats.published[msg.topic] = stats.published.get(msg.topic, 0) + 1
+            stats.log_span_s = max(stats.log_span_s, (msg.log_time - t_log0) / 1e9)
+            if should_stop():
+                break
+            if progress is not None and time.monotonic() - last_note > 0.1:
+                last_note = time.monotonic()
+                progress((msg.log_time - t_log0) / 1e9, max(span, stats.log_span_s))
+        stats.problems.extend(p for p in data.problems if p not in stats.problems)
+        stats.damaged = stats.damaged or bool(data.problems)
+        return t_log0
+
+
 def replay(
     path: str | Path,
     *,
@@ -110,7 +186,9 @@ def replay(
 
     The stack's topics go out in ``namespace`` (None: the one they were recorded in), so a
     log of ``/ehs1`` replays as ``/ehs1/ehs/angle`` or, with ``namespace="/"``, as
-    ``/ehs/angle``. ``topics`` are named as in the root namespace.
+    ``/ehs/angle``. ``topics`` are named as in the root namespace. What the log derived
+    (the named-field twins, ``/tf``: :data:`~ehs_control.ros.named.DERIVED_TOPICS`) is not
+    published: a recorder of the replay derives it again.
 
     ``rate`` scales the timing (2 = twice as fast); ``loop`` repeats until ``should_stop()``.
     Publishers are created from the file's summary first and given ``delay`` seconds to be
@@ -120,7 +198,6 @@ def replay(
     import rclpy
 
     from ehs_control.ros.loop import low_timer_slack
-    from ehs_control.ros.messages import message_class
     from ehs_control.ros.tool_node import LEAN_NODE
 
     if not rate > 0:
@@ -130,62 +207,19 @@ def replay(
     stats = ReplayStats()
     rclpy.init(args=None)
     node = rclpy.create_node("ehs_replay", **LEAN_NODE)
-    pubs: dict[str, Any] = {}
     started = time.monotonic()
     try:
         channels, span = _summary(path, wanted)
         ns = namespace if namespace is not None else _recorded_namespace(path)
-
-        def name(topic: str) -> str:
-            return namespaced(topic, ns) if topic in TOPICS else topic
-
+        rep = _Replay(node, ns, rate, stats)
         for topic, type_name, qos in channels:
-            try:
-                pubs[topic] = node.create_publisher(message_class(type_name), name(topic), qos)
-            except (ValueError, ImportError, AttributeError):
-                pass  # reported when its first message comes
-        if pubs and delay > 0:  # let subscribers discover the publishers before the first message
+            rep.open(topic, type_name, qos, early=True)
+        if any(rep.pubs.values()) and delay > 0:  # subscribers discover the publishers first
             time.sleep(delay)
         while True:
-            data = LogData(Path(path))
-            t_log0: int | None = None
-            t_wall0 = 0
-            last_note = 0.0
-            for msg in iter_log(path, wanted, data):
-                pub = pubs.get(msg.topic)
-                if pub is None:
-                    type_name = data.types.get(msg.topic, "")
-                    try:
-                        cls = message_class(type_name)
-                    except (ValueError, ImportError, AttributeError):
-                        stats.problems.append(f"{msg.topic}: unknown type {type_name!r}; skipped")
-                        pubs[msg.topic] = pub = False
-                    else:
-                        pubs[msg.topic] = pub = node.create_publisher(
-                            cls, name(msg.topic), _qos(data, msg.topic)
-                        )
-                if pub is False:
-                    continue
-                if t_log0 is None:
-                    t_log0, t_wall0 = msg.log_time, time.monotonic_ns()
-                due = t_wall0 + (msg.log_time - t_log0) / rate
-                now = time.monotonic_ns()
-                if due > now:
-                    time.sleep((due - now) / 1e9)
-                else:
-                    stats.max_lag_s = max(stats.max_lag_s, (now - due) / 1e9)
-                pub.publish(msg.data)
-                stats.published[msg.topic] = stats.published.get(msg.topic, 0) + 1
-                stats.log_span_s = max(stats.log_span_s, (msg.log_time - t_log0) / 1e9)
-                if should_stop():
-                    break
-                if progress is not None and time.monotonic() - last_note > 0.1:
-                    last_note = time.monotonic()
-                    progress((msg.log_time - t_log0) / 1e9, max(span, stats.log_span_s))
-            stats.problems.extend(p for p in data.problems if p not in stats.problems)
-            stats.damaged = stats.damaged or bool(data.problems)
+            first = rep.one_pass(path, wanted, span, progress, should_stop)
             stats.passes += 1
-            if not loop or should_stop() or t_log0 is None:
+            if not loop or should_stop() or first is None:
                 break
         time.sleep(0.2)  # let the last messages leave before the publishers go
     finally:

@@ -41,7 +41,7 @@ from ehs_control.core.params import (
 from ehs_control.core.reference import ReferenceSpec, spec_from_text, spec_to_text
 from ehs_control.core.trajectories import trajectory_from_config
 from ehs_control.ros import wire
-from ehs_control.ros.bag import BagWriter, QosYaml
+from ehs_control.ros.bag import BagWriter
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
     DRIVER_STATE_FIELDS,
@@ -58,11 +58,11 @@ from ehs_control.ros.contract import (
     TOPIC_REFERENCE_SPEC,
     TOPIC_SIM_CONFIG,
     TOPIC_TRUTH,
-    TOPICS,
     TRUTH_FIELDS,
     period_ns,
 )
-from ehs_control.ros.tick_log import TickMessages
+from ehs_control.ros.robot import RobotModel, joint_state_every
+from ehs_control.ros.tick_log import RobotMessages, TickMessages, add_log_topics
 from ehs_sim.core.engine import RunResult
 from ehs_sim.core.plant import Plant
 from ehs_sim.core.verdict import LoopEvidence, record_evidence
@@ -127,9 +127,7 @@ class RunLogWriter:
         traj = trajectory_from_config(cfg["trajectory"])
         self.w = w = BagWriter(path, chunk_size=chunk_size, atomic=atomic)
         try:
-            for topic, (type_name, kind) in TOPICS.items():
-                if topic != TOPIC_DIAGNOSTICS:
-                    w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+            add_log_topics(w, skip=(TOPIC_DIAGNOSTICS,))
             w.add_metadata("ehs_run", {"source": "ehs simulate", "law": law, "clock": "sim"})
             spec = wire.encode_string(spec_to_text(cfg["trajectory"], 0))
             w.write(TOPIC_REFERENCE_SPEC, 0, spec)
@@ -143,7 +141,12 @@ class RunLogWriter:
         except BaseException:
             w.abort()
             raise
-        self.ticks = TickMessages(w, int(cfg["plant"]["ros.clock_every"]))
+        ctl = cfg["controller"]
+        robot = RobotMessages(
+            RobotModel.from_controller(ctl).urdf(float(ctl["safety.max_rate"])),
+            joint_state_every(float(ctl["period"])),
+        )
+        self.ticks = TickMessages(w, int(cfg["plant"]["ros.clock_every"]), robot=robot)
         self._armed = float(DRIVER_STATES.index("armed"))
 
     def add(self, part: RunResult) -> None:

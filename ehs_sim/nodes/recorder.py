@@ -47,14 +47,19 @@ from pathlib import Path
 from typing import Any
 
 from ehs_control.core.errors import ConfigError, EhsError
+from ehs_control.ros import wire
 from ehs_control.ros.bag import BagWriter, QosYaml, incomplete_path
 from ehs_control.ros.contract import (
+    ROBOT_TOPICS,
     TOPIC_ANGLE,
     TOPIC_CLOCK,
     TOPIC_COMMAND,
     TOPIC_DIAGNOSTICS,
     TOPIC_ESTOP,
+    TOPIC_JOINT_STATES,
     TOPIC_RECORDER_PROGRESS,
+    TOPIC_ROBOT_DESCRIPTION,
+    TOPIC_TF,
     TOPICS,
     estop_qos,
     node_topic,
@@ -63,7 +68,9 @@ from ehs_control.ros.contract import (
 from ehs_control.ros.diagnostics import diagnostic_array
 from ehs_control.ros.loop import WaitLoop, run_node
 from ehs_control.ros.messages import message_class
+from ehs_control.ros.named import DERIVED_TOPICS, NAMED_STREAMS
 from ehs_control.ros.node_params import declare_sections, usage_text
+from ehs_control.ros.robot import tf_message, urdf_joints
 from ehs_control.ros.wire import header_stamp
 
 __all__ = ["RecorderNode", "main"]
@@ -85,15 +92,59 @@ PROGRESS_HEARTBEAT_S = 0.02
 _ACKED = (TOPIC_ANGLE, TOPIC_COMMAND)
 
 
+#: What the recorder takes from DDS: the contract's topics and the robot's.
+RECORDED: dict[str, tuple[str, str]] = {**TOPICS, **ROBOT_TOPICS}
+
+
 def parse_topics(text: str) -> list[str]:
-    """``recorder.topics``: comma-separated contract topics, '' = all."""
+    """``recorder.topics``: comma-separated topics of the stack (:data:`RECORDED`), '' = all."""
     topics = [t.strip() for t in text.split(",") if t.strip()]
     for t in topics:
-        if t not in TOPICS:
+        if t not in RECORDED:
             raise ConfigError(
-                f"recorder.topics: {t!r} is not a topic of the stack (known: {', '.join(TOPICS)})"
+                f"recorder.topics: {t!r} is not a topic of the stack (known: {', '.join(RECORDED)})"
             )
-    return topics or list(TOPICS)
+    return topics or list(RECORDED)
+
+
+class Derived:
+    """The log's messages derived from what is taken (on the writer thread): the named-field
+    twin of each Float64MultiArray stream (:mod:`ehs_control.ros.named`) and, from
+    ``/joint_states`` and the URDF on ``/robot_description``, the joints' ``/tf``."""
+
+    def __init__(self, writer: BagWriter, topics: Sequence[str]) -> None:
+        self.w = writer
+        self.twins = {t: NAMED_STREAMS[t] for t in topics if t in NAMED_STREAMS}
+        for source, twin in self.twins.items():
+            kind = TOPICS[source][1]
+            writer.add_topic(twin.topic, twin.type_name, QosYaml.for_kind(kind))
+        self.tf = TOPIC_JOINT_STATES in topics and TOPIC_ROBOT_DESCRIPTION in topics
+        if self.tf:
+            writer.add_topic(TOPIC_TF, DERIVED_TOPICS[TOPIC_TF][0], QosYaml.for_kind("reliable"))
+        self.sources = frozenset(self.twins) | (
+            {TOPIC_JOINT_STATES, TOPIC_ROBOT_DESCRIPTION} if self.tf else frozenset()
+        )
+        self.joints: list[Any] = []
+
+    def write(self, topic: str, log_time: int, data: bytes, publish_time: int) -> None:
+        """What ``data`` of ``topic`` (one of :attr:`sources`) gives; a message that does not
+        decode gives nothing (it is in the log as it came)."""
+        twin = self.twins.get(topic)
+        if twin is not None:
+            named = twin.from_array(data)
+            if named is not None:
+                self.w.write(twin.topic, log_time, named, publish_time)
+            return
+        try:
+            if topic == TOPIC_ROBOT_DESCRIPTION:
+                self.joints = urdf_joints(wire.decode_string(data))
+            elif self.joints:
+                js = wire.decode_joint_state(data)
+                at = dict(zip(js.names, js.position, strict=False))
+                self.w.write(TOPIC_TF, log_time, tf_message(self.joints, at, js.stamp_ns),
+                             publish_time)  # fmt: skip
+        except (wire.WireError, ValueError, AttributeError, SyntaxError):
+            pass
 
 
 class RecorderNode:
@@ -131,7 +182,7 @@ class RecorderNode:
         self.loop = WaitLoop(node)
         self.loop.install_signal_handlers()
         for topic in self.topics:
-            type_name, kind = TOPICS[topic]
+            type_name, kind = RECORDED[topic]
             self.writer.add_topic(topic, type_name, QosYaml.for_kind(kind, self.reliable))
             # (/clock in lockstep: as many in flight as the streams, a tenth of them)
             deep = kind == "stream" or (self.reliable and topic == TOPIC_CLOCK)
@@ -143,6 +194,7 @@ class RecorderNode:
                 message_class(type_name), node_topic(topic), _noop, qos, raw=True
             )
             self.loop.add(sub, self._handler(topic, type_name), with_info=True)
+        self.derived = Derived(self.writer, self.topics)
         self.pub_diag = node.create_publisher(DiagnosticArray, node_topic(TOPIC_DIAGNOSTICS), 10)
         # lockstep flow control: the newest stamp taken per acknowledged stream [ns]
         self.newest_ns: dict[str, int] = {}
@@ -162,7 +214,7 @@ class RecorderNode:
         stamped = type_name in _STAMPED
         drives_clock = topic in (TOPIC_ANGLE, TOPIC_CLOCK)
         acked = topic in _ACKED
-        sequenced = TOPICS[topic][1] == "stream" or topic == TOPIC_CLOCK  # one publisher each
+        sequenced = RECORDED[topic][1] == "stream" or topic == TOPIC_CLOCK  # one publisher each
         queue, received, lost, last = self.queue, self.received, self.lost, self._last_seq
         before = self.before_first
         sim = self.mode == "sim"
@@ -195,6 +247,7 @@ class RecorderNode:
     def _write_loop(self) -> None:
         """Writer thread: queue -> MCAP; closes a chunk at least every ``flush_period``."""
         q, w = self.queue, self.writer
+        derive, sources = self.derived.write, self.derived.sources
         next_flush = time.monotonic() + self.flush_period
         try:
             while True:
@@ -203,7 +256,10 @@ class RecorderNode:
                 for _ in range(min(n, 4096)):
                     topic, log_time, data, publish_time = q.popleft()
                     # MCAP times are unsigned: a stamp before the epoch is written as 0
-                    w.write(topic, max(log_time, 0), data, max(publish_time, 0))
+                    log_time, publish_time = max(log_time, 0), max(publish_time, 0)
+                    w.write(topic, log_time, data, publish_time)
+                    if topic in sources:
+                        derive(topic, log_time, data, publish_time)
                 now = time.monotonic()
                 if now >= next_flush:
                     w.flush()

@@ -108,18 +108,19 @@ def test_a_second_checker_finds_no_error(tmp_path: Path) -> None:
 def test_tick_messages_in_bulk_equal_one_write_per_message(tmp_path: Path) -> None:
     """The per-tick messages encoded and written as columns (TickMessages) give the same file,
     byte for byte, as encoding each message alone and writing it with BagWriter.write in the
-    order a tick publishes (clock, truth, angle, command, driver state, controller state),
-    including ticks without a sample and ticks the controller missed."""
+    order a tick publishes (clock, truth, angle, command, driver state, controller state, then
+    the named-field twins of truth, driver and controller state), including ticks without a
+    sample and ticks the controller missed."""
     import numpy as np
 
     from ehs_control.ros.contract import (
         DRIVER_STATE_FIELDS,
         JOINT_NAME,
         PUMP_NAME,
-        TOPICS,
         TRUTH_FIELDS,
     )  # fmt: skip
-    from ehs_control.ros.tick_log import TickMessages
+    from ehs_control.ros.named import NAMED_STREAMS
+    from ehs_control.ros.tick_log import TickMessages, add_log_topics
 
     rng = np.random.default_rng(5)
     n = 3000
@@ -132,8 +133,7 @@ def test_tick_messages_in_bulk_equal_one_write_per_message(tmp_path: Path) -> No
 
     def writer(path: Path) -> BagWriter:
         w = BagWriter(path, chunk_size=20_000)
-        for topic, (type_name, kind) in TOPICS.items():
-            w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+        add_log_topics(w)
         return w
 
     a = tmp_path / "a" / "run.mcap"
@@ -163,4 +163,9 @@ def test_tick_messages_in_bulk_equal_one_write_per_message(tmp_path: Path) -> No
             if ran[k]:
                 w.write("/ehs/controller/state", s,
                         enc[CONTROLLER_STATE_FIELDS].encode([t, *ctrl[k]]))  # fmt: skip
+            twins = [("/ehs/sim/truth", truth[k]), ("/ehs/driver/state", driver[k])]
+            twins += [("/ehs/controller/state", ctrl[k])] if ran[k] else []
+            for source, row in twins:
+                twin = NAMED_STREAMS[source]
+                w.write(twin.topic, s, wire.ENCAPSULATION + np.array([t, *row], "<f8").tobytes())
     assert a.read_bytes() == b.read_bytes()

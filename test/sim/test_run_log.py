@@ -149,7 +149,10 @@ def test_a_truncated_log_reports_what_it_holds(run_and_log, tmp_path: Path) -> N
     assert done.returncode == 3, done.stderr
     assert "Traceback" not in done.stderr
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
-    assert metrics["samples"] == n and metrics["stopped_early"].startswith("the log holds")
+    # the ticks the plant reported (its truth comes first in a tick: a chunk may end after it,
+    # before the tick's angle)
+    assert metrics["samples"] == data.count("/ehs/sim/truth") in (n, n + 1)
+    assert metrics["stopped_early"].startswith("the log holds")
     done = _ehs("info", str(cut))
     assert done.returncode == 3 and "INCOMPLETE" in done.stdout and "truncated" in done.stderr
 
