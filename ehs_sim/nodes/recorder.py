@@ -88,6 +88,8 @@ _DRAIN_QUIET_S = 0.2
 #: Lockstep progress: published on an advance at most this often, else as a heartbeat [s].
 PROGRESS_EVERY_S = 0.0005
 PROGRESS_HEARTBEAT_S = 0.02
+#: Joint states kept until the URDF comes (then their transforms are written).
+_PENDING_JOINTS = 1000
 #: The stamped per-tick topics whose progress the recorder acknowledges (lockstep).
 _ACKED = (TOPIC_ANGLE, TOPIC_COMMAND)
 
@@ -125,6 +127,8 @@ class Derived:
             {TOPIC_JOINT_STATES, TOPIC_ROBOT_DESCRIPTION} if self.tf else frozenset()
         )
         self.joints: list[Any] = []
+        #: joint states taken before the URDF (their transforms follow it)
+        self.pending: deque[tuple[int, bytes, int]] = deque(maxlen=_PENDING_JOINTS)
 
     def write(self, topic: str, log_time: int, data: bytes, publish_time: int) -> None:
         """What ``data`` of ``topic`` (one of :attr:`sources`) gives; a message that does not
@@ -138,13 +142,20 @@ class Derived:
         try:
             if topic == TOPIC_ROBOT_DESCRIPTION:
                 self.joints = urdf_joints(wire.decode_string(data))
+                while self.pending and self.joints:
+                    self._transforms(*self.pending.popleft())
             elif self.joints:
-                js = wire.decode_joint_state(data)
-                at = dict(zip(js.names, js.position, strict=False))
-                self.w.write(TOPIC_TF, log_time, tf_message(self.joints, at, js.stamp_ns),
-                             publish_time)  # fmt: skip
+                self._transforms(log_time, data, publish_time)
+            else:
+                self.pending.append((log_time, data, publish_time))
         except (wire.WireError, ValueError, AttributeError, SyntaxError):
             pass
+
+    def _transforms(self, log_time: int, data: bytes, publish_time: int) -> None:
+        """``/tf`` of a serialized ``/joint_states`` (at its log and publish times)."""
+        js = wire.decode_joint_state(data)
+        at = dict(zip(js.names, js.position, strict=False))
+        self.w.write(TOPIC_TF, log_time, tf_message(self.joints, at, js.stamp_ns), publish_time)
 
 
 class RecorderNode:
