@@ -6,11 +6,12 @@ WebSocket" connection): each channel carries the raw CDR bytes with the ``ros2ms
 recorder writes into ``run.mcap``, so the app decodes them as it decodes a recording. The
 per-tick topics are decimated to ``rate_hz`` per topic (a 10 kHz stream is more than a plot
 needs and than a WebSocket should carry); the latched and low-rate topics pass unchanged.
-Derived channels (JSON): ``/ehs/view/tracking``, the tracking error e1 = y_meas - y_d [deg]
-from the controller's read-out; ``/ehs/view/controller_state``, ``driver_state`` and ``truth``,
-the per-tick streams with one named field per column (:data:`NAMED_STREAMS`); ``/tf``, the
-joints' ``foxglove.FrameTransforms`` from ``/joint_states`` and the URDF on
-``robot_description`` (docs/robot-model.md). Latched channels are sent again to each new
+Derived channels: ``/ehs/view/tracking`` (JSON), the tracking error e1 = y_meas - y_d [deg]
+from the controller's read-out; ``/ehs/named/controller_state``, ``driver_state`` and
+``truth``, the per-tick streams with one named field per column, as the logs hold them
+(:data:`~ehs_control.ros.named.NAMED_STREAMS`, CDR); ``/tf``, the joints' ``tf2_msgs/TFMessage``
+from ``/joint_states`` and the URDF on ``robot_description``, as the logs hold it
+(docs/robot-model.md). Latched channels are sent again to each new
 subscriber. Clients of every subprotocol of the protocol connect (:mod:`.view_shim`).
 
 Loopback only by default (the server binds 127.0.0.1); ``config/foxglove_layout.json`` is a
@@ -29,19 +30,19 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 from ehs_control.ros.contract import (
     CONTROLLER_STATE_FIELDS,
-    DRIVER_STATE_FIELDS,
     ROBOT_TOPICS,
     TOPIC_CONTROLLER_STATE,
     TOPIC_DRIVER_STATE,
     TOPIC_JOINT_STATES,
     TOPIC_ROBOT_DESCRIPTION,
+    TOPIC_TF,
     TOPIC_TRUTH,
     TOPICS,
-    TRUTH_FIELDS,
     namespaced,
     node_topic,
     qos_for,
 )
+from ehs_control.ros.named import NAMED_STREAMS, TF_MESSAGE
 from ehs_control.ros.wire import decode_string
 
 __all__ = [
@@ -50,7 +51,6 @@ __all__ = [
     "NAMED_STREAMS",
     "TF_TOPIC",
     "TRACKING_TOPIC",
-    "frame_transforms",
     "serve",
 ]
 
@@ -68,82 +68,19 @@ _TRACKING_SCHEMA = {
         "u": {"type": "number", "description": "voltage sent [V]"},
     },
 }
-_VEC = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_FRAME_TRANSFORMS_SCHEMA = {
-    "title": "foxglove.FrameTransforms",
-    "type": "object",
-    "properties": {
-        "transforms": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "properties": {
-                    "timestamp": {
-                        "type": "object",
-                        "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-                    },
-                    "parent_frame_id": {"type": "string"},
-                    "child_frame_id": {"type": "string"},
-                    "translation": _VEC,
-                    "rotation": {
-                        "type": "object",
-                        "properties": {k: {"type": "number"} for k in "xyzw"},
-                    },
-                },
-            },
-        }
-    },
-}
+#: the joints' transforms (tf2_msgs/TFMessage, CDR, as in the logs), from /joint_states and the
+#: URDF on robot_description
+TF_TOPIC = TOPIC_TF
 
 
-#: the per-tick Float64MultiArray streams served again as JSON with one named field per column
-NAMED_STREAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
-    TOPIC_CONTROLLER_STATE: (
-        "/ehs/view/controller_state",
-        "ehs.ControllerState",
-        CONTROLLER_STATE_FIELDS,
-    ),
-    TOPIC_DRIVER_STATE: ("/ehs/view/driver_state", "ehs.DriverState", DRIVER_STATE_FIELDS),
-    TOPIC_TRUTH: ("/ehs/view/truth", "ehs.SimTruth", TRUTH_FIELDS),
-}
-#: the joints' transforms (foxglove.FrameTransforms, JSON), from /joint_states and the URDF
-TF_TOPIC = "/tf"
+def _cdr_channel(foxglove: Any, name: str, type_name: str) -> Any:
+    """A channel of serialized ROS 2 messages of ``type_name``, with its ros2msg schema."""
+    from ehs_control.ros.bag import message_definition
 
-
-def _named_schema(foxglove: Any, name: str, fields: tuple[str, ...]) -> Any:
-    """A JSON schema with one number (or null: not finite) per column of a stream."""
-    props = {f: {"type": ["number", "null"]} for f in fields}
-    text = json.dumps({"title": name, "type": "object", "properties": props})
-    return foxglove.Schema(name=name, encoding="jsonschema", data=text.encode())
-
-
-def _named_row(fields: tuple[str, ...], row: Any) -> dict[str, float | None]:
-    """A row as ``{field: value}``; a non-finite value is ``null`` (JSON has no NaN)."""
-    values = row.tolist()
-    return {f: (v if math.isfinite(v) else None) for f, v in zip(fields, values, strict=True)}
-
-
-def frame_transforms(joints: list[Any], positions: dict[str, float], stamp_ns: int) -> dict:
-    """``foxglove.FrameTransforms`` (JSON) of every URDF joint: a fixed joint at its origin, a
-    revolute one rotated by its position in ``positions`` [rad] (joints without one: left out)."""
-    from ehs_control.ros.robot import rotation
-
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    out = []
-    for j in joints:
-        if j.kind != "fixed" and j.name not in positions:
-            continue
-        qx, qy, qz, qw = rotation(j.axis, positions.get(j.name, 0.0))
-        out.append(
-            {
-                "timestamp": {"sec": sec, "nsec": nsec},
-                "parent_frame_id": j.parent,
-                "child_frame_id": j.child,
-                "translation": dict(zip("xyz", j.xyz, strict=True)),
-                "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
-            }
-        )
-    return {"transforms": out}
+    schema = foxglove.Schema(
+        name=type_name, encoding="ros2msg", data=message_definition(type_name).encode()
+    )
+    return foxglove.Channel(name, schema=schema, message_encoding="cdr")
 
 
 class _Latch:
@@ -177,23 +114,18 @@ class _Latch:
 class _View:
     """The view's channels and what each incoming message does (decimate, derive, latch)."""
 
-    def __init__(self, foxglove: Any, rate_hz: float) -> None:
+    def __init__(self, foxglove: Any, rate_hz: float, namespace: str = "/") -> None:
         self.fg = foxglove
         self.sent: dict[str, int] = {}
         self.min_gap_ns = int(1e9 / rate_hz)
         self.latch = _Latch()
         self.tracking = foxglove.Channel(TRACKING_TOPIC, schema=_TRACKING_SCHEMA)
         self.named = {
-            t: (name, fields, foxglove.Channel(
-                name, schema=_named_schema(foxglove, kind, fields), message_encoding="json"
-            ))
-            for t, (name, kind, fields) in NAMED_STREAMS.items()
+            source: (twin, _cdr_channel(foxglove, namespaced(twin.topic, namespace),
+                                        twin.type_name))
+            for source, twin in NAMED_STREAMS.items()
         }  # fmt: skip
-        tf_schema = foxglove.Schema(
-            name="foxglove.FrameTransforms", encoding="jsonschema",
-            data=json.dumps(_FRAME_TRANSFORMS_SCHEMA).encode(),
-        )  # fmt: skip
-        self.tf = foxglove.Channel(TF_TOPIC, schema=tf_schema, message_encoding="json")
+        self.tf = _cdr_channel(foxglove, TF_TOPIC, TF_MESSAGE)
         self.joints: list[Any] = []
 
     def count(self, name: str) -> None:
@@ -217,25 +149,24 @@ class _View:
 
     def derive(self, topic: str, data: bytes, now: int) -> None:
         """The derived channels of a message of contract ``topic``."""
-        from ehs_control.ros.robot import urdf_joints
+        from ehs_control.ros.robot import tf_message, urdf_joints
         from ehs_control.ros.wire import WireError, decode_float64_array, decode_joint_state
 
         try:
             if topic in self.named:
-                name, fields, channel = self.named[topic]
-                _, row = decode_float64_array(data)
-                if row.size == len(fields):
-                    channel.log(_named_row(fields, row), log_time=now)
-                    self.count(name)
+                twin, channel = self.named[topic]
+                named = twin.from_array(data)
+                if named is not None:
+                    channel.log(named, log_time=now)
+                    self.count(channel.topic())
                 if topic == TOPIC_CONTROLLER_STATE:
-                    self.log_tracking(row, now)
+                    self.log_tracking(decode_float64_array(data)[1], now)
             elif topic == TOPIC_ROBOT_DESCRIPTION:
                 self.joints = urdf_joints(decode_string(data))
             elif topic == TOPIC_JOINT_STATES and self.joints:
                 js = decode_joint_state(data)
                 at = dict(zip(js.names, js.position, strict=False))
-                msg = frame_transforms(self.joints, at, js.stamp_ns)
-                self.tf.log(msg, log_time=now)
+                self.tf.log(tf_message(self.joints, at, js.stamp_ns), log_time=now)
                 self.count(TF_TOPIC)
         except (WireError, ValueError, AttributeError, SyntaxError):
             pass  # a malformed message from someone else: the view shows what it can
@@ -273,7 +204,6 @@ def serve(
         raise EhsError("ehs view needs foxglove-sdk (pip install foxglove-sdk)") from err
     import rclpy
 
-    from ehs_control.ros.bag import message_definition
     from ehs_control.ros.loop import WaitLoop
     from ehs_control.ros.messages import message_class
     from ehs_control.ros.tool_node import LEAN_NODE
@@ -281,7 +211,7 @@ def serve(
 
     if not rate_hz > 0:
         raise EhsError(f"--rate must be > 0, got {rate_hz}")
-    view = _View(foxglove, rate_hz)
+    view = _View(foxglove, rate_hz, namespace)
     # the SDK's server on an ephemeral loopback port, behind the shim on the public one
     server = foxglove.start_server(
         name="ehs view", host="127.0.0.1", port=0, server_listener=view.latch
@@ -298,11 +228,7 @@ def serve(
     loop.install_signal_handlers()
     try:
         for topic, (type_name, kind) in {**TOPICS, **ROBOT_TOPICS}.items():
-            schema = foxglove.Schema(
-                name=type_name, encoding="ros2msg", data=message_definition(type_name).encode()
-            )
-            name = namespaced(topic, namespace)
-            channel = foxglove.Channel(name, schema=schema, message_encoding="cdr")
+            channel = _cdr_channel(foxglove, namespaced(topic, namespace), type_name)
             sub = node.create_subscription(
                 message_class(type_name), node_topic(topic), lambda _: None, qos_for(kind),
                 raw=True,
@@ -338,15 +264,18 @@ def layout() -> dict[str, Any]:
             "isSynced": True,
         }
 
-    est = {f: CONTROLLER_STATE_FIELDS.index(f) for f in ("x3h", "xe1h", "f2h")}
+    # by name (the twins, live and in the logs alike: ehs_control.ros.named)
+    state, truth, driver = (
+        NAMED_STREAMS[t].topic for t in (TOPIC_CONTROLLER_STATE, TOPIC_TRUTH, TOPIC_DRIVER_STATE)
+    )
     return {
         "configById": {
             "Plot!angle": plot(
                 "angle vs reference [rad]",
                 [
                     ("/ehs/angle.position[0]", "y measured"),
-                    (f"/ehs/controller/state.data[{CONTROLLER_STATE_FIELDS.index('yd')}]", "y_d"),
-                    ("/ehs/sim/truth.data[1]", "phi (truth)"),
+                    (f"{state}.yd", "y_d"),
+                    (f"{truth}.phi", "phi (truth)"),
                 ],
             ),
             "Plot!error": plot(
@@ -356,16 +285,16 @@ def layout() -> dict[str, Any]:
                 "pump voltage [V]",
                 [
                     ("/ehs/pump_voltage.effort[0]", "u sent"),
-                    ("/ehs/driver/state.data[2]", "u applied"),
+                    (f"{driver}.u_applied", "u applied"),
                 ],
             ),
             "Plot!estimates": plot(
                 "estimates vs truth",
                 [
-                    (f"/ehs/controller/state.data[{est['x3h']}]", "x3h"),
-                    (f"/ehs/controller/state.data[{est['xe1h']}]", "xe1h"),
-                    (f"/ehs/controller/state.data[{est['f2h']}]", "f2h"),
-                    ("/ehs/sim/truth.data[6]", "load torque (truth)"),
+                    (f"{state}.x3h", "x3h"),
+                    (f"{state}.xe1h", "xe1h"),
+                    (f"{state}.f2h", "f2h"),
+                    (f"{truth}.tau_load", "load torque (truth)"),
                 ],
             ),
             "RawMessages!diag": {"topicPath": "/diagnostics", "expansion": "none"},

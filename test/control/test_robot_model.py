@@ -69,8 +69,12 @@ def test_forward_kinematics_swing_the_tip_as_derived_by_hand(tmp_path) -> None:
         assert ghost[1] == pytest.approx(-want[1], abs=1e-12)
 
 
-def test_the_views_transforms_are_the_parsers(tmp_path) -> None:
-    from ehs_sim.stack.view import frame_transforms
+def test_the_transforms_are_the_parsers(tmp_path) -> None:
+    """The /tf the view and the logs send (tf2_msgs/TFMessage, decoded by rosbags' own
+    definition of it) poses every frame as yourdfpy's forward kinematics do."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from ehs_control.ros.robot import tf_message
 
     cfg = defaults()["controller"]
     text = RobotModel.from_controller(cfg).urdf()
@@ -79,20 +83,22 @@ def test_the_views_transforms_are_the_parsers(tmp_path) -> None:
     robot.update_cfg({JOINT_NAME: a, REFERENCE_JOINT: ad})
     sample = decode_joint_state(joint_state_message(1_500_000_000, a, ad, 0.1, 0.2))
     at = dict(zip(sample.names, sample.position, strict=True))
-    tf = frame_transforms(urdf_joints(text), at, sample.stamp_ns)["transforms"]
-    assert {t["child_frame_id"] for t in tf} == {LINK_FRAME, REFERENCE_FRAME, "ehs_housing"}
-    for t in tf:
-        assert t["parent_frame_id"] == BASE_FRAME and t["timestamp"] == {"sec": 1, "nsec": 5e8}
-        q = t["rotation"]
-        x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    raw = tf_message(urdf_joints(text), at, sample.stamp_ns)
+    tf = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(raw, "tf2_msgs/msg/TFMessage")
+    assert {t.child_frame_id for t in tf.transforms} == {LINK_FRAME, REFERENCE_FRAME, "ehs_housing"}
+    for t in tf.transforms:
+        assert t.header.frame_id == BASE_FRAME
+        assert (t.header.stamp.sec, t.header.stamp.nanosec) == (1, 500_000_000)
+        q, v = t.transform.rotation, t.transform.translation
+        x, y, z, w = q.x, q.y, q.z, q.w
         rot = np.array([
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
             [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ])  # fmt: skip
-        want = robot.get_transform(t["child_frame_id"], BASE_FRAME)
+        want = robot.get_transform(t.child_frame_id, BASE_FRAME)
         assert rot == pytest.approx(want[:3, :3], abs=1e-12)
-        assert [t["translation"][k] for k in "xyz"] == pytest.approx(want[:3, 3], abs=1e-12)
+        assert [v.x, v.y, v.z] == pytest.approx(want[:3, 3], abs=1e-12)
 
 
 def test_joint_states_carry_both_joints_in_si_and_no_nan_velocity() -> None:

@@ -112,13 +112,15 @@ def _check_robot(got: dict, urdf_dir: Path) -> None:
     joint = robot.joint_map[JOINT_NAME]
     assert (joint.limit.lower, joint.limit.upper) == (-limit, limit)
     tf = {t["child_frame_id"]: t for t in ch["/tf"]["last"]["transforms"]}
-    assert ch["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    assert ch["/tf"]["schemaName"] == "tf2_msgs/msg/TFMessage"
     arm = tf[LINK_FRAME]
-    assert arm["parent_frame_id"] == "base_link"
-    assert arm["translation"] == {"x": 0, "y": 0, "z": pytest.approx(PIVOT_HEIGHT * length)}
-    angle = 2 * math.atan2(arm["rotation"]["x"], arm["rotation"]["w"])
+    assert arm["header"]["frame_id"] == "base_link"
+    move = arm["transform"]
+    assert move["translation"] == {"x": 0, "y": 0, "z": pytest.approx(PIVOT_HEIGHT * length)}
+    angle = 2 * math.atan2(move["rotation"]["x"], move["rotation"]["w"])
     assert abs(angle) <= limit
-    state = ch["/ehs/view/controller_state"]["last"]
+    state = ch["/ehs/named/controller_state"]["last"]
+    assert ch["/ehs/named/controller_state"]["schemaName"] == "ehs_msgs/msg/ControllerState"
     assert list(state) == list(CONTROLLER_STATE_FIELDS)
     assert abs(state["y_meas"]) <= limit and state["t"] > 0
 
@@ -138,7 +140,7 @@ def test_the_robot_reaches_a_v1_client_through_ehs_view(
     port = ehs_view(300)
     client = subprocess.Popen(
         ["node", str(npm_client / CLIENT.name), f"ws://127.0.0.1:{port}", "150",
-         "/joint_states=3,/tf=3,/robot_description,/ehs/view/controller_state=3"],
+         "/joint_states=3,/tf=3,/robot_description,/ehs/named/controller_state=3"],
         cwd=npm_client, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     reap(client)
