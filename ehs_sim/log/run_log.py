@@ -1,6 +1,7 @@
 """A run as an MCAP log: what the offline engine writes and what every log tool reads back.
 
-A log holds the stack's topics (:data:`ehs_control.ros.contract.TOPICS`) in rosbag2's layout.
+A log holds the stack's topics (:data:`ehs_control.ros.named.LOG_TOPICS`: the contract's, the
+robot's and the named-field twins and ``/tf`` derived from them) in rosbag2's layout.
 ``ehs simulate`` writes ``run.mcap`` with exactly the messages the ROS nodes would have
 exchanged in lockstep (same topics, types, stamps, layouts); the recorder node writes the same
 from the wire. :func:`result_from_log` turns either back into a

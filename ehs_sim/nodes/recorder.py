@@ -6,7 +6,10 @@ record, zstd chunks, a summary with statistics), so ``ros2 bag``, Foxglove, rosb
 ``mcap`` tools open it, and ``ehs report``/``replay``/``rerun`` work on it.
 
 - Messages are taken serialized (raw subscriptions) and never decoded; the taking thread only
-  appends them to a queue, a writer thread compresses and writes.
+  appends them to a queue, a writer thread compresses and writes. Recorded: the contract's
+  topics and the robot's (``/joint_states``, ``/robot_description``); derived on the writer
+  thread (:class:`Derived`): the named-field twin of each Float64MultiArray message
+  (:mod:`ehs_control.ros.named`) and the joints' ``/tf`` of each ``/joint_states``.
 - Times: in ``sim`` mode log time is the run's simulated clock when the message was taken (the
   newest stamp seen on ``/clock`` or ``/ehs/angle``) and publish time the message's own stamp
   where it has one; in ``wall`` mode rmw's receive and source timestamps (system time).
