@@ -21,14 +21,13 @@ from ehs_control.driver.interface import ActuatorDriver
 from ehs_control.executive.loop import ROW_FIELDS, Executive
 from ehs_control.executive.ring import TickRing
 from ehs_control.ros import wire
-from ehs_control.ros.bag import BagWriter, QosYaml
+from ehs_control.ros.bag import BagWriter
 from ehs_control.ros.contract import (
     TOPIC_CONTROLLER_CONFIG,
     TOPIC_DIAGNOSTICS,
     TOPIC_REFERENCE_SPEC,
-    TOPICS,
 )
-from ehs_control.ros.tick_log import TickMessages
+from ehs_control.ros.tick_log import TickMessages, add_log_topics
 
 __all__ = ["run_lockstep_log"]
 
@@ -67,9 +66,7 @@ def _write(path: str | Path, cfg: Config, stamps: np.ndarray, rows: np.ndarray, 
     w = BagWriter(path)
     try:
         w.add_metadata("ehs_run", {"source": f"in-process executive ({name})", "clock": "sim"})
-        for topic, (type_name, kind) in TOPICS.items():
-            if topic != TOPIC_DIAGNOSTICS:
-                w.add_topic(topic, type_name, QosYaml.for_kind(kind))
+        add_log_topics(w, skip=(TOPIC_DIAGNOSTICS,))
         w.write(TOPIC_REFERENCE_SPEC, 0, wire.encode_string(spec_to_text(cfg["trajectory"], 0)))
         text = sections_to_text({"controller": cfg["controller"]})
         w.write(TOPIC_CONTROLLER_CONFIG, 0, wire.encode_string(text))
