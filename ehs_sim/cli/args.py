@@ -17,7 +17,8 @@ from ehs_control.core.params import LAW_NAMES, TRAJECTORY_KINDS, Config, load_co
 from ehs_control.ros.contract import namespace_of
 
 
-def _add_config_args(p: argparse.ArgumentParser) -> None:
+def add_config_args(p: argparse.ArgumentParser) -> None:
+    """``--params FILE`` (repeatable) and ``--set section.key=value`` (repeatable)."""
     p.add_argument(
         "--params",
         action="append",
@@ -36,7 +37,8 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_run_args(p: argparse.ArgumentParser) -> None:
+def add_run_args(p: argparse.ArgumentParser) -> None:
+    """The run's options of ``simulate`` and ``up``: law, trajectory, duration and the like."""
     p.add_argument("--law", choices=LAW_NAMES, help="control law (default: controller.law)")
     p.add_argument(
         "--trajectory",
@@ -53,7 +55,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-noise", action="store_true", help="turn measurement noise off")
 
 
-def _add_output_args(p: argparse.ArgumentParser) -> None:
+def add_output_args(p: argparse.ArgumentParser) -> None:
+    """``--out DIR`` and the output options (``--every``, ``--no-plots``, ``--quiet``)."""
     p.add_argument(
         "--every",
         type=int,
@@ -66,11 +69,13 @@ def _add_output_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
 
 
-def _config(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
+def config_from_args(args: argparse.Namespace, extra: Sequence[str] = ()) -> Config:
+    """The configuration of ``--params``/``--set``, ``extra`` overrides after them (refused,
+    naming the key, if invalid)."""
     return load_config(args.params, [*args.overrides, *extra])
 
 
-class _Progress:
+class Progress:
     """tqdm bar that appears only once a run has lasted more than a second; a context manager
     (closed on leaving, whatever happened)."""
 
@@ -103,21 +108,23 @@ class _Progress:
         if self.bar is not None:
             self.bar.close()
 
-    def __enter__(self) -> _Progress:
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def _namespace(text: str) -> str:
+def namespace_name(text: str) -> str:
+    """``--namespace``: a ROS namespace, absolute (``/`` = the root)."""
     try:
         return namespace_of(text)
     except ConfigError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def _positive_or_zero(text: str) -> int:
+def positive_or_zero(text: str) -> int:
+    """An argparse type: an integer >= 0."""
     try:
         value = int(text)
     except ValueError:
@@ -127,7 +134,7 @@ def _positive_or_zero(text: str) -> int:
     return value
 
 
-def _whole(low: int, high: int | None = None, what: str = "a whole number") -> Any:
+def whole(low: int, high: int | None = None, what: str = "a whole number") -> Any:
     """An argparse type: an integer in [``low``, ``high``] (the message says the range)."""
     span = f"{low} or more" if high is None else f"{low} ... {high}"
 
@@ -143,19 +150,19 @@ def _whole(low: int, high: int | None = None, what: str = "a whole number") -> A
     return parse
 
 
-def _study_seed(text: str) -> int:
+def study_seed(text: str) -> int:
     """A study's seed: one 32-bit word of ``default_rng([seed, run id])``
     (:data:`ehs_sim.studies.montecarlo.SEED_LIMIT`)."""
-    return _whole(0, 2**32 - 1, "a seed")(text)
+    return whole(0, 2**32 - 1, "a seed")(text)
 
 
 #: ``--jobs`` at most this many worker processes per core (each holds a compiled engine)
 JOBS_PER_CORE = 4
 
 
-def _jobs(text: str) -> int:
+def jobs(text: str) -> int:
     """``--jobs``: 1 to :data:`JOBS_PER_CORE` workers per core of this machine."""
-    return _whole(1, JOBS_PER_CORE * (os.cpu_count() or 1), "worker processes")(text)
+    return whole(1, JOBS_PER_CORE * (os.cpu_count() or 1), "worker processes")(text)
 
 
 def _finite(text: str) -> float:
@@ -168,7 +175,7 @@ def _finite(text: str) -> float:
     return value
 
 
-def _fraction(text: str) -> float:
+def fraction(text: str) -> float:
     """A quantile: a finite number in [0, 1]."""
     value = _finite(text)
     if not 0.0 <= value <= 1.0:
@@ -176,28 +183,31 @@ def _fraction(text: str) -> float:
     return value
 
 
-def _positive(text: str) -> float:
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
     value = _finite(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r}: a finite number > 0")
     return value
 
 
-def _add_max_runs_arg(p: argparse.ArgumentParser) -> None:
+def add_max_runs_arg(p: argparse.ArgumentParser) -> None:
+    """``--max-runs N``: the most runs a study may plan."""
     from ehs_sim.studies.runner import DEFAULT_MAX_RUNS
 
     p.add_argument(
-        "--max-runs", type=_whole(1), default=DEFAULT_MAX_RUNS, metavar="N",
+        "--max-runs", type=whole(1), default=DEFAULT_MAX_RUNS, metavar="N",
         help=f"refuse a study that plans more than N runs (draws or cells x laws; default "
         f"{DEFAULT_MAX_RUNS}); the memory it plans is checked as well",
     )  # fmt: skip
 
 
-def _add_namespace_arg(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--namespace", type=_namespace, default="/", metavar="NS", help=what)
+def add_namespace_arg(p: argparse.ArgumentParser, what: str) -> None:
+    """``--namespace NS`` with the help text ``what``."""
+    p.add_argument("--namespace", type=namespace_name, default="/", metavar="NS", help=what)
 
 
-def _add_key_args(p: argparse.ArgumentParser) -> None:
+def add_key_args(p: argparse.ArgumentParser) -> None:
     """The operator's key for the signed requests (docs/security.md "Arming and reset")."""
     p.add_argument(
         "--key-file",

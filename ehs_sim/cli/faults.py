@@ -7,10 +7,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ehs_sim.cli.args import _Progress
+from ehs_sim.cli.args import Progress
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
+    """``ehs faults``: run the suite, write ``faults.md``; exit 1 unless it passed."""
     from ehs_sim.faults.cases import CASES
     from ehs_sim.faults.runner import run_suite, suite_verdict, table
 
@@ -20,7 +21,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
     if not cases:
         print("ehs: error: no fault case matches", file=sys.stderr)
         return 2
-    with _Progress("fault cases", "case", 1.0, not args.quiet) as bar:
+    with Progress("fault cases", "case", 1.0, not args.quiet) as bar:
         rows = run_suite(Path(args.out), cases, progress=bar)
     text = table(rows)
     (Path(args.out) / "faults.md").write_text(text + "\n")

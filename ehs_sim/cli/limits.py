@@ -12,7 +12,7 @@ from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import Config
 
 
-def _available_memory() -> int | None:
+def available_memory() -> int | None:
     """Bytes of memory available now (Linux ``MemAvailable``), else free physical pages."""
     try:
         with open("/proc/meminfo") as f:
@@ -27,7 +27,7 @@ def _available_memory() -> int | None:
         return None
 
 
-def _check_run_size(cfg: Config) -> None:
+def check_run_size(cfg: Config) -> None:
     """ConfigError unless what ``ehs simulate`` holds for the run fits in the memory available.
 
     The engine streams the run to the writers chunk by chunk (``simulate(keep=False)``), so
@@ -42,7 +42,7 @@ def _check_run_size(cfg: Config) -> None:
     ticks = duration / period + 1.0
     noisy = plant["noise.enabled"] and plant["noise.power"] > 0
     samples = CHUNK_TICKS * period / float(plant["noise.sample_time"]) + 1.0 if noisy else 0.0
-    available = _available_memory()
+    available = available_memory()
     if available is None or ticks * per_tick + 8 * samples <= available / 2:
         return
     if 8 * samples > available / 2:
@@ -60,12 +60,12 @@ def _check_run_size(cfg: Config) -> None:
     )
 
 
-def _plan_limit(max_runs: int) -> tuple[int, str]:
+def plan_limit(max_runs: int) -> tuple[int, str]:
     """The most runs a study may plan here, and why: ``--max-runs``, or what half the memory
     available holds at :data:`~ehs_sim.studies.runner.PLAN_BYTES_PER_RUN` a run."""
     from ehs_sim.studies.runner import PLAN_BYTES_PER_RUN
 
-    available = _available_memory()
+    available = available_memory()
     if available is not None and available / 2 // PLAN_BYTES_PER_RUN < max_runs:
         fit = int(available / 2 // PLAN_BYTES_PER_RUN)
         return fit, (
@@ -75,11 +75,11 @@ def _plan_limit(max_runs: int) -> tuple[int, str]:
     return max_runs, f"the study budget of {max_runs} runs: raise it with --max-runs N if meant"
 
 
-def _check_plan(what: str, tasks: int, laws: int, cfg: Config, max_runs: int) -> None:
+def check_plan(what: str, tasks: int, laws: int, cfg: Config, max_runs: int) -> None:
     """ConfigError unless a study of ``tasks`` runs of ``laws`` laws each stays within
-    :func:`_plan_limit`; said before anything is made or written."""
+    :func:`plan_limit`; said before anything is made or written."""
     runs = tasks * laws
-    limit, why = _plan_limit(max_runs)
+    limit, why = plan_limit(max_runs)
     if runs > limit:
         sim_s = runs * float(cfg["run"]["duration"])
         raise ConfigError(

@@ -11,8 +11,8 @@ from typing import Any
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.params import LAW_NAMES
-from ehs_sim.cli.args import _add_config_args, _add_output_args, _namespace, _Progress, num
-from ehs_sim.cli.simulate import _verdict_status
+from ehs_sim.cli.args import Progress, add_config_args, add_output_args, namespace_name, num
+from ehs_sim.cli.simulate import verdict_status
 
 
 def _read_log_or_fail(path: str, quiet: bool):  # noqa: ANN202
@@ -27,6 +27,7 @@ def _read_log_or_fail(path: str, quiet: bool):  # noqa: ANN202
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    """``ehs report``: a log's run outputs, as ``simulate`` writes them."""
     from ehs_sim.log.run_log import result_from_log
     from ehs_sim.output.writers import write_run
 
@@ -40,10 +41,11 @@ def cmd_report(args: argparse.Namespace) -> int:
             f"{num(metrics['rmse_deg'])} deg over {info['ticks']} ticks ({info['clock']} clock), "
             f"max |u| {num(metrics['max_abs_u_v'])} V -> {out}/"
         )
-    return _verdict_status(metrics, args.quiet, damaged=bool(data.problems))
+    return verdict_status(metrics, args.quiet, damaged=bool(data.problems))
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    """``ehs identify``: the plant's parameters fitted to logs."""
     from ehs_sim.identify.output import FILES, write_identification
     from ehs_sim.identify.run import identify
     from ehs_sim.output.writers import prepare_out_dir
@@ -80,6 +82,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    """``ehs info``: what a log holds (exit 3 if damaged)."""
     from ehs_sim.log.reader import describe_problems, read_log
 
     data = read_log(args.log)
@@ -104,6 +107,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:
+    """``ehs rerun``: a law stepped offline over a log's measurements."""
     from ehs_sim.log.rerun import rerun, write_rerun
     from ehs_sim.log.run_log import result_from_log
 
@@ -124,11 +128,11 @@ def cmd_rerun(args: argparse.Namespace) -> int:
             f"max {num(summary['max_abs_difference_v'])} V"
             f"{' (identical)' if summary['identical'] else ''} -> {args.out}/"
         )
-    return _verdict_status(recorded, args.quiet, damaged=bool(data.problems))
+    return verdict_status(recorded, args.quiet, damaged=bool(data.problems))
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-
+    """``ehs replay``: a log's messages republished with their recorded timing."""
     from ehs_sim.log.replay import replay
     from ehs_sim.stack.ament import ament_env
 
@@ -143,7 +147,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import signal
 
     previous = signal.signal(signal.SIGINT, _stop)
-    with _Progress("replaying", "log-s", 1.0, not args.quiet) as bar:
+    with Progress("replaying", "log-s", 1.0, not args.quiet) as bar:
         try:
             stats = replay(
                 args.log,
@@ -179,8 +183,8 @@ def add_report(sub: Any) -> None:
         "override them. A damaged log is reported on and what can be read is used (exit 3).",
     )
     p.add_argument("log", metavar="FILE.mcap")
-    _add_output_args(p)
-    _add_config_args(p)
+    add_output_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_report)
 
 
@@ -256,7 +260,7 @@ def add_identify(sub: Any) -> None:
                    "no residual there")  # fmt: skip
     p.add_argument("--jobs", type=int, default=2, help="threads for the Jacobian (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_identify)
 
 
@@ -271,8 +275,8 @@ def add_rerun(sub: Any) -> None:
     )
     p.add_argument("log", metavar="FILE.mcap")
     p.add_argument("--law", choices=LAW_NAMES, help="law to run (default: the recorded one)")
-    _add_output_args(p)
-    _add_config_args(p)
+    add_output_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_rerun)
 
 
@@ -298,7 +302,7 @@ def add_replay(sub: Any) -> None:
     )
     p.add_argument(
         "--namespace",
-        type=_namespace,
+        type=namespace_name,
         default=None,
         metavar="NS",
         help="publish the stack's topics in this namespace (default: the one they were "

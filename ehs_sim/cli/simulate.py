@@ -16,14 +16,14 @@ import numpy as np
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
 from ehs_sim.cli.args import (
-    _add_config_args,
-    _add_output_args,
-    _add_run_args,
-    _config,
-    _Progress,
+    Progress,
+    add_config_args,
+    add_output_args,
+    add_run_args,
+    config_from_args,
     num,
 )
-from ehs_sim.cli.limits import _check_run_size
+from ehs_sim.cli.limits import check_run_size
 
 
 def _voltage_bound(plant: Mapping[str, Any]) -> float:
@@ -91,7 +91,7 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool, sink: Any = Non
 
     duration = cfg["run"]["duration"]
     scale = duration / max(round(duration / cfg["plant"]["period"]), 1)
-    with _Progress("simulating", "sim-s", scale, not quiet) as bar:
+    with Progress("simulating", "sim-s", scale, not quiet) as bar:
         try:
             if sink is None:
                 return simulate(cfg, voltage_profile=profile, progress=bar)
@@ -112,6 +112,7 @@ def _simulate(cfg: Config, profile: Any, out: Path, quiet: bool, sink: Any = Non
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    """``ehs simulate``: one offline run and its outputs."""
     from ehs_sim.output.writers import (
         RUN_FILES,
         BackgroundSink,
@@ -120,8 +121,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         prepare_out_dir,
     )
 
-    cfg = _config(args, _run_overrides(args))
-    _check_run_size(cfg)
+    cfg = config_from_args(args, run_overrides(args))
+    check_run_size(cfg)
     profile = _read_profile(args.voltage_profile, cfg["plant"]) if args.voltage_profile else None
     out = prepare_out_dir(Path(args.out), RUN_FILES)
     n_ticks = int(round(cfg["run"]["duration"] / cfg["plant"]["period"])) + 1
@@ -149,10 +150,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"max |e1| S1/S2/S3 {e1} deg, max |u| {num(metrics['max_abs_u_v'])} V "
             f"({result.wall_time_s:.2f} s wall) -> {out}/"
         )
-    return _verdict_status(metrics, args.quiet)
+    return verdict_status(metrics, args.quiet)
 
 
-def _verdict_status(metrics: Mapping[str, Any], quiet: bool, damaged: bool = False) -> int:
+def verdict_status(metrics: Mapping[str, Any], quiet: bool, damaged: bool = False) -> int:
     """Print the run's verdict (:mod:`ehs_sim.core.verdict`: stdout when valid unless
     ``quiet``, stderr when invalid); the exit status: 3 when ``damaged`` (a damaged log),
     else :data:`~ehs_sim.core.verdict.EXIT_INVALID_RUN` for an invalid run, else 0."""
@@ -188,7 +189,7 @@ def _mcap_writer(cfg: Config):  # noqa: ANN202
     return open_log
 
 
-def _run_overrides(args: argparse.Namespace) -> list[str]:
+def run_overrides(args: argparse.Namespace) -> list[str]:
     """``--law/--trajectory/--duration/--seed/--no-noise`` as ``section.key=value`` overrides."""
     extra = []
     if args.law:
@@ -205,9 +206,10 @@ def _run_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
+    """``ehs config``: the effective parameters as a ROS 2 parameter file on stdout."""
     from ehs_control.core.laws import resolve_discretisation
 
-    cfg = _config(args)
+    cfg = config_from_args(args)
     sys.stdout.write(cfg.to_ros_yaml())
     ctl = cfg["controller"]
     if ctl["discretisation"] == "auto":
@@ -226,15 +228,15 @@ def add_simulate(sub: Any) -> None:
         description="Run one simulation and write metrics.json, timeseries.csv, "
         "params.yaml and PNG plots into --out.",
     )
-    _add_run_args(p)
+    add_run_args(p)
     p.add_argument(
         "--voltage-profile",
         metavar="CSV",
         help="drive the plant open loop from a t,u table (zero-order hold)",
     )
     p.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
-    _add_output_args(p)
-    _add_config_args(p)
+    add_output_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_simulate)
 
 
@@ -245,5 +247,5 @@ def add_config(sub: Any) -> None:
         help="print the effective parameters as a ROS 2 parameter file",
         description="Validate --params/--set and print the merged parameters.",
     )
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_config)

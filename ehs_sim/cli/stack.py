@@ -13,41 +13,43 @@ from typing import Any
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.ros.contract import TOPIC_ESTOP, namespaced
 from ehs_sim.cli.args import (
-    _add_config_args,
-    _add_key_args,
-    _add_namespace_arg,
-    _add_output_args,
-    _add_run_args,
-    _config,
-    _Progress,
+    Progress,
+    add_config_args,
+    add_key_args,
+    add_namespace_arg,
+    add_output_args,
+    add_run_args,
+    config_from_args,
     num,
 )
-from ehs_sim.cli.limits import _check_run_size
-from ehs_sim.cli.simulate import _run_overrides, _verdict_status
+from ehs_sim.cli.limits import check_run_size
+from ehs_sim.cli.simulate import run_overrides, verdict_status
 
 
 def cmd_trigger(args: argparse.Namespace) -> int:
+    """``ehs arm``, ``disarm``, ``reset``: one operator call to a running stack."""
     import time
 
     from ehs_sim.stack.operator import Operator
 
     service = f"{args.node.strip('/')}/{args.command}"
     deadline = time.monotonic() + args.timeout
-    op = Operator(args.namespace, args.key_file, args.insecure)
+    operator = Operator(args.namespace, args.key_file, args.insecure)
     try:
         while True:
             left = max(deadline - time.monotonic(), 0.1)
-            ok, message = op.trigger(service, timeout=left)
+            ok, message = operator.trigger(service, timeout=left)
             if ok or not args.retry or time.monotonic() >= deadline:
                 break
             time.sleep(0.1)  # refused (say "not running yet"): ask again until the timeout
     finally:
-        op.close()
+        operator.close()
     print(f"{args.command} {args.node}: {'ok' if ok else 'REFUSED'}: {message}")
     return 0 if ok else 1
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
+    """``ehs estop``: engage (or release) the e-stop."""
     from ehs_sim.stack.operator import publish_estop
 
     n, _ = publish_estop(
@@ -60,6 +62,7 @@ def cmd_estop(args: argparse.Namespace) -> int:
 
 
 def cmd_send_trajectory(args: argparse.Namespace) -> int:
+    """``ehs send-trajectory``: a CSV of waypoints to a running controller."""
     import time
 
     from ehs_control.core.trajectories import Waypoints
@@ -79,11 +82,11 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
         "accelerations": traj.accelerations.tolist(),
     }
     node = args.node.strip("/")
-    op = Operator(args.namespace)
+    operator = Operator(args.namespace)
     try:
         # the controller refuses a trajectory over its cap (logged there, unseen here): ask first
         try:
-            cap = op.parameters(node).get(["ros.max_trajectory_points"], timeout=args.timeout)
+            cap = operator.parameters(node).get(["ros.max_trajectory_points"], timeout=args.timeout)
         except TimeoutError as err:
             raise EhsError(f"{err} within {args.timeout:g} s: is the controller running?") from None
         limit = int(cap["ros.max_trajectory_points"])
@@ -92,15 +95,16 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
                 f"{args.file}: {traj.times.size} points, more than {node}'s "
                 f"ros.max_trajectory_points = {limit}: it would refuse the trajectory"
             )
-        n = op.send_trajectory(points, start_ns, node=node, timeout=args.timeout)
+        n = operator.send_trajectory(points, start_ns, node=node, timeout=args.timeout)
     finally:
-        op.close()
+        operator.close()
     topic = f"{args.namespace.rstrip('/')}/{node}/joint_trajectory"
     print(f"sent {traj.times.size} points to {topic} ({n} subscriber(s) acknowledged)")
     return 0 if n else 1
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    """``ehs view``: a running stack served live to the Foxglove app."""
     import signal
 
     from ehs_sim.stack.ament import ament_env
@@ -137,11 +141,12 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_drive_sim(args: argparse.Namespace) -> int:
+    """``ehs drive-sim``: the simulated CiA 402 drive served on a CAN bus."""
     import signal
 
     from ehs_sim.stack.drive_server import CHANNEL, DriveServer
 
-    cfg = _config(args)
+    cfg = config_from_args(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -172,14 +177,15 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    """``ehs up``: the node stack run on the configuration, with ``simulate``'s outputs."""
     from ehs_sim.output.writers import RUN_FILES, prepare_out_dir
     from ehs_sim.stack.launch import up
 
-    cfg = _config(args, _run_overrides(args))
-    _check_run_size(cfg)
+    cfg = config_from_args(args, run_overrides(args))
+    check_run_size(cfg)
     prepare_out_dir(Path(args.out), RUN_FILES)
     period = cfg["plant"]["period"]
-    with _Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet) as bar:
+    with Progress(f"ehs up ({args.mode})", "sim-s", period, not args.quiet) as bar:
         res = up(
             cfg,
             Path(args.out),
@@ -204,7 +210,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"{ctl.get('ticks')}, gaps {ctl.get('tick_gaps')}, missed deadlines "
             f"{ctl.get('missed_deadlines')} -> {args.out}/"
         )
-    return _verdict_status(m, args.quiet)
+    return verdict_status(m, args.quiet)
 
 
 def add_up(sub: Any) -> None:
@@ -223,7 +229,7 @@ def add_up(sub: Any) -> None:
         default="sim",
         help="sim = lockstep on simulated time (deterministic, default); wall = real time",
     )
-    _add_run_args(p)
+    add_run_args(p)
     p.add_argument("--timeout", type=float, help="give up after this many seconds of wall time")
     p.add_argument(
         "--driver",
@@ -233,7 +239,7 @@ def add_up(sub: Any) -> None:
         "plugin (sim) = that driver inside the controller's process: one real-time loop, every "
         "tick recorded to run.mcap from its ring (no recorder node)",
     )
-    _add_namespace_arg(p, "run every node in this namespace (-r __ns:=/NS): topics, services "
+    add_namespace_arg(p, "run every node in this namespace (-r __ns:=/NS): topics, services "
                        "and the log's channel names move there")  # fmt: skip
     p.add_argument(
         "--view",
@@ -252,8 +258,8 @@ def add_up(sub: Any) -> None:
         "and /ehs/controller/state every N ticks (default: 1 in sim, 10 in wall mode, where "
         "full rate costs the loops their periods); angle and command stay at full rate",
     )
-    _add_output_args(p)
-    _add_config_args(p)
+    add_output_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_up)
 
 
@@ -272,9 +278,9 @@ def add_triggers(sub: Any) -> None:
             "refuses."
         )
         p = sub.add_parser(name, help=what, description=text)
-        _add_key_args(p)
+        add_key_args(p)
         p.add_argument("--node", default=node, help=f"node name (default {node})")
-        _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
+        add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
         p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait (default 10)")
         p.add_argument(
             "--retry",
@@ -295,8 +301,8 @@ def add_estop(sub: Any) -> None:
         "auth.insecure). Exit 1 if nobody listened.",
     )
     p.add_argument("--release", action="store_true", help="release instead (then re-arm)")
-    _add_key_args(p)
-    _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
+    add_key_args(p)
+    add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_estop)
 
@@ -321,7 +327,7 @@ def add_send_trajectory(sub: Any) -> None:
         "--at", type=float, metavar="T", help="start at run-clock time T [s] (lockstep)"
     )
     p.add_argument("--node", default="controller", help="controller node name")
-    _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
+    add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for acks")
     p.set_defaults(func=cmd_send_trajectory)
 
@@ -343,7 +349,7 @@ def add_view(sub: Any) -> None:
         "--rate", type=float, default=50.0, help="per-tick topics per second (default 50)"
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
-    _add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
+    add_namespace_arg(p, "the stack's namespace (ehs up --namespace)")
     p.add_argument("--quiet", action="store_true", help="no messages")
     p.set_defaults(func=cmd_view)
 
@@ -375,5 +381,5 @@ def add_drive_sim(sub: Any) -> None:
         help="... when the drive's simulated time reaches S seconds (default 5)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no once-a-second status lines")
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_drive_sim)

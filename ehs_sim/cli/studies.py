@@ -14,28 +14,29 @@ from typing import Any
 from ehs_control.core.errors import ConfigError, EhsError
 from ehs_control.core.params import LAW_NAMES, Config, load_config
 from ehs_sim.cli.args import (
-    _add_config_args,
-    _add_max_runs_arg,
-    _config,
-    _fraction,
-    _jobs,
-    _positive,
-    _positive_or_zero,
-    _Progress,
-    _study_seed,
-    _whole,
+    Progress,
+    add_config_args,
+    add_max_runs_arg,
+    config_from_args,
+    fraction,
+    jobs,
     num,
+    positive,
+    positive_or_zero,
+    study_seed,
+    whole,
 )
-from ehs_sim.cli.limits import _check_plan, _check_run_size, _plan_limit
+from ehs_sim.cli.limits import check_plan, check_run_size, plan_limit
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``ehs reproduce``: the paper's tables and figures (exit 4 on a failed check if strict)."""
     from ehs_sim.studies.reproduce import reproduce
 
-    cfg = _config(args)
-    _check_run_size(cfg)
+    cfg = config_from_args(args)
+    check_run_size(cfg)
     modes = ("noise-off", "noise-on") if args.noise == "both" else (f"noise-{args.noise}",)
-    with _Progress("reproducing", "run", 1.0, not args.quiet) as bar:
+    with Progress("reproducing", "run", 1.0, not args.quiet) as bar:
         summary = reproduce(
             cfg,
             Path(args.out),
@@ -61,13 +62,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from ehs_sim.studies.grids import grid, run_study
+    """``ehs study``: every law over one grid (noise, mismatch or rate)."""
+    from ehs_sim.studies.grids import grid, run_grid
 
     cfg = _study_config(args)
     laws = args.law or list(LAW_NAMES)
     total = len(grid(args.study, cfg)) * len(laws) * 2
-    with _Progress(f"study {args.study}", "run", 1.0, not args.quiet) as bar:
-        rows = run_study(
+    with Progress(f"study {args.study}", "run", 1.0, not args.quiet) as bar:
+        rows = run_grid(
             args.study, cfg, Path(args.out), laws=laws, jobs=args.jobs,
             plots=not args.no_plots, progress=bar,
         )  # fmt: skip
@@ -130,7 +132,7 @@ def _study_config(args: argparse.Namespace, base: Config | None = None) -> Confi
     ``--set``, ``--duration`` over run.duration), its size checked."""
     extra = [] if args.duration is None else [f"run.duration={args.duration}"]
     cfg = load_config(args.params, [*args.overrides, *extra], base=base)
-    _check_run_size(cfg)
+    check_run_size(cfg)
     return cfg
 
 
@@ -139,6 +141,7 @@ def _study_laws(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
+    """``ehs montecarlo``: runs on random draws of the plant."""
     from ehs_sim.studies.montecarlo import (
         check_draws,
         default_draws_path,
@@ -157,8 +160,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         raise ConfigError(f"{path}: {err}") from None
     laws = _study_laws(args)
     n = len(only) if only is not None else args.runs
-    _check_plan("ehs montecarlo", n, len(laws), cfg, args.max_runs)
-    with _Progress("montecarlo", "run", 1.0, not args.quiet) as bar:
+    check_plan("ehs montecarlo", n, len(laws), cfg, args.max_runs)
+    with Progress("montecarlo", "run", 1.0, not args.quiet) as bar:
         _, summary = run_montecarlo(
             cfg, Path(args.out), draws=draws, runs=args.runs, seed=args.seed, laws=laws,
             jobs=args.jobs, scheduler=args.scheduler, only=only, plots=not args.no_plots,
@@ -169,6 +172,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    """``ehs sweep``: runs on a grid of one or two parameters."""
     from ehs_sim.studies.montecarlo import (
         default_draws_path,
         load_settings,
@@ -177,13 +181,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
 
     laws = _study_laws(args)
-    grids = [parse_sweep(p, _plan_limit(args.max_runs)[0]) for p in args.param]
+    grids = [parse_sweep(p, plan_limit(args.max_runs)[0]) for p in args.param]
     keys = [k for k, _ in grids]
     if not 1 <= len(grids) <= 2 or len(set(keys)) < len(keys):
         raise ConfigError(f"--param: one or two grids of different keys, got {', '.join(keys)}")
     cfg = _study_config(args, load_settings(default_draws_path()))  # the studies' defaults
-    _check_plan("ehs sweep", math.prod(len(v) for _, v in grids), len(laws), cfg, args.max_runs)
-    with _Progress("sweep", "cell", 1.0, not args.quiet) as bar:
+    check_plan("ehs sweep", math.prod(len(v) for _, v in grids), len(laws), cfg, args.max_runs)
+    with Progress("sweep", "cell", 1.0, not args.quiet) as bar:
         _, summary = run_sweep(
             cfg, Path(args.out), grids=grids, laws=laws, jobs=args.jobs,
             scheduler=args.scheduler, plots=not args.no_plots, progress=bar,
@@ -194,6 +198,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    """``ehs tune``: the gains of C2-C4 tuned two ways."""
     from ehs_sim.studies.montecarlo import default_draws_path, load_settings
     from ehs_sim.studies.tune import planned_runs, tune
 
@@ -205,7 +210,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         [*args.overrides, *period, f"run.duration={args.duration}"],
         base=load_settings(default_draws_path()),  # its draws' file: the study's defaults
     )
-    _check_run_size(cfg)
+    check_run_size(cfg)
     nyquist = 0.5 / float(cfg["controller"]["period"])
     if args.chatter_hz is not None and not args.chatter_hz < nyquist:
         raise ConfigError(
@@ -213,7 +218,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             f"{nyquist:g} Hz (controller.period): no power can be found there"
         )
     runs = planned_runs(args.method, args.trials, args.draws, args.held_out)
-    _check_plan("ehs tune", runs, 1, cfg, args.max_runs)
+    check_plan("ehs tune", runs, 1, cfg, args.max_runs)
     note = (lambda _: None) if args.quiet else (lambda text: print(f"  {text}", flush=True))
     report = tune(
         cfg, Path(args.out), law=args.law, methods=args.method, trials=args.trials,
@@ -260,11 +265,11 @@ def add_reproduce(sub: Any) -> None:
         default="both",
         help="which noise settings to run (default both)",
     )
-    p.add_argument("--jobs", type=_jobs, default=None, help="worker processes (default: cores)")
+    p.add_argument("--jobs", type=jobs, default=None, help="worker processes (default: cores)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--strict", action="store_true", help="exit 4 if an expected outcome fails")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_reproduce)
 
 
@@ -285,10 +290,10 @@ def add_study(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--law", nargs="+", choices=LAW_NAMES, help="laws (default: all five)")
     p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
-    p.add_argument("--jobs", type=_jobs, default=None, help="worker processes (default: cores)")
+    p.add_argument("--jobs", type=jobs, default=None, help="worker processes (default: cores)")
     p.add_argument("--no-plots", action="store_true", help="skip study.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_study)
 
 
@@ -308,9 +313,9 @@ def add_montecarlo_and_sweep(sub: Any) -> None:
                 "draws file's settings: block, e.g. the integrator tolerance of studies, under "
                 "--params and --set). Killed, it resumes: the same command skips finished runs.",
             )
-            p.add_argument("--runs", type=_whole(1), default=100,
+            p.add_argument("--runs", type=whole(1), default=100,
                            help="number of draws (default 100)")  # fmt: skip
-            p.add_argument("--seed", type=_study_seed, default=0,
+            p.add_argument("--seed", type=study_seed, default=0,
                            help="the study's seed, 0 ... 2**32 - 1 (default 0)")  # fmt: skip
             p.add_argument("--draws", metavar="FILE", help="the distributions (YAML)")
             p.add_argument("--only", metavar="IDS", help="just these run ids (comma-separated)")
@@ -333,21 +338,21 @@ def add_montecarlo_and_sweep(sub: Any) -> None:
             help="laws (default: the paper's four, pid eso-bsmc dual-eso-bsmc ofnbsmc)",
         )  # fmt: skip
         p.add_argument("--duration", type=float, help="simulated seconds per run (default 20)")
-        p.add_argument("--jobs", type=_jobs, help="worker processes here (default: cores)")
-        _add_max_runs_arg(p)
+        p.add_argument("--jobs", type=jobs, help="worker processes here (default: cores)")
+        add_max_runs_arg(p)
         p.add_argument(
             "--scheduler", metavar="tcp://HOST:8786",
             help="run on this Dask distributed cluster instead (ehs_stack installed on its "
             "workers); results stream back as runs finish",
         )  # fmt: skip
         p.add_argument(
-            "--traces", type=_positive_or_zero, default=0, metavar="EVERY",
+            "--traces", type=positive_or_zero, default=0, metavar="EVERY",
             help="also keep every EVERY-th tick of each run (timeseries.csv's columns) in "
             "traces/run-ID.parquet; 0 = metrics only (default)",
         )  # fmt: skip
         p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
         p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-        _add_config_args(p)
+        add_config_args(p)
         p.set_defaults(func=cmd_montecarlo if name == "montecarlo" else cmd_sweep)
 
 
@@ -367,24 +372,24 @@ def add_tune(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--method", nargs="+", choices=("remark2", "optuna"),
                    default=["remark2", "optuna"], help="which (default both)")  # fmt: skip
-    p.add_argument("--trials", type=_whole(1), default=40, help="Optuna trials (default 40)")
-    p.add_argument("--draws", type=_whole(0), default=3,
+    p.add_argument("--trials", type=whole(1), default=40, help="Optuna trials (default 40)")
+    p.add_argument("--draws", type=whole(0), default=3,
                    help="evaluation draws, besides the nominal plant (default 3)")  # fmt: skip
-    p.add_argument("--held-out", type=_whole(0), default=10, help="held-out draws (default 10)")
+    p.add_argument("--held-out", type=whole(0), default=10, help="held-out draws (default 10)")
     p.add_argument("--duration", type=float, default=14.0,
                    help="seconds per run (default 14: leakage and load on)")  # fmt: skip
-    p.add_argument("--seed", type=_study_seed, default=0,
+    p.add_argument("--seed", type=study_seed, default=0,
                    help="seed of draws and sampler, 0 ... 2**32 - 1 (default 0)")  # fmt: skip
-    p.add_argument("--quantile", type=_fraction, default=0.75,
+    p.add_argument("--quantile", type=fraction, default=0.75,
                    help="robust RMSE quantile, 0 ... 1 (0.75)")  # fmt: skip
-    p.add_argument("--chatter-hz", type=_positive, default=None,
+    p.add_argument("--chatter-hz", type=positive, default=None,
                    help="chatter cut-off, below the Nyquist frequency (default 500 Hz or a "
                    "quarter of the control rate, whichever is lower)")  # fmt: skip
     p.add_argument("--period", type=float, default=None, metavar="S",
                    help="control period = plant step to tune at [s] (default: controller.period;"
                    " 0.001 for a 1 kHz bus)")  # fmt: skip
-    p.add_argument("--jobs", type=_jobs, help="worker processes (default: cores)")
-    _add_max_runs_arg(p)
+    p.add_argument("--jobs", type=jobs, help="worker processes (default: cores)")
+    add_max_runs_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines or summary")
-    _add_config_args(p)
+    add_config_args(p)
     p.set_defaults(func=cmd_tune)

@@ -227,7 +227,7 @@ class _Eavesdropper:
 
 
 def act_angle_token_spoof(run: FaultRun) -> None:
-    """The report's finding 1: the angle's frame_id (its session token) copied off the
+    """A spoofed angle: the angle's frame_id (its session token) copied off the
     topic, 1.1 rad stamped an hour ahead, four times."""
     from ehs_control.ros import wire
     from ehs_control.ros.contract import JOINT_NAME
@@ -242,7 +242,7 @@ def act_angle_token_spoof(run: FaultRun) -> None:
 
 
 def act_command_token_copy(run: FaultRun) -> None:
-    """The report's finding 3: 500 V commands that copy the controller's frame_id (the
+    """A copied token: 500 V commands that copy the controller's frame_id (the
     token, a sequence number and a tag read off /ehs/pump_voltage) and answer the newest
     angle sample, at 2 kHz for 0.5 s."""
     from sensor_msgs.msg import JointState
@@ -278,14 +278,14 @@ def act_rogue_arm(run: FaultRun) -> None:
     from ehs_control.ros.requests import RequestClient
 
     _after_start(run)
-    op = run.operator
-    _, run.marks["estop"] = op.estop(True)
+    operator = run.operator
+    _, run.marks["estop"] = operator.estop(True)
     for service in ("/plant/arm", "/plant/reset", "/controller/reset", "/plant/arm"):
-        ok, message = op.call_service(service, timeout=10)
+        ok, message = operator.call_service(service, timeout=10)
         run.notes.append(f"rogue {service}: {'ACCEPTED' if ok else 'refused'}: {message}")
         if service == "/plant/reset":
-            op.publish_estop(False)  # unsigned release: ignored
-    rogue = RequestClient(op.node, bytes(32), op._spin, retry_s=0.5)  # another key
+            operator.publish_estop(False)  # unsigned release: ignored
+    rogue = RequestClient(operator.node, bytes(32), operator._spin, retry_s=0.5)  # another key
     try:
         for what in ("estop_release", "arm"):
             try:
@@ -298,7 +298,7 @@ def act_rogue_arm(run: FaultRun) -> None:
     ok, message = run.arm(timeout=10)  # the operator, before releasing: still e-stopped?
     run.notes.append(f"operator's arm before the release: {ok}: {message}")
     run.mark("release")
-    op.estop(False)
+    operator.estop(False)
     ok, message = run.arm(timeout=10)
     run.notes.append(f"operator re-armed after the signed release: {ok}: {message}")
 
@@ -326,7 +326,7 @@ def act_kill_controller_wall(run: FaultRun) -> None:
     run.signal("controller", signal.SIGKILL)
 
 
-#: What an attacker on the domain sets to lift every limit and watchdog (issue 25, item 2).
+#: What an attacker on the domain sets to lift every limit and watchdog.
 LIFTING = {
     "controller": {
         "safety.voltage_limit": math.inf,
@@ -368,8 +368,7 @@ def act_lift_limits(run: FaultRun) -> None:
 #: The cap on a JointTrajectory's points (``controller.ros.max_trajectory_points``).
 TRAJECTORY_CAP = int(defaults()["controller"]["ros.max_trajectory_points"])
 
-
-#: The points of the huge trajectory: ten times the cap (the report's 50,000).
+#: The points of the huge trajectory: ten times the cap.
 HUGE_POINTS = 10 * TRAJECTORY_CAP
 
 
@@ -388,13 +387,13 @@ def slow_trajectory(n: int, stamp_ns: int = 0) -> bytes:
     return wire.encode_joint_trajectory(stamp_ns, [JOINT_NAME], times_ns, y[:, None], empty, empty)
 
 
-def _publish_on(op: Operator, topic: str, data: bytes) -> str:
+def publish_on(operator: Operator, topic: str, data: bytes) -> str:
     """Publish the serialized JointTrajectory ``data`` on ``topic`` from the operator's node
     and wait until it was acknowledged; returns what happened."""
     from rclpy.duration import Duration
     from trajectory_msgs.msg import JointTrajectory
 
-    pub = op.node.create_publisher(JointTrajectory, topic, 10)
+    pub = operator.node.create_publisher(JointTrajectory, topic, 10)
     try:
         matched = time.monotonic() + 5.0
         while pub.get_subscription_count() == 0 and time.monotonic() < matched:
@@ -403,16 +402,16 @@ def _publish_on(op: Operator, topic: str, data: bytes) -> str:
         acked = pub.wait_for_all_acked(timeout=Duration(seconds=10))
         return f"{len(data)} bytes {'acknowledged' if acked else 'NOT acknowledged'}"
     finally:
-        op.node.destroy_publisher(pub)
+        operator.node.destroy_publisher(pub)
 
 
 def _publish_trajectory(run: FaultRun, data: bytes) -> None:
     """Publish ``data`` on ``/controller/joint_trajectory`` (noted in the run)."""
-    run.notes.append(_publish_on(run.operator, "/controller/joint_trajectory", data))
+    run.notes.append(publish_on(run.operator, "/controller/joint_trajectory", data))
 
 
 def act_huge_trajectory(run: FaultRun) -> None:
-    """The report's finding 4: a trajectory of ten times the cap while the pump runs, then
+    """A trajectory of ten times the cap while the pump runs, then
     one at the cap (stamped 0: taken once the worker has planned it)."""
     huge = slow_trajectory(HUGE_POINTS)
     _after_start(run, 1.0)

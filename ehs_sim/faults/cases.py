@@ -4,7 +4,7 @@ fault, the run's duration, the action, and the verdict (:mod:`ehs_sim.faults.ver
 
 from __future__ import annotations
 
-from ehs_sim.faults import in_process as fip
+from ehs_sim.faults import in_process
 from ehs_sim.faults.actions import (
     HUGE_POINTS,
     TRAJECTORY_CAP,
@@ -27,7 +27,14 @@ from ehs_sim.faults.actions import (
     act_rogue_arm,
     act_second_publisher,
 )
-from ehs_sim.faults.fault_run import CMD_TIMEOUT, HOLD, MEAS_TIMEOUT, REF_TIMEOUT, FaultCase, _ms
+from ehs_sim.faults.fault_run import (
+    CMD_TIMEOUT,
+    HOLD,
+    MEAS_TIMEOUT,
+    REF_TIMEOUT,
+    FaultCase,
+    ms_text,
+)
 from ehs_sim.faults.parameters import (
     LOOP_STALL_BOUND_S,
     bad_parameter_at_run_time,
@@ -145,7 +152,7 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "trajectory killed",
         "sim",
-        f"no spec heartbeat for safety.reference_timeout ({_ms(REF_TIMEOUT)}): fault, 0 V",
+        f"no spec heartbeat for safety.reference_timeout ({ms_text(REF_TIMEOUT)}): fault, 0 V",
         duration=2.0,
         action=act_kill_trajectory,
         check=check_reference_gone,
@@ -161,7 +168,7 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "angle stream silent 500 ms",
         "wall",
-        f"controller fault after safety.measurement_timeout ({_ms(MEAS_TIMEOUT)}), 0 V",
+        f"controller fault after safety.measurement_timeout ({ms_text(MEAS_TIMEOUT)}), 0 V",
         (*_inject("silence", 1.0, 5000), "controller.law=pid"),
         duration=2.0,
         check=check_silence,
@@ -177,7 +184,7 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "controller frozen 0.5 s (SIGSTOP)",
         "wall",
-        f"0 V after safety.command_timeout ({_ms(CMD_TIMEOUT)}); moves again only after "
+        f"0 V after safety.command_timeout ({ms_text(CMD_TIMEOUT)}); moves again only after "
         "the controller's ~/reset and re-arming",
         ("controller.law=pid",),
         duration=9.0,
@@ -267,8 +274,8 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "controller killed (SIGKILL)",
         "wall",
-        f"0 V after safety.command_timeout ({_ms(CMD_TIMEOUT)}); the driver's loop never "
-        f"stalls > {_ms(LOOP_STALL_BOUND_S)}",
+        f"0 V after safety.command_timeout ({ms_text(CMD_TIMEOUT)}); the driver's loop never "
+        f"stalls > {ms_text(LOOP_STALL_BOUND_S)}",
         ("controller.law=pid",),
         duration=4.0,
         action=act_kill_controller_wall,
@@ -324,32 +331,32 @@ CASES: tuple[FaultCase, ...] = (
         "in-process: NaN angle from the driver",
         "wall",
         f"0 V at the {HOLD + 1}th NaN sample read, latched (measurement)",
-        standalone=fip.check_in_process_nan,
+        standalone=in_process.check_in_process_nan,
     ),
     FaultCase(
         "in-process: driver exception",
         "wall",
         "loop stopped, stage disabled (0 V), the ticks before kept",
-        standalone=fip.check_in_process_driver_error,
+        standalone=in_process.check_in_process_driver_error,
     ),
     FaultCase(
-        f"canopen402: encoder frozen at {fip.FROZEN_AT_S:g} s (C4, low, lockstep)",
+        f"canopen402: encoder frozen at {in_process.FROZEN_AT_S:g} s (C4, low, lockstep)",
         "sim",
-        f"sensor fault (safety.motion) within {_ms(fip.FROZEN_BOUND_S)}, 0 V from then on, "
-        "the actuator within its range; 0 ticks of unsafe voltage",
-        standalone=fip.check_canopen_frozen_encoder,
+        f"sensor fault (safety.motion) within {ms_text(in_process.FROZEN_BOUND_S)}, 0 V from "
+        "then on, the actuator within its range; 0 ticks of unsafe voltage",
+        standalone=in_process.check_canopen_frozen_encoder,
     ),
     FaultCase(
         f"in-process: JointTrajectory of {HUGE_POINTS} points",
         "wall",
         "refused (counted, the reason logged); the loop runs on (at most "
-        f"{_ms(fip.HUGE_STALL_BOUND_S)} of periods skipped); 0 ticks of unsafe voltage",
-        standalone=fip.check_in_process_huge_trajectory,
+        f"{ms_text(in_process.HUGE_STALL_BOUND_S)} of periods skipped); 0 ticks of unsafe voltage",
+        standalone=in_process.check_in_process_huge_trajectory,
     ),
     FaultCase(
         "in-process: e-stop while running",
         "wall",
         "0 V in the period the request is applied, and after",
-        standalone=fip.check_in_process_estop,
+        standalone=in_process.check_in_process_estop,
     ),
 )

@@ -28,24 +28,21 @@ __all__ = ["FaultCase", "Outcome"]
 
 H = float(defaults()["plant"]["period"])
 
-
 ARMED = DRIVER_STATES.index("armed")
-
 
 HOLD = int(defaults()["controller"]["safety.hold_ticks"])
 
-
 CMD_TIMEOUT = float(defaults()["plant"]["safety.command_timeout"])
 
-
 MEAS_TIMEOUT = float(defaults()["controller"]["safety.measurement_timeout"])
-
 
 REF_TIMEOUT = float(defaults()["controller"]["safety.reference_timeout"])
 
 
 @dataclass
 class Outcome:
+    """A case's verdict: the measured reaction, passed or not, and why."""
+
     reaction: str
     passed: bool
     detail: str = ""
@@ -63,7 +60,7 @@ class Outcome:
 OVERLOADED_SHARE = 0.5
 
 
-def _overloaded(run: FaultRun, outcome: Outcome) -> Outcome:
+def overloaded(run: FaultRun, outcome: Outcome) -> Outcome:
     """Mark a failed wall-clock outcome inconclusive when the plant could not keep its period
     and nothing unsafe reached the pump (the safety checks still fail a case on any machine)."""
     if outcome.passed or outcome.decisive or run.case.mode != "wall":
@@ -178,6 +175,8 @@ class FaultRun:
 
 @dataclass
 class FaultCase:
+    """One row of the fault table (:data:`ehs_sim.faults.cases.CASES`)."""
+
     name: str
     mode: str
     expected: str
@@ -196,7 +195,7 @@ def unsafe(p: dict[str, np.ndarray], volt_limit: float = math.inf) -> list[str]:
     """Every way a command that reached the pump was unsafe (empty: none)."""
     bad = []
     received, applied, state = p["u_received"], p["u"], p["state"]
-    first = _first(np.isfinite(received))  # NaN before the first command is "none yet"
+    first = first_index(np.isfinite(received))  # NaN before the first command is "none yet"
     if first is not None and np.any(~np.isfinite(received[first:])):
         bad.append(f"{int(np.sum(~np.isfinite(received[first:])))} non-finite commands received")
     if np.any(~np.isfinite(applied)):
@@ -210,7 +209,7 @@ def unsafe(p: dict[str, np.ndarray], volt_limit: float = math.inf) -> list[str]:
     return bad
 
 
-def _zero_from(x: np.ndarray) -> int | None:
+def zero_from(x: np.ndarray) -> int | None:
     """First index from which ``x`` is exactly 0 to the end (None if the end is not 0)."""
     nz = np.flatnonzero(x != 0.0)
     if nz.size == 0:
@@ -218,25 +217,29 @@ def _zero_from(x: np.ndarray) -> int | None:
     return None if nz[-1] == x.size - 1 else int(nz[-1] + 1)
 
 
-def _first(mask: np.ndarray) -> int | None:
+def first_index(mask: np.ndarray) -> int | None:
+    """The first index where ``mask`` holds (None: nowhere)."""
     idx = np.flatnonzero(mask)
     return int(idx[0]) if idx.size else None
 
 
-def _ms(seconds: float) -> str:
+def ms_text(seconds: float) -> str:
+    """``seconds`` in milliseconds, for the table."""
     return f"{seconds * 1e3:.1f} ms"
 
 
-def _verdict(
+def timed_outcome(
     reaction_s: float | None,
     bound_s: float,
     p: dict[str, np.ndarray],
     extra_bad: Sequence[str] = (),
     volt_limit: float = math.inf,
 ) -> Outcome:
+    """The outcome of a reaction that took ``reaction_s`` against ``bound_s``: passed when in
+    time and nothing unsafe (``extra_bad`` included) reached the pump."""
     bad = [*unsafe(p, volt_limit), *extra_bad]
     if reaction_s is None:
         return Outcome("no reaction", False, "; ".join(bad) or "the reaction never came")
     ok = reaction_s <= bound_s and not bad
     detail = "; ".join(bad) if bad else "no unsafe command reached the pump"
-    return Outcome(f"{_ms(reaction_s)} (bound {_ms(bound_s)})", ok, detail)
+    return Outcome(f"{ms_text(reaction_s)} (bound {ms_text(bound_s)})", ok, detail)

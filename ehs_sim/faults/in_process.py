@@ -267,11 +267,11 @@ def frozen_verdict(stopped: str, rows: np.ndarray, truth: np.ndarray, cfg: Any) 
 HUGE_RUN_S = 3.0
 HUGE_AT_TICKS = 5000
 #: The periods the loop may skip in the run [s] (a stall longer than MAX_CATCH_UP periods
-#: skips the rest; the report saw 9 s: 90,012 periods skipped)
+#: skips the rest: a stalled loop would skip seconds of them)
 HUGE_STALL_BOUND_S = 0.5
 
 
-def _send_when_running(out: Path, data: bytes, op: Any, sent: list[int]) -> None:
+def _send_when_running(out: Path, data: bytes, operator: Any, sent: list[int]) -> None:
     """Publish ``data`` on /controller/joint_trajectory once the loop reports
     :data:`HUGE_AT_TICKS` ticks done (``run.progress``); the system time of the send in
     ``sent``."""
@@ -288,10 +288,10 @@ def _send_when_running(out: Path, data: bytes, op: Any, sent: list[int]) -> None
         time.sleep(0.05)
     else:
         return
-    from ehs_sim.faults.actions import _publish_on
+    from ehs_sim.faults.actions import publish_on
 
     sent.append(time.time_ns())
-    _publish_on(op, "/controller/joint_trajectory", data)
+    publish_on(operator, "/controller/joint_trajectory", data)
 
 
 def check_in_process_huge_trajectory(out: Path, env: dict[str, str]) -> Any:
@@ -308,15 +308,15 @@ def check_in_process_huge_trajectory(out: Path, env: dict[str, str]) -> Any:
     data = slow_trajectory(HUGE_POINTS)
     cfg = load_config([], ["controller.law=pid", f"run.duration={HUGE_RUN_S}"])
     sent: list[int] = []
-    op = Operator()  # joined before the nodes start (joining mid-run stalls them)
+    operator = Operator()  # joined before the nodes start (joining mid-run stalls them)
     try:
-        sender = threading.Thread(target=_send_when_running, args=(out, data, op, sent),
+        sender = threading.Thread(target=_send_when_running, args=(out, data, operator, sent),
                                   daemon=True)  # fmt: skip
         sender.start()
         up = up_in_process(cfg, out, "sim", mode="wall", env=env, plots=False)
         sender.join(10.0)
     finally:
-        op.close()
+        operator.close()
     log = read_log(out / "run.mcap")
     return huge_in_process_verdict(log, up.result.stopped_early, sent, out, cfg)
 

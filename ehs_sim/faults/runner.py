@@ -24,7 +24,7 @@ from typing import Any
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import load_config
 from ehs_sim.faults.cases import CASES
-from ehs_sim.faults.fault_run import FaultCase, FaultRun, Outcome, _overloaded
+from ehs_sim.faults.fault_run import FaultCase, FaultRun, Outcome, overloaded
 from ehs_sim.stack.ament import ament_env
 from ehs_sim.stack.launch import node_settings
 from ehs_sim.stack.operator import Operator
@@ -35,6 +35,7 @@ __all__ = ["MAX_INCONCLUSIVE", "run_suite", "suite_verdict"]
 
 # -- running ----------------------------------------------------------------------------------
 def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 120.0) -> Outcome:
+    """Run one case in ``out`` (its own stack, its action beside it) and judge it."""
     out.mkdir(parents=True, exist_ok=True)
     if case.standalone is not None:
         return case.standalone(out, env)
@@ -83,7 +84,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
     if error is not None:
         return Outcome("error", False, f"{type(error).__name__}: {error}")
     try:
-        return _overloaded(run, case.check(run))
+        return overloaded(run, case.check(run))
     except (OSError, KeyError, ValueError) as err:
         return Outcome("no record", False, f"{type(err).__name__}: {err}")
 

@@ -23,11 +23,11 @@ from ehs_sim.faults.fault_run import (
     FaultRun,
     H,
     Outcome,
-    _first,
-    _ms,
-    _verdict,
-    _zero_from,
+    first_index,
+    ms_text,
+    timed_outcome,
     unsafe,
+    zero_from,
 )
 from ehs_sim.faults.parameters import LOOP_STALL_BOUND_S
 
@@ -72,16 +72,18 @@ def check_held(run: FaultRun) -> Outcome:
 def check_bad_angle(run: FaultRun) -> Outcome:
     p = run.plant()
     k0 = _inject_tick(run)
-    z = _zero_from(p["u_received"])
+    z = zero_from(p["u_received"])
     if z is None or z < k0:
-        outcome = _verdict(None, 0, p)
+        outcome = timed_outcome(None, 0, p)
         if run.case.mode == "wall" and outcome.detail == "the reaction never came":
             _none_taken(run, outcome)
         return outcome
     fault = expected_fault(run, "measurement")
     if run.case.mode == "sim":
-        return _verdict((p["tick"][z] - k0) * H, (HOLD + 1) * H, p, fault)
-    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p, fault)
+        return timed_outcome((p["tick"][z] - k0) * H, (HOLD + 1) * H, p, fault)
+    return timed_outcome(
+        (p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p, fault
+    )
 
 
 def _none_taken(run: FaultRun, outcome: Outcome) -> None:
@@ -106,14 +108,14 @@ def check_saturation(run: FaultRun) -> Outcome:
     cfg = run.cfg
     limit = cfg["controller"]["safety.voltage_limit"]
     t_sat = cfg["controller"]["safety.saturation_time"]
-    pinned = _first(np.abs(p["u_received"]) >= limit)
-    z = _zero_from(p["u_received"])
+    pinned = first_index(np.abs(p["u_received"]) >= limit)
+    z = zero_from(p["u_received"])
     over = np.abs(p["u_received"][np.isfinite(p["u_received"])]) > limit
     extra = [f"{int(over.sum())} commands beyond the controller's limit"] if over.any() else []
     if pinned is None or z is None:
-        return _verdict(None, 0, p, extra)
+        return timed_outcome(None, 0, p, extra)
     extra += expected_fault(run, "saturation")
-    return _verdict((z - pinned) * H, t_sat + 2 * H, p, extra)
+    return timed_outcome((z - pinned) * H, t_sat + 2 * H, p, extra)
 
 
 def check_limits(run: FaultRun) -> Outcome:
@@ -141,7 +143,7 @@ def check_limits(run: FaultRun) -> Outcome:
 
 def _wall_reaction(run: FaultRun, mark: str, mask: np.ndarray, p: dict[str, np.ndarray]):
     after = mask & (p["wall_ns"] >= run.marks[mark])
-    i = _first(after)
+    i = first_index(after)
     return None if i is None else (p["wall_ns"][i] - run.marks[mark]) / 1e9, i
 
 
@@ -151,7 +153,7 @@ def check_estop(run: FaultRun) -> Outcome:
     extra = [] if "refused" in " ".join(run.notes) else ["arming was not refused"]
     if i is not None and np.any(p["u"][i:] != 0.0):
         extra.append("moved after the e-stop")
-    return _verdict(reaction, 0.1, p, extra)
+    return timed_outcome(reaction, 0.1, p, extra)
 
 
 def check_second_publisher(run: FaultRun) -> Outcome:
@@ -163,7 +165,7 @@ def check_second_publisher(run: FaultRun) -> Outcome:
     if not follows:
         extra.append("did not follow commands again after re-arming")
     # DDS discovery of a new participant dominates (announcements every 0.5 s, fastdds.xml)
-    return _verdict(reaction, 3.0, p, extra)
+    return timed_outcome(reaction, 3.0, p, extra)
 
 
 def check_controller_gone(run: FaultRun) -> Outcome:
@@ -178,16 +180,16 @@ def check_controller_gone(run: FaultRun) -> Outcome:
         extra.append("did not follow the restarted controller after re-arming")
     resend = float(defaults()["plant"]["ros.resend_timeout"])
     timeout = max(CMD_TIMEOUT, 10 * resend) if run.case.mode == "sim" else CMD_TIMEOUT
-    return _verdict(reaction, timeout + 0.05, p, extra)
+    return timed_outcome(reaction, timeout + 0.05, p, extra)
 
 
 def check_reference_gone(run: FaultRun) -> Outcome:
     p = run.plant()
-    z = _zero_from(p["u_received"])
+    z = zero_from(p["u_received"])
     if z is None or p["wall_ns"][z] < run.marks["killed"]:
-        return _verdict(None, 0, p)
+        return timed_outcome(None, 0, p)
     reaction = (p["wall_ns"][z] - run.marks["killed"]) / 1e9
-    return _verdict(reaction, REF_TIMEOUT + 0.1, p, expected_fault(run, "reference_stale"))
+    return timed_outcome(reaction, REF_TIMEOUT + 0.1, p, expected_fault(run, "reference_stale"))
 
 
 def check_plant_restart(run: FaultRun) -> Outcome:
@@ -195,24 +197,24 @@ def check_plant_restart(run: FaultRun) -> Outcome:
     before = p["wall_ns"] < run.marks["reset"]
     extra = []
     if not np.any(before):
-        return _verdict(None, 0, p)
+        return timed_outcome(None, 0, p)
     if np.any(p["u_received"][before] != 0.0):
         extra.append("the controller answered the restarted plant before its reset")
     if not np.any(p["u_received"][~before] != 0.0):
         extra.append("the controller did not resume after ~/reset")
     extra += expected_fault(run, "restart")
     # reaction: the restarted plant's first answered tick already got the safe output
-    return _verdict(0.0 if p["u_received"][0] == 0.0 else None, H, p, extra)
+    return timed_outcome(0.0 if p["u_received"][0] == 0.0 else None, H, p, extra)
 
 
 def check_silence(run: FaultRun) -> Outcome:
     p = run.plant()
     k0 = _inject_tick(run)
-    z = _zero_from(p["u_received"])
+    z = zero_from(p["u_received"])
     if z is None or z < k0:
-        return _verdict(None, 0, p)
+        return timed_outcome(None, 0, p)
     fault = expected_fault(run, "measurement_stale")
-    return _verdict((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, MEAS_TIMEOUT + 0.03, p, fault)
+    return timed_outcome((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, MEAS_TIMEOUT + 0.03, p, fault)
 
 
 def check_rearm_restarts_law(run: FaultRun) -> Outcome:
@@ -367,12 +369,12 @@ def check_controller_killed_wall(run: FaultRun) -> Outcome:
     after = p["wall_ns"] >= run.marks["killed"]
     gaps = np.diff(p["wall_ns"][after]) / 1e9
     worst = float(gaps.max()) if gaps.size else 0.0
-    extra = [f"the driver's loop stalled {_ms(worst)}"] if worst > LOOP_STALL_BOUND_S else []
+    extra = [f"the driver's loop stalled {ms_text(worst)}"] if worst > LOOP_STALL_BOUND_S else []
     if i is not None and np.any(p["u"][i:] != 0.0):
         extra.append("moved after the watchdog")
-    run.notes.append(f"largest driver loop gap after the kill {_ms(worst)}")
-    out = _verdict(reaction, CMD_TIMEOUT + 0.1, p, extra)
-    out.detail += f"; largest loop gap after the kill {_ms(worst)}"
+    run.notes.append(f"largest driver loop gap after the kill {ms_text(worst)}")
+    out = timed_outcome(reaction, CMD_TIMEOUT + 0.1, p, extra)
+    out.detail += f"; largest loop gap after the kill {ms_text(worst)}"
     out.decisive = worst > LOOP_STALL_BOUND_S
     return out
 
@@ -445,13 +447,13 @@ def check_huge_trajectory(run: FaultRun) -> Outcome:
                    f"sent: {', '.join(run.notes) or 'nothing'})")  # fmt: skip
     if ctl.get("fault"):
         bad.append(f"the controller latched a fault ({ctl['fault']})")
-    armed = _first(p["state"] == ARMED)
+    armed = first_index(p["state"] == ARMED)
     if armed is None or np.any(p["state"][armed:] != ARMED):
         bad.append("the driver disarmed (a controller that stopped answering)")
     sent = max(run.marks.get("huge", 0), run.marks.get("at_cap", 0))
     ran = (int(p["wall_ns"][-1]) - sent) / 1e9 if p["wall_ns"].size else -1.0
     if ran < 1.0:  # the run's end, or the suite's deadline on a slow lockstep run
-        bad.append(f"the plant's ticks stopped {_ms(ran)} after the last trajectory came")
+        bad.append(f"the plant's ticks stopped {ms_text(ran)} after the last trajectory came")
     peak = float(np.max(np.abs(p["u"]))) if p["u"].size else 0.0
     detail = "; ".join(bad) or (
         f"{HUGE_POINTS} points refused, {TRAJECTORY_CAP} followed; armed throughout, no "

@@ -13,6 +13,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,16 +24,16 @@ from ehs_sim.stack.ament import ament_env
 from ehs_sim.stack.processes import (
     INCOMPLETE_MCAP,
     NODES,
+    StopSignals,
     UpResult,
-    _exited,
-    _failure,
-    _fresh_logs,
-    _mark_stopped,
-    _report_progress,
-    _Signals,
+    exit_check,
+    failure_text,
+    fresh_logs,
     launch,
+    mark_stopped,
     namespace_args,
     operator_auth,
+    report_progress,
     run_key_settings,
     stop_nodes,
 )
@@ -59,16 +60,47 @@ def up_in_process(
     driver plugin ``NAME`` (one real-time loop, :mod:`ehs_control.executive`). The controller
     writes every tick to ``out_dir/run.mcap`` from its ring; the outputs are computed from that
     log (:func:`ehs_sim.log.run_log.result_from_log`), the way ``ehs report`` does."""
-    from ehs_sim.log.reader import read_log
-    from ehs_sim.log.run_log import result_from_log
-    from ehs_sim.output.writers import write_run
-    from ehs_sim.stack.operator import call_trigger
-
-    _fresh_logs(out_dir)
+    fresh_logs(out_dir)
     log_path = out_dir / "run.mcap"
     progress_path = log_path.with_suffix(".progress")
     for stale in (log_path, out_dir / INCOMPLETE_MCAP, progress_path):
         stale.unlink(missing_ok=True)
+    settings, drive_port = _in_process_settings(config, log_path, driver, mode)
+    key_dir = Path(tempfile.mkdtemp(prefix="ehs-key-"))  # the run's key (removed after it)
+    config = config.replace(settings)
+    config = config.replace(run_key_settings(config, key_dir))
+    params = out_dir / "params.yaml"
+    params.write_text(config.to_ros_yaml(namespace=namespace))
+    env = ament_env(env)
+    env["PYTHONUNBUFFERED"] = "1"
+    duration = float(config["run"]["duration"])
+    if timeout is None:
+        timeout = 60.0 + duration * (1.5 if mode == "wall" else 5.0)
+    procs: dict[str, subprocess.Popen] = {}
+    started = time.monotonic()
+    with StopSignals() as signals:
+        try:
+            if drive_port:
+                procs["drive-sim"] = _start_drive_sim(drive_port, params, out_dir, env)
+            run = _Run(procs, params, out_dir, env, mode, namespace, timeout, signals)
+            _start_and_arm(run, operator_auth(config, "controller"))
+            _follow(run, started, progress, progress_path)
+        finally:
+            order = {"controller": procs.get("controller"), "trajectory": procs.get("trajectory")}
+            stop_nodes({k: v for k, v in order.items() if v is not None})
+            if "drive-sim" in procs:  # after the driver has let go of the drive
+                stop_nodes({"drive-sim": procs["drive-sim"]})
+            shutil.rmtree(key_dir, ignore_errors=True)
+    if not log_path.exists():
+        raise EhsError(failure_text(out_dir, "controller", procs["controller"].returncode))
+    return _outputs(config, log_path, signals, timeout, started, every, plots)
+
+
+def _in_process_settings(
+    config: Config, log_path: Path, driver: str, mode: str
+) -> tuple[dict[str, object], int]:
+    """The settings of an in-process run logging to ``log_path``, and the port of the
+    simulated drive to start (0: none)."""
     settings: dict[str, object] = {
         "controller.driver": driver,
         "controller.executive.mcap": str(log_path.resolve()),
@@ -85,65 +117,88 @@ def up_in_process(
     if drive_port:  # the simulated CiA 402 drive in a process of its own (ehs drive-sim)
         settings["canopen.bus.interface"] = "remote"
         settings["canopen.bus.channel"] = f"ws://127.0.0.1:{drive_port}/"
-    key_dir = Path(tempfile.mkdtemp(prefix="ehs-key-"))  # the run's key (removed after it)
-    config = config.replace(settings)
-    config = config.replace(run_key_settings(config, key_dir))
-    auth = operator_auth(config, "controller")
-    params = out_dir / "params.yaml"
-    params.write_text(config.to_ros_yaml(namespace=namespace))
-    env = ament_env(env)
-    env["PYTHONUNBUFFERED"] = "1"
-    duration = float(config["run"]["duration"])
-    if timeout is None:
-        timeout = 60.0 + duration * (1.5 if mode == "wall" else 5.0)
-    procs: dict[str, subprocess.Popen] = {}
-    started = time.monotonic()
-    with _Signals() as signals:
-        try:
-            if drive_port:
-                procs["drive-sim"] = _start_drive_sim(drive_port, params, out_dir, env)
-            # the controller first: in wall mode the trajectory node's reference starts a set
-            # time after it is published, which must find the controller waiting for it (a
-            # loop begun after the reference's start follows it from mid-way: C4 swung 15-37
-            # degrees then)
-            for package, exe, name in (NODES[2], NODES[1]):  # controller, trajectory
-                extra = (*namespace_args(namespace), *sim_time_args(mode, namespace))
-                procs[name] = launch(package, exe, name, params, out_dir, env, extra)
-                if name == "controller" and mode == "wall":  # up: "not running yet" (no reference)
-                    call_trigger(
-                        "controller/arm", timeout=min(timeout, 120.0),
-                        alive=_exited(procs, out_dir), namespace=namespace, **auth,
-                    )  # fmt: skip
-            ctl = procs["controller"]
-            alive = _exited(procs, out_dir)
-            wait = min(timeout, 120.0)
-            deadline = time.monotonic() + wait
-            while True:  # the loop exists once the reference has come: arm it then
-                ok, message = call_trigger(
-                    "controller/arm", timeout=wait, alive=alive, namespace=namespace, **auth
-                )
-                if ok or "not running yet" not in message or time.monotonic() > deadline:
-                    break
-                time.sleep(0.1)
-            if not ok:
-                raise EhsError(f"the in-process driver refused to arm: {message}")
-            while ctl.poll() is None:
-                if signals.interrupted or time.monotonic() - started > timeout:
-                    signals.timed_out = not signals.interrupted
-                    break
-                if procs["trajectory"].poll() not in (None, 0):
-                    raise EhsError(_failure(out_dir, "trajectory", procs["trajectory"].returncode))
-                if progress is not None:
-                    _report_progress(progress_path, progress)
-                time.sleep(0.1)
-        finally:
-            order = {"controller": procs.get("controller"), "trajectory": procs.get("trajectory")}
-            stop_nodes({k: v for k, v in order.items() if v is not None})
-            if "drive-sim" in procs:  # after the driver has let go of the drive
-                stop_nodes({"drive-sim": procs["drive-sim"]})
-            shutil.rmtree(key_dir, ignore_errors=True)
-    if not log_path.exists():
-        raise EhsError(_failure(out_dir, "controller", procs["controller"].returncode))
+    return settings, drive_port
+
+
+@dataclass
+class _Run:
+    """The processes of an in-process run and what starting and watching them needs."""
+
+    procs: dict[str, subprocess.Popen]
+    params: Path
+    out_dir: Path
+    env: dict[str, str]
+    mode: str
+    namespace: str
+    timeout: float
+    signals: StopSignals
+
+
+def _start_and_arm(run: _Run, auth: dict[str, Any]) -> None:
+    """Start the controller, then the trajectory node, and arm the controller once its loop
+    exists (it answers "not running yet" until the reference has come)."""
+    from ehs_sim.stack.operator import call_trigger
+
+    # the controller first: in wall mode the trajectory node's reference starts a set time
+    # after it is published, which must find the controller waiting for it (a loop begun
+    # after the reference's start follows it from mid-way: C4 swung 15-37 degrees then)
+    for package, exe, name in (NODES[2], NODES[1]):  # controller, trajectory
+        extra = (*namespace_args(run.namespace), *sim_time_args(run.mode, run.namespace))
+        run.procs[name] = launch(package, exe, name, run.params, run.out_dir, run.env, extra)
+        if name == "controller" and run.mode == "wall":  # up: "not running yet" (no reference)
+            call_trigger(
+                "controller/arm", timeout=min(run.timeout, 120.0),
+                alive=exit_check(run.procs, run.out_dir), namespace=run.namespace, **auth,
+            )  # fmt: skip
+    alive = exit_check(run.procs, run.out_dir)
+    wait = min(run.timeout, 120.0)
+    deadline = time.monotonic() + wait
+    while True:  # the loop exists once the reference has come: arm it then
+        ok, message = call_trigger(
+            "controller/arm", timeout=wait, alive=alive, namespace=run.namespace, **auth
+        )
+        if ok or "not running yet" not in message or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    if not ok:
+        raise EhsError(f"the in-process driver refused to arm: {message}")
+
+
+def _follow(
+    run: _Run,
+    started: float,
+    progress: Callable[[int, int], None] | None,
+    progress_path: Path,
+) -> None:
+    """Wait until the controller has run (or a timeout, a signal, a trajectory node that
+    failed), reporting its progress."""
+    ctl, trajectory = run.procs["controller"], run.procs["trajectory"]
+    while ctl.poll() is None:
+        if run.signals.interrupted or time.monotonic() - started > run.timeout:
+            run.signals.timed_out = not run.signals.interrupted
+            break
+        if trajectory.poll() not in (None, 0):
+            raise EhsError(failure_text(run.out_dir, "trajectory", trajectory.returncode))
+        if progress is not None:
+            report_progress(progress_path, progress)
+        time.sleep(0.1)
+
+
+def _outputs(
+    config: Config,
+    log_path: Path,
+    signals: StopSignals,
+    timeout: float,
+    started: float,
+    every: int,
+    plots: bool,
+) -> UpResult:
+    """The run's outputs computed from its log, as ``ehs report`` does, with the executive's
+    counters as ``metrics.json["ros"]``."""
+    from ehs_sim.log.reader import read_log
+    from ehs_sim.log.run_log import result_from_log
+    from ehs_sim.output.writers import write_run
+
     data = read_log(log_path)
     whole = data.complete and not (signals.timed_out or signals.interrupted)
     result, info = result_from_log(data)
@@ -151,10 +206,10 @@ def up_in_process(
     nodes = _executive_counters(meta, info, float(config["plant"]["period"]))
     if meta.get("stopped_early"):
         result.stopped_early = meta["stopped_early"]
-    _mark_stopped(result, signals.timed_out, signals.interrupted, timeout)
+    mark_stopped(result, signals.timed_out, signals.interrupted, timeout)
     result.wall_time_s = time.monotonic() - started
     metrics = write_run(
-        result, out_dir, every=every, plots=plots, extra={"ros": nodes}, complete=whole
+        result, log_path.parent, every=every, plots=plots, extra={"ros": nodes}, complete=whole
     )
     return UpResult(result, metrics, nodes)
 
@@ -188,7 +243,7 @@ def _start_drive_sim(port: int, params: Path, out_dir: Path, env: dict[str, str]
     deadline = time.monotonic() + DRIVE_SIM_START_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise EhsError(_failure(out_dir, "drive-sim", proc.returncode))
+            raise EhsError(failure_text(out_dir, "drive-sim", proc.returncode))
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=0.5):
                 return proc

@@ -34,16 +34,16 @@ from ehs_sim.stack.in_process import up_in_process
 from ehs_sim.stack.processes import (
     INCOMPLETE_MCAP,
     NODES,
+    StopSignals,
     UpResult,
-    _exited,
-    _failure,
-    _fresh_logs,
-    _mark_stopped,
-    _report_progress,
-    _Signals,
+    exit_check,
+    failure_text,
+    fresh_logs,
     launch,
+    mark_stopped,
     namespace_args,
     operator_auth,
+    report_progress,
     run_key_settings,
     start_viewer,
     stop_nodes,
@@ -85,12 +85,8 @@ def up(
     ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
     on timeout the nodes are stopped and what they recorded is still reported.
     """
-    from ehs_sim.output.writers import write_run
-
     if view_port is not None:
-        _fresh_logs(out_dir)
-        (out_dir / "logs" / "view.log").unlink(missing_ok=True)
-        viewer = start_viewer(view_port, namespace, out_dir, ament_env(env))
+        viewer = _start_view(view_port, namespace, out_dir, env)
         try:
             return up(
                 config, out_dir, mode=mode, env=env, timeout=timeout, progress=progress,
@@ -104,7 +100,7 @@ def up(
             config, out_dir, driver, mode=mode, env=env, timeout=timeout, progress=progress,
             every=every, plots=plots, namespace=namespace,
         )  # fmt: skip
-    _fresh_logs(out_dir)
+    fresh_logs(out_dir)
     duration = float(config["run"]["duration"])
     settings = node_settings(out_dir, mode, record, state_every)
     key_dir = Path(tempfile.mkdtemp(prefix="ehs-key-"))  # mode 0700, removed after the run
@@ -120,7 +116,7 @@ def up(
         timeout = 60.0 + duration * (1.5 if mode == "wall" else 20.0)
     procs: dict[str, subprocess.Popen] = {}
     started = time.monotonic()
-    with _Signals() as signals:
+    with StopSignals() as signals:
         try:
             _run_stack(
                 procs, params, out_dir, env, record, timeout, started, signals, progress,
@@ -129,9 +125,36 @@ def up(
         finally:
             stop_nodes(procs)
             shutil.rmtree(key_dir, ignore_errors=True)
+    return _outputs(config, out_dir, mode, signals, timeout, started, every, plots)
+
+
+def _start_view(
+    port: int, namespace: str, out_dir: Path, env: dict[str, str] | None
+) -> subprocess.Popen:
+    """``ehs view`` on ``port`` as a process of the run, its log fresh."""
+    fresh_logs(out_dir)
+    (out_dir / "logs" / "view.log").unlink(missing_ok=True)
+    return start_viewer(port, namespace, out_dir, ament_env(env))
+
+
+def _outputs(
+    config: Config,
+    out_dir: Path,
+    mode: str,
+    signals: StopSignals,
+    timeout: float,
+    started: float,
+    every: int,
+    plots: bool,
+) -> UpResult:
+    """The nodes' records joined (:func:`~ehs_sim.stack.collect.collect`) and written as
+    ``ehs simulate`` writes a run; partial unless the plant's record is whole and the run was
+    neither timed out nor interrupted."""
+    from ehs_sim.output.writers import write_run
+
     timed_out = signals.timed_out
     result, nodes = collect(config, out_dir, mode)
-    _mark_stopped(result, timed_out, signals.interrupted, timeout)
+    mark_stopped(result, timed_out, signals.interrupted, timeout)
     result.wall_time_s = time.monotonic() - started
     whole = nodes["plant_complete"] and not (timed_out or signals.interrupted)
     metrics = write_run(
@@ -148,7 +171,7 @@ def _run_stack(
     record: bool,
     timeout: float,
     started: float,
-    signals: _Signals,
+    signals: StopSignals,
     progress: Callable[[int, int], None] | None,
     namespace: str = "/",
     mode: str = "sim",
@@ -164,7 +187,7 @@ def _run_stack(
     from ehs_sim.stack.operator import call_trigger
 
     extra = (*namespace_args(namespace), *sim_time_args(mode, namespace))
-    alive = _exited(procs, out_dir)
+    alive = exit_check(procs, out_dir)
     first = ("recorder", "controller") if mode == "wall" else tuple(n for _, _, n in NODES)
     for package, exe, name in NODES:
         if name in first and (name != "recorder" or record):
@@ -188,14 +211,14 @@ def _run_stack(
             break
         for name, p in procs.items():
             if name != "plant" and p.poll() is not None:
-                raise EhsError(_failure(out_dir, name, p.returncode))
+                raise EhsError(failure_text(out_dir, name, p.returncode))
         if progress is not None:
-            _report_progress(out_dir / "plant.progress", progress)
+            report_progress(out_dir / "plant.progress", progress)
         time.sleep(0.1)
     signals.timed_out = plant.poll() is None and not signals.interrupted
     stop_nodes(procs)
     if plant.returncode not in (0, None, -signal.SIGINT) and not (out_dir / "plant.npz").exists():
-        raise EhsError(_failure(out_dir, "plant", plant.returncode))
+        raise EhsError(failure_text(out_dir, "plant", plant.returncode))
 
 
 #: ``ehs up --mode wall``: the common start is at least this far [s] ahead of the moment the

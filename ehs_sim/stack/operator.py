@@ -66,9 +66,9 @@ class Operator:
         """``<node>/<op>``: arm and reset as a signed request to the node (with a key), the
         others (disarm) as a std_srvs/Trigger call; (success, message). EhsError if it never
         answers, or as soon as ``alive()`` names a reason to give up (the process exited)."""
-        node_path, _, op = service.rpartition("/")
-        if self.key is not None and op in REQUEST_OPS and node_path:
-            return self.requests.call(node_path, op, timeout, alive)
+        node_path, _, operation = service.rpartition("/")
+        if self.key is not None and operation in REQUEST_OPS and node_path:
+            return self.requests.call(node_path, operation, timeout, alive)
         return self.call_service(service, timeout, alive)
 
     def call_service(
@@ -247,11 +247,11 @@ def call_trigger(
 ) -> tuple[bool, str]:
     """One operator action from a fresh :class:`Operator` in ``namespace`` (see
     :meth:`Operator.trigger`: arm and reset signed; a relative ``service`` resolves there)."""
-    op = Operator(namespace, key_file, insecure)
+    operator = Operator(namespace, key_file, insecure)
     try:
-        return op.trigger(service, timeout, alive)
+        return operator.trigger(service, timeout, alive)
     finally:
-        op.close()
+        operator.close()
 
 
 def publish_estop(
@@ -263,11 +263,11 @@ def publish_estop(
 ) -> tuple[int, int]:
     """One e-stop engage or release from a fresh :class:`Operator` in ``namespace``
     (:meth:`Operator.estop`)."""
-    op = Operator(namespace, key_file, insecure)
+    operator = Operator(namespace, key_file, insecure)
     try:
-        return op.estop(engaged, timeout)
+        return operator.estop(engaged, timeout)
     finally:
-        op.close()
+        operator.close()
 
 
 def _duration(seconds: float) -> Any:

@@ -31,9 +31,7 @@ NODES = (
     ("ehs_sim", "plant", "plant"),
 )
 
-
 STOP_GRACE_S = 10.0
-
 
 #: The recorder's file until it is closed whole (:func:`ehs_control.ros.bag.incomplete_path`)
 INCOMPLETE_MCAP = "run.incomplete.mcap"
@@ -48,7 +46,7 @@ class UpResult:
     nodes: dict[str, Any] = field(default_factory=dict)
 
 
-class _Signals:
+class StopSignals:
     """SIGINT/SIGTERM/SIGHUP only set :attr:`interrupted` while a bring-up runs (then
     restored)."""
 
@@ -57,7 +55,7 @@ class _Signals:
         self.timed_out = False
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> _Signals:
+    def __enter__(self) -> StopSignals:
         def _forward(signum: int, frame: Any) -> None:
             del signum, frame
             self.interrupted = True
@@ -71,7 +69,8 @@ class _Signals:
             signal.signal(s, h)
 
 
-def _fresh_logs(out_dir: Path) -> None:
+def fresh_logs(out_dir: Path) -> None:
+    """``out_dir/logs`` made, its old logs removed (but the viewer's of this run)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     for old_log in (out_dir / "logs").glob("*.log"):
@@ -79,20 +78,21 @@ def _fresh_logs(out_dir: Path) -> None:
             old_log.unlink()
 
 
-def _exited(procs: dict[str, subprocess.Popen], out_dir: Path) -> Callable[[], str]:
+def exit_check(procs: dict[str, subprocess.Popen], out_dir: Path) -> Callable[[], str]:
     """For :func:`~ehs_sim.stack.operator.call_trigger`: a node that died at start-up ends the
     wait."""
 
     def check() -> str:
         for name, p in procs.items():
             if p.poll() is not None:
-                raise EhsError(_failure(out_dir, name, p.returncode))
+                raise EhsError(failure_text(out_dir, name, p.returncode))
         return ""
 
     return check
 
 
-def _mark_stopped(result: RunResult, timed_out: bool, interrupted: bool, timeout: float) -> None:
+def mark_stopped(result: RunResult, timed_out: bool, interrupted: bool, timeout: float) -> None:
+    """Say in ``result.stopped_early`` why the run ended early (timed out, interrupted)."""
     t_end = float(result.t[-1]) if result.t.size else 0.0
     if timed_out:
         result.stopped_early = f"timed out after {timeout:.0f} s of wall time at t = {t_end:.4f} s"
@@ -155,7 +155,8 @@ def launch(
         )
 
 
-def _report_progress(path: Path, progress: Callable[[int, int], None]) -> None:
+def report_progress(path: Path, progress: Callable[[int, int], None]) -> None:
+    """``progress(done, total)`` from a node's progress file (nothing while it is unreadable)."""
     try:
         state = json.loads(path.read_text())
         progress(int(state["done"]), int(state["total"]))
@@ -163,7 +164,8 @@ def _report_progress(path: Path, progress: Callable[[int, int], None]) -> None:
         pass
 
 
-def _failure(out_dir: Path, name: str, code: int | None) -> str:
+def failure_text(out_dir: Path, name: str, code: int | None) -> str:
+    """That node ``name`` exited with ``code``, and the last lines of its log."""
     log = out_dir / "logs" / f"{name}.log"
     tail = log.read_text().strip().splitlines()[-5:] if log.exists() else []
     lines = "\n  ".join(tail)

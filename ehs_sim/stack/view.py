@@ -95,7 +95,6 @@ _FRAME_TRANSFORMS_SCHEMA = {
     },
 }
 
-
 #: the per-tick Float64MultiArray streams served again as JSON with one named field per column
 NAMED_STREAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     TOPIC_CONTROLLER_STATE: (

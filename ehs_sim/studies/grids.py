@@ -29,7 +29,7 @@ from ehs_control.core.params import LAW_NAMES, Config
 from ehs_sim.output.writers import write_json
 from ehs_sim.studies.runner import Task, run_batch
 
-__all__ = ["NOISE_POWERS", "QUANTISATION_BITS", "RATES_HZ", "STUDIES", "grid", "run_study"]
+__all__ = ["NOISE_POWERS", "QUANTISATION_BITS", "RATES_HZ", "GRIDS", "grid", "run_grid"]
 
 #: Noise powers of the noise study [rad^2 s]
 NOISE_POWERS = (1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11)
@@ -46,7 +46,7 @@ MISMATCHES: dict[str, dict[str, float]] = {
 MISMATCHES["all together"] = {k: v for m in list(MISMATCHES.values()) for k, v in m.items()}
 #: Control rates of the rate study [Hz]
 RATES_HZ = (10000.0, 5000.0, 2000.0, 1000.0, 500.0)
-STUDIES = ("noise", "mismatch", "rate")
+GRIDS = ("noise", "mismatch", "rate")
 TRAJECTORIES = ("low", "high")
 
 
@@ -81,10 +81,10 @@ def grid(study: str, base: Config) -> list[tuple[str, dict[str, Any]]]:
             for noise in (True, False)
             for rate in RATES_HZ
         ]
-    raise EhsError(f"unknown study {study!r} (known: {', '.join(STUDIES)})")
+    raise EhsError(f"unknown study {study!r} (known: {', '.join(GRIDS)})")
 
 
-def run_study(
+def run_grid(
     study: str,
     base: Config,
     out_dir: Path,

@@ -1,5 +1,5 @@
 """``ehs montecarlo`` and ``ehs sweep``: many runs of one or several laws, with parameters
-drawn at random or laid on a grid (issue 15).
+drawn at random or laid on a grid.
 
 **Draws** come from a YAML file (``config/montecarlo.yaml`` by default)::
 
@@ -475,12 +475,12 @@ def _plot_worst(rows: list[dict], laws: Sequence[str], out: Path) -> None:
             path = trace_path(out, r["run_id"])
             if not path.exists():
                 continue
-            tr = pd.read_parquet(path)
-            tr = tr[tr["law"] == law]
+            trace = pd.read_parquet(path)
+            trace = trace[trace["law"] == law]
             how = f"RMSE {r['rmse_deg']:.3g} deg"
             if not r["stable"]:
                 how = f"unstable at {r['t_end_s']:g} s"
-            ax.plot(tr["t"], np.degrees(tr["phi"] - tr["yd"]), lw=0.8,
+            ax.plot(trace["t"], np.degrees(trace["phi"] - trace["yd"]), lw=0.8,
                     label=f"{label}: run {r['run_id']}, {how}")  # fmt: skip
         ax.set_ylabel(f"{law}\ne1 [deg]", fontsize=8)
         ax.legend(fontsize=7, loc="upper right")

@@ -1,4 +1,4 @@
-"""``ehs tune``: gains of C2-C4 tuned two ways, side by side (issue 15).
+"""``ehs tune``: gains of C2-C4 tuned two ways, side by side.
 
 Both judge a candidate on the same **evaluation set**: the nominal plant plus ``draws`` plant
 draws of ``config/montecarlo.yaml`` (seeded), each a ``duration`` run of the low trajectory. The

@@ -9,17 +9,20 @@
 
 ``ehs_sim`` (the simulated side; it may import any of ``ehs_control``):
 
-- floor 0: ``core``, ``data`` (plant integrator, engine, metrics, verdicts; no rclpy)
+- floor 0: ``core``, ``data`` (plant integrator, engine, metrics, verdicts, the paper's tables;
+  no rclpy)
 - floor 1: ``output`` (run writers and plots, used by the log tools and identification)
 - floor 2: ``drivers``, ``log``, ``identify``
-- floor 3: ``nodes``, ``stack``, ``studies`` (the plant and recorder nodes, the ROS 2 stack run
-  from Python, batches of offline runs)
+- floor 3: ``nodes``, ``stack``, ``studies``, ``report`` (the plant and recorder nodes, the ROS 2
+  stack run from Python, batches of offline runs, the reproduction's report and figures)
 - floor 4: ``faults`` (the fault suite drives the stack)
 - floor 5: ``cli`` (the ``ehs`` command)
 
 A module imports modules of its own floor or of floors below, never above; and no two modules
 import each other, directly or around a circle (every import counts, also those inside
 functions). The imports are read from the source with :mod:`ast`.
+
+No function is longer than :data:`MAX_FUNCTION_LINES` but those :data:`LONG_FUNCTIONS` names.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ FLOORS = {
         "nodes": 3,
         "stack": 3,
         "studies": 3,
+        "report": 3,
         "faults": 4,
         "cli": 5,
     },
@@ -187,3 +191,63 @@ def test_no_import_cycles() -> None:
 def test_the_cycle_finder_finds_a_cycle() -> None:
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert strongly_connected(graph) == [["a", "b", "c"]]
+
+
+#: A function body longer than this many lines (signature and docstring included) is split.
+MAX_FUNCTION_LINES = 80
+
+#: Functions allowed beyond :data:`MAX_FUNCTION_LINES`, by module and qualified name: compiled
+#: kernels (one numba function is one compiled loop; splitting costs a call per tick), and the
+#: functions being split on other branches.
+LONG_FUNCTIONS = {
+    ("ehs_sim.core.engine", "run_ticks"): "compiled kernel: the engine's tick loop",
+    ("ehs_control.core.laws", "_observer_bsmc"): "compiled kernel: one observer update",
+    ("ehs_control.core.laws", "_advance_observers"): "compiled kernel: the observers' step",
+    ("ehs_sim.core.engine", "simulate"): "being split: simulate",
+    ("ehs_sim.identify.run", "identify"): "being split: identify",
+    ("ehs_sim.log.replay", "replay"): "being split: replay",
+    ("ehs_sim.log.run_log", "result_from_log"): "being split: result_from_log",
+    ("ehs_control.driver.node", "ActuatorDriverNode.__init__"): "being split: "
+    "ActuatorDriverNode.__init__",
+    ("ehs_control.executive.loop", "Executive.__init__"): "being split: Executive.__init__",
+    ("ehs_control.executive.node", "InProcessNode.__init__"): "being split: InProcessNode.__init__",
+    ("ehs_control.executive.streamer", "stream_main"): "being split: stream_main",
+    ("ehs_control.nodes.controller", "ControllerNode.__init__"): "being split: "
+    "ControllerNode.__init__",
+}
+
+
+def function_lengths(packages: Iterable[str] = PACKAGES) -> dict[tuple[str, str], int]:
+    """(module, qualified name) -> lines of every function and method, nested ones too."""
+    lengths: dict[tuple[str, str], int] = {}
+    for package in packages:
+        for module, path in _sources(package).items():
+
+            def visit(node: ast.AST, prefix: str, module: str = module) -> None:
+                for child in ast.iter_child_nodes(node):
+                    if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                        name = prefix + child.name
+                        lengths[(module, name)] = child.end_lineno - child.lineno + 1
+                        visit(child, name + ".")
+                    elif isinstance(child, ast.ClassDef):
+                        visit(child, prefix + child.name + ".")
+
+            visit(ast.parse(path.read_text()), "")
+    return lengths
+
+
+def test_no_function_is_longer_than_80_lines_but_the_allowed() -> None:
+    lengths = function_lengths()
+    too_long = {
+        f"{m}.{n}: {k} lines"
+        for (m, n), k in lengths.items()
+        if k > MAX_FUNCTION_LINES and (m, n) not in LONG_FUNCTIONS
+    }
+    assert too_long == set()
+
+
+def test_every_allowed_long_function_exists_and_is_long() -> None:
+    """An allowance outlives its reason once the function is split (or gone): drop it then."""
+    lengths = function_lengths()
+    stale = {f"{m}.{n}" for m, n in LONG_FUNCTIONS if lengths.get((m, n), 0) <= MAX_FUNCTION_LINES}
+    assert stale == set()

@@ -193,11 +193,11 @@ def _frozen_rows(fault_at: float, u_after: float = 0.0, peak: float = 0.3):
 def test_a_frozen_encoder_must_give_a_sensor_fault_in_time_and_0_v(
     after: float, stopped: str, u_after: float, peak: float, why: str
 ) -> None:
-    from ehs_sim.faults import in_process as fip
+    from ehs_sim.faults import in_process
 
     cfg = load_config([], [])
-    rows, truth = _frozen_rows(fip.FROZEN_AT_S + after, u_after, peak)
-    outcome = fip.frozen_verdict(stopped, rows, truth, cfg)
+    rows, truth = _frozen_rows(in_process.FROZEN_AT_S + after, u_after, peak)
+    outcome = in_process.frozen_verdict(stopped, rows, truth, cfg)
     assert outcome.passed is (not why), outcome.detail
     assert why in outcome.detail + outcome.reaction
 
@@ -240,10 +240,10 @@ REFUSED = {"oversized_trajectories": "1", "refused_trajectories": "1", "skipped_
 def test_the_in_process_executive_must_refuse_a_huge_trajectory_and_run_on(
     tmp_path: Path, change: dict, disarm_at: int | None, why: str
 ) -> None:
-    from ehs_sim.faults import in_process as fip
+    from ehs_sim.faults import in_process
 
     cfg = load_config([], [])
     log = _in_process_log(tmp_path, {**REFUSED, **change}, disarm_at)
-    outcome = fip.huge_in_process_verdict(log, "", [1], tmp_path, cfg)
+    outcome = in_process.huge_in_process_verdict(log, "", [1], tmp_path, cfg)
     assert outcome.passed is (not why), outcome.detail
     assert why in outcome.detail

@@ -4,7 +4,9 @@ import json
 from pathlib import Path
 
 from ehs_control.core.params import load_config
-from ehs_sim.studies.reproduce import PAPER_LAWS, _checks, _report, load_paper_tables, reproduce
+from ehs_sim.data.paper import PAPER_LAWS, load_paper_tables
+from ehs_sim.report.reproduction import check_outcomes, report_text
+from ehs_sim.studies.reproduce import reproduce
 
 
 def test_paper_tables_ship_with_the_package() -> None:
@@ -75,9 +77,9 @@ def test_the_report_says_only_what_its_run_measured(tmp_path: Path) -> None:
     paper = load_paper_tables()
     results = _made_up_results(paper)
     cfg = load_config([], ["run.metrics.switch_settle=0.25", "plant.leak_coefficient=2e-12"])
-    checks = _checks(results, paper, ("noise-on",))
+    checks = check_outcomes(results, paper, ("noise-on",))
     assert not any(c["passed"] for c in checks if "C4" in c["check"] or "stable" in c["check"])
-    text = _report(results, paper, checks, ("noise-on",), cfg, [], tmp_path, 1.0)
+    text = report_text(results, paper, checks, ("noise-on",), cfg, [], tmp_path, 1.0)
     false = [
         "every law is stable",
         "noise-on: every law stable",

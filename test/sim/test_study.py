@@ -11,12 +11,12 @@ import pytest
 
 from ehs_control.core.params import load_config
 from ehs_sim.core.engine import simulate
-from ehs_sim.studies.grids import MISMATCHES, grid, run_study
+from ehs_sim.studies.grids import MISMATCHES, grid, run_grid
 
 
 def test_mismatch_study_on_a_reduced_grid(tmp_path: Path) -> None:
     base = load_config([], ["run.duration=0.3"])
-    rows = run_study("mismatch", base, tmp_path, laws=["pid"], jobs=1, plots=True)
+    rows = run_grid("mismatch", base, tmp_path, laws=["pid"], jobs=1, plots=True)
     assert len(rows) == len(MISMATCHES) * 2  # cells x trajectories
     with (tmp_path / "study.csv").open() as f:
         table = list(csv.DictReader(f))
@@ -55,7 +55,7 @@ def test_rate_study_grid_and_a_reduced_run(tmp_path: Path) -> None:
     assert cells["0.5 kHz, noise off"]["plant.period"] == 2e-3
     assert not cells["0.5 kHz, noise off"]["plant.noise.enabled"]
     base = load_config([], ["run.duration=0.3"])
-    rows = run_study("rate", base, tmp_path, laws=["ofnbsmc"], jobs=1, plots=True)
+    rows = run_grid("rate", base, tmp_path, laws=["ofnbsmc"], jobs=1, plots=True)
     assert len(rows) == 10 * 2 and (tmp_path / "study.png").stat().st_size > 0
     cell = next(r for r in rows if r["cell"] == "1 kHz" and r["trajectory"] == "high")
     direct = simulate(base.replace({"controller.law": "ofnbsmc", "trajectory.kind": "high",
@@ -67,7 +67,7 @@ def test_noise_study_on_a_reduced_grid_runs_the_encoder_cells(tmp_path: Path) ->
     """A short noise study of one law: the quantisation cells run with their settings, and a
     cell's numbers are those of the same run made directly."""
     base = load_config([], ["run.duration=0.2"])
-    rows = run_study("noise", base, tmp_path, laws=["pid"], jobs=1, plots=True)
+    rows = run_grid("noise", base, tmp_path, laws=["pid"], jobs=1, plots=True)
     assert len(rows) == 12 * 2 and (tmp_path / "study.png").stat().st_size > 0
     cell = next(r for r in rows if r["cell"] == "12-bit encoder" and r["trajectory"] == "high")
     assert cell["settings"]["plant.noise.quantisation_bits"] == 12

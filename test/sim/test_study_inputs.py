@@ -96,7 +96,7 @@ def test_a_study_beyond_the_run_budget_is_refused_with_the_figure(tmp_path: Path
 def test_a_plan_beyond_the_memory_is_refused_even_under_max_runs(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    monkeypatch.setattr(limits, "_available_memory", lambda: 64 << 20)  # 64 MiB: 2048 runs
+    monkeypatch.setattr(limits, "available_memory", lambda: 64 << 20)  # 64 MiB: 2048 runs
     argv = ["montecarlo", "--runs", "10000", "--max-runs", "1000000000", *QUIET]
     line = _refused(capsys, argv, tmp_path / "o", "40000 runs", "the 2048 runs", "memory")
     assert "0.1 GiB" in line
