@@ -173,12 +173,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``ehs sweep``: runs on a grid of one or two parameters."""
-    from ehs_sim.studies.montecarlo import (
-        default_draws_path,
-        load_settings,
-        parse_sweep,
-        run_sweep,
-    )
+    from ehs_sim.studies.montecarlo import default_draws_path, load_settings
+    from ehs_sim.studies.sweep import parse_sweep, run_sweep
 
     laws = _study_laws(args)
     grids = [parse_sweep(p, plan_limit(args.max_runs)[0]) for p in args.param]

@@ -1,5 +1,5 @@
-"""``ehs montecarlo`` and ``ehs sweep``: many runs of one or several laws, with parameters
-drawn at random or laid on a grid.
+"""``ehs montecarlo``: many runs of one or several laws, with plant parameters drawn at random
+(the sweep over a grid, which shares the outputs: :mod:`ehs_sim.studies.sweep`).
 
 **Draws** come from a YAML file (``config/montecarlo.yaml`` by default)::
 
@@ -26,9 +26,6 @@ own defaults, applied before ``--params`` files and ``--set`` (which win). The d
 sets ``plant.integrator.error_tol: 1.0e-7``: studies compare metrics, and over 40 default draws
 of C4 every RMSE stayed within 0.02 % of the single run's 3e-9, at 1.5 s a run instead of 2.7 s
 (the costliest draw, noise power 8.9e-13: equal to six digits, 0.84 s instead of 2.28 s).
-
-**Sweeps** lay one or two parameters on a grid: ``--param plant.inertia=0.1:0.4:7`` (linspace),
-``...=1e-15:1e-11:5:log`` (log-spaced) or ``...=0.1,0.2,0.4`` (values).
 
 Outputs in ``--out``: ``runs.parquet`` (one row per run and law: ``param:<key>`` columns, the
 seeds, every metric, ``stable``, ``t_end_s`` = where an unstable run stopped), ``summary.json``
@@ -62,19 +59,20 @@ __all__ = [
     "load_draws",
     "load_settings",
     "montecarlo_tasks",
-    "parse_sweep",
     "run_montecarlo",
-    "run_sweep",
     "summarize",
-    "sweep_tasks",
 ]
 
 DEFAULT_DRAWS = Path(__file__).resolve().parents[2] / "config" / "montecarlo.yaml"
+
 #: The paper's ordering of its laws, best first (C4 < C3 < C2 < C1 in RMSE).
 PAPER_ORDER = ("ofnbsmc", "dual-eso-bsmc", "eso-bsmc", "pid")
+
 KINDS = ("uniform", "normal", "log_uniform")
+
 #: A normal draw's mean +- this many standard deviations must lie inside the key's range.
 NORMAL_SIGMAS = 5.0
+
 #: Study seeds and run ids are below this: one 32-bit word each of ``default_rng([seed, id])``
 #: (numpy reads a longer int as several words, and [a, b, 0] as [a, b]: two pairs would collide).
 SEED_LIMIT = 2**32
@@ -251,52 +249,6 @@ def check_seed(what: str, value: int) -> None:
         raise ConfigError(f"{what} {value!r}: a whole number in [0, 2**32 - 1]")
 
 
-def parse_sweep(text: str, max_points: int | None = None) -> tuple[str, list[Any]]:
-    """``KEY=LO:HI:N[:log]`` or ``KEY=v1,v2,...`` -> (key, values), values range-checked;
-    ConfigError if N exceeds ``max_points`` (checked before the grid is made)."""
-    key, sep, spec = text.partition("=")
-    section, _, name = key.partition(".")
-    if not sep or section not in SCHEMA or name not in SCHEMA[section]:
-        raise ConfigError(f"--param {text!r}: KEY=LO:HI:N[:log] or KEY=v1,v2 with a schema key")
-    try:
-        if ":" in spec:
-            parts = spec.split(":")
-            lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
-            log = len(parts) == 4 and parts[3] == "log"
-            if n < 1 or len(parts) > 4 or (len(parts) == 4 and not log) or (log and lo <= 0):
-                raise ValueError
-        else:
-            values: list[Any] = [float(v) for v in spec.split(",")]
-            n = 0
-    except (ValueError, IndexError):
-        raise ConfigError(f"--param {text!r}: KEY=LO:HI:N[:log] or KEY=v1,v2,...") from None
-    points = n or len(values)
-    if max_points is not None and points > max_points:
-        raise ConfigError(
-            f"--param {text!r}: {points} grid points, more than the {max_points} runs the study "
-            "may plan (--max-runs, and the memory available)"
-        )
-    if n:
-        grid = np.geomspace(lo, hi, n) if log else np.linspace(lo, hi, n)
-        values = [float(v) for v in grid]
-    if SCHEMA[section][name].kind == "int":
-        values = [int(round(v)) for v in values]
-    try:
-        return key, [validate_value(section, name, v) for v in values]
-    except ConfigError as err:
-        raise ConfigError(f"--param {text!r}: {err}") from None
-
-
-def sweep_tasks(grids: Sequence[tuple[str, list[Any]]], laws: Sequence[str]) -> list[Task]:
-    """The product of one or two grids; run ids in row-major order."""
-    keys = [k for k, _ in grids]
-    combos = itertools.product(*(v for _, v in grids))
-    return [
-        Task(i, dict(zip(keys, combo, strict=True)), tuple(laws), {"cell": i})
-        for i, combo in enumerate(combos)
-    ]
-
-
 def summarize(rows: Sequence[dict[str, Any]], laws: Sequence[str], worst: int = 5) -> dict:
     """Per law: runs, stability rate, RMSE quantiles over the stable runs, the worst ids; with
     the paper's four laws, the share of draws where C4 < C3 < C2 < C1 held."""
@@ -381,30 +333,8 @@ def run_montecarlo(
     return rows, summary
 
 
-def run_sweep(
-    base: Config, out_dir: Path, *, grids: Sequence[tuple[str, list[Any]]], laws: Sequence[str],
-    jobs: int | None = None, scheduler: str | None = None, plots: bool = True,
-    progress: Callable[[int, int], None] | None = None, traces: int = 0,
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
-    """The sweep; writes runs.parquet, summary.json and a line plot or heat map (``traces``:
-    see :func:`~ehs_sim.studies.runner.run_batch`)."""
-    if not 1 <= len(grids) <= 2:
-        raise ConfigError("ehs sweep: one or two --param grids")
-    tasks = sweep_tasks(grids, laws)
-    rows = run_batch(
-        base, tasks, out_dir, jobs=jobs, scheduler=scheduler, progress=progress, traces=traces
-    )
-    summary = summarize(rows, laws)
-    summary |= {"study": "sweep", "grid": {k: v for k, v in grids}, "traces_every": traces,
-                "duration_s": float(base["run"]["duration"])}  # fmt: skip
-    write_parquet(rows, out_dir / "runs.parquet")
-    write_json(out_dir / "summary.json", summary)
-    if plots:
-        _plot_sweep(rows, laws, grids, out_dir / "sweep.png")
-    return rows, summary
-
-
-def _plt():
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend, imported when a study plots."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -414,7 +344,7 @@ def _plt():
 
 
 def _plot_montecarlo(rows: list[dict], laws: Sequence[str], keys: list[str], out: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
     finite = [r["rmse_deg"] for r in rows if r["stable"] and r["rmse_deg"] > 0]
     bins = np.geomspace(min(finite), max(finite), 40) if finite else 10
@@ -461,7 +391,7 @@ def _plot_worst(rows: list[dict], laws: Sequence[str], out: Path) -> None:
     its median stable run, from the study's traces."""
     import pandas as pd
 
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(len(laws), 1, figsize=(10, 2.4 * len(laws) + 0.6), sharex=True,
                              squeeze=False)  # fmt: skip
     for ax, law in zip(axes[:, 0], laws, strict=True):
@@ -488,42 +418,4 @@ def _plot_worst(rows: list[dict], laws: Sequence[str], out: Path) -> None:
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(out / "worst.png", dpi=110)
-    plt.close(fig)
-
-
-def _plot_sweep(rows: list[dict], laws: Sequence[str], grids, path: Path) -> None:
-    plt = _plt()
-    if len(grids) == 1:
-        key, values = grids[0]
-        fig, ax = plt.subplots(figsize=(7, 4.2))
-        for law in laws:
-            pts = sorted((r for r in rows if r["law"] == law), key=lambda r: r["run_id"])
-            y = [r["rmse_deg"] if r["stable"] else math.nan for r in pts]
-            ax.plot(values, y, "o-", label=law)
-        ax.set_xlabel(key)
-        ax.set_ylabel("RMSE of e1 [deg] (gaps: unstable)")
-        ax.set_yscale("log")
-        if min(values) > 0 and max(values) / min(values) > 50:
-            ax.set_xscale("log")
-        ax.legend(fontsize=8)
-        ax.grid(True, which="both", alpha=0.3)
-    else:
-        (kx, vx), (ky, vy) = grids
-        fig, axes = plt.subplots(1, len(laws), figsize=(4.6 * len(laws), 4), squeeze=False)
-        for ax, law in zip(axes[0], laws, strict=True):
-            z = np.full((len(vx), len(vy)), np.nan)
-            for r in rows:
-                if r["law"] == law and r["stable"]:
-                    i, j = divmod(r["run_id"], len(vy))
-                    z[i, j] = r["rmse_deg"]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                im = ax.imshow(np.log10(z).T, origin="lower", aspect="auto", cmap="viridis")
-            ax.set_xticks(range(len(vx)), [f"{v:.3g}" for v in vx], rotation=45, fontsize=7)
-            ax.set_yticks(range(len(vy)), [f"{v:.3g}" for v in vy], fontsize=7)
-            ax.set_xlabel(kx, fontsize=8)
-            ax.set_ylabel(ky, fontsize=8)
-            ax.set_title(f"{law}: log10 RMSE [deg] (blank: unstable)", fontsize=9)
-            fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
     plt.close(fig)

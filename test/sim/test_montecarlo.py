@@ -27,12 +27,11 @@ from ehs_sim.studies.montecarlo import (  # noqa: E402
     default_draws_path,
     load_draws,
     montecarlo_tasks,
-    parse_sweep,
     run_montecarlo,
-    run_sweep,
     summarize,
 )
 from ehs_sim.studies.runner import read_rows  # noqa: E402
+from ehs_sim.studies.sweep import parse_sweep, run_sweep  # noqa: E402
 
 LAWS = ["pid", "ofnbsmc"]
 
