@@ -62,7 +62,6 @@ def ros_domain() -> str:
     return str(200 + (int(worker.removeprefix("gw")) if worker else os.getpid() % 30))
 
 
-
 #: A third party's pump driver (its parameter section only), as its own distribution ships it.
 ACME_PUMP = '''
 """acme_pump: a third party's pump driver, its parameter section only."""

@@ -203,17 +203,6 @@ LONG_FUNCTIONS = {
     ("ehs_sim.core.engine", "run_ticks"): "compiled kernel: the engine's tick loop",
     ("ehs_control.core.laws", "_observer_bsmc"): "compiled kernel: one observer update",
     ("ehs_control.core.laws", "_advance_observers"): "compiled kernel: the observers' step",
-    ("ehs_sim.core.engine", "simulate"): "being split: simulate",
-    ("ehs_sim.identify.run", "identify"): "being split: identify",
-    ("ehs_sim.log.replay", "replay"): "being split: replay",
-    ("ehs_sim.log.run_log", "result_from_log"): "being split: result_from_log",
-    ("ehs_control.driver.node", "ActuatorDriverNode.__init__"): "being split: "
-    "ActuatorDriverNode.__init__",
-    ("ehs_control.executive.loop", "Executive.__init__"): "being split: Executive.__init__",
-    ("ehs_control.executive.node", "InProcessNode.__init__"): "being split: InProcessNode.__init__",
-    ("ehs_control.executive.streamer", "stream_main"): "being split: stream_main",
-    ("ehs_control.nodes.controller", "ControllerNode.__init__"): "being split: "
-    "ControllerNode.__init__",
 }
 
 
