@@ -8,6 +8,9 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
+# setuptools copies into build/lib and never deletes there: a module moved or removed since the
+# last install would otherwise be installed again from it
+rm -rf build/lib build/bdist.*
 .venv/bin/python -m pip install --quiet ".[ros,test,cluster,tune,docs]"
 # The real `ros2` CLI and `ros2 launch` (not on PyPI), when this machine has them as wheels
 # (../shared/ros2-tools beside the checkout, or the folder EHS_ROS2_TOOLS names);
