@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
+import shutil
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -160,3 +162,33 @@ def ehs_view(ros_env, reap):
         return port
 
     return start
+
+
+@pytest.fixture(scope="session")
+def npm_modules(request: pytest.FixtureRequest) -> Callable[..., Path]:
+    """:func:`install_npm_modules` with this session's pytest cache."""
+    return functools.partial(install_npm_modules, request.config)
+
+
+def install_npm_modules(
+    config: pytest.Config, cache: str, name: str, packages: Sequence[str], script: Path
+) -> Path:
+    """A folder of pytest's cache (``cache``) where npm installed ``packages`` (once: again only
+    when the list changes), with a copy of ``script``: Foxglove's own client libraries for the
+    tests that read our files and streams with them. Skips when node/npm are missing or the
+    install fails (no registry)."""
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node and npm are needed for Foxglove's own libraries")
+    where = Path(config.cache.mkdir(cache))
+    stamp = where / "installed.txt"
+    if not stamp.is_file() or stamp.read_text() != "\n".join(packages):
+        (where / "package.json").write_text(f'{{"name": "{name}", "private": true}}\n')
+        done = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--no-save",
+                               *packages], cwd=where, capture_output=True, text=True,
+                              timeout=600)  # fmt: skip
+        if done.returncode != 0:
+            pytest.skip(f"npm install failed: {done.stderr.strip()[-400:]}")
+        stamp.write_text("\n".join(packages))
+    shutil.copy(script, where / script.name)
+    return where

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -170,23 +169,9 @@ def test_mcap_ros2_support_decodes_the_twins_and_the_transforms(engine_log) -> N
 
 
 @pytest.fixture(scope="session")
-def npm_reader(request: pytest.FixtureRequest) -> Path:
-    """A directory with the reader's node_modules (installed once, kept in pytest's cache)."""
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if node is None or npm is None:
-        pytest.skip("node and npm are needed for Foxglove's own MCAP libraries")
-    where = Path(request.config.cache.mkdir("foxglove-mcap-reader"))
-    stamp = where / "installed.txt"
-    if not stamp.is_file() or stamp.read_text() != "\n".join(NPM_PACKAGES):
-        (where / "package.json").write_text('{"name": "ehs-mcap-reader", "private": true}\n')
-        done = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--no-save",
-                               *NPM_PACKAGES], cwd=where, capture_output=True, text=True,
-                              timeout=600)  # fmt: skip
-        if done.returncode != 0:
-            pytest.skip(f"npm install failed: {done.stderr.strip()[-400:]}")
-        stamp.write_text("\n".join(NPM_PACKAGES))
-    shutil.copy(READER, where / READER.name)
-    return where
+def npm_reader(npm_modules) -> Path:  # noqa: ANN001
+    """A folder with the npm packages' node_modules and ``READER`` (installed once)."""
+    return npm_modules("foxglove-mcap-reader", "ehs-mcap-reader", NPM_PACKAGES, READER)
 
 
 def _npm(where: Path, path: Path, topics: list[str]) -> dict:

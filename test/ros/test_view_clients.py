@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -34,23 +33,9 @@ LATCHED = ("/ehs/sim/config", "/ehs/controller/config", "/ehs/reference/preview"
 
 
 @pytest.fixture(scope="session")
-def npm_client(request: pytest.FixtureRequest) -> Path:
-    """A directory with the client's node_modules (installed once, kept in pytest's cache)."""
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if node is None or npm is None:
-        pytest.skip("node and npm are needed for Foxglove's own client libraries")
-    where = Path(request.config.cache.mkdir("foxglove-ws-client"))
-    stamp = where / "installed.txt"
-    if not stamp.is_file() or stamp.read_text() != "\n".join(NPM_PACKAGES):
-        (where / "package.json").write_text('{"name": "ehs-view-client", "private": true}\n')
-        done = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--no-save",
-                               *NPM_PACKAGES], cwd=where, capture_output=True, text=True,
-                              timeout=600)  # fmt: skip
-        if done.returncode != 0:
-            pytest.skip(f"npm install failed: {done.stderr.strip()[-400:]}")
-        stamp.write_text("\n".join(NPM_PACKAGES))
-    shutil.copy(CLIENT, where / CLIENT.name)
-    return where
+def npm_client(npm_modules) -> Path:  # noqa: ANN001
+    """A folder with the npm packages' node_modules and ``CLIENT`` (installed once)."""
+    return npm_modules("foxglove-ws-client", "ehs-view-client", NPM_PACKAGES, CLIENT)
 
 
 def _client(where: Path, port: int, topics: list[str], seconds: float) -> dict:
