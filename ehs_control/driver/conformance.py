@@ -715,9 +715,12 @@ def _publish_request(probe: DriverProbe, texts: Sequence[str]) -> None:
         deadline = time.monotonic() + WAIT_S
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.02)
-        for text in texts:  # paced: the driver takes them with its services (every 50 ms), a
-            pub.publish(String(data=text))  # depth-10 queue in between
-            time.sleep(0.01)
+        # paced: the driver takes them with its services (every 50 ms), a depth-10 queue in
+        # between, so a driver loop that stalls up to 0.3 s on a loaded machine loses none;
+        # still more than ALARM_COUNT a second, a stream
+        for text in texts:
+            pub.publish(String(data=text))
+            time.sleep(0.03)
         # delivered before the publisher goes (a loaded machine lost the last one unacked)
         pub.wait_for_all_acked(Duration(nanoseconds=int(WAIT_S * 1e9)))
         time.sleep(0.5)  # and taken: the driver's next service poll

@@ -148,7 +148,8 @@ def _assert_follows(
     for j in range(k.size):
         starts = [(int(k[j]), yd[j, :3])]
         if old is not None and j > 0:
-            starts += [(m, old(m)) for m in range(int(k[j - 1]) + 1, int(k[j]))][-100:]
+            # every missed tick of the gap (a loaded machine can miss many in a row)
+            starts += [(m, old(m)) for m in range(int(k[j - 1]) + 1, int(k[j]))]
         for m, state in starts:
             cand = Waypoints.continuing(state, traj.times, traj.positions, traj.velocities,
                                         traj.accelerations)  # fmt: skip
