@@ -82,6 +82,7 @@ __all__ = [
     "auth_key",
     "command_timeout",
     "conformance_env",
+    "domain_ids",
     "driver",
     "driver_command",
     "driver_node",
@@ -107,21 +108,23 @@ __all__ = [
 ]
 
 
-def _domains() -> Iterator[int]:
-    """Each test's ROS_DOMAIN_ID: from EHS_TEST_DOMAIN_BASE + 15 when set (sessions sharing a
-    machine give each its range; the ros tests' own count starts at the base), else in
-    180..199; under pytest-xdist each worker counts through its own slice of 180..199."""
+def domain_ids(first: int, last: int, base_offset: int = 0) -> Iterator[int]:
+    """ROS_DOMAIN_IDs for consecutive tests, so that concurrent tests never share one: under
+    pytest-xdist each worker counts through its own slice of ``first..last``; otherwise from
+    ``EHS_TEST_DOMAIN_BASE`` + ``base_offset`` when set (sessions sharing a machine give each
+    its range), else from ``first`` + this process's id modulo the range, all modulo 230."""
+    span = last - first + 1
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
     if workers > 1:
-        size = max(1, 20 // workers)
-        start = 180 + int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw")) * size
+        size = max(1, span // workers)
+        start = first + int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw")) * size
         return (start + n % size for n in itertools.count())
     base = os.environ.get("EHS_TEST_DOMAIN_BASE")
-    start = int(base) + 15 if base else 180 + os.getpid() % 20
+    start = int(base) + base_offset if base else first + os.getpid() % span
     return (n % 230 for n in itertools.count(start))
 
 
-_DOMAINS = _domains()
+_DOMAINS = domain_ids(180, 199, base_offset=15)  # the ros tests' own count starts at the base
 
 #: How late a reaction (e-stop, command watchdog) may be [s], beyond the driver's own timeout:
 #: from the probe's e-stop (or its last command) to the first tick the driver stamps with 0 V,

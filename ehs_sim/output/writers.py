@@ -28,10 +28,13 @@ import numpy as np
 from ehs_control.core.errors import OutputError
 from ehs_control.ros.bag import partial_path
 from ehs_sim.core.engine import RunResult
+from ehs_sim.output.fork import fork_is_safe
+from ehs_sim.output.writer_process import WriterProcess
 
 __all__ = [
     "BackgroundSink",
     "METRICS_PARTIAL",
+    "McapAside",
     "RUN_FILES",
     "RunOutputs",
     "every_nth",
@@ -187,19 +190,20 @@ class BackgroundSink:
             except BaseException as err:  # noqa: BLE001 - re-raised in the caller
                 self._error = err
 
-    def _raise(self) -> None:
+    def raise_error(self) -> None:
+        """Raise the sink's error, if it met one."""
         if self._error is not None:
             raise self._error
 
     def __call__(self, part: RunResult) -> None:
-        self._raise()
+        self.raise_error()
         self._queue.put(part.detached() if self.detach else part)
 
     def close(self) -> None:
         """Wait until every piece is written; raise the writers' error if there was one."""
         self._queue.put(None)
         self._thread.join()
-        self._raise()
+        self.raise_error()
 
     def stop(self) -> None:
         """Abandon what is queued and wait for the piece being written (before an abort)."""
@@ -219,6 +223,66 @@ def every_nth(part: RunResult, every: int) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, dtype=float)[take] for k, v in part.columns().items()}
 
 
+class McapAside:
+    """``run.mcap`` written beside the other outputs: ``opener(path, first piece)`` gives the
+    writer (``add``, ``close``, ``abort``: :class:`ehs_sim.log.run_log.RunLogWriter`), run in
+    a forked process of its own (:class:`~ehs_sim.output.writer_process.WriterProcess`, on the
+    second core) where a fork is safe, else on a thread of this one. Either way the pieces are
+    queued (``depth`` of them) on a thread that hands them over, so the caller never waits for
+    the writer unless it is ``depth`` pieces behind. Created before any other thread starts (a
+    fork is safe then). Errors name ``path`` (:func:`writing`)."""
+
+    def __init__(
+        self, opener: Callable[[Path, RunResult], Any], path: Path, depth: int = 16
+    ) -> None:
+        self.path = path
+        self._writer: Any = None
+        self._process: WriterProcess | None = None
+        if fork_is_safe():
+            self._process = WriterProcess(lambda part: opener(path, part), str(path))
+            self._queue = BackgroundSink(self._process.add, depth, detach=False, name="ehs-mcap")
+        else:
+            self._opener = opener
+            self._queue = BackgroundSink(self._add_here, depth, detach=False, name="ehs-mcap")
+
+    def _add_here(self, part: RunResult) -> None:
+        if self._writer is None:
+            self._writer = self._opener(self.path, part)
+        self._writer.add(part)
+
+    def add(self, part: RunResult) -> None:
+        """Queue ``part`` (unchanged after the call)."""
+        with writing(self.path):
+            self._queue(part)
+
+    def check(self) -> None:
+        """Raise the writer's error now if it already met one (the pieces still go on)."""
+        with writing(self.path):
+            self._queue.raise_error()
+            if self._process is not None:
+                self._process.check()
+
+    def close(self) -> None:
+        """Wait until every piece is written, finish the file (renamed into place)."""
+        with writing(self.path):
+            self._queue.close()
+            if self._process is not None:
+                self._process.drain()
+                self._process.close()
+            elif self._writer is not None:
+                self._writer.close()
+
+    def abort(self) -> None:
+        """Drop what is queued and remove the partial file."""
+        self._queue.stop()
+        with contextlib.suppress(OSError):
+            if self._process is not None:
+                self._process.abort()
+            elif self._writer is not None:
+                self._writer.abort()
+        partial_path(self.path).unlink(missing_ok=True)  # (a writer that did not answer)
+
+
 class RunOutputs:
     """Everything a run writes into ``out_dir``, fed as the run goes (:meth:`add`: the engine's
     ``sink``, or a whole result at once), finished by :meth:`finish`: ``timeseries.csv`` and
@@ -230,9 +294,9 @@ class RunOutputs:
 
     ``mcap``: a function of (path, the first piece) opening a writer with ``add``, ``close``
     and ``abort`` (:class:`ehs_sim.log.run_log.RunLogWriter`), or None for no ``run.mcap``.
-    ``run.mcap`` is written on a thread of its own (:class:`BackgroundSink`): its packing,
-    checksums and compression release the GIL and overlap the CSV and the plots, so the pieces
-    handed to :meth:`add` must not change afterwards (a detached piece or a whole result).
+    ``run.mcap`` is written beside the rest (:class:`McapAside`: in a process of its own where
+    a fork is safe, so create the outputs before any other thread starts), so the pieces handed
+    to :meth:`add` must not change afterwards (a detached piece or a whole result).
     """
 
     def __init__(
@@ -248,17 +312,13 @@ class RunOutputs:
         self._csv_path = out_dir / "timeseries.csv"
         self._csv: Any = None
         self._plots: Any = None
-        self._mcap: Any = None
-        self._mcap_factory = mcap
-        self._mcap_thread: BackgroundSink | None = None
+        self._mcap = None if mcap is None else McapAside(mcap, out_dir / "run.mcap")
         self.rows = 0
 
     def add(self, part: RunResult) -> None:
         """Consecutive ticks of the run (row 0 is tick ``part.k0``), unchanged after the call."""
-        if self._mcap_factory is not None:
-            if self._mcap_thread is None:
-                self._mcap_thread = BackgroundSink(self._add_mcap, detach=False, name="ehs-mcap")
-            self._mcap_thread(part)
+        if self._mcap is not None:
+            self._mcap.add(part)
         cols = every_nth(part, self.every)
         with writing(self._csv_path):
             if self._csv is None:
@@ -274,14 +334,6 @@ class RunOutputs:
                 self._plots = RunPlots(part, self.n_ticks)
             self._plots.add(part)
 
-    def _add_mcap(self, part: RunResult) -> None:
-        """``part`` into ``run.mcap`` (on the MCAP thread)."""
-        path = self.out_dir / "run.mcap"
-        with writing(path):
-            if self._mcap is None:
-                self._mcap = self._mcap_factory(path, part)
-            self._mcap.add(part)
-
     def finish(
         self, result: RunResult, extra: dict[str, Any] | None = None, complete: bool = True
     ) -> dict[str, Any]:
@@ -292,23 +344,19 @@ class RunOutputs:
         metrics["timeseries_every"] = self.every
         metrics.update(extra or {})
         try:
-            # the MCAP thread ends first: its error, if any, comes before any file is renamed
-            # into place, and the plots' fork needs this process to run one thread
-            if self._mcap_thread is not None:
-                thread, self._mcap_thread = self._mcap_thread, None
-                thread.close()
+            if self._mcap is not None:  # its error, if it met one already, before any rename
+                self._mcap.check()
             write_text(out_dir / "params.yaml", result.config.to_ros_yaml())
             with writing(self._csv_path):
                 if self._csv is None:  # a run of no tick
                     self._csv = partial_path(self._csv_path).open("w")
                 self._csv.close()
                 os.replace(partial_path(self._csv_path), self._csv_path)
-            if self._plots is not None:
+            if self._plots is not None:  # while run.mcap's writer catches up
                 _write_plots(self._plots, out_dir)
             if self._mcap is not None:
-                with writing(out_dir / "run.mcap"):
-                    self._mcap.close()
-                    self._mcap = None
+                self._mcap.close()
+                self._mcap = None
             write_json(out_dir / ("metrics.json" if complete else METRICS_PARTIAL), metrics)
         except BaseException:
             self.abort()
@@ -321,13 +369,9 @@ class RunOutputs:
             with contextlib.suppress(OSError):
                 self._csv.close()
             partial_path(self._csv_path).unlink(missing_ok=True)
-        if self._mcap_thread is not None:
-            thread, self._mcap_thread = self._mcap_thread, None
-            thread.stop()
         if self._mcap is not None:
-            with contextlib.suppress(OSError):
-                self._mcap.abort()
-            self._mcap = None
+            mcap, self._mcap = self._mcap, None
+            mcap.abort()
 
 
 def _write_plots(plots: Any, out_dir: Path) -> None:

@@ -3,37 +3,21 @@
 from __future__ import annotations
 
 import functools
-import itertools
 import os
 import shutil
 import subprocess
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from ehs_control.driver.conformance import domain_ids
 from ehs_control.ros.contract import FASTDDS_PROFILE
 
-
-def _domains() -> Iterator[int]:
-    """Each test's ROS_DOMAIN_ID: counting up from EHS_TEST_DOMAIN_BASE (for sessions that
-    share a machine and were given ranges), else from 120 + this process's id modulo 40, all
-    modulo 230. Under pytest-xdist each worker counts through its own slice of 10..179 (the
-    driver conformance kit uses 180..199, the README blocks 200 and up): concurrent tests
-    never share a domain."""
-    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
-    if workers <= 1:
-        start = int(os.environ.get("EHS_TEST_DOMAIN_BASE") or 120 + os.getpid() % 40)
-        return (n % 230 for n in itertools.count(start))
-    worker = int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw"))
-    size = 170 // workers
-    start = 10 + worker * size
-    return (start + n % size for n in itertools.count())
-
-
-_DOMAINS = _domains()
+# each test's ROS_DOMAIN_ID: 10..179 (the conformance kit uses 180..199, the README blocks 200+)
+_DOMAINS = domain_ids(10, 179)
 
 
 def installed_prefix() -> Path:

@@ -331,10 +331,15 @@ def test_csv_rows_are_what_numpy_savetxt_writes(tmp_path: Path) -> None:
     np.testing.assert_allclose(back.to_numpy(), data[::3], rtol=1e-8)
 
 
-def test_run_mcap_written_on_its_own_thread_fails_like_any_write(tmp_path: Path, monkeypatch):
-    """run.mcap is written on a thread of its own: its writer's error reaches the caller as an
-    OutputError naming run.mcap, and no partial file or metrics.json is left."""
+@pytest.mark.parametrize("aside", ["process", "thread"])
+def test_run_mcap_written_aside_fails_like_any_write(tmp_path: Path, monkeypatch, aside):
+    """run.mcap is written in a process of its own (or on a thread where a fork is not safe):
+    its writer's error reaches the caller as an OutputError naming run.mcap, and no partial file,
+    run.mcap or metrics.json is left (the files finished before the error was known stay)."""
+    from ehs_sim.output import writers
     from ehs_sim.output.writers import RunOutputs, finish_run
+
+    monkeypatch.setattr(writers, "fork_is_safe", lambda: aside == "process")
 
     cfg = load_config([], ["run.duration=0.3"])
     run = simulate(cfg)
@@ -353,5 +358,45 @@ def test_run_mcap_written_on_its_own_thread_fails_like_any_write(tmp_path: Path,
     outs = RunOutputs(tmp_path, run.t.size, plots=False, mcap=Failing)
     with pytest.raises(OutputError, match="run.mcap: No space left"):
         finish_run(outs, run, lambda: outs.add(run))
-    assert sorted(p.name for p in tmp_path.iterdir()) == []
-    assert outs._mcap_thread is None
+    assert set(p.name for p in tmp_path.iterdir()) <= {"params.yaml", "timeseries.csv"}
+    assert outs._mcap is None
+
+
+@pytest.mark.parametrize("aside", ["process", "thread"])
+def test_run_mcap_written_aside_holds_every_message_of_the_run(tmp_path: Path, monkeypatch, aside):
+    """run.mcap fed piece by piece to a writer in a child process (or on a thread) holds the
+    very messages ``write_run_log`` writes of the whole result, in the same order, and the
+    writer's process is gone once the file is closed."""
+    pytest.importorskip("rclpy")
+    from mcap.reader import make_reader
+
+    from ehs_sim.cli.simulate import _mcap_writer
+    from ehs_sim.log.run_log import write_run_log
+    from ehs_sim.output import writers
+    from ehs_sim.output.writers import RunOutputs, finish_run
+
+    monkeypatch.setattr(writers, "fork_is_safe", lambda: aside == "process")
+    cfg = load_config([], ["run.duration=0.3", "plant.noise.seed=5"])
+    run = simulate(cfg)
+    outs = RunOutputs(
+        writers.prepare_out_dir(tmp_path / "run"), run.t.size, plots=False, mcap=_mcap_writer(cfg)
+    )
+    process = outs._mcap._process
+    assert (process is not None) == (aside == "process")
+
+    def feed() -> None:
+        for lo in range(0, run.t.size, 700):
+            outs.add(run.rows(lo, min(lo + 700, run.t.size)))
+
+    finish_run(outs, run, feed)
+    write_run_log(run, tmp_path / "whole.mcap")
+
+    def messages(path: Path) -> list[tuple[str, int, bytes]]:
+        with path.open("rb") as f:
+            return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
+
+    got, want = messages(tmp_path / "run" / "run.mcap"), messages(tmp_path / "whole.mcap")
+    assert len(got) == len(want) > 8 * run.t.size
+    assert got == want
+    if process is not None:
+        assert not process._proc.is_alive() and process._proc.exitcode == 0
