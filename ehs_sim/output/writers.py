@@ -34,7 +34,7 @@ from ehs_sim.output.writer_process import WriterProcess
 __all__ = [
     "BackgroundSink",
     "METRICS_PARTIAL",
-    "McapAside",
+    "WriterAside",
     "RUN_FILES",
     "RunOutputs",
     "every_nth",
@@ -223,48 +223,51 @@ def every_nth(part: RunResult, every: int) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, dtype=float)[take] for k, v in part.columns().items()}
 
 
-class McapAside:
-    """``run.mcap`` written beside the other outputs: ``opener(path, first piece)`` gives the
-    writer (``add``, ``close``, ``abort``: :class:`ehs_sim.log.run_log.RunLogWriter`), run in
-    a forked process of its own (:class:`~ehs_sim.output.writer_process.WriterProcess`, on the
-    second core) where a fork is safe, else on a thread of this one. Either way the pieces are
-    queued (``depth`` of them) on a thread that hands them over, so the caller never waits for
-    the writer unless it is ``depth`` pieces behind. Created before any other thread starts (a
-    fork is safe then). Errors name ``path`` (:func:`writing`)."""
+class WriterAside:
+    """A writer that works beside the caller: ``opener(first piece)`` gives it (``add``,
+    ``close``, ``abort``: :class:`ehs_sim.log.run_log.RunLogWriter`, or the plots' writer),
+    run in a forked process of its own (:class:`~ehs_sim.output.writer_process.WriterProcess`,
+    on another core) when ``process`` (create it before any other thread starts: a fork is
+    safe then), else on a thread of this one. Either way the pieces are queued (``depth`` of
+    them) on a thread that hands them over, so the caller waits for the writer only when it is
+    ``depth`` pieces behind. Errors name ``what`` (:func:`writing`); ``cleanup`` removes what a
+    writer that did not answer may have left."""
 
     def __init__(
-        self, opener: Callable[[Path, RunResult], Any], path: Path, depth: int = 16
+        self,
+        opener: Callable[[RunResult], Any],
+        what: str | Path,
+        cleanup: Callable[[], None],
+        *,
+        process: bool,
+        depth: int = 16,
     ) -> None:
-        self.path = path
+        self.what, self._opener, self._cleanup = what, opener, cleanup
         self._writer: Any = None
-        self._process: WriterProcess | None = None
-        if fork_is_safe():
-            self._process = WriterProcess(lambda part: opener(path, part), str(path))
-            self._queue = BackgroundSink(self._process.add, depth, detach=False, name="ehs-mcap")
-        else:
-            self._opener = opener
-            self._queue = BackgroundSink(self._add_here, depth, detach=False, name="ehs-mcap")
+        self._process = WriterProcess(opener, str(what)) if process else None
+        add = self._add_here if self._process is None else self._process.add
+        self._queue = BackgroundSink(add, depth, detach=False, name="ehs-aside")
 
     def _add_here(self, part: RunResult) -> None:
         if self._writer is None:
-            self._writer = self._opener(self.path, part)
+            self._writer = self._opener(part)
         self._writer.add(part)
 
     def add(self, part: RunResult) -> None:
         """Queue ``part`` (unchanged after the call)."""
-        with writing(self.path):
+        with writing(self.what):
             self._queue(part)
 
     def check(self) -> None:
         """Raise the writer's error now if it already met one (the pieces still go on)."""
-        with writing(self.path):
+        with writing(self.what):
             self._queue.raise_error()
             if self._process is not None:
                 self._process.check()
 
     def close(self) -> None:
-        """Wait until every piece is written, finish the file (renamed into place)."""
-        with writing(self.path):
+        """Wait until every piece is written, then finish (files renamed into place)."""
+        with writing(self.what):
             self._queue.close()
             if self._process is not None:
                 self._process.drain()
@@ -273,14 +276,34 @@ class McapAside:
                 self._writer.close()
 
     def abort(self) -> None:
-        """Drop what is queued and remove the partial file."""
+        """Drop what is queued and remove what the writer left."""
         self._queue.stop()
         with contextlib.suppress(OSError):
             if self._process is not None:
                 self._process.abort()
             elif self._writer is not None:
                 self._writer.abort()
-        partial_path(self.path).unlink(missing_ok=True)  # (a writer that did not answer)
+        self._cleanup()
+
+
+class _PlotWriter:
+    """The plots as a writer of pieces (:class:`WriterAside`): each piece's envelopes
+    (:class:`ehs_sim.output.plots.RunPlots`), the figures drawn and renamed into place at
+    :meth:`close`."""
+
+    def __init__(self, first: RunResult, n_ticks: int, out_dir: Path) -> None:
+        from ehs_sim.output.plots import RunPlots  # matplotlib only when plotting
+
+        self.plots, self.out_dir = RunPlots(first, n_ticks), out_dir
+
+    def add(self, part: RunResult) -> None:
+        self.plots.add(part)
+
+    def close(self) -> None:
+        _write_plots(self.plots, self.out_dir)
+
+    def abort(self) -> None:
+        shutil.rmtree(self.out_dir / _PLOTS_DIR, ignore_errors=True)
 
 
 class RunOutputs:
@@ -294,9 +317,11 @@ class RunOutputs:
 
     ``mcap``: a function of (path, the first piece) opening a writer with ``add``, ``close``
     and ``abort`` (:class:`ehs_sim.log.run_log.RunLogWriter`), or None for no ``run.mcap``.
-    ``run.mcap`` is written beside the rest (:class:`McapAside`: in a process of its own where
-    a fork is safe, so create the outputs before any other thread starts), so the pieces handed
-    to :meth:`add` must not change afterwards (a detached piece or a whole result).
+    ``run.mcap`` is written beside the rest (:class:`WriterAside`, on a thread), so the pieces
+    handed to :meth:`add` must not change afterwards (a detached piece or a whole result).
+    ``aside``: ``run.mcap`` and the plots each in a forked process of their own, where a fork is
+    safe (:func:`~ehs_sim.output.fork.fork_is_safe`; so create the outputs before any other
+    thread starts): the CSV, the MCAP and the figures then use every core the machine has.
     """
 
     def __init__(
@@ -307,12 +332,26 @@ class RunOutputs:
         every: int = 10,
         plots: bool = True,
         mcap: Callable[[Path, RunResult], Any] | None = None,
+        aside: bool = False,
     ) -> None:
         self.out_dir, self.n_ticks, self.every, self.plots = out_dir, n_ticks, every, plots
         self._csv_path = out_dir / "timeseries.csv"
         self._csv: Any = None
         self._plots: Any = None
-        self._mcap = None if mcap is None else McapAside(mcap, out_dir / "run.mcap")
+        process = aside and fork_is_safe()
+        path = out_dir / "run.mcap"
+        self._mcap = None
+        if mcap is not None:
+            self._mcap = WriterAside(
+                lambda part: mcap(path, part), path,
+                lambda: partial_path(path).unlink(missing_ok=True), process=process,
+            )  # fmt: skip
+        self._plots_aside = None
+        if plots and process:
+            self._plots_aside = WriterAside(
+                lambda part: _PlotWriter(part, n_ticks, out_dir), f"the plots in {out_dir}",
+                lambda: shutil.rmtree(out_dir / _PLOTS_DIR, ignore_errors=True), process=True,
+            )  # fmt: skip
         self.rows = 0
 
     def add(self, part: RunResult) -> None:
@@ -327,7 +366,9 @@ class RunOutputs:
             data = np.column_stack(list(cols.values()))
             self._csv.write(csv_rows(data))
             self.rows += int(data.shape[0])
-        if self.plots:
+        if self._plots_aside is not None:
+            self._plots_aside.add(part)
+        elif self.plots:
             from ehs_sim.output.plots import RunPlots  # matplotlib only when plotting
 
             if self._plots is None:
@@ -344,8 +385,9 @@ class RunOutputs:
         metrics["timeseries_every"] = self.every
         metrics.update(extra or {})
         try:
-            if self._mcap is not None:  # its error, if it met one already, before any rename
-                self._mcap.check()
+            for aside in (self._mcap, self._plots_aside):  # an error met already: no rename
+                if aside is not None:
+                    aside.check()
             write_text(out_dir / "params.yaml", result.config.to_ros_yaml())
             with writing(self._csv_path):
                 if self._csv is None:  # a run of no tick
@@ -354,6 +396,9 @@ class RunOutputs:
                 os.replace(partial_path(self._csv_path), self._csv_path)
             if self._plots is not None:  # while run.mcap's writer catches up
                 _write_plots(self._plots, out_dir)
+            if self._plots_aside is not None:
+                self._plots_aside.close()
+                self._plots_aside = None
             if self._mcap is not None:
                 self._mcap.close()
                 self._mcap = None
@@ -369,9 +414,11 @@ class RunOutputs:
             with contextlib.suppress(OSError):
                 self._csv.close()
             partial_path(self._csv_path).unlink(missing_ok=True)
-        if self._mcap is not None:
-            mcap, self._mcap = self._mcap, None
-            mcap.abort()
+        for name in ("_mcap", "_plots_aside"):
+            aside = getattr(self, name)
+            if aside is not None:
+                setattr(self, name, None)
+                aside.abort()
 
 
 def _write_plots(plots: Any, out_dir: Path) -> None:

@@ -355,18 +355,18 @@ def test_run_mcap_written_aside_fails_like_any_write(tmp_path: Path, monkeypatch
         def abort(self) -> None:
             self.path.unlink()
 
-    outs = RunOutputs(tmp_path, run.t.size, plots=False, mcap=Failing)
+    outs = RunOutputs(tmp_path, run.t.size, plots=False, mcap=Failing, aside=aside == "process")
+    assert (outs._mcap._process is not None) == (aside == "process")
     with pytest.raises(OutputError, match="run.mcap: No space left"):
         finish_run(outs, run, lambda: outs.add(run))
     assert set(p.name for p in tmp_path.iterdir()) <= {"params.yaml", "timeseries.csv"}
     assert outs._mcap is None
 
 
-@pytest.mark.parametrize("aside", ["process", "thread"])
-def test_run_mcap_written_aside_holds_every_message_of_the_run(tmp_path: Path, monkeypatch, aside):
-    """run.mcap fed piece by piece to a writer in a child process (or on a thread) holds the
-    very messages ``write_run_log`` writes of the whole result, in the same order, and the
-    writer's process is gone once the file is closed."""
+def test_run_mcap_and_plots_written_aside_hold_the_whole_run(tmp_path: Path, monkeypatch):
+    """run.mcap and the plots fed piece by piece to writers in child processes hold what the
+    in-process writers make of the same pieces: every message ``write_run_log`` writes of the
+    whole result in the same order, the same PNG bytes; the children are gone afterwards."""
     pytest.importorskip("rclpy")
     from mcap.reader import make_reader
 
@@ -375,28 +375,36 @@ def test_run_mcap_written_aside_holds_every_message_of_the_run(tmp_path: Path, m
     from ehs_sim.output import writers
     from ehs_sim.output.writers import RunOutputs, finish_run
 
-    monkeypatch.setattr(writers, "fork_is_safe", lambda: aside == "process")
+    monkeypatch.setattr(writers, "fork_is_safe", lambda: True)  # (pytest-xdist runs threads)
     cfg = load_config([], ["run.duration=0.3", "plant.noise.seed=5"])
     run = simulate(cfg)
-    outs = RunOutputs(
-        writers.prepare_out_dir(tmp_path / "run"), run.t.size, plots=False, mcap=_mcap_writer(cfg)
-    )
-    process = outs._mcap._process
-    assert (process is not None) == (aside == "process")
+    children = []
+    for aside in (True, False):
+        out = writers.prepare_out_dir(tmp_path / f"aside-{aside}")
+        outs = RunOutputs(out, run.t.size, mcap=_mcap_writer(cfg), aside=aside)
+        if aside:
+            children = [outs._mcap._process, outs._plots_aside._process]
+            assert all(c is not None for c in children)
+        else:
+            assert outs._mcap._process is None and outs._plots_aside is None
 
-    def feed() -> None:
-        for lo in range(0, run.t.size, 700):
-            outs.add(run.rows(lo, min(lo + 700, run.t.size)))
+        def feed(outs=outs) -> None:
+            for lo in range(0, run.t.size, 700):
+                outs.add(run.rows(lo, min(lo + 700, run.t.size)))
 
-    finish_run(outs, run, feed)
+        finish_run(outs, run, feed)
     write_run_log(run, tmp_path / "whole.mcap")
 
     def messages(path: Path) -> list[tuple[str, int, bytes]]:
         with path.open("rb") as f:
             return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
 
-    got, want = messages(tmp_path / "run" / "run.mcap"), messages(tmp_path / "whole.mcap")
-    assert len(got) == len(want) > 8 * run.t.size
-    assert got == want
-    if process is not None:
-        assert not process._proc.is_alive() and process._proc.exitcode == 0
+    want = messages(tmp_path / "whole.mcap")
+    assert len(want) > 8 * run.t.size
+    for aside in (True, False):
+        assert messages(tmp_path / f"aside-{aside}" / "run.mcap") == want, aside
+    for png in ("tracking.png", "estimates.png"):
+        drawn = [(tmp_path / f"aside-{a}" / png).read_bytes() for a in (True, False)]
+        assert drawn[0] == drawn[1] and drawn[0].startswith(b"\x89PNG"), png
+    for child in children:
+        assert not child._proc.is_alive() and child._proc.exitcode == 0
