@@ -127,9 +127,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = prepare_out_dir(Path(args.out), RUN_FILES)
     n_ticks = int(round(cfg["run"]["duration"] / cfg["plant"]["period"])) + 1
     mcap = None if args.no_mcap else _mcap_writer(cfg)
-    outs = RunOutputs(
-        out, n_ticks, every=args.every, plots=not args.no_plots, mcap=mcap, aside=True
-    )
+    outs = RunOutputs(out, n_ticks, every=args.every, plots=not args.no_plots, mcap=mcap)
     runs = []
 
     def run():  # noqa: ANN202

@@ -9,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
+import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,8 +24,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ehs_control.core import model  # noqa: E402
-from ehs_sim.output.fork import die_with_parent  # noqa: E402
-from ehs_sim.output.fork import fork_is_safe as _fork_is_safe  # noqa: E402
 
 __all__ = ["RunPlots", "envelope", "plot_rerun", "plot_run"]
 
@@ -48,6 +48,10 @@ LAW_COLORS = {
 #: The run figures' margins (10 x 10 in, four axes sharing x): fixed, because
 #: ``tight_layout`` measured every label first and cost a third of ``ehs simulate``'s plots.
 _RUN_LAYOUT = {"left": 0.085, "right": 0.985, "bottom": 0.05, "top": 0.97, "hspace": 0.1}
+
+
+def _fork_is_safe() -> bool:
+    return hasattr(os, "fork") and threading.active_count() == 1 and "rclpy" not in sys.modules
 
 
 @contextmanager
@@ -79,7 +83,7 @@ def _aside(draw: Callable[[], Any]) -> Iterator[None]:
         try:
             for s in stops:
                 signal.signal(s, signal.SIG_DFL)
-            die_with_parent(parent)
+            _die_with_parent(parent)
             signal.pthread_sigmask(signal.SIG_SETMASK, old)
             draw()
             code = 0
@@ -102,6 +106,18 @@ def _aside(draw: Callable[[], Any]) -> Iterator[None]:
         raise
     if os.waitstatus_to_exitcode(status) != 0:
         draw()
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a forked child: SIGKILL when the parent dies (Linux ``PR_SET_PDEATHSIG``; elsewhere
+    nothing); gone already if the parent is."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 def draw_switches(ax: Any, switches: Sequence[float]) -> None:

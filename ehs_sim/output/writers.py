@@ -28,13 +28,10 @@ import numpy as np
 from ehs_control.core.errors import OutputError
 from ehs_control.ros.bag import partial_path
 from ehs_sim.core.engine import RunResult
-from ehs_sim.output.fork import fork_is_safe
-from ehs_sim.output.writer_process import WriterProcess
 
 __all__ = [
     "BackgroundSink",
     "METRICS_PARTIAL",
-    "WriterAside",
     "RUN_FILES",
     "RunOutputs",
     "every_nth",
@@ -190,20 +187,19 @@ class BackgroundSink:
             except BaseException as err:  # noqa: BLE001 - re-raised in the caller
                 self._error = err
 
-    def raise_error(self) -> None:
-        """Raise the sink's error, if it met one."""
+    def _raise(self) -> None:
         if self._error is not None:
             raise self._error
 
     def __call__(self, part: RunResult) -> None:
-        self.raise_error()
+        self._raise()
         self._queue.put(part.detached() if self.detach else part)
 
     def close(self) -> None:
         """Wait until every piece is written; raise the writers' error if there was one."""
         self._queue.put(None)
         self._thread.join()
-        self.raise_error()
+        self._raise()
 
     def stop(self) -> None:
         """Abandon what is queued and wait for the piece being written (before an abort)."""
@@ -223,89 +219,6 @@ def every_nth(part: RunResult, every: int) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, dtype=float)[take] for k, v in part.columns().items()}
 
 
-class WriterAside:
-    """A writer that works beside the caller: ``opener(first piece)`` gives it (``add``,
-    ``close``, ``abort``: :class:`ehs_sim.log.run_log.RunLogWriter`, or the plots' writer),
-    run in a forked process of its own (:class:`~ehs_sim.output.writer_process.WriterProcess`,
-    on another core) when ``process`` (create it before any other thread starts: a fork is
-    safe then), else on a thread of this one. Either way the pieces are queued (``depth`` of
-    them) on a thread that hands them over, so the caller waits for the writer only when it is
-    ``depth`` pieces behind. Errors name ``what`` (:func:`writing`); ``cleanup`` removes what a
-    writer that did not answer may have left."""
-
-    def __init__(
-        self,
-        opener: Callable[[RunResult], Any],
-        what: str | Path,
-        cleanup: Callable[[], None],
-        *,
-        process: bool,
-        depth: int = 16,
-    ) -> None:
-        self.what, self._opener, self._cleanup = what, opener, cleanup
-        self._writer: Any = None
-        self._process = WriterProcess(opener, str(what)) if process else None
-        add = self._add_here if self._process is None else self._process.add
-        self._queue = BackgroundSink(add, depth, detach=False, name="ehs-aside")
-
-    def _add_here(self, part: RunResult) -> None:
-        if self._writer is None:
-            self._writer = self._opener(part)
-        self._writer.add(part)
-
-    def add(self, part: RunResult) -> None:
-        """Queue ``part`` (unchanged after the call)."""
-        with writing(self.what):
-            self._queue(part)
-
-    def check(self) -> None:
-        """Raise the writer's error now if it already met one (the pieces still go on)."""
-        with writing(self.what):
-            self._queue.raise_error()
-            if self._process is not None:
-                self._process.check()
-
-    def close(self) -> None:
-        """Wait until every piece is written, then finish (files renamed into place)."""
-        with writing(self.what):
-            self._queue.close()
-            if self._process is not None:
-                self._process.drain()
-                self._process.close()
-            elif self._writer is not None:
-                self._writer.close()
-
-    def abort(self) -> None:
-        """Drop what is queued and remove what the writer left."""
-        self._queue.stop()
-        with contextlib.suppress(OSError):
-            if self._process is not None:
-                self._process.abort()
-            elif self._writer is not None:
-                self._writer.abort()
-        self._cleanup()
-
-
-class _PlotWriter:
-    """The plots as a writer of pieces (:class:`WriterAside`): each piece's envelopes
-    (:class:`ehs_sim.output.plots.RunPlots`), the figures drawn and renamed into place at
-    :meth:`close`."""
-
-    def __init__(self, first: RunResult, n_ticks: int, out_dir: Path) -> None:
-        from ehs_sim.output.plots import RunPlots  # matplotlib only when plotting
-
-        self.plots, self.out_dir = RunPlots(first, n_ticks), out_dir
-
-    def add(self, part: RunResult) -> None:
-        self.plots.add(part)
-
-    def close(self) -> None:
-        _write_plots(self.plots, self.out_dir)
-
-    def abort(self) -> None:
-        shutil.rmtree(self.out_dir / _PLOTS_DIR, ignore_errors=True)
-
-
 class RunOutputs:
     """Everything a run writes into ``out_dir``, fed as the run goes (:meth:`add`: the engine's
     ``sink``, or a whole result at once), finished by :meth:`finish`: ``timeseries.csv`` and
@@ -317,11 +230,9 @@ class RunOutputs:
 
     ``mcap``: a function of (path, the first piece) opening a writer with ``add``, ``close``
     and ``abort`` (:class:`ehs_sim.log.run_log.RunLogWriter`), or None for no ``run.mcap``.
-    ``run.mcap`` is written beside the rest (:class:`WriterAside`, on a thread), so the pieces
+    ``run.mcap`` is written on a thread of its own (:class:`BackgroundSink`): its packing,
+    checksums and compression release the GIL and overlap the CSV and the plots, so the pieces
     handed to :meth:`add` must not change afterwards (a detached piece or a whole result).
-    ``aside``: ``run.mcap`` and the plots each in a forked process of their own, where a fork is
-    safe (:func:`~ehs_sim.output.fork.fork_is_safe`; so create the outputs before any other
-    thread starts): the CSV, the MCAP and the figures then use every core the machine has.
     """
 
     def __init__(
@@ -332,32 +243,22 @@ class RunOutputs:
         every: int = 10,
         plots: bool = True,
         mcap: Callable[[Path, RunResult], Any] | None = None,
-        aside: bool = False,
     ) -> None:
         self.out_dir, self.n_ticks, self.every, self.plots = out_dir, n_ticks, every, plots
         self._csv_path = out_dir / "timeseries.csv"
         self._csv: Any = None
         self._plots: Any = None
-        process = aside and fork_is_safe()
-        path = out_dir / "run.mcap"
-        self._mcap = None
-        if mcap is not None:
-            self._mcap = WriterAside(
-                lambda part: mcap(path, part), path,
-                lambda: partial_path(path).unlink(missing_ok=True), process=process,
-            )  # fmt: skip
-        self._plots_aside = None
-        if plots and process:
-            self._plots_aside = WriterAside(
-                lambda part: _PlotWriter(part, n_ticks, out_dir), f"the plots in {out_dir}",
-                lambda: shutil.rmtree(out_dir / _PLOTS_DIR, ignore_errors=True), process=True,
-            )  # fmt: skip
+        self._mcap: Any = None
+        self._mcap_factory = mcap
+        self._mcap_thread: BackgroundSink | None = None
         self.rows = 0
 
     def add(self, part: RunResult) -> None:
         """Consecutive ticks of the run (row 0 is tick ``part.k0``), unchanged after the call."""
-        if self._mcap is not None:
-            self._mcap.add(part)
+        if self._mcap_factory is not None:
+            if self._mcap_thread is None:
+                self._mcap_thread = BackgroundSink(self._add_mcap, detach=False, name="ehs-mcap")
+            self._mcap_thread(part)
         cols = every_nth(part, self.every)
         with writing(self._csv_path):
             if self._csv is None:
@@ -366,14 +267,20 @@ class RunOutputs:
             data = np.column_stack(list(cols.values()))
             self._csv.write(csv_rows(data))
             self.rows += int(data.shape[0])
-        if self._plots_aside is not None:
-            self._plots_aside.add(part)
-        elif self.plots:
+        if self.plots:
             from ehs_sim.output.plots import RunPlots  # matplotlib only when plotting
 
             if self._plots is None:
                 self._plots = RunPlots(part, self.n_ticks)
             self._plots.add(part)
+
+    def _add_mcap(self, part: RunResult) -> None:
+        """``part`` into ``run.mcap`` (on the MCAP thread)."""
+        path = self.out_dir / "run.mcap"
+        with writing(path):
+            if self._mcap is None:
+                self._mcap = self._mcap_factory(path, part)
+            self._mcap.add(part)
 
     def finish(
         self, result: RunResult, extra: dict[str, Any] | None = None, complete: bool = True
@@ -385,23 +292,23 @@ class RunOutputs:
         metrics["timeseries_every"] = self.every
         metrics.update(extra or {})
         try:
-            for aside in (self._mcap, self._plots_aside):  # an error met already: no rename
-                if aside is not None:
-                    aside.check()
+            # the MCAP thread ends first: its error, if any, comes before any file is renamed
+            # into place, and the plots' fork needs this process to run one thread
+            if self._mcap_thread is not None:
+                thread, self._mcap_thread = self._mcap_thread, None
+                thread.close()
             write_text(out_dir / "params.yaml", result.config.to_ros_yaml())
             with writing(self._csv_path):
                 if self._csv is None:  # a run of no tick
                     self._csv = partial_path(self._csv_path).open("w")
                 self._csv.close()
                 os.replace(partial_path(self._csv_path), self._csv_path)
-            if self._plots is not None:  # while run.mcap's writer catches up
+            if self._plots is not None:
                 _write_plots(self._plots, out_dir)
-            if self._plots_aside is not None:
-                self._plots_aside.close()
-                self._plots_aside = None
             if self._mcap is not None:
-                self._mcap.close()
-                self._mcap = None
+                with writing(out_dir / "run.mcap"):
+                    self._mcap.close()
+                    self._mcap = None
             write_json(out_dir / ("metrics.json" if complete else METRICS_PARTIAL), metrics)
         except BaseException:
             self.abort()
@@ -414,11 +321,13 @@ class RunOutputs:
             with contextlib.suppress(OSError):
                 self._csv.close()
             partial_path(self._csv_path).unlink(missing_ok=True)
-        for name in ("_mcap", "_plots_aside"):
-            aside = getattr(self, name)
-            if aside is not None:
-                setattr(self, name, None)
-                aside.abort()
+        if self._mcap_thread is not None:
+            thread, self._mcap_thread = self._mcap_thread, None
+            thread.stop()
+        if self._mcap is not None:
+            with contextlib.suppress(OSError):
+                self._mcap.abort()
+            self._mcap = None
 
 
 def _write_plots(plots: Any, out_dir: Path) -> None:

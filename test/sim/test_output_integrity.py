@@ -331,15 +331,10 @@ def test_csv_rows_are_what_numpy_savetxt_writes(tmp_path: Path) -> None:
     np.testing.assert_allclose(back.to_numpy(), data[::3], rtol=1e-8)
 
 
-@pytest.mark.parametrize("aside", ["process", "thread"])
-def test_run_mcap_written_aside_fails_like_any_write(tmp_path: Path, monkeypatch, aside):
-    """run.mcap is written in a process of its own (or on a thread where a fork is not safe):
-    its writer's error reaches the caller as an OutputError naming run.mcap, and no partial file,
-    run.mcap or metrics.json is left (the files finished before the error was known stay)."""
-    from ehs_sim.output import writers
+def test_run_mcap_written_on_its_own_thread_fails_like_any_write(tmp_path: Path, monkeypatch):
+    """run.mcap is written on a thread of its own: its writer's error reaches the caller as an
+    OutputError naming run.mcap, and no partial file or metrics.json is left."""
     from ehs_sim.output.writers import RunOutputs, finish_run
-
-    monkeypatch.setattr(writers, "fork_is_safe", lambda: aside == "process")
 
     cfg = load_config([], ["run.duration=0.3"])
     run = simulate(cfg)
@@ -355,44 +350,33 @@ def test_run_mcap_written_aside_fails_like_any_write(tmp_path: Path, monkeypatch
         def abort(self) -> None:
             self.path.unlink()
 
-    outs = RunOutputs(tmp_path, run.t.size, plots=False, mcap=Failing, aside=aside == "process")
-    assert (outs._mcap._process is not None) == (aside == "process")
+    outs = RunOutputs(tmp_path, run.t.size, plots=False, mcap=Failing)
     with pytest.raises(OutputError, match="run.mcap: No space left"):
         finish_run(outs, run, lambda: outs.add(run))
-    assert set(p.name for p in tmp_path.iterdir()) <= {"params.yaml", "timeseries.csv"}
-    assert outs._mcap is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    assert outs._mcap_thread is None
 
 
-def test_run_mcap_and_plots_written_aside_hold_the_whole_run(tmp_path: Path, monkeypatch):
-    """run.mcap and the plots fed piece by piece to writers in child processes hold what the
-    in-process writers make of the same pieces: every message ``write_run_log`` writes of the
-    whole result in the same order, the same PNG bytes; the children are gone afterwards."""
+def test_run_mcap_written_piece_by_piece_holds_every_message_of_the_run(tmp_path: Path):
+    """run.mcap fed piece by piece to its writer thread (as ``ehs simulate`` feeds it) holds
+    the very messages ``write_run_log`` writes of the whole result, in the same order."""
     pytest.importorskip("rclpy")
     from mcap.reader import make_reader
 
     from ehs_sim.cli.simulate import _mcap_writer
     from ehs_sim.log.run_log import write_run_log
-    from ehs_sim.output import writers
-    from ehs_sim.output.writers import RunOutputs, finish_run
+    from ehs_sim.output.writers import RunOutputs, finish_run, prepare_out_dir
 
-    monkeypatch.setattr(writers, "fork_is_safe", lambda: True)  # (pytest-xdist runs threads)
     cfg = load_config([], ["run.duration=0.3", "plant.noise.seed=5"])
     run = simulate(cfg)
-    children = []
-    for aside in (True, False):
-        out = writers.prepare_out_dir(tmp_path / f"aside-{aside}")
-        outs = RunOutputs(out, run.t.size, mcap=_mcap_writer(cfg), aside=aside)
-        if aside:
-            children = [outs._mcap._process, outs._plots_aside._process]
-            assert all(c is not None for c in children)
-        else:
-            assert outs._mcap._process is None and outs._plots_aside is None
+    out = prepare_out_dir(tmp_path / "run")
+    outs = RunOutputs(out, run.t.size, plots=False, mcap=_mcap_writer(cfg))
 
-        def feed(outs=outs) -> None:
-            for lo in range(0, run.t.size, 700):
-                outs.add(run.rows(lo, min(lo + 700, run.t.size)))
+    def feed() -> None:
+        for lo in range(0, run.t.size, 700):
+            outs.add(run.rows(lo, min(lo + 700, run.t.size)))
 
-        finish_run(outs, run, feed)
+    finish_run(outs, run, feed)
     write_run_log(run, tmp_path / "whole.mcap")
 
     def messages(path: Path) -> list[tuple[str, int, bytes]]:
@@ -401,10 +385,4 @@ def test_run_mcap_and_plots_written_aside_hold_the_whole_run(tmp_path: Path, mon
 
     want = messages(tmp_path / "whole.mcap")
     assert len(want) > 8 * run.t.size
-    for aside in (True, False):
-        assert messages(tmp_path / f"aside-{aside}" / "run.mcap") == want, aside
-    for png in ("tracking.png", "estimates.png"):
-        drawn = [(tmp_path / f"aside-{a}" / png).read_bytes() for a in (True, False)]
-        assert drawn[0] == drawn[1] and drawn[0].startswith(b"\x89PNG"), png
-    for child in children:
-        assert not child._proc.is_alive() and child._proc.exitcode == 0
+    assert messages(out / "run.mcap") == want
