@@ -73,7 +73,6 @@ setup(
             "pytest>=7",
             "pytest-timeout>=2.2",
             "pytest-xdist>=3.5",  # the suite on every core (scripts/test.sh: -n auto)
-            "pytest-rerunfailures>=14",  # one known flake, marked (test_joint_trajectory.py)
             "pandas>=2",
             "ruff==0.17.7",
             "mcap-ros2-support>=0.5",

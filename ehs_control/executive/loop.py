@@ -390,7 +390,11 @@ class Executive:
         """A period the loop did not run (it woke late, or an injected miss): the pump held
         ``u_held`` (``driver.hold``); its row says so (``ran`` = 0: no sample, no command, no
         controller read-out; the applied voltage and, in simulation, the truth), so the log
-        still has every tick. False once the run must stop."""
+        still has every tick, each with the reference in force at it: a pending table takes
+        over at its start tick even when the loop sleeps through it (the wall clock's late
+        wake-up, as the lockstep loop's injected miss). False once the run must stop."""
+        if self.pending_table is not None:
+            self._swap_reference(k)
         row = self.row
         row[:] = math.nan
         if self.has_truth:

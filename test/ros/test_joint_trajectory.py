@@ -96,13 +96,6 @@ def _send_one_too_fast(log: Path) -> None:
     _wait_for(log, "refused a joint trajectory", 30)
 
 
-# Known flake (issue 26, cause not found yet): in 2 full-suite runs today one of these two
-# failed once ("the sent trajectory never shows in the record"); each passed 3/3 alone. One
-# rerun, reported by pytest-rerunfailures in the summary, until it is understood.
-FLAKY_FOLLOW = pytest.mark.flaky(reruns=1)
-
-
-@FLAKY_FOLLOW
 def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
     csv, log = _run_and_send(
         ros_env, tmp_path, reap, ["--no-record"], "following the actuator side", _send_one_too_fast
@@ -114,12 +107,23 @@ def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path,
     assert counters["refused_trajectories"] == 1, counters
     k = c["tick"].astype(np.int64)
     yd = np.c_[c["yd"], c["yd_dot"], c["yd_ddot"], c["yd_dddot"]]
-    _assert_follows(k, yd, Waypoints.from_csv(csv), old=_reference_before(tmp_path / "run"))
+    old = _reference_before(tmp_path / "run", int(meta["epoch_ns"]))
+    _assert_is_the_old_reference_at_first(k, yd, old)
+    _assert_follows(k, yd, Waypoints.from_csv(csv), old=old)
 
 
-def _reference_before(run: Path):  # noqa: ANN202
-    """The reference in force before the sent one, at the tick stamped m h (10 kHz): the run's
-    trajectory section (params.yaml) from the start the trajectory node logged."""
+def _assert_is_the_old_reference_at_first(k: np.ndarray, yd: np.ndarray, old) -> None:  # noqa: ANN001
+    """``old``, the test's own reference before the sent one (tried for a switch tick the
+    record lacks), is the recorded one on the run's first rows (before anything was sent)."""
+    first = slice(0, 1000)
+    np.testing.assert_allclose(np.array([old(int(m)) for m in k[first]]), yd[first, :3],
+                               atol=1e-9)  # fmt: skip
+
+
+def _reference_before(run: Path, epoch_ns: int):  # noqa: ANN202
+    """The reference in force before the sent one, at tick m (10 kHz; tick 0 at the system
+    time ``epoch_ns``, the controller's record says where): the run's trajectory section
+    (params.yaml) from the start (system time) the trajectory node logged."""
     import re
 
     from ehs_control.core.params import load_config
@@ -131,7 +135,7 @@ def _reference_before(run: Path):  # noqa: ANN202
     start_ns = int(found.group(1))
 
     def old(m: int) -> np.ndarray:
-        t = (m * 100_000 - start_ns) / 1e9
+        t = (epoch_ns + m * 100_000 - start_ns) / 1e9
         row = traj.sample(np.array([max(t, 0.0)]))[0, :3]
         return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
 
@@ -177,7 +181,6 @@ def _assert_from(cand: Waypoints, t: np.ndarray, yd: np.ndarray, k: np.ndarray) 
     assert np.max(off) < 1e-6, f"jerk off by {np.max(off):g} at tick {k[np.argmax(off)]}"
 
 
-@FLAKY_FOLLOW
 def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
     """The same with the driver in the controller's process (``--driver sim``): the node
     computes the new reference table off the loop and the loop swaps it in."""
@@ -197,15 +200,20 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
     )  # fmt: skip
     assert "following the joint trajectory from tick" in log.read_text()
     data = read_log(tmp_path / "run" / "run.mcap")
-    rows = np.array([wire.decode_float64_array(m.data)[1][:5]
-                     for m in data.messages["/ehs/controller/state"]])  # fmt: skip
-    k = np.round(rows[:, 0] / 1e-3).astype(np.int64)  # stamps [s] on the 1 ms grid
+    msgs = data.messages["/ehs/controller/state"]
+    rows = np.array([wire.decode_float64_array(m.data)[1][:5] for m in msgs])
+    # the ticks from the exact stamps [ns] (the row's own [s] is a float, 0.24 us apart at
+    # today's epoch), counted from the first row's: tick 0 is at the reference's start, in
+    # general not on a whole millisecond of the system clock
+    stamps = np.array([m.log_time for m in msgs], dtype=np.int64)
+    k = (stamps - stamps[0]) // 1_000_000
     (spec_msg,) = data.messages["/ehs/reference/spec"][:1]
     spec = spec_from_text(wire.decode_string(spec_msg.data))
 
-    def old(m: int) -> np.ndarray:  # the reference in force before, at the tick stamped m h
-        t = (m * 1_000_000 - spec.start_ns) / 1e9
+    def old(m: int) -> np.ndarray:  # the reference in force before, at tick m
+        t = (int(stamps[0]) + m * 1_000_000 - spec.start_ns) / 1e9
         row = spec.trajectory.sample(np.array([max(t, 0.0)]))[0, :3]
         return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
 
+    _assert_is_the_old_reference_at_first(k, rows[:, 1:5], old)
     _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), h=1e-3, old=old)

@@ -270,6 +270,49 @@ def test_a_new_reference_table_takes_over_at_its_tick_and_not_after(blocks: int)
     assert ex.counters["trajectories_followed"] == 1
 
 
+def test_a_wall_clock_loop_that_sleeps_through_a_new_references_start_logs_it_from_there() -> None:
+    """Wall clock, a period that overruns so the loop wakes late past the start tick of a
+    pending reference table: the held periods of the gap are logged with the reference in force
+    at each (the old before ``first``, the new from ``first`` on), as the lockstep loop logs an
+    injected miss, and the new one is followed from ``first``, not from the wake-up (issue 26: a
+    loaded machine logged the gap with the old reference and the follow test found no switch)."""
+    import time
+
+    from ehs_control.core.safety import MAX_CATCH_UP
+
+    cfg = _cfg("controller.ros.clock_mode=wall", "run.duration=0.5")
+    ex, ring = _executive(cfg)
+    step = ex.period_step
+    replies: list = []
+    first = 0
+
+    def stall_before_first(k: int, *args: object) -> bool:
+        nonlocal first
+        if k >= MAX_CATCH_UP and not first:  # (a loaded machine may miss that very tick)
+            first = k + 600  # applied by the loop at its next tick, well before ``first``
+            table = ex.reference_table.copy()
+            table[: first - MAX_CATCH_UP] = np.nan  # what the planner's worker leaves unwritten
+            table[first:, 0] += 0.01  # a visible change of y_d from tick ``first`` on
+            ex.request(("reference", first, table, 0), replies.append)
+        ok = step(k, *args)
+        if ex.pending_table is not None and k >= first - 100:
+            time.sleep(0.04)  # 400 periods: the loop wakes after ``first``
+        return ok
+
+    ex.period_step = stall_before_first
+    ex.run(ex.driver.n_ticks)
+    rows = ring.take()[1]
+    assert replies and replies[0][0] is True, (replies, first, ex.counters)
+    k = rows[:, COL["tick"]].astype(np.int64)
+    np.testing.assert_array_equal(k, np.arange(k.size))  # a row for every tick, held or run
+    held = rows[first - 1 : first + 2, COL["ran"]]
+    assert (held == 0).all(), f"the premise: ticks around {first} were slept through: {held}"
+    yd = trajectory_from_config(cfg["trajectory"]).sample(k * 1e-4)[:, 0]
+    np.testing.assert_array_equal(rows[:first, COL["yd"]], yd[:first])
+    np.testing.assert_allclose(rows[first:, COL["yd"]], yd[first:] + 0.01, atol=1e-15)
+    assert ex.counters["trajectories_followed"] == 1
+
+
 def _ring_rows(cfg, missed: np.ndarray | None = None) -> tuple[Executive, np.ndarray]:
     ex, ring = _executive(cfg)
     ex.run(ex.driver.n_ticks, missed)
