@@ -107,23 +107,13 @@ def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path,
     assert counters["refused_trajectories"] == 1, counters
     k = c["tick"].astype(np.int64)
     yd = np.c_[c["yd"], c["yd_dot"], c["yd_ddot"], c["yd_dddot"]]
-    old = _reference_before(tmp_path / "run", int(meta["epoch_ns"]))
-    _assert_is_the_old_reference_at_first(k, yd, old)
-    _assert_follows(k, yd, Waypoints.from_csv(csv), old=old)
+    old = _reference_before(tmp_path / "run", int(meta["epoch_ns"]), 100_000)
+    _assert_follows(k, yd, Waypoints.from_csv(csv), old)
 
 
-def _assert_is_the_old_reference_at_first(k: np.ndarray, yd: np.ndarray, old) -> None:  # noqa: ANN001
-    """``old``, the test's own reference before the sent one (tried for a switch tick the
-    record lacks), is the recorded one on the run's first rows (before anything was sent)."""
-    first = slice(0, 1000)
-    np.testing.assert_allclose(np.array([old(int(m)) for m in k[first]]), yd[first, :3],
-                               atol=1e-9)  # fmt: skip
-
-
-def _reference_before(run: Path, epoch_ns: int):  # noqa: ANN202
-    """The reference in force before the sent one, at tick m (10 kHz; tick 0 at the system
-    time ``epoch_ns``, the controller's record says where): the run's trajectory section
-    (params.yaml) from the start (system time) the trajectory node logged."""
+def _reference_before(run: Path, tick0_ns: int, h_ns: int):  # noqa: ANN202
+    """The reference in force before the sent one: the run's trajectory section (params.yaml)
+    from the start (system time) the trajectory node logged; see :func:`_sampled_at_ticks`."""
     import re
 
     from ehs_control.core.params import load_config
@@ -132,12 +122,21 @@ def _reference_before(run: Path, epoch_ns: int):  # noqa: ANN202
     traj = trajectory_from_config(load_config([run / "params.yaml"])["trajectory"])
     found = re.search(r"starts at (\d+) ns", (run / "logs" / "trajectory.log").read_text())
     assert found, "the trajectory node logged no start"
-    start_ns = int(found.group(1))
+    return _sampled_at_ticks(traj, int(found.group(1)), tick0_ns, h_ns)
 
-    def old(m: int) -> np.ndarray:
-        t = (epoch_ns + m * 100_000 - start_ns) / 1e9
-        row = traj.sample(np.array([max(t, 0.0)]))[0, :3]
-        return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
+
+def _sampled_at_ticks(traj, start_ns: int, tick0_ns: int, h_ns: int):  # noqa: ANN001, ANN202
+    """(y_d, y_d', y_d'') of ``traj`` started at system time ``start_ns`` [ns], at ticks ``m``
+    (an array) of a grid with tick 0 at ``tick0_ns`` and period ``h_ns``; before its start at
+    rest at its first position. The offsets in whole ns: a float of today's system time in
+    seconds is only good to 0.24 us."""
+    y0 = float(traj.sample(np.zeros(1))[0, 0])
+
+    def old(m: np.ndarray) -> np.ndarray:
+        t = ((tick0_ns - start_ns) + np.asarray(m, dtype=np.int64) * h_ns) / 1e9
+        rows = traj.sample(np.maximum(t, 0.0))[:, :3]
+        rows[t < 0.0] = (y0, 0.0, 0.0)
+        return rows
 
     return old
 
@@ -146,34 +145,40 @@ def _assert_follows(
     k: np.ndarray,
     yd: np.ndarray,
     traj: Waypoints,
+    old,  # noqa: ANN001 - a function of ticks (_sampled_at_ticks)
     h: float = 1e-4,
-    old=None,  # noqa: ANN001
 ) -> None:
-    """From some tick on, the recorded reference rows ``yd`` (y_d and its three derivatives at
-    ticks ``k``) are the core's waypoints reached from the reference state at the tick the
-    trajectory took over, to 1e-9, to the end, where the last point is held. That tick's
-    state is its recorded row; or, when the tick itself is not in the record (a missed period
-    has no row: a loaded machine missed the very tick once), ``old(m)``, the previous
-    reference's state at tick ``m`` (None: only recorded rows are tried)."""
-    assert abs(yd[-1, 0] - traj.positions[-1]) < 1e-12 and yd[-1, 1] == 0.0
-    for j in range(k.size):
-        starts = [(int(k[j]), yd[j, :3])]
-        if old is not None and j > 0:
-            # every missed tick of the gap (a loaded machine can miss many in a row)
-            starts += [(m, old(m)) for m in range(int(k[j - 1]) + 1, int(k[j]))]
-        for m, state in starts:
-            cand = Waypoints.continuing(state, traj.times, traj.positions, traj.velocities,
-                                        traj.accelerations)  # fmt: skip
-            later = slice(j, min(j + 50, k.size))
-            if np.allclose(cand.sample((k[later] - m) * h), yd[later], atol=1e-9):
-                _assert_from(cand, (k[j:] - m) * h, yd[j:], k[j:])
-                return
-    raise AssertionError("the sent trajectory never shows in the record")
+    """The recorded reference rows ``yd`` (y_d and its three derivatives at ticks ``k``) are
+    ``old`` (the reference in force before, :func:`_sampled_at_ticks`) up to the tick ``m`` the
+    trajectory took over at, and from ``m`` to the end the core's waypoints reached from
+    ``old``'s state at ``m``, to 1e-9, the last point held. ``m`` is found from the first row
+    off ``old``: it is a tick shortly before (a recorded row, or a missed period the record has
+    no row for: a loaded machine missed the very tick)."""
+    assert abs(yd[-1, 0] - traj.positions[-1]) < 1e-12 and yd[-1, 1] == 0.0, (
+        f"the record ends at {yd[-1, :2]}, not held at the last point {traj.positions[-1]}"
+    )
+    off = np.flatnonzero(np.max(np.abs(yd[:, :3] - old(k)), axis=1) > 1e-9)
+    assert off.size and off[0] > 0, "the record is never or always off the old reference"
+    d = int(off[0])
+    # y_d'' parts from the old one at the first tick after m (a jerk step); 20 rows of margin
+    tried = range(int(k[max(d - 20, 0)]), int(k[d]))
+    for m in tried:
+        cand = Waypoints.continuing(old(np.array([m]))[0], traj.times, traj.positions,
+                                    traj.velocities, traj.accelerations)  # fmt: skip
+        i = int(np.searchsorted(k, m))
+        near = slice(i, min(i + 50, k.size))
+        if np.allclose(cand.sample((k[near] - m) * h), yd[near], rtol=0.0, atol=1e-9):
+            _assert_from(cand, (k[i:] - m) * h, yd[i:], k[i:])
+            return
+    raise AssertionError(
+        f"the record leaves the old reference at tick {k[d]}, but the sent trajectory taken "
+        f"over at none of ticks {tried.start} .. {tried.stop - 1} is what follows"
+    )
 
 
 def _assert_from(cand: Waypoints, t: np.ndarray, yd: np.ndarray, k: np.ndarray) -> None:
     want = cand.sample(t)
-    np.testing.assert_allclose(want[:, :3], yd[:, :3], atol=1e-9)
+    np.testing.assert_allclose(want[:, :3], yd[:, :3], rtol=0.0, atol=1e-9)
     # the jerk jumps at a knot (the segments meet in position, velocity and acceleration
     # only): a tick on a knot, to the rounding of its time, may take either side's value
     sides = (want[:, 3], cand.sample(t - 1e-9)[:, 3], cand.sample(t + 1e-9)[:, 3])
@@ -209,11 +214,5 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
     k = (stamps - stamps[0]) // 1_000_000
     (spec_msg,) = data.messages["/ehs/reference/spec"][:1]
     spec = spec_from_text(wire.decode_string(spec_msg.data))
-
-    def old(m: int) -> np.ndarray:  # the reference in force before, at tick m
-        t = (int(stamps[0]) + m * 1_000_000 - spec.start_ns) / 1e9
-        row = spec.trajectory.sample(np.array([max(t, 0.0)]))[0, :3]
-        return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
-
-    _assert_is_the_old_reference_at_first(k, rows[:, 1:5], old)
-    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), h=1e-3, old=old)
+    old = _sampled_at_ticks(spec.trajectory, spec.start_ns, int(stamps[0]), 1_000_000)
+    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), old, h=1e-3)
