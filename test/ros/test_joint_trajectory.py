@@ -42,11 +42,14 @@ def _run_and_send(
     up_args: list[str],
     running: str,
     before_send=None,  # noqa: ANN001 - called with the controller's log path
+    while_following=None,  # noqa: ANN001 - the same, once the sent trajectory is followed
 ) -> tuple[Path, Path]:
     """A wall-clock ``ehs up`` (pid, 14 s) that is sent ``MOVES`` (4 s long) with ``ehs
     send-trajectory`` 1 s ahead once ``running`` is in the controller's log; returns (csv,
     controller log). The margin is for a loaded machine: under a CPU hog a tool node's start
-    and discovery took several seconds."""
+    and discovery took several seconds (two hogs and other jobs, load 7: up to 8 s), so
+    nothing else is done between ``running`` and the send but ``before_send``; what
+    ``while_following`` does overlaps the sent trajectory's 4 s."""
     csv = tmp_path / "moves.csv"
     csv.write_text(MOVES)
     stack = subprocess.Popen(
@@ -64,6 +67,9 @@ def _run_and_send(
         env=env, capture_output=True, text=True, timeout=90,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+    if while_following is not None:
+        _wait_for(log, "following the joint trajectory from tick", 30)
+        while_following(log)
     out, _ = stack.communicate(timeout=120)
     # 5 = an invalid run: on a loaded machine a wall-clock loop may miss more than 5 % of its
     # periods (what this test checks is the trajectory); any other reason fails it
@@ -83,7 +89,7 @@ def _run_and_send(
 def _send_one_too_fast(log: Path) -> None:
     """Too fast for the law (built for the paper's low sine, 0.82 rad/s) from wherever the
     reference is (1 rad in 0.1 s; a move to one point was once slow enough from the sine's
-    crest, and followed): refused."""
+    crest, and followed): refused, and the trajectory in force (the sent one) kept."""
     from ehs_sim.stack.operator import Operator
 
     op = Operator()
@@ -98,8 +104,9 @@ def _send_one_too_fast(log: Path) -> None:
 
 def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
     csv, log = _run_and_send(
-        ros_env, tmp_path, reap, ["--no-record"], "following the actuator side", _send_one_too_fast
-    )
+        ros_env, tmp_path, reap, ["--no-record"], "following the actuator side",
+        while_following=_send_one_too_fast,
+    )  # fmt: skip
     assert "peak speed" in log.read_text()  # the fast one, refused with the reason
     c, meta = load_record(tmp_path / "run" / "controller.npz")
     counters = meta["counters"]
