@@ -100,7 +100,23 @@ def cmd_send_trajectory(args: argparse.Namespace) -> int:
         operator.close()
     topic = f"{args.namespace.rstrip('/')}/{node}/joint_trajectory"
     print(f"sent {traj.times.size} points to {topic} ({n} subscriber(s) acknowledged)")
+    if args.start_in is not None and n:
+        _note_a_passed_start(start_ns, time.time_ns())
     return 0 if n else 1
+
+
+def _note_a_passed_start(start_ns: int, acked_ns: int) -> None:
+    """Say so when the wall-clock start had passed once the message was acknowledged (finding
+    the controller took longer than ``--start-in``): the controller then takes the trajectory
+    over at once (ehs_control.ros.trajectory_planner.LEAD_TICKS periods after it arrives),
+    from the reference in force there, and its times count from that tick."""
+    late_s = (acked_ns - start_ns) / 1e9
+    if late_s > 0:
+        print(
+            f"note: its start passed {late_s:.2f} s before it was acknowledged (finding the "
+            "controller took longer than --start-in): the controller starts it at once, from "
+            "where the reference is then"
+        )
 
 
 def cmd_view(args: argparse.Namespace) -> int:
