@@ -272,10 +272,10 @@ def test_a_new_reference_table_takes_over_at_its_tick_and_not_after(blocks: int)
 
 def test_a_wall_clock_loop_that_sleeps_through_a_new_references_start_logs_it_from_there() -> None:
     """Wall clock, a period that overruns so the loop wakes late past the start tick of a
-    pending reference table: the held periods of the gap are logged with the reference in force
-    at each (the old before ``first``, the new from ``first`` on), as the lockstep loop logs an
-    injected miss, and the new one is followed from ``first``, not from the wake-up (issue 26: a
-    loaded machine logged the gap with the old reference and the follow test found no switch)."""
+    pending reference table: the ring's rows of the held periods carry the reference in force at
+    each (the old before ``first``, the new from ``first`` on), as the lockstep loop's rows of an
+    injected miss do, and the new one is followed from ``first``, not from the wake-up (before,
+    the rows of the gap from ``first`` on carried the old one)."""
     import time
 
     from ehs_control.core.safety import MAX_CATCH_UP
