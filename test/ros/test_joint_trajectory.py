@@ -42,11 +42,14 @@ def _run_and_send(
     up_args: list[str],
     running: str,
     before_send=None,  # noqa: ANN001 - called with the controller's log path
+    while_following=None,  # noqa: ANN001 - the same, once the sent trajectory is followed
 ) -> tuple[Path, Path]:
     """A wall-clock ``ehs up`` (pid, 14 s) that is sent ``MOVES`` (4 s long) with ``ehs
     send-trajectory`` 1 s ahead once ``running`` is in the controller's log; returns (csv,
     controller log). The margin is for a loaded machine: under a CPU hog a tool node's start
-    and discovery took several seconds."""
+    and discovery took several seconds (two hogs and other jobs, load 7: up to 8 s), so
+    nothing else is done between ``running`` and the send but ``before_send``; what
+    ``while_following`` does overlaps the sent trajectory's 4 s."""
     csv = tmp_path / "moves.csv"
     csv.write_text(MOVES)
     stack = subprocess.Popen(
@@ -64,6 +67,9 @@ def _run_and_send(
         env=env, capture_output=True, text=True, timeout=90,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+    if while_following is not None:
+        _wait_for(log, "following the joint trajectory from tick", 30)
+        while_following(log)
     out, _ = stack.communicate(timeout=120)
     # 5 = an invalid run: on a loaded machine a wall-clock loop may miss more than 5 % of its
     # periods (what this test checks is the trajectory); any other reason fails it
@@ -83,7 +89,7 @@ def _run_and_send(
 def _send_one_too_fast(log: Path) -> None:
     """Too fast for the law (built for the paper's low sine, 0.82 rad/s) from wherever the
     reference is (1 rad in 0.1 s; a move to one point was once slow enough from the sine's
-    crest, and followed): refused."""
+    crest, and followed): refused, and the trajectory in force (the sent one) kept."""
     from ehs_sim.stack.operator import Operator
 
     op = Operator()
@@ -96,17 +102,11 @@ def _send_one_too_fast(log: Path) -> None:
     _wait_for(log, "refused a joint trajectory", 30)
 
 
-# Known flake (issue 26, cause not found yet): in 2 full-suite runs today one of these two
-# failed once ("the sent trajectory never shows in the record"); each passed 3/3 alone. One
-# rerun, reported by pytest-rerunfailures in the summary, until it is understood.
-FLAKY_FOLLOW = pytest.mark.flaky(reruns=1)
-
-
-@FLAKY_FOLLOW
 def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
     csv, log = _run_and_send(
-        ros_env, tmp_path, reap, ["--no-record"], "following the actuator side", _send_one_too_fast
-    )
+        ros_env, tmp_path, reap, ["--no-record"], "following the actuator side",
+        while_following=_send_one_too_fast,
+    )  # fmt: skip
     assert "peak speed" in log.read_text()  # the fast one, refused with the reason
     c, meta = load_record(tmp_path / "run" / "controller.npz")
     counters = meta["counters"]
@@ -114,12 +114,13 @@ def test_a_running_controller_follows_a_sent_trajectory(ros_env, tmp_path: Path,
     assert counters["refused_trajectories"] == 1, counters
     k = c["tick"].astype(np.int64)
     yd = np.c_[c["yd"], c["yd_dot"], c["yd_ddot"], c["yd_dddot"]]
-    _assert_follows(k, yd, Waypoints.from_csv(csv), old=_reference_before(tmp_path / "run"))
+    old = _reference_before(tmp_path / "run", int(meta["epoch_ns"]), 100_000)
+    _assert_follows(k, yd, Waypoints.from_csv(csv), old)
 
 
-def _reference_before(run: Path):  # noqa: ANN202
-    """The reference in force before the sent one, at the tick stamped m h (10 kHz): the run's
-    trajectory section (params.yaml) from the start the trajectory node logged."""
+def _reference_before(run: Path, tick0_ns: int, h_ns: int):  # noqa: ANN202
+    """The reference in force before the sent one: the run's trajectory section (params.yaml)
+    from the start (system time) the trajectory node logged; see :func:`_sampled_at_ticks`."""
     import re
 
     from ehs_control.core.params import load_config
@@ -128,12 +129,21 @@ def _reference_before(run: Path):  # noqa: ANN202
     traj = trajectory_from_config(load_config([run / "params.yaml"])["trajectory"])
     found = re.search(r"starts at (\d+) ns", (run / "logs" / "trajectory.log").read_text())
     assert found, "the trajectory node logged no start"
-    start_ns = int(found.group(1))
+    return _sampled_at_ticks(traj, int(found.group(1)), tick0_ns, h_ns)
 
-    def old(m: int) -> np.ndarray:
-        t = (m * 100_000 - start_ns) / 1e9
-        row = traj.sample(np.array([max(t, 0.0)]))[0, :3]
-        return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
+
+def _sampled_at_ticks(traj, start_ns: int, tick0_ns: int, h_ns: int):  # noqa: ANN001, ANN202
+    """(y_d, y_d', y_d'') of ``traj`` started at system time ``start_ns`` [ns], at ticks ``m``
+    (an array) of a grid with tick 0 at ``tick0_ns`` and period ``h_ns``; before its start at
+    rest at its first position. The offsets in whole ns: a float of today's system time in
+    seconds is only good to 0.24 us."""
+    y0 = float(traj.sample(np.zeros(1))[0, 0])
+
+    def old(m: np.ndarray) -> np.ndarray:
+        t = ((tick0_ns - start_ns) + np.asarray(m, dtype=np.int64) * h_ns) / 1e9
+        rows = traj.sample(np.maximum(t, 0.0))[:, :3]
+        rows[t < 0.0] = (y0, 0.0, 0.0)
+        return rows
 
     return old
 
@@ -142,34 +152,40 @@ def _assert_follows(
     k: np.ndarray,
     yd: np.ndarray,
     traj: Waypoints,
+    old,  # noqa: ANN001 - a function of ticks (_sampled_at_ticks)
     h: float = 1e-4,
-    old=None,  # noqa: ANN001
 ) -> None:
-    """From some tick on, the recorded reference rows ``yd`` (y_d and its three derivatives at
-    ticks ``k``) are the core's waypoints reached from the reference state at the tick the
-    trajectory took over, to 1e-9, to the end, where the last point is held. That tick's
-    state is its recorded row; or, when the tick itself is not in the record (a missed period
-    has no row: a loaded machine missed the very tick once), ``old(m)``, the previous
-    reference's state at tick ``m`` (None: only recorded rows are tried)."""
-    assert abs(yd[-1, 0] - traj.positions[-1]) < 1e-12 and yd[-1, 1] == 0.0
-    for j in range(k.size):
-        starts = [(int(k[j]), yd[j, :3])]
-        if old is not None and j > 0:
-            # every missed tick of the gap (a loaded machine can miss many in a row)
-            starts += [(m, old(m)) for m in range(int(k[j - 1]) + 1, int(k[j]))]
-        for m, state in starts:
-            cand = Waypoints.continuing(state, traj.times, traj.positions, traj.velocities,
-                                        traj.accelerations)  # fmt: skip
-            later = slice(j, min(j + 50, k.size))
-            if np.allclose(cand.sample((k[later] - m) * h), yd[later], atol=1e-9):
-                _assert_from(cand, (k[j:] - m) * h, yd[j:], k[j:])
-                return
-    raise AssertionError("the sent trajectory never shows in the record")
+    """The recorded reference rows ``yd`` (y_d and its three derivatives at ticks ``k``) are
+    ``old`` (the reference in force before, :func:`_sampled_at_ticks`) up to the tick ``m`` the
+    trajectory took over at, and from ``m`` to the end the core's waypoints reached from
+    ``old``'s state at ``m``, to 1e-9, the last point held. ``m`` is found from the first row
+    off ``old``: it is a tick shortly before (a recorded row, or a missed period the record has
+    no row for: a loaded machine missed the very tick)."""
+    assert abs(yd[-1, 0] - traj.positions[-1]) < 1e-12 and yd[-1, 1] == 0.0, (
+        f"the record ends at {yd[-1, :2]}, not held at the last point {traj.positions[-1]}"
+    )
+    off = np.flatnonzero(np.max(np.abs(yd[:, :3] - old(k)), axis=1) > 1e-9)
+    assert off.size and off[0] > 0, "the record is never or always off the old reference"
+    d = int(off[0])
+    # y_d'' parts from the old one at the first tick after m (a jerk step); 20 rows of margin
+    tried = range(int(k[max(d - 20, 0)]), int(k[d]))
+    for m in tried:
+        cand = Waypoints.continuing(old(np.array([m]))[0], traj.times, traj.positions,
+                                    traj.velocities, traj.accelerations)  # fmt: skip
+        i = int(np.searchsorted(k, m))
+        near = slice(i, min(i + 50, k.size))
+        if np.allclose(cand.sample((k[near] - m) * h), yd[near], rtol=0.0, atol=1e-9):
+            _assert_from(cand, (k[i:] - m) * h, yd[i:], k[i:])
+            return
+    raise AssertionError(
+        f"the record leaves the old reference at tick {k[d]}, but the sent trajectory taken "
+        f"over at none of ticks {tried.start} .. {tried.stop - 1} is what follows"
+    )
 
 
 def _assert_from(cand: Waypoints, t: np.ndarray, yd: np.ndarray, k: np.ndarray) -> None:
     want = cand.sample(t)
-    np.testing.assert_allclose(want[:, :3], yd[:, :3], atol=1e-9)
+    np.testing.assert_allclose(want[:, :3], yd[:, :3], rtol=0.0, atol=1e-9)
     # the jerk jumps at a knot (the segments meet in position, velocity and acceleration
     # only): a tick on a knot, to the rounding of its time, may take either side's value
     sides = (want[:, 3], cand.sample(t - 1e-9)[:, 3], cand.sample(t + 1e-9)[:, 3])
@@ -177,7 +193,6 @@ def _assert_from(cand: Waypoints, t: np.ndarray, yd: np.ndarray, k: np.ndarray) 
     assert np.max(off) < 1e-6, f"jerk off by {np.max(off):g} at tick {k[np.argmax(off)]}"
 
 
-@FLAKY_FOLLOW
 def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, reap) -> None:
     """The same with the driver in the controller's process (``--driver sim``): the node
     computes the new reference table off the loop and the loop swaps it in."""
@@ -197,15 +212,14 @@ def test_the_in_process_loop_follows_a_sent_trajectory(ros_env, tmp_path: Path, 
     )  # fmt: skip
     assert "following the joint trajectory from tick" in log.read_text()
     data = read_log(tmp_path / "run" / "run.mcap")
-    rows = np.array([wire.decode_float64_array(m.data)[1][:5]
-                     for m in data.messages["/ehs/controller/state"]])  # fmt: skip
-    k = np.round(rows[:, 0] / 1e-3).astype(np.int64)  # stamps [s] on the 1 ms grid
+    msgs = data.messages["/ehs/controller/state"]
+    rows = np.array([wire.decode_float64_array(m.data)[1][:5] for m in msgs])
+    # the ticks from the exact stamps [ns] (the row's own [s] is a float, 0.24 us apart at
+    # today's epoch), counted from the first row's: tick 0 is at the reference's start, in
+    # general not on a whole millisecond of the system clock
+    stamps = np.array([m.log_time for m in msgs], dtype=np.int64)
+    k = (stamps - stamps[0]) // 1_000_000
     (spec_msg,) = data.messages["/ehs/reference/spec"][:1]
     spec = spec_from_text(wire.decode_string(spec_msg.data))
-
-    def old(m: int) -> np.ndarray:  # the reference in force before, at the tick stamped m h
-        t = (m * 1_000_000 - spec.start_ns) / 1e9
-        row = spec.trajectory.sample(np.array([max(t, 0.0)]))[0, :3]
-        return row if t >= 0 else np.array([row[0], 0.0, 0.0])  # before its start: at rest
-
-    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), h=1e-3, old=old)
+    old = _sampled_at_ticks(spec.trajectory, spec.start_ns, int(stamps[0]), 1_000_000)
+    _assert_follows(k, rows[:, 1:5], Waypoints.from_csv(csv), old, h=1e-3)
