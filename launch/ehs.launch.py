@@ -88,8 +88,14 @@ def _nodes(context: LaunchContext) -> list:
 
     out = []
     if driver == "topic":
-        if record:
-            out.append(node("ehs_sim", "recorder", "recorder", {"path": record, **common}))
+        if record:  # in lockstep every tick reaches the log, as under ``ehs up``
+            from ehs_control.ros.contract import lockstep_recording
+
+            held = lockstep_recording(mode)
+            plant |= held["plant"]
+            controller |= held["controller"]
+            recorder = {"path": record, **common, **held["recorder"]}
+            out.append(node("ehs_sim", "recorder", "recorder", recorder))
         main = node("ehs_sim", "plant", "plant", plant)
         out.append(main)
     else:  # the driver in the controller's process: its section holds the actuator gate

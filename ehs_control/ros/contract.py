@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 from ehs_control.core.errors import ConfigError
 from ehs_control.core.laws import ESTIMATE_NAMES, TRUTH_NAMES
@@ -157,6 +158,21 @@ def sim_time_args(mode: str, namespace: str = "/") -> tuple[str, ...]:
     clock = namespaced(TOPIC_CLOCK, namespace)
     remap = () if clock == TOPIC_CLOCK else ("-r", f"{TOPIC_CLOCK}:={clock}")
     return ("-p", "use_sim_time:=true", *remap)
+
+
+def lockstep_recording(mode: str) -> dict[str, dict[str, Any]]:
+    """Per node (plant, controller, recorder), what a run in clock mode ``mode`` that records
+    sets so that every tick reaches the log: in lockstep, the plant and the controller hold
+    tick 0 until the recorders listen and run at most ``ros.recorder_window`` ticks ahead of
+    them, over reliable streams (else a loaded machine drops messages the log then lacks).
+    Wall clock: nothing (the loop does not wait for anyone)."""
+    if mode != "sim":
+        return {"plant": {}, "controller": {}, "recorder": {}}
+    return {
+        "plant": {"ros.wait_for_recorders": 1},
+        "controller": {"ros.wait_for_recorders": 1},
+        "recorder": {"reliable_streams": True},
+    }
 
 
 def namespace_of(value: str) -> str:

@@ -27,7 +27,7 @@ from typing import Any
 
 from ehs_control.core.errors import EhsError
 from ehs_control.core.params import Config
-from ehs_control.ros.contract import sim_time_args
+from ehs_control.ros.contract import lockstep_recording, sim_time_args
 from ehs_sim.stack.ament import ament_env
 from ehs_sim.stack.collect import collect
 from ehs_sim.stack.in_process import up_in_process
@@ -272,11 +272,6 @@ def node_settings(
             "recorder.path": str((out_dir / "run.mcap").resolve()),
             "recorder.ros.clock_mode": mode,
         }
-        if mode == "sim":  # every tick in the log: hold tick 0 until the recorder listens,
-            # run at most recorder_window ticks ahead of it, over reliable streams
-            settings |= {
-                "plant.ros.wait_for_recorders": 1,
-                "controller.ros.wait_for_recorders": 1,
-                "recorder.reliable_streams": True,
-            }
+        for node, values in lockstep_recording(mode).items():  # every tick in the log
+            settings |= {f"{node}.{key}": value for key, value in values.items()}
     return settings
