@@ -108,5 +108,11 @@ def test_the_report_says_only_what_its_run_measured(tmp_path: Path) -> None:
         "NOT within a factor of 2 of them",
         "C4 max |u| 9000 V",
         "in this run not within 0.5-2x of every cell",
+        "Plant step: RODAS3 (Rosenbrock, analytic Jacobian, step-size control inside each "
+        "0.0001 s period), error control 3e-09 rad per step;",
     ]
     assert [p for p in true if p not in text] == []
+    assert "SDIRK3" not in text  # the former integrator, named once whatever ran
+    cfg = cfg.replace({"plant.integrator.method": "sdirk3", "plant.integrator.substeps": 3})
+    text = report_text(results, paper, checks, ("noise-on",), cfg, [], tmp_path, 1.0)
+    assert "Plant step: SDIRK3, 3 substeps per 0.0001 s period" in text and "RODAS3" not in text
