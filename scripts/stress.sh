@@ -23,9 +23,12 @@ echo "CPU hog on one core: PID $hog"
 .venv/bin/python bench/bench_core.py --baseline-only 2>/dev/null || true
 
 t0=$(date +%s)
-if [ "$SUITE" = all ]; then paths=(); else paths=(test/ros); fi
+if [ "$SUITE" = all ]; then paths=(test); else paths=(test/ros); fi
 suite_rc=0
-if [ "$SUITE" != none ]; then .venv/bin/pytest "${paths[@]}" "$@" || suite_rc=$?; fi
+if [ "$SUITE" != none ]; then  # the two parts of scripts/test.sh
+  .venv/bin/pytest -n auto --dist loadfile -m "not realtime" "${paths[@]}" "$@" || suite_rc=$?
+  .venv/bin/pytest -m realtime "${paths[@]}" "$@" || suite_rc=$?
+fi
 t1=$(date +%s)
 
 complete=0

@@ -15,11 +15,12 @@ export MPLBACKEND=Agg
 if [ "$#" -gt 0 ]; then
   exec .venv/bin/pytest "$@"
 fi
-# The whole suite in two parts: the offline tests (test/control, test/sim) on every core
-# (pytest-xdist, one file per worker at a time); then, one at a time, everything else (the ROS
-# stack and the docs' blocks): those start real processes and keep wall-clock deadlines, and a
-# second test beside them on a 2-core machine is a CPU hog. Both parts always run.
+# The whole suite in two parts. First every test not marked `realtime`, on every core
+# (pytest-xdist, one file per worker at a time): the offline tests, the lockstep ROS runs (they
+# wait for each other, not for the clock), the docs' blocks. Then, one at a time, the tests
+# marked `realtime` (pytest.ini): they assert a wall-clock bound, and a second test beside them
+# on a 2-core machine is a CPU hog. Both parts always run.
 rc=0
-.venv/bin/pytest -n auto --dist loadfile test/control test/sim || rc=$?
-.venv/bin/pytest test --ignore=test/control --ignore=test/sim || rc=$?
+.venv/bin/pytest -n auto --dist loadfile -m "not realtime" test || rc=$?
+.venv/bin/pytest -m realtime test || rc=$?
 exit "$rc"

@@ -103,10 +103,23 @@ def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return here
 
 
+#: a block that runs the stack on the wall clock (``wall`` in it) keeps periods a second test
+#: beside it would take: marked ``realtime``, which ``scripts/test.sh`` runs alone
+PARAMS = [
+    pytest.param(
+        name,
+        line,
+        body,
+        why,
+        id=f"{name}:{line}",
+        marks=[pytest.mark.realtime] if "wall" in body else [],
+    )
+    for name, line, body, why in BLOCKS
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("name", "line", "body", "why"), BLOCKS, ids=[f"{name}:{line}" for name, line, _, _ in BLOCKS]
-)
+@pytest.mark.parametrize(("name", "line", "body", "why"), PARAMS)
 def test_readme_block_runs(
     ros_domain: str, scratch: Path, name: str, line: int, body: str, why: str | None
 ) -> None:

@@ -123,6 +123,7 @@ CASES: tuple[FaultCase, ...] = (
         duration=2.0,
         action=act_estop,
         check=check_estop,
+        timed=True,
     ),
     FaultCase(
         "rogue arm: plain ~/arm, ~/reset, unsigned e-stop release, wrongly keyed requests",
@@ -132,6 +133,7 @@ CASES: tuple[FaultCase, ...] = (
         duration=2.0,
         action=act_rogue_arm,
         check=check_rogue_arm_refused,
+        timed=True,
     ),
     FaultCase(
         "second command publisher",
@@ -148,6 +150,7 @@ CASES: tuple[FaultCase, ...] = (
         duration=3.0,
         action=act_kill_controller,
         check=check_controller_gone,
+        timed=True,
     ),
     FaultCase(
         "trajectory killed",
@@ -156,6 +159,7 @@ CASES: tuple[FaultCase, ...] = (
         duration=2.0,
         action=act_kill_trajectory,
         check=check_reference_gone,
+        timed=True,
     ),
     FaultCase(
         "plant killed, restarted",

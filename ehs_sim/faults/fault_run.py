@@ -188,6 +188,14 @@ class FaultCase:
     standalone: Callable[[Path, dict[str, str]], Outcome] | None = None
     #: also run the recorder (run.mcap), as ``ehs up`` does by default
     record: bool = False
+    #: a lockstep case judged by a wall-clock reaction (a watchdog's or the e-stop's time)
+    timed: bool = False
+
+    @property
+    def realtime(self) -> bool:
+        """Its verdict holds a wall-clock bound (a wall-clock case, or a :attr:`timed` one):
+        it needs the machine's cores to itself, and the test suite runs it alone."""
+        return self.mode == "wall" or self.timed
 
 
 # -- what "unsafe" means, read from the plant's record -----------------------------------

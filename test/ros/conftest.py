@@ -44,6 +44,16 @@ def ament_prefix_path(current: str) -> str:
     return os.pathsep.join(dict.fromkeys(p for p in paths if p))
 
 
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects by mark
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The driver conformance kit's tests (``test_driver_conformance``, ``test_canopen402_ros``
+    import them) bound reactions on the system clock: marked ``realtime``."""
+    for item in items:
+        function = getattr(item, "function", None)
+        if getattr(function, "__module__", "") == "ehs_control.driver.conformance":
+            item.add_marker(pytest.mark.realtime)
+
+
 @pytest.fixture
 def package_prefix() -> Path:
     """:func:`installed_prefix`."""

@@ -105,6 +105,7 @@ def test_a_bad_eds_stops_the_node_with_the_reason_not_a_traceback(ros_env, tmp_p
         assert why in done.stderr and "Traceback" not in done.stderr
 
 
+@pytest.mark.realtime  # the drive is simulated at one cycle per SYNC of the wall clock
 def test_a_drive_fault_in_the_topic_shell_holds_zero_volts_in_state_fault(driver) -> None:
     """Over-current in the drive at 1 s (its simulated time: one cycle per SYNC, about the wall
     clock): the shell's state goes to ``fault``, 0 V, arming is refused with the drive's code;

@@ -10,6 +10,10 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+# the inner suite's reaction bounds are on the system clock: which of its tests fail is
+# asserted exactly, so a loaded machine must not add one
+pytestmark = pytest.mark.realtime
+
 RECKLESS = """
 import sys
 from ehs_control.core.safety import DriverSafety

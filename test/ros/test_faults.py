@@ -1,8 +1,13 @@
-"""The fault-injection suite on the real stack: every case reacts in time, nothing unsafe."""
+"""The fault-injection suite on the real stack: every case reacts in time, nothing unsafe.
+
+Two tests, one table each: the cases judged on simulated time alone run beside other tests;
+those with a wall-clock bound (wall-clock cases, and the lockstep watchdogs and e-stop timed on
+the system clock) are marked ``realtime``, which ``scripts/test.sh`` runs alone."""
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
@@ -10,17 +15,42 @@ import pytest
 pytest.importorskip("rclpy")
 
 from ehs_sim.faults.cases import CASES
+from ehs_sim.faults.fault_run import FaultCase
 from ehs_sim.faults.runner import run_suite, suite_verdict, table
 
+UNTIMED = [c for c in CASES if not c.realtime]
+TIMED = [c for c in CASES if c.realtime]
 
-def test_every_injected_fault_gets_its_safe_reaction(ros_env, tmp_path: Path) -> None:
-    rows = run_suite(tmp_path, CASES)
+
+def test_the_cases_split_into_the_two_runs() -> None:
+    assert len(UNTIMED) >= 10 and len(TIMED) >= 10 and len(UNTIMED) + len(TIMED) == len(CASES)
+    # every case that measures a time on the system clock is in the timed run
+    assert {c.name for c in TIMED if c.mode == "sim"} >= {"e-stop", "trajectory killed"}
+
+
+def _suite(out: Path, cases: Sequence[FaultCase]) -> None:
+    rows = run_suite(out, cases)
     print("\n" + table(rows))
-    assert len(rows) == len(CASES) >= 16
+    assert len(rows) == len(cases)
     passed, problems = suite_verdict(rows)
     # reported, not hidden: a wall-clock case a loaded machine could not judge (at most
     # faults.MAX_INCONCLUSIVE of them; nothing unsafe reached the pump in it)
     for line in problems:
-        warnings.warn(line, stacklevel=1)
+        warnings.warn(line, stacklevel=2)
     assert passed, "\n".join(problems)
-    assert (tmp_path / "faults.json").exists()
+    assert (out / "faults.json").exists()
+
+
+def test_every_injected_fault_judged_on_simulated_time_gets_its_safe_reaction(
+    ros_env,  # the suite's nodes run in the test's domain
+    tmp_path: Path,
+) -> None:
+    _suite(tmp_path, UNTIMED)
+
+
+@pytest.mark.realtime
+def test_every_injected_fault_with_a_wall_clock_bound_gets_its_safe_reaction(
+    ros_env,  # the suite's nodes run in the test's domain
+    tmp_path: Path,
+) -> None:
+    _suite(tmp_path, TIMED)

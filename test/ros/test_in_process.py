@@ -59,6 +59,7 @@ def test_in_process_lockstep_equals_the_offline_engine(ros_env, tmp_path: Path, 
         assert ctl["missed_deadlines"] == offline["missed_periods"] > 100
 
 
+@pytest.mark.realtime
 def test_in_process_wall_clock_run_logs_every_tick(ros_env, tmp_path: Path) -> None:
     """Timing is not judged (bench/ does); what ran and what was missed are all in the log."""
     cfg = load_config([ROOT / "config" / "ehs.yaml"], ["controller.law=pid", "run.duration=2.0"])

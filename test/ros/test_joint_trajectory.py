@@ -16,6 +16,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.realtime  # wall-clock loops at 10 kHz, followed tick by tick
+
 from ehs_control.core.trajectories import Waypoints  # noqa: E402
 from ehs_control.ros.record import load_record  # noqa: E402
 from ehs_sim.core.verdict import EXIT_INVALID_RUN  # noqa: E402

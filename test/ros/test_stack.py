@@ -148,6 +148,7 @@ DIAGNOSED = ("rate_hz", "period_p50_us", "period_p99_us", "period_max_us",
              "missed_deadlines", "age_p50_us", "age_p99_us", "work_p99_us")  # fmt: skip
 
 
+@pytest.mark.realtime
 def test_wall_clock_loop_runs_and_reports_diagnostics(ros_env, tmp_path: Path, reap) -> None:
     listener = subprocess.Popen(
         [sys.executable, "-c", LISTENER, "40", ",".join(DIAGNOSED)],
