@@ -73,6 +73,21 @@ def shortened(body: str, duration: str = DURATION) -> str:
     return _DURATIONS.sub(lambda m: m.group(1) + duration, body)
 
 
+def kill_session(sid: int) -> None:
+    """SIGKILL every process of session ``sid``: a block's own process groups too (``set -m``
+    gives each background job one, which killing the block's group would miss)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid:  # after "pid (comm)": state, ppid, pgrp, session
+            try:
+                os.kill(int(stat.parent.name), signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
 BLOCKS = [
     (path.relative_to(ROOT).as_posix(), line, body, why)
     for path in DOCS
@@ -134,20 +149,21 @@ def test_readme_block_runs(
         "PYTHONUNBUFFERED": "1",
     }
     script = "set -euo pipefail\n" + body
-    proc = subprocess.Popen(
-        ["bash", "-c", script], cwd=scratch, env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, start_new_session=True,
-    )  # fmt: skip
+    log = scratch / f"block-{Path(name).stem}-{line}.log"  # a file: no pipe a leftover holds
+    with log.open("w") as out_file:
+        proc = subprocess.Popen(
+            ["bash", "-c", script], cwd=scratch, env=env, stdout=out_file,
+            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+        )  # fmt: skip
     try:
-        out, _ = proc.communicate(timeout=TIMEOUT_S)
+        proc.wait(timeout=TIMEOUT_S)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate()
+        kill_session(proc.pid)
+        proc.wait()
+        out = log.read_text()
         pytest.fail(f"{name}:{line} did not end within {TIMEOUT_S} s:\n{out[-4000:]}")
     finally:
-        try:  # whatever the block left running
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        kill_session(proc.pid)  # whatever the block left running
+    out = log.read_text()
     assert proc.returncode == 0, f"{name}:{line} exit {proc.returncode}:\n{out[-4000:]}"
     assert "Traceback" not in out, f"{name}:{line}:\n{out[-4000:]}"

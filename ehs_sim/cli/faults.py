@@ -13,7 +13,7 @@ from ehs_sim.cli.args import Progress
 def cmd_faults(args: argparse.Namespace) -> int:
     """``ehs faults``: run the suite, write ``faults.md``; exit 1 unless it passed."""
     from ehs_sim.faults.cases import CASES
-    from ehs_sim.faults.runner import run_suite, suite_verdict, table
+    from ehs_sim.faults.runner import RETRIES, run_suite, suite_verdict, table
 
     cases = [c for c in CASES if args.mode == "all" or c.mode in (args.mode, "-")]
     if args.only:
@@ -21,8 +21,9 @@ def cmd_faults(args: argparse.Namespace) -> int:
     if not cases:
         print("ehs: error: no fault case matches", file=sys.stderr)
         return 2
+    retries = RETRIES if args.retries is None else args.retries
     with Progress("fault cases", "case", 1.0, not args.quiet) as bar:
-        rows = run_suite(Path(args.out), cases, progress=bar)
+        rows = run_suite(Path(args.out), cases, progress=bar, retries=retries)
     text = table(rows)
     (Path(args.out) / "faults.md").write_text(text + "\n")
     print(text)
@@ -43,5 +44,13 @@ def add_faults(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--mode", choices=("all", "sim", "wall"), default="all")
     p.add_argument("--only", nargs="+", metavar="WORD", help="cases whose name contains a WORD")
+    p.add_argument(
+        "--retries",
+        type=int,
+        metavar="N",
+        help="run a case judged inconclusive (a wall-clock case the machine was too loaded to "
+        "judge) again, up to N times (default: ehs_sim.faults.runner.RETRIES = 1); every "
+        "attempt is reported",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_faults)

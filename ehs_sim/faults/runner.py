@@ -30,7 +30,7 @@ from ehs_sim.stack.launch import node_settings
 from ehs_sim.stack.operator import Operator
 from ehs_sim.stack.processes import operator_auth, run_key_settings
 
-__all__ = ["MAX_INCONCLUSIVE", "run_suite", "suite_verdict"]
+__all__ = ["MAX_INCONCLUSIVE", "RETRIES", "run_suite", "suite_verdict"]
 
 
 # -- running ----------------------------------------------------------------------------------
@@ -97,13 +97,21 @@ def _shm_clean() -> None:
         subprocess.run([str(fastdds), "shm", "clean"], capture_output=True, check=False)
 
 
+#: A case judged inconclusive (a wall-clock case on a machine too loaded to hold its period) is
+#: run again this many times by default; a failed or passed case never is.
+RETRIES = 1
+
+
 def run_suite(
     out_dir: Path,
     cases: Sequence[FaultCase] = CASES,
     progress: Callable[[int, int], None] | None = None,
+    retries: int = RETRIES,
 ) -> list[dict[str, Any]]:
     """Run ``cases`` one after the other (each in ``out_dir/<n>``); returns the table rows and
-    writes ``faults.json``."""
+    writes ``faults.json``. A case judged inconclusive runs again, up to ``retries`` times (a
+    machine's load comes and goes): its row is the last attempt's, with ``attempts`` and the
+    earlier attempts' reasons in ``detail``."""
     env = ament_env()
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
@@ -111,7 +119,13 @@ def run_suite(
     rows = []
     for i, case in enumerate(cases):
         t0 = time.monotonic()
-        outcome = run_case(case, out_dir / f"{i:02d}", env)
+        earlier: list[str] = []
+        for attempt in range(1 + max(retries, 0)):
+            outcome = run_case(case, out_dir / f"{i:02d}", env)
+            if not outcome.inconclusive or attempt == retries:
+                break
+            earlier.append(f"attempt {attempt + 1} inconclusive ({outcome.detail})")
+        detail = "; ".join([*earlier, outcome.detail]) if earlier else outcome.detail
         rows.append(
             {
                 "fault": case.name,
@@ -119,8 +133,9 @@ def run_suite(
                 "expected": case.expected,
                 "measured": outcome.reaction,
                 "passed": bool(outcome.passed),
-                "detail": outcome.detail,
+                "detail": detail,
                 "inconclusive": outcome.inconclusive,
+                "attempts": len(earlier) + 1,
                 "wall_s": round(time.monotonic() - t0, 1),
             }
         )

@@ -5,6 +5,7 @@ by ``scripts/setup.sh``) nor a ROS install gives this environment a ``ros2`` com
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -159,7 +160,14 @@ def test_a_launch_arms_runs_and_ends_cleanly_on_ctrl_c(
     body = log.read_text()
     assert code == 0, body[-3000:]
     assert "Traceback" not in body and "exit code" not in body, body[-3000:]
-    assert "user interrupted with ctrl-c" in body, body[-3000:]  # it did not end by itself
+    # it did not end by itself: every process launch started ended cleanly on the SIGINT.
+    # (launch's own "user interrupted with ctrl-c" line is not proof: on a loaded machine its
+    # loop saw the nodes exit before its SIGINT handler ran, and ended without printing it)
+    started = re.findall(r"\[INFO\] \[([\w-]+)\]: process started with pid", body)
+    assert started, body[-3000:]
+    for name in started:
+        assert f"[{name}]: process has finished cleanly" in body, body[-3000:]
+        assert re.search(rf"^\[{name}\] .*: SIGINT: stopping$", body, re.M), body[-3000:]
     if driver != "topic":  # the in-process loop armed on start and ran ticks
         stopped = next(line for line in body.splitlines() if "stopped: {" in line)
         assert "'arms': 1" in stopped and "'ticks': 0," not in stopped, stopped

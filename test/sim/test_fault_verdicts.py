@@ -109,6 +109,38 @@ def test_the_suite_fails_when_it_cannot_judge() -> None:
     assert "suite: FAIL" in runner.table([_row(False, True)] * (limit + 1))
 
 
+@pytest.mark.parametrize(
+    ("outcomes", "attempts", "passed", "inconclusive"),
+    [
+        (["inconclusive", "pass"], 2, True, False),  # judged on the second attempt
+        (["inconclusive", "inconclusive"], 2, False, True),  # retries=1: two attempts at most
+        (["fail"], 1, False, False),  # a failure is never run again
+        (["pass"], 1, True, False),
+    ],
+)
+def test_only_an_inconclusive_case_runs_again_and_every_attempt_is_reported(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, outcomes, attempts, passed, inconclusive
+) -> None:
+    kinds = {
+        "pass": fault_run.Outcome("12 ms", True, "fine"),
+        "fail": fault_run.Outcome("no reaction", False, "never came"),
+        "inconclusive": fault_run.Outcome("no reaction", False, "overloaded", inconclusive=True),
+    }
+    given = iter(outcomes)
+    ran = []
+
+    def fake_run_case(case, out, env):  # noqa: ANN001, ANN202 - run_case's signature
+        ran.append(case.name)
+        return kinds[next(given)]
+
+    monkeypatch.setattr(runner, "run_case", fake_run_case)
+    (row,) = runner.run_suite(tmp_path, [_case()], retries=1)
+    assert len(ran) == attempts == row["attempts"]
+    assert row["passed"] is passed and row["inconclusive"] is inconclusive
+    if attempts > 1:
+        assert row["detail"].startswith("attempt 1 inconclusive (overloaded); ")
+
+
 # -- a huge JointTrajectory (issue 25, item 4) ------------------------------------------------
 def _trajectory_run(tmp_path: Path, counters: dict, ticks: int = N, disarm: bool = False):
     """The huge-trajectory case's records: a lockstep plant ticking at 10 kHz of wall time
