@@ -55,11 +55,16 @@ def reproduction(tmp_path_factory: pytest.TempPathFactory) -> dict:
 def ros_domain() -> str:
     """The README blocks' ROS_DOMAIN_ID (they run one after another, each stopping what it
     started): EHS_DOC_DOMAIN if set, else 200 + this process's id modulo 30; under
-    pytest-xdist, 200 + the worker's number."""
+    pytest-xdist, 200 + the worker's number after the session's own offset (a crashed earlier
+    session's leftovers are on another domain)."""
+    from ehs_control.driver.conformance import session_offset
+
     if os.environ.get("EHS_DOC_DOMAIN"):
         return os.environ["EHS_DOC_DOMAIN"]
     worker = os.environ.get("PYTEST_XDIST_WORKER")
-    return str(200 + (int(worker.removeprefix("gw")) if worker else os.getpid() % 30))
+    if worker is None:
+        return str(200 + os.getpid() % 30)
+    return str(200 + (session_offset(30) + int(worker.removeprefix("gw"))) % 30)
 
 
 #: A third party's pump driver (its parameter section only), as its own distribution ships it.

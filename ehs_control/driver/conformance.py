@@ -42,6 +42,7 @@ happen end as soon as it does; :data:`WAIT_S` only bounds a failure.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import os
@@ -108,17 +109,27 @@ __all__ = [
 ]
 
 
+def session_offset(span: int) -> int:
+    """0..span-1, the same in every worker of one pytest-xdist session and different (almost
+    always) from the last session's: where each worker starts in its slice of domain ids, so
+    that the nodes a crashed earlier session left behind do not answer this one's."""
+    uid = os.environ.get("PYTEST_XDIST_TESTRUNUID", "")
+    return int(hashlib.sha256(uid.encode()).hexdigest(), 16) % span if uid else 0
+
+
 def domain_ids(first: int, last: int, base_offset: int = 0) -> Iterator[int]:
     """ROS_DOMAIN_IDs for consecutive tests, so that concurrent tests never share one: under
-    pytest-xdist each worker counts through its own slice of ``first..last``; otherwise from
-    ``EHS_TEST_DOMAIN_BASE`` + ``base_offset`` when set (sessions sharing a machine give each
-    its range), else from ``first`` + this process's id modulo the range, all modulo 230."""
+    pytest-xdist each worker counts through its own slice of ``first..last``, from a point
+    the session draws (:func:`session_offset`); otherwise from ``EHS_TEST_DOMAIN_BASE`` +
+    ``base_offset`` when set (sessions sharing a machine give each its range), else from
+    ``first`` + this process's id modulo the range, all modulo 230."""
     span = last - first + 1
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
     if workers > 1:
         size = max(1, span // workers)
         start = first + int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw")) * size
-        return (start + n % size for n in itertools.count())
+        offset = session_offset(size)
+        return (start + (offset + n) % size for n in itertools.count())
     base = os.environ.get("EHS_TEST_DOMAIN_BASE")
     start = int(base) + base_offset if base else first + os.getpid() % span
     return (n % 230 for n in itertools.count(start))
