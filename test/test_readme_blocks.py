@@ -155,15 +155,16 @@ def test_readme_block_runs(
             ["bash", "-c", script], cwd=scratch, env=env, stdout=out_file,
             stderr=subprocess.STDOUT, text=True, start_new_session=True,
         )  # fmt: skip
+    timed_out = False
     try:
         proc.wait(timeout=TIMEOUT_S)
     except subprocess.TimeoutExpired:
-        kill_session(proc.pid)
-        proc.wait()
-        out = log.read_text()
-        pytest.fail(f"{name}:{line} did not end within {TIMEOUT_S} s:\n{out[-4000:]}")
+        timed_out = True
     finally:
-        kill_session(proc.pid)  # whatever the block left running
+        kill_session(proc.pid)  # whatever the block left running (all of it on a timeout)
+    proc.wait()
     out = log.read_text()
+    if timed_out:
+        pytest.fail(f"{name}:{line} did not end within {TIMEOUT_S} s:\n{out[-4000:]}")
     assert proc.returncode == 0, f"{name}:{line} exit {proc.returncode}:\n{out[-4000:]}"
     assert "Traceback" not in out, f"{name}:{line}:\n{out[-4000:]}"

@@ -18,14 +18,15 @@ from ehs_sim.faults.cases import CASES
 from ehs_sim.faults.fault_run import FaultCase
 from ehs_sim.faults.runner import run_suite, suite_verdict, table
 
-UNTIMED = [c for c in CASES if not c.realtime]
-TIMED = [c for c in CASES if c.realtime]
+NOT_REALTIME = [c for c in CASES if not c.realtime]
+REALTIME = [c for c in CASES if c.realtime]
 
 
 def test_the_cases_split_into_the_two_runs() -> None:
-    assert len(UNTIMED) >= 10 and len(TIMED) >= 10 and len(UNTIMED) + len(TIMED) == len(CASES)
-    # every case that measures a time on the system clock is in the timed run
-    assert {c.name for c in TIMED if c.mode == "sim"} >= {"e-stop", "trajectory killed"}
+    assert len(NOT_REALTIME) >= 10 and len(REALTIME) >= 10
+    assert len(NOT_REALTIME) + len(REALTIME) == len(CASES)
+    # every case that measures a time on the system clock is in the realtime run
+    assert {c.name for c in REALTIME if c.mode == "sim"} >= {"e-stop", "trajectory killed"}
 
 
 def _suite(out: Path, cases: Sequence[FaultCase]) -> None:
@@ -45,7 +46,7 @@ def test_every_injected_fault_judged_on_simulated_time_gets_its_safe_reaction(
     ros_env,  # the suite's nodes run in the test's domain
     tmp_path: Path,
 ) -> None:
-    _suite(tmp_path, UNTIMED)
+    _suite(tmp_path, NOT_REALTIME)
 
 
 @pytest.mark.realtime
@@ -53,4 +54,4 @@ def test_every_injected_fault_with_a_wall_clock_bound_gets_its_safe_reaction(
     ros_env,  # the suite's nodes run in the test's domain
     tmp_path: Path,
 ) -> None:
-    _suite(tmp_path, TIMED)
+    _suite(tmp_path, REALTIME)
