@@ -9,6 +9,35 @@ from pathlib import Path
 
 import pytest
 
+#: The xdist group of every test that brings up ROS nodes (:func:`pytest_collection_modifyitems`).
+ROS_GROUP = "ros"
+
+
+#: Fixtures that give a test a ROS domain of its own (it brings up nodes over DDS).
+ROS_FIXTURES = frozenset({"ros_env", "ros_domain", "conformance_env"})
+
+
+def brings_up_nodes(item: pytest.Item, root: Path) -> bool:
+    """Whether a test brings up ROS nodes over DDS: those in ``test/ros``, the docs' blocks,
+    and any test that takes a domain (:data:`ROS_FIXTURES`)."""
+    rel = Path(item.path).relative_to(root)
+    in_ros = rel.parts[:2] == ("test", "ros") or rel.name == "test_readme_blocks.py"
+    return in_ros or not ROS_FIXTURES.isdisjoint(getattr(item, "fixturenames", ()))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Groups for pytest-xdist's ``--dist loadgroup`` (``scripts/test.sh``): the tests that
+    bring up ROS nodes form one group, run one after another on one worker, while each other
+    file is a group of its own, on whichever worker is free (as ``--dist loadfile``: module
+    fixtures are built once). Two lockstep stacks side by side on a 2-core CI machine ran at
+    147 ticks/s (a 1 s README run hit its 80 s bound); beside an offline test a stack runs as
+    under one CPU hog."""
+    root = Path(config.rootpath)
+    for item in items:
+        ros = brings_up_nodes(item, root)
+        group = ROS_GROUP if ros else Path(item.path).relative_to(root).as_posix()
+        item.add_marker(pytest.mark.xdist_group(group))
+
 
 @pytest.fixture
 def tmpfs(tmp_path: Path) -> Iterator[Callable[[str, str], Path]]:

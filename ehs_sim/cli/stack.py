@@ -246,7 +246,13 @@ def add_up(sub: Any) -> None:
         help="sim = lockstep on simulated time (deterministic, default); wall = real time",
     )
     add_run_args(p)
-    p.add_argument("--timeout", type=float, help="give up after this many seconds of wall time")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        help="give up after this many seconds of wall time (default: wall mode 60 s + 1.5 x the "
+        "duration; lockstep none, however slow the machine, but a run that shows no new tick "
+        "for 60 s is given up)",
+    )
     p.add_argument(
         "--driver",
         default="topic",

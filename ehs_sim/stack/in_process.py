@@ -24,8 +24,11 @@ from ehs_sim.stack.ament import ament_env
 from ehs_sim.stack.processes import (
     INCOMPLETE_MCAP,
     NODES,
+    STALL_S,
+    RunWatch,
     StopSignals,
     UpResult,
+    default_timeout,
     exit_check,
     failure_text,
     fresh_logs,
@@ -33,8 +36,8 @@ from ehs_sim.stack.processes import (
     mark_stopped,
     namespace_args,
     operator_auth,
-    report_progress,
     run_key_settings,
+    start_bound,
     stop_nodes,
 )
 
@@ -75,7 +78,7 @@ def up_in_process(
     env["PYTHONUNBUFFERED"] = "1"
     duration = float(config["run"]["duration"])
     if timeout is None:
-        timeout = 60.0 + duration * (1.5 if mode == "wall" else 5.0)
+        timeout = default_timeout(mode, duration)
     procs: dict[str, subprocess.Popen] = {}
     started = time.monotonic()
     with StopSignals() as signals:
@@ -93,7 +96,7 @@ def up_in_process(
             shutil.rmtree(key_dir, ignore_errors=True)
     if not log_path.exists():
         raise EhsError(failure_text(out_dir, "controller", procs["controller"].returncode))
-    return _outputs(config, log_path, signals, timeout, started, every, plots)
+    return _outputs(config, log_path, signals, started, every, plots)
 
 
 def _in_process_settings(
@@ -130,7 +133,7 @@ class _Run:
     env: dict[str, str]
     mode: str
     namespace: str
-    timeout: float
+    timeout: float | None
     signals: StopSignals
 
 
@@ -147,11 +150,11 @@ def _start_and_arm(run: _Run, auth: dict[str, Any]) -> None:
         run.procs[name] = launch(package, exe, name, run.params, run.out_dir, run.env, extra)
         if name == "controller" and run.mode == "wall":  # up: "not running yet" (no reference)
             call_trigger(
-                "controller/arm", timeout=min(run.timeout, 120.0),
+                "controller/arm", timeout=start_bound(run.timeout),
                 alive=exit_check(run.procs, run.out_dir), namespace=run.namespace, **auth,
             )  # fmt: skip
     alive = exit_check(run.procs, run.out_dir)
-    wait = min(run.timeout, 120.0)
+    wait = start_bound(run.timeout)
     deadline = time.monotonic() + wait
     while True:  # the loop exists once the reference has come: arm it then
         ok, message = call_trigger(
@@ -173,14 +176,14 @@ def _follow(
     """Wait until the controller has run (or a timeout, a signal, a trajectory node that
     failed), reporting its progress."""
     ctl, trajectory = run.procs["controller"], run.procs["trajectory"]
-    while ctl.poll() is None:
-        if run.signals.interrupted or time.monotonic() - started > run.timeout:
-            run.signals.timed_out = not run.signals.interrupted
+    stall = STALL_S if run.mode == "sim" else None
+    watch = RunWatch(progress_path, started, run.timeout, stall, progress)
+    while ctl.poll() is None and not run.signals.interrupted:
+        run.signals.gave_up = watch.poll()
+        if run.signals.gave_up:
             break
         if trajectory.poll() not in (None, 0):
             raise EhsError(failure_text(run.out_dir, "trajectory", trajectory.returncode))
-        if progress is not None:
-            report_progress(progress_path, progress)
         time.sleep(0.1)
 
 
@@ -188,7 +191,6 @@ def _outputs(
     config: Config,
     log_path: Path,
     signals: StopSignals,
-    timeout: float,
     started: float,
     every: int,
     plots: bool,
@@ -200,13 +202,13 @@ def _outputs(
     from ehs_sim.output.writers import write_run
 
     data = read_log(log_path)
-    whole = data.complete and not (signals.timed_out or signals.interrupted)
+    whole = data.complete and not (signals.gave_up or signals.interrupted)
     result, info = result_from_log(data)
     meta = data.metadata.get("ehs_executive", {})
     nodes = _executive_counters(meta, info, float(config["plant"]["period"]))
     if meta.get("stopped_early"):
         result.stopped_early = meta["stopped_early"]
-    mark_stopped(result, signals.timed_out, signals.interrupted, timeout)
+    mark_stopped(result, signals)
     result.wall_time_s = time.monotonic() - started
     metrics = write_run(
         result, log_path.parent, every=every, plots=plots, extra={"ros": nodes}, complete=whole

@@ -34,8 +34,11 @@ from ehs_sim.stack.in_process import up_in_process
 from ehs_sim.stack.processes import (
     INCOMPLETE_MCAP,
     NODES,
+    STALL_S,
+    RunWatch,
     StopSignals,
     UpResult,
+    default_timeout,
     exit_check,
     failure_text,
     fresh_logs,
@@ -43,8 +46,8 @@ from ehs_sim.stack.processes import (
     mark_stopped,
     namespace_args,
     operator_auth,
-    report_progress,
     run_key_settings,
+    start_bound,
     start_viewer,
     stop_nodes,
 )
@@ -82,8 +85,9 @@ def up(
 
     ``view_port``: also serve the run live to the Foxglove app on this port (``ehs view``).
 
-    ``timeout`` [s of wall time] bounds the whole run (default: generous for the duration);
-    on timeout the nodes are stopped and what they recorded is still reported.
+    ``timeout`` [s of wall time] bounds the whole run (default: :func:`default_timeout`; in
+    lockstep a run with no new tick for :data:`STALL_S` is given up too); on either the nodes
+    are stopped and what they recorded is still reported.
     """
     if view_port is not None:
         viewer = _start_view(view_port, namespace, out_dir, env)
@@ -113,7 +117,7 @@ def up(
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
     if timeout is None:
-        timeout = 60.0 + duration * (1.5 if mode == "wall" else 20.0)
+        timeout = default_timeout(mode, duration)
     procs: dict[str, subprocess.Popen] = {}
     started = time.monotonic()
     with StopSignals() as signals:
@@ -125,7 +129,7 @@ def up(
         finally:
             stop_nodes(procs)
             shutil.rmtree(key_dir, ignore_errors=True)
-    return _outputs(config, out_dir, mode, signals, timeout, started, every, plots)
+    return _outputs(config, out_dir, mode, signals, started, every, plots)
 
 
 def _start_view(
@@ -142,7 +146,6 @@ def _outputs(
     out_dir: Path,
     mode: str,
     signals: StopSignals,
-    timeout: float,
     started: float,
     every: int,
     plots: bool,
@@ -152,11 +155,10 @@ def _outputs(
     neither timed out nor interrupted."""
     from ehs_sim.output.writers import write_run
 
-    timed_out = signals.timed_out
     result, nodes = collect(config, out_dir, mode)
-    mark_stopped(result, timed_out, signals.interrupted, timeout)
+    mark_stopped(result, signals)
     result.wall_time_s = time.monotonic() - started
-    whole = nodes["plant_complete"] and not (timed_out or signals.interrupted)
+    whole = nodes["plant_complete"] and not (signals.gave_up or signals.interrupted)
     metrics = write_run(
         result, out_dir, every=every, plots=plots, extra={"ros": nodes}, complete=whole
     )
@@ -169,7 +171,7 @@ def _run_stack(
     out_dir: Path,
     env: dict[str, str],
     record: bool,
-    timeout: float,
+    timeout: float | None,
     started: float,
     signals: StopSignals,
     progress: Callable[[int, int], None] | None,
@@ -193,7 +195,7 @@ def _run_stack(
         if name in first and (name != "recorder" or record):
             procs[name] = launch(package, exe, name, params, out_dir, env, extra)
     if mode == "wall":
-        start = wall_start_ns(out_dir / "logs" / "controller.log", alive, timeout)
+        start = wall_start_ns(out_dir / "logs" / "controller.log", alive, start_bound(timeout))
         for package, exe, name in NODES:
             if name not in first:
                 at = ("-p", f"ros.start_ns:={start}")
@@ -201,21 +203,21 @@ def _run_stack(
     plant = procs["plant"]
     # the plant starts disarmed (lockstep: it holds tick 0); arm it as an operator would
     ok, message = call_trigger(
-        "plant/arm", timeout=min(timeout, 120.0), alive=alive, namespace=namespace,
+        "plant/arm", timeout=start_bound(timeout), alive=alive, namespace=namespace,
         **(auth or {}),
     )  # fmt: skip
     if not ok:
         raise EhsError(f"the plant refused to arm: {message}")
-    while plant.poll() is None:
-        if signals.interrupted or time.monotonic() - started > timeout:
+    stall = STALL_S if mode == "sim" else None
+    watch = RunWatch(out_dir / "plant.progress", started, timeout, stall, progress)
+    while plant.poll() is None and not signals.interrupted:
+        signals.gave_up = watch.poll()
+        if signals.gave_up:
             break
         for name, p in procs.items():
             if name != "plant" and p.poll() is not None:
                 raise EhsError(failure_text(out_dir, name, p.returncode))
-        if progress is not None:
-            report_progress(out_dir / "plant.progress", progress)
         time.sleep(0.1)
-    signals.timed_out = plant.poll() is None and not signals.interrupted
     stop_nodes(procs)
     if plant.returncode not in (0, None, -signal.SIGINT) and not (out_dir / "plant.npz").exists():
         raise EhsError(failure_text(out_dir, "plant", plant.returncode))
@@ -226,13 +228,14 @@ def _run_stack(
 WALL_START_LEAD_S = 4.0
 
 
-def wall_start_ns(controller_log: Path, alive: Callable[[], str], timeout: float) -> int:
+def wall_start_ns(controller_log: Path, alive: Callable[[], str], wait: float) -> int:
     """The plant's and the reference's common start [ns, system clock, a whole second]: once
     the controller waits for its reference (its log says so), ``max(WALL_START_LEAD_S, 2 x its
     start-up time)`` ahead: plant and trajectory node take about as long to come up as it did.
-    ``alive()`` raises if a node died meanwhile."""
+    ``alive()`` raises if a node died meanwhile, and so does a controller not waiting within
+    ``wait`` [s]."""
     t0 = time.monotonic()
-    deadline = t0 + min(timeout, 120.0)
+    deadline = t0 + wait
     while "waiting for the reference" not in (
         controller_log.read_text() if controller_log.exists() else ""
     ):

@@ -11,6 +11,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,14 @@ NODES = (
 
 STOP_GRACE_S = 10.0
 
+#: Lockstep: ``ehs up`` gives up on a run whose progress file has shown no new tick for this
+#: long [s of wall time]. A lockstep run's results do not depend on the machine's speed, so a
+#: run that still advances is followed to its end however slowly (no overall bound unless
+#: ``--timeout`` sets one): a 1 s run at 147 ticks/s on a loaded machine took 70 s.
+STALL_S = 60.0
+#: How long one start-up step (a node coming up, the arming) may take [s of wall time]
+START_S = 120.0
+
 #: The recorder's file until it is closed whole (:func:`ehs_control.ros.bag.incomplete_path`)
 INCOMPLETE_MCAP = "run.incomplete.mcap"
 
@@ -52,7 +61,8 @@ class StopSignals:
 
     def __init__(self) -> None:
         self.interrupted = False
-        self.timed_out = False
+        #: why ``ehs up`` stopped following the run (:class:`RunWatch`), None = it did not
+        self.gave_up: str | None = None
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> StopSignals:
@@ -91,13 +101,58 @@ def exit_check(procs: dict[str, subprocess.Popen], out_dir: Path) -> Callable[[]
     return check
 
 
-def mark_stopped(result: RunResult, timed_out: bool, interrupted: bool, timeout: float) -> None:
-    """Say in ``result.stopped_early`` why the run ended early (timed out, interrupted)."""
+def mark_stopped(result: RunResult, signals: StopSignals) -> None:
+    """Say in ``result.stopped_early`` why the run ended early (given up, interrupted)."""
     t_end = float(result.t[-1]) if result.t.size else 0.0
-    if timed_out:
-        result.stopped_early = f"timed out after {timeout:.0f} s of wall time at t = {t_end:.4f} s"
-    elif interrupted:
+    if signals.gave_up:
+        result.stopped_early = f"{signals.gave_up} at t = {t_end:.4f} s"
+    elif signals.interrupted:
         result.stopped_early = f"interrupted at t = {t_end:.4f} s"
+
+
+def default_timeout(mode: str, duration: float) -> float | None:
+    """``ehs up``'s overall bound [s of wall time] when ``--timeout`` sets none: wall mode, the
+    duration and a minute of start-up; lockstep, none (:data:`STALL_S` ends a stuck run)."""
+    return 60.0 + 1.5 * duration if mode == "wall" else None
+
+
+def start_bound(timeout: float | None) -> float:
+    """How long one start-up step may take [s]: :data:`START_S`, or less under ``timeout``."""
+    return START_S if timeout is None else min(timeout, START_S)
+
+
+class RunWatch:
+    """When ``ehs up`` stops following a run, and why (:attr:`StopSignals.gave_up`): once
+    ``timeout`` [s of wall time] since ``started`` has passed (None = no bound), or, with
+    ``stall_s`` set, once the node's progress file ``path`` has shown no new tick for that
+    long since :meth:`poll` first ran. Each :meth:`poll` also reports the progress."""
+
+    def __init__(
+        self,
+        path: Path,
+        started: float,
+        timeout: float | None,
+        stall_s: float | None,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> None:
+        self.path, self.started, self.timeout, self.stall_s = path, started, timeout, stall_s
+        self.progress = progress
+        self.done: int | None = None
+        self.moved: float | None = None  # when ``done`` last grew (monotonic)
+
+    def poll(self) -> str | None:
+        """Why to stop following the run now, or None."""
+        now = time.monotonic()
+        state = read_progress(self.path)
+        if state is not None and self.progress is not None:
+            self.progress(*state)
+        if self.moved is None or (state is not None and state[0] != self.done):
+            self.done, self.moved = (state[0] if state else self.done), now
+        if self.timeout is not None and now - self.started > self.timeout:
+            return f"timed out after {self.timeout:.0f} s of wall time"
+        if self.stall_s is not None and now - self.moved > self.stall_s:
+            return f"stalled: no new tick for {self.stall_s:.0f} s of wall time"
+        return None
 
 
 def operator_auth(config: Config, section: str) -> dict[str, Any]:
@@ -155,13 +210,13 @@ def launch(
         )
 
 
-def report_progress(path: Path, progress: Callable[[int, int], None]) -> None:
-    """``progress(done, total)`` from a node's progress file (nothing while it is unreadable)."""
+def read_progress(path: Path) -> tuple[int, int] | None:
+    """(done, total) ticks from a node's progress file, None while it is unreadable."""
     try:
         state = json.loads(path.read_text())
-        progress(int(state["done"]), int(state["total"]))
-    except (OSError, ValueError, KeyError):
-        pass
+        return int(state["done"]), int(state["total"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def failure_text(out_dir: Path, name: str, code: int | None) -> str:

@@ -49,7 +49,7 @@ def test_ehs_up_through_the_bus_is_the_offline_engine_at_one_cycle_per_period(
     between two processes."""
     overrides = ["controller.law=ofnbsmc", "run.duration=1.0", "canopen.cycle=0.0001", *MARGINS]
     cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
-    res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False, timeout=300)
+    res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False)
     assert res.result.stopped_early is None, res.result.stopped_early
     assert res.nodes["driver"] == "canopen402"
     offline = simulate(cfg)
@@ -64,7 +64,7 @@ def test_a_drive_fault_ends_a_lockstep_run_with_its_code(ros_env, tmp_path: Path
     overrides = ["run.duration=1.0", "plant.inject.drive_fault=over_current", "plant.inject.at=0.3"]
     overrides += MARGINS
     cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
-    res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False, timeout=300)
+    res = up(cfg, tmp_path, mode="sim", driver="canopen402", plots=False)
     assert "driver fault" in res.result.stopped_early and "0x2310" in res.result.stopped_early
     assert 0.3 <= res.result.t[-1] < 0.31
 

@@ -41,7 +41,7 @@ def _rosbags_ticks(log: Path) -> dict[str, int]:
 def test_in_process_lockstep_equals_the_offline_engine(ros_env, tmp_path: Path, miss: str) -> None:
     overrides = ["controller.law=ofnbsmc", "run.duration=1.0", *([miss] if miss else [])]
     cfg = load_config([ROOT / "config" / "ehs.yaml"], overrides)
-    res = up(cfg, tmp_path, mode="sim", driver="sim", plots=False, timeout=300)
+    res = up(cfg, tmp_path, mode="sim", driver="sim", plots=False)
     offline = simulate(cfg).metrics()
     assert res.result.stopped_early is None
     assert res.metrics["rmse_deg"] == offline["rmse_deg"]  # bit for bit, through the log

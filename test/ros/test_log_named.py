@@ -229,8 +229,8 @@ def test_a_recorded_stack_log_names_the_fields_and_holds_the_robot(
     out = tmp_path / "up"
     done = subprocess.run([str(EHS), "up", "--driver", driver, "--mode", "sim", "--duration",
                            str(DURATION), "--namespace", "ehs_n", "--no-plots", "--quiet",
-                           "--timeout", "200", "--out", str(out)], env=ros_env,
-                          capture_output=True, text=True, timeout=260)  # fmt: skip
+                           "--out", str(out)], env=ros_env,
+                          capture_output=True, text=True, timeout=540)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     path = out / "run.mcap"
     got = _rosbags(path, "/ehs_n")

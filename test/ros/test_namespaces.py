@@ -34,13 +34,13 @@ def test_two_stacks_in_two_namespaces_share_a_domain(ros_env, tmp_path: Path, re
     # stack A from the command line, as a user starts it; stack B in this process, meanwhile
     a = subprocess.Popen(
         [str(EHS), "up", *a_args, "--namespace", "ehs_a", "--out", str(tmp_path / "a"),
-         "--no-plots", "--quiet", "--timeout", "240"],
+         "--no-plots", "--quiet"],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     reap(a)
     cfg_b = load_config([ROOT / "config" / "ehs.yaml"], b_over)
-    res_b = up(cfg_b, tmp_path / "b", mode="sim", plots=False, timeout=240, namespace="/ehs_b")
-    out, _ = a.communicate(timeout=300)
+    res_b = up(cfg_b, tmp_path / "b", mode="sim", plots=False, namespace="/ehs_b")
+    out, _ = a.communicate(timeout=540)
     assert a.returncode == 0, out
     cfg_a = load_config(
         [ROOT / "config" / "ehs.yaml"],

@@ -47,7 +47,7 @@ def test_lockstep_nodes_run_on_the_global_clock(ros_env, tmp_path: Path, reap) -
     from rclpy.parameter import Parameter
 
     up = subprocess.Popen([str(EHS), "up", "--duration", "2", "--no-record", "--no-plots",
-                           "--quiet", "--timeout", "200", "--out", str(tmp_path / "up")],
+                           "--quiet", "--out", str(tmp_path / "up")],
                           env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                           text=True)  # fmt: skip
     reap(up)
@@ -74,5 +74,5 @@ def test_lockstep_nodes_run_on_the_global_clock(ros_env, tmp_path: Path, reap) -
         executor.shutdown()
         node.destroy_node()
         context.try_shutdown()
-    out, _ = up.communicate(timeout=250)
+    out, _ = up.communicate(timeout=540)
     assert up.returncode == 0, out

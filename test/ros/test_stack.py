@@ -94,7 +94,7 @@ def test_lockstep_run_equals_the_offline_engine(law: str, ros_env, tmp_path: Pat
         [ROOT / "config" / "ehs.yaml"],
         [f"controller.law={law}", "run.duration=1.0", "plant.noise.seed=7"],
     )
-    res = up(cfg, tmp_path, mode="sim", plots=False, timeout=120)
+    res = up(cfg, tmp_path, mode="sim", plots=False)
     offline = simulate(cfg).metrics()
     n = round(1.0 / 1e-4) + 1
     plant, ctl = res.nodes["plant"], res.nodes["controller"]

@@ -31,6 +31,9 @@ def test_the_layout_file_is_the_generated_one() -> None:
 
 
 async def _first_messages(port: int, topic: str, seconds: float) -> tuple[dict, list[bytes]]:
+    """``topic``'s channel, and the messages the client got in the ``seconds`` after the first
+    one (which may take up to 30 s: the bridge subscribes only now, and discovery is slow on a
+    loaded machine)."""
     import websockets
 
     uri = f"ws://127.0.0.1:{port}"
@@ -50,7 +53,7 @@ async def _first_messages(port: int, topic: str, seconds: float) -> tuple[dict, 
         subscription = {"id": 7, "channelId": channel["id"]}
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
         payloads: list[bytes] = []
-        end = time.monotonic() + seconds
+        end = time.monotonic() + 30  # until the first message, then ``seconds`` after it
         while time.monotonic() < end:
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=max(end - time.monotonic(), 0.01))
@@ -59,6 +62,8 @@ async def _first_messages(port: int, topic: str, seconds: float) -> tuple[dict, 
             if isinstance(frame, bytes) and frame[0] == 0x01:  # message data
                 (sub_id,) = struct.unpack_from("<I", frame, 1)
                 assert sub_id == 7
+                if not payloads:
+                    end = time.monotonic() + seconds
                 payloads.append(frame[1 + 4 + 8 :])
         return channel, payloads
 

@@ -130,9 +130,9 @@ def test_the_robot_reaches_a_v1_client_through_ehs_view(
     )  # fmt: skip
     reap(client)
     up = subprocess.run([str(EHS), "up", "--driver", driver, *run, "--no-record",
-                         "--no-plots", "--quiet", "--timeout", "200", "--out",
+                         "--no-plots", "--quiet", "--out",
                          str(tmp_path / "up")], env=ros_env, capture_output=True, text=True,
-                        timeout=260)  # fmt: skip
+                        timeout=540)  # fmt: skip
     # a wall-clock run on a loaded machine may miss periods (an invalid verdict: its exit
     # code); what is checked here is what reached the client, not the run's quality
     assert up.returncode in (0, EXIT_INVALID_RUN), up.stderr[-2000:]
