@@ -26,8 +26,7 @@ t0=$(date +%s)
 if [ "$SUITE" = all ]; then paths=(test); else paths=(test/ros); fi
 suite_rc=0
 if [ "$SUITE" != none ]; then  # the two parts of scripts/test.sh
-  .venv/bin/pytest -n auto --dist loadgroup -m "not realtime" "${paths[@]}" "$@" || suite_rc=$?
-  .venv/bin/pytest -m realtime "${paths[@]}" "$@" || suite_rc=$?
+  bash scripts/suite.sh "${paths[@]}" "$@" || suite_rc=$?
 fi
 t1=$(date +%s)
 

@@ -15,12 +15,5 @@ export MPLBACKEND=Agg
 if [ "$#" -gt 0 ]; then
   exec .venv/bin/pytest "$@"
 fi
-# The whole suite in two parts. First every test not marked `realtime`, on every core
-# (pytest-xdist, one file per worker at a time; the tests that bring up ROS nodes, lockstep
-# runs and the docs' blocks, one after another on one worker: test/conftest.py). Then, one at a time, the tests
-# marked `realtime` (pytest.ini): they assert a wall-clock bound, and a second test beside them
-# on a 2-core machine is a CPU hog. Both parts always run.
-rc=0
-.venv/bin/pytest -n auto --dist loadgroup -m "not realtime" test || rc=$?
-.venv/bin/pytest -m realtime test || rc=$?
-exit "$rc"
+# The whole suite, in its two parts (scripts/suite.sh says which).
+exec bash scripts/suite.sh test
