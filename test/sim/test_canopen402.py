@@ -36,6 +36,12 @@ H_NS = 100_000
 _CHANNELS = itertools.count()
 
 
+#: The bus's wall-clock heartbeats with room for a loaded machine, for lockstep runs (the
+#: lockstep loop holds the GIL; under a CPU hog beside the suite's other worker the drive's
+#: heartbeat came 350 ms late once, a driver fault in a 20 s run)
+LOADED_HEARTBEATS = ("canopen.heartbeat.consumer_time=2.0", "canopen.heartbeat.master_time=0.3")
+
+
 def _config(*overrides: str):
     channel = f"test-{next(_CHANNELS)}-{time.monotonic_ns()}"  # a bus of this test's own
     base = [f"canopen.bus.channel={channel}", "run.duration=2.0", "plant.noise.enabled=false"]
@@ -184,7 +190,7 @@ def test_lockstep_with_one_cycle_per_period_is_the_offline_engine() -> None:
     what is left is the encoder's quantisation (1e-7 rad per count)."""
     cfg = _config(
         "run.duration=0.5", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
-        "canopen.cycle=0.0001", "plant.noise.enabled=true",
+        "canopen.cycle=0.0001", "plant.noise.enabled=true", *LOADED_HEARTBEATS,
     )  # fmt: skip
     ex, rows = _run_executive(cfg)
     offline = simulate(cfg)
@@ -198,6 +204,7 @@ def test_lockstep_with_one_cycle_per_period_is_the_offline_engine() -> None:
 def test_a_drive_fault_latches_the_controllers_fault_and_holds_zero_volts() -> None:
     cfg = _config(
         "run.duration=0.3", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
+        *LOADED_HEARTBEATS,
     )  # fmt: skip
     ex, rows = _run_executive(
         cfg.replace(["plant.inject.drive_fault=over_current", "plant.inject.at=0.1"])
@@ -317,6 +324,7 @@ def test_c4_closed_loop_through_the_bus(period: float, cycle: float, duration: f
         f"run.duration={duration}", "controller.ros.clock_mode=sim",
         "canopen.safety.arm_on_start=true", f"canopen.cycle={cycle}", f"canopen.period={period}",
         f"controller.period={period}", f"plant.period={period}", "plant.noise.enabled=true",
+        *LOADED_HEARTBEATS,
     )  # fmt: skip
     ex, rows = _run_executive(cfg)
     offline = simulate(cfg)
@@ -432,9 +440,7 @@ def test_a_frozen_encoder_is_caught_from_the_motion_the_voltage_gives() -> None:
     cfg = _config(
         "run.duration=0.8", "controller.ros.clock_mode=sim", "canopen.safety.arm_on_start=true",
         "plant.noise.enabled=true", "plant.inject.drive_fault=frozen_position",
-        "plant.inject.at=0.5",
-        # heartbeats with room for a loaded machine (the lockstep loop holds the GIL)
-        "canopen.heartbeat.consumer_time=2.0", "canopen.heartbeat.master_time=0.3",
+        "plant.inject.at=0.5", *LOADED_HEARTBEATS,
     )  # fmt: skip
     ex, rows = _run_executive(cfg)
     t = rows[:, COL["tick"]] * 1e-4

@@ -41,6 +41,8 @@ def _record_through_the_bus(path: Path, *settings: str):
     cfg = load_config([], [
         f"canopen.bus.channel=ident-{time.monotonic_ns()}", "controller.ros.clock_mode=sim",
         "canopen.safety.arm_on_start=true", "canopen.safety.motion.window=0", *PLANT, *settings,
+        # the bus's wall-clock heartbeats with room for a loaded machine (as test_canopen402)
+        "canopen.heartbeat.consumer_time=2.0", "canopen.heartbeat.master_time=0.3",
     ])  # fmt: skip
     drv = Canopen402Driver(cfg.as_dict())
     ex, _ = run_lockstep_log(cfg, drv, "canopen", path, drv.n_ticks)
