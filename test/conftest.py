@@ -17,10 +17,16 @@ ROS_GROUP = "ros"
 ROS_FIXTURES = frozenset({"ros_env", "ros_domain", "conformance_env"})
 
 
+def _relative(item: pytest.Item, root: Path) -> Path:
+    """The test's file relative to the rootdir (absolute if it lies outside)."""
+    path = Path(item.path)
+    return path.relative_to(root) if path.is_relative_to(root) else path
+
+
 def brings_up_nodes(item: pytest.Item, root: Path) -> bool:
     """Whether a test brings up ROS nodes over DDS: those in ``test/ros``, the docs' blocks,
     and any test that takes a domain (:data:`ROS_FIXTURES`)."""
-    rel = Path(item.path).relative_to(root)
+    rel = _relative(item, root)
     in_ros = rel.parts[:2] == ("test", "ros") or rel.name == "test_readme_blocks.py"
     return in_ros or not ROS_FIXTURES.isdisjoint(getattr(item, "fixturenames", ()))
 
@@ -35,7 +41,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     root = Path(config.rootpath)
     for item in items:
         ros = brings_up_nodes(item, root)
-        group = ROS_GROUP if ros else Path(item.path).relative_to(root).as_posix()
+        group = ROS_GROUP if ros else _relative(item, root).as_posix()
         item.add_marker(pytest.mark.xdist_group(group))
 
 
