@@ -35,9 +35,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Groups for pytest-xdist's ``--dist loadgroup`` (``scripts/test.sh``): the tests that
     bring up ROS nodes form one group, run one after another on one worker, while each other
     file is a group of its own, on whichever worker is free (as ``--dist loadfile``: module
-    fixtures are built once). Two lockstep stacks side by side on a 2-core CI machine ran at
-    147 ticks/s (a 1 s README run hit its 80 s bound); beside an offline test a stack runs as
-    under one CPU hog."""
+    fixtures are built once). With ROS tests on both workers, a lockstep stack on a 2-core CI
+    machine ran at 147 ticks/s (a 1 s README run hit its 80 s bound); beside an offline test a
+    stack runs as under one CPU hog."""
     root = Path(config.rootpath)
     for item in items:
         ros = brings_up_nodes(item, root)

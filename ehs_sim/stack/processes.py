@@ -37,7 +37,7 @@ STOP_GRACE_S = 10.0
 #: Lockstep: ``ehs up`` gives up on a run whose progress file has shown no new tick for this
 #: long [s of wall time]. A lockstep run's results do not depend on the machine's speed, so a
 #: run that still advances is followed to its end however slowly (no overall bound unless
-#: ``--timeout`` sets one): a 1 s run at 147 ticks/s on a loaded machine took 70 s.
+#: ``--timeout`` sets one): a 1 s run at 147 ticks/s on a CI machine hit the old 80 s bound.
 STALL_S = 60.0
 #: How long one start-up step (a node coming up, the arming) may take [s of wall time]
 START_S = 120.0
