@@ -24,8 +24,6 @@ from ehs_sim.stack.ament import ament_env
 from ehs_sim.stack.processes import (
     INCOMPLETE_MCAP,
     NODES,
-    STALL_S,
-    RunWatch,
     StopSignals,
     UpResult,
     default_timeout,
@@ -39,6 +37,7 @@ from ehs_sim.stack.processes import (
     run_key_settings,
     start_bound,
     stop_nodes,
+    watch_run,
 )
 
 #: ``ehs up --driver X --mode wall``: at least this long from the reference's publication to its
@@ -176,8 +175,7 @@ def _follow(
     """Wait until the controller has run (or a timeout, a signal, a trajectory node that
     failed), reporting its progress."""
     ctl, trajectory = run.procs["controller"], run.procs["trajectory"]
-    stall = STALL_S if run.mode == "sim" else None
-    watch = RunWatch(progress_path, started, run.timeout, stall, progress)
+    watch = watch_run(progress_path, started, run.timeout, run.mode, progress)
     while ctl.poll() is None and not run.signals.interrupted:
         run.signals.gave_up = watch.poll()
         if run.signals.gave_up:

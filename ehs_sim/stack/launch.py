@@ -34,8 +34,6 @@ from ehs_sim.stack.in_process import up_in_process
 from ehs_sim.stack.processes import (
     INCOMPLETE_MCAP,
     NODES,
-    STALL_S,
-    RunWatch,
     StopSignals,
     UpResult,
     default_timeout,
@@ -50,6 +48,7 @@ from ehs_sim.stack.processes import (
     start_bound,
     start_viewer,
     stop_nodes,
+    watch_run,
 )
 
 __all__ = ["node_settings", "up"]
@@ -86,8 +85,8 @@ def up(
     ``view_port``: also serve the run live to the Foxglove app on this port (``ehs view``).
 
     ``timeout`` [s of wall time] bounds the whole run (default: :func:`default_timeout`; in
-    lockstep a run with no new tick for :data:`STALL_S` is given up too); on either the nodes
-    are stopped and what they recorded is still reported.
+    lockstep a run with no new tick for :data:`~ehs_sim.stack.processes.STALL_S` is given up
+    too); on either the nodes are stopped and what they recorded is still reported.
     """
     if view_port is not None:
         viewer = _start_view(view_port, namespace, out_dir, env)
@@ -208,8 +207,7 @@ def _run_stack(
     )  # fmt: skip
     if not ok:
         raise EhsError(f"the plant refused to arm: {message}")
-    stall = STALL_S if mode == "sim" else None
-    watch = RunWatch(out_dir / "plant.progress", started, timeout, stall, progress)
+    watch = watch_run(out_dir / "plant.progress", started, timeout, mode, progress)
     while plant.poll() is None and not signals.interrupted:
         signals.gave_up = watch.poll()
         if signals.gave_up:

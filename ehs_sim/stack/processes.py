@@ -146,13 +146,27 @@ class RunWatch:
         state = read_progress(self.path)
         if state is not None and self.progress is not None:
             self.progress(*state)
-        if self.moved is None or (state is not None and state[0] != self.done):
-            self.done, self.moved = (state[0] if state else self.done), now
+        if state is not None and state[0] != self.done:
+            self.done, self.moved = state[0], now
+        elif self.moved is None:  # the first poll, before any progress
+            self.moved = now
         if self.timeout is not None and now - self.started > self.timeout:
             return f"timed out after {self.timeout:.0f} s of wall time"
         if self.stall_s is not None and now - self.moved > self.stall_s:
             return f"stalled: no new tick for {self.stall_s:.0f} s of wall time"
         return None
+
+
+def watch_run(
+    path: Path,
+    started: float,
+    timeout: float | None,
+    mode: str,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunWatch:
+    """The :class:`RunWatch` of an ``ehs up`` run in ``mode``: a stall watch of
+    :data:`STALL_S` in lockstep, none in wall mode (its clock moves the run on anyway)."""
+    return RunWatch(path, started, timeout, STALL_S if mode == "sim" else None, progress)
 
 
 def operator_auth(config: Config, section: str) -> dict[str, Any]:

@@ -107,3 +107,8 @@ def test_the_reason_reaches_stopped_early() -> None:
     signals.gave_up, signals.interrupted = None, True
     mark_stopped(result, signals)  # type: ignore[arg-type]
     assert result.stopped_early == "interrupted at t = 0.9455 s"
+
+
+def test_ehs_up_watches_a_lockstep_run_for_a_stall_and_a_wall_run_not(tmp_path: Path) -> None:
+    assert processes.watch_run(tmp_path / "p", 0.0, None, "sim").stall_s == processes.STALL_S
+    assert processes.watch_run(tmp_path / "p", 0.0, 90.0, "wall").stall_s is None
