@@ -63,7 +63,7 @@ OVERLOADED_SHARE = 0.5
 def overloaded(run: FaultRun, outcome: Outcome) -> Outcome:
     """Mark a failed wall-clock outcome inconclusive when the plant could not keep its period
     and nothing unsafe reached the pump (the safety checks still fail a case on any machine)."""
-    if outcome.passed or outcome.decisive or run.case.mode != "wall":
+    if outcome.passed or outcome.decisive or outcome.inconclusive or run.case.mode != "wall":
         return outcome
     try:
         p, meta = load_record(run.out / "plant.npz")

@@ -26,9 +26,9 @@ from ehs_control.core.params import load_config
 from ehs_sim.faults.cases import CASES
 from ehs_sim.faults.fault_run import FaultCase, FaultRun, Outcome, overloaded
 from ehs_sim.stack.ament import ament_env
-from ehs_sim.stack.launch import node_settings
+from ehs_sim.stack.launch import node_settings, wall_start_ns
 from ehs_sim.stack.operator import Operator
-from ehs_sim.stack.processes import operator_auth, run_key_settings
+from ehs_sim.stack.processes import exit_check, operator_auth, run_key_settings
 
 __all__ = ["MAX_INCONCLUSIVE", "RETRIES", "run_suite", "suite_verdict"]
 
@@ -52,13 +52,16 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
     try:
         if case.record:
             run.start("recorder", "ehs_sim", "recorder")
-        run.start("trajectory", "ehs_control", "trajectory")
-        run.start("controller", "ehs_control", "ofnbsmc")
-        run.start("plant", "ehs_sim", "plant")
+        if case.mode == "wall":
+            _start_wall(run)
+        else:
+            run.start("trajectory", "ehs_control", "trajectory")
+            run.start("controller", "ehs_control", "ofnbsmc")
+            run.start("plant", "ehs_sim", "plant")
         ok, message = run.arm()
         if not ok:
             raise EhsError(f"the plant refused to arm: {message}")
-        run.start_ns = int(cfg["plant"]["ros.start_ns"]) or time.time_ns()
+        run.start_ns = int(run.cfg["plant"]["ros.start_ns"]) or time.time_ns()
         worker = None
         if case.action is not None:
 
@@ -87,6 +90,25 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         return overloaded(run, case.check(run))
     except (OSError, KeyError, ValueError) as err:
         return Outcome("no record", False, f"{type(err).__name__}: {err}")
+
+
+#: Wall-clock cases: the common start is at least this far [s] ahead of the moment the
+#: controller is up (and twice its start-up time: :func:`~ehs_sim.stack.launch.wall_start_ns`)
+WALL_CASE_LEAD_S = 3.0
+
+
+def _start_wall(run: FaultRun) -> None:
+    """Controller first; trajectory and plant then get one start instant far enough ahead for
+    them to come up and be found, as ``ehs up --mode wall`` does. A start fixed before any node
+    ran passed under load before the controller had its reference: the plant disarmed on its
+    command timeout and the fault came to a stack that was not running."""
+    run.start("controller", "ehs_control", "ofnbsmc")
+    log = run.out / "logs" / "controller.log"
+    start = wall_start_ns(log, exit_check(run.procs, run.out), 60.0, WALL_CASE_LEAD_S)
+    run.cfg = run.cfg.replace({"plant.ros.start_ns": start, "trajectory.ros.start_ns": start})
+    run.params.write_text(run.cfg.to_ros_yaml())  # a node restarted later keeps this start
+    run.start("trajectory", "ehs_control", "trajectory")
+    run.start("plant", "ehs_sim", "plant")
 
 
 def _shm_clean() -> None:

@@ -76,7 +76,8 @@ def check_bad_angle(run: FaultRun) -> Outcome:
     if z is None or z < k0:
         outcome = timed_outcome(None, 0, p)
         if run.case.mode == "wall" and outcome.detail == "the reaction never came":
-            _none_taken(run, outcome)
+            if not _not_running(run, p, k0, outcome):
+                _none_taken(run, outcome)
         return outcome
     fault = expected_fault(run, "measurement")
     if run.case.mode == "sim":
@@ -84,6 +85,29 @@ def check_bad_angle(run: FaultRun) -> Outcome:
     return timed_outcome(
         (p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, (HOLD + 1) * H + 0.02, p, fault
     )
+
+
+def _not_running(run: FaultRun, p: dict[str, np.ndarray], k0: int, outcome: Outcome) -> bool:
+    """Wall clock: a fault injected into a stack that was not running then (the plant not
+    armed, or armed without a command yet: under load the controller took its reference
+    late, and the plant disarmed on its command timeout before the fault) had nothing to
+    react to. Marks ``outcome`` inconclusive, naming why, and returns True in that case."""
+    k = min(k0, p["state"].size) - 1
+    armed = k >= 0 and p["state"][k] == ARMED
+    commanded = k >= 0 and bool(np.any(np.isfinite(p["u_received"][: k + 1])))
+    if armed and commanded:
+        return False
+    log = run.out / "logs" / "plant.log"
+    found = re.search(r"armed -> \w+ \(([^)]*)\)", log.read_text()) if log.exists() else None
+    why = "not armed" if not armed else "armed, but no command had come yet"
+    if not armed and found is not None:
+        why += f" ({found.group(1)})"
+    outcome.inconclusive = True
+    outcome.detail += (
+        f"; the stack was not running when the fault came (the plant: {why}): an overloaded "
+        "machine, and nothing unsafe reached the pump"
+    )
+    return True
 
 
 def _none_taken(run: FaultRun, outcome: Outcome) -> None:
@@ -212,7 +236,10 @@ def check_silence(run: FaultRun) -> Outcome:
     k0 = _inject_tick(run)
     z = zero_from(p["u_received"])
     if z is None or z < k0:
-        return timed_outcome(None, 0, p)
+        outcome = timed_outcome(None, 0, p)
+        if outcome.detail == "the reaction never came":
+            _not_running(run, p, k0, outcome)
+        return outcome
     fault = expected_fault(run, "measurement_stale")
     return timed_outcome((p["wall_ns"][z] - p["wall_ns"][k0]) / 1e9, MEAS_TIMEOUT + 0.03, p, fault)
 

@@ -226,10 +226,12 @@ def _run_stack(
 WALL_START_LEAD_S = 4.0
 
 
-def wall_start_ns(controller_log: Path, alive: Callable[[], str], wait: float) -> int:
+def wall_start_ns(
+    controller_log: Path, alive: Callable[[], str], wait: float, lead_s: float = WALL_START_LEAD_S
+) -> int:
     """The plant's and the reference's common start [ns, system clock, a whole second]: once
-    the controller waits for its reference (its log says so), ``max(WALL_START_LEAD_S, 2 x its
-    start-up time)`` ahead: plant and trajectory node take about as long to come up as it did.
+    the controller waits for its reference (its log says so), ``max(lead_s, 2 x its start-up
+    time)`` ahead: plant and trajectory node take about as long to come up as it did.
     ``alive()`` raises if a node died meanwhile, and so does a controller not waiting within
     ``wait`` [s]."""
     t0 = time.monotonic()
@@ -241,7 +243,7 @@ def wall_start_ns(controller_log: Path, alive: Callable[[], str], wait: float) -
         if time.monotonic() > deadline:
             raise EhsError(f"the controller did not come up within {deadline - t0:.0f} s")
         time.sleep(0.05)
-    lead = max(WALL_START_LEAD_S, 2.0 * (time.monotonic() - t0))
+    lead = max(lead_s, 2.0 * (time.monotonic() - t0))
     return (time.time_ns() // 10**9 + math.ceil(lead) + 1) * 10**9
 
 

@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 
 from ehs_control.core.params import load_config
+from ehs_control.ros.contract import DRIVER_STATES
 from ehs_control.ros.record import FlightRecord
 from ehs_sim.faults import actions, cases, fault_run, runner, verdicts
 
 PLANT_FIELDS = ("tick", "stamp_ns", "wall_ns", "y_meas", "u_received", "u", "state")
 K0, N = 10_000, 20_001  # the case injects 50 NaN samples at 1.0 s
+DISARMED = DRIVER_STATES.index("disarmed")
 
 
 def _case() -> fault_run.FaultCase:
@@ -50,18 +52,21 @@ def test_no_reaction_is_inconclusive_only_when_no_bad_sample_was_taken(
         assert "took none of the bad samples (it missed 7482 periods" in outcome.detail
 
 
-def _silence_run(tmp_path: Path, fault: str) -> fault_run.FaultRun:
+def _silence_run(
+    tmp_path: Path, fault: str, zero_from: int = K0 + 500, disarmed_from: int = N
+) -> fault_run.FaultRun:
     """The wall-clock "angle stream silent" case's records: the plant goes silent at 1.0 s
-    and the commands it receives are 0 V from 50 ms later to the end; the controller's
-    record says which fault (if any) it latched."""
+    and the commands it receives are 0 V from ``zero_from`` to the end (by default 50 ms
+    after the silence began, within the 30 ms + timeout bound), and it is armed until
+    ``disarmed_from``; the controller's record says which fault (if any) it latched."""
     case = next(c for c in cases.CASES if c.check is verdicts.check_silence)
     cfg = load_config([], list(case.settings))
     plant = FlightRecord(PLANT_FIELDS)
-    zero_from = K0 + 500  # 50 ms after the silence began, within the 30 ms + timeout bound
     for k in range(N):
         u = 0.0 if k >= zero_from else 1.0
         y = np.nan if K0 <= k < K0 + 5000 else 0.1
-        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, u, u, fault_run.ARMED)
+        state = fault_run.ARMED if k < disarmed_from else DISARMED
+        plant.next_row()[:] = (k, k * 100_000, k * 100_000, y, u, u, state)
     plant.save(tmp_path / "plant.npz", {"counters": {"catch_up_steps": 0}})
     counters = {"fault": fault, "invalid_samples": 0, "missed_deadlines": 0}
     FlightRecord(("tick",)).save(tmp_path / "controller.npz", {"counters": counters})
@@ -81,6 +86,28 @@ def test_the_stale_angle_case_needs_its_own_fault(tmp_path: Path, fault: str, pa
     assert outcome.passed is passed, outcome.detail
     if not passed:
         assert "not the expected 'measurement_stale' fault" in outcome.detail
+
+
+def test_a_silence_that_came_to_a_stack_not_running_is_inconclusive(tmp_path: Path) -> None:
+    """Under load the controller took its reference 1 s late; the plant had disarmed on its
+    command timeout 0.25 s after arming, long before the silence: nothing to react to, and
+    it says why (what CI saw as a failure: "no reaction; the reaction never came")."""
+    run = _silence_run(tmp_path, "", zero_from=2500, disarmed_from=2500)
+    (tmp_path / "logs").mkdir()
+    line = "[WARN] [1.0] [plant]: armed -> disarmed (command timeout: no command since arming)"
+    (tmp_path / "logs" / "plant.log").write_text(line + "\n")
+    outcome = verdicts.check_silence(run)
+    assert not outcome.passed and outcome.inconclusive
+    assert "not running when the fault came" in outcome.detail
+    assert "command timeout: no command since arming" in outcome.detail
+
+
+def test_a_running_stack_that_ignores_the_silence_fails(tmp_path: Path) -> None:
+    """Armed and commanded when the silence came, and no 0 V after it: a failure, never
+    inconclusive (a stale-angle watchdog that does nothing must not pass as a loaded machine)."""
+    outcome = verdicts.check_silence(_silence_run(tmp_path, "", zero_from=N))
+    assert not outcome.passed and not outcome.inconclusive
+    assert outcome.reaction == "no reaction"
 
 
 def test_a_fault_the_log_shows_counts_after_a_reset(tmp_path: Path) -> None:
