@@ -11,6 +11,10 @@ import pytest
 
 #: The xdist group of every test that brings up ROS nodes (:func:`pytest_collection_modifyitems`).
 ROS_GROUP = "ros"
+#: The xdist group of the ROS tests marked ``lockstep`` (``pytest.ini``): their stacks run in
+#: lockstep only and they bound nothing on the wall clock, so they run beside the other ROS
+#: tests, on the other worker (:func:`pytest_collection_modifyitems`).
+LOCKSTEP_GROUP = "ros-lockstep"
 
 
 #: Fixtures that give a test a ROS domain of its own (it brings up nodes over DDS).
@@ -35,13 +39,21 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Groups for pytest-xdist's ``--dist loadgroup`` (``scripts/test.sh``): the tests that
     bring up ROS nodes form one group, run one after another on one worker, while each other
     file is a group of its own, on whichever worker is free (as ``--dist loadfile``: module
-    fixtures are built once). With ROS tests on both workers, a lockstep stack on a 2-core CI
-    machine ran at 147 ticks/s (a 1 s README run hit its 80 s bound); beside an offline test a
-    stack runs as under one CPU hog."""
+    fixtures are built once). Beside an offline test a stack runs as under one CPU hog.
+
+    The ROS tests marked ``lockstep`` form a second group, which runs beside the first: a
+    lockstep stack's nodes wait for each other, so a busy core slows it but changes no result
+    (two lockstep stacks without a recorder ran about as fast at once as one alone, and with
+    the recorder 1.6x slower each). Without that group the first one was the suite's long
+    pole, the other worker idle for its last 6 min."""
     root = Path(config.rootpath)
     for item in items:
-        ros = brings_up_nodes(item, root)
-        group = ROS_GROUP if ros else _relative(item, root).as_posix()
+        if not brings_up_nodes(item, root):
+            group = _relative(item, root).as_posix()
+        elif item.get_closest_marker("lockstep") is not None:
+            group = LOCKSTEP_GROUP
+        else:
+            group = ROS_GROUP
         item.add_marker(pytest.mark.xdist_group(group))
 
 

@@ -78,6 +78,7 @@ CASES: tuple[FaultCase, ...] = (
         "sim",
         f"hold the last valid angle (up to {HOLD} ticks)",
         _inject("nan", 0.5, 5),
+        duration=1.0,
         check=check_held,
     ),
     FaultCase(
@@ -85,6 +86,7 @@ CASES: tuple[FaultCase, ...] = (
         "sim",
         f"0 V after {HOLD + 1} ticks, latched",
         _inject("nan", 0.5, 50),
+        duration=1.0,
         check=check_bad_angle,
     ),
     FaultCase(
@@ -92,6 +94,7 @@ CASES: tuple[FaultCase, ...] = (
         "sim",
         f"0 V after {HOLD + 1} ticks, latched",
         _inject("out_of_range", 0.5, 50),
+        duration=1.0,
         check=check_bad_angle,
     ),
     FaultCase(
@@ -209,6 +212,7 @@ CASES: tuple[FaultCase, ...] = (
         "sim",
         "implausible (faster than safety.max_rate): hold the last valid angle, no fault",
         _inject("jump", 0.5, 5),
+        duration=1.0,
         check=check_held,
     ),
     FaultCase(

@@ -75,11 +75,12 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
             worker = threading.Thread(target=_act, daemon=True)
             worker.start()
         deadline = time.monotonic() + timeout
+        held_s = None
         if worker is not None:  # then the run may hold (lockstep, disarmed): allow 10 s
             worker.join(timeout)
             deadline = min(deadline, time.monotonic() + 10.0)
-        while run.procs["plant"].poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+            held_s = HELD_S if case.mode == "sim" else None
+        _wait_for_plant(run, deadline, held_s)
     finally:
         run.close()
         run.operator.close()
@@ -90,6 +91,35 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         return overloaded(run, case.check(run))
     except (OSError, KeyError, ValueError) as err:
         return Outcome("no record", False, f"{type(err).__name__}: {err}")
+
+
+#: Lockstep cases: a run whose plant makes no new tick for this long [s of wall time] once the
+#: action is done is held (e-stopped or disarmed: simulated time stands still until it is
+#: re-armed), and is ended then instead of after the 10 s allowed. A plant that ticks writes
+#: its progress file once a second.
+HELD_S = 3.0
+
+
+def _wait_for_plant(run: FaultRun, deadline: float, held_s: float | None) -> None:
+    """Until the plant exits, ``deadline`` (monotonic) passes, or, with ``held_s`` set, no
+    plant of the run (a restarted one writes its own file) has written new progress for
+    ``held_s`` seconds."""
+    last, moved = None, time.monotonic()
+    while run.procs["plant"].poll() is None and time.monotonic() < deadline:
+        now = time.monotonic()
+        progress = [_read(p) for p in sorted(run.out.glob("*.progress"))]
+        if progress != last:
+            last, moved = progress, now
+        elif held_s is not None and now - moved > held_s:
+            return
+        time.sleep(0.05)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError:  # replaced as it was read
+        return ""
 
 
 #: Wall-clock cases: the common start is at least this far [s] ahead of the moment the

@@ -1,8 +1,9 @@
 """The fault-injection suite on the real stack: every case reacts in time, nothing unsafe.
 
-Two tests, one table each: the cases judged on simulated time alone run beside other tests;
-those with a wall-clock bound (wall-clock cases, and the lockstep watchdogs and e-stop timed on
-the system clock) are marked ``realtime``, which ``scripts/test.sh`` runs alone."""
+Two tests, one table each: the cases judged on simulated time alone run beside other tests
+(ROS tests too: marked ``lockstep``); those with a wall-clock bound (wall-clock cases, and the
+lockstep watchdogs and e-stop timed on the system clock) are marked ``realtime``, which
+``scripts/test.sh`` runs alone."""
 
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ def _suite(out: Path, cases: Sequence[FaultCase]) -> None:
     assert (out / "faults.json").exists()
 
 
+@pytest.mark.lockstep  # no recorder, no wall-clock bound: beside the other ROS tests
 def test_every_injected_fault_judged_on_simulated_time_gets_its_safe_reaction(
     ros_env,  # the suite's nodes run in the test's domain
     tmp_path: Path,
