@@ -412,7 +412,10 @@ def _publish_trajectory(run: FaultRun, data: bytes) -> None:
 
 def act_huge_trajectory(run: FaultRun) -> None:
     """A trajectory of ten times the cap while the pump runs, then
-    one at the cap (stamped 0: taken once the worker has planned it)."""
+    one at the cap (stamped 0: taken once the worker has planned it). The worker plans on
+    wall time while lockstep time runs on: under a CPU hog beside two ROS tests the plan was
+    not ready before a 2 s run ended. So the run is long, and ends 1.5 s after the
+    controller says it follows the trajectory (or 60 s after it was sent)."""
     huge = slow_trajectory(HUGE_POINTS)
     _after_start(run, 1.0)
     run.mark("huge")
@@ -420,3 +423,6 @@ def act_huge_trajectory(run: FaultRun) -> None:
     time.sleep(0.3)
     run.mark("at_cap")
     _publish_trajectory(run, slow_trajectory(TRAJECTORY_CAP))
+    if run.wait_log("controller", "following the joint trajectory", 60.0):
+        time.sleep(1.5)  # the check wants 1 s of ticks after both messages
+    run.finished = True

@@ -318,7 +318,7 @@ CASES: tuple[FaultCase, ...] = (
         "the first refused (counted, the reason logged), the second followed; the loop "
         "never waits (armed throughout, no fault); 0 ticks of unsafe voltage",
         ("controller.law=pid",),
-        duration=2.0,
+        duration=30.0,  # ended by the action once the trajectory is followed
         action=act_huge_trajectory,
         check=check_huge_trajectory,
     ),

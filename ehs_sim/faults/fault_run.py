@@ -102,6 +102,9 @@ class FaultRun:
     #: set when the run is being torn down: an action still running may start no more nodes
     #: (one started after the teardown outlived its run and answered a later test's ~/arm)
     closed: bool = False
+    #: set by an action once the run has shown what its check needs: the run is ended then,
+    #: not at the plant's end (a lockstep run long enough for a loaded machine)
+    finished: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def trigger(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:

@@ -78,7 +78,7 @@ def run_case(case: FaultCase, out: Path, env: dict[str, str], timeout: float = 1
         held_s = None
         if worker is not None:  # then the run may hold (lockstep, disarmed): allow 10 s
             worker.join(timeout)
-            deadline = min(deadline, time.monotonic() + 10.0)
+            deadline = min(deadline, time.monotonic() + (0.0 if run.finished else 10.0))
             held_s = HELD_S if case.mode == "sim" else None
         _wait_for_plant(run, deadline, held_s)
     finally:
