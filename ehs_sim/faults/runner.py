@@ -28,7 +28,12 @@ from ehs_sim.faults.fault_run import FaultCase, FaultRun, Outcome, overloaded
 from ehs_sim.stack.ament import ament_env
 from ehs_sim.stack.launch import node_settings, wall_start_ns
 from ehs_sim.stack.operator import Operator
-from ehs_sim.stack.processes import exit_check, operator_auth, run_key_settings
+from ehs_sim.stack.processes import (
+    exit_check,
+    operator_auth,
+    read_progress,
+    run_key_settings,
+)
 
 __all__ = ["MAX_INCONCLUSIVE", "RETRIES", "run_suite", "suite_verdict"]
 
@@ -107,19 +112,12 @@ def _wait_for_plant(run: FaultRun, deadline: float, held_s: float | None) -> Non
     last, moved = None, time.monotonic()
     while run.procs["plant"].poll() is None and time.monotonic() < deadline:
         now = time.monotonic()
-        progress = [_read(p) for p in sorted(run.out.glob("*.progress"))]
+        progress = [read_progress(p) for p in sorted(run.out.glob("*.progress"))]
         if progress != last:
             last, moved = progress, now
         elif held_s is not None and now - moved > held_s:
             return
         time.sleep(0.05)
-
-
-def _read(path: Path) -> str:
-    try:
-        return path.read_text()
-    except OSError:  # replaced as it was read
-        return ""
 
 
 #: Wall-clock cases: the common start is at least this far [s] ahead of the moment the
